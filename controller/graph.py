@@ -1,0 +1,146 @@
+"""Communication graph of the followers and the leader (Section 2.1, Remark 10).
+
+``a_ij > 0`` means follower i receives from follower j (i's controller needs j's
+data); ``b_i > 0`` means follower i receives from the leader.  The paper assumes an
+undirected graph, yet its own Section 4 matrix (eq. 37) is not symmetric, so directed
+weighted graphs are supported.  What tracking needs is that every follower is reachable
+from the leader along directed edges (a spanning tree rooted at the leader),
+equivalently that every eigenvalue of ``L + B`` has a positive real part.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+
+class GraphError(ValueError):
+    """A graph that the control law cannot work with."""
+
+
+class Graph:
+    """Weighted directed follower graph with leader pinning gains.
+
+    ``adjacency[i, j] = a_ij`` and ``pinning[i] = b_i``.  Followers are numbered
+    from 0 here; the paper and the scenario files number them from 1 only in
+    messages meant for people.
+    """
+
+    def __init__(self, adjacency, pinning):
+        a = np.array(adjacency, dtype=float)
+        b = np.array(pinning, dtype=float).reshape(-1)
+        if a.ndim != 2 or a.shape[0] != a.shape[1] or a.shape[0] < 1:
+            raise GraphError(f"adjacency: expected a square n x n matrix, got shape {a.shape}")
+        n = a.shape[0]
+        if b.shape != (n,):
+            raise GraphError(f"pinning: expected {n} gains (one per follower), got {b.size}")
+        if not np.all(np.isfinite(a)):
+            raise GraphError("adjacency: every weight must be a finite number")
+        if not np.all(np.isfinite(b)):
+            raise GraphError("pinning: every gain must be a finite number")
+        if np.any(a < 0):
+            i, j = np.argwhere(a < 0)[0]
+            raise GraphError(f"adjacency[{i}][{j}] = {a[i, j]}: weights must be >= 0")
+        if np.any(b < 0):
+            i = int(np.argmax(b < 0))
+            raise GraphError(f"pinning[{i}] = {b[i]}: gains must be >= 0")
+        if np.any(np.diag(a) != 0):
+            i = int(np.argmax(np.diag(a) != 0))
+            raise GraphError(f"adjacency[{i}][{i}] = {a[i, i]}: the graph is simple, no self-loops")
+        a.setflags(write=False)
+        b.setflags(write=False)
+        # l_ii = sum_j a_ij, l_ij = -a_ij (Section 2.1)
+        lap = np.diag(a.sum(axis=1)) - a
+        lap.setflags(write=False)
+        lb = lap + np.diag(b)
+        lb.setflags(write=False)
+        self.adjacency = a
+        self.pinning = b
+        self.laplacian = lap
+        self.lb = lb  # L + B
+        # Neighbour slots for the batch bracket: slot s of row i holds its s-th
+        # in-neighbour (ascending) or, past its in-degree, itself with weight 0.
+        rows = [self.in_neighbours(i) for i in range(n)]
+        width = max((len(r) for r in rows), default=0)
+        slots = []
+        for s in range(width):
+            idx = np.array([r[s] if s < len(r) else i for i, r in enumerate(rows)], dtype=np.intp)
+            weight = np.array([a[i, r[s]] if s < len(r) else 0.0 for i, r in enumerate(rows)])[:, None]
+            slots.append((idx, weight))
+        self._slots = tuple(slots)
+        self._pin_col = b[:, None]
+        unreachable = self.unreachable()
+        if unreachable:
+            names = ", ".join(str(i + 1) for i in unreachable)
+            raise GraphError(
+                f"followers {names} (numbered from 1) cannot be reached from the leader: "
+                "every follower needs a directed path from the leader (b_i > 0 somewhere "
+                "upstream of it) for tracking"
+            )
+
+    @property
+    def n(self) -> int:
+        return self.adjacency.shape[0]
+
+    def in_neighbours(self, i: int) -> tuple[int, ...]:
+        """Followers j with ``a_ij > 0``: the agents whose data follower i needs."""
+        return tuple(int(j) for j in np.flatnonzero(self.adjacency[i] > 0))
+
+    def out_neighbours(self, j: int) -> tuple[int, ...]:
+        """Followers i with ``a_ij > 0``: those who listen to follower j."""
+        return tuple(int(i) for i in np.flatnonzero(self.adjacency[:, j] > 0))
+
+    def pinned(self, i: int) -> bool:
+        """Whether follower i receives the leader's state (``b_i > 0``)."""
+        return bool(self.pinning[i] > 0)
+
+    def unreachable(self) -> list[int]:
+        """Followers with no directed path from the leader, by breadth-first search.
+
+        Information flows from j to i when ``a_ij > 0`` and from the leader to i
+        when ``b_i > 0``.
+        """
+        seen = [bool(x > 0) for x in self.pinning]
+        queue = deque(i for i in range(self.n) if seen[i])
+        while queue:
+            j = queue.popleft()
+            for i in self.out_neighbours(j):
+                if not seen[i]:
+                    seen[i] = True
+                    queue.append(i)
+        return [i for i in range(self.n) if not seen[i]]
+
+    def disagreement(self, z: np.ndarray, z0) -> np.ndarray:
+        """``sum_j a_ij (z_i - z_j) + b_i (z_i - z0)`` for every follower at once.
+
+        Equals ``sum_j l_ij z_j + b_i (z_i - z0)``, the bracket of eqs. (7), (9), (29)
+        and (31).  ``z`` is (n, m), ``z0`` is (m,) or (n, m).  The sum runs over each
+        row's in-neighbours in ascending order, the same floating-point operations as
+        :meth:`row_disagreement`, so a controller alone in its process computes
+        bit-for-bit what the batch computes (a matrix product would not).
+        """
+        acc = np.zeros_like(z)
+        for idx, weight in self._slots:
+            acc += weight * (z - z[idx])        # padded slots add 0 * 0
+        acc += self._pin_col * (z - z0)
+        return acc
+
+    def row_disagreement(self, i: int, z_i, neighbours: dict[int, np.ndarray], z0=None) -> np.ndarray:
+        """The same bracket for follower i alone, from the data it receives.
+
+        ``neighbours`` maps each in-neighbour j to its ``z_j``; ``z0`` is needed only
+        when ``b_i > 0``.  This is what a controller running in its own process uses.
+        """
+        z_i = np.asarray(z_i, dtype=float)
+        acc = np.zeros_like(z_i)
+        for j in self.in_neighbours(i):
+            acc += self.adjacency[i, j] * (z_i - neighbours[j])
+        if self.pinning[i] > 0:
+            if z0 is None:
+                raise GraphError(f"follower {i + 1} is pinned to the leader but got no leader value")
+            acc += self.pinning[i] * (z_i - np.asarray(z0, dtype=float))
+        return acc  # the batch's padded slots and zero pins add exact zeros: same values
+
+    def eigen_test(self) -> bool:
+        """``Re(eig(L + B)) > 0``: the algebraic form of the reachability condition."""
+        return bool(np.all(np.linalg.eigvals(self.lb).real > 1e-12 * max(1.0, float(np.abs(self.lb).max()))))

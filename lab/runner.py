@@ -1,0 +1,112 @@
+"""In-process closed loop in virtual time: plant, network (ideal here) and controllers on one tick.
+
+Tick k: the plant's state at ``t_k = k / rate`` is what every controller sees; all
+controllers step on it (the batch protocol computes, row by row, what each follower's
+own controller would compute from its neighbours); the commands are held over
+``[t_k, t_k+1)``.  Leader-velocity estimates are exchanged the same way: at tick k
+follower i uses its neighbours' estimates of the end of tick k - 1.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller import LeaderVelocityEstimator, make_protocol
+from plant_sim.plant import Plant
+
+from .scenario import Scenario
+
+
+@dataclass
+class Trajectories:
+    """What a run recorded.  States have ``ticks + 1`` rows, per-tick signals ``ticks``."""
+
+    t: np.ndarray            # (T+1,)
+    x: np.ndarray            # (T+1, n, m)
+    v: np.ndarray
+    x0: np.ndarray           # (T+1, m)
+    v0: np.ndarray
+    dh: np.ndarray           # (T+1, n, m) unmatched disturbance
+    vr: np.ndarray           # (T, n, m) command
+    u: np.ndarray            # (T, n, m) applied after saturation
+    clipped: np.ndarray      # (T, n, m) bool
+    sliding: np.ndarray      # (T, n, m) alpha of eq. (30) (ev without an unmatched estimate)
+    dh_hat: np.ndarray | None  # (T, n, m), Theorem 11 only
+    w: np.ndarray | None     # (T, n, m) leader-velocity estimates used, estimated mode only
+    ticks_run: int           # < ticks when the run diverged and stopped
+    wall_s: float
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: getattr(self, k) for k in ("t", "x", "v", "x0", "v0", "dh", "vr", "u", "clipped", "sliding")}
+        for k in ("dh_hat", "w"):
+            if getattr(self, k) is not None:
+                out[k] = getattr(self, k)
+        return out
+
+
+def build_plant(sc: Scenario) -> Plant:
+    p = sc.plant
+    return Plant(p["dynamics"], p["unmatched"], p["matched"], p["saturation"], sc.leader,
+                 sc.x0, sc.v0, sc.rate_hz, p["substeps"])
+
+
+def simulate(sc: Scenario) -> Trajectories:
+    """Run the scenario's closed loop in virtual time and record it."""
+    wall0 = time.perf_counter()
+    n, m, ticks = sc.n, sc.m, sc.ticks
+    graph = sc.graph
+    plant = build_plant(sc)
+    proto = make_protocol(sc.protocol, plant.dynamics.f, (n, m))
+    estimated = sc.leader_velocity.mode == "estimated"
+    lve = LeaderVelocityEstimator(sc.leader_velocity, sc.rate_hz, (n, m)) if estimated else None
+    pinned = graph.pinning[:, None] > 0
+    theorem11 = sc.protocol.protocol == "theorem11"
+
+    rec_t = np.arange(ticks + 1) / sc.rate_hz
+    rec_x = np.full((ticks + 1, n, m), np.nan)
+    rec_v = np.full((ticks + 1, n, m), np.nan)
+    rec_x0 = np.full((ticks + 1, m), np.nan)
+    rec_v0 = np.full((ticks + 1, m), np.nan)
+    rec_dh = np.full((ticks + 1, n, m), np.nan)
+    rec_vr = np.full((ticks, n, m), np.nan)
+    rec_u = np.full((ticks, n, m), np.nan)
+    rec_clip = np.zeros((ticks, n, m), dtype=bool)
+    rec_s = np.full((ticks, n, m), np.nan)
+    rec_dhh = np.full((ticks, n, m), np.nan) if theorem11 else None
+    rec_w = np.full((ticks, n, m), np.nan) if estimated else None
+    bound = sc.divergence_bound
+
+    k = 0
+    for k in range(ticks):
+        x, v = plant.x, plant.v
+        x0, v0 = plant.leader_state()
+        rec_x[k], rec_v[k], rec_x0[k], rec_v0[k] = x, v, x0, v0
+        rec_dh[k] = plant.unmatched_now()
+        ex = graph.disagreement(x, x0)           # bracket of (7)/(29)
+        evc = graph.disagreement(v, v0)          # bracket of (9)/(31)
+        if estimated:
+            lve.start(np.where(pinned, v0, v))   # measured start: own velocity, or v0 if pinned
+            v_ff = lve.w.copy()
+            rec_w[k] = v_ff
+            lve.step(graph.disagreement(v_ff, v0))
+        else:
+            v_ff = v0
+        vr = proto.step(x, v, ex, evc, v_ff)
+        plant.step(vr)
+        rec_vr[k], rec_u[k], rec_clip[k], rec_s[k] = vr, plant.u, plant.clipped, proto.sliding
+        if theorem11:
+            rec_dhh[k] = proto.dh_hat
+        if k % 64 == 63 and not (np.abs(plant.x).max() <= bound and np.abs(plant.v).max() <= bound):
+            k += 1
+            break                                # diverged (NaN fails the comparison too)
+    else:
+        k = ticks
+    if k == ticks:
+        x0, v0 = plant.leader_state()
+        rec_x[k], rec_v[k], rec_x0[k], rec_v0[k] = plant.x, plant.v, x0, v0
+        rec_dh[k] = plant.unmatched_now()
+    return Trajectories(t=rec_t, x=rec_x, v=rec_v, x0=rec_x0, v0=rec_v0, dh=rec_dh, vr=rec_vr, u=rec_u,
+                        clipped=rec_clip, sliding=rec_s, dh_hat=rec_dhh, w=rec_w, ticks_run=k,
+                        wall_s=time.perf_counter() - wall0)

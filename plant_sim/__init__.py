@@ -1,0 +1,1 @@
+"""In-process plant simulator: follower dynamics, disturbances, saturation, leader."""

@@ -1,0 +1,108 @@
+"""The plant: every follower (eq. 19) and the leader (eq. 3), advanced one control period at a time.
+
+Time is the integer tick ``k`` and ``t = k / rate_hz``, never accumulated.  The
+exogenous signals (disturbances, leader trajectory) depend on time alone, so they are
+tabulated a chunk of ticks at a time, vectorised, and the inner loop only indexes.
+The command is zero-order held over the period and saturated by the actuator model
+of eq. (20) before it enters the dynamics.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from controller.state import Stateful
+
+from .disturbance import SumOfSinusoids
+from .integrator import rk4_substep
+from .saturation import NoSaturation, Saturation
+
+
+class Plant(Stateful):
+    """Followers ``x' = v + dh(t)``, ``v' = f(x, v) + sat(vr) + dd(t)`` (eq. 19) and an analytic leader.
+
+    ``substeps`` RK4 steps are taken per control period.  After ``step(vr)``:
+    ``u`` is the applied (saturated) command and ``clipped`` marks the components
+    the actuator clipped.
+    """
+
+    _arrays = ("x", "v")
+    _scalars = ("tick",)
+
+    def __init__(self, dynamics, unmatched: SumOfSinusoids, matched: SumOfSinusoids,
+                 saturation: Saturation | NoSaturation, leader, x0, v0, rate_hz: float,
+                 substeps: int = 1, chunk_ticks: int = 2048):
+        x0 = np.array(x0, dtype=float)
+        v0 = np.array(v0, dtype=float)
+        if x0.ndim != 2 or x0.shape != v0.shape:
+            raise ValueError(f"plant: x0 {x0.shape} and v0 {v0.shape} must both be (agents, m)")
+        n, m = x0.shape
+        for name, d in (("plant.unmatched", unmatched), ("plant.matched", matched)):
+            if (d.n, d.m) != (n, m):
+                raise ValueError(f"{name}: disturbance is {d.n} x {d.m}, the plant is {n} x {m}")
+        if leader.m != m:
+            raise ValueError(f"leader: trajectory has m = {leader.m}, followers have m = {m}")
+        if not (isinstance(substeps, int) and substeps >= 1):
+            raise ValueError(f"plant.substeps: expected an integer >= 1, got {substeps!r}")
+        self.n, self.m = n, m
+        self.rate_hz = float(rate_hz)
+        self.h = 1.0 / self.rate_hz
+        self.substeps = substeps
+        self.hs = self.h / substeps
+        self.dynamics = dynamics
+        self.unmatched = unmatched
+        self.matched = matched
+        self.saturation = saturation
+        self.leader = leader
+        self.x = x0.copy()
+        self.v = v0.copy()
+        self.tick = 0
+        self.u = np.zeros((n, m))
+        self.clipped = np.zeros((n, m), dtype=bool)
+        self._chunk = int(chunk_ticks)
+        self._table_tick = None
+
+    @property
+    def t(self) -> float:
+        return self.tick / self.rate_hz
+
+    def _table(self, tick: int) -> int:
+        """Offset of ``tick`` in the exogenous tables, refilling them when it falls outside."""
+        start = self._table_tick
+        if start is None or not (start <= tick < start + self._chunk):
+            two_s = 2 * self.substeps
+            q = np.arange(tick * two_s, (tick + self._chunk) * two_s + 1, dtype=np.float64)
+            ts = q / (two_s * self.rate_hz)           # half-substep grid: RK4 stage times
+            self._dh = self.unmatched.values(ts)
+            self._dd = self.matched.values(ts)
+            tk = ts[::two_s]                          # control ticks
+            self._x0 = self.leader.positions(tk)
+            self._v0 = self.leader.velocities(tk)
+            self._dh_tick = self._dh[::two_s]
+            self._table_tick = start = tick
+        return tick - start
+
+    def leader_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Leader position and velocity ``(x0, v0)`` at the current tick, each (m,)."""
+        off = self._table(self.tick)
+        return self._x0[off], self._v0[off]
+
+    def unmatched_now(self) -> np.ndarray:
+        """The unmatched disturbance ``dh`` at the current tick, (n, m)."""
+        return self._dh_tick[self._table(self.tick)]
+
+    def step(self, vr: np.ndarray) -> None:
+        """Apply the command ``vr`` for one control period (zero-order hold) and advance."""
+        off = self._table(self.tick)
+        u = self.saturation.apply(vr)                 # (20)
+        self.clipped = self.saturation.clipped(vr)
+        self.u = u
+        f = self.dynamics.f
+        dh, dd = self._dh, self._dd
+        x, v = self.x, self.v
+        base = 2 * self.substeps * off
+        for j in range(self.substeps):
+            b = base + 2 * j
+            x, v = rk4_substep(f, x, v, self.hs, dh[b], dh[b + 1], dh[b + 2],
+                               u + dd[b], u + dd[b + 1], u + dd[b + 2])
+        self.x, self.v = x, v
+        self.tick += 1
