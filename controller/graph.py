@@ -13,6 +13,8 @@ from collections import deque
 
 import numpy as np
 
+from .kernels import disagreement_step
+
 
 class GraphError(ValueError):
     """A graph that the control law cannot work with."""
@@ -62,13 +64,10 @@ class Graph:
         # in-neighbour (ascending) or, past its in-degree, itself with weight 0.
         rows = [self.in_neighbours(i) for i in range(n)]
         width = max((len(r) for r in rows), default=0)
-        slots = []
-        for s in range(width):
-            idx = np.array([r[s] if s < len(r) else i for i, r in enumerate(rows)], dtype=np.intp)
-            weight = np.array([a[i, r[s]] if s < len(r) else 0.0 for i, r in enumerate(rows)])[:, None]
-            slots.append((idx, weight))
-        self._slots = tuple(slots)
-        self._pin_col = b[:, None]
+        self._slot_idx = np.array([[r[s] if s < len(r) else i for i, r in enumerate(rows)]
+                                   for s in range(width)], dtype=np.int64).reshape(width, n)
+        self._slot_w = np.array([[a[i, r[s]] if s < len(r) else 0.0 for i, r in enumerate(rows)]
+                                 for s in range(width)], dtype=np.float64).reshape(width, n)
         unreachable = self.unreachable()
         if unreachable:
             names = ", ".join(str(i + 1) for i in unreachable)
@@ -114,16 +113,19 @@ class Graph:
         """``sum_j a_ij (z_i - z_j) + b_i (z_i - z0)`` for every follower at once.
 
         Equals ``sum_j l_ij z_j + b_i (z_i - z0)``, the bracket of eqs. (7), (9), (29)
-        and (31).  ``z`` is (n, m), ``z0`` is (m,) or (n, m).  The sum runs over each
+        and (31).  ``z`` is (n, m), ``z0`` is (m,).  The sum runs over each
         row's in-neighbours in ascending order, the same floating-point operations as
         :meth:`row_disagreement`, so a controller alone in its process computes
         bit-for-bit what the batch computes (a matrix product would not).
         """
-        acc = np.zeros_like(z)
-        for idx, weight in self._slots:
-            acc += weight * (z - z[idx])        # padded slots add 0 * 0
-        acc += self._pin_col * (z - z0)
-        return acc
+        z = np.ascontiguousarray(z, dtype=np.float64)
+        z0 = np.ascontiguousarray(z0, dtype=np.float64)
+        if z.ndim != 2 or z.shape[0] != self.n or z0.shape != z.shape[1:]:
+            raise GraphError(f"disagreement: expected ({self.n}, m) values and (m,) leader values, "
+                             f"got shapes {z.shape} and {z0.shape}")
+        out = np.empty_like(z)
+        disagreement_step(z, z0, self.pinning, self._slot_idx, self._slot_w, out)
+        return out
 
     def row_disagreement(self, i: int, z_i, neighbours: dict[int, np.ndarray], z0=None) -> np.ndarray:
         """The same bracket for follower i alone, from the data it receives.
@@ -132,13 +134,14 @@ class Graph:
         when ``b_i > 0``.  This is what a controller running in its own process uses.
         """
         z_i = np.asarray(z_i, dtype=float)
-        acc = np.zeros_like(z_i)
-        for j in self.in_neighbours(i):
-            acc += self.adjacency[i, j] * (z_i - neighbours[j])
         if self.pinning[i] > 0:
             if z0 is None:
                 raise GraphError(f"follower {i + 1} is pinned to the leader but got no leader value")
-            acc += self.pinning[i] * (z_i - np.asarray(z0, dtype=float))
+            acc = self.pinning[i] * (z_i - np.asarray(z0, dtype=float))
+        else:
+            acc = np.zeros_like(z_i)
+        for j in self.in_neighbours(i):
+            acc += self.adjacency[i, j] * (z_i - neighbours[j])
         return acc  # the batch's padded slots and zero pins add exact zeros: same values
 
     def eigen_test(self) -> bool:

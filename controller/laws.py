@@ -1,37 +1,60 @@
-"""The paper's observer laws as small pure functions on ``(agents, m)`` arrays.
+"""The paper's observer laws as small pure scalar functions, compiled with numba.
 
-The stateful objects in :mod:`controller.observers` only hold state and call these,
-so one law can be tested alone.  Notation follows SPEC section 2:
-``sig(e, p) = |e|**p * sign(e)``.
+One law, one function; the array loops in :mod:`controller.kernels` call them per
+element, so the same arithmetic serves one agent and a batch, bit for bit.  They are
+plain Python functions too (``law.py_func``), which the tests use against numpy.
+Notation follows SPEC section 2: ``sig(e, p) = |e|**p * sign(e)``.
 """
 from __future__ import annotations
 
-import numpy as np
+import math
+
+from numba import njit
 
 
-def sig(e: np.ndarray, p: float) -> np.ndarray:
-    """``|e|**p * sign(e)`` elementwise, with ``sig(0, p) = 0`` (notation of eq. 1)."""
-    return np.sign(e) * np.abs(e) ** p
+@njit(cache=True, inline="always")
+def sgn(e: float) -> float:
+    """``sign(e)`` with ``sgn(0) = 0``; NaN stays NaN (notation of eq. 1)."""
+    if e > 0.0:
+        return 1.0
+    if e < 0.0:
+        return -1.0
+    return e                                   # 0.0 or NaN
 
 
-def eso_rates(xi: np.ndarray, a_hat: np.ndarray, rho: float, exponents) -> tuple[np.ndarray, np.ndarray]:
-    """Right-hand side of the finite-time ESO, eq. (12)/(24).
+@njit(cache=True, inline="always")
+def sig(e: float, p: float) -> float:
+    """``|e|**p * sign(e)``, with ``sig(0, p) = 0`` (notation of eq. 1); NaN propagates."""
+    if e > 0.0:
+        return e ** p
+    if e < 0.0:
+        return -((-e) ** p)
+    return e
+
+
+@njit(cache=True, inline="always")
+def sig_half(e: float) -> float:
+    """``sig(e, 1/2)`` with a correctly rounded square root."""
+    if e > 0.0:
+        return math.sqrt(e)
+    if e < 0.0:
+        return -math.sqrt(-e)
+    return e
+
+
+@njit(cache=True, inline="always")
+def eso_rates(xi, a_hat, rho, lam1, th1, lam2, th2):
+    """Right-hand side of the finite-time ESO, eq. (12)/(24): ``(s_hat', a_hat')``.
 
     ``s_hat' = a_hat + rho (sig(xi, lam1) + sig(xi, th1))``
     ``a_hat' = rho**2 (sig(xi, lam2) + sig(xi, th2))``
-    with ``xi`` the output error and the exponents of Remark 5.
     """
-    lam1, th1, lam2, th2 = exponents
-    mag = np.abs(xi)
-    sgn = np.sign(xi)
-    ds = a_hat + rho * sgn * (mag**lam1 + mag**th1)      # (12), first line
-    da = (rho * rho) * sgn * (mag**lam2 + mag**th2)      # (12), second line
+    ds = a_hat + rho * (sig(xi, lam1) + sig(xi, th1))          # (12), first line
+    da = rho * rho * (sig(xi, lam2) + sig(xi, th2))            # (12), second line
     return ds, da
 
 
-def smdob_output(sbar: np.ndarray, a_hat: np.ndarray, integral: np.ndarray, c1: float, c2: float) -> np.ndarray:
-    """SMDOB/SMESO output, eqs. (13), (26), (32).
-
-    ``d_hat = -a_hat - c1 sig(sbar, 1/2) - c2 * integral(sign(sbar))``
-    """
-    return -a_hat - c1 * np.sign(sbar) * np.sqrt(np.abs(sbar)) - c2 * integral
+@njit(cache=True, inline="always")
+def smdob_output(sbar, a_hat, integral, c1, c2):
+    """SMDOB output of eqs. (13), (26), (32): ``-a_hat - c1 sig(sbar, 1/2) - c2 integral(sign(sbar))``."""
+    return -a_hat - c1 * sig_half(sbar) - c2 * integral

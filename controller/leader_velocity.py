@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .observers import _shape
+from . import kernels
+from .observers import _shape, as_input
 from .params import LeaderVelocityParams, check_number
 from .state import Stateful
 
@@ -40,5 +41,6 @@ class LeaderVelocityEstimator(Stateful):
     def step(self, disagreement: np.ndarray) -> np.ndarray:
         """Advance on ``sum_j a_ij (w_i - w_j) + b_i (w_i - v0)``; return the new ``w``."""
         self.started = True
-        self.w -= (self.h * self._beta) * np.sign(disagreement)   # Cao-Ren, explicit Euler
+        kernels.cao_ren_step(self.w, as_input("disagreement", disagreement, self.shape),
+                             self.h * self._beta)                  # Cao-Ren, explicit Euler
         return self.w

@@ -2,13 +2,14 @@
 
 Discretisation: explicit Euler at the control rate, the paper's equations as written
 (``scheme="euler"``).  Every step uses the states held from the previous step, so
-there is no algebraic loop (SPEC section 3).
+there is no algebraic loop (SPEC section 3).  The arithmetic is in
+:mod:`controller.kernels`; these classes hold the state and check shapes.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .laws import eso_rates, smdob_output
+from . import kernels
 from .params import ESO_SIGNS, SCHEMES, EsoParams, SmdobParams, check_choice, check_number
 from .state import Stateful
 
@@ -18,6 +19,25 @@ def _shape(shape) -> tuple[int, int]:
     if len(shape) != 2 or shape[0] < 1 or shape[1] < 1:
         raise ValueError(f"shape: expected (agents, m) with both >= 1, got {shape}")
     return shape
+
+
+def as_input(name: str, value, shape: tuple[int, int]) -> np.ndarray:
+    """``value`` as a C-contiguous float array of ``shape`` (the kernels index it blindly)."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != shape:
+        try:
+            arr = np.broadcast_to(arr, shape)
+        except ValueError:
+            raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}") from None
+    return np.ascontiguousarray(arr)
+
+
+def observer_tuple(eso: EsoParams | None, smdob: SmdobParams | None, h: float, sign: str) -> tuple:
+    """The kernels' parameter tuple ``(rho, lam1, th1, lam2, th2, c1, c2, h, flip)``."""
+    rho, exps = (eso.rho, eso.exponents) if eso is not None else (0.0, (0.0, 0.0, 0.0, 0.0))
+    c1, c2 = (smdob.c1, smdob.c2) if smdob is not None else (0.0, 0.0)
+    flip = 1.0 if sign == "corrected" else -1.0
+    return tuple(float(x) for x in (rho, *exps, c1, c2, h, flip))
 
 
 class FiniteTimeESO(Stateful):
@@ -37,23 +57,16 @@ class FiniteTimeESO(Stateful):
         self.scheme = check_choice("scheme", scheme, SCHEMES)
         self.sign = check_choice("eso_sign", sign, ESO_SIGNS)
         self.shape = _shape(shape)
-        self._rho = float(params.rho)
-        self._exps = params.exponents
+        self._p = observer_tuple(params, None, self.h, sign)
         self.s_hat = np.zeros(self.shape)
         self.a_hat = np.zeros(self.shape)
 
-    def step(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, y) -> tuple[np.ndarray, np.ndarray]:
         """Advance one period on the measurement ``y``; return the new ``(s_hat, a_hat)``.
 
         The returned arrays are the observer's own state: copy them to keep them.
         """
-        if self.sign == "corrected":
-            xi = y - self.s_hat                    # (12): xi = s - s_hat
-        else:
-            xi = self.s_hat - y                    # (24) as printed: xi = s_hat - s
-        ds, da = eso_rates(xi, self.a_hat, self._rho, self._exps)
-        self.s_hat += self.h * ds                  # explicit Euler of (12)
-        self.a_hat += self.h * da
+        kernels.eso_step(as_input("y", y, self.shape), self.s_hat, self.a_hat, self._p)  # (12)
         return self.s_hat, self.a_hat
 
 
@@ -72,16 +85,15 @@ class SlidingModeDO(Stateful):
         self.h = 1.0 / check_number("rate_hz", rate_hz, positive=True)
         self.scheme = check_choice("scheme", scheme, SCHEMES)
         self.shape = _shape(shape)
-        self._c1 = float(params.c1)
-        self._c2 = float(params.c2)
+        self._p = observer_tuple(None, params, self.h, "corrected")
         self.integral = np.zeros(self.shape)
 
-    def step(self, y: np.ndarray, a_hat: np.ndarray | float = 0.0) -> np.ndarray:
+    def step(self, y, a_hat=0.0) -> np.ndarray:
         """Return ``d_hat`` for this period and advance the integral of ``sign(sbar)``."""
-        sbar = y + a_hat                           # sbar = s + a_hat, after (13) / before (26)
-        d_hat = smdob_output(sbar, a_hat, self.integral, self._c1, self._c2)  # (13)/(26)/(32)
-        self.integral += self.h * np.sign(sbar)    # explicit Euler of integral(sign(sbar))
-        return d_hat
+        out = np.empty(self.shape)
+        kernels.smdob_step(as_input("y", y, self.shape), as_input("a_hat", a_hat, self.shape),
+                           self.integral, self._p, out)                      # (13)/(26)/(32)
+        return out
 
 
 class Smeso(Stateful):
@@ -97,8 +109,11 @@ class Smeso(Stateful):
                  scheme: str = "euler", eso_sign: str = "corrected"):
         self.eso = FiniteTimeESO(eso, rate_hz, shape, scheme, eso_sign)
         self.smdob = SlidingModeDO(smdob, rate_hz, shape, scheme)
+        self.shape = self.eso.shape
+        self.p = observer_tuple(eso, smdob, self.eso.h, eso_sign)
 
-    def step(self, y: np.ndarray) -> np.ndarray:
-        d_hat = self.smdob.step(y, self.eso.a_hat)
-        self.eso.step(y)
-        return d_hat
+    def step(self, y) -> np.ndarray:
+        out = np.empty(self.shape)
+        kernels.smeso_step(as_input("y", y, self.shape), self.eso.s_hat, self.eso.a_hat,
+                           self.smdob.integral, self.p, out)
+        return out

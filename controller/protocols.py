@@ -9,6 +9,7 @@ nothing of the graph: the caller hands it, per agent, the consensus brackets
 and the leader-velocity feedforward ``v_ff`` (v0 itself, or the follower's own
 estimate of it), so the same object serves the in-process batch and a controller
 alone in its process.  ``model(x, v)`` is the known drift ``f_i`` of eq. (4).
+The per-element arithmetic, with its equation numbers, is in :mod:`controller.kernels`.
 """
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ from typing import Callable
 
 import numpy as np
 
-from .observers import Smeso, _shape
+from . import kernels
+from .observers import Smeso, _shape, as_input
 from .params import ProtocolParams
 from .state import Stateful
 
@@ -28,7 +30,7 @@ class Protocol(Stateful):
 
     After ``step`` the attributes ``command`` (vr or u), ``sliding`` (``ev + dh_hat``,
     eq. 30; ``ev`` where there is no unmatched estimate) and ``dh_hat`` (Theorem 11
-    only, else ``None``) describe that step.
+    only, else ``None``) describe that step; each step writes new arrays.
     """
 
     _scalars = ("started",)
@@ -45,9 +47,17 @@ class Protocol(Stateful):
         self.sliding = np.zeros(self.shape)
         self.dh_hat = None
 
-    def _tracking_error(self, v, ex, v_ff):
-        vd = -self._eta * ex + v_ff        # (7) / (29)
-        return v - vd                      # (8): ev = v - vd
+    def _inputs(self, x, v, ex, evc, v_ff):
+        shape = self.shape
+        x, v = as_input("x", x, shape), as_input("v", v, shape)
+        return (x, v, as_input("ex", ex, shape), as_input("evc", evc, shape),
+                as_input("v_ff", v_ff, shape), as_input("model(x, v)", self.model(x, v), shape))
+
+    def _start(self) -> bool:
+        """True on the first step when the ``measured`` initialisation applies."""
+        first = not self.started
+        self.started = True
+        return first and self.params.init == "measured"
 
     def step(self, x, v, ex, evc, v_ff) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -58,10 +68,9 @@ class NoObserverProtocol(Protocol):
 
     def step(self, x, v, ex, evc, v_ff):
         self.started = True
-        ev = self._tracking_error(v, ex, v_ff)
-        big_h = self.model(x, v) + self._eta * evc          # H of (31)
-        self.command = -big_h - self._k * ev
-        self.sliding = ev
+        x, v, ex, evc, v_ff, fx = self._inputs(x, v, ex, evc, v_ff)
+        self.command, self.sliding = np.empty(self.shape), np.empty(self.shape)
+        kernels.none_step(v, ex, evc, v_ff, fx, self._eta, self._k, self.command, self.sliding)
         return self.command
 
 
@@ -78,19 +87,14 @@ class Theorem7Protocol(Protocol):
         self.zv = np.zeros(self.shape)
 
     def step(self, x, v, ex, evc, v_ff):
-        ev = self._tracking_error(v, ex, v_ff)              # (7), (8)
-        big_f = self.model(x, v) + self._eta * evc          # (9): F
-        if not self.started:
-            self.started = True
-            if self.params.init == "measured":
-                self.zv[...] = ev                           # sv(0) = 0 (SPEC section 5)
-        sv = self.zv - ev                                   # (11)
-        df_hat = self.observer.step(sv)                     # (12), (13)
-        u = -big_f - df_hat - self._k * self.zv             # (16)
-        self.zv += self.h * (big_f + u + df_hat)            # (10), explicit Euler
-        self.command = u
-        self.sliding = ev
-        return u
+        start = self._start()
+        x, v, ex, evc, v_ff, fx = self._inputs(x, v, ex, evc, v_ff)
+        o = self.observer
+        self.command, self.sliding = np.empty(self.shape), np.empty(self.shape)
+        kernels.theorem7_step(v, ex, evc, v_ff, fx, self.zv, o.eso.s_hat, o.eso.a_hat,
+                              o.smdob.integral, o.p, self._eta, self._k, self.h, start,
+                              self.command, self.sliding)
+        return self.command
 
 
 class Theorem11Protocol(Protocol):
@@ -103,32 +107,24 @@ class Theorem11Protocol(Protocol):
         super().__init__(params, model, shape)
         p = params
         self.observer_x = Smeso(p.eso_x, p.smdob_x, p.rate_hz, self.shape, p.scheme, p.eso_sign)
-        self.observer_alpha = Smeso(p.eso_alpha, p.smdob_alpha, p.rate_hz, self.shape, p.scheme, p.eso_sign)
+        self.observer_alpha = Smeso(p.eso_alpha, p.smdob_alpha, p.rate_hz, self.shape, p.scheme,
+                                    p.eso_sign)
         self.zx = np.zeros(self.shape)
         self.alpha_hat = np.zeros(self.shape)
+        self.dh_hat = np.zeros(self.shape)
 
     def step(self, x, v, ex, evc, v_ff):
-        first = not self.started
-        measured = first and self.params.init == "measured"
-        self.started = True
-        if measured:
-            self.zx[...] = x                                # sx(0) = 0 (SPEC section 5)
-        sx = self.zx - x                                    # (23)
-        dh_hat = self.observer_x.step(sx)                   # (24), (26)
-        ev = self._tracking_error(v, ex, v_ff)              # (29), ev of (30)
-        alpha = ev + dh_hat                                 # (30)
-        big_h = self.model(x, v) + self._eta * evc          # (31): H
-        if measured:
-            self.alpha_hat[...] = alpha                     # zeta(0) = 0 (SPEC section 5)
-        zeta = self.alpha_hat - alpha                       # (32): zeta = alpha_hat - alpha
-        dbig_h_hat = self.observer_alpha.step(zeta)         # second ESO + (32): dH_hat
-        vr = -big_h - dbig_h_hat - self._k * self.alpha_hat  # (33)
-        self.zx += self.h * (v + dh_hat)                    # (22), explicit Euler
-        self.alpha_hat += self.h * (big_h + vr + dbig_h_hat)  # (32), explicit Euler
-        self.command = vr
-        self.sliding = alpha
-        self.dh_hat = dh_hat
-        return vr
+        start = self._start()
+        x, v, ex, evc, v_ff, fx = self._inputs(x, v, ex, evc, v_ff)
+        ox, oa = self.observer_x, self.observer_alpha
+        self.command, self.sliding, self.dh_hat = (np.empty(self.shape), np.empty(self.shape),
+                                                   np.empty(self.shape))
+        kernels.theorem11_step(x, v, ex, evc, v_ff, fx, self.zx, self.alpha_hat,
+                               ox.eso.s_hat, ox.eso.a_hat, ox.smdob.integral, ox.p,
+                               oa.eso.s_hat, oa.eso.a_hat, oa.smdob.integral, oa.p,
+                               self._eta, self._k, self.h, start,
+                               self.command, self.sliding, self.dh_hat)
+        return self.command
 
 
 def make_protocol(params: ProtocolParams, model: Model, shape) -> Protocol:

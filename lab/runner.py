@@ -78,24 +78,24 @@ def simulate(sc: Scenario) -> Trajectories:
     rec_w = np.full((ticks, n, m), np.nan) if estimated else None
     bound = sc.divergence_bound
 
+    if estimated:
+        lve.start(np.where(pinned, sc.leader.velocity(0.0), sc.v0))  # own velocity, or v0 if pinned
     k = 0
     for k in range(ticks):
         x, v = plant.x, plant.v
         x0, v0 = plant.leader_state()
-        rec_x[k], rec_v[k], rec_x0[k], rec_v0[k] = x, v, x0, v0
-        rec_dh[k] = plant.unmatched_now()
-        ex = graph.disagreement(x, x0)           # bracket of (7)/(29)
-        evc = graph.disagreement(v, v0)          # bracket of (9)/(31)
+        rec_x[k], rec_v[k] = x, v
         if estimated:
-            lve.start(np.where(pinned, v0, v))   # measured start: own velocity, or v0 if pinned
             v_ff = lve.w.copy()
             rec_w[k] = v_ff
             lve.step(graph.disagreement(v_ff, v0))
         else:
             v_ff = v0
+        ex = graph.disagreement(x, x0)           # bracket of (7)/(29)
+        evc = graph.disagreement(v, v0)          # bracket of (9)/(31)
         vr = proto.step(x, v, ex, evc, v_ff)
         plant.step(vr)
-        rec_vr[k], rec_u[k], rec_clip[k], rec_s[k] = vr, plant.u, plant.clipped, proto.sliding
+        rec_vr[k], rec_u[k], rec_s[k] = vr, plant.u, proto.sliding
         if theorem11:
             rec_dhh[k] = proto.dh_hat
         if k % 64 == 63 and not (np.abs(plant.x).max() <= bound and np.abs(plant.v).max() <= bound):
@@ -104,9 +104,12 @@ def simulate(sc: Scenario) -> Trajectories:
     else:
         k = ticks
     if k == ticks:
-        x0, v0 = plant.leader_state()
-        rec_x[k], rec_v[k], rec_x0[k], rec_v0[k] = plant.x, plant.v, x0, v0
-        rec_dh[k] = plant.unmatched_now()
+        rec_x[k], rec_v[k] = plant.x, plant.v
+    # exogenous signals and the actuator's clipping, vectorised after the loop
+    rec_x0[:] = sc.leader.positions(rec_t)
+    rec_v0[:] = sc.leader.velocities(rec_t)
+    rec_dh[:] = sc.plant["unmatched"].values(rec_t)
+    rec_clip[:k] = sc.plant["saturation"].clipped(rec_vr[:k])
     return Trajectories(t=rec_t, x=rec_x, v=rec_v, x0=rec_x0, v0=rec_v0, dh=rec_dh, vr=rec_vr, u=rec_u,
                         clipped=rec_clip, sliding=rec_s, dh_hat=rec_dhh, w=rec_w, ticks_run=k,
                         wall_s=time.perf_counter() - wall0)

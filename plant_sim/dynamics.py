@@ -138,6 +138,12 @@ class VanDerPol:
         # eq. (38): -a x + b (1 - c x^2) v, rewritten as (b - b c x x) v - a x
         return (self.b - self._bc * x * x) * v - self.a * x
 
+    def coefficients(self, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(a, b, b c)`` as full (n, m) arrays, for the plant's compiled RK4."""
+        full = [np.ascontiguousarray(np.broadcast_to(np.asarray(c, dtype=float), (n, m)))
+                for c in (self.a, self.b, self._bc)]
+        return full[0], full[1], full[2]
+
     def subset(self, idx: Sequence[int]) -> VanDerPol:
         """The same model for agents `idx` only (per-agent rows sliced)."""
         return VanDerPol(subset_rows(self.a, idx), subset_rows(self.b, idx), subset_rows(self.c, idx))
@@ -152,6 +158,10 @@ class DoubleIntegrator:
 
     def f(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         return np.zeros_like(x)
+
+    def coefficients(self, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The Van der Pol family with a = b = c = 0."""
+        return np.zeros((n, m)), np.zeros((n, m)), np.zeros((n, m))
 
     def subset(self, idx: Sequence[int]) -> DoubleIntegrator:
         return self

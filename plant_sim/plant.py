@@ -13,19 +13,18 @@ import numpy as np
 from controller.state import Stateful
 
 from .disturbance import SumOfSinusoids
-from .integrator import rk4_substep
+from .integrator import rk4_period
 from .saturation import NoSaturation, Saturation
 
 
 class Plant(Stateful):
     """Followers ``x' = v + dh(t)``, ``v' = f(x, v) + sat(vr) + dd(t)`` (eq. 19) and an analytic leader.
 
-    ``substeps`` RK4 steps are taken per control period.  After ``step(vr)``:
-    ``u`` is the applied (saturated) command and ``clipped`` marks the components
-    the actuator clipped.
+    ``substeps`` RK4 steps are taken per control period.  After ``step(vr)``,
+    ``u`` is the applied (saturated) command.
     """
 
-    _arrays = ("x", "v")
+    _arrays = ("y",)
     _scalars = ("tick",)
 
     def __init__(self, dynamics, unmatched: SumOfSinusoids, matched: SumOfSinusoids,
@@ -49,17 +48,24 @@ class Plant(Stateful):
         self.substeps = substeps
         self.hs = self.h / substeps
         self.dynamics = dynamics
+        self._coeffs = dynamics.coefficients(n, m)
         self.unmatched = unmatched
         self.matched = matched
         self.saturation = saturation
         self.leader = leader
-        self.x = x0.copy()
-        self.v = v0.copy()
+        self.y = np.stack((x0, v0))                   # (x, v) stacked, (2, n, m)
         self.tick = 0
         self.u = np.zeros((n, m))
-        self.clipped = np.zeros((n, m), dtype=bool)
         self._chunk = int(chunk_ticks)
         self._table_tick = None
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.y[0]
+
+    @property
+    def v(self) -> np.ndarray:
+        return self.y[1]
 
     @property
     def t(self) -> float:
@@ -72,12 +78,11 @@ class Plant(Stateful):
             two_s = 2 * self.substeps
             q = np.arange(tick * two_s, (tick + self._chunk) * two_s + 1, dtype=np.float64)
             ts = q / (two_s * self.rate_hz)           # half-substep grid: RK4 stage times
-            self._dh = self.unmatched.values(ts)
-            self._dd = self.matched.values(ts)
+            self._e = np.stack((self.unmatched.values(ts), self.matched.values(ts)), axis=1)
             tk = ts[::two_s]                          # control ticks
             self._x0 = self.leader.positions(tk)
             self._v0 = self.leader.velocities(tk)
-            self._dh_tick = self._dh[::two_s]
+            self._dh_tick = self._e[::two_s, 0]
             self._table_tick = start = tick
         return tick - start
 
@@ -93,16 +98,11 @@ class Plant(Stateful):
     def step(self, vr: np.ndarray) -> None:
         """Apply the command ``vr`` for one control period (zero-order hold) and advance."""
         off = self._table(self.tick)
-        u = self.saturation.apply(vr)                 # (20)
-        self.clipped = self.saturation.clipped(vr)
+        vr = np.asarray(vr, dtype=np.float64)
+        if vr.shape != (self.n, self.m):
+            raise ValueError(f"plant: command shape {vr.shape}, expected {(self.n, self.m)}")
+        u = np.ascontiguousarray(self.saturation.apply(vr))   # (20)
         self.u = u
-        f = self.dynamics.f
-        dh, dd = self._dh, self._dd
-        x, v = self.x, self.v
-        base = 2 * self.substeps * off
-        for j in range(self.substeps):
-            b = base + 2 * j
-            x, v = rk4_substep(f, x, v, self.hs, dh[b], dh[b + 1], dh[b + 2],
-                               u + dd[b], u + dd[b + 1], u + dd[b + 2])
-        self.x, self.v = x, v
+        a, b, bc = self._coeffs
+        rk4_period(self.y, self._e, 2 * self.substeps * off, self.substeps, self.hs, u, a, b, bc)
         self.tick += 1
