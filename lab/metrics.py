@@ -45,6 +45,7 @@ def summarize(sc: Scenario, tr: Trajectories) -> dict:
         "duration_s": sc.duration_s,
         "ticks": ticks,
         "ticks_run": tr.ticks_run,
+        "diverged_at_s": None if finished else tr.ticks_run / sc.rate_hz,
         "tail_s": sc.tail_s,
         "wall_s": tr.wall_s,
     }
