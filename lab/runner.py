@@ -53,7 +53,17 @@ def build_plant(sc: Scenario) -> Plant:
 
 
 def simulate(sc: Scenario) -> Trajectories:
-    """Run the scenario's closed loop in virtual time and record it."""
+    """Run the scenario's closed loop in virtual time and record it.
+
+    A run that leaves ``metrics.divergence_bound`` (or turns non-finite) stops within
+    64 ticks; ``ticks_run`` says where.  numpy's overflow warnings on the way there
+    are silenced: the divergence is reported, not warned about.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _simulate(sc)
+
+
+def _simulate(sc: Scenario) -> Trajectories:
     wall0 = time.perf_counter()
     n, m, ticks = sc.n, sc.m, sc.ticks
     graph = sc.graph
