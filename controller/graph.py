@@ -29,8 +29,14 @@ class Graph:
     """
 
     def __init__(self, adjacency, pinning):
-        a = np.array(adjacency, dtype=float)
-        b = np.array(pinning, dtype=float).reshape(-1)
+        try:
+            a = np.array(adjacency, dtype=float)
+        except (TypeError, ValueError):
+            raise GraphError("adjacency: expected an n x n matrix of numbers") from None
+        try:
+            b = np.array(pinning, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise GraphError("pinning: expected n numbers") from None
         if a.ndim != 2 or a.shape[0] != a.shape[1] or a.shape[0] < 1:
             raise GraphError(f"adjacency: expected a square n x n matrix, got shape {a.shape}")
         n = a.shape[0]

@@ -90,15 +90,16 @@ class SmdobParams:
     c2: float
     names: tuple[str, str] = ("rho2", "rho3")
     rate_bound: float | None = None
+    rate_bound_name: str = "rate_bound"
 
     def __post_init__(self):
         n1, n2 = self.names
         check_number(n1, self.c1, positive=True)
         check_number(n2, self.c2, positive=True)
         if self.rate_bound is not None:
-            c = check_number(f"rate bound of {n1}/{n2}", self.rate_bound)
+            c = check_number(self.rate_bound_name, self.rate_bound)
             if c < 0:
-                raise ValueError(f"rate bound of {n1}/{n2}: must be >= 0, got {c}")
+                raise ValueError(f"{self.rate_bound_name}: must be >= 0, got {c}")
             for msg in self.lemma2_violations(c):
                 warnings.warn(msg, Lemma2Warning, stacklevel=3)
 

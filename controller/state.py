@@ -2,8 +2,9 @@
 
 Every step object lists its array state in ``_arrays``, its scalar state in
 ``_scalars`` and its nested step objects in ``_children``; ``snapshot()`` copies all
-of it and ``restore()`` puts it back after checking that it fits, so a restarted
-process can resume and a test can replay.
+of it and ``restore()`` puts it back after checking that all of it fits, so a
+restarted process can resume and a test can replay.  A snapshot that does not fit
+raises :class:`StateError` and leaves the object as it was.
 """
 from __future__ import annotations
 
@@ -30,19 +31,35 @@ class Stateful:
         return snap
 
     def restore(self, snap: dict) -> None:
-        if not isinstance(snap, dict) or snap.get("type") != type(self).__name__:
+        plan: list[tuple[object, str, object, bool]] = []
+        self._check(snap, plan)                  # everything is checked before anything changes
+        for obj, name, value, is_array in plan:
+            if is_array:
+                getattr(obj, name)[...] = value  # in place: other objects may hold views of it
+            else:
+                setattr(obj, name, value)
+
+    def _check(self, snap, plan: list) -> None:
+        cls = type(self).__name__
+        if not isinstance(snap, dict) or snap.get("type") != cls:
             got = snap.get("type") if isinstance(snap, dict) else type(snap).__name__
-            raise StateError(f"snapshot of {got!r} cannot be restored into {type(self).__name__}")
+            raise StateError(f"snapshot of {got!r} cannot be restored into {cls}")
         expected = {"type", *self._arrays, *self._scalars, *self._children}
         if set(snap) != expected:
-            raise StateError(f"{type(self).__name__} snapshot keys {sorted(set(snap) ^ expected)} do not match")
+            raise StateError(f"{cls} snapshot keys {sorted(map(str, set(snap) ^ expected))} do not match")
         for name in self._arrays:
             current = getattr(self, name)
-            value = np.asarray(snap[name], dtype=float)
+            try:
+                value = np.asarray(snap[name], dtype=float)
+            except (TypeError, ValueError):
+                raise StateError(f"{cls}.{name}: not an array of numbers") from None
             if value.shape != current.shape:
-                raise StateError(f"{type(self).__name__}.{name}: shape {value.shape}, expected {current.shape}")
-            current[...] = value  # in place: other objects may hold views of it
+                raise StateError(f"{cls}.{name}: shape {value.shape}, expected {current.shape}")
+            plan.append((self, name, value.copy(), True))
         for name in self._scalars:
-            setattr(self, name, snap[name])
+            current, value = getattr(self, name), snap[name]
+            if type(value) is not type(current) or (isinstance(value, int) and value < 0):
+                raise StateError(f"{cls}.{name}: {value!r} does not fit {type(current).__name__} {current!r}")
+            plan.append((self, name, value, False))
         for name in self._children:
-            getattr(self, name).restore(snap[name])
+            getattr(self, name)._check(snap[name], plan)

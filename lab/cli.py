@@ -47,9 +47,13 @@ def _run(scenario_path, overrides, out, figures=True) -> int:
         sc = load(scenario_path, overrides)
     for w in caught:
         print(f"smdob: warning: {w.message}", file=sys.stderr)
+    out_dir = out or default_out_dir(sc)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)     # before the run, not after it
+    except OSError as exc:
+        raise ScenarioError(f"--out {out_dir}: cannot create the output folder ({exc.strerror})") from None
     tr = simulate(sc)
     summary = summarize(sc, tr)
-    out_dir = out or default_out_dir(sc)
     written = write_run(sc, tr, summary, out_dir, figures=figures)
     print(table(summary))
     print(f"wrote {out_dir}/: " + ", ".join(p.name for p in written))

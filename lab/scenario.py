@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +25,13 @@ from plant_sim.saturation import make_saturation
 
 class ScenarioError(ValueError):
     """A scenario that cannot be run; the message names the key."""
+
+
+class LeaderVelocityWarning(UserWarning):
+    """The leader-velocity gain does not exceed the leader's acceleration bound."""
+
+
+DEFAULT_TAIL_S = 10.0   # metrics.tail_s when the scenario does not set it (clamped to the duration)
 
 
 # Allowed keys per table; a value of None means "any value, checked later".
@@ -204,10 +212,19 @@ def build(raw: dict) -> Scenario:
         msg = str(exc)
         raise ScenarioError(msg if msg.startswith("controller.") else f"controller.{msg}") from None
 
+    if leader_velocity.mode == "estimated" and not leader_velocity.beta > leader.accel_bound():
+        warnings.warn(f"controller.leader_velocity_gain = {leader_velocity.beta:g} is not above the "
+                      f"leader's peak acceleration {leader.accel_bound():.4g}: the neighbours-only "
+                      "estimate of v0 need not converge (Cao and Ren need beta > sup |u0|)",
+                      LeaderVelocityWarning, stacklevel=2)
+
     metrics = _table("metrics", raw.get("metrics", {}))
-    tail = float(_number("metrics.tail_s", metrics.get("tail_s", 10.0), positive=True))
-    if tail > duration:
-        raise ScenarioError(f"metrics.tail_s: {tail} is longer than duration_s = {duration}")
+    if "tail_s" in metrics:
+        tail = float(_number("metrics.tail_s", metrics["tail_s"], positive=True))
+        if tail > duration:
+            raise ScenarioError(f"metrics.tail_s: {tail} is longer than duration_s = {duration}")
+    else:
+        tail = min(DEFAULT_TAIL_S, duration)
     bound = float(_number("metrics.divergence_bound", metrics.get("divergence_bound", 1e3), positive=True))
     return Scenario(raw=raw, name=name, duration_s=duration, graph=graph, n=n, m=m, x0=x0, v0=v0,
                     plant=plant, leader=leader, protocol=protocol, leader_velocity=leader_velocity,
@@ -229,10 +246,10 @@ def _controller(c: dict) -> tuple[ProtocolParams, LeaderVelocityParams]:
         protocol=c["protocol"], rate_hz=float(c["rate_hz"]), eta=float(c["eta"]), k=float(c["k"]),
         eso_x=EsoParams(float(c["rho1"]), float(c["lam1"]), ("controller.rho1", "controller.lam1")),
         smdob_x=SmdobParams(float(c["rho2"]), float(c["rho3"]), ("controller.rho2", "controller.rho3"),
-                            bounds.get("rate_bound_x")),
+                            bounds.get("rate_bound_x"), "controller.rate_bound_x"),
         eso_alpha=EsoParams(float(c["rho4"]), float(c["lam3"]), ("controller.rho4", "controller.lam3")),
         smdob_alpha=SmdobParams(float(c["rho5"]), float(c["rho6"]), ("controller.rho5", "controller.rho6"),
-                                bounds.get("rate_bound_alpha")),
+                                bounds.get("rate_bound_alpha"), "controller.rate_bound_alpha"),
         init=c["init"], scheme=c["scheme"], eso_sign=c["eso_sign"],
     )
     leader_velocity = LeaderVelocityParams(c["leader_velocity"], float(c["leader_velocity_gain"]))

@@ -133,16 +133,19 @@ def test_eso_derivative_error_shrinks_with_h_at_the_homogeneity_order(rho, lam, 
     eq. (12)'s low-order terms are homogeneous of degree ``lam1 - 1`` with weights 1
     (xi) and ``lam1`` (a_hat error); sampled with step h the a_hat error is of order
     ``h**(lam1 / (1 - lam1))`` (Levant 2005).  For Table 1's lam1 = 0.6 that is h**1.5.
-    The result is an upper bound: the test measures the order between h = 4 ms and
-    1 ms and requires at least 90 % of it (on a ramp it comes out within 1 %; a
-    constant input, slope 0, converges faster still).
+    The result is a bound ``mu h**p`` with one constant mu for all h, not an
+    equality: the sampled system has a family of limit cycles (each one scaled from
+    another by the homogeneity) and which one a run settles on depends on where it
+    started; with a constant input (slope 0) the fine and the coarse run can settle
+    on cycles 1.4 times apart in mu.  The test takes mu from the coarse run and asks
+    the fine run to stay within twice that mu at its h.  On a ramp the order comes
+    out within 1 % (next test).
     """
+    p = lam / (1 - lam)
     e_coarse = _eso_tail_error(4e-3, rho, lam, y0, slope)
     e_fine = _eso_tail_error(1e-3, rho, lam, y0, slope)
     assert e_fine < 1e-2
-    if e_fine > 0.0:
-        order = math.log(e_coarse / e_fine) / math.log(4.0)
-        assert order >= 0.9 * lam / (1 - lam)
+    assert e_fine <= 2.0 * e_coarse * 4.0 ** (-p)
 
 
 def test_eso_order_is_sharp_on_a_ramp():

@@ -1,0 +1,151 @@
+"""Messages on the wire: msgpack maps with a schema version, validated on decode.
+
+Every message carries the schema version, its kind, the sender's agent id (followers
+numbered from 1 as in the paper, 0 for the plant and the leader), a sequence number,
+the sender's tick and time, the sender's monotonic clock at publish (``stamp_ns``,
+comparable between processes of one host), its arrays with their shapes, and a few
+named scalars.  :func:`decode` checks all of it and raises :class:`DecodeError` with a
+short ``reason``; a receiver counts rejections per reason and drops the message.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import msgpack
+import numpy as np
+
+SCHEMA_VERSION = 1
+MAX_PAYLOAD = 1 << 20          # bytes; a larger payload is refused before it is parsed
+MAX_ELEMENTS = 1 << 16         # per array
+
+# kind -> (required arrays, optional arrays, required scalars)
+SCHEMAS: dict[str, tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]] = {
+    "state": (("x", "v"), (), ()),
+    "cmd": (("vr",), (), ("state_tick", "state_stamp_ns")),
+    "leader": (("x0", "v0"), (), ()),
+    "leader_estimate": (("w",), (), ()),
+    "telemetry": (("vr", "sliding"), ("dh_hat", "w"), ("state_tick",)),
+    "plant": (("u",), ("fallback",), ()),
+}
+_TOP = ("version", "kind", "agent", "seq", "tick", "t", "stamp_ns", "arrays", "scalars")
+
+
+class DecodeError(ValueError):
+    """A message that failed validation; ``reason`` is a short counter name."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+
+
+@dataclass(frozen=True, slots=True)
+class Message:
+    kind: str
+    agent: int
+    seq: int
+    tick: int
+    t: float
+    stamp_ns: int
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    scalars: dict[str, float | int] = field(default_factory=dict)
+
+
+def encode(msg: Message) -> bytes:
+    """The msgpack bytes of ``msg`` (arrays as little-endian float64 with their shape)."""
+    arrays = {}
+    for name, arr in msg.arrays.items():
+        a = np.ascontiguousarray(arr, dtype="<f8")
+        arrays[name] = [list(a.shape), a.tobytes()]
+    return msgpack.packb({
+        "version": SCHEMA_VERSION, "kind": msg.kind, "agent": int(msg.agent), "seq": int(msg.seq),
+        "tick": int(msg.tick), "t": float(msg.t), "stamp_ns": int(msg.stamp_ns),
+        "arrays": arrays, "scalars": dict(msg.scalars),
+    }, use_bin_type=True)
+
+
+def _int(name, value, lo=0) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise DecodeError("type", f"{name} must be an integer, got {type(value).__name__}")
+    if value < lo:
+        raise DecodeError("range", f"{name} = {value} < {lo}")
+    return value
+
+
+def _array(name: str, value) -> np.ndarray:
+    if not (isinstance(value, (list, tuple)) and len(value) == 2):
+        raise DecodeError("type", f"array {name} must be [shape, bytes]")
+    shape, data = value
+    if not isinstance(shape, (list, tuple)) or not all(
+            isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape) or len(shape) > 3:
+        raise DecodeError("shape", f"array {name} has a bad shape {shape!r}")
+    size = math.prod(shape)
+    if size > MAX_ELEMENTS:
+        raise DecodeError("too_large", f"array {name} has {size} elements")
+    if not isinstance(data, bytes) or len(data) != 8 * size:
+        raise DecodeError("shape", f"array {name}: {len(data) if isinstance(data, bytes) else 'no'} "
+                                   f"bytes for shape {list(shape)}")
+    arr = np.frombuffer(data, dtype="<f8").reshape(shape).astype(np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise DecodeError("non_finite", f"array {name} holds NaN or infinity")
+    return arr
+
+
+def decode(payload: bytes, *, kind: str | None = None, agent: int | None = None,
+           shapes: dict[str, tuple[int, ...]] | None = None) -> Message:
+    """Parse and validate ``payload``.
+
+    ``kind`` and ``agent`` are what the key it arrived on says it must be;
+    ``shapes`` the array shapes the receiver expects.  Raises DecodeError.
+    """
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise DecodeError("type", "payload is not bytes")
+    if len(payload) > MAX_PAYLOAD:
+        raise DecodeError("too_large", f"payload of {len(payload)} bytes")
+    try:
+        raw = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True,
+                              max_bin_len=MAX_PAYLOAD, max_array_len=64, max_map_len=64)
+    except Exception as exc:     # msgpack raises several types for malformed input
+        raise DecodeError("malformed", f"not msgpack ({type(exc).__name__})") from None
+    if not isinstance(raw, dict):
+        raise DecodeError("malformed", "not a map")
+    if raw.get("version") != SCHEMA_VERSION:
+        raise DecodeError("version", f"schema version {raw.get('version')!r}, expected {SCHEMA_VERSION}")
+    if set(raw) != set(_TOP):
+        raise DecodeError("field", f"fields {sorted(map(str, set(raw) ^ set(_TOP)))} wrong")
+    k = raw["kind"]
+    if k not in SCHEMAS:
+        raise DecodeError("kind", f"unknown kind {k!r}")
+    if kind is not None and k != kind:
+        raise DecodeError("kind", f"kind {k!r} on a {kind!r} key")
+    sender = _int("agent", raw["agent"])
+    if agent is not None and sender != agent:
+        raise DecodeError("agent", f"agent {sender} on the key of agent {agent}")
+    seq, tick = _int("seq", raw["seq"]), _int("tick", raw["tick"])
+    stamp = _int("stamp_ns", raw["stamp_ns"])
+    t = raw["t"]
+    if not isinstance(t, float) or not math.isfinite(t):
+        raise DecodeError("type", "t must be a finite float")
+    required, optional, scalars_needed = SCHEMAS[k]
+    arrays_in, scalars_in = raw["arrays"], raw["scalars"]
+    if not isinstance(arrays_in, dict) or not isinstance(scalars_in, dict):
+        raise DecodeError("type", "arrays and scalars must be maps")
+    names = set(arrays_in)
+    if not set(required) <= names or not names <= set(required) | set(optional):
+        raise DecodeError("field", f"{k} arrays {sorted(map(str, names))}, expected {list(required)}")
+    arrays = {}
+    for name in arrays_in:
+        arr = _array(name, arrays_in[name])
+        if shapes is not None and name in shapes and arr.shape != tuple(shapes[name]):
+            raise DecodeError("shape", f"array {name} of shape {arr.shape}, expected {tuple(shapes[name])}")
+        arrays[name] = arr
+    scalars = {}
+    for name, value in scalars_in.items():
+        if not isinstance(name, str) or isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or (isinstance(value, float) and not math.isfinite(value)):
+            raise DecodeError("type", f"scalar {name!r} must be a finite number")
+        scalars[name] = value
+    missing = [s for s in scalars_needed if s not in scalars]
+    if missing:
+        raise DecodeError("field", f"{k} lacks scalars {missing}")
+    return Message(k, sender, seq, tick, t, stamp, arrays, scalars)
