@@ -31,6 +31,37 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     demo = sub.add_parser("demo", help="run the paper's Section 4 scenario and draw Figures 2-6")
     demo.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
+    run = sub.add_parser("run", help="run the plant, one controller process per follower and the recorder over zenoh")
+    run.add_argument("scenario")
+    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    run.add_argument("--lockstep", action="store_true", help="tick k of the plant waits for tick k's commands")
+    run.add_argument("--duration", type=float, help="seconds (default: the scenario's duration_s)")
+    run.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
+    run.add_argument("--agents-per-process", type=int, default=1, metavar="K",
+                     help="followers hosted by each controller process (default 1)")
+    run.add_argument("--zenoh-config", help="a zenoh json5 configuration for every process")
+    run.add_argument("--no-figures", action="store_true")
+    for role, text in (("plant", "the plant simulator process"), ("controller", "a follower's controller process"),
+                       ("recorder", "the recorder process")):
+        q = sub.add_parser(role, help=text)
+        q.add_argument("scenario")
+        q.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+        q.add_argument("--run", default="local", help="run id: the keys are smdob/<run>/... (default: local)")
+        q.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                       help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447")
+        q.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="zenoh endpoint to connect to")
+        q.add_argument("--zenoh-config", help="a zenoh json5 configuration (routers, TLS, other hosts)")
+        q.add_argument("--expect", help="comma-separated process names to wait for before starting")
+        q.add_argument("--ready-timeout", type=float, default=60.0)
+        q.add_argument("--report", help="write this process's timing report (JSON) here at exit")
+        if role != "recorder":
+            q.add_argument("--lockstep", action="store_true")
+        if role == "plant":
+            q.add_argument("--duration", type=float, help="seconds (default: the scenario's duration_s)")
+        if role == "controller":
+            q.add_argument("--agent", required=True, help="follower number(s), from 1: 1 or 1,2")
+        if role == "recorder":
+            q.add_argument("--output", required=True, help="recording file to append to")
     bench = sub.add_parser("bench", help="benchmark against the straightforward baseline")
     bench.add_argument("--repeat", type=int, default=5, help="timed runs per measurement (median)")
     bench.add_argument("--quick", action="store_true", help="a 3 s scenario instead of 30 s, for smoke tests")
@@ -60,6 +91,106 @@ def _run(scenario_path, overrides, out, figures=True) -> int:
     return 0
 
 
+def _load_quiet(path, overrides):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sc = load(path, overrides)
+    for w in caught:
+        print(f"smdob: warning: {w.message}", file=sys.stderr)
+    return sc
+
+
+def _agents(text: str, n: int) -> list[int]:
+    try:
+        agents = [int(a) for a in text.split(",") if a.strip()]
+    except ValueError:
+        raise ScenarioError(f"--agent {text!r}: expected follower numbers such as 1 or 1,2") from None
+    bad = [a for a in agents if not 1 <= a <= n]
+    if not agents or bad:
+        raise ScenarioError(f"--agent {text!r}: followers are numbered 1 to {n}")
+    return [a - 1 for a in agents]
+
+
+def _node(args) -> int:
+    from transport.node import Node
+
+    overrides = list(args.overrides)
+    if getattr(args, "duration", None) is not None:
+        overrides.append(f"duration_s={args.duration}")
+    sc = _load_quiet(args.scenario, overrides)
+    controllers = [f"controller-{i + 1}" for i in range(sc.n)]
+    if args.command == "plant":
+        names = ["plant"]
+    elif args.command == "controller":
+        agents = _agents(args.agent, sc.n)
+        names = [f"controller-{i + 1}" for i in agents]
+    else:
+        names = ["recorder"]
+    if args.expect is not None:
+        expect = [e for e in args.expect.split(",") if e]
+    else:                                            # by hand: the plant and every controller
+        expect = [e for e in ["plant", *controllers] if e not in names]
+    try:
+        node = Node(names, args.run, args.listen, args.connect, args.zenoh_config)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+    node.install_signal_handlers()
+    try:
+        if args.command == "plant":
+            from .plant_node import run_plant
+            return run_plant(sc, node, lockstep=args.lockstep, ticks=sc.ticks, expect=expect,
+                             report_path=args.report, ready_timeout=args.ready_timeout)
+        if args.command == "controller":
+            from .controller_node import run_controllers
+            return run_controllers(sc, node, agents, lockstep=args.lockstep, expect=expect,
+                                   report_path=args.report, ready_timeout=args.ready_timeout)
+        from .recorder_node import run_recorder
+        return run_recorder(node, args.output, expect=expect, report_path=args.report,
+                            ready_timeout=args.ready_timeout)
+    finally:
+        node.close()
+
+
+def _run_networked(args) -> int:
+    from .launcher import launch, timing_summary
+    from .metrics import summarize
+    from .output import default_out_dir, table, write_run
+    from .replay import trajectories_from_recording
+
+    overrides = list(args.overrides)
+    if args.duration is not None:
+        overrides.append(f"duration_s={args.duration}")
+    sc = _load_quiet(args.scenario, overrides)
+    if args.agents_per_process < 1:
+        raise ScenarioError("--agents-per-process: must be >= 1")
+    out_dir = args.out or default_out_dir(sc)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ScenarioError(f"--out {out_dir}: cannot create the output folder ({exc.strerror})") from None
+    result = launch(sc, out_dir, lockstep=args.lockstep, per_process=args.agents_per_process,
+                    config_file=args.zenoh_config)
+    recording = out_dir / "recording.msgpack"
+    if not recording.exists():
+        print(f"smdob: no recording was made ({result['failed'] or 'interrupted'}); see {out_dir}/logs/",
+              file=sys.stderr)
+        return 1
+    tr, stats = trajectories_from_recording(sc, recording, sc.ticks, wall_s=result["wall_s"])
+    summary = summarize(sc, tr)
+    summary["transport"] = {"mode": "lockstep" if args.lockstep else "real-time", "run": result["run"],
+                            "processes": len(result["info"]["processes"]), "interrupted": result["interrupted"],
+                            "failed": result["failed"], "exit_codes": result["exit_codes"],
+                            "killed": result["stopped"]["killed"], "recording": stats}
+    summary["timing"] = timing_summary(out_dir, result["info"])
+    written = write_run(sc, tr, summary, out_dir, figures=not args.no_figures)
+    print(table(summary))
+    print(f"wrote {out_dir}/: run.json, recording.msgpack, " + ", ".join(p.name for p in written))
+    if result["failed"]:
+        print(f"smdob: {result['failed']}; see {out_dir}/logs/", file=sys.stderr)
+        return 1
+    return 130 if result["interrupted"] else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -67,6 +198,10 @@ def main(argv: list[str] | None = None) -> int:
             return _run(args.scenario, args.overrides, args.out, figures=not args.no_figures)
         if args.command == "demo":
             return _run(PAPER, [], args.out)
+        if args.command == "run":
+            return _run_networked(args)
+        if args.command in ("plant", "controller", "recorder"):
+            return _node(args)
         if args.command == "bench":
             from .bench import run_bench
             return run_bench(PAPER, repeat=args.repeat, quick=args.quick)

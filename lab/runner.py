@@ -89,7 +89,7 @@ def _simulate(sc: Scenario) -> Trajectories:
     bound = sc.divergence_bound
 
     if estimated:
-        lve.start(np.where(pinned, sc.leader.velocity(0.0), sc.v0))  # own velocity, or v0 if pinned
+        lve.start(np.where(pinned, plant.leader_state()[1], sc.v0))  # own velocity, or v0 if pinned
     k = 0
     for k in range(ticks):
         x, v = plant.x, plant.v

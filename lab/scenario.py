@@ -1,4 +1,5 @@
-"""Scenario files: TOML, read with the standard library, validated key by key.
+"""Scenario files: TOML (or the same table as JSON, as ``smdob run`` hands it to its
+processes), read with the standard library, validated key by key.
 
 Every error is a :class:`ScenarioError` whose message starts with the dotted key at
 fault, so the command line can print it on one line and exit with status 2.
@@ -8,6 +9,7 @@ taken as a string, so ``--set controller.protocol=none`` works unquoted).
 from __future__ import annotations
 
 import copy
+import json
 import math
 import tomllib
 import warnings
@@ -38,7 +40,8 @@ DEFAULT_TAIL_S = 10.0   # metrics.tail_s when the scenario does not set it (clam
 SCHEMA = {
     "": {"name", "description", "duration_s", "seed", "graph", "plant", "leader", "controller", "metrics"},
     "graph": {"adjacency", "pinning"},
-    "plant": {"dynamics", "x0", "v0", "saturation", "unmatched", "matched", "substeps"},
+    "plant": {"dynamics", "x0", "v0", "saturation", "unmatched", "matched", "substeps",
+              "command_timeout_s", "safe_command"},
     "controller": {"protocol", "rate_hz", "eta", "k", "rho1", "lam1", "rho2", "rho3", "rho4", "lam3",
                    "rho5", "rho6", "init", "scheme", "eso_sign", "leader_velocity",
                    "leader_velocity_gain", "rate_bound_x", "rate_bound_alpha"},
@@ -68,6 +71,7 @@ class Scenario:
     x0: np.ndarray
     v0: np.ndarray
     plant: dict          # dynamics, unmatched, matched, saturation, substeps
+    plant_net: dict      # the plant process: command_timeout_s, safe_command
     leader: object
     protocol: ProtocolParams
     leader_velocity: LeaderVelocityParams
@@ -185,6 +189,11 @@ def build(raw: dict) -> Scenario:
     substeps = p.get("substeps", 1)
     if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
         raise ScenarioError(f"plant.substeps: expected an integer >= 1, got {substeps!r}")
+    plant_net = {
+        "command_timeout_s": float(_number("plant.command_timeout_s", p.get("command_timeout_s", 0.05),
+                                           positive=True)),
+        "safe_command": float(_number("plant.safe_command", p.get("safe_command", 0.0))),
+    }
     dyn = p.get("dynamics", {"kind": "van_der_pol"})
     if isinstance(dyn, str):
         dyn = {"kind": dyn}
@@ -227,7 +236,7 @@ def build(raw: dict) -> Scenario:
         tail = min(DEFAULT_TAIL_S, duration)
     bound = float(_number("metrics.divergence_bound", metrics.get("divergence_bound", 1e3), positive=True))
     return Scenario(raw=raw, name=name, duration_s=duration, graph=graph, n=n, m=m, x0=x0, v0=v0,
-                    plant=plant, leader=leader, protocol=protocol, leader_velocity=leader_velocity,
+                    plant=plant, plant_net=plant_net, leader=leader, protocol=protocol, leader_velocity=leader_velocity,
                     tail_s=tail, divergence_bound=bound)
 
 
@@ -284,13 +293,16 @@ def load(path: str | Path, overrides: list[str] = ()) -> Scenario:
     """Read, override and validate a scenario file."""
     path = Path(path)
     try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        raw = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
     except FileNotFoundError:
         raise ScenarioError(f"{path}: no such scenario file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{path}: cannot read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid JSON: {exc}") from None
     for assignment in overrides:
         apply_set(raw, assignment)
     return build(raw)

@@ -25,8 +25,9 @@ SCHEMAS: dict[str, tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]] = {
     "cmd": (("vr",), (), ("state_tick", "state_stamp_ns")),
     "leader": (("x0", "v0"), (), ()),
     "leader_estimate": (("w",), (), ()),
-    "telemetry": (("vr", "sliding"), ("dh_hat", "w"), ("state_tick",)),
-    "plant": (("u",), ("fallback",), ()),
+    # telemetry and plant telemetry come in batches of ticks: first axis = tick in batch
+    "telemetry": (("ticks", "vr", "sliding"), ("dh_hat", "w"), ()),
+    "plant": (("ticks", "u", "fallback"), (), ()),
 }
 _TOP = ("version", "kind", "agent", "seq", "tick", "t", "stamp_ns", "arrays", "scalars")
 

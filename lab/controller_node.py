@@ -1,0 +1,191 @@
+"""``smdob controller --agent I[,J...]``: one follower's controller (or a few) as a process.
+
+Each hosted follower i subscribes to exactly its graph row: its own state, the states
+of its in-neighbours (``a_ij > 0``), the leader's state when ``b_i > 0`` (or for
+everyone in ``broadcast`` leader-velocity mode), and in ``estimated`` mode its
+in-neighbours' leader-velocity estimates.  It steps the same protocol objects as
+``smdob sim`` on ``(1, m)`` arrays and publishes its command, its own leader-velocity
+estimate and batched telemetry.
+
+Real time: a fixed-rate loop reads the newest samples without blocking.  Lockstep:
+tick k waits for the samples of tick k, so the run reproduces ``smdob sim`` exactly.
+"""
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+
+import numpy as np
+
+from controller import LeaderVelocityEstimator, make_protocol
+from transport import keys
+from transport.loop import FixedRateLoop, quantiles
+from transport.node import Node
+
+from .plant_node import _wait, telemetry_batch
+from .scenario import Scenario
+
+
+def subscriptions(sc: Scenario, run: str, i: int) -> list[tuple[str, str, int]]:
+    """``(key, kind, agent)`` that follower ``i`` (0-based) subscribes to: exactly its graph row."""
+    g = sc.graph
+    subs = [(keys.state(run, i + 1), "state", i + 1)]
+    subs += [(keys.state(run, j + 1), "state", j + 1) for j in g.in_neighbours(i)]
+    if g.pinned(i) or sc.leader_velocity.mode == "broadcast":
+        subs.append((keys.leader(run), "leader", 0))
+    if sc.leader_velocity.mode == "estimated":
+        subs += [(keys.leader_estimate(run, j + 1), "leader_estimate", j + 1) for j in g.in_neighbours(i)]
+    return subs
+
+
+class _Follower:
+    """The control law of one follower, fed from its subscriptions."""
+
+    def __init__(self, sc: Scenario, run: str, i: int):
+        self.sc, self.i, self.m = sc, i, sc.m
+        self.run = run
+        shape = (1, sc.m)
+        self.proto = make_protocol(sc.protocol, sc.plant["dynamics"].subset([i]).f, shape)
+        self.estimated = sc.leader_velocity.mode == "estimated"
+        self.lve = LeaderVelocityEstimator(sc.leader_velocity, sc.rate_hz, shape) if self.estimated else None
+        self.pinned = sc.graph.pinned(i)
+        self.needs_leader = self.pinned or not self.estimated
+        self.nbrs = sc.graph.in_neighbours(i)
+        self.own_key = keys.state(run, i + 1)
+        self.nbr_keys = {j: keys.state(run, j + 1) for j in self.nbrs}
+        self.est_keys = {j: keys.leader_estimate(run, j + 1) for j in self.nbrs} if self.estimated else {}
+        self.leader_key = keys.leader(run)
+        self.cmd_key, self.est_key, self.tel_key = (keys.cmd(run, i + 1), keys.leader_estimate(run, i + 1),
+                                                    keys.telemetry(run, i + 1))
+        self.tel = defaultdict(list)
+
+    def state_keys(self) -> list[str]:
+        return [self.own_key, *self.nbr_keys.values(), *([self.leader_key] if self.needs_leader else [])]
+
+    def step(self, node: Node, k: int, own, nbr, leader, est, used: dict) -> None:
+        """One period from the messages given; publishes command, estimate and telemetry."""
+        g, i = self.sc.graph, self.i
+        x, v = own.arrays["x"][None], own.arrays["v"][None]
+        x0 = leader.arrays["x0"] if leader is not None and self.pinned else None
+        v0 = leader.arrays["v0"] if leader is not None else None
+        ex = g.row_disagreement(i, x[0], {j: m.arrays["x"] for j, m in nbr.items()}, x0)[None]
+        evc = g.row_disagreement(i, v[0], {j: m.arrays["v"] for j, m in nbr.items()},
+                                 v0 if self.pinned else None)[None]
+        if self.estimated:
+            v_ff = self.lve.w.copy()
+            ew = g.row_disagreement(i, v_ff[0], {j: m.arrays["w"] for j, m in est.items()},
+                                    v0 if self.pinned else None)
+            self.lve.step(ew[None])
+        else:
+            v_ff = v0[None]
+        vr = self.proto.step(x, v, ex, evc, v_ff)
+        t = k / self.sc.rate_hz
+        node.publish(self.cmd_key, "cmd", i + 1, k, t, {"vr": vr[0]},
+                     {"state_tick": own.tick, "state_stamp_ns": own.stamp_ns})
+        if self.estimated:
+            node.publish(self.est_key, "leader_estimate", i + 1, k + 1, t, {"w": self.lve.w[0]})
+        self.tel["ticks"].append(float(own.tick))
+        self.tel["vr"].append(vr[0].copy())
+        self.tel["sliding"].append(self.proto.sliding[0].copy())
+        if self.proto.dh_hat is not None:
+            self.tel["dh_hat"].append(self.proto.dh_hat[0].copy())
+        if self.estimated:
+            self.tel["w"].append(v_ff[0])
+
+    def start_estimate(self, node: Node, own, leader) -> None:
+        """The ``measured`` start of the estimate: v0 when pinned, else the own velocity; published for tick 0."""
+        if self.estimated and not self.lve.started:
+            w0 = leader.arrays["v0"] if self.pinned else own.arrays["v"]
+            self.lve.start(np.asarray(w0)[None])
+            node.publish(self.est_key, "leader_estimate", self.i + 1, own.tick, own.tick / self.sc.rate_hz,
+                         {"w": self.lve.w[0]})
+
+    def flush(self, node: Node, force: bool = False) -> None:
+        batch = telemetry_batch(self.sc.rate_hz)
+        if self.tel["ticks"] and (force or len(self.tel["ticks"]) >= batch):
+            arrays = {name: np.array(vals, dtype=float) for name, vals in self.tel.items()}
+            tick0 = int(arrays["ticks"][0])
+            node.publish(self.tel_key, "telemetry", self.i + 1, tick0, tick0 / self.sc.rate_hz, arrays)
+            self.tel.clear()
+
+
+def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bool, expect: list[str],
+                    report_path=None, ready_timeout: float = 60.0) -> int:
+    run, m = node.run, sc.m
+    followers = [_Follower(sc, run, i) for i in agents]
+    for f in followers:
+        for key, kind, agent in subscriptions(sc, run, f.i):
+            if key in node.inbox.keys:
+                continue                       # two hosted followers may share a neighbour
+            shapes = {"x": (m,), "v": (m,), "x0": (m,), "v0": (m,), "w": (m,)}
+            node.inbox.subscribe(key, kind, agent, shapes)
+        for key in (f.cmd_key, f.est_key, f.tel_key):
+            node.publisher(key)
+    if not node.handshake(expect, ready_timeout):
+        node.write_report(report_path, {"error": "handshake timed out", "seen": sorted(node.seen("alive"))})
+        return 3
+
+    ages, nets, waits = defaultdict(list), defaultdict(list), defaultdict(list)
+
+    def note(key, item, now):
+        msg, arrival = item
+        ages[key].append((now - msg.stamp_ns) / 1e9)
+        nets[key].append((arrival - msg.stamp_ns) / 1e9)
+        waits[key].append((now - arrival) / 1e9)
+        return msg
+
+    loop = FixedRateLoop(sc.rate_hz)
+    wall0 = time.perf_counter()
+    inbox = node.inbox
+    k = 0
+    if not lockstep:
+        loop.start()
+    while not node.stop.is_set():
+        if lockstep:
+            need = [key for f in followers for key in f.state_keys()]
+            if not _wait(node, lambda: all(inbox.find(key, k) for key in need), timeout=1e9):
+                break
+            for f in followers:
+                f.start_estimate(node, inbox.find(f.own_key, k)[0],
+                                 inbox.find(f.leader_key, k)[0] if f.needs_leader else None)
+            need_est = [key for f in followers for key in f.est_keys.values()]
+            if not _wait(node, lambda: all(inbox.find(key, k) for key in need_est), timeout=1e9):
+                break
+            now = time.monotonic_ns()
+            for f in followers:
+                own = note(f.own_key, inbox.find(f.own_key, k), now)
+                nbr = {j: note(key, inbox.find(key, k), now) for j, key in f.nbr_keys.items()}
+                leader = note(f.leader_key, inbox.find(f.leader_key, k), now) if f.needs_leader else None
+                est = {j: note(key, inbox.find(key, k), now) for j, key in f.est_keys.items()}
+                f.step(node, k, own, nbr, leader, est, {})
+                f.flush(node)
+            k += 1
+        else:
+            k = loop.wait()
+            now = time.monotonic_ns()
+            for f in followers:
+                items = {key: inbox.latest(key) for key in f.state_keys()}
+                if any(item is None for item in items.values()):
+                    continue                       # not everything heard yet: hold
+                own_item = items[f.own_key]
+                f.start_estimate(node, own_item[0], items[f.leader_key][0] if f.needs_leader else None)
+                est_items = {j: inbox.latest(key) for j, key in f.est_keys.items()}
+                if any(item is None for item in est_items.values()):
+                    continue
+                own = note(f.own_key, own_item, now)
+                nbr = {j: note(key, items[key], now) for j, key in f.nbr_keys.items()}
+                leader = note(f.leader_key, items[f.leader_key], now) if f.needs_leader else None
+                est = {j: note(f.est_keys[j], item, now) for j, item in est_items.items()}
+                f.step(node, k, own, nbr, leader, est, {})
+                f.flush(node)
+    for f in followers:
+        f.flush(node, force=True)
+    timing = loop.report() if not lockstep else {"ticks_run": k, "lockstep": True}
+    timing["wall_s"] = time.perf_counter() - wall0
+    node.write_report(report_path, {
+        "role": "controller", "agents": [i + 1 for i in agents], "timing": timing,
+        "subscribed": node.inbox.keys,
+        "edges": {key: {"age_s": quantiles(ages[key]), "network_s": quantiles(nets[key]),
+                        "waiting_s": quantiles(waits[key])} for key in node.inbox.keys},
+    })
+    return 0

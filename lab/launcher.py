@@ -1,0 +1,168 @@
+"""``smdob run``: the plant, one controller process per follower and the recorder, over zenoh.
+
+Each process is a fresh interpreter (``python -m lab.cli ROLE ...``, never a fork: zenoh
+sessions are not fork-safe) that listens on its own loopback endpoint and connects to
+every other one.  ``DIR/run.json`` is written before anything starts; at the end the
+recording becomes the same outputs as ``smdob sim``.  Ctrl-C or SIGTERM stops every
+process within 2 s (SIGTERM, then SIGKILL after 1.5 s) and the recording made so far
+is still turned into outputs.
+"""
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import pathlib
+import secrets
+import signal
+import subprocess
+import sys
+import time
+
+from transport import keys
+from transport.session import free_port
+
+from .controller_node import subscriptions
+from .scenario import Scenario
+
+STOP_GRACE_S = 1.5
+
+
+def _die_with_parent():                     # Linux: a child gets SIGTERM when the launcher dies
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def plan(sc: Scenario, run: str, groups: list[list[int]], lockstep: bool, config_file=None) -> dict:
+    """Who runs, where it listens, what it connects to and subscribes to: the content of run.json."""
+    procs = {"plant": {"role": "plant"}}
+    for g in groups:
+        procs["controller-" + "-".join(str(i + 1) for i in g)] = {"role": "controller", "agents": [i + 1 for i in g]}
+    procs["recorder"] = {"role": "recorder"}
+    for spec in procs.values():
+        spec["listen"] = [f"tcp/127.0.0.1:{free_port()}"]
+    for name, spec in procs.items():
+        spec["connect"] = [ep for other, o in procs.items() if other != name for ep in o["listen"]]
+    controller_names = [f"controller-{i + 1}" for i in range(sc.n)]
+    for name, spec in procs.items():
+        if spec["role"] == "controller":
+            own = {f"controller-{a}" for a in spec["agents"]}
+            spec["expect"] = ["plant", "recorder", *[c for c in controller_names if c not in own]]
+            spec["subscribed"] = {str(a): [k for k, _, _ in subscriptions(sc, run, a - 1)] for a in spec["agents"]}
+        else:
+            spec["expect"] = [*(["plant"] if name != "plant" else []), *controller_names,
+                              *(["recorder"] if name == "plant" else [])]
+    return {"run": run, "prefix": keys.prefix(run), "lockstep": lockstep, "scenario": sc.name,
+            "zenoh_config": str(config_file) if config_file else None, "processes": procs}
+
+
+def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: int = 1,
+           config_file=None, ready_timeout: float = 60.0) -> dict:
+    """Run the networked system; return what the post-processing needs."""
+    run = f"{''.join(c if c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(3)}"
+    groups = [list(range(s, min(s + per_process, sc.n))) for s in range(0, sc.n, per_process)]
+    info = plan(sc, run, groups, lockstep, config_file)
+    (out_dir / "logs").mkdir(parents=True, exist_ok=True)
+    (out_dir / "reports").mkdir(exist_ok=True)
+    scenario_file = out_dir / "scenario.json"
+    scenario_file.write_text(json.dumps(sc.raw, indent=2) + "\n", encoding="utf-8")
+    (out_dir / "run.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+
+    stop = {"asked": False}
+
+    def on_signal(signum, frame):
+        stop["asked"] = True
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    procs: dict[str, subprocess.Popen] = {}
+    wall0 = time.perf_counter()
+    failed = None
+    try:
+        for name, spec in info["processes"].items():
+            argv = [sys.executable, "-m", "lab.cli", spec["role"], str(scenario_file), "--run", run,
+                    "--report", str(out_dir / "reports" / f"{name}.json"),
+                    "--expect", ",".join(spec["expect"]), "--ready-timeout", str(ready_timeout)]
+            for ep in spec["listen"]:
+                argv += ["--listen", ep]
+            for ep in spec["connect"]:
+                argv += ["--connect", ep]
+            if config_file:
+                argv += ["--zenoh-config", str(config_file)]
+            if lockstep and spec["role"] != "recorder":
+                argv.append("--lockstep")
+            if spec["role"] == "controller":
+                argv += ["--agent", ",".join(map(str, spec["agents"]))]
+            if spec["role"] == "recorder":
+                argv += ["--output", str(out_dir / "recording.msgpack")]
+            log = open(out_dir / "logs" / f"{name}.log", "w")
+            procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                           preexec_fn=_die_with_parent, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            log.close()
+            spec["pid"] = procs[name].pid
+        (out_dir / "run.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+        while not stop["asked"]:
+            code = procs["plant"].poll()
+            if code is not None:
+                if code != 0:
+                    failed = f"plant exited with status {code}"
+                break
+            dead = [n for n, p in procs.items() if p.poll() is not None]
+            if dead:
+                failed = f"{dead[0]} exited early with status {procs[dead[0]].returncode}"
+                break
+            time.sleep(0.05)
+        if not stop["asked"] and failed is None:
+            time.sleep(0.3)                       # let the last telemetry reach the recorder
+    finally:
+        stopped = _stop_all(procs)
+        for s, h in old.items():
+            signal.signal(s, h)
+    return {"run": run, "info": info, "wall_s": time.perf_counter() - wall0, "interrupted": stop["asked"],
+            "failed": failed, "exit_codes": {n: p.returncode for n, p in procs.items()}, "stopped": stopped}
+
+
+def _stop_all(procs: dict) -> dict:
+    """SIGTERM everything still running, SIGKILL what is left after the grace period."""
+    for p in procs.values():
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + STOP_GRACE_S
+    for p in procs.values():
+        try:
+            p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+    killed = []
+    for name, p in procs.items():
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+            killed.append(name)
+    return {"killed": killed}
+
+
+def timing_summary(out_dir: pathlib.Path, info: dict) -> dict:
+    """The timing telemetry of summary.json, from the reports each process left."""
+    reports = {}
+    for name in info["processes"]:
+        path = out_dir / "reports" / f"{name}.json"
+        if path.exists():
+            reports[name] = json.loads(path.read_text(encoding="utf-8"))
+    out = {"processes": {}, "rejected": {}, "edges": {}}
+    for name, r in reports.items():
+        t = r.get("timing", {})
+        out["processes"][name] = {k: t.get(k) for k in ("deadline_miss_fraction", "jitter_p50_s", "jitter_p99_s",
+                                                        "ticks_due", "ticks_run", "missed", "wall_s")}
+        out["rejected"][name] = r.get("rejected", {})
+        for key, e in r.get("edges", {}).items():
+            out["edges"][f"{name}<-{key}"] = {
+                "age_p99_s": e["age_s"]["p99"], "network_p50_s": e["network_s"]["p50"],
+                "network_p99_s": e["network_s"]["p99"], "waiting_p50_s": e["waiting_s"]["p50"],
+                "waiting_p99_s": e["waiting_s"]["p99"], "samples": e["age_s"]["n"]}
+    plant = reports.get("plant", {})
+    out["sensor_to_command_latency_s"] = plant.get("sensor_to_command_latency_s")
+    out["command_network_s"] = plant.get("command_network_s")
+    out["fallback_ticks"] = plant.get("fallback_ticks")
+    out["recorder_frames"] = reports.get("recorder", {}).get("frames")
+    return out

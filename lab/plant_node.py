@@ -1,0 +1,134 @@
+"""``smdob plant``: the plant simulator as a process, the followers' hardware.
+
+It integrates every follower and the leader, publishes each agent's state on its own
+key and the leader's state every control period, applies the newest command of each
+follower (zero-order hold, saturated by the actuator model), and falls back to the
+safe command, counted, when a follower's commands stop arriving for
+``plant.command_timeout_s``.
+
+Real time: tick k starts at its deadline; the plant publishes the state at t_k, then
+integrates [t_k, t_k+1) with the newest command it has (computed from an earlier
+state: one period of delay, as sampled hardware has).  After a stall it integrates the
+missed periods with the held commands and publishes only the newest state.
+Lockstep: tick k publishes the state at t_k and waits for every follower's command
+computed from it, so the run computes exactly what ``smdob sim`` computes.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from transport import keys
+from transport.loop import FixedRateLoop, quantiles
+from transport.node import Node
+
+from .runner import build_plant
+from .scenario import Scenario
+
+
+def telemetry_batch(rate_hz: float) -> int:
+    """Ticks per telemetry message: about 100 messages a second."""
+    return max(1, int(round(rate_hz / 100.0)))
+
+
+def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: list[str],
+              report_path=None, ready_timeout: float = 60.0) -> int:
+    run, n, m = node.run, sc.n, sc.m
+    plant = build_plant(sc)
+    timeout_ns = int(sc.plant_net["command_timeout_s"] * 1e9)
+    safe = np.full((n, m), sc.plant_net["safe_command"])
+    for i in range(n):
+        node.inbox.subscribe(keys.cmd(run, i + 1), "cmd", i + 1, {"vr": (m,)})
+        node.publisher(keys.state(run, i + 1))
+    node.publisher(keys.leader(run))
+    node.publisher(keys.plant_telemetry(run))
+    if not node.handshake(expect, ready_timeout) or not node.wait_seen("ready", expect, ready_timeout):
+        node.write_report(report_path, {"error": "handshake timed out", "seen": sorted(node.seen("alive"))})
+        return 3
+
+    batch = telemetry_batch(sc.rate_hz)
+    tel_u, tel_fb, tel_ticks = [], [], []
+    fallback_ticks = np.zeros(n, dtype=int)
+    held = safe.copy()
+    last_seq = [-1] * n
+    latency, cmd_net = [], []
+    loop = FixedRateLoop(sc.rate_hz)
+    cmd_keys = [keys.cmd(run, i + 1) for i in range(n)]
+
+    def publish_state(k):
+        t = k / sc.rate_hz
+        x0, v0 = plant.leader_state()
+        node.publish(keys.leader(run), "leader", 0, k, t, {"x0": x0, "v0": v0})
+        for i in range(n):
+            node.publish(keys.state(run, i + 1), "state", i + 1, k, t, {"x": plant.x[i], "v": plant.v[i]})
+
+    def take(i, item):
+        msg, arrival = item
+        if msg.seq != last_seq[i]:
+            last_seq[i] = msg.seq
+            latency.append((arrival - int(msg.scalars["state_stamp_ns"])) / 1e9)
+            cmd_net.append((arrival - msg.stamp_ns) / 1e9)
+        return msg
+
+    def flush(force=False):
+        if tel_ticks and (force or len(tel_ticks) >= batch):
+            node.publish(keys.plant_telemetry(run), "plant", 0, tel_ticks[0], tel_ticks[0] / sc.rate_hz,
+                         {"ticks": np.array(tel_ticks, dtype=float), "u": np.array(tel_u),
+                          "fallback": np.array(tel_fb, dtype=float)})
+            tel_u.clear(), tel_fb.clear(), tel_ticks.clear()
+
+    wall0 = time.perf_counter()
+    loop.start()
+    k = 0
+    while k < ticks and not node.stop.is_set():
+        fb = np.zeros(n, dtype=bool)
+        if lockstep:
+            publish_state(k)
+            ok = _wait(node, lambda: all(node.inbox.find(key, k, "state_tick") for key in cmd_keys))
+            if not ok:
+                break
+            for i in range(n):
+                held[i] = take(i, node.inbox.find(cmd_keys[i], k, "state_tick")).arrays["vr"]
+        else:
+            k = loop.wait()
+            if k >= ticks:
+                break
+            while plant.tick < k:                     # a stall: the hardware kept moving
+                plant.step(held)
+            publish_state(k)
+            now = time.monotonic_ns()
+            for i in range(n):
+                item = node.inbox.latest(cmd_keys[i])
+                if item is None or now - item[1] > timeout_ns:
+                    held[i], fb[i] = safe[i], True    # watchdog: no fresh command
+                else:
+                    held[i] = take(i, item).arrays["vr"]
+        fallback_ticks += fb
+        plant.step(held)
+        tel_ticks.append(k), tel_u.append(plant.u.copy()), tel_fb.append(fb)
+        flush()
+        k = plant.tick
+    if not node.stop.is_set() and k >= ticks:
+        publish_state(plant.tick)                    # the final state, t = duration
+    flush(force=True)
+    timing = loop.report() if not lockstep else {"ticks_run": plant.tick, "lockstep": True}
+    timing["wall_s"] = time.perf_counter() - wall0
+    node.write_report(report_path, {
+        "role": "plant", "ticks": plant.tick, "timing": timing,
+        "fallback_ticks": fallback_ticks.tolist(),
+        "sensor_to_command_latency_s": quantiles(latency),
+        "command_network_s": quantiles(cmd_net),
+    })
+    return 0
+
+
+def _wait(node: Node, predicate, timeout: float = 30.0) -> bool:
+    """Wait for ``predicate`` in short slices so that a stop request is seen within 50 ms."""
+    deadline = time.monotonic() + timeout
+    while not node.stop.is_set():
+        if node.inbox.wait_for(predicate, 0.05):
+            return True
+        if time.monotonic() > deadline:
+            return False
+    return False

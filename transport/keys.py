@@ -1,0 +1,62 @@
+"""Key expressions of a run: ``smdob/<run>/...``.  Followers are numbered from 1 (as in
+the paper); no key here is a wildcard over agents, except the recorder's.
+"""
+from __future__ import annotations
+
+import re
+
+_RUN = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def check_run(run: str) -> str:
+    if not isinstance(run, str) or not _RUN.match(run):
+        raise ValueError(f"run id {run!r}: use 1-64 letters, digits, '-' or '_'")
+    return run
+
+
+def prefix(run: str) -> str:
+    return f"smdob/{check_run(run)}"
+
+
+def state(run: str, agent: int) -> str:
+    return f"{prefix(run)}/agent/{agent}/state"
+
+
+def cmd(run: str, agent: int) -> str:
+    return f"{prefix(run)}/agent/{agent}/cmd"
+
+
+def leader_estimate(run: str, agent: int) -> str:
+    return f"{prefix(run)}/agent/{agent}/leader_estimate"
+
+
+def telemetry(run: str, agent: int) -> str:
+    return f"{prefix(run)}/agent/{agent}/telemetry"
+
+
+def leader(run: str) -> str:
+    return f"{prefix(run)}/leader/state"
+
+
+def plant_telemetry(run: str) -> str:
+    return f"{prefix(run)}/plant/telemetry"
+
+
+def everything(run: str) -> str:
+    """The recorder's subscription: the whole run."""
+    return f"{prefix(run)}/**"
+
+
+_AGENT_KEY = re.compile(r"^smdob/[^/]+/agent/(\d+)/(state|cmd|leader_estimate|telemetry)$")
+
+
+def parse(key: str) -> tuple[str, int]:
+    """``(kind, agent)`` for a key of this module: kind as in transport.messages."""
+    m = _AGENT_KEY.match(key)
+    if m:
+        return m.group(2), int(m.group(1))
+    if key.endswith("/leader/state"):
+        return "leader", 0
+    if key.endswith("/plant/telemetry"):
+        return "plant", 0
+    raise ValueError(f"not a key of a run: {key!r}")

@@ -1,0 +1,80 @@
+"""A fixed-rate loop on absolute deadlines, and the timing figures it keeps.
+
+Tick k is due at ``t0 + k / rate``.  ``wait()`` sleeps to the next due tick and
+returns its index.  When the process was held up past the next deadline (a stall of
+the machine, a slow step), the loop does not run the missed ticks back to back: it
+goes on with the newest due tick and counts the ones skipped as missed, so nothing
+piles up after a stall.  A tick also counts as missed when it started after the next
+tick's deadline.  The clock and the sleep are parameters, so tests run on simulated
+time.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+
+class FixedRateLoop:
+    def __init__(self, rate_hz: float, clock=time.perf_counter, sleep=time.sleep, max_ticks: int | None = None):
+        if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz: expected a positive number, got {rate_hz!r}")
+        self.period = 1.0 / float(rate_hz)
+        self._clock, self._sleep = clock, sleep
+        self.t0: float | None = None
+        self.tick = -1
+        self.ticks_run = 0
+        self.missed = 0
+        self._starts: list[float] = []
+
+    def start(self, t0: float | None = None) -> None:
+        self.t0 = self._clock() if t0 is None else t0
+
+    def due(self, k: int) -> float:
+        return self.t0 + k * self.period
+
+    def wait(self) -> int:
+        """Sleep until the next due tick; return its index (ticks skipped by a stall are missed)."""
+        if self.t0 is None:
+            self.start()
+        k = self.tick + 1
+        now = self._clock()
+        latest_due = int(math.floor((now - self.t0) / self.period))
+        if latest_due > k:                       # held up past tick k's window: skip to the newest
+            self.missed += latest_due - k
+            k = latest_due
+        delay = self.due(k) - now
+        if delay > 0:
+            self._sleep(delay)
+            now = self._clock()
+        if now > self.due(k + 1):                # started after the next deadline
+            self.missed += 1
+        self.tick = k
+        self.ticks_run += 1
+        self._starts.append(now)
+        return k
+
+    def report(self) -> dict:
+        """``ticks``, ``deadline_miss_fraction`` over the ticks due, period jitter p50/p99 [s]."""
+        due = self.tick + 1 if self.tick >= 0 else 0
+        starts = np.array(self._starts)
+        jitter = np.abs(np.diff(starts) - self.period) if starts.size > 1 else np.zeros(0)
+        return {
+            "rate_hz": 1.0 / self.period,
+            "ticks_due": due,
+            "ticks_run": self.ticks_run,
+            "missed": self.missed,
+            "deadline_miss_fraction": self.missed / due if due else 0.0,
+            "jitter_p50_s": float(np.percentile(jitter, 50)) if jitter.size else None,
+            "jitter_p99_s": float(np.percentile(jitter, 99)) if jitter.size else None,
+        }
+
+
+def quantiles(values, qs=(50, 99)) -> dict:
+    """``{"p50": .., "p99": .., "max": .., "n": ..}`` of ``values`` (None when empty)."""
+    a = np.asarray(values, dtype=float)
+    out = {f"p{q}": (float(np.percentile(a, q)) if a.size else None) for q in qs}
+    out["max"] = float(a.max()) if a.size else None
+    out["n"] = int(a.size)
+    return out

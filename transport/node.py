@@ -1,0 +1,119 @@
+"""What every networked process shares: its zenoh session, liveliness, readiness, publishers,
+a stop flag set by SIGTERM/SIGINT, and the report it leaves at exit.
+
+Start-up handshake, so that no early sample is lost: each process declares its
+subscriptions, then its ``alive/<name>`` token; once it has seen the alive tokens of
+every process it expects, it declares ``ready/<name>``.  The plant starts ticking only
+when every other process is ready: by then each has seen every other's alive token,
+which each declared after its subscriptions.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+
+import zenoh
+
+from . import keys
+from .inbox import Inbox
+from .messages import Message, encode
+from .session import open_session
+
+
+class Node:
+    """``names``: the liveliness names this process answers for (one per hosted follower
+    for a controller process, ``plant``, ``recorder``)."""
+
+    def __init__(self, names, run: str, listen=(), connect=(), config_file=None):
+        self.names = [names] if isinstance(names, str) else list(names)
+        self.name, self.run = "+".join(self.names), keys.check_run(run)
+        self.stop = threading.Event()
+        self.session = open_session(listen, connect, config_file)
+        self.inbox = Inbox(self.session)
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._seq: dict[str, int] = {}
+        self._tokens = []
+        self._seen: dict[str, set] = {"alive": set(), "ready": set()}
+        self._seen_cond = threading.Condition()
+        self._live_subs = []
+        for phase in ("alive", "ready"):
+            self._live_subs.append(self.session.liveliness().declare_subscriber(
+                f"{keys.prefix(run)}/{phase}/*", self._on_token(phase), history=True))
+
+    def _on_token(self, phase):
+        def on_sample(sample):
+            who = str(sample.key_expr).rsplit("/", 1)[-1]
+            with self._seen_cond:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self._seen[phase].add(who)
+                else:
+                    self._seen[phase].discard(who)
+                self._seen_cond.notify_all()
+        return on_sample
+
+    def install_signal_handlers(self) -> None:
+        def handler(signum, frame):
+            self.stop.set()
+        signal.signal(signal.SIGTERM, handler)
+        signal.signal(signal.SIGINT, handler)
+
+    def publisher(self, key: str) -> None:
+        # BLOCK: zenoh itself drops nothing unseen; express: no batching delay
+        self._pubs[key] = self.session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+        self._seq[key] = 0
+
+    def publish(self, key: str, kind: str, agent: int, tick: int, t: float, arrays: dict,
+                scalars: dict | None = None) -> int:
+        """Publish one message on ``key``; returns its publish stamp (monotonic ns)."""
+        seq = self._seq[key]
+        self._seq[key] = seq + 1
+        stamp = time.monotonic_ns()
+        self._pubs[key].put(encode(Message(kind, agent, seq, tick, t, stamp, arrays, scalars or {})))
+        return stamp
+
+    def _declare(self, phase: str) -> None:
+        for name in self.names:
+            self._tokens.append(self.session.liveliness().declare_token(f"{keys.prefix(self.run)}/{phase}/{name}"))
+
+    def seen(self, phase: str) -> set:
+        with self._seen_cond:
+            return set(self._seen[phase])
+
+    def wait_seen(self, phase: str, names, timeout: float) -> bool:
+        names = set(names)
+        deadline = time.monotonic() + timeout
+        with self._seen_cond:
+            while not names <= self._seen[phase]:
+                left = deadline - time.monotonic()
+                if left <= 0 or self.stop.is_set():
+                    return False
+                self._seen_cond.wait(min(left, 0.05))
+        return True
+
+    def handshake(self, others, timeout: float = 60.0) -> bool:
+        """alive -> wait for the others' alive -> ready.  False on timeout or stop."""
+        self._declare("alive")
+        if not self.wait_seen("alive", set(others) - set(self.names), timeout):
+            return False
+        self._declare("ready")
+        return True
+
+    def write_report(self, path, report: dict) -> None:
+        if path:
+            report = {"name": self.name, "run": self.run, "rejected": dict(self.inbox.rejected),
+                      "received": dict(self.inbox.received), **report}
+            with open(path, "w", encoding="utf-8") as fh:
+                json.dump(report, fh, indent=2)
+
+    def close(self) -> None:
+        for tok in self._tokens:
+            tok.undeclare()
+        for sub in self._live_subs:
+            sub.undeclare()
+        self.inbox.close()
+        for pub in self._pubs.values():
+            pub.undeclare()
+        self.session.close()
