@@ -66,6 +66,7 @@ class Graph:
         self.pinning = b
         self.laplacian = lap
         self.lb = lb  # L + B
+        self._in = tuple(tuple(int(j) for j in np.flatnonzero(a[i] > 0)) for i in range(n))
         # Neighbour slots for the batch bracket: slot s of row i holds its s-th
         # in-neighbour (ascending) or, past its in-degree, itself with weight 0.
         rows = [self.in_neighbours(i) for i in range(n)]
@@ -89,7 +90,7 @@ class Graph:
 
     def in_neighbours(self, i: int) -> tuple[int, ...]:
         """Followers j with ``a_ij > 0``: the agents whose data follower i needs."""
-        return tuple(int(j) for j in np.flatnonzero(self.adjacency[i] > 0))
+        return self._in[i]
 
     def out_neighbours(self, j: int) -> tuple[int, ...]:
         """Followers i with ``a_ij > 0``: those who listen to follower j."""

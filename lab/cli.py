@@ -131,7 +131,9 @@ def _node(args) -> int:
     else:                                            # by hand: the plant and every controller
         expect = [e for e in ["plant", *controllers] if e not in names]
     try:
-        node = Node(names, args.run, args.listen, args.connect, args.zenoh_config)
+        # real time polls at the tick (no Python in zenoh's threads); lockstep waits on arrivals
+        mode = "callback" if getattr(args, "lockstep", False) else "poll"
+        node = Node(names, args.run, args.listen, args.connect, args.zenoh_config, mode=mode)
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
     node.install_signal_handlers()

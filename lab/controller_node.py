@@ -58,6 +58,8 @@ class _Follower:
         self.cmd_key, self.est_key, self.tel_key = (keys.cmd(run, i + 1), keys.leader_estimate(run, i + 1),
                                                     keys.telemetry(run, i + 1))
         self.tel = defaultdict(list)
+        self.last_own_seq = -1
+        self.held = 0
 
     def state_keys(self) -> list[str]:
         return [self.own_key, *self.nbr_keys.values(), *([self.leader_key] if self.needs_leader else [])]
@@ -109,9 +111,23 @@ class _Follower:
             self.tel.clear()
 
 
+def warm_up(sc: Scenario, i: int) -> None:
+    """Step a scratch copy of follower i's objects once, so that the compiled kernels are
+    loaded before the first real sample (loading them takes a few hundred ms)."""
+    scratch = _Follower(sc, "warmup", i)
+    z = np.zeros((1, sc.m))
+    if scratch.estimated:
+        scratch.lve.start(z)
+        scratch.lve.step(z)
+    scratch.proto.step(z, z, z, z, z)
+    sc.graph.row_disagreement(i, z[0], {j: z[0] for j in scratch.nbrs}, z[0])
+
+
 def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bool, expect: list[str],
                     report_path=None, ready_timeout: float = 60.0) -> int:
     run, m = node.run, sc.m
+    for i in agents:
+        warm_up(sc, i)
     followers = [_Follower(sc, run, i) for i in agents]
     for f in followers:
         for key, kind, agent in subscriptions(sc, run, f.i):
@@ -151,7 +167,7 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
             need_est = [key for f in followers for key in f.est_keys.values()]
             if not _wait(node, lambda: all(inbox.find(key, k) for key in need_est), timeout=1e9):
                 break
-            now = time.monotonic_ns()
+            now = time.time_ns()
             for f in followers:
                 own = note(f.own_key, inbox.find(f.own_key, k), now)
                 nbr = {j: note(key, inbox.find(key, k), now) for j, key in f.nbr_keys.items()}
@@ -162,12 +178,17 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
             k += 1
         else:
             k = loop.wait()
-            now = time.monotonic_ns()
+            inbox.poll()
+            now = time.time_ns()
             for f in followers:
                 items = {key: inbox.latest(key) for key in f.state_keys()}
                 if any(item is None for item in items.values()):
                     continue                       # not everything heard yet: hold
                 own_item = items[f.own_key]
+                if own_item[0].seq == f.last_own_seq:
+                    f.held += 1                    # no new measurement since the last command: hold
+                    continue
+                f.last_own_seq = own_item[0].seq
                 f.start_estimate(node, own_item[0], items[f.leader_key][0] if f.needs_leader else None)
                 est_items = {j: inbox.latest(key) for j, key in f.est_keys.items()}
                 if any(item is None for item in est_items.values()):
@@ -184,6 +205,7 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
     timing["wall_s"] = time.perf_counter() - wall0
     node.write_report(report_path, {
         "role": "controller", "agents": [i + 1 for i in agents], "timing": timing,
+        "held_ticks": {str(f.i + 1): f.held for f in followers},
         "subscribed": node.inbox.keys,
         "edges": {key: {"age_s": quantiles(ages[key]), "network_s": quantiles(nets[key]),
                         "waiting_s": quantiles(waits[key])} for key in node.inbox.keys},

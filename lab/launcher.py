@@ -101,17 +101,22 @@ def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: 
             log.close()
             spec["pid"] = procs[name].pid
         (out_dir / "run.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+        # The run lasts as long as the plant: a controller that dies is the plant's to survive
+        # (its watchdog falls back and counts); it is reported, and the status is 1.
         while not stop["asked"]:
             code = procs["plant"].poll()
             if code is not None:
                 if code != 0:
                     failed = f"plant exited with status {code}"
                 break
-            dead = [n for n, p in procs.items() if p.poll() is not None]
-            if dead:
-                failed = f"{dead[0]} exited early with status {procs[dead[0]].returncode}"
+            if procs["recorder"].poll() is not None:
+                failed = f"recorder exited early with status {procs['recorder'].returncode}"
                 break
             time.sleep(0.05)
+        if failed is None:
+            dead = [n for n, p in procs.items() if n != "plant" and p.poll() is not None]
+            if dead:
+                failed = f"{dead[0]} exited early with status {procs[dead[0]].returncode}"
         if not stop["asked"] and failed is None:
             time.sleep(0.3)                       # let the last telemetry reach the recorder
     finally:

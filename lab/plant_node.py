@@ -35,6 +35,7 @@ def telemetry_batch(rate_hz: float) -> int:
 def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: list[str],
               report_path=None, ready_timeout: float = 60.0) -> int:
     run, n, m = node.run, sc.n, sc.m
+    build_plant(sc).step(np.zeros((n, m)))           # load the compiled RK4 before the first tick
     plant = build_plant(sc)
     timeout_ns = int(sc.plant_net["command_timeout_s"] * 1e9)
     safe = np.full((n, m), sc.plant_net["safe_command"])
@@ -48,7 +49,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
         return 3
 
     batch = telemetry_batch(sc.rate_hz)
-    tel_u, tel_fb, tel_ticks = [], [], []
+    tel = {name: [] for name in ("ticks", "x", "v", "x0", "v0", "u", "fallback")}
     fallback_ticks = np.zeros(n, dtype=int)
     held = safe.copy()
     last_seq = [-1] * n
@@ -71,12 +72,19 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
             cmd_net.append((arrival - msg.stamp_ns) / 1e9)
         return msg
 
+    def record(k, u, fb):
+        """Telemetry row of tick k: the state at t_k and the input applied over [t_k, t_k+1)."""
+        x0, v0 = plant.leader_state()
+        for name, value in (("ticks", float(k)), ("x0", x0), ("v0", v0), ("u", u), ("fallback", fb)):
+            tel[name].append(value)
+
     def flush(force=False):
-        if tel_ticks and (force or len(tel_ticks) >= batch):
-            node.publish(keys.plant_telemetry(run), "plant", 0, tel_ticks[0], tel_ticks[0] / sc.rate_hz,
-                         {"ticks": np.array(tel_ticks, dtype=float), "u": np.array(tel_u),
-                          "fallback": np.array(tel_fb, dtype=float)})
-            tel_u.clear(), tel_fb.clear(), tel_ticks.clear()
+        if tel["ticks"] and (force or len(tel["ticks"]) >= batch):
+            tick0 = int(tel["ticks"][0])
+            node.publish(keys.plant_telemetry(run), "plant", 0, tick0, tick0 / sc.rate_hz,
+                         {name: np.array(vals, dtype=float) for name, vals in tel.items()})
+            for vals in tel.values():
+                vals.clear()
 
     wall0 = time.perf_counter()
     loop.start()
@@ -95,9 +103,12 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
             if k >= ticks:
                 break
             while plant.tick < k:                     # a stall: the hardware kept moving
+                tel["x"].append(plant.x.copy()), tel["v"].append(plant.v.copy())
+                record(plant.tick, np.ascontiguousarray(plant.saturation.apply(held)), np.zeros(n, dtype=bool))
                 plant.step(held)
             publish_state(k)
-            now = time.monotonic_ns()
+            node.inbox.poll()
+            now = time.time_ns()
             for i in range(n):
                 item = node.inbox.latest(cmd_keys[i])
                 if item is None or now - item[1] > timeout_ns:
@@ -105,12 +116,15 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
                 else:
                     held[i] = take(i, item).arrays["vr"]
         fallback_ticks += fb
+        tel["x"].append(plant.x.copy()), tel["v"].append(plant.v.copy())
+        record(k, np.ascontiguousarray(plant.saturation.apply(held)), fb)
         plant.step(held)
-        tel_ticks.append(k), tel_u.append(plant.u.copy()), tel_fb.append(fb)
         flush()
         k = plant.tick
     if not node.stop.is_set() and k >= ticks:
         publish_state(plant.tick)                    # the final state, t = duration
+        tel["x"].append(plant.x.copy()), tel["v"].append(plant.v.copy())
+        record(plant.tick, np.zeros((n, m)), np.zeros(n, dtype=bool))   # no input after the end
     flush(force=True)
     timing = loop.report() if not lockstep else {"ticks_run": plant.tick, "lockstep": True}
     timing["wall_s"] = time.perf_counter() - wall0

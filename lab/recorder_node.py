@@ -1,49 +1,49 @@
 """``smdob recorder``: records every message of a run to disk as it arrives.
 
-It subscribes to the whole run (the one wildcard subscription, for the recorder
-alone), appends raw frames to the recording and flushes every 50 ms; SIGTERM flushes
-and closes, so everything received up to then is on disk and readable.
+It subscribes to the telemetry of every follower and of the plant (the only
+subscriptions over all agents, for the recorder alone; the plant's telemetry carries
+the states and inputs of every tick, so the recorder needs none of the per-tick
+control traffic) into a large FIFO, drains it every 20 ms into the recording and flushes; no
+Python runs in zenoh's threads.  SIGTERM drains, flushes and closes, so everything
+received up to then is on disk and readable.
 """
 from __future__ import annotations
 
-import threading
 import time
-from collections import deque
+
+import zenoh
 
 from transport import keys
+from transport.inbox import receive_ns
 from transport.node import Node
 from transport.recording import RecordingWriter
 
 
+FIFO = 1 << 17        # samples; about 20 ms of a run is a few hundred
+
+
 def run_recorder(node: Node, path, *, expect: list[str], report_path=None, ready_timeout: float = 60.0) -> int:
-    queue: deque = deque()
-    lock = threading.Lock()
-
-    def on_sample(sample):
-        item = (str(sample.key_expr), time.monotonic_ns(), sample.payload.to_bytes())
-        with lock:
-            queue.append(item)
-
-    sub = node.session.declare_subscriber(keys.everything(node.run), on_sample)
+    subs = [node.session.declare_subscriber(key, zenoh.handlers.FifoChannel(FIFO))
+            for key in keys.all_telemetry(node.run)]
     writer = RecordingWriter(path)
     if not node.handshake(expect, ready_timeout):
         node.write_report(report_path, {"error": "handshake timed out", "seen": sorted(node.seen("alive"))})
-        sub.undeclare()
+        for sub in subs:
+            sub.undeclare()
         writer.close()
         return 3
 
     def drain():
-        with lock:
-            items = list(queue)
-            queue.clear()
-        for item in items:
-            writer.write(*item)
+        for sub in subs:
+            while (sample := sub.try_recv()) is not None:
+                writer.write(str(sample.key_expr), receive_ns(sample) or time.time_ns(), sample.payload.to_bytes())
         writer.flush()
 
-    while not node.stop.wait(0.05):
+    while not node.stop.wait(0.02):
         drain()
-    sub.undeclare()
-    drain()
+    drain()                                  # what arrived up to the stop, then no more
+    for sub in subs:
+        sub.undeclare()
     writer.close()
     node.write_report(report_path, {"role": "recorder", "frames": writer.frames})
     return 0

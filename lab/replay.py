@@ -1,7 +1,7 @@
 """A recording turned back into the trajectories of ``smdob sim``, so one summary and one
 set of figures serve both.
 
-States, the leader and the applied inputs come from the plant's messages, indexed by
+States, the leader and the applied inputs come from the plant's telemetry, indexed by
 the plant's tick; commands, sliding variables, estimates and leader-velocity
 estimates from the controllers' telemetry, indexed by the tick of the state they used.
 Exogenous signals (the unmatched disturbance) come from the scenario.  Ticks that
@@ -40,16 +40,15 @@ def trajectories_from_recording(sc: Scenario, path, ticks: int, wall_s: float = 
         except (ValueError, DecodeError):
             stats["rejected"] += 1
             continue
-        k, i = msg.tick, agent - 1
-        if kind == "state" and 0 <= i < n and k <= ticks:
-            x[k, i], v[k, i] = msg.arrays["x"], msg.arrays["v"]
-        elif kind == "leader" and k <= ticks:
-            x0[k], v0[k] = msg.arrays["x0"], msg.arrays["v0"]
-        elif kind == "plant":
-            for row, tk in enumerate(msg.arrays["ticks"].astype(int)):
+        i = agent - 1
+        if kind == "plant":
+            a = msg.arrays
+            for row, tk in enumerate(a["ticks"].astype(int)):
+                if 0 <= tk <= ticks:
+                    x[tk], v[tk], x0[tk], v0[tk] = a["x"][row], a["v"][row], a["x0"][row], a["v0"][row]
                 if 0 <= tk < ticks:
-                    u[tk] = msg.arrays["u"][row]
-                    fallback[tk] = msg.arrays["fallback"][row] > 0
+                    u[tk] = a["u"][row]
+                    fallback[tk] = a["fallback"][row] > 0
         elif kind == "telemetry" and 0 <= i < n:
             for row, tk in enumerate(msg.arrays["ticks"].astype(int)):
                 if 0 <= tk < ticks:

@@ -1,10 +1,19 @@
-"""A node's subscriptions: the newest few validated messages per key, with arrival times.
+"""A node's subscriptions: the newest validated messages per key, with arrival times.
 
-Each subscription's callback decodes and validates the payload at once (zenoh's
-thread), counts what fails by reason and drops it, drops sequence numbers that do
-not advance (duplicates, reordering), and keeps the newest ``keep`` messages with the
-monotonic time they arrived.  The node's loop reads them without blocking
-(``latest``), or, in lockstep, waits for the one of a given tick (``wait_for``).
+Two ways to receive, the same reads:
+
+- ``poll`` (real time): each subscription is a zenoh ``RingChannel(1)``; the node's
+  loop calls :meth:`Inbox.poll` once a tick, which takes the newest sample of each key
+  without blocking and decodes it.  No Python runs in zenoh's threads, which is what
+  keeps six processes at 1 kHz on two cores.  The arrival time is the RECEIVE stamp
+  zenoh records on the sample (publishers ask for it), so network time and waiting
+  time stay apart.
+- ``callback`` (lockstep): each sample is decoded in zenoh's thread on arrival and the
+  newest ``keep`` per key are kept, so the loop can wait for the one of a given tick.
+
+Either way a payload that fails validation is counted by reason and dropped, and a
+sequence number that does not advance (a duplicate, a reordering) is dropped too.
+All times are wall-clock nanoseconds (``time.time_ns``), the clock zenoh's stamps use.
 """
 from __future__ import annotations
 
@@ -12,18 +21,32 @@ import threading
 import time
 from collections import Counter, deque
 
+import zenoh
+
 from .messages import DecodeError, decode
 
 
+def receive_ns(sample) -> int | None:
+    """The RECEIVE stamp zenoh put on ``sample`` (ns since the epoch), if the publisher asked for one."""
+    stack = sample.timestamp_stack
+    if stack is not None:
+        for rec in stack.records:
+            if rec.point == zenoh.InterceptionPoint.RECEIVE:
+                return rec.timestamp().get_time_as_ntp64().as_nanos()
+    return None
+
+
 class Inbox:
-    def __init__(self, session, keep: int = 8):
-        self._session = session
-        self._keep = keep
+    def __init__(self, session, mode: str = "poll", keep: int = 8):
+        if mode not in ("poll", "callback"):
+            raise ValueError(f"mode: 'poll' or 'callback', got {mode!r}")
+        self._session, self.mode, self._keep = session, mode, keep
         self.cond = threading.Condition(threading.RLock())
         self.rejected: Counter = Counter()
         self.received: Counter = Counter()
         self._slots: dict[str, deque] = {}
-        self._subs = []
+        self._specs: dict[str, tuple] = {}
+        self._subs: dict[str, object] = {}
 
     @property
     def keys(self) -> list[str]:
@@ -32,31 +55,47 @@ class Inbox:
     def subscribe(self, key: str, kind: str, agent: int, shapes: dict | None = None) -> None:
         if key in self._slots:
             raise ValueError(f"already subscribed to {key}")
-        slot: deque = deque(maxlen=self._keep)
-        self._slots[key] = slot
-        cond, rejected, received = self.cond, self.rejected, self.received
+        self._slots[key] = deque(maxlen=self._keep)
+        self._specs[key] = (kind, agent, shapes)
+        if self.mode == "poll":
+            self._subs[key] = self._session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
+        else:
+            def on_sample(sample, key=key):
+                arrival = receive_ns(sample) or time.time_ns()
+                self._accept(key, sample.payload.to_bytes(), arrival)
+            self._subs[key] = self._session.declare_subscriber(key, on_sample)
 
-        def on_sample(sample):
-            arrival = time.monotonic_ns()
-            try:
-                msg = decode(sample.payload.to_bytes(), kind=kind, agent=agent, shapes=shapes)
-            except DecodeError as exc:
-                with cond:
-                    rejected[exc.reason] += 1
-                return
-            except Exception:                    # never let a payload kill zenoh's thread
-                with cond:
-                    rejected["internal"] += 1
-                return
-            with cond:
-                if slot and msg.seq <= slot[-1][0].seq:
-                    rejected["seq_not_advancing"] += 1
-                    return
-                slot.append((msg, arrival))
-                received[key] += 1
-                cond.notify_all()
+    def _accept(self, key: str, payload: bytes, arrival: int) -> bool:
+        kind, agent, shapes = self._specs[key]
+        try:
+            msg = decode(payload, kind=kind, agent=agent, shapes=shapes)
+        except DecodeError as exc:
+            with self.cond:
+                self.rejected[exc.reason] += 1
+            return False
+        except Exception:                        # never let a payload kill the loop or zenoh's thread
+            with self.cond:
+                self.rejected["internal"] += 1
+            return False
+        with self.cond:
+            slot = self._slots[key]
+            if slot and msg.seq <= slot[-1][0].seq:
+                self.rejected["seq_not_advancing"] += 1
+                return False
+            slot.append((msg, arrival))
+            self.received[key] += 1
+            self.cond.notify_all()
+        return True
 
-        self._subs.append(self._session.declare_subscriber(key, on_sample))
+    def poll(self) -> int:
+        """Take the newest sample of every key (poll mode); returns how many were accepted."""
+        accepted = 0
+        for key, sub in self._subs.items():
+            sample = sub.try_recv()
+            if sample is not None:
+                arrival = receive_ns(sample) or time.time_ns()
+                accepted += self._accept(key, sample.payload.to_bytes(), arrival)
+        return accepted
 
     def latest(self, key: str):
         """``(message, arrival_ns)`` of the newest message on ``key``, or None."""
@@ -66,8 +105,7 @@ class Inbox:
 
     def find(self, key: str, tick: int, field: str | None = None):
         """``(message, arrival_ns)`` of the newest kept message on ``key`` whose tick (or
-        integer scalar ``field``) equals ``tick``, or None.  Holds ``cond`` itself (re-entrant
-        use inside ``wait_for`` predicates is fine: the condition's lock is an RLock)."""
+        integer scalar ``field``) equals ``tick``, or None."""
         with self.cond:
             for item in reversed(self._slots[key]):
                 have = item[0].tick if field is None else int(item[0].scalars[field])
@@ -82,6 +120,6 @@ class Inbox:
             return self.cond.wait_for(predicate, timeout)
 
     def close(self) -> None:
-        for sub in self._subs:
+        for sub in self._subs.values():
             sub.undeclare()
         self._subs.clear()

@@ -43,8 +43,13 @@ def plant_telemetry(run: str) -> str:
 
 
 def everything(run: str) -> str:
-    """The recorder's subscription: the whole run."""
+    """The whole run."""
     return f"{prefix(run)}/**"
+
+
+def all_telemetry(run: str) -> list[str]:
+    """The recorder's subscriptions: every follower's telemetry and the plant's."""
+    return [f"{prefix(run)}/agent/*/telemetry", plant_telemetry(run)]
 
 
 _AGENT_KEY = re.compile(r"^smdob/[^/]+/agent/(\d+)/(state|cmd|leader_estimate|telemetry)$")

@@ -2,8 +2,8 @@
 
 Every message carries the schema version, its kind, the sender's agent id (followers
 numbered from 1 as in the paper, 0 for the plant and the leader), a sequence number,
-the sender's tick and time, the sender's monotonic clock at publish (``stamp_ns``,
-comparable between processes of one host), its arrays with their shapes, and a few
+the sender's tick and time, the sender's wall clock at publish (``stamp_ns``, the
+clock zenoh's own stamps use; comparable between processes of one host), its arrays with their shapes, and a few
 named scalars.  :func:`decode` checks all of it and raises :class:`DecodeError` with a
 short ``reason``; a receiver counts rejections per reason and drops the message.
 """
@@ -20,16 +20,18 @@ MAX_PAYLOAD = 1 << 20          # bytes; a larger payload is refused before it is
 MAX_ELEMENTS = 1 << 16         # per array
 
 # kind -> (required arrays, optional arrays, required scalars)
-SCHEMAS: dict[str, tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]] = {
+_SCHEMAS = {
     "state": (("x", "v"), (), ()),
     "cmd": (("vr",), (), ("state_tick", "state_stamp_ns")),
     "leader": (("x0", "v0"), (), ()),
     "leader_estimate": (("w",), (), ()),
     # telemetry and plant telemetry come in batches of ticks: first axis = tick in batch
     "telemetry": (("ticks", "vr", "sliding"), ("dh_hat", "w"), ()),
-    "plant": (("ticks", "u", "fallback"), (), ()),
+    "plant": (("ticks", "x", "v", "x0", "v0", "u", "fallback"), (), ()),
 }
+SCHEMAS = {k: (frozenset(a), frozenset(b), c) for k, (a, b, c) in _SCHEMAS.items()}
 _TOP = ("version", "kind", "agent", "seq", "tick", "t", "stamp_ns", "arrays", "scalars")
+_TOP_SET = frozenset(_TOP)
 
 
 class DecodeError(ValueError):
@@ -66,7 +68,7 @@ def encode(msg: Message) -> bytes:
 
 
 def _int(name, value, lo=0) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
+    if value.__class__ is not int:
         raise DecodeError("type", f"{name} must be an integer, got {type(value).__name__}")
     if value < lo:
         raise DecodeError("range", f"{name} = {value} < {lo}")
@@ -74,22 +76,25 @@ def _int(name, value, lo=0) -> int:
 
 
 def _array(name: str, value) -> np.ndarray:
-    if not (isinstance(value, (list, tuple)) and len(value) == 2):
+    if value.__class__ is not list or len(value) != 2:
         raise DecodeError("type", f"array {name} must be [shape, bytes]")
     shape, data = value
-    if not isinstance(shape, (list, tuple)) or not all(
-            isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape) or len(shape) > 3:
+    if shape.__class__ is not list or len(shape) > 3 or not all(s.__class__ is int and s >= 0 for s in shape):
         raise DecodeError("shape", f"array {name} has a bad shape {shape!r}")
-    size = math.prod(shape)
+    size = 1
+    for s in shape:
+        size *= s
     if size > MAX_ELEMENTS:
         raise DecodeError("too_large", f"array {name} has {size} elements")
-    if not isinstance(data, bytes) or len(data) != 8 * size:
+    if data.__class__ is not bytes or len(data) != 8 * size:
         raise DecodeError("shape", f"array {name}: {len(data) if isinstance(data, bytes) else 'no'} "
                                    f"bytes for shape {list(shape)}")
-    arr = np.frombuffer(data, dtype="<f8").reshape(shape).astype(np.float64)
-    if not np.all(np.isfinite(arr)):
+    arr = np.frombuffer(data, dtype="<f8")
+    # np.all(np.isfinite(a)) costs 8 us on a tiny array, a Python loop 0.5 us
+    finite = all(map(math.isfinite, arr.tolist())) if size <= 64 else bool(np.isfinite(arr).all())
+    if not finite:
         raise DecodeError("non_finite", f"array {name} holds NaN or infinity")
-    return arr
+    return arr.reshape(shape).copy()       # writable, native float64
 
 
 def decode(payload: bytes, *, kind: str | None = None, agent: int | None = None,
@@ -112,8 +117,8 @@ def decode(payload: bytes, *, kind: str | None = None, agent: int | None = None,
         raise DecodeError("malformed", "not a map")
     if raw.get("version") != SCHEMA_VERSION:
         raise DecodeError("version", f"schema version {raw.get('version')!r}, expected {SCHEMA_VERSION}")
-    if set(raw) != set(_TOP):
-        raise DecodeError("field", f"fields {sorted(map(str, set(raw) ^ set(_TOP)))} wrong")
+    if raw.keys() != _TOP_SET:
+        raise DecodeError("field", f"fields {sorted(map(str, set(raw) ^ _TOP_SET))} wrong")
     k = raw["kind"]
     if k not in SCHEMAS:
         raise DecodeError("kind", f"unknown kind {k!r}")
@@ -125,15 +130,15 @@ def decode(payload: bytes, *, kind: str | None = None, agent: int | None = None,
     seq, tick = _int("seq", raw["seq"]), _int("tick", raw["tick"])
     stamp = _int("stamp_ns", raw["stamp_ns"])
     t = raw["t"]
-    if not isinstance(t, float) or not math.isfinite(t):
+    if t.__class__ is not float or not math.isfinite(t):
         raise DecodeError("type", "t must be a finite float")
     required, optional, scalars_needed = SCHEMAS[k]
     arrays_in, scalars_in = raw["arrays"], raw["scalars"]
-    if not isinstance(arrays_in, dict) or not isinstance(scalars_in, dict):
+    if arrays_in.__class__ is not dict or scalars_in.__class__ is not dict:
         raise DecodeError("type", "arrays and scalars must be maps")
-    names = set(arrays_in)
-    if not set(required) <= names or not names <= set(required) | set(optional):
-        raise DecodeError("field", f"{k} arrays {sorted(map(str, names))}, expected {list(required)}")
+    names = arrays_in.keys()
+    if not names >= required or not names <= required | optional:
+        raise DecodeError("field", f"{k} arrays {sorted(map(str, names))}, expected {sorted(required)}")
     arrays = {}
     for name in arrays_in:
         arr = _array(name, arrays_in[name])
@@ -142,8 +147,8 @@ def decode(payload: bytes, *, kind: str | None = None, agent: int | None = None,
         arrays[name] = arr
     scalars = {}
     for name, value in scalars_in.items():
-        if not isinstance(name, str) or isinstance(value, bool) or not isinstance(value, (int, float)) \
-                or (isinstance(value, float) and not math.isfinite(value)):
+        cls = value.__class__
+        if name.__class__ is not str or not (cls is int or (cls is float and math.isfinite(value))):
             raise DecodeError("type", f"scalar {name!r} must be a finite number")
         scalars[name] = value
     missing = [s for s in scalars_needed if s not in scalars]

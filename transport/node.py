@@ -26,12 +26,14 @@ class Node:
     """``names``: the liveliness names this process answers for (one per hosted follower
     for a controller process, ``plant``, ``recorder``)."""
 
-    def __init__(self, names, run: str, listen=(), connect=(), config_file=None):
+    def __init__(self, names, run: str, listen=(), connect=(), config_file=None, mode: str = "poll"):
         self.names = [names] if isinstance(names, str) else list(names)
         self.name, self.run = "+".join(self.names), keys.check_run(run)
         self.stop = threading.Event()
         self.session = open_session(listen, connect, config_file)
-        self.inbox = Inbox(self.session)
+        self.inbox = Inbox(self.session, mode)
+        # every receiver stamps the sample's arrival in zenoh itself (no Python callback needed)
+        self._instrument = zenoh.TimestampInstrumentationBuilder().set_receive(True).build()
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._seq: dict[str, int] = {}
         self._tokens = []
@@ -60,18 +62,20 @@ class Node:
         signal.signal(signal.SIGINT, handler)
 
     def publisher(self, key: str) -> None:
-        # BLOCK: zenoh itself drops nothing unseen; express: no batching delay
+        # BLOCK: zenoh itself drops nothing unseen.  Not express: an express put writes to
+        # the socket in the caller's thread (31 us here); a queued one costs 1-2 us.
         self._pubs[key] = self.session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+            key, congestion_control=zenoh.CongestionControl.BLOCK)
         self._seq[key] = 0
 
     def publish(self, key: str, kind: str, agent: int, tick: int, t: float, arrays: dict,
                 scalars: dict | None = None) -> int:
-        """Publish one message on ``key``; returns its publish stamp (monotonic ns)."""
+        """Publish one message on ``key``; returns its publish stamp (wall-clock ns)."""
         seq = self._seq[key]
         self._seq[key] = seq + 1
-        stamp = time.monotonic_ns()
-        self._pubs[key].put(encode(Message(kind, agent, seq, tick, t, stamp, arrays, scalars or {})))
+        stamp = time.time_ns()
+        self._pubs[key].put(encode(Message(kind, agent, seq, tick, t, stamp, arrays, scalars or {})),
+                            timestamp_instrumentation=self._instrument)
         return stamp
 
     def _declare(self, phase: str) -> None:

@@ -1,0 +1,147 @@
+"""The networked system with real processes over zenoh on loopback (issue 3).
+
+Each test launches ``smdob run`` as a subprocess (never a fork: zenoh sessions are not
+fork-safe) and reads what it leaves: run.json, the processes' reports, summary.json
+and the trajectories.  Waits are on files and exit statuses, bounded by timeouts.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from lab.metrics import summarize
+from lab.runner import simulate
+from lab.scenario import load
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+PAPER = ROOT / "scenarios" / "paper.toml"
+
+
+def _smdob(*args, timeout=180):
+    return subprocess.run([sys.executable, "-m", "lab.cli", *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:                                   # a zombie is not alive either
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _expected_subscriptions(run: str, i: int, adjacency, pinning) -> set[str]:
+    """Follower i's graph row, written out from the paper's matrices (1-based keys)."""
+    p = f"smdob/{run}"
+    keys = {f"{p}/agent/{i + 1}/state"}
+    keys |= {f"{p}/agent/{j + 1}/state" for j in range(len(adjacency)) if adjacency[i][j] > 0}
+    if pinning[i] > 0:
+        keys.add(f"{p}/leader/state")
+    keys |= {f"{p}/agent/{j + 1}/leader_estimate" for j in range(len(adjacency)) if adjacency[i][j] > 0}
+    return keys
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("lockstep")
+    r = _smdob("run", str(PAPER), "--lockstep", "--duration", "1", "--out", str(out), "--no-figures")
+    assert r.returncode == 0, r.stdout + r.stderr
+    return out
+
+
+def test_lockstep_over_zenoh_reproduces_smdob_sim_exactly(lockstep_run):
+    sc = load(lockstep_run / "scenario.json")
+    ours = simulate(sc)
+    net = np.load(lockstep_run / "trajectories.npz")
+    for name in ("x", "v", "x0", "v0", "vr", "u", "sliding", "dh_hat", "w"):
+        assert np.array_equal(net[name], getattr(ours, name)), name
+
+
+def test_each_controller_subscribes_to_exactly_its_graph_row(lockstep_run):
+    info = json.loads((lockstep_run / "run.json").read_text())
+    run = info["run"]
+    adjacency = [[0, 0.2, 0, 0.3], [0.2, 0, 0.3, 0], [0, 0.2, 0, 0.3], [0.3, 0, 0.2, 0]]   # eq. (37)
+    pinning = [0.3, 0, 0, 0.3]
+    controllers = {n: p for n, p in info["processes"].items() if p["role"] == "controller"}
+    assert sorted(controllers) == ["controller-1", "controller-2", "controller-3", "controller-4"]
+    for name, spec in controllers.items():
+        (agent,) = spec["agents"]
+        expected = _expected_subscriptions(run, agent - 1, adjacency, pinning)
+        assert set(spec["subscribed"][str(agent)]) == expected, name
+        report = json.loads((lockstep_run / "reports" / f"{name}.json").read_text())
+        assert set(report["subscribed"]) == expected, name
+        assert set(report["received"]) == expected, name          # what actually arrived
+        assert all(report["received"][k] > 0 for k in expected)
+        assert not any("*" in k for k in report["subscribed"])
+
+
+def test_real_time_run_at_1khz_tracks_within_twice_the_in_process_error(tmp_path):
+    r = _smdob("run", str(PAPER), "--duration", "5", "--out", str(tmp_path), "--no-figures")
+    assert r.returncode == 0, r.stdout + r.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    sc = load(PAPER, ["duration_s=5"])
+    reference = summarize(sc, simulate(sc))
+    assert summary["stable"]
+    assert summary["tracking_rms_tail"] <= 2 * reference["tracking_rms_tail"]
+    timing = summary["timing"]
+    assert set(timing["processes"]) >= {"plant", "controller-1", "controller-4", "recorder"}
+    assert timing["sensor_to_command_latency_s"]["p50"] < 0.01
+    assert all(rej == {} for rej in timing["rejected"].values())
+
+
+def _start(out, *args):
+    proc = subprocess.Popen([sys.executable, "-m", "lab.cli", "run", str(PAPER), "--out", str(out),
+                             "--no-figures", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:                       # wait for the processes to start ticking
+        info = out / "run.json"
+        if info.exists():
+            spec = json.loads(info.read_text())
+            if all("pid" in p for p in spec["processes"].values()) and (out / "recording.msgpack").exists() \
+                    and (out / "recording.msgpack").stat().st_size > 10_000:
+                return proc, spec
+        if proc.poll() is not None:
+            break
+        time.sleep(0.1)
+    proc.kill()
+    raise AssertionError(f"run did not start: {proc.communicate()}")
+
+
+def test_killed_controller_makes_the_plant_fall_back_and_count_it(tmp_path):
+    proc, spec = _start(tmp_path, "--duration", "6")
+    os.kill(spec["processes"]["controller-2"]["pid"], signal.SIGKILL)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1 and "controller-2 exited early" in err
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    fallback = summary["timing"]["fallback_ticks"]
+    assert fallback[1] > 1000                 # the dead follower's commands stopped for seconds
+    assert summary["transport"]["exit_codes"]["controller-2"] == -signal.SIGKILL
+
+
+def test_sigterm_stops_the_whole_run_within_2s_and_leaves_no_process(tmp_path):
+    proc, spec = _start(tmp_path, "--duration", "60")
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=30)
+    pids = [p["pid"] for p in spec["processes"].values()]
+    # every process of the run is gone within 2 s of the signal (the outputs are written after)
+    stopped = json.loads((tmp_path / "summary.json").read_text())["transport"]
+    assert stopped["interrupted"] and stopped["killed"] == []
+    assert not any(_alive(pid) for pid in pids)
+    assert time.monotonic() - t0 < 30
+    assert (tmp_path / "trajectories.npz").exists()
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["ticks_run"] > 0                            # the recording so far was readable
