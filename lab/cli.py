@@ -65,6 +65,9 @@ def _parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmark against the straightforward baseline")
     bench.add_argument("--repeat", type=int, default=5, help="timed runs per measurement (median)")
     bench.add_argument("--quick", action="store_true", help="a 3 s scenario instead of 30 s, for smoke tests")
+    bench.add_argument("--network", action="store_true",
+                       help="the real-time runs over zenoh at 1 kHz and 100 Hz beside their baselines")
+    bench.add_argument("--seconds", type=float, default=10.0, help="duration of each --network run")
     return p
 
 
@@ -205,6 +208,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in ("plant", "controller", "recorder"):
             return _node(args)
         if args.command == "bench":
+            if args.network:
+                from .netbench import run_network_bench
+                return run_network_bench(PAPER, seconds=args.seconds)
             from .bench import run_bench
             return run_bench(PAPER, repeat=args.repeat, quick=args.quick)
     except ScenarioError as exc:

@@ -99,13 +99,13 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
             for i in range(n):
                 held[i] = take(i, node.inbox.find(cmd_keys[i], k, "state_tick")).arrays["vr"]
         else:
-            k = loop.wait()
-            if k >= ticks:
-                break
+            k = min(loop.wait(), ticks)
             while plant.tick < k:                     # a stall: the hardware kept moving
                 tel["x"].append(plant.x.copy()), tel["v"].append(plant.v.copy())
                 record(plant.tick, np.ascontiguousarray(plant.saturation.apply(held)), np.zeros(n, dtype=bool))
                 plant.step(held)
+            if k >= ticks:
+                break
             publish_state(k)
             node.inbox.poll()
             now = time.time_ns()
@@ -121,7 +121,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
         plant.step(held)
         flush()
         k = plant.tick
-    if not node.stop.is_set() and k >= ticks:
+    if not node.stop.is_set() and plant.tick >= ticks:
         publish_state(plant.tick)                    # the final state, t = duration
         tel["x"].append(plant.x.copy()), tel["v"].append(plant.v.copy())
         record(plant.tick, np.zeros((n, m)), np.zeros(n, dtype=bool))   # no input after the end

@@ -93,9 +93,11 @@ def test_real_time_run_at_1khz_tracks_within_twice_the_in_process_error(tmp_path
     summary = json.loads((tmp_path / "summary.json").read_text())
     sc = load(PAPER, ["duration_s=5"])
     reference = summarize(sc, simulate(sc))
-    assert summary["stable"]
-    assert summary["tracking_rms_tail"] <= 2 * reference["tracking_rms_tail"]
     timing = summary["timing"]
+    misses = {k: v["deadline_miss_fraction"] for k, v in timing["processes"].items()}
+    assert summary["stable"], misses
+    assert summary["tracking_rms_tail"] <= 2 * reference["tracking_rms_tail"], (
+        summary["tracking_rms_tail"], reference["tracking_rms_tail"], misses, timing["fallback_ticks"])
     assert set(timing["processes"]) >= {"plant", "controller-1", "controller-4", "recorder"}
     assert timing["sensor_to_command_latency_s"]["p50"] < 0.01
     assert all(rej == {} for rej in timing["rejected"].values())

@@ -1,0 +1,107 @@
+"""``smdob bench --network``: the real-time paper scenario over zenoh, beside its baselines.
+
+Measured in one command, one after the other on the same machine:
+- a plain zenoh ping-pong round trip between two processes (``lab.pingpong``);
+- a plain fixed-rate Python timer loop with no zenoh, at each rate (this machine
+  stalls now and then: a deadline-miss fraction means something only beside it);
+- ``smdob run`` of the paper scenario in real time at 1 kHz and at 100 Hz for 10 s:
+  every process's deadline misses and period jitter, sensor-to-command latency, and
+  the latency split per hop into network time (publish to zenoh's RECEIVE stamp) and
+  waiting time (receive to use);
+- ``smdob run --lockstep``: ticks per second.
+"""
+from __future__ import annotations
+
+import json
+import pathlib
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from transport.loop import FixedRateLoop
+
+from .pingpong import ping
+
+
+def bare_loop(rate_hz: float, seconds: float) -> dict:
+    loop = FixedRateLoop(rate_hz)
+    loop.start()
+    n = int(round(rate_hz * seconds))
+    while loop.tick < n - 1:
+        loop.wait()
+    return loop.report()
+
+
+def _run(paper, out: pathlib.Path, *args) -> dict:
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "lab.cli", "run", str(paper), "--out", str(out), "--no-figures", *args],
+                       capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    if r.returncode != 0:
+        raise RuntimeError(f"smdob run failed: {r.stderr.strip()}")
+    summary = json.loads((out / "summary.json").read_text())
+    summary["_wall"] = wall
+    return summary
+
+
+def _ms(x):
+    return "n/a" if x is None else f"{x * 1e3:.3f}"
+
+
+def _hops(timing: dict) -> dict:
+    """Per-hop network and waiting medians over the edges of each kind."""
+    out = {}
+    for kind in ("state", "leader/state", "leader_estimate"):
+        edges = [e for k, e in timing["edges"].items() if k.endswith("/" + kind) or k.endswith(kind)]
+        if kind == "state":
+            edges = [e for k, e in timing["edges"].items() if k.endswith("/state") and "/leader/" not in k]
+        if edges:
+            out[kind] = {
+                "network_p50_s": statistics.median(e["network_p50_s"] for e in edges),
+                "network_p99_s": max(e["network_p99_s"] for e in edges),
+                "waiting_p50_s": statistics.median(e["waiting_p50_s"] for e in edges),
+                "age_p99_s": max(e["age_p99_s"] for e in edges)}
+    return out
+
+
+def run_network_bench(paper, seconds: float = 10.0) -> int:
+    print(f"smdob bench --network: paper scenario over zenoh, {seconds:g} s per rate")
+    rtt = np.array(ping(count=2000)["rtt_s"])
+    half = float(np.median(rtt)) / 2
+    print(f"\nping-pong round trip (2 processes): p50 {np.median(rtt) * 1e6:.0f} us, "
+          f"p99 {np.percentile(rtt, 99) * 1e6:.0f} us, min {rtt.min() * 1e6:.0f} us")
+    with tempfile.TemporaryDirectory() as tmp:
+        for rate in (1000.0, 100.0):
+            bare = bare_loop(rate, seconds)
+            s = _run(paper, pathlib.Path(tmp) / f"rt{int(rate)}", "--duration", str(seconds),
+                     "--set", f"controller.rate_hz={rate}")
+            t = s["timing"]
+            print(f"\n{rate:g} Hz, real time: stable {s['stable']}, tracking RMS {s['tracking_rms_tail']}")
+            print(f"  bare Python loop (no zenoh): misses {bare['deadline_miss_fraction'] * 100:6.2f} %, "
+                  f"jitter p99 {_ms(bare['jitter_p99_s'])} ms")
+            for name, p in t["processes"].items():
+                if p.get("deadline_miss_fraction") is None:
+                    continue
+                extra = p["deadline_miss_fraction"] - bare["deadline_miss_fraction"]
+                print(f"  {name:14s} misses {p['deadline_miss_fraction'] * 100:6.2f} % ({extra * 100:+.2f} pp vs bare), "
+                      f"jitter p99 {_ms(p['jitter_p99_s'])} ms")
+            lat = t["sensor_to_command_latency_s"]
+            print(f"  sensor-to-command latency p50 {_ms(lat['p50'])} ms, p99 {_ms(lat['p99'])} ms, "
+                  f"max {_ms(lat['max'])} ms")
+            cmd = t["command_network_s"]
+            print(f"  command hop: network p50 {_ms(cmd['p50'])} ms, p99 {_ms(cmd['p99'])} ms")
+            for kind, h in _hops(t).items():
+                print(f"  {kind:16s} hop: network p50 {_ms(h['network_p50_s'])} ms "
+                      f"({h['network_p50_s'] / half:.2f}x half the ping-pong), p99 {_ms(h['network_p99_s'])} ms; "
+                      f"waiting p50 {_ms(h['waiting_p50_s'])} ms; sample age p99 {_ms(h['age_p99_s'])} ms")
+            print(f"  watchdog fallback ticks per follower: {t['fallback_ticks']}")
+        s = _run(paper, pathlib.Path(tmp) / "lockstep", "--lockstep", "--duration", "3")
+        ticks = s["ticks_run"]
+        plant_wall = s["timing"]["processes"]["plant"]["wall_s"]
+        print(f"\nlockstep: {ticks} ticks in {plant_wall:.2f} s of ticking = {ticks / plant_wall:.0f} ticks/s "
+              f"(whole command {s['_wall']:.1f} s with start-up); target >= 1000 ticks/s")
+    return 0
