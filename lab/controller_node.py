@@ -73,19 +73,19 @@ class _Follower:
         ex = g.row_disagreement(i, x[0], {j: m.arrays["x"] for j, m in nbr.items()}, x0)[None]
         evc = g.row_disagreement(i, v[0], {j: m.arrays["v"] for j, m in nbr.items()},
                                  v0 if self.pinned else None)[None]
+        t = k / self.sc.rate_hz
         if self.estimated:
             v_ff = self.lve.w.copy()
             ew = g.row_disagreement(i, v_ff[0], {j: m.arrays["w"] for j, m in est.items()},
                                     v0 if self.pinned else None)
             self.lve.step(ew[None])
+            # the neighbours need it for the next tick: send it before computing the command
+            node.publish(self.est_key, "leader_estimate", i + 1, k + 1, t, {"w": self.lve.w[0]})
         else:
             v_ff = v0[None]
         vr = self.proto.step(x, v, ex, evc, v_ff)
-        t = k / self.sc.rate_hz
         node.publish(self.cmd_key, "cmd", i + 1, k, t, {"vr": vr[0]},
                      {"state_tick": own.tick, "state_stamp_ns": own.stamp_ns})
-        if self.estimated:
-            node.publish(self.est_key, "leader_estimate", i + 1, k + 1, t, {"w": self.lve.w[0]})
         self.tel["ticks"].append(float(own.tick))
         self.tel["vr"].append(vr[0].copy())
         self.tel["sliding"].append(self.proto.sliding[0].copy())

@@ -47,6 +47,7 @@ class Inbox:
         self._slots: dict[str, deque] = {}
         self._specs: dict[str, tuple] = {}
         self._subs: dict[str, object] = {}
+        self._waiting = None          # the predicate a wait_for is blocked on, if any
 
     @property
     def keys(self) -> list[str]:
@@ -84,7 +85,10 @@ class Inbox:
                 return False
             slot.append((msg, arrival))
             self.received[key] += 1
-            self.cond.notify_all()
+            # wake the waiting loop only when what it waits for is complete: one wake-up a
+            # tick instead of one a message (lockstep)
+            if self._waiting is not None and self._waiting():
+                self.cond.notify_all()
         return True
 
     def poll(self) -> int:
@@ -117,7 +121,11 @@ class Inbox:
 
     def wait_for(self, predicate, timeout: float) -> bool:
         with self.cond:
-            return self.cond.wait_for(predicate, timeout)
+            self._waiting = predicate
+            try:
+                return self.cond.wait_for(predicate, timeout)
+            finally:
+                self._waiting = None
 
     def close(self) -> None:
         for sub in self._subs.values():
