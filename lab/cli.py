@@ -1,5 +1,6 @@
-"""``smdob``: the command line.  ``sim`` runs a scenario in virtual time, ``demo`` the
-paper's Section 4, ``bench`` the benchmark.
+"""``smdob``: the command line.  ``sim`` runs a scenario in virtual time, ``run`` as
+processes over zenoh (``plant``, ``controller`` and ``recorder`` are those processes),
+``demo`` the paper's Section 4 over zenoh, ``bench`` the benchmarks.
 
 A bad scenario or argument is one line on stderr and exit status 2, never a traceback.
 """
@@ -29,8 +30,10 @@ def _parser() -> argparse.ArgumentParser:
                      help="override a dotted scenario key with a TOML value (repeatable)")
     sim.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
     sim.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    demo = sub.add_parser("demo", help="run the paper's Section 4 scenario and draw Figures 2-6")
+    demo = sub.add_parser("demo", help="run the paper's Section 4 scenario over zenoh and draw Figures 2-6")
     demo.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
+    demo.add_argument("--in-process", action="store_true",
+                      help="in one process, in virtual time (smdob sim), instead of six processes over zenoh")
     run = sub.add_parser("run", help="run the plant, one controller process per follower and the recorder over zenoh")
     run.add_argument("scenario")
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
@@ -202,7 +205,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "sim":
             return _run(args.scenario, args.overrides, args.out, figures=not args.no_figures)
         if args.command == "demo":
-            return _run(PAPER, [], args.out)
+            if args.in_process:
+                return _run(PAPER, [], args.out)
+            return _run_networked(argparse.Namespace(
+                scenario=PAPER, overrides=[], lockstep=False, duration=None, out=args.out,
+                agents_per_process=1, zenoh_config=None, no_figures=False))
         if args.command == "run":
             return _run_networked(args)
         if args.command in ("plant", "controller", "recorder"):

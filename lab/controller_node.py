@@ -26,6 +26,9 @@ from .plant_node import _wait, telemetry_batch
 from .scenario import Scenario
 
 
+CATCH_UP_S = 0.1       # at most this much real time is stepped through after a stall
+
+
 def subscriptions(sc: Scenario, run: str, i: int) -> list[tuple[str, str, int]]:
     """``(key, kind, agent)`` that follower ``i`` (0-based) subscribes to: exactly its graph row."""
     g = sc.graph
@@ -59,13 +62,17 @@ class _Follower:
                                                     keys.telemetry(run, i + 1))
         self.tel = defaultdict(list)
         self.last_own_seq = -1
-        self.held = 0
+        self.last_k = None       # loop tick of the last step (real time)
+        self.stale = 0           # steps on a measurement already used
+        self.caught_up = 0       # extra steps run after a stall, to keep the observers' clock
+        self.lost = 0            # periods beyond the catch-up cap, not stepped
 
     def state_keys(self) -> list[str]:
         return [self.own_key, *self.nbr_keys.values(), *([self.leader_key] if self.needs_leader else [])]
 
-    def step(self, node: Node, k: int, own, nbr, leader, est, used: dict) -> None:
-        """One period from the messages given; publishes command, estimate and telemetry."""
+    def step(self, node: Node, k: int, own, nbr, leader, est, publish: bool = True) -> None:
+        """One period from the messages given; publishes command, estimate and telemetry
+        (``publish=False``: a catch-up period after a stall, state advanced only)."""
         g, i = self.sc.graph, self.i
         x, v = own.arrays["x"][None], own.arrays["v"][None]
         x0 = leader.arrays["x0"] if leader is not None and self.pinned else None
@@ -79,11 +86,13 @@ class _Follower:
             ew = g.row_disagreement(i, v_ff[0], {j: m.arrays["w"] for j, m in est.items()},
                                     v0 if self.pinned else None)
             self.lve.step(ew[None])
-            # the neighbours need it for the next tick: send it before computing the command
-            node.publish(self.est_key, "leader_estimate", i + 1, k + 1, t, {"w": self.lve.w[0]})
+            if publish:   # the neighbours need it for the next tick: send it before the command
+                node.publish(self.est_key, "leader_estimate", i + 1, k + 1, t, {"w": self.lve.w[0]})
         else:
             v_ff = v0[None]
         vr = self.proto.step(x, v, ex, evc, v_ff)
+        if not publish:
+            return
         node.publish(self.cmd_key, "cmd", i + 1, k, t, {"vr": vr[0]},
                      {"state_tick": own.tick, "state_stamp_ns": own.stamp_ns})
         self.tel["ticks"].append(float(own.tick))
@@ -171,6 +180,7 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
         return msg
 
     loop = FixedRateLoop(sc.rate_hz)
+    cap = max(1, int(round(CATCH_UP_S * sc.rate_hz)))
     wall0 = time.perf_counter()
     inbox = node.inbox
     k = 0
@@ -193,7 +203,7 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
                 nbr = {j: note(key, inbox.find(key, k), now) for j, key in f.nbr_keys.items()}
                 leader = note(f.leader_key, inbox.find(f.leader_key, k), now) if f.needs_leader else None
                 est = {j: note(key, inbox.find(key, k), now) for j, key in f.est_keys.items()}
-                f.step(node, k, own, nbr, leader, est, {})
+                f.step(node, k, own, nbr, leader, est)
                 f.flush(node)
             k += 1
         else:
@@ -205,19 +215,29 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
                 if any(item is None for item in items.values()):
                     continue                       # not everything heard yet: hold
                 own_item = items[f.own_key]
-                if own_item[0].seq == f.last_own_seq:
-                    f.held += 1                    # no new measurement since the last command: hold
-                    continue
-                f.last_own_seq = own_item[0].seq
                 f.start_estimate(node, own_item[0], items[f.leader_key][0] if f.needs_leader else None)
                 est_items = {j: inbox.latest(key) for j, key in f.est_keys.items()}
                 if any(item is None for item in est_items.values()):
                     continue
+                f.stale += own_item[0].seq == f.last_own_seq
+                f.last_own_seq = own_item[0].seq
                 own = note(f.own_key, own_item, now)
                 nbr = {j: note(key, items[key], now) for j, key in f.nbr_keys.items()}
                 leader = note(f.leader_key, items[f.leader_key], now) if f.needs_leader else None
                 est = {j: note(f.est_keys[j], item, now) for j, item in est_items.items()}
-                f.step(node, k, own, nbr, leader, est, {})
+                # The step objects are fixed-rate: one step is one period.  After a stall
+                # the loop skipped periods; stepping once would leave the observers' clock
+                # behind the plant's, so the skipped periods are stepped too (on the newest
+                # samples, up to CATCH_UP_S), and only the last one publishes.
+                steps = 1 if f.last_k is None else k - f.last_k
+                if steps > cap:
+                    f.lost += steps - cap
+                    steps = cap
+                f.caught_up += steps - 1
+                for _ in range(steps - 1):
+                    f.step(node, k, own, nbr, leader, est, publish=False)
+                f.step(node, k, own, nbr, leader, est)
+                f.last_k = k
                 f.flush(node)
     for f in followers:
         f.flush(node, force=True)
@@ -225,7 +245,8 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
     timing["wall_s"] = time.perf_counter() - wall0
     node.write_report(report_path, {
         "role": "controller", "agents": [i + 1 for i in agents], "timing": timing,
-        "held_ticks": {str(f.i + 1): f.held for f in followers},
+        "steps": {str(f.i + 1): {"stale_measurement": f.stale, "caught_up": f.caught_up, "lost": f.lost}
+                  for f in followers},
         "subscribed": node.inbox.keys,
         "edges": {key: {"age_s": quantiles(ages[key]), "network_s": quantiles(nets[key]),
                         "waiting_s": quantiles(waits[key])} for key in node.inbox.keys},
