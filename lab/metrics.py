@@ -8,6 +8,8 @@ from .scenario import Scenario
 
 
 def _rms(a: np.ndarray) -> float:
+    """RMS over the finite entries (a networked run leaves NaN where no telemetry came)."""
+    a = a[np.isfinite(a)]
     return float(np.sqrt(np.mean(np.square(a)))) if a.size else float("nan")
 
 
@@ -51,7 +53,9 @@ def summarize(sc: Scenario, tr: Trajectories) -> dict:
     }
     k_run = tr.ticks_run
     if k_run > 0:
-        out["saturation_fraction"] = float(np.mean(tr.clipped[:k_run]))
+        known = np.isfinite(tr.vr[:k_run])
+        if known.any():
+            out["saturation_fraction"] = float(np.mean(tr.clipped[:k_run][known]))
     if not finished:
         return out
     sl = slice(tail0, ticks + 1)
