@@ -7,6 +7,7 @@ A bad scenario or argument is one line on stderr and exit status 2, never a trac
 from __future__ import annotations
 
 import argparse
+import os
 import pathlib
 import sys
 import warnings
@@ -143,20 +144,27 @@ def _node(args) -> int:
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
     node.install_signal_handlers()
+    rc = 1
     try:
         if args.command == "plant":
             from .plant_node import run_plant
-            return run_plant(sc, node, lockstep=args.lockstep, ticks=sc.ticks, expect=expect,
-                             report_path=args.report, ready_timeout=args.ready_timeout)
-        if args.command == "controller":
+            rc = run_plant(sc, node, lockstep=args.lockstep, ticks=sc.ticks, expect=expect,
+                           report_path=args.report, ready_timeout=args.ready_timeout)
+        elif args.command == "controller":
             from .controller_node import run_controllers
-            return run_controllers(sc, node, agents, lockstep=args.lockstep, expect=expect,
-                                   report_path=args.report, ready_timeout=args.ready_timeout)
-        from .recorder_node import run_recorder
-        return run_recorder(node, args.output, expect=expect, report_path=args.report,
-                            ready_timeout=args.ready_timeout)
+            rc = run_controllers(sc, node, agents, lockstep=args.lockstep, expect=expect,
+                                 report_path=args.report, ready_timeout=args.ready_timeout)
+        else:
+            from .recorder_node import run_recorder
+            rc = run_recorder(node, args.output, expect=expect, report_path=args.report,
+                              ready_timeout=args.ready_timeout)
     finally:
         node.close()
+    # Everything is written and the session closed; zenoh's native teardown at interpreter
+    # exit takes most of a second more, which a run stopping in 2 s cannot spare.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
 
 
 def _run_networked(args) -> int:
@@ -183,12 +191,13 @@ def _run_networked(args) -> int:
         print(f"smdob: no recording was made ({result['failed'] or 'interrupted'}); see {out_dir}/logs/",
               file=sys.stderr)
         return 1
-    tr, stats = trajectories_from_recording(sc, recording, sc.ticks, wall_s=result["wall_s"])
+    tr, stats = trajectories_from_recording(sc, recording, sc.ticks, wall_s=result["wall_s"], run=result["run"])
     summary = summarize(sc, tr)
     summary["transport"] = {"mode": "lockstep" if args.lockstep else "real-time", "run": result["run"],
                             "processes": len(result["info"]["processes"]), "interrupted": result["interrupted"],
                             "failed": result["failed"], "exit_codes": result["exit_codes"],
-                            "killed": result["stopped"]["killed"], "recording": stats}
+                            "killed": result["stopped"]["killed"], "stop_s": result["stopped"]["stop_s"],
+                            "recording": stats}
     summary["timing"] = timing_summary(out_dir, result["info"])
     written = write_run(sc, tr, summary, out_dir, figures=not args.no_figures)
     print(table(summary))

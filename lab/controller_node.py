@@ -66,6 +66,8 @@ class _Follower:
         self.stale = 0           # steps on a measurement already used
         self.caught_up = 0       # extra steps run after a stall, to keep the observers' clock
         self.lost = 0            # periods beyond the catch-up cap, not stepped
+        self.idle = 0            # ticks without a command: inputs older than the watchdog
+        self.stepped = 0         # periods the step objects advanced (real time)
 
     def state_keys(self) -> list[str]:
         return [self.own_key, *self.nbr_keys.values(), *([self.leader_key] if self.needs_leader else [])]
@@ -181,6 +183,7 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
 
     loop = FixedRateLoop(sc.rate_hz)
     cap = max(1, int(round(CATCH_UP_S * sc.rate_hz)))
+    timeout_ns = int(sc.plant_net["command_timeout_s"] * 1e9)
     wall0 = time.perf_counter()
     inbox = node.inbox
     k = 0
@@ -219,6 +222,10 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
                 est_items = {j: inbox.latest(key) for j, key in f.est_keys.items()}
                 if any(item is None for item in est_items.values()):
                     continue
+                oldest = min(item[0].stamp_ns for item in (*items.values(), *est_items.values()))
+                if now - oldest > timeout_ns:
+                    f.idle += 1                    # inputs older than the plant's watchdog: no command
+                    continue                       # (the plant falls back; ended or frozen inputs)
                 f.stale += own_item[0].seq == f.last_own_seq
                 f.last_own_seq = own_item[0].seq
                 own = note(f.own_key, own_item, now)
@@ -237,6 +244,7 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
                 for _ in range(steps - 1):
                     f.step(node, k, own, nbr, leader, est, publish=False)
                 f.step(node, k, own, nbr, leader, est)
+                f.stepped += steps
                 f.last_k = k
                 f.flush(node)
     for f in followers:
@@ -245,8 +253,8 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
     timing["wall_s"] = time.perf_counter() - wall0
     node.write_report(report_path, {
         "role": "controller", "agents": [i + 1 for i in agents], "timing": timing,
-        "steps": {str(f.i + 1): {"stale_measurement": f.stale, "caught_up": f.caught_up, "lost": f.lost}
-                  for f in followers},
+        "steps": {str(f.i + 1): {"stepped": f.stepped, "stale_measurement": f.stale, "caught_up": f.caught_up,
+                                 "lost": f.lost, "idle": f.idle} for f in followers},
         "subscribed": node.inbox.keys,
         "edges": {key: {"age_s": quantiles(ages[key]), "network_s": quantiles(nets[key]),
                         "waiting_s": quantiles(waits[key])} for key in node.inbox.keys},

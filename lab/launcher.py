@@ -68,7 +68,7 @@ def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: 
     (out_dir / "reports").mkdir(exist_ok=True)
     scenario_file = out_dir / "scenario.json"
     scenario_file.write_text(json.dumps(sc.raw, indent=2) + "\n", encoding="utf-8")
-    (out_dir / "run.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+    _write_json(out_dir / "run.json", info)
 
     stop = {"asked": False}
 
@@ -100,7 +100,7 @@ def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: 
                                            preexec_fn=_die_with_parent, env={**os.environ, "PYTHONUNBUFFERED": "1"})
             log.close()
             spec["pid"] = procs[name].pid
-        (out_dir / "run.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+        _write_json(out_dir / "run.json", info)
         # The run lasts as long as the plant: a controller that dies is the plant's to survive
         # (its watchdog falls back and counts); it is reported, and the status is 1.
         while not stop["asked"]:
@@ -112,6 +112,11 @@ def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: 
             if procs["recorder"].poll() is not None:
                 failed = f"recorder exited early with status {procs['recorder'].returncode}"
                 break
+            if lockstep:                          # lockstep cannot go on without every follower
+                dead = [n for n, p in procs.items() if p.poll() is not None]
+                if dead:
+                    failed = f"{dead[0]} exited early with status {procs[dead[0]].returncode}"
+                    break
             time.sleep(0.05)
         if failed is None:
             dead = [n for n, p in procs.items() if n != "plant" and p.poll() is not None]
@@ -127,8 +132,16 @@ def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: 
             "failed": failed, "exit_codes": {n: p.returncode for n, p in procs.items()}, "stopped": stopped}
 
 
+def _write_json(path: pathlib.Path, data: dict) -> None:
+    """Replace ``path`` atomically: a reader never sees half a file."""
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
 def _stop_all(procs: dict) -> dict:
     """SIGTERM everything still running, SIGKILL what is left after the grace period."""
+    t0 = time.monotonic()
     for p in procs.values():
         if p.poll() is None:
             p.send_signal(signal.SIGTERM)
@@ -138,13 +151,14 @@ def _stop_all(procs: dict) -> dict:
             p.wait(max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
             pass
+    stopped_s = time.monotonic() - t0          # until every child had exited or was due a SIGKILL
     killed = []
     for name, p in procs.items():
         if p.poll() is None:
             p.kill()
             p.wait()
             killed.append(name)
-    return {"killed": killed}
+    return {"killed": killed, "stop_s": stopped_s}
 
 
 def timing_summary(out_dir: pathlib.Path, info: dict) -> dict:
@@ -158,7 +172,10 @@ def timing_summary(out_dir: pathlib.Path, info: dict) -> dict:
     for name, r in reports.items():
         t = r.get("timing", {})
         out["processes"][name] = {k: t.get(k) for k in ("deadline_miss_fraction", "jitter_p50_s", "jitter_p99_s",
-                                                        "ticks_due", "ticks_run", "missed", "wall_s")}
+                                                        "ticks_due", "ticks_run", "missed", "wall_s",
+                                                        "started_wall")}
+        if "steps" in r:
+            out["processes"][name]["steps"] = r["steps"]
         out["rejected"][name] = r.get("rejected", {})
         for key, e in r.get("edges", {}).items():
             out["edges"][f"{name}<-{key}"] = {
@@ -169,5 +186,6 @@ def timing_summary(out_dir: pathlib.Path, info: dict) -> dict:
     out["sensor_to_command_latency_s"] = plant.get("sensor_to_command_latency_s")
     out["command_network_s"] = plant.get("command_network_s")
     out["fallback_ticks"] = plant.get("fallback_ticks")
+    out["plant_ticks"] = plant.get("ticks")
     out["recorder_frames"] = reports.get("recorder", {}).get("frames")
     return out

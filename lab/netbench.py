@@ -27,13 +27,31 @@ from transport.loop import FixedRateLoop
 from .pingpong import ping
 
 
-def bare_loop(rate_hz: float, seconds: float) -> dict:
+def bare_loop(rate_hz: float, seconds: float, out_path: str, stop: dict | None = None) -> None:
+    """A fixed-rate loop doing nothing; saves the wall time and the miss count of every tick
+    (also when ``stop["now"]`` is set early, as SIGTERM does)."""
     loop = FixedRateLoop(rate_hz)
     loop.start()
+    walls, missed = [], []
     n = int(round(rate_hz * seconds))
-    while loop.tick < n - 1:
+    stop = stop if stop is not None else {"now": False}
+    while loop.tick < n - 1 and not stop["now"]:
+        before = loop.missed
         loop.wait()
-    return loop.report()
+        walls.append(time.time())
+        missed.append(loop.missed - before)
+    np.savez(out_path, wall=np.array(walls), missed=np.array(missed), period=loop.period)
+
+
+def _bare_during(path: str, start: float | None, seconds: float) -> dict:
+    """The bare loop's misses over the same wall-clock window as the measured process."""
+    z = np.load(path)
+    wall, missed, period = z["wall"], z["missed"], float(z["period"])
+    if start is not None:
+        sel = (wall >= start) & (wall <= start + seconds)
+        wall, missed = wall[sel], missed[sel]
+    due = len(wall) + int(missed.sum())
+    return {"deadline_miss_fraction": float(missed.sum()) / due if due else float("nan"), "ticks": int(due)}
 
 
 def _run(paper, out: pathlib.Path, *args) -> dict:
@@ -70,19 +88,30 @@ def _hops(timing: dict) -> dict:
 
 def run_network_bench(paper, seconds: float = 10.0) -> int:
     print(f"smdob bench --network: paper scenario over zenoh, {seconds:g} s per rate")
-    rtt = np.array(ping(count=2000)["rtt_s"])
+    pp = ping(count=2000)
+    rtt = np.array(pp["rtt_s"])
     half = float(np.median(rtt)) / 2
     print(f"\nping-pong round trip (2 processes): p50 {np.median(rtt) * 1e6:.0f} us, "
-          f"p99 {np.percentile(rtt, 99) * 1e6:.0f} us, min {rtt.min() * 1e6:.0f} us")
+          f"p99 {np.percentile(rtt, 99) * 1e6:.0f} us, min {rtt.min() * 1e6:.0f} us, lost {pp['lost']}")
     with tempfile.TemporaryDirectory() as tmp:
         for rate in (1000.0, 100.0):
-            bare = bare_loop(rate, seconds)
+            # the bare loop runs beside the networked run, over its whole length
+            bare_path = str(pathlib.Path(tmp) / f"bare{int(rate)}.npz")
+            bare_proc = subprocess.Popen([sys.executable, "-m", "lab.netbench", "bare", str(rate),
+                                          str(seconds + 20), bare_path], stdin=subprocess.DEVNULL)
             s = _run(paper, pathlib.Path(tmp) / f"rt{int(rate)}", "--duration", str(seconds),
                      "--set", f"controller.rate_hz={rate}")
+            bare_proc.terminate()
+            bare_proc.wait()
             t = s["timing"]
+            plant_start = t["processes"]["plant"].get("started_wall")
+            try:
+                bare = _bare_during(bare_path, plant_start, seconds)
+            except (OSError, ValueError):         # terminated before it saved: run it alone
+                bare_loop(rate, seconds, bare_path)
+                bare = _bare_during(bare_path, None, seconds)
             print(f"\n{rate:g} Hz, real time: stable {s['stable']}, tracking RMS {s['tracking_rms_tail']}")
-            print(f"  bare Python loop (no zenoh): misses {bare['deadline_miss_fraction'] * 100:6.2f} %, "
-                  f"jitter p99 {_ms(bare['jitter_p99_s'])} ms")
+            print(f"  bare Python loop (no zenoh, run beside it): misses {bare['deadline_miss_fraction'] * 100:6.2f} %")
             for name, p in t["processes"].items():
                 if p.get("deadline_miss_fraction") is None:
                     continue
@@ -105,3 +134,11 @@ def run_network_bench(paper, seconds: float = 10.0) -> int:
         print(f"\nlockstep: {ticks} ticks in {plant_wall:.2f} s of ticking = {ticks / plant_wall:.0f} ticks/s "
               f"(whole command {s['_wall']:.1f} s with start-up); target >= 1000 ticks/s")
     return 0
+
+
+if __name__ == "__main__":
+    if sys.argv[1] == "bare":
+        import signal
+        flag = {"now": False}
+        signal.signal(signal.SIGTERM, lambda *a: flag.update(now=True))
+        bare_loop(float(sys.argv[2]), float(sys.argv[3]), sys.argv[4], flag)

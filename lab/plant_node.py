@@ -89,12 +89,14 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
     wall0 = time.perf_counter()
     loop.start()
     k = 0
+    stuck = False
     while k < ticks and not node.stop.is_set():
         fb = np.zeros(n, dtype=bool)
         if lockstep:
             publish_state(k)
             ok = _wait(node, lambda: all(node.inbox.find(key, k, "state_tick") for key in cmd_keys))
             if not ok:
+                stuck = not node.stop.is_set()
                 break
             for i in range(n):
                 held[i] = take(i, node.inbox.find(cmd_keys[i], k, "state_tick")).arrays["vr"]
@@ -129,12 +131,12 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
     timing = loop.report() if not lockstep else {"ticks_run": plant.tick, "lockstep": True}
     timing["wall_s"] = time.perf_counter() - wall0
     node.write_report(report_path, {
-        "role": "plant", "ticks": plant.tick, "timing": timing,
+        "role": "plant", "ticks": plant.tick, "timing": timing, "stuck": stuck,
         "fallback_ticks": fallback_ticks.tolist(),
         "sensor_to_command_latency_s": quantiles(latency),
         "command_network_s": quantiles(cmd_net),
     })
-    return 0
+    return 4 if stuck else 0            # lockstep: a follower's command never came
 
 
 def _wait(node: Node, predicate, timeout: float = 30.0) -> bool:

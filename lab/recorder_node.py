@@ -9,12 +9,10 @@ received up to then is on disk and readable.
 """
 from __future__ import annotations
 
-import time
-
 import zenoh
 
 from transport import keys
-from transport.inbox import receive_ns
+from transport.inbox import arrival_ns
 from transport.node import Node
 from transport.recording import RecordingWriter
 
@@ -36,7 +34,7 @@ def run_recorder(node: Node, path, *, expect: list[str], report_path=None, ready
     def drain():
         for sub in subs:
             while (sample := sub.try_recv()) is not None:
-                writer.write(str(sample.key_expr), receive_ns(sample) or time.time_ns(), sample.payload.to_bytes())
+                writer.write(str(sample.key_expr), arrival_ns(sample), sample.payload.to_bytes())
         writer.flush()
 
     while not node.stop.wait(0.02):

@@ -19,7 +19,9 @@ from .runner import Trajectories
 from .scenario import Scenario
 
 
-def trajectories_from_recording(sc: Scenario, path, ticks: int, wall_s: float = float("nan")) -> tuple[Trajectories, dict]:
+def trajectories_from_recording(sc: Scenario, path, ticks: int, wall_s: float = float("nan"),
+                                run: str | None = None) -> tuple[Trajectories, dict]:
+    """``run``: keep only frames of this run id (a recording of another run is ignored)."""
     n, m = sc.n, sc.m
     shape_t = (ticks + 1, n, m)
     x, v = np.full(shape_t, np.nan), np.full(shape_t, np.nan)
@@ -32,11 +34,16 @@ def trajectories_from_recording(sc: Scenario, path, ticks: int, wall_s: float = 
     w = np.full((ticks, n, m), np.nan) if estimated else None
     fallback = np.zeros((ticks, n), dtype=bool)
     stats = {"frames": 0, "rejected": 0}
+    prefix = keys.prefix(run) + "/" if run else ""
+    rows = {"plant": {"x": (n, m), "v": (n, m), "x0": (m,), "v0": (m,), "u": (n, m), "fallback": (n,)},
+            "telemetry": {"vr": (m,), "sliding": (m,), "dh_hat": (m,), "w": (m,)}}
     for key, _arrival, payload in read_recording(path):
         stats["frames"] += 1
         try:
+            if not key.startswith(prefix):
+                raise ValueError("another run")
             kind, agent = keys.parse(key)
-            msg = decode(payload, kind=kind, agent=agent)
+            msg = decode(payload, kind=kind, agent=agent, shapes=rows.get(kind))
         except (ValueError, DecodeError):
             stats["rejected"] += 1
             continue

@@ -99,6 +99,16 @@ def test_real_time_run_at_1khz_tracks_within_twice_the_in_process_error(tmp_path
     assert summary["tracking_rms_tail"] <= 2 * reference["tracking_rms_tail"], (
         summary["tracking_rms_tail"], reference["tracking_rms_tail"], misses, timing["fallback_ticks"])
     assert set(timing["processes"]) >= {"plant", "controller-1", "controller-4", "recorder"}
+    # the observers' clock kept up with the plant's: every period was stepped (a controller
+    # that stepped once per loop iteration, or only on new samples, falls behind here)
+    plant_ticks = timing["plant_ticks"]
+    assert plant_ticks == 5000
+    for i in range(1, 5):
+        steps = timing["processes"][f"controller-{i}"]["steps"][str(i)]
+        assert steps["lost"] == 0
+        assert steps["stepped"] >= 0.95 * plant_ticks, (i, steps, plant_ticks)
+        # after the plant's last sample, at most one watchdog timeout (50 ms) of steps
+        assert steps["stepped"] <= plant_ticks + 55, (i, steps, plant_ticks)
     assert timing["sensor_to_command_latency_s"]["p50"] < 0.01
     assert all(rej == {} for rej in timing["rejected"].values())
 
@@ -111,7 +121,7 @@ def _start(out, *args):
     while time.monotonic() < deadline:                       # wait for the processes to start ticking
         info = out / "run.json"
         if info.exists():
-            spec = json.loads(info.read_text())
+            spec = json.loads(info.read_text())            # replaced atomically by the launcher
             if all("pid" in p for p in spec["processes"].values()) and (out / "recording.msgpack").exists() \
                     and (out / "recording.msgpack").stat().st_size > 10_000:
                 return proc, spec
@@ -142,6 +152,7 @@ def test_sigterm_stops_the_whole_run_within_2s_and_leaves_no_process(tmp_path):
     # every process of the run is gone within 2 s of the signal (the outputs are written after)
     stopped = json.loads((tmp_path / "summary.json").read_text())["transport"]
     assert stopped["interrupted"] and stopped["killed"] == []
+    assert stopped["stop_s"] < 2.0                             # every child gone within 2 s
     assert not any(_alive(pid) for pid in pids)
     assert time.monotonic() - t0 < 30
     assert (tmp_path / "trajectories.npz").exists()

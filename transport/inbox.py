@@ -12,7 +12,9 @@ Two ways to receive, the same reads:
   newest ``keep`` per key are kept, so the loop can wait for the one of a given tick.
 
 Either way a payload that fails validation is counted by reason and dropped, and a
-sequence number that does not advance (a duplicate, a reordering) is dropped too.
+sequence number that does not advance (a duplicate, a reordering) is dropped too,
+unless the message comes from a new lifetime of its sender (``origin``): then the
+sender restarted and its sequence starts over.
 All times are wall-clock nanoseconds (``time.time_ns``), the clock zenoh's stamps use.
 """
 from __future__ import annotations
@@ -26,14 +28,15 @@ import zenoh
 from .messages import DecodeError, decode
 
 
-def receive_ns(sample) -> int | None:
-    """The RECEIVE stamp zenoh put on ``sample`` (ns since the epoch), if the publisher asked for one."""
+def arrival_ns(sample) -> int:
+    """The RECEIVE stamp zenoh put on ``sample`` (ns since the epoch; publishers ask for one),
+    or now when it has none."""
     stack = sample.timestamp_stack
     if stack is not None:
         for rec in stack.records:
             if rec.point == zenoh.InterceptionPoint.RECEIVE:
                 return rec.timestamp().get_time_as_ntp64().as_nanos()
-    return None
+    return time.time_ns()
 
 
 class Inbox:
@@ -62,8 +65,7 @@ class Inbox:
             self._subs[key] = self._session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
         else:
             def on_sample(sample, key=key):
-                arrival = receive_ns(sample) or time.time_ns()
-                self._accept(key, sample.payload.to_bytes(), arrival)
+                self._accept(key, sample.payload.to_bytes(), arrival_ns(sample))
             self._subs[key] = self._session.declare_subscriber(key, on_sample)
 
     def _accept(self, key: str, payload: bytes, arrival: int) -> bool:
@@ -80,9 +82,11 @@ class Inbox:
             return False
         with self.cond:
             slot = self._slots[key]
-            if slot and msg.seq <= slot[-1][0].seq:
+            if slot and msg.origin == slot[-1][0].origin and msg.seq <= slot[-1][0].seq:
                 self.rejected["seq_not_advancing"] += 1
                 return False
+            if slot and msg.origin != slot[-1][0].origin:
+                slot.clear()                      # the sender restarted: its sequence starts over
             slot.append((msg, arrival))
             self.received[key] += 1
             # wake the waiting loop only when what it waits for is complete: one wake-up a
@@ -97,8 +101,7 @@ class Inbox:
         for key, sub in self._subs.items():
             sample = sub.try_recv()
             if sample is not None:
-                arrival = receive_ns(sample) or time.time_ns()
-                accepted += self._accept(key, sample.payload.to_bytes(), arrival)
+                accepted += self._accept(key, sample.payload.to_bytes(), arrival_ns(sample))
         return accepted
 
     def latest(self, key: str):

@@ -27,9 +27,11 @@ class FixedRateLoop:
         self.ticks_run = 0
         self.missed = 0
         self._starts: list[float] = []
+        self._ticks: list[int] = []
 
     def start(self, t0: float | None = None) -> None:
         self.t0 = self._clock() if t0 is None else t0
+        self.started_wall = time.time() - (self._clock() - self.t0)   # for lining up with other loops
 
     def due(self, k: int) -> float:
         return self.t0 + k * self.period
@@ -53,15 +55,20 @@ class FixedRateLoop:
         self.tick = k
         self.ticks_run += 1
         self._starts.append(now)
+        self._ticks.append(k)
         return k
 
     def report(self) -> dict:
         """``ticks``, ``deadline_miss_fraction`` over the ticks due, period jitter p50/p99 [s]."""
         due = self.tick + 1 if self.tick >= 0 else 0
-        starts = np.array(self._starts)
-        jitter = np.abs(np.diff(starts) - self.period) if starts.size > 1 else np.zeros(0)
+        starts, ticks = np.array(self._starts), np.array(self._ticks)
+        # period jitter: |interval - period| between consecutive ticks that both ran (an
+        # interval across skipped ticks is a miss, counted above, not a jitter)
+        consecutive = np.diff(ticks) == 1 if ticks.size > 1 else np.zeros(0, dtype=bool)
+        jitter = np.abs(np.diff(starts)[consecutive] - self.period) if starts.size > 1 else np.zeros(0)
         return {
             "rate_hz": 1.0 / self.period,
+            "started_wall": getattr(self, "started_wall", None),
             "ticks_due": due,
             "ticks_run": self.ticks_run,
             "missed": self.missed,

@@ -30,7 +30,9 @@ _SCHEMAS = {
     "plant": (("ticks", "x", "v", "x0", "v0", "u", "fallback"), (), ()),
 }
 SCHEMAS = {k: (frozenset(a), frozenset(b), c) for k, (a, b, c) in _SCHEMAS.items()}
-_TOP = ("version", "kind", "agent", "seq", "tick", "t", "stamp_ns", "arrays", "scalars")
+BATCHED = frozenset({"telemetry", "plant"})
+MAX_INT = 1 << 53
+_TOP = ("version", "kind", "agent", "origin", "seq", "tick", "t", "stamp_ns", "arrays", "scalars")
 _TOP_SET = frozenset(_TOP)
 
 
@@ -44,6 +46,9 @@ class DecodeError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class Message:
+    """``origin`` identifies the sending process's lifetime (a random number drawn at its
+    start): sequence numbers restart from 0 when it changes, as after a restart."""
+
     kind: str
     agent: int
     seq: int
@@ -52,6 +57,7 @@ class Message:
     stamp_ns: int
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     scalars: dict[str, float | int] = field(default_factory=dict)
+    origin: int = 0
 
 
 def encode(msg: Message) -> bytes:
@@ -61,7 +67,8 @@ def encode(msg: Message) -> bytes:
         a = np.ascontiguousarray(arr, dtype="<f8")
         arrays[name] = [list(a.shape), a.tobytes()]
     return msgpack.packb({
-        "version": SCHEMA_VERSION, "kind": msg.kind, "agent": int(msg.agent), "seq": int(msg.seq),
+        "version": SCHEMA_VERSION, "kind": msg.kind, "agent": int(msg.agent), "origin": int(msg.origin),
+        "seq": int(msg.seq),
         "tick": int(msg.tick), "t": float(msg.t), "stamp_ns": int(msg.stamp_ns),
         "arrays": arrays, "scalars": dict(msg.scalars),
     }, use_bin_type=True)
@@ -120,7 +127,7 @@ def decode(payload: bytes, *, kind: str | None = None, agent: int | None = None,
     if raw.keys() != _TOP_SET:
         raise DecodeError("field", f"fields {sorted(map(str, set(raw) ^ _TOP_SET))} wrong")
     k = raw["kind"]
-    if k not in SCHEMAS:
+    if k.__class__ is not str or k not in SCHEMAS:
         raise DecodeError("kind", f"unknown kind {k!r}")
     if kind is not None and k != kind:
         raise DecodeError("kind", f"kind {k!r} on a {kind!r} key")
@@ -128,6 +135,9 @@ def decode(payload: bytes, *, kind: str | None = None, agent: int | None = None,
     if agent is not None and sender != agent:
         raise DecodeError("agent", f"agent {sender} on the key of agent {agent}")
     seq, tick = _int("seq", raw["seq"]), _int("tick", raw["tick"])
+    origin = _int("origin", raw["origin"])
+    if seq > MAX_INT or tick > MAX_INT or origin > MAX_INT:
+        raise DecodeError("range", "seq, tick or origin beyond 2**53")
     stamp = _int("stamp_ns", raw["stamp_ns"])
     t = raw["t"]
     if t.__class__ is not float or not math.isfinite(t):
@@ -142,7 +152,7 @@ def decode(payload: bytes, *, kind: str | None = None, agent: int | None = None,
     arrays = {}
     for name in arrays_in:
         arr = _array(name, arrays_in[name])
-        if shapes is not None and name in shapes and arr.shape != tuple(shapes[name]):
+        if shapes is not None and k not in BATCHED and name in shapes and arr.shape != tuple(shapes[name]):
             raise DecodeError("shape", f"array {name} of shape {arr.shape}, expected {tuple(shapes[name])}")
         arrays[name] = arr
     scalars = {}
@@ -154,4 +164,12 @@ def decode(payload: bytes, *, kind: str | None = None, agent: int | None = None,
     missing = [s for s in scalars_needed if s not in scalars]
     if missing:
         raise DecodeError("field", f"{k} lacks scalars {missing}")
-    return Message(k, sender, seq, tick, t, stamp, arrays, scalars)
+    if k in BATCHED:              # one row per tick: every array has as many rows as "ticks"
+        rows = arrays["ticks"].shape
+        if len(rows) != 1 or any(a.ndim < 1 or a.shape[0] != rows[0] for a in arrays.values()):
+            raise DecodeError("shape", f"{k} batch arrays disagree on the number of rows")
+        for name, row in (shapes or {}).items():
+            if name in arrays and arrays[name].shape[1:] != tuple(row):
+                raise DecodeError("shape", f"{k} array {name} rows of shape {arrays[name].shape[1:]}, "
+                                           f"expected {tuple(row)}")
+    return Message(k, sender, seq, tick, t, stamp, arrays, scalars, origin)

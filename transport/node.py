@@ -10,6 +10,7 @@ which each declared after its subscriptions.
 from __future__ import annotations
 
 import json
+import secrets
 import signal
 import threading
 import time
@@ -28,6 +29,7 @@ class Node:
 
     def __init__(self, names, run: str, listen=(), connect=(), config_file=None, mode: str = "poll"):
         self.names = [names] if isinstance(names, str) else list(names)
+        self.origin = secrets.randbits(31) + 1          # this process's lifetime, in every message
         self.name, self.run = "+".join(self.names), keys.check_run(run)
         self.stop = threading.Event()
         self.session = open_session(listen, connect, config_file)
@@ -74,7 +76,7 @@ class Node:
         seq = self._seq[key]
         self._seq[key] = seq + 1
         stamp = time.time_ns()
-        self._pubs[key].put(encode(Message(kind, agent, seq, tick, t, stamp, arrays, scalars or {})),
+        self._pubs[key].put(encode(Message(kind, agent, seq, tick, t, stamp, arrays, scalars or {}, self.origin)),
                             timestamp_instrumentation=self._instrument)
         return stamp
 

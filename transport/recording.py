@@ -11,7 +11,7 @@ import msgpack
 
 class RecordingWriter:
     def __init__(self, path):
-        self._fh = open(path, "ab")
+        self._fh = open(path, "wb")           # a recording holds one run, never an earlier one
         self._packer = msgpack.Packer(use_bin_type=True)
         self.frames = 0
 

@@ -28,12 +28,31 @@ def make_config(listen: list[str] = (), connect: list[str] = (), config_file: st
         conf = zenoh.Config()
         conf.insert_json5("mode", '"peer"')
         conf.insert_json5("scouting/multicast/enabled", "false")
-    if listen:
-        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    if connect:
-        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    for key, extra in (("listen/endpoints", listen), ("connect/endpoints", connect)):
+        if extra:
+            have = _endpoints(conf, key) if config_file else []   # the defaults are replaced
+            conf.insert_json5(key, json.dumps(have + [e for e in extra if e not in have]))
     return conf
+
+
+def _endpoints(conf: zenoh.Config, key: str) -> list[str]:
+    """The endpoints a configuration already has under ``key`` (added to, not replaced)."""
+    try:
+        value = json.loads(conf.get_json(key))
+    except Exception:                      # absent from the configuration
+        return []
+    if isinstance(value, dict):            # per-mode maps {peer: [...], ...}: the file's own mode
+        value = value.get(json.loads(conf.get_json("mode")) if _has(conf, "mode") else "peer", [])
+    return [e for e in value if isinstance(e, str)] if isinstance(value, list) else []
 
 
 def open_session(listen=(), connect=(), config_file=None) -> zenoh.Session:
     return zenoh.open(make_config(listen, connect, config_file))
+
+
+def _has(conf: zenoh.Config, key: str) -> bool:
+    try:
+        conf.get_json(key)
+        return True
+    except Exception:
+        return False
