@@ -80,16 +80,8 @@ def _run(scenario_path, overrides, out, figures=True) -> int:
     from .output import default_out_dir, table, write_run
     from .runner import simulate
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        sc = load(scenario_path, overrides)
-    for w in caught:
-        print(f"smdob: warning: {w.message}", file=sys.stderr)
-    out_dir = out or default_out_dir(sc)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)     # before the run, not after it
-    except OSError as exc:
-        raise ScenarioError(f"--out {out_dir}: cannot create the output folder ({exc.strerror})") from None
+    sc = _load_quiet(scenario_path, overrides)
+    out_dir = _make_out(out or default_out_dir(sc))
     tr = simulate(sc)
     summary = summarize(sc, tr)
     written = write_run(sc, tr, summary, out_dir, figures=figures)
@@ -98,7 +90,25 @@ def _run(scenario_path, overrides, out, figures=True) -> int:
     return 0
 
 
+def _make_out(out_dir: pathlib.Path) -> pathlib.Path:
+    """Create the output folder before the run, so that a bad --out costs no run."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ScenarioError(f"--out {out_dir}: cannot create the output folder ({exc.strerror})") from None
+    return out_dir
+
+
+def _with_duration(args) -> list[str]:
+    """The --set overrides, plus --duration as duration_s when given."""
+    overrides = list(args.overrides)
+    if getattr(args, "duration", None) is not None:
+        overrides.append(f"duration_s={args.duration}")
+    return overrides
+
+
 def _load_quiet(path, overrides):
+    """Load a scenario; its warnings become ``smdob: warning:`` lines on stderr."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         sc = load(path, overrides)
@@ -121,10 +131,7 @@ def _agents(text: str, n: int) -> list[int]:
 def _node(args) -> int:
     from transport.node import Node
 
-    overrides = list(args.overrides)
-    if getattr(args, "duration", None) is not None:
-        overrides.append(f"duration_s={args.duration}")
-    sc = _load_quiet(args.scenario, overrides)
+    sc = _load_quiet(args.scenario, _with_duration(args))
     controllers = [f"controller-{i + 1}" for i in range(sc.n)]
     if args.command == "plant":
         names = ["plant"]
@@ -173,17 +180,10 @@ def _run_networked(args) -> int:
     from .output import default_out_dir, table, write_run
     from .replay import trajectories_from_recording
 
-    overrides = list(args.overrides)
-    if args.duration is not None:
-        overrides.append(f"duration_s={args.duration}")
-    sc = _load_quiet(args.scenario, overrides)
+    sc = _load_quiet(args.scenario, _with_duration(args))
     if args.agents_per_process < 1:
         raise ScenarioError("--agents-per-process: must be >= 1")
-    out_dir = args.out or default_out_dir(sc)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ScenarioError(f"--out {out_dir}: cannot create the output folder ({exc.strerror})") from None
+    out_dir = _make_out(args.out or default_out_dir(sc))
     result = launch(sc, out_dir, lockstep=args.lockstep, per_process=args.agents_per_process,
                     config_file=args.zenoh_config)
     recording = out_dir / "recording.msgpack"

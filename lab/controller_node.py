@@ -169,8 +169,7 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
         for key in (f.cmd_key, f.est_key, f.tel_key):
             node.publisher(key)
     if not node.handshake(expect, ready_timeout):
-        node.write_report(report_path, {"error": "handshake timed out", "seen": sorted(node.seen("alive"))})
-        return 3
+        return node.handshake_failed(report_path)
 
     ages, nets, waits = defaultdict(list), defaultdict(list), defaultdict(list)
 

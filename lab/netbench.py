@@ -46,7 +46,7 @@ def bare_loop(rate_hz: float, seconds: float, out_path: str, stop: dict | None =
 def _bare_during(path: str, start: float | None, seconds: float) -> dict:
     """The bare loop's misses over the same wall-clock window as the measured process."""
     z = np.load(path)
-    wall, missed, period = z["wall"], z["missed"], float(z["period"])
+    wall, missed = z["wall"], z["missed"]
     if start is not None:
         sel = (wall >= start) & (wall <= start + seconds)
         wall, missed = wall[sel], missed[sel]

@@ -45,8 +45,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
     node.publisher(keys.leader(run))
     node.publisher(keys.plant_telemetry(run))
     if not node.handshake(expect, ready_timeout) or not node.wait_seen("ready", expect, ready_timeout):
-        node.write_report(report_path, {"error": "handshake timed out", "seen": sorted(node.seen("alive"))})
-        return 3
+        return node.handshake_failed(report_path)
 
     batch = telemetry_batch(sc.rate_hz)
     tel = {name: [] for name in ("ticks", "x", "v", "x0", "v0", "u", "fallback")}

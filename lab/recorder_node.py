@@ -25,11 +25,10 @@ def run_recorder(node: Node, path, *, expect: list[str], report_path=None, ready
             for key in keys.all_telemetry(node.run)]
     writer = RecordingWriter(path)
     if not node.handshake(expect, ready_timeout):
-        node.write_report(report_path, {"error": "handshake timed out", "seen": sorted(node.seen("alive"))})
         for sub in subs:
             sub.undeclare()
         writer.close()
-        return 3
+        return node.handshake_failed(report_path)
 
     def drain():
         for sub in subs:

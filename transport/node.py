@@ -107,6 +107,11 @@ class Node:
         self._declare("ready")
         return True
 
+    def handshake_failed(self, report_path) -> int:
+        """Report a start-up that timed out (or was stopped) and return the exit status 3."""
+        self.write_report(report_path, {"error": "handshake timed out", "seen": sorted(self.seen("alive"))})
+        return 3
+
     def write_report(self, path, report: dict) -> None:
         if path:
             report = {"name": self.name, "run": self.run, "rejected": dict(self.inbox.rejected),
