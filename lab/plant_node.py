@@ -89,6 +89,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
     loop.start()
     k = 0
     stuck = False
+    held_fb = np.ones(n, dtype=bool)                  # before any command: the safe one
     while k < ticks and not node.stop.is_set():
         fb = np.zeros(n, dtype=bool)
         if lockstep:
@@ -103,7 +104,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
             k = min(loop.wait(), ticks)
             while plant.tick < k:                     # a stall: the hardware kept moving
                 tel["x"].append(plant.x.copy()), tel["v"].append(plant.v.copy())
-                record(plant.tick, np.ascontiguousarray(plant.saturation.apply(held)), np.zeros(n, dtype=bool))
+                record(plant.tick, np.ascontiguousarray(plant.saturation.apply(held)), held_fb)
                 plant.step(held)
             if k >= ticks:
                 break
@@ -117,6 +118,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
                 else:
                     held[i] = take(i, item).arrays["vr"]
         fallback_ticks += fb
+        held_fb = fb                                  # what the held commands are, for catch-up rows
         tel["x"].append(plant.x.copy()), tel["v"].append(plant.v.copy())
         record(k, np.ascontiguousarray(plant.saturation.apply(held)), fb)
         plant.step(held)
