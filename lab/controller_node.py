@@ -134,16 +134,17 @@ def warm_up(sc: Scenario, i: int) -> None:
     sc.graph.row_disagreement(i, z[0], {j: z[0] for j in scratch.nbrs}, z[0])
 
 
-def _phase_locked_start(node: Node, own_key: str, period: float) -> float | None:
+def _phase_locked_start(node: Node, own_key: str, period: float, timeout: float) -> float | None:
     """The loop's first deadline: just after a measurement arrives, in ``time.perf_counter`` time.
 
     The plant publishes at its own fixed rate on the same clock, so a controller whose
     ticks fall ``margin`` after the plant's samples arrive uses each one fresh instead
-    of up to a period late (at 100 Hz that is 8 ms of waiting saved).  ``None`` (start
-    now) when no sample comes within a second.
+    of up to a period late (at 100 Hz that is 8 ms of waiting saved).  The plant starts
+    only when every process is ready, so the first sample may take a while; ``None``
+    (start now) when none comes within ``timeout``.
     """
     margin = min(0.5 * period, 0.002)
-    deadline = time.monotonic() + 1.0
+    deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and not node.stop.is_set():
         node.inbox.poll()
         item = node.inbox.latest(own_key)
@@ -187,7 +188,7 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
     inbox = node.inbox
     k = 0
     if not lockstep:
-        loop.start(_phase_locked_start(node, followers[0].own_key, loop.period))
+        loop.start(_phase_locked_start(node, followers[0].own_key, loop.period, ready_timeout))
     while not node.stop.is_set():
         if lockstep:
             need = [key for f in followers for key in f.state_keys()]
