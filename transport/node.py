@@ -114,8 +114,9 @@ class Node:
 
     def write_report(self, path, report: dict) -> None:
         if path:
-            report = {"name": self.name, "run": self.run, "rejected": dict(self.inbox.rejected),
-                      "received": dict(self.inbox.received), **report}
+            with self.inbox.cond:              # zenoh's threads may still be counting
+                counts = {"rejected": dict(self.inbox.rejected), "received": dict(self.inbox.received)}
+            report = {"name": self.name, "run": self.run, **counts, **report}
             with open(path, "w", encoding="utf-8") as fh:
                 json.dump(report, fh, indent=2)
 
