@@ -1,0 +1,113 @@
+"""Properties of the impairment models (issue 4, first part): seeded, bounded, as configured."""
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from transport.impairment import Channel, ChannelModel, GilbertElliott
+
+prob = st.floats(0.0, 1.0, allow_nan=False)
+
+
+def _send(ch: Channel, n: int, period: float = 1e-3):
+    return [ch.send(k * period, k) for k in range(n)]
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(0.0, 0.9), st.integers(0, 2**32 - 1))
+def test_bernoulli_loss_within_a_binomial_interval(p, seed):
+    n = 4000
+    ch = Channel("e", ChannelModel(loss=p), seed)
+    lost = sum(1 for arrivals in _send(ch, n) if not arrivals)
+    # |k - n p| <= 4.4 sigma: a false alarm about once in 100 000 runs
+    assert abs(lost - n * p) <= 4.4 * math.sqrt(n * p * (1 - p)) + 1
+    assert ch.realised()["lost"] == lost and ch.realised()["sent"] == n
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.floats(0.05, 0.5), st.floats(0.05, 0.5), st.floats(0.0, 0.3), st.floats(0.5, 1.0),
+       st.integers(0, 2**32 - 1))
+def test_gilbert_elliott_long_run_loss_matches_its_stationary_formula(p, r, lg, lb, seed):
+    """With p, r >= 0.05 the chain forgets its state within about 1 / (p + r) <= 10 messages,
+    so 100 000 messages give at least 10 000 independent ones: a standard deviation of at
+    most 0.005 on the loss rate; the test allows 0.025 (5 sigma)."""
+    burst = GilbertElliott(p, r, lg, lb)
+    ch = Channel("e", ChannelModel(burst=burst), seed)
+    n = 100_000
+    lost = sum(1 for arrivals in _send(ch, n) if not arrivals)
+    assert abs(lost / n - burst.stationary_loss) < 0.025
+
+
+def test_gilbert_elliott_losses_come_in_bursts():
+    """Same long-run loss, longer runs than independent losses: the point of the model."""
+    burst = GilbertElliott(p=0.02, r=0.2, loss_good=0.0, loss_bad=1.0)
+    ch = Channel("e", ChannelModel(burst=burst), 1)
+    runs, current = [], 0
+    for arrivals in _send(ch, 50_000):
+        if not arrivals:
+            current += 1
+        elif current:
+            runs.append(current)
+            current = 0
+    assert sum(runs) / len(runs) > 3.0           # mean burst 1 / r = 5; independent losses give ~1.1
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.0, 0.05), st.floats(0.0, 0.05), st.sampled_from(["uniform", "normal"]),
+       st.booleans(), st.integers(0, 2**32 - 1))
+def test_delays_are_within_bounds_and_never_negative(delay, jitter, kind, reorder, seed):
+    ch = Channel("e", ChannelModel(delay_s=delay, jitter_s=jitter, jitter=kind, reorder=reorder), seed)
+    for k, arrivals in enumerate(_send(ch, 500)):
+        (arrives,) = arrivals
+        d = arrives - k * 1e-3
+        assert d >= 0.0
+        if kind == "uniform" and reorder:
+            assert d <= delay + jitter + 1e-12
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.0, 0.02), st.floats(0.0, 0.02), prob, prob, st.integers(0, 2**32 - 1))
+def test_order_is_kept_when_reordering_is_off(delay, jitter, loss, dup, seed):
+    ch = Channel("e", ChannelModel(delay_s=delay, jitter_s=jitter, loss=loss, duplicate=dup), seed)
+    arrivals = [t for ts in _send(ch, 500) for t in ts]
+    assert arrivals == sorted(arrivals)
+
+
+def test_reordering_on_lets_messages_overtake():
+    ch = Channel("e", ChannelModel(delay_s=0.01, jitter_s=0.01, reorder=True), 3)
+    arrivals = [ts[0] for ts in _send(ch, 500)]
+    assert arrivals != sorted(arrivals)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1), prob, prob)
+def test_the_same_seed_gives_the_same_events(seed, loss, dup):
+    model = ChannelModel(delay_s=0.005, jitter_s=0.002, loss=loss, duplicate=dup,
+                         burst=GilbertElliott(0.1, 0.3))
+    a, b = Channel("e", model, seed), Channel("e", model, seed)
+    _send(a, 300)
+    _send(b, 300)
+    assert a.events == b.events
+
+
+def test_duplicates_are_logged_and_arrive_twice():
+    ch = Channel("e", ChannelModel(duplicate=1.0), 0)
+    assert all(len(ts) == 2 for ts in _send(ch, 10))
+    assert sum(e.what == "duplicated" for e in ch.events) == 10
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"loss": 1.5}, "loss"), ({"loss": float("nan")}, "loss"), ({"delay_s": -1.0}, "delay_s"),
+    ({"jitter": "cauchy"}, "jitter"), ({"duplicate": -0.1}, "duplicate"), ({"reorder": "yes"}, "reorder"),
+])
+def test_bad_models_name_the_parameter(kwargs, needle):
+    with pytest.raises(ValueError, match=needle):
+        ChannelModel(**kwargs)
+
+
+def test_a_chain_that_never_moves_is_refused():
+    with pytest.raises(ValueError, match="p and r"):
+        GilbertElliott(0.0, 0.0)
