@@ -26,7 +26,9 @@ from .plant_node import _wait, telemetry_batch
 from .scenario import Scenario
 
 
-CATCH_UP_S = 0.1       # at most this much real time is stepped through after a stall
+# At most this much real time is stepped through after a stall: a step is about 30 us,
+# so the few-hundred-millisecond stalls of these machines cost a few ms to catch up.
+CATCH_UP_S = 1.0
 
 
 def subscriptions(sc: Scenario, run: str, i: int) -> list[tuple[str, str, int]]:
