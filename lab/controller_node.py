@@ -22,7 +22,7 @@ from transport import keys
 from transport.loop import FixedRateLoop, quantiles
 from transport.node import Node
 
-from .plant_node import _wait, telemetry_batch
+from .plant_node import telemetry_batch
 from .scenario import Scenario
 
 
@@ -176,12 +176,18 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
 
     ages, nets, waits = defaultdict(list), defaultdict(list), defaultdict(list)
 
-    def note(key, item, now):
-        msg, arrival = item
-        ages[key].append((now - msg.stamp_ns) / 1e9)
-        nets[key].append((arrival - msg.stamp_ns) / 1e9)
-        waits[key].append((now - arrival) / 1e9)
-        return msg
+    def gather(f: _Follower, item_of, now):
+        """``(own, neighbours, leader, estimates)`` of follower f, noting each sample's age,
+        network time and waiting time; ``item_of(key)`` is ``(message, arrival_ns)``."""
+        def note(key):
+            msg, arrival = item_of(key)
+            ages[key].append((now - msg.stamp_ns) / 1e9)
+            nets[key].append((arrival - msg.stamp_ns) / 1e9)
+            waits[key].append((now - arrival) / 1e9)
+            return msg
+        return (note(f.own_key), {j: note(key) for j, key in f.nbr_keys.items()},
+                note(f.leader_key) if f.needs_leader else None,
+                {j: note(key) for j, key in f.est_keys.items()})
 
     loop = FixedRateLoop(sc.rate_hz)
     cap = max(1, int(round(CATCH_UP_S * sc.rate_hz)))
@@ -194,21 +200,17 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
     while not node.stop.is_set():
         if lockstep:
             need = [key for f in followers for key in f.state_keys()]
-            if not _wait(node, lambda: all(inbox.find(key, k) for key in need), timeout=1e9):
+            if not node.wait_until(lambda: all(inbox.find(key, k) for key in need), timeout=1e9):
                 break
             for f in followers:
                 f.start_estimate(node, inbox.find(f.own_key, k)[0],
                                  inbox.find(f.leader_key, k)[0] if f.needs_leader else None)
             need_est = [key for f in followers for key in f.est_keys.values()]
-            if not _wait(node, lambda: all(inbox.find(key, k) for key in need_est), timeout=1e9):
+            if not node.wait_until(lambda: all(inbox.find(key, k) for key in need_est), timeout=1e9):
                 break
             now = time.time_ns()
             for f in followers:
-                own = note(f.own_key, inbox.find(f.own_key, k), now)
-                nbr = {j: note(key, inbox.find(key, k), now) for j, key in f.nbr_keys.items()}
-                leader = note(f.leader_key, inbox.find(f.leader_key, k), now) if f.needs_leader else None
-                est = {j: note(key, inbox.find(key, k), now) for j, key in f.est_keys.items()}
-                f.step(node, k, own, nbr, leader, est)
+                f.step(node, k, *gather(f, lambda key: inbox.find(key, k), now))
                 f.flush(node)
             k += 1
         else:
@@ -230,10 +232,8 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
                     continue                       # (the plant falls back; ended or frozen inputs)
                 f.stale += own_item[0].seq == f.last_own_seq
                 f.last_own_seq = own_item[0].seq
-                own = note(f.own_key, own_item, now)
-                nbr = {j: note(key, items[key], now) for j, key in f.nbr_keys.items()}
-                leader = note(f.leader_key, items[f.leader_key], now) if f.needs_leader else None
-                est = {j: note(f.est_keys[j], item, now) for j, item in est_items.items()}
+                items.update((f.est_keys[j], item) for j, item in est_items.items())
+                own, nbr, leader, est = gather(f, items.__getitem__, now)
                 # The step objects are fixed-rate: one step is one period.  After a stall
                 # the loop skipped periods; stepping once would leave the observers' clock
                 # behind the plant's, so the skipped periods are stepped too (on the newest

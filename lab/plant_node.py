@@ -94,7 +94,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
         fb = np.zeros(n, dtype=bool)
         if lockstep:
             publish_state(k)
-            ok = _wait(node, lambda: all(node.inbox.find(key, k, "state_tick") for key in cmd_keys))
+            ok = node.wait_until(lambda: all(node.inbox.find(key, k, "state_tick") for key in cmd_keys))
             if not ok:
                 stuck = not node.stop.is_set()
                 break
@@ -138,14 +138,3 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
         "command_network_s": quantiles(cmd_net),
     })
     return 4 if stuck else 0            # lockstep: a follower's command never came
-
-
-def _wait(node: Node, predicate, timeout: float = 30.0) -> bool:
-    """Wait for ``predicate`` in short slices so that a stop request is seen within 50 ms."""
-    deadline = time.monotonic() + timeout
-    while not node.stop.is_set():
-        if node.inbox.wait_for(predicate, 0.05):
-            return True
-        if time.monotonic() > deadline:
-            return False
-    return False

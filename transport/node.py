@@ -107,6 +107,16 @@ class Node:
         self._declare("ready")
         return True
 
+    def wait_until(self, predicate, timeout: float = 30.0) -> bool:
+        """Wait for ``predicate`` on the inbox in short slices, so a stop is seen within 50 ms."""
+        deadline = time.monotonic() + timeout
+        while not self.stop.is_set():
+            if self.inbox.wait_for(predicate, 0.05):
+                return True
+            if time.monotonic() > deadline:
+                return False
+        return False
+
     def handshake_failed(self, report_path) -> int:
         """Report a start-up that timed out (or was stopped) and return the exit status 3."""
         self.write_report(report_path, {"error": "handshake timed out", "seen": sorted(self.seen("alive"))})
