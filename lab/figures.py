@@ -25,6 +25,7 @@ from .runner import Trajectories  # noqa: E402
 from .scenario import Scenario  # noqa: E402
 
 MAX_POINTS = 4000
+SMOOTH_S = 0.1          # running mean drawn over the chattering of Figures 2 and 5
 FIGSIZE = (8.0, 4.5)
 DPI = 120
 
@@ -67,6 +68,22 @@ def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tupl
     return t[keep], y[keep]
 
 
+def moving_mean(t: np.ndarray, y: np.ndarray, window_s: float) -> np.ndarray:
+    """Centred running mean of ``y`` over ``window_s`` seconds (NaN samples ignored)."""
+    if y.size < 2:
+        return y.astype(float)
+    dt = float(np.median(np.diff(t)))
+    w = max(1, int(round(window_s / dt)))
+    ok = np.isfinite(y)
+    csum = np.concatenate(([0.0], np.cumsum(np.where(ok, y, 0.0))))
+    ccnt = np.concatenate(([0], np.cumsum(ok)))
+    lo = np.clip(np.arange(y.size) - w // 2, 0, y.size)
+    hi = np.clip(lo + w, 0, y.size)
+    cnt = ccnt[hi] - ccnt[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(cnt > 0, (csum[hi] - csum[lo]) / cnt, np.nan)
+
+
 def _valid(tr: Trajectories) -> tuple[int, int]:
     """Rows to draw: (states, per-tick signals).  The final state row exists only for a full run."""
     ticks = tr.t.shape[0] - 1
@@ -86,8 +103,13 @@ def _bounds(sc: Scenario, c: int) -> list[float]:
 
 
 def _draw(sc: Scenario, number: int, path: pathlib.Path, t: np.ndarray, series: np.ndarray | None,
-          ylabel: str, leader: np.ndarray | None = None, bounds: bool = False, note: str = "") -> pathlib.Path:
-    """One figure: a subplot row per component, a line per follower; save as PNG and close."""
+          ylabel: str, leader: np.ndarray | None = None, bounds: bool = False, note: str = "",
+          smooth_s: float | None = None) -> pathlib.Path:
+    """One figure: a subplot row per component, a line per follower; save as PNG and close.
+
+    ``smooth_s``: for chattering signals, draw the raw band faintly and a running mean
+    over that many seconds on top, so that the agents can be told apart.
+    """
     m = sc.m
     fig, axes = plt.subplots(m, 1, figsize=FIGSIZE, sharex=True, squeeze=False)
     try:
@@ -98,7 +120,12 @@ def _draw(sc: Scenario, number: int, path: pathlib.Path, t: np.ndarray, series: 
                 ax.set_yticks([])
                 continue
             for i in range(series.shape[1]):
-                ax.plot(*envelope(t, series[:, i, c]), lw=0.8, label=f"agent {i + 1}")
+                if smooth_s is None:
+                    ax.plot(*envelope(t, series[:, i, c]), lw=0.8, label=f"agent {i + 1}")
+                    continue
+                raw, = ax.plot(*envelope(t, series[:, i, c]), lw=0.5, alpha=0.25)
+                ax.plot(*envelope(t, moving_mean(t, series[:, i, c], smooth_s)), lw=1.2,
+                        color=raw.get_color(), label=f"agent {i + 1} ({smooth_s:g} s mean)")
             if leader is not None:
                 ax.plot(*envelope(t, leader[:, c]), "k--", lw=1.0, label="leader")
             if bounds:
@@ -130,9 +157,9 @@ def write_figures(sc: Scenario, tr: Trajectories, out_dir: pathlib.Path) -> list
         paths.append(_draw(sc, 2, out_dir / FILES[2], tt, None, "", note=note))
     else:
         err = tr.dh_hat[:kt] - tr.dh[:-1][:kt]
-        paths.append(_draw(sc, 2, out_dir / FILES[2], tt, err, "dh_hat - dh"))
+        paths.append(_draw(sc, 2, out_dir / FILES[2], tt, err, "dh_hat - dh", smooth_s=SMOOTH_S))
     paths.append(_draw(sc, 3, out_dir / FILES[3], ts, tr.x[:ks], "x", leader=tr.x0[:ks]))
     paths.append(_draw(sc, 4, out_dir / FILES[4], ts, tr.x[:ks] - tr.x0[:ks, None, :], "x - x0"))
-    paths.append(_draw(sc, 5, out_dir / FILES[5], tt, tr.sliding[:kt], "alpha"))
+    paths.append(_draw(sc, 5, out_dir / FILES[5], tt, tr.sliding[:kt], "alpha", smooth_s=SMOOTH_S))
     paths.append(_draw(sc, 6, out_dir / FILES[6], tt, tr.u[:kt], "u", bounds=True))
     return paths

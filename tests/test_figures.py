@@ -69,3 +69,17 @@ def test_envelope_keeps_extremes(n):
     assert np.all(np.isin(yd, y)) and td[0] == t[0] and td[-1] == t[-1]
     if n <= 4000:
         assert yd.size == n
+
+
+def test_moving_mean_is_the_centred_window_average_and_skips_nan():
+    from lab.figures import moving_mean
+    t = np.arange(1000) * 1e-3
+    y = np.sin(37 * t) + np.where(np.arange(1000) % 2 == 0, 0.3, -0.3)   # chatter of +-0.3
+    got = moving_mean(t, y, 0.01)                                        # 10 samples
+    i = 500
+    assert got[i] == pytest.approx(np.mean(y[i - 5:i + 5]), abs=1e-12)
+    assert np.max(np.abs(got[5:-5] - np.sin(37 * t[5:-5]))) < 0.05      # the chatter averages out
+    y[100:104] = np.nan                                                  # a gap in the telemetry
+    got = moving_mean(t, y, 0.01)
+    assert np.isfinite(got).all()
+    assert got[105] == pytest.approx(np.mean(y[104:110]), abs=1e-12)     # the window, minus the gap
