@@ -82,8 +82,14 @@ def _run(scenario_path, overrides, out, figures=True) -> int:
 
     sc = _load_quiet(scenario_path, overrides)
     out_dir = _make_out(out or default_out_dir(sc))
-    tr = simulate(sc)
-    summary = summarize(sc, tr)
+    if sc.network is None:
+        tr = simulate(sc)
+        summary = summarize(sc, tr)
+    else:                                       # [network]: the virtual network, impaired
+        from .netsim import simulate_network
+        tr, edges = simulate_network(sc)
+        summary = summarize(sc, tr)
+        summary["network"] = {"seed": sc.network["seed"], "edges": edges}
     written = write_run(sc, tr, summary, out_dir, figures=figures)
     print(table(summary))
     print(f"wrote {out_dir}/: " + ", ".join(p.name for p in written))

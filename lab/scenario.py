@@ -38,7 +38,9 @@ DEFAULT_TAIL_S = 10.0   # metrics.tail_s when the scenario does not set it (clam
 
 # Allowed keys per table; a value of None means "any value, checked later".
 SCHEMA = {
-    "": {"name", "description", "duration_s", "seed", "graph", "plant", "leader", "controller", "metrics"},
+    "": {"name", "description", "duration_s", "seed", "graph", "plant", "leader", "controller", "metrics",
+         "network"},
+    "network": {"seed", "default", "sensor", "neighbour", "command", "leader"},
     "graph": {"adjacency", "pinning"},
     "plant": {"dynamics", "x0", "v0", "saturation", "unmatched", "matched", "substeps",
               "command_timeout_s", "safe_command"},
@@ -77,6 +79,7 @@ class Scenario:
     leader_velocity: LeaderVelocityParams
     tail_s: float
     divergence_bound: float
+    network: dict | None = None   # seed and one ChannelModel per channel, when [network] is given
 
     @property
     def rate_hz(self) -> float:
@@ -235,9 +238,61 @@ def build(raw: dict) -> Scenario:
     else:
         tail = min(DEFAULT_TAIL_S, duration)
     bound = float(_number("metrics.divergence_bound", metrics.get("divergence_bound", 1e3), positive=True))
+    network = _network(_table("network", raw["network"])) if "network" in raw else None
     return Scenario(raw=raw, name=name, duration_s=duration, graph=graph, n=n, m=m, x0=x0, v0=v0,
                     plant=plant, plant_net=plant_net, leader=leader, protocol=protocol, leader_velocity=leader_velocity,
-                    tail_s=tail, divergence_bound=bound)
+                    tail_s=tail, divergence_bound=bound, network=network)
+
+
+CHANNEL_KEYS = {"delay_ms", "jitter_ms", "jitter", "loss", "burst", "duplicate", "reorder"}
+BURST_KEYS = {"p", "r", "loss_good", "loss_bad"}
+
+
+def _channel_model(key: str, spec: dict):
+    from transport.impairment import ChannelModel, GilbertElliott
+
+    unknown = sorted(set(spec) - CHANNEL_KEYS)
+    if unknown:
+        raise ScenarioError(f"{key}.{unknown[0]}: unknown key (allowed: {', '.join(sorted(CHANNEL_KEYS))})")
+    kwargs = {}
+    for name, scale in (("delay_ms", 1e-3), ("jitter_ms", 1e-3)):
+        if name in spec:
+            kwargs[name.replace("_ms", "_s")] = _number(f"{key}.{name}", spec[name]) * scale
+    for name in ("jitter", "loss", "duplicate", "reorder"):
+        if name in spec:
+            kwargs[name] = spec[name]
+    burst = spec.get("burst", False)
+    try:
+        if burst is not False:
+            if not isinstance(burst, dict):
+                raise ScenarioError(f"{key}.burst: expected false or a table with p, r, loss_good, loss_bad")
+            bad = sorted(set(burst) - BURST_KEYS)
+            if bad:
+                raise ScenarioError(f"{key}.burst.{bad[0]}: unknown key (allowed: {', '.join(sorted(BURST_KEYS))})")
+            kwargs["burst"] = GilbertElliott(**burst)
+        return ChannelModel(**kwargs)
+    except ScenarioError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{key}: {exc}") from None
+
+
+def _network(spec: dict) -> dict:
+    """``[network]``: ``seed``, a ``default`` channel and per-channel overrides of it."""
+    seed = spec.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError(f"network.seed: expected an integer >= 0, got {seed!r}")
+    base = spec.get("default", {})
+    if not isinstance(base, dict):
+        raise ScenarioError("network.default: expected a table")
+    channels = {}
+    for name in ("sensor", "neighbour", "command", "leader"):
+        over = spec.get(name, {})
+        if not isinstance(over, dict):
+            raise ScenarioError(f"network.{name}: expected a table")
+        channels[name] = _channel_model(f"network.{name}" if name in spec else "network.default",
+                                        {**base, **over})
+    return {"seed": seed, "channels": channels}
 
 
 def _controller(c: dict) -> tuple[ProtocolParams, LeaderVelocityParams]:
