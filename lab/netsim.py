@@ -172,9 +172,7 @@ def simulate_network(sc: Scenario) -> tuple[Trajectories, dict]:
     t = np.arange(ticks + 1) / rate
     x0s[:], v0s[:] = sc.leader.positions(t), sc.leader.velocities(t)
     vr = rec["vr"]
-    clipped = np.zeros(vr.shape, dtype=bool)
-    finite = np.isfinite(vr)
-    clipped[finite] = sc.plant["saturation"].clipped(vr[finite])
+    clipped = sc.plant["saturation"].clipped(vr)      # a NaN (no command that tick) is not clipped
     tr = Trajectories(t=t, x=rec["x"], v=rec["v"], x0=x0s, v0=v0s, dh=sc.plant["unmatched"].values(t),
                       vr=vr, u=rec["u"], clipped=clipped, sliding=rec["sliding"], dh_hat=rec.get("dh_hat"),
                       w=rec.get("w"), ticks_run=k, wall_s=time.perf_counter() - wall0)

@@ -71,10 +71,11 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
             cmd_net.append((arrival - msg.stamp_ns) / 1e9)
         return msg
 
-    def record(k, u, fb):
-        """Telemetry row of tick k: the state at t_k and the input applied over [t_k, t_k+1)."""
+    def record(u, fb):
+        """Telemetry row of the current tick: the state at t_k and the input applied over [t_k, t_k+1)."""
         x0, v0 = plant.leader_state()
-        for name, value in (("ticks", float(k)), ("x0", x0), ("v0", v0), ("u", u), ("fallback", fb)):
+        for name, value in (("ticks", float(plant.tick)), ("x", plant.x.copy()), ("v", plant.v.copy()),
+                            ("x0", x0), ("v0", v0), ("u", u), ("fallback", fb)):
             tel[name].append(value)
 
     def flush(force=False):
@@ -103,8 +104,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
         else:
             k = min(loop.wait(), ticks)
             while plant.tick < k:                     # a stall: the hardware kept moving
-                tel["x"].append(plant.x.copy()), tel["v"].append(plant.v.copy())
-                record(plant.tick, np.ascontiguousarray(plant.saturation.apply(held)), held_fb)
+                record(np.ascontiguousarray(plant.saturation.apply(held)), held_fb)
                 plant.step(held)
             if k >= ticks:
                 break
@@ -119,15 +119,13 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
                     held[i] = take(i, item).arrays["vr"]
         fallback_ticks += fb
         held_fb = fb                                  # what the held commands are, for catch-up rows
-        tel["x"].append(plant.x.copy()), tel["v"].append(plant.v.copy())
-        record(k, np.ascontiguousarray(plant.saturation.apply(held)), fb)
+        record(np.ascontiguousarray(plant.saturation.apply(held)), fb)
         plant.step(held)
         flush()
         k = plant.tick
     if not node.stop.is_set() and plant.tick >= ticks:
         publish_state(plant.tick)                    # the final state, t = duration
-        tel["x"].append(plant.x.copy()), tel["v"].append(plant.v.copy())
-        record(plant.tick, np.zeros((n, m)), np.zeros(n, dtype=bool))   # no input after the end
+        record(np.zeros((n, m)), np.zeros(n, dtype=bool))   # no input after the end
     flush(force=True)
     timing = loop.report() if not lockstep else {"ticks_run": plant.tick, "lockstep": True}
     timing["wall_s"] = time.perf_counter() - wall0

@@ -69,9 +69,7 @@ def trajectories_from_recording(sc: Scenario, path, ticks: int, wall_s: float = 
     dh = sc.plant["unmatched"].values(t)
     done = np.flatnonzero(np.all(np.isfinite(x.reshape(ticks + 1, -1)), axis=1))
     ticks_run = int(done.max()) if done.size else 0
-    clipped = np.zeros((ticks, n, m), dtype=bool)
-    finite = np.isfinite(vr)
-    clipped[finite] = sc.plant["saturation"].clipped(vr[finite])
+    clipped = sc.plant["saturation"].clipped(vr)      # a NaN (no command that tick) is not clipped
     tr = Trajectories(t=t, x=x, v=v, x0=x0, v0=v0, dh=dh, vr=vr, u=u, clipped=clipped, sliding=sliding,
                       dh_hat=dh_hat, w=w, ticks_run=ticks_run, wall_s=wall_s)
     stats["fallback_ticks"] = fallback.sum(axis=0).tolist()
