@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -37,7 +38,7 @@ def test_gilbert_elliott_long_run_loss_matches_its_stationary_formula(p, r, lg, 
     burst = GilbertElliott(p, r, lg, lb)
     ch = Channel("e", ChannelModel(burst=burst), seed)
     n = 100_000
-    lost = sum(1 for arrivals in _send(ch, n) if not arrivals)
+    lost = int(np.isnan(ch.schedule(np.arange(n) * 1e-3)[0]).sum())
     assert abs(lost / n - burst.stationary_loss) < 0.025
 
 
@@ -111,3 +112,32 @@ def test_bad_models_name_the_parameter(kwargs, needle):
 def test_a_chain_that_never_moves_is_refused():
     with pytest.raises(ValueError, match="p and r"):
         GilbertElliott(0.0, 0.0)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1), prob, prob, st.booleans(), st.integers(1, 9000))
+def test_one_message_at_a_time_or_all_at_once_gives_the_same_arrivals(seed, loss, dup, reorder, split):
+    """The delay line of ``smdob run`` sends one message at a time, the virtual network a
+    whole schedule: for one seed they must make the same decisions (more than one block)."""
+    model = ChannelModel(delay_s=0.004, jitter_s=0.003, loss=loss, duplicate=dup, reorder=reorder,
+                         burst=GilbertElliott(0.05, 0.4))
+    times = [k * 1e-3 for k in range(10_000)]
+    a, b = Channel("e", model, seed), Channel("e", model, seed)
+    one = [a.send(t, k) for k, t in enumerate(times)]
+    first, copy = b.schedule(times[:split])
+    rest = b.schedule(times[split:])
+    first, copy = np.concatenate([first, rest[0]]), np.concatenate([copy, rest[1]])
+    many = [[float(x) for x in (f, c) if not math.isnan(x)] for f, c in zip(first, copy)]
+    assert one == many
+    assert a.events == b.events
+
+
+def test_changing_the_loss_rate_keeps_the_delays():
+    """Common random numbers: two sweep points differ by their parameters, not by their luck."""
+    times = np.arange(2000) * 1e-3
+    low = Channel("e", ChannelModel(delay_s=0.01, jitter_s=0.005, reorder=True, loss=0.1), 5).schedule(times)[0]
+    high = Channel("e", ChannelModel(delay_s=0.01, jitter_s=0.005, reorder=True, loss=0.4), 5).schedule(times)[0]
+    both = ~np.isnan(low) & ~np.isnan(high)
+    assert np.isnan(low).sum() < np.isnan(high).sum() and both.sum() > 1000
+    assert np.array_equal(low[both], high[both])
+    assert np.isnan(high[np.isnan(low)]).all()      # what the low rate lost, the high one lost too

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 JITTER_KINDS = ("uniform", "normal")
@@ -96,59 +97,133 @@ class Event:
     arrives: float | None
 
 
+_BLOCK = 4096          # decisions drawn per block
+
+
+@numba.njit(cache=True)
+def _gilbert_elliott(u_move, u_loss, p, r, loss_good, loss_bad, bad):   # pragma: no cover - compiled
+    """Step the two-state chain once per message; returns the losses and the last state."""
+    lost = np.empty(u_move.size, dtype=np.bool_)
+    for i in range(u_move.size):
+        bad = (u_move[i] >= r) if bad else (u_move[i] < p)
+        lost[i] = u_loss[i] < (loss_bad if bad else loss_good)
+    return lost, bad
+
+
 class Channel:
-    """One directed edge with its own random stream (``np.random.default_rng(seed)``)."""
+    """One directed edge with its own random stream (``np.random.default_rng(seed)``).
+
+    The random decisions about the i-th message sent on the channel (lost or not, its
+    delay, duplicated or not, the copy's delay) are drawn in blocks, the same numbers
+    whatever the model's parameters, and do not depend on when a message is sent.  So
+    :meth:`send` (one message, the wall-clock delay line of ``smdob run``) and
+    :meth:`schedule` (many at once, the virtual network of ``smdob sim``) make the same
+    decisions for the same seed, and two runs that differ only in, say, the loss rate
+    see the same delays (common random numbers: a sweep's points differ by their
+    parameters, not by their luck).
+    """
 
     def __init__(self, name: str, model: ChannelModel, seed: int | np.random.SeedSequence):
         self.name, self.model = name, model
         self._rng = np.random.default_rng(seed)
         self._bad = False
         self._last_arrival = -math.inf
-        self.events: list[Event] = []
+        self._drawn = 0                      # decisions drawn so far
+        self._offset = 0                     # the message the kept decisions start at
+        self._used = 0                       # messages sent so far
+        self._lost = np.empty(0, dtype=bool)
+        self._d1 = self._d2 = np.empty(0)
+        self._dup = np.empty(0, dtype=bool)
+        self._log_seq: list[np.ndarray] = []
+        self._log_sent: list[np.ndarray] = []
+        self._log_a1: list[np.ndarray] = []
+        self._log_a2: list[np.ndarray] = []
 
-    def _delay(self) -> float:
+    # -- decisions ---------------------------------------------------------------------
+    def _jitter(self, n: int) -> np.ndarray:
         m = self.model
-        if m.jitter_s == 0:
-            return m.delay_s
-        if m.jitter == "uniform":
-            d = m.delay_s + self._rng.uniform(-m.jitter_s, m.jitter_s)
-        else:
-            d = m.delay_s + self._rng.normal(0.0, m.jitter_s)
-        return max(0.0, d)                          # truncated at zero
+        noise = self._rng.uniform(-1.0, 1.0, n) if m.jitter == "uniform" else self._rng.standard_normal(n)
+        return np.maximum(0.0, m.delay_s + m.jitter_s * noise)            # truncated at zero
 
-    def _lost(self) -> bool:
-        m = self.model
-        lost = m.loss > 0 and self._rng.random() < m.loss
-        if m.burst is not None:
-            b = m.burst
-            self._bad = (self._rng.random() >= b.r) if self._bad else (self._rng.random() < b.p)
-            lost = (self._rng.random() < (b.loss_bad if self._bad else b.loss_good)) or lost
-        return lost
+    def _draw(self, need: int) -> None:
+        """Make sure decisions exist for the first ``need`` messages."""
+        while self._drawn < need:
+            n, m = _BLOCK, self.model
+            u_loss, u_move, u_state, u_dup = (self._rng.random(n) for _ in range(4))
+            d1, d2 = self._jitter(n), self._jitter(n)
+            lost = u_loss < m.loss
+            if m.burst is not None:
+                b = m.burst
+                burst, self._bad = _gilbert_elliott(u_move, u_state, b.p, b.r, b.loss_good, b.loss_bad, self._bad)
+                lost |= burst
+            keep = slice(self._used - self._offset, None)   # decisions already used are not kept
+            self._lost = np.concatenate([self._lost[keep], lost])
+            self._d1 = np.concatenate([self._d1[keep], d1])
+            self._d2 = np.concatenate([self._d2[keep], d2])
+            self._dup = np.concatenate([self._dup[keep], u_dup < m.duplicate])
+            self._offset = self._used
+            self._drawn += n
 
-    def _arrival(self, t: float) -> float:
-        arrives = t + self._delay()
-        if not self.model.reorder:
-            arrives = max(arrives, self._last_arrival)   # nothing overtakes what was sent before
-        self._last_arrival = max(self._last_arrival, arrives)
-        return arrives
+    def schedule(self, times, seqs=None) -> tuple[np.ndarray, np.ndarray]:
+        """Arrival times of the next ``len(times)`` messages, sent at ``times`` (non-decreasing):
+        ``(first, copy)``, NaN where a message was lost or not duplicated."""
+        times = np.asarray(times, dtype=float)
+        n = times.size
+        seqs = np.arange(self._used, self._used + n) if seqs is None else np.asarray(seqs, dtype=np.int64)
+        self._draw(self._used + n)
+        lo = self._used - self._offset
+        sel = slice(lo, lo + n)
+        a1 = np.where(self._lost[sel], np.nan, times + self._d1[sel])
+        a2 = np.where(self._lost[sel] | ~self._dup[sel], np.nan, times + self._d2[sel])
+        if not self.model.reorder:                  # nothing overtakes what was sent before
+            both = np.empty(2 * n + 1)
+            both[0] = self._last_arrival
+            both[1::2], both[2::2] = a1, a2
+            run = np.fmax.accumulate(both)          # the latest arrival so far, NaN skipped
+            a1 = np.where(np.isnan(a1), np.nan, run[1::2])
+            a2 = np.where(np.isnan(a2), np.nan, run[2::2])
+            self._last_arrival = float(run[-1])
+        self._used += n
+        self._log_seq.append(seqs)
+        self._log_sent.append(times)
+        self._log_a1.append(a1)
+        self._log_a2.append(a2)
+        return a1, a2
 
     def send(self, t: float, seq: int) -> list[float]:
         """Arrival times of the copies of message ``seq`` sent at ``t`` (empty: lost)."""
-        if self._lost():
-            self.events.append(Event(self.name, seq, t, "lost", None))
-            return []
-        times = [self._arrival(t)]
-        self.events.append(Event(self.name, seq, t, "delivered", times[0]))
-        if self.model.duplicate > 0 and self._rng.random() < self.model.duplicate:
-            times.append(self._arrival(t))
-            self.events.append(Event(self.name, seq, t, "duplicated", times[1]))
-        return times
+        a1, a2 = self.schedule([t], [seq])
+        return [float(a) for a in (a1[0], a2[0]) if not math.isnan(a)]
+
+    # -- the log -----------------------------------------------------------------------
+    def table(self) -> dict[str, np.ndarray]:
+        """Every message sent: ``seq``, ``sent``, ``arrives`` and ``copy_arrives`` (NaN: lost / none)."""
+        cat = (lambda parts, dtype: np.concatenate(parts) if parts else np.empty(0, dtype))
+        return {"seq": cat(self._log_seq, np.int64), "sent": cat(self._log_sent, float),
+                "arrives": cat(self._log_a1, float), "copy_arrives": cat(self._log_a2, float)}
+
+    @property
+    def events(self) -> list[Event]:
+        """The log as one :class:`Event` per decision (a duplicated message gives two)."""
+        tab, out = self.table(), []
+        for seq, sent, a1, a2 in zip(tab["seq"].tolist(), tab["sent"].tolist(), tab["arrives"].tolist(),
+                                     tab["copy_arrives"].tolist()):
+            if math.isnan(a1):
+                out.append(Event(self.name, seq, sent, "lost", None))
+                continue
+            out.append(Event(self.name, seq, sent, "delivered", a1))
+            if not math.isnan(a2):
+                out.append(Event(self.name, seq, sent, "duplicated", a2))
+        return out
 
     def realised(self) -> dict:
         """Loss rate and delay quantiles actually drawn, beside the configured ones."""
-        sent = sum(1 for e in self.events if e.what != "duplicated")
-        lost = sum(1 for e in self.events if e.what == "lost")
-        delays = np.array([e.arrives - e.sent for e in self.events if e.arrives is not None])
-        q = (lambda p: float(np.percentile(delays, p)) if delays.size else None)
+        tab = self.table()
+        sent = int(tab["seq"].size)
+        lost = int(np.isnan(tab["arrives"]).sum())
+        d = np.concatenate([tab["arrives"] - tab["sent"], tab["copy_arrives"] - tab["sent"]])
+        d = d[~np.isnan(d)]
+        q = (lambda p: float(np.percentile(d, p)) if d.size else None)
         return {"sent": sent, "lost": lost, "loss_rate": lost / sent if sent else None,
+                "duplicated": int((~np.isnan(tab["copy_arrives"])).sum()),
                 "delay_p50_s": q(50), "delay_p99_s": q(99), "delay_max_s": q(100)}
