@@ -134,22 +134,52 @@ class Graph:
         disagreement_step(z, z0, self.pinning, self._slot_idx, self._slot_w, out)
         return out
 
-    def row_disagreement(self, i: int, z_i, neighbours: dict[int, np.ndarray], z0=None) -> np.ndarray:
+    def row_disagreement(self, i: int, z_i, neighbours: dict[int, np.ndarray], z0=None,
+                         weights: dict[int, float] | None = None, pin: float | None = None) -> np.ndarray:
         """The same bracket for follower i alone, from the data it receives.
 
         ``neighbours`` maps each in-neighbour j to its ``z_j``; ``z0`` is needed only
         when ``b_i > 0``.  This is what a controller running in its own process uses.
+        ``weights`` and ``pin`` replace ``a_ij`` and ``b_i`` (see :meth:`row_weights`).
         """
         z_i = np.asarray(z_i, dtype=float)
+        b = self.pinning[i] if pin is None else pin
         if self.pinning[i] > 0:
             if z0 is None:
                 raise GraphError(f"follower {i + 1} is pinned to the leader but got no leader value")
-            acc = self.pinning[i] * (z_i - np.asarray(z0, dtype=float))
+            acc = b * (z_i - np.asarray(z0, dtype=float))
         else:
             acc = np.zeros_like(z_i)
         for j in self.in_neighbours(i):
-            acc += self.adjacency[i, j] * (z_i - neighbours[j])
+            a = self.adjacency[i, j] if weights is None else weights[j]
+            acc += a * (z_i - neighbours[j])
         return acc  # the batch's padded slots and zero pins add exact zeros: same values
+
+    def row_weights(self, i: int, fresh: dict[int, bool], leader_fresh: bool,
+                    policy: str = "drop") -> tuple[dict[int, float], float]:
+        """Row i's weights ``({j: a_ij}, b_i)`` when some of its inputs are stale.
+
+        ``hold``: the nominal weights (stale samples are used as they are).  ``drop``:
+        a stale neighbour's ``a_ij`` (and, when the leader's sample is stale, ``b_i``)
+        becomes 0 and the fresh ones are scaled by ``total / fresh total``, so that the
+        row keeps its total weight ``d_i + b_i`` and with it the gains the protocol was
+        tuned for.  When nothing in the row is fresh there is nothing to scale: the row
+        holds (nominal weights on the last samples).  All fresh: the nominal weights,
+        unscaled, exactly.
+        """
+        nbrs = self.in_neighbours(i)
+        a = {j: float(self.adjacency[i, j]) for j in nbrs}
+        b = float(self.pinning[i])
+        if policy == "hold" or (all(fresh[j] for j in nbrs) and (leader_fresh or b == 0.0)):
+            return a, b
+        if policy != "drop":
+            raise ValueError(f"stale policy: expected 'drop' or 'hold', got {policy!r}")
+        total = sum(a.values()) + b
+        kept = sum(a[j] for j in nbrs if fresh[j]) + (b if leader_fresh else 0.0)
+        if kept == 0.0:
+            return a, b
+        scale = total / kept
+        return ({j: a[j] * scale if fresh[j] else 0.0 for j in nbrs}, b * scale if leader_fresh else 0.0)
 
     def eigen_test(self) -> bool:
         """``Re(eig(L + B)) > 0``: the algebraic form of the reachability condition."""

@@ -39,6 +39,16 @@ class Stateful:
             else:
                 setattr(obj, name, value)
 
+    def restore_rows(self, snap: dict, rows) -> None:
+        """Put back the agents ``rows`` (a boolean mask or indices over the first axis) of a
+        snapshot of this very object, leaving the other agents as they are: a batch in
+        which some agents did not step this tick (the impaired virtual network).
+        Scalars are left alone."""
+        for name in self._arrays:
+            getattr(self, name)[rows] = snap[name][rows]
+        for name in self._children:
+            getattr(self, name).restore_rows(snap[name], rows)
+
     def _check(self, snap, plan: list) -> None:
         cls = type(self).__name__
         if not isinstance(snap, dict) or snap.get("type") != cls:

@@ -12,6 +12,8 @@ import pathlib
 import sys
 import warnings
 
+import numpy as np
+
 from .scenario import ScenarioError, load
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
@@ -86,11 +88,14 @@ def _run(scenario_path, overrides, out, figures=True) -> int:
         tr = simulate(sc)
         summary = summarize(sc, tr)
     else:                                       # [network]: the virtual network, impaired
-        from .netsim import simulate_network
-        tr, edges = simulate_network(sc)
+        from .netsim import event_table, report, simulate_network
+        tr, record = simulate_network(sc)
         summary = summarize(sc, tr)
-        summary["network"] = {"seed": sc.network["seed"], "edges": edges}
+        summary["network"] = report(sc, record)
     written = write_run(sc, tr, summary, out_dir, figures=figures)
+    if sc.network is not None:                  # the channels' logs and the samples each receiver used
+        np.savez_compressed(out_dir / "network.npz", **event_table(record))
+        written.append(out_dir / "network.npz")
     print(table(summary))
     print(f"wrote {out_dir}/: " + ", ".join(p.name for p in written))
     return 0

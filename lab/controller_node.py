@@ -65,40 +65,66 @@ class _Follower:
         self.tel = defaultdict(list)
         self.last_own_seq = -1
         self.last_k = None       # loop tick of the last step (real time)
-        self.stale = 0           # steps on a measurement already used
+        self.reused = 0          # steps on a measurement already used
         self.caught_up = 0       # extra steps run after a stall, to keep the observers' clock
         self.lost = 0            # periods beyond the catch-up cap, not stepped
-        self.idle = 0            # ticks without a command: inputs older than the watchdog
+        self.idle = 0            # steps without a command: own measurement stale
+        self.stale_inputs = 0    # stale inputs summed over steps (neighbours, estimates, leader)
+        self.last_idle = False
+        self.has_stepped = False
         self.stepped = 0         # periods the step objects advanced (real time)
 
     def state_keys(self) -> list[str]:
         return [self.own_key, *self.nbr_keys.values(), *([self.leader_key] if self.needs_leader else [])]
 
-    def step(self, node: Node, k: int, own, nbr, leader, est, publish: bool = True) -> None:
-        """One period from the messages given; publishes command, estimate and telemetry
-        (``publish=False``: a catch-up period after a stall, state advanced only)."""
+    def step(self, node: Node, k: int, own, nbr, leader, est, publish: bool = True,
+             ages: dict[str, float] | None = None) -> None:
+        """One period from the messages given; publishes estimate, command and telemetry
+        (``publish=False``: a catch-up period after a stall, state advanced only).
+
+        ``ages`` (seconds, per key) drive the stale policy (``controller.stale_*``): a
+        neighbour's or the leader's sample older than the timeout is stale and, under
+        ``drop``, leaves the row (:meth:`controller.Graph.row_weights`); an own
+        measurement older than the timeout makes the step idle: the objects advance
+        (their clock stays the plant's) but no command goes out, so the plant's
+        watchdog falls back to the safe command.
+        """
         g, i = self.sc.graph, self.i
+        timeout, policy = self.sc.stale["timeout_s"], self.sc.stale["policy"]
+        ages = ages or {}
+        fresh = (lambda key: ages.get(key, 0.0) <= timeout)
+        leader_fresh = fresh(self.leader_key)
+        wx, bx = g.row_weights(i, {j: fresh(key) for j, key in self.nbr_keys.items()}, leader_fresh, policy)
         x, v = own.arrays["x"][None], own.arrays["v"][None]
         x0 = leader.arrays["x0"] if leader is not None and self.pinned else None
         v0 = leader.arrays["v0"] if leader is not None else None
-        ex = g.row_disagreement(i, x[0], {j: m.arrays["x"] for j, m in nbr.items()}, x0)[None]
+        ex = g.row_disagreement(i, x[0], {j: m.arrays["x"] for j, m in nbr.items()}, x0, wx, bx)[None]
         evc = g.row_disagreement(i, v[0], {j: m.arrays["v"] for j, m in nbr.items()},
-                                 v0 if self.pinned else None)[None]
+                                 v0 if self.pinned else None, wx, bx)[None]
         t = k / self.sc.rate_hz
         if self.estimated:
+            ww, bw = g.row_weights(i, {j: fresh(key) for j, key in self.est_keys.items()}, leader_fresh, policy)
             v_ff = self.lve.w.copy()
             ew = g.row_disagreement(i, v_ff[0], {j: m.arrays["w"] for j, m in est.items()},
-                                    v0 if self.pinned else None)
+                                    v0 if self.pinned else None, ww, bw)
             self.lve.step(ew[None])
             if publish:   # the neighbours need it for the next tick: send it before the command
                 node.publish(self.est_key, "leader_estimate", i + 1, k + 1, t, {"w": self.lve.w[0]})
         else:
             v_ff = v0[None]
         vr = self.proto.step(x, v, ex, evc, v_ff)
+        idle = not fresh(self.own_key)
+        stale = sum(not fresh(key) for key in (*self.nbr_keys.values(), *self.est_keys.values(),
+                                                *([self.leader_key] if self.needs_leader else [])))
+        self.idle += idle
+        self.stale_inputs += stale
+        self.last_idle = idle
+        self.has_stepped = True
         if not publish:
             return
-        node.publish(self.cmd_key, "cmd", i + 1, k, t, {"vr": vr[0]},
-                     {"state_tick": own.tick, "state_stamp_ns": own.stamp_ns})
+        if not idle:
+            node.publish(self.cmd_key, "cmd", i + 1, k, t, {"vr": vr[0]},
+                         {"state_tick": own.tick, "state_stamp_ns": own.stamp_ns})
         self.tel["ticks"].append(float(own.tick))
         self.tel["vr"].append(vr[0].copy())
         self.tel["sliding"].append(self.proto.sliding[0].copy())
@@ -106,14 +132,23 @@ class _Follower:
             self.tel["dh_hat"].append(self.proto.dh_hat[0].copy())
         if self.estimated:
             self.tel["w"].append(v_ff[0])
+        self.tel["age_max"].append(max(ages.values(), default=0.0))
+        self.tel["stale"].append(float(stale))
+        self.tel["idle"].append(float(idle))
 
     def start_estimate(self, node: Node, own, leader) -> None:
-        """The ``measured`` start of the estimate: v0 when pinned, else the own velocity; published for tick 0."""
-        if self.estimated and not self.lve.started:
+        """The ``measured`` start of the estimate: v0 when pinned, else the own velocity.
+
+        Until the follower's first step it is published again at every call (once a
+        tick), unchanged: sent only once, a lost first estimate on a cycle of the graph
+        would keep every follower on that cycle waiting for the others forever."""
+        if not self.estimated or self.has_stepped:
+            return
+        if not self.lve.started:
             w0 = leader.arrays["v0"] if self.pinned else own.arrays["v"]
             self.lve.start(np.asarray(w0)[None])
-            node.publish(self.est_key, "leader_estimate", self.i + 1, own.tick, own.tick / self.sc.rate_hz,
-                         {"w": self.lve.w[0]})
+        node.publish(self.est_key, "leader_estimate", self.i + 1, own.tick, own.tick / self.sc.rate_hz,
+                     {"w": self.lve.w[0]})
 
     def flush(self, node: Node, force: bool = False) -> None:
         batch = telemetry_batch(self.sc.rate_hz)
@@ -191,7 +226,6 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
 
     loop = FixedRateLoop(sc.rate_hz)
     cap = max(1, int(round(CATCH_UP_S * sc.rate_hz)))
-    timeout_ns = int(sc.plant_net["command_timeout_s"] * 1e9)
     wall0 = time.perf_counter()
     inbox = node.inbox
     k = 0
@@ -226,14 +260,11 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
                 est_items = {j: inbox.latest(key) for j, key in f.est_keys.items()}
                 if any(item is None for item in est_items.values()):
                     continue
-                oldest = min(item[0].stamp_ns for item in (*items.values(), *est_items.values()))
-                if now - oldest > timeout_ns:
-                    f.idle += 1                    # inputs older than the plant's watchdog: no command
-                    continue                       # (the plant falls back; ended or frozen inputs)
-                f.stale += own_item[0].seq == f.last_own_seq
+                f.reused += own_item[0].seq == f.last_own_seq
                 f.last_own_seq = own_item[0].seq
                 items.update((f.est_keys[j], item) for j, item in est_items.items())
                 own, nbr, leader, est = gather(f, items.__getitem__, now)
+                age = {key: (now - item[0].stamp_ns) / 1e9 for key, item in items.items()}
                 # The step objects are fixed-rate: one step is one period.  After a stall
                 # the loop skipped periods; stepping once would leave the observers' clock
                 # behind the plant's, so the skipped periods are stepped too (on the newest
@@ -244,8 +275,8 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
                     steps = cap
                 f.caught_up += steps - 1
                 for _ in range(steps - 1):
-                    f.step(node, k, own, nbr, leader, est, publish=False)
-                f.step(node, k, own, nbr, leader, est)
+                    f.step(node, k, own, nbr, leader, est, publish=False, ages=age)
+                f.step(node, k, own, nbr, leader, est, ages=age)
                 f.stepped += steps
                 f.last_k = k
                 f.flush(node)
@@ -255,8 +286,9 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
     timing["wall_s"] = time.perf_counter() - wall0
     node.write_report(report_path, {
         "role": "controller", "agents": [i + 1 for i in agents], "timing": timing,
-        "steps": {str(f.i + 1): {"stepped": f.stepped, "stale_measurement": f.stale, "caught_up": f.caught_up,
-                                 "lost": f.lost, "idle": f.idle} for f in followers},
+        "steps": {str(f.i + 1): {"stepped": f.stepped, "stale_measurement": f.reused, "caught_up": f.caught_up,
+                                 "lost": f.lost, "idle": f.idle, "stale_inputs": f.stale_inputs}
+                  for f in followers},
         "subscribed": node.inbox.keys,
         "edges": {key: {"age_s": quantiles(ages[key]), "network_s": quantiles(nets[key]),
                         "waiting_s": quantiles(waits[key])} for key in node.inbox.keys},

@@ -11,9 +11,10 @@ from __future__ import annotations
 import copy
 import json
 import math
+import re
 import tomllib
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +34,8 @@ class LeaderVelocityWarning(UserWarning):
     """The leader-velocity gain does not exceed the leader's acceleration bound."""
 
 
+STALE_POLICIES = ("drop", "hold")
+DEFAULT_STALE_TIMEOUT_S = 0.1   # controller.stale_timeout_s: past it a sample is stale
 DEFAULT_TAIL_S = 10.0   # metrics.tail_s when the scenario does not set it (clamped to the duration)
 
 
@@ -40,13 +43,14 @@ DEFAULT_TAIL_S = 10.0   # metrics.tail_s when the scenario does not set it (clam
 SCHEMA = {
     "": {"name", "description", "duration_s", "seed", "graph", "plant", "leader", "controller", "metrics",
          "network"},
-    "network": {"seed", "default", "sensor", "neighbour", "command", "leader"},
+    "network": {"seed", "default", "sensor", "neighbour", "command", "leader", "edge"},
     "graph": {"adjacency", "pinning"},
     "plant": {"dynamics", "x0", "v0", "saturation", "unmatched", "matched", "substeps",
               "command_timeout_s", "safe_command"},
     "controller": {"protocol", "rate_hz", "eta", "k", "rho1", "lam1", "rho2", "rho3", "rho4", "lam3",
                    "rho5", "rho6", "init", "scheme", "eso_sign", "leader_velocity",
-                   "leader_velocity_gain", "rate_bound_x", "rate_bound_alpha"},
+                   "leader_velocity_gain", "rate_bound_x", "rate_bound_alpha", "stale_timeout_s",
+                   "stale_policy"},
     "metrics": {"tail_s", "divergence_bound"},
 }
 
@@ -79,7 +83,8 @@ class Scenario:
     leader_velocity: LeaderVelocityParams
     tail_s: float
     divergence_bound: float
-    network: dict | None = None   # seed and one ChannelModel per channel, when [network] is given
+    network: dict | None = None   # seed, one ChannelModel per channel and per overridden edge
+    stale: dict = field(default_factory=lambda: {"timeout_s": DEFAULT_STALE_TIMEOUT_S, "policy": "drop"})
 
     @property
     def rate_hz(self) -> float:
@@ -216,6 +221,12 @@ def build(raw: dict) -> Scenario:
 
     c = dict(CONTROLLER_DEFAULTS)
     c.update(_table("controller", raw.get("controller", {})))
+    stale = {"timeout_s": float(_number("controller.stale_timeout_s",
+                                        c.pop("stale_timeout_s", DEFAULT_STALE_TIMEOUT_S), positive=True)),
+             "policy": c.pop("stale_policy", "drop")}
+    if stale["policy"] not in STALE_POLICIES:
+        raise ScenarioError(f"controller.stale_policy: expected one of {', '.join(STALE_POLICIES)}, "
+                            f"got {stale['policy']!r}")
     try:
         protocol, leader_velocity = _controller(c)
     except ScenarioError:
@@ -238,10 +249,25 @@ def build(raw: dict) -> Scenario:
     else:
         tail = min(DEFAULT_TAIL_S, duration)
     bound = float(_number("metrics.divergence_bound", metrics.get("divergence_bound", 1e3), positive=True))
-    network = _network(_table("network", raw["network"])) if "network" in raw else None
+    network = _network(_table("network", raw["network"]), edge_names(graph, leader_velocity.mode)) \
+        if "network" in raw else None
     return Scenario(raw=raw, name=name, duration_s=duration, graph=graph, n=n, m=m, x0=x0, v0=v0,
                     plant=plant, plant_net=plant_net, leader=leader, protocol=protocol, leader_velocity=leader_velocity,
-                    tail_s=tail, divergence_bound=bound, network=network)
+                    tail_s=tail, divergence_bound=bound, network=network, stale=stale)
+
+
+def edge_names(graph: Graph, leader_velocity: str) -> list[str]:
+    """The links of a run, ``channel:from->to`` with agents numbered from 1 and the leader 0:
+    ``sensor:i->i``, ``neighbour:j->i`` (state and, estimated mode, estimate), ``leader:0->i``
+    and ``command:i->plant``.  ``[network.edge."NAME"]`` overrides one of them."""
+    names = []
+    for i in range(graph.n):
+        names.append(f"sensor:{i + 1}->{i + 1}")
+        names += [f"neighbour:{j + 1}->{i + 1}" for j in graph.in_neighbours(i)]
+        if graph.pinned(i) or leader_velocity == "broadcast":
+            names.append(f"leader:0->{i + 1}")
+        names.append(f"command:{i + 1}->plant")
+    return names
 
 
 CHANNEL_KEYS = {"delay_ms", "jitter_ms", "jitter", "loss", "burst", "duplicate", "reorder"}
@@ -277,22 +303,35 @@ def _channel_model(key: str, spec: dict):
         raise ScenarioError(f"{key}: {exc}") from None
 
 
-def _network(spec: dict) -> dict:
-    """``[network]``: ``seed``, a ``default`` channel and per-channel overrides of it."""
+def _network(spec: dict, edges: list[str]) -> dict:
+    """``[network]``: ``seed``, a ``default`` channel, per-channel overrides of it, and
+    per-edge overrides of those (``[network.edge."neighbour:2->1"]``)."""
     seed = spec.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ScenarioError(f"network.seed: expected an integer >= 0, got {seed!r}")
     base = spec.get("default", {})
     if not isinstance(base, dict):
         raise ScenarioError("network.default: expected a table")
-    channels = {}
+    channels, raw_channels = {}, {}
     for name in ("sensor", "neighbour", "command", "leader"):
         over = spec.get(name, {})
         if not isinstance(over, dict):
             raise ScenarioError(f"network.{name}: expected a table")
         channels[name] = _channel_model(f"network.{name}" if name in spec else "network.default",
                                         {**base, **over})
-    return {"seed": seed, "channels": channels}
+        raw_channels[name] = {**base, **over}
+    per_edge = spec.get("edge", {})
+    if not isinstance(per_edge, dict):
+        raise ScenarioError("network.edge: expected a table of edges")
+    overrides = {}
+    for edge, over in per_edge.items():
+        key = f'network.edge."{edge}"'
+        if edge not in edges:
+            raise ScenarioError(f"{key}: no such edge in this graph (edges: {', '.join(edges)})")
+        if not isinstance(over, dict):
+            raise ScenarioError(f"{key}: expected a table")
+        overrides[edge] = _channel_model(key, {**raw_channels[edge.split(":")[0]], **over})
+    return {"seed": seed, "channels": channels, "edges": overrides}
 
 
 def _controller(c: dict) -> tuple[ProtocolParams, LeaderVelocityParams]:
@@ -334,7 +373,7 @@ def apply_set(raw: dict, assignment: str) -> None:
     key = key.strip()
     if not sep or not key:
         raise ScenarioError(f"--set {assignment!r}: expected KEY=VALUE with a dotted key")
-    parts = key.split(".")
+    parts = [p.strip('"') for p in re.findall(r'"[^"]*"|[^.]+', key)]   # a."b.c".d: quoted parts keep dots
     node = raw
     for i, part in enumerate(parts[:-1]):
         child = node.setdefault(part, {})

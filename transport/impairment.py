@@ -164,25 +164,36 @@ class Channel:
             self._offset = self._used
             self._drawn += n
 
+    def _arrivals(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        n = times.size
+        self._draw(self._used + n)
+        lo = self._used - self._offset
+        sel = slice(lo, lo + n)
+        a1 = np.where(self._lost[sel], np.nan, times + self._d1[sel])
+        a2 = np.where(self._lost[sel] | ~self._dup[sel], np.nan, times + self._d2[sel])
+        last = self._last_arrival
+        if not self.model.reorder:                  # nothing overtakes what was sent before
+            both = np.empty(2 * n + 1)
+            both[0] = last
+            both[1::2], both[2::2] = a1, a2
+            run = np.fmax.accumulate(both)          # the latest arrival so far, NaN skipped
+            a1 = np.where(np.isnan(a1), np.nan, run[1::2])
+            a2 = np.where(np.isnan(a2), np.nan, run[2::2])
+            last = float(run[-1])
+        return a1, a2, last
+
+    def preview(self, times) -> tuple[np.ndarray, np.ndarray]:
+        """What :meth:`schedule` would return for ``times``, without sending anything."""
+        a1, a2, _ = self._arrivals(np.asarray(times, dtype=float))
+        return a1, a2
+
     def schedule(self, times, seqs=None) -> tuple[np.ndarray, np.ndarray]:
         """Arrival times of the next ``len(times)`` messages, sent at ``times`` (non-decreasing):
         ``(first, copy)``, NaN where a message was lost or not duplicated."""
         times = np.asarray(times, dtype=float)
         n = times.size
         seqs = np.arange(self._used, self._used + n) if seqs is None else np.asarray(seqs, dtype=np.int64)
-        self._draw(self._used + n)
-        lo = self._used - self._offset
-        sel = slice(lo, lo + n)
-        a1 = np.where(self._lost[sel], np.nan, times + self._d1[sel])
-        a2 = np.where(self._lost[sel] | ~self._dup[sel], np.nan, times + self._d2[sel])
-        if not self.model.reorder:                  # nothing overtakes what was sent before
-            both = np.empty(2 * n + 1)
-            both[0] = self._last_arrival
-            both[1::2], both[2::2] = a1, a2
-            run = np.fmax.accumulate(both)          # the latest arrival so far, NaN skipped
-            a1 = np.where(np.isnan(a1), np.nan, run[1::2])
-            a2 = np.where(np.isnan(a2), np.nan, run[2::2])
-            self._last_arrival = float(run[-1])
+        a1, a2, self._last_arrival = self._arrivals(times)
         self._used += n
         self._log_seq.append(seqs)
         self._log_sent.append(times)
