@@ -68,9 +68,8 @@ class _Follower:
         self.reused = 0          # steps on a measurement already used
         self.caught_up = 0       # extra steps run after a stall, to keep the observers' clock
         self.lost = 0            # periods beyond the catch-up cap, not stepped
-        self.idle = 0            # steps without a command: own measurement stale
+        self.idle = 0            # ticks not stepped: own measurement stale
         self.stale_inputs = 0    # stale inputs summed over steps (neighbours, estimates, leader)
-        self.last_idle = False
         self.has_stepped = False
         self.stepped = 0         # periods the step objects advanced (real time)
 
@@ -84,10 +83,8 @@ class _Follower:
 
         ``ages`` (seconds, per key) drive the stale policy (``controller.stale_*``): a
         neighbour's or the leader's sample older than the timeout is stale and, under
-        ``drop``, leaves the row (:meth:`controller.Graph.row_weights`); an own
-        measurement older than the timeout makes the step idle: the objects advance
-        (their clock stays the plant's) but no command goes out, so the plant's
-        watchdog falls back to the safe command.
+        ``drop``, leaves the row (:meth:`controller.Graph.row_weights`).  An own
+        measurement that old is the callers' business (:meth:`idle`): they do not step.
         """
         g, i = self.sc.graph, self.i
         timeout, policy = self.sc.stale["timeout_s"], self.sc.stale["policy"]
@@ -113,18 +110,14 @@ class _Follower:
         else:
             v_ff = v0[None]
         vr = self.proto.step(x, v, ex, evc, v_ff)
-        idle = not fresh(self.own_key)
         stale = sum(not fresh(key) for key in (*self.nbr_keys.values(), *self.est_keys.values(),
                                                 *([self.leader_key] if self.needs_leader else [])))
-        self.idle += idle
         self.stale_inputs += stale
-        self.last_idle = idle
         self.has_stepped = True
         if not publish:
             return
-        if not idle:
-            node.publish(self.cmd_key, "cmd", i + 1, k, t, {"vr": vr[0]},
-                         {"state_tick": own.tick, "state_stamp_ns": own.stamp_ns})
+        node.publish(self.cmd_key, "cmd", i + 1, k, t, {"vr": vr[0]},
+                     {"state_tick": own.tick, "state_stamp_ns": own.stamp_ns})
         self.tel["ticks"].append(float(own.tick))
         self.tel["vr"].append(vr[0].copy())
         self.tel["sliding"].append(self.proto.sliding[0].copy())
@@ -134,7 +127,16 @@ class _Follower:
             self.tel["w"].append(v_ff[0])
         self.tel["age_max"].append(max(ages.values(), default=0.0))
         self.tel["stale"].append(float(stale))
-        self.tel["idle"].append(float(idle))
+
+    def idle_now(self, ages: dict[str, float]) -> bool:
+        """True when the own measurement is older than ``controller.stale_timeout_s``: the
+        follower then holds (no step, no command, no estimate; counted), so that its
+        integrators do not wind up on a frozen measurement, and the plant's watchdog
+        falls back to the safe command.  The next step after an idle spell is one
+        period, not a catch-up of the spell."""
+        idle = ages.get(self.own_key, 0.0) > self.sc.stale["timeout_s"]
+        self.idle += idle
+        return idle
 
     def start_estimate(self, node: Node, own, leader) -> None:
         """The ``measured`` start of the estimate: v0 when pinned, else the own velocity.
@@ -265,6 +267,9 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
                 items.update((f.est_keys[j], item) for j, item in est_items.items())
                 own, nbr, leader, est = gather(f, items.__getitem__, now)
                 age = {key: (now - item[0].stamp_ns) / 1e9 for key, item in items.items()}
+                if f.idle_now(age):
+                    f.last_k = None                # resume with one period, not the spell
+                    continue
                 # The step objects are fixed-rate: one step is one period.  After a stall
                 # the loop skipped periods; stepping once would leave the observers' clock
                 # behind the plant's, so the skipped periods are stepped too (on the newest

@@ -13,8 +13,8 @@ uses too.  Message semantics, the same in both paths:
 - a follower starts when it has heard every key of its graph row, and then steps every
   tick on the newest samples it holds, with the stale policy of
   :meth:`lab.controller_node._Follower.step` (``controller.stale_timeout_s`` and
-  ``controller.stale_policy``): an own measurement older than the timeout makes the step
-  idle (no command);
+  ``controller.stale_policy``); while its own measurement is older than the timeout it
+  holds (:meth:`lab.controller_node._Follower.idle_now`: no step, no command);
 - the plant applies the newest command of each follower with zero-order hold, and the
   safe command (counted) before the first one and when no new command has arrived for
   ``plant.command_timeout_s``, as the plant process's watchdog does.
@@ -222,8 +222,16 @@ def _simulate_network(sc: Scenario):
         ready[:, lk.receiver] &= ss[:, e] >= 0
     r = np.array([int(np.argmax(ready[:, i])) if ready[:, i].any() else T for i in range(n)])
 
+    # ages (the time a sample is of: its tick; an estimate's: the tick it was sent at, or
+    # before the first step the tick of the state it started from)
+    def age(used, sent_tick):
+        return np.where(used >= 0, now[:, None] - sent_tick / rate, np.nan)
+
+    age_o = age(so, so)
+    idle = age_o > timeout           # own measurement stale: the follower holds (no step)
+
     # estimates: from r_j up to its first step s_j, the start value once a tick, usable
-    # within its tick; from s_j, each step's, usable from the next tick (at s_j both)
+    # within its tick; then each step's, usable from the next tick (at s_j both)
     w_links = [lk for i in range(n) for lk in est[i]]
 
     def est_sched(j, s_j):
@@ -231,7 +239,7 @@ def _simulate_network(sc: Scenario):
         if r[j] >= T:
             return np.zeros(0, np.int64), np.zeros(0, bool)
         start = np.arange(r[j], min(s_j, T - 1) + 1)
-        steps = np.arange(s_j, T) if s_j < T else np.zeros(0, np.int64)
+        steps = s_j + np.flatnonzero(~idle[s_j:, j]) if s_j < T else np.zeros(0, np.int64)
         return np.concatenate([start, steps]), np.concatenate([np.zeros(start.size, bool), np.ones(steps.size, bool)])
 
     def est_usable(lk, s_j, consume):
@@ -239,14 +247,14 @@ def _simulate_network(sc: Scenario):
         a1, a2 = (chans[lk.name].schedule if consume else chans[lk.name].preview)(sent / rate)
         u = _usable(np.fmin(a1, a2), rate)
         u[is_step] = np.maximum(u[is_step], sent[is_step] + 1)
-        return u, sent
+        return u, sent, is_step
 
-    s = np.full(n, T) if estimated else r.copy()
+    s = np.full(n, T)                # the first step: inputs complete and the own measurement fresh
     if estimated:                    # forward in time: s_i needs a usable estimate of each neighbour
         reach = {}
 
         def plan(lk, s_j):           # the earliest usable tick among the estimates sent by each tick
-            u, sent = est_usable(lk, s_j, False)
+            u, sent, _ = est_usable(lk, s_j, False)
             reach[lk.name] = (np.minimum.accumulate(u) if u.size else u, sent)
 
         def heard(lk, k):
@@ -259,7 +267,8 @@ def _simulate_network(sc: Scenario):
         pending = {i for i in range(n) if r[i] < T}
         k = int(r.min()) if n else T
         while pending and k < T:
-            started = [i for i in sorted(pending) if r[i] <= k and all(heard(lk, k) for lk in est[i])]
+            started = [i for i in sorted(pending)
+                       if r[i] <= k and not idle[k, i] and all(heard(lk, k) for lk in est[i])]
             for i in started:
                 s[i] = k
                 pending.discard(i)
@@ -267,26 +276,27 @@ def _simulate_network(sc: Scenario):
                     if lk.sender == i:
                         plan(lk, k)
             k += 1
-    sw_list, est_sent = [], {}
+    else:
+        for i in range(n):
+            ok = np.flatnonzero(~idle[r[i]:, i]) if r[i] < T else []
+            s[i] = r[i] + ok[0] if len(ok) else T
+    active = (ticks[:, None] >= s[None, :]) & ~idle            # (T, n): the ticks a follower steps
+    sw_list, est_sent, est_step = [], {}, {}
     for lk in w_links:
-        u, sent = est_usable(lk, s[lk.sender], True)
+        u, sent, is_step = est_usable(lk, s[lk.sender], True)
         sw_list.append(_newest(u, T))
-        est_sent[lk.sender] = sent
+        est_sent[lk.sender], est_step[lk.sender] = sent, is_step
     sw = np.stack(sw_list, axis=1) if w_links else np.zeros((T, 0), np.int64)
+    w_seq = np.zeros((T, n), dtype=np.int64)                  # seq of the estimate a step sends
+    for j, sent in est_sent.items():
+        w_seq[sent[est_step[j]], j] = np.flatnonzero(est_step[j])
 
-    # ages and staleness, for every tick at once (the time a sample is of: its tick; an
-    # estimate's: the tick it was sent at, the first one the tick of the state it started from)
-    def age(used, sent_tick):
-        return np.where(used >= 0, now[:, None] - sent_tick / rate, np.nan)
-
-    age_o = age(so, so)
     age_l = age(sl, sl)
     age_s = age(ss, ss)
-    est_data_tick = {}              # the tick a sent estimate is of: the own state's before a step
+    est_data_tick = {}
     for j, sent in est_sent.items():
         data = sent.copy()
-        start = np.arange(sent.size) <= s[j] - r[j]
-        data[start] = so[sent[start], j]
+        data[~est_step[j]] = so[sent[~est_step[j]], j]
         est_data_tick[j] = data
 
     def est_age(e, lk):
@@ -297,8 +307,6 @@ def _simulate_network(sc: Scenario):
 
     age_w = np.stack([est_age(e, lk) for e, lk in enumerate(w_links)], axis=1) if w_links else np.zeros((T, 0))
     stale_s, stale_l, stale_w = age_s > timeout, age_l > timeout, age_w > timeout
-    idle = age_o > timeout
-    active = ticks[:, None] >= s[None, :]                      # (T, n)
     any_stale = stale_l.copy()
     for e, lk in enumerate(s_links):
         any_stale[:, lk.receiver] |= stale_s[:, e]
@@ -311,7 +319,7 @@ def _simulate_network(sc: Scenario):
     fallback = np.ones((T, n), dtype=bool)
     cmd_used = np.full((T, n), -1, dtype=np.int64)
     for i, lk in enumerate(cmd_links):
-        sent = np.flatnonzero(active[:, i] & ~idle[:, i])
+        sent = np.flatnonzero(active[:, i])
         a1, a2 = chans[lk.name].schedule(sent / rate)
         arr = np.fmin(a1, a2)
         newest = _newest(_usable(arr, rate), T)
@@ -374,7 +382,6 @@ def _simulate_network(sc: Scenario):
     any_fallback = fallback.any(axis=1)
     nominal = (nominal_ws, nominal_ps, nominal_ws, nominal_ps)
     sw_of_s = sw[:, w_of_s] if estimated else np.zeros((T, len(s_links)), np.int64)
-    w_seq = np.maximum(ticks[:, None] - r[None, :] + 1, 0)    # seq of the estimate a step sends
     k = 0
     for k in range(T):
         X[k], V[k] = plant.x, plant.v
@@ -439,7 +446,7 @@ def _simulate_network(sc: Scenario):
     ages.update({lk.name: age_s[:, e] for e, lk in enumerate(s_links)})
     ages.update({lk.name: age_w[:, e] for e, lk in enumerate(w_links)})
     record = {"links": all_links, "channels": chans, "used": used, "age_s": ages, "timeout_s": timeout,
-              "start_tick": s, "ticks_run": k, "idle": idle & active, "fallback": fallback,
+              "start_tick": s, "ticks_run": k, "idle": idle & (ticks[:, None] >= s[None, :]), "fallback": fallback,
               "cmd_used": cmd_used, "active": active}
     return tr, record
 
@@ -594,6 +601,8 @@ def _reference(sc: Scenario) -> Trajectories:
                 continue
             ages = {key: k / rate - msg.t for key, msg in got.items()}
             ages.update({f.est_keys[j]: k / rate - msg.t for j, msg in est.items()})
+            if f.idle_now(ages):
+                continue
             w_used = f.lve.w[0].copy() if f.estimated else None
             f.step(vnet, k, own, {j: got[key] for j, key in f.nbr_keys.items()}, leader, est, ages=ages)
             f.tel.clear()                            # recorded here instead

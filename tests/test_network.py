@@ -107,8 +107,9 @@ def test_real_time_run_at_1khz_tracks_within_twice_the_in_process_error(tmp_path
         steps = timing["processes"][f"controller-{i}"]["steps"][str(i)]
         accounted = steps["stepped"] + steps["lost"]        # lost: beyond a 1 s stall, if any
         assert accounted >= 0.95 * plant_ticks, (i, steps, plant_ticks)
-        # after the plant's last sample, at most one watchdog timeout (50 ms) of steps
-        assert accounted <= plant_ticks + 55, (i, steps, plant_ticks)
+        # after the plant's last sample, at most controller.stale_timeout_s (0.1 s) of steps:
+        # then the own measurement is stale and the controller holds
+        assert accounted <= plant_ticks + 105, (i, steps, plant_ticks)
     assert timing["sensor_to_command_latency_s"]["p50"] < 0.01
     assert all(rej == {} for rej in timing["rejected"].values())
 

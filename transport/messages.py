@@ -26,7 +26,7 @@ _SCHEMAS = {
     "leader": (("x0", "v0"), (), ()),
     "leader_estimate": (("w",), (), ()),
     # telemetry and plant telemetry come in batches of ticks: first axis = tick in batch
-    "telemetry": (("ticks", "vr", "sliding"), ("dh_hat", "w"), ()),
+    "telemetry": (("ticks", "vr", "sliding"), ("dh_hat", "w", "age_max", "stale", "idle"), ()),
     "plant": (("ticks", "x", "v", "x0", "v0", "u", "fallback"), (), ()),
 }
 SCHEMAS = {k: (frozenset(a), frozenset(b), c) for k, (a, b, c) in _SCHEMAS.items()}
