@@ -47,6 +47,28 @@ def _parser() -> argparse.ArgumentParser:
                      help="followers hosted by each controller process (default 1)")
     run.add_argument("--zenoh-config", help="a zenoh json5 configuration for every process")
     run.add_argument("--no-figures", action="store_true")
+    sw = sub.add_parser("sweep", help="tracking under a grid of network delays and drop rates, in virtual time")
+    sw.add_argument("scenario")
+    sw.add_argument("--delay-ms", default="0,5,10,20,50", help="delays to sweep, ms (default 0,5,10,20,50)")
+    sw.add_argument("--drop", default="0,0.1,0.2,0.4", help="drop rates to sweep (default 0,0.1,0.2,0.4)")
+    sw.add_argument("--jitter-ms", default="0", help="uniform jitters to sweep, ms (default 0)")
+    sw.add_argument("--seeds", type=int, default=3, help="network seeds per point (default 3)")
+    sw.add_argument("--seed0", type=int, default=0, help="first network seed (default 0)")
+    sw.add_argument("--protocols", help="comma-separated: theorem11,theorem7,none (default: the scenario's)")
+    sw.add_argument("--channels", help="channels the impairment applies to (default: all four)")
+    sw.add_argument("--jobs", type=int, help="worker processes (default: one per core)")
+    sw.add_argument("--threshold", type=float, help="tail tracking RMS that counts as failure")
+    sw.add_argument("--threshold-factor", type=float, default=2.0,
+                    help="without --threshold: this times the ideal network's error (default 2)")
+    sw.add_argument("--bisect-steps", type=int, default=6, help="bisection steps per threshold (default 6)")
+    sw.add_argument("--no-thresholds", action="store_true", help="skip the bisection")
+    sw.add_argument("--transport", choices=("virtual", "zenoh"), default="virtual",
+                    help="zenoh: also run --zenoh-points over real processes, next to their virtual twins")
+    sw.add_argument("--zenoh-points", default="", metavar="DELAY:DROP[,...]",
+                    help="grid points for --transport zenoh (default: the middle of the grid)")
+    sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    sw.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
+    sw.add_argument("--no-figures", action="store_true")
     for role, text in (("plant", "the plant simulator process"), ("controller", "a follower's controller process"),
                        ("recorder", "the recorder process")):
         q = sub.add_parser(role, help=text)
@@ -232,6 +254,9 @@ def main(argv: list[str] | None = None) -> int:
                 agents_per_process=1, zenoh_config=None, no_figures=False))
         if args.command == "run":
             return _run_networked(args)
+        if args.command == "sweep":
+            from .sweep import run_sweep
+            return run_sweep(args)
         if args.command in ("plant", "controller", "recorder"):
             return _node(args)
         if args.command == "bench":
