@@ -216,6 +216,12 @@ def _run_networked(args) -> int:
     sc = _load_quiet(args.scenario, _with_duration(args))
     if args.agents_per_process < 1:
         raise ScenarioError("--agents-per-process: must be >= 1")
+    if sc.network is not None and args.lockstep:
+        raise ScenarioError("--lockstep: a [network] table needs real time (lockstep waits for every message); "
+                            "use smdob sim for the impaired network in virtual time")
+    if sc.network is not None and args.agents_per_process > 1:
+        raise ScenarioError("--agents-per-process: a [network] table needs one follower per process "
+                            "(each link has its own delay line)")
     out_dir = _make_out(args.out or default_out_dir(sc))
     result = launch(sc, out_dir, lockstep=args.lockstep, per_process=args.agents_per_process,
                     config_file=args.zenoh_config)

@@ -200,6 +200,12 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
     for i in agents:
         warm_up(sc, i)
     followers = [_Follower(sc, run, i) for i in agents]
+    if sc.network is not None and not lockstep:     # the delay lines of this process's links
+        from .netsim import links, make_channels
+        chans = make_channels(sc)
+        for lk in links(sc, run):
+            if lk.receiver in agents:
+                node.inbox.impair(lk.key, chans[lk.name])
     for f in followers:
         for key, kind, agent in subscriptions(sc, run, f.i):
             if key in node.inbox.keys:

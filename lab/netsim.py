@@ -66,12 +66,13 @@ class Link:
     sender: int          # 0-based follower, or -1 for the leader
 
 
-def links(sc: Scenario) -> list[Link]:
-    """Every link, in the order the channels' seeds are spawned (both implementations)."""
+def links(sc: Scenario, run: str = RUN) -> list[Link]:
+    """Every link, in the order the channels' seeds are spawned (both implementations and
+    the zenoh delay lines: one seed gives every path the same channels)."""
     out = []
     for i in range(sc.n):
-        own = keys.state(RUN, i + 1)
-        for key, kind, agent in subscriptions(sc, RUN, i):
+        own = keys.state(run, i + 1)
+        for key, kind, agent in subscriptions(sc, run, i):
             if kind == "leader":
                 channel, edge = "leader", f"leader:0->{i + 1}"
             elif key == own:
@@ -81,7 +82,7 @@ def links(sc: Scenario) -> list[Link]:
             name = edge + ("/w" if kind == "leader_estimate" else "")
             out.append(Link(name, edge, channel, kind, key, i, agent - 1))
         edge = f"command:{i + 1}->plant"
-        out.append(Link(edge, edge, "command", "cmd", keys.cmd(RUN, i + 1), -1, i))
+        out.append(Link(edge, edge, "command", "cmd", keys.cmd(run, i + 1), -1, i))
     return out
 
 

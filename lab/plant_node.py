@@ -39,6 +39,12 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
     plant = build_plant(sc)
     timeout_ns = int(sc.plant_net["command_timeout_s"] * 1e9)
     safe = np.full((n, m), sc.plant_net["safe_command"])
+    if sc.network is not None and not lockstep:     # the command links' delay lines
+        from .netsim import links, make_channels
+        chans = make_channels(sc)
+        for lk in links(sc, run):
+            if lk.receiver < 0:
+                node.inbox.impair(lk.key, chans[lk.name])
     for i in range(n):
         node.inbox.subscribe(keys.cmd(run, i + 1), "cmd", i + 1, {"vr": (m,)})
         node.publisher(keys.state(run, i + 1))

@@ -138,6 +138,7 @@ class Channel:
         self._log_sent: list[np.ndarray] = []
         self._log_a1: list[np.ndarray] = []
         self._log_a2: list[np.ndarray] = []
+        self._one: list[tuple] = []          # messages sent one at a time, not yet in the log arrays
 
     # -- decisions ---------------------------------------------------------------------
     def _jitter(self, n: int) -> np.ndarray:
@@ -195,6 +196,7 @@ class Channel:
         seqs = np.arange(self._used, self._used + n) if seqs is None else np.asarray(seqs, dtype=np.int64)
         a1, a2, self._last_arrival = self._arrivals(times)
         self._used += n
+        self._flush()
         self._log_seq.append(seqs)
         self._log_sent.append(times)
         self._log_a1.append(a1)
@@ -202,13 +204,41 @@ class Channel:
         return a1, a2
 
     def send(self, t: float, seq: int) -> list[float]:
-        """Arrival times of the copies of message ``seq`` sent at ``t`` (empty: lost)."""
-        a1, a2 = self.schedule([t], [seq])
-        return [float(a) for a in (a1[0], a2[0]) if not math.isnan(a)]
+        """Arrival times of the copies of message ``seq`` sent at ``t`` (empty: lost).
+
+        The same decisions and arithmetic as :meth:`schedule`, for one message, in plain
+        Python: a few microseconds, which the delay lines of ``smdob run`` (one call per
+        message received) need."""
+        if self._used >= self._drawn:
+            self._draw(self._used + 1)
+        i = self._used - self._offset
+        self._used += 1
+        a1 = a2 = math.nan
+        if not self._lost[i]:
+            a1 = t + float(self._d1[i])
+            if self._dup[i]:
+                a2 = t + float(self._d2[i])
+        if not self.model.reorder:
+            if a1 == a1:
+                a1 = self._last_arrival = max(a1, self._last_arrival)
+            if a2 == a2:
+                a2 = self._last_arrival = max(a2, self._last_arrival)
+        self._one.append((seq, t, a1, a2))
+        return [a for a in (a1, a2) if a == a]
+
+    def _flush(self) -> None:
+        if self._one:
+            seq, sent, a1, a2 = zip(*self._one)
+            self._log_seq.append(np.array(seq, dtype=np.int64))
+            self._log_sent.append(np.array(sent, dtype=float))
+            self._log_a1.append(np.array(a1, dtype=float))
+            self._log_a2.append(np.array(a2, dtype=float))
+            self._one = []
 
     # -- the log -----------------------------------------------------------------------
     def table(self) -> dict[str, np.ndarray]:
         """Every message sent: ``seq``, ``sent``, ``arrives`` and ``copy_arrives`` (NaN: lost / none)."""
+        self._flush()
         cat = (lambda parts, dtype: np.concatenate(parts) if parts else np.empty(0, dtype))
         return {"seq": cat(self._log_seq, np.int64), "sent": cat(self._log_sent, float),
                 "arrives": cat(self._log_a1, float), "copy_arrives": cat(self._log_a2, float)}

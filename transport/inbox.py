@@ -15,10 +15,18 @@ Either way a payload that fails validation is counted by reason and dropped, and
 sequence number that does not advance (a duplicate, a reordering) is dropped too,
 unless the message comes from a new lifetime of its sender (``origin``): then the
 sender restarted and its sequence starts over.
+
+Impairment (issue 4, poll mode): a key given a :class:`transport.impairment.Channel`
+with :meth:`Inbox.impair` is read through a FIFO (zenoh's FIFO handler blocks instead
+of dropping, so no sample is lost unseen), and every valid message passes the channel:
+it is lost, or held in a delay line until the wall-clock time the channel gives (its
+zenoh arrival plus the drawn delay), and then taken as if it had just arrived.
 All times are wall-clock nanoseconds (``time.time_ns``), the clock zenoh's stamps use.
 """
 from __future__ import annotations
 
+import heapq
+import itertools
 import threading
 import time
 from collections import Counter, deque
@@ -51,6 +59,18 @@ class Inbox:
         self._specs: dict[str, tuple] = {}
         self._subs: dict[str, object] = {}
         self._waiting = None          # the predicate a wait_for is blocked on, if any
+        self._impair: dict[str, object] = {}
+        self._line: list = []         # the delay line: (release_s, order, key, message)
+        self._order = itertools.count()
+        self.injected: Counter = Counter()
+
+    def impair(self, key: str, channel) -> None:
+        """Pass ``key``'s messages through ``channel`` (before subscribing; poll mode only)."""
+        if self.mode != "poll":
+            raise ValueError("impairment needs poll mode (lockstep waits for every message)")
+        if key in self._slots:
+            raise ValueError(f"impair {key} before subscribing to it")
+        self._impair[key] = channel
 
     @property
     def keys(self) -> list[str]:
@@ -61,25 +81,32 @@ class Inbox:
             raise ValueError(f"already subscribed to {key}")
         self._slots[key] = deque(maxlen=self._keep)
         self._specs[key] = (kind, agent, shapes)
-        if self.mode == "poll":
+        if self.mode == "poll" and key in self._impair:
+            self._subs[key] = self._session.declare_subscriber(key, zenoh.handlers.FifoChannel(4096))
+        elif self.mode == "poll":
             self._subs[key] = self._session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
         else:
             def on_sample(sample, key=key):
                 self._accept(key, sample.payload.to_bytes(), arrival_ns(sample))
             self._subs[key] = self._session.declare_subscriber(key, on_sample)
 
-    def _accept(self, key: str, payload: bytes, arrival: int) -> bool:
+    def _decode(self, key: str, payload: bytes):
         kind, agent, shapes = self._specs[key]
         try:
-            msg = decode(payload, kind=kind, agent=agent, shapes=shapes)
+            return decode(payload, kind=kind, agent=agent, shapes=shapes)
         except DecodeError as exc:
             with self.cond:
                 self.rejected[exc.reason] += 1
-            return False
         except Exception:                        # never let a payload kill the loop or zenoh's thread
             with self.cond:
                 self.rejected["internal"] += 1
-            return False
+        return None
+
+    def _accept(self, key: str, payload: bytes, arrival: int) -> bool:
+        msg = self._decode(key, payload)
+        return msg is not None and self._store(key, msg, arrival)
+
+    def _store(self, key: str, msg, arrival: int) -> bool:
         with self.cond:
             slot = self._slots[key]
             if slot and msg.origin == slot[-1][0].origin and msg.seq <= slot[-1][0].seq:
@@ -99,9 +126,25 @@ class Inbox:
         """Take the newest sample of every key (poll mode); returns how many were accepted."""
         accepted = 0
         for key, sub in self._subs.items():
-            sample = sub.try_recv()
-            if sample is not None:
-                accepted += self._accept(key, sample.payload.to_bytes(), arrival_ns(sample))
+            channel = self._impair.get(key)
+            if channel is None:
+                sample = sub.try_recv()
+                if sample is not None:
+                    accepted += self._accept(key, sample.payload.to_bytes(), arrival_ns(sample))
+                continue
+            while (sample := sub.try_recv()) is not None:      # every sample through the channel
+                msg = self._decode(key, sample.payload.to_bytes())
+                if msg is None:
+                    continue
+                copies = channel.send(arrival_ns(sample) / 1e9, msg.seq)
+                self.injected["lost" if not copies else "delayed"] += 1
+                self.injected["duplicated"] += len(copies) > 1
+                for release in copies:
+                    heapq.heappush(self._line, (release, next(self._order), key, msg))
+        now = time.time_ns() / 1e9
+        while self._line and self._line[0][0] <= now:
+            release, _, key, msg = heapq.heappop(self._line)
+            accepted += self._store(key, msg, int(release * 1e9))
         return accepted
 
     def latest(self, key: str):
