@@ -42,7 +42,7 @@ CHANNELS = ("sensor", "neighbour", "command", "leader")
 COLUMNS = ("protocol", "delay_ms", "drop", "jitter_ms", "seed", "stable", "tracking_rms_tail",
            "tracking_max_tail", "unmatched_estimation_rms_tail", "diverged_at_s", "realised_loss",
            "realised_delay_p50_ms", "realised_delay_p99_ms", "stale_fraction", "idle_fraction",
-           "plant_fallback_fraction", "wall_s", "kind")
+           "plant_fallback_fraction", "wall_s", "kind", "twin_tracking_rms_tail", "twin_ratio")
 
 
 @dataclass(frozen=True)
@@ -397,6 +397,9 @@ def run_sweep(args) -> int:
     for w in caught:
         print(f"smdob: warning: {w.message}", file=sys.stderr)
     grid = parse_grid(args, base.protocol.protocol)
+    if args.transport == "zenoh":
+        from .sweep_zenoh import parse_points
+        parse_points(args.zenoh_points, grid)        # a bad point is an error now, not after the grid
     # the grid's extremes must be valid scenarios: a one-line error now, not in a worker
     for d in (grid["delays"][0], grid["delays"][-1]):
         with warnings.catch_warnings():

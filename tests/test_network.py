@@ -159,3 +159,30 @@ def test_sigterm_stops_the_whole_run_within_2s_and_leaves_no_process(tmp_path):
     assert (tmp_path / "trajectories.npz").exists()
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["ticks_run"] > 0                            # the recording so far was readable
+
+
+def test_an_impaired_zenoh_run_agrees_with_its_virtual_twin(tmp_path):
+    """``smdob sweep --transport zenoh``: one grid point (40 ms, 20 % loss on every link,
+    no saturation, where the network triples the error of an ideal one) over real
+    processes, with the same seeded channels in the receivers' delay lines.  Measured
+    here: the zenoh run's tail RMS is 1.04-1.19 times its virtual twin's; the test
+    allows 0.7-1.5 (an unimpaired run, at 0.35, fails it).  Every drop is one the delay
+    lines injected: the realised loss is the configured one and zenoh rejected nothing."""
+    r = _smdob("sweep", str(PAPER), "--set", "duration_s=5", "--set", "metrics.tail_s=2.5",
+               "--set", "plant.saturation=false", "--delay-ms", "0,40", "--drop", "0.2", "--seeds", "1",
+               "--no-thresholds", "--no-figures", "--transport", "zenoh", "--zenoh-points", "40:0.2",
+               "--out", str(tmp_path), timeout=240)
+    assert r.returncode == 0, r.stdout + r.stderr
+    res = json.loads((tmp_path / "results.json").read_text())
+    (z,) = [row for row in res["rows"] if row["kind"] == "zenoh"]
+    ideal = next(row for row in res["rows"] if row["kind"] == "grid" and row["delay_ms"] == 0)
+    assert z["stable"] and 0.7 <= z["twin_ratio"] <= 1.5, z
+    assert z["twin_tracking_rms_tail"] > 2 * ideal["tracking_rms_tail"]        # the point is impaired
+    assert abs(z["realised_loss"] - 0.2) < 0.02
+    reports = [json.loads(p.read_text()) for p in (pathlib.Path(z["run_dir"]) / "reports").glob("*.json")]
+    lines = [rp for rp in reports if "network" in rp]
+    assert len(lines) == 5                                              # the plant and four controllers
+    for rp in lines:
+        assert not rp["rejected"], rp["rejected"]
+        for name, link in rp["network"]["links"].items():
+            assert link["delay_p50_s"] == pytest.approx(0.040, abs=1e-5), name
