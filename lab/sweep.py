@@ -298,7 +298,8 @@ def write_figures(rows, protocols, delays, drops, jitter, out: pathlib.Path) -> 
         for a in range(len(delays)):
             for b in range(len(drops)):
                 txt = "unstable" if np.isnan(med[a, b]) else f"{med[a, b]:.3g}"
-                ax.text(b, a, txt, ha="center", va="center", fontsize=8, color="white")
+                light = not np.isnan(med[a, b]) and im.norm(med[a, b]) > 0.6    # viridis is light up there
+                ax.text(b, a, txt, ha="center", va="center", fontsize=8, color="black" if light else "white")
         ax.set_xlabel("drop rate (every channel)")
         ax.set_ylabel("delay [ms]")
         ax.set_title(f"{proto}: tail tracking RMS, median over seeds")
