@@ -445,3 +445,38 @@ def test_cli_out_path_that_is_a_file_is_a_clean_error(tmp_path):
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert r.stderr.startswith("smdob: ") and str(blocker) in r.stderr
+
+
+BAD_CONFIG = {      # class of error -> (--set, what the message must name)
+    "unknown key": ("controller.gain=3", "controller.gain"),
+    "wrong type": ('controller.k="fast"', "controller.k"),
+    "wrong shape": ("plant.x0=[[1.0, 2.0], [3.0]]", "plant.x0"),
+    "non-finite": ("controller.eta=nan", "controller.eta"),
+    "unreachable": ("graph.pinning=[0.0, 0.0, 0.0, 0.0]", "graph"),
+    "Remark 5": ("controller.rho1=0.5", "controller.rho1"),
+    "bad network": ("network.default.loss=2.0", "network.default"),
+    "bad stale policy": ("controller.stale_timeout_s=-1", "controller.stale_timeout_s"),
+}
+ENTRY_POINTS = {
+    "sim": ["sim", str(PAPER), "--no-figures"],
+    "sweep": ["sweep", str(PAPER), "--seeds", "1", "--no-figures"],
+    "run": ["run", str(PAPER), "--no-figures"],
+    "plant": ["plant", str(PAPER)],
+    "controller": ["controller", str(PAPER), "--agent", "1"],
+}
+
+
+@pytest.mark.parametrize("command", sorted(ENTRY_POINTS))
+@pytest.mark.parametrize("case", sorted(BAD_CONFIG))
+def test_every_command_refuses_every_class_of_bad_scenario_in_one_line(case, command, tmp_path, capsys):
+    """Issue 5: a one-line message naming the key, exit status 2, and nothing started or written."""
+    assignment, key = BAD_CONFIG[case]
+    argv = [*ENTRY_POINTS[command], "--set", assignment]
+    if command in ("sim", "sweep", "run"):
+        argv += ["--out", str(tmp_path / "out")]
+    assert cli.main(argv) == 2
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("smdob: ") and key in lines[0], err
+    assert "Traceback" not in out + err
+    assert not (tmp_path / "out").exists()
