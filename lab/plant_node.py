@@ -69,13 +69,22 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
         for i in range(n):
             node.publish(keys.state(run, i + 1), "state", i + 1, k, t, {"x": plant.x[i], "v": plant.v[i]})
 
+    limit = sc.plant_net["max_command"]
+    refused = [0] * n
+
     def take(i, item):
+        """The command of follower i to apply, or the safe one (counted) when it exceeds
+        ``plant.max_command``: non-finite ones the decoder has refused already."""
         msg, arrival = item
+        vr = msg.arrays["vr"]
         if msg.seq != last_seq[i]:
             last_seq[i] = msg.seq
             latency.append((arrival - int(msg.scalars["state_stamp_ns"])) / 1e9)
             cmd_net.append((arrival - msg.stamp_ns) / 1e9)
-        return msg
+            if not (np.abs(vr) <= limit).all():
+                refused[i] += 1
+        ok = bool((np.abs(vr) <= limit).all())
+        return (vr if ok else safe[i]), not ok
 
     def record(u, fb):
         """Telemetry row of the current tick: the state at t_k and the input applied over [t_k, t_k+1)."""
@@ -106,7 +115,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
                 stuck = not node.stop.is_set()
                 break
             for i in range(n):
-                held[i] = take(i, node.inbox.find(cmd_keys[i], k, "state_tick")).arrays["vr"]
+                held[i], fb[i] = take(i, node.inbox.find(cmd_keys[i], k, "state_tick"))
         else:
             k = min(loop.wait(), ticks)
             while plant.tick < k:                     # a stall: the hardware kept moving
@@ -122,7 +131,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
                 if item is None or now - item[1] > timeout_ns:
                     held[i], fb[i] = safe[i], True    # watchdog: no fresh command
                 else:
-                    held[i] = take(i, item).arrays["vr"]
+                    held[i], fb[i] = take(i, item)
         fallback_ticks += fb
         held_fb = fb                                  # what the held commands are, for catch-up rows
         record(np.ascontiguousarray(plant.saturation.apply(held)), fb)
@@ -138,6 +147,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
     node.write_report(report_path, {
         "role": "plant", "ticks": plant.tick, "timing": timing, "stuck": stuck,
         "fallback_ticks": fallback_ticks.tolist(),
+        "refused_commands": refused,
         "sensor_to_command_latency_s": quantiles(latency),
         "command_network_s": quantiles(cmd_net),
     })

@@ -46,7 +46,7 @@ SCHEMA = {
     "network": {"seed", "default", "sensor", "neighbour", "command", "leader", "edge"},
     "graph": {"adjacency", "pinning"},
     "plant": {"dynamics", "x0", "v0", "saturation", "unmatched", "matched", "substeps",
-              "command_timeout_s", "safe_command"},
+              "command_timeout_s", "safe_command", "max_command"},
     "controller": {"protocol", "rate_hz", "eta", "k", "rho1", "lam1", "rho2", "rho3", "rho4", "lam3",
                    "rho5", "rho6", "init", "scheme", "eso_sign", "leader_velocity",
                    "leader_velocity_gain", "rate_bound_x", "rate_bound_alpha", "stale_timeout_s",
@@ -201,6 +201,8 @@ def build(raw: dict) -> Scenario:
         "command_timeout_s": float(_number("plant.command_timeout_s", p.get("command_timeout_s", 0.05),
                                            positive=True)),
         "safe_command": float(_number("plant.safe_command", p.get("safe_command", 0.0))),
+        # the plant process refuses a command beyond this (a corrupted or hostile one): safe, counted
+        "max_command": float(_number("plant.max_command", p.get("max_command", 1e6), positive=True)),
     }
     dyn = p.get("dynamics", {"kind": "van_der_pol"})
     if isinstance(dyn, str):

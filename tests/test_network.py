@@ -186,3 +186,40 @@ def test_an_impaired_zenoh_run_agrees_with_its_virtual_twin(tmp_path):
         assert not rp["rejected"], rp["rejected"]
         for name, link in rp["network"]["links"].items():
             assert link["delay_p50_s"] == pytest.approx(0.040, abs=1e-5), name
+
+
+def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
+    """Issue 5: an outside session (``lab.intruder``) publishes garbage on the run's keys
+    for 3 s: random bytes, truncated, NaN, wrong agent, wrong kind, and commands of 1e9.
+    Nothing crashes, every process counts what it refused by reason, the plant holds the
+    safe command for each oversized one, and the run still tracks within 2x the in-process
+    error."""
+    run = subprocess.Popen([sys.executable, "-m", "lab.cli", "run", str(PAPER), "--duration", "6",
+                            "--out", str(tmp_path), "--no-figures"], cwd=ROOT, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while not (tmp_path / "run.json").exists():          # written before any process starts
+            assert time.monotonic() < deadline and run.poll() is None
+            time.sleep(0.05)
+        attack = subprocess.run([sys.executable, "-m", "lab.intruder", str(tmp_path), "--seconds", "3",
+                                 "--rate", "100"],
+                                cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert attack.returncode == 0, attack.stderr
+        out, err = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 0, out + err
+    sent = json.loads(attack.stdout)["sent"]
+    assert min(sent.values()) > 25, sent
+    reports = {p.stem: json.loads(p.read_text()) for p in (tmp_path / "reports").glob("*.json")}
+    refused = {name: rp["rejected"] for name, rp in reports.items()}
+    for i in range(1, 5):
+        assert sum(refused[f"controller-{i}"].values()) > 0, refused
+    assert {"malformed", "non_finite", "agent", "kind"} <= set().union(*map(set, refused.values())), refused
+    assert sum(reports["plant"]["refused_commands"]) > 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    ref = summarize(load(PAPER, ["duration_s=6"]), simulate(load(PAPER, ["duration_s=6"])))
+    assert summary["stable"] and summary["tracking_rms_tail"] <= 2 * ref["tracking_rms_tail"], (
+        summary["tracking_rms_tail"], summary["timing"], refused, reports["plant"]["fallback_ticks"])
