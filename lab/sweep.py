@@ -115,10 +115,11 @@ def run_point(p: Point, channels: tuple[str, ...]) -> dict:
 class Progress:
     """A one-line progress bar on a terminal; elsewhere a line at every tenth."""
 
-    def __init__(self, total: int, stream=sys.stderr):
-        self.total, self.done, self.stream = total, 0, stream
+    def __init__(self, total: int, stream=None):
+        self.total, self.done = total, 0
+        self.stream = stream if stream is not None else sys.stderr    # now, not at import time
         self.t0 = time.perf_counter()
-        self.tty = stream.isatty()
+        self.tty = self.stream.isatty()
         self._last_tenth = -1
 
     def step(self, label: str = "") -> None:
