@@ -46,6 +46,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--agents-per-process", type=int, default=1, metavar="K",
                      help="followers hosted by each controller process (default 1)")
     run.add_argument("--zenoh-config", help="a zenoh json5 configuration for every process")
+    run.add_argument("--access-control", choices=("on", "off"),
+                     help="generated credentials and access control from the graph (default: on, "
+                          "unless --zenoh-config is given)")
     run.add_argument("--no-figures", action="store_true")
     sw = sub.add_parser("sweep", help="tracking under a grid of network delays and drop rates, in virtual time")
     sw.add_argument("scenario")
@@ -164,8 +167,12 @@ def _agents(text: str, n: int) -> list[int]:
 
 
 def _node(args) -> int:
-    from transport.node import Node
+    import zenoh
 
+    from transport.node import Node
+    from transport.security import LOG_FILTER
+
+    zenoh.init_log_from_env_or(LOG_FILTER)          # to this process's log: refused peers, warnings
     sc = _load_quiet(args.scenario, _with_duration(args))
     controllers = [f"controller-{i + 1}" for i in range(sc.n)]
     if args.command == "plant":
@@ -225,8 +232,12 @@ def _run_networked(args) -> int:
         raise ScenarioError("--agents-per-process: a [network] table needs one follower per process "
                             "(each link has its own delay line)")
     out_dir = _make_out(args.out or default_out_dir(sc))
-    result = launch(sc, out_dir, lockstep=args.lockstep, per_process=args.agents_per_process,
-                    config_file=args.zenoh_config)
+    acl = None if getattr(args, "access_control", None) is None else args.access_control == "on"
+    try:
+        result = launch(sc, out_dir, lockstep=args.lockstep, per_process=args.agents_per_process,
+                        config_file=args.zenoh_config, access_control=acl)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
     recording = out_dir / "recording.msgpack"
     if not recording.exists():
         print(f"smdob: no recording was made ({result['failed'] or 'interrupted'}); see {out_dir}/logs/",
@@ -259,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
                 return _run(PAPER, [], args.out)
             return _run_networked(argparse.Namespace(
                 scenario=PAPER, overrides=[], lockstep=False, duration=None, out=args.out,
-                agents_per_process=1, zenoh_config=None, no_figures=False))
+                agents_per_process=1, zenoh_config=None, no_figures=False, access_control=None))
         if args.command == "run":
             return _run_networked(args)
         if args.command == "sweep":

@@ -23,19 +23,47 @@ from transport.messages import Message, encode
 from transport.session import open_session
 
 
-def attack(run_dir: pathlib.Path, seconds: float, rate_hz: float = 200.0, seed: int = 0) -> dict:
+def _session(endpoints, credentials: str | None):
+    if not credentials:
+        return open_session(connect=endpoints)
+    import tempfile
+
+    user, _, password = credentials.partition(":")
+    with tempfile.NamedTemporaryFile("w", suffix=".json5", delete=False) as fh:
+        json.dump({"transport": {"auth": {"usrpwd": {"user": user, "password": password}}}}, fh)
+    try:
+        return open_session(connect=endpoints, config_file=fh.name)
+    finally:
+        pathlib.Path(fh.name).unlink()
+
+
+def attack(run_dir: pathlib.Path, seconds: float, rate_hz: float = 200.0, seed: int = 0,
+           mode: str = "garbage", credentials: str | None = None) -> dict:
+    """``garbage``: malformed messages of every kind.  ``forge``: well-formed commands for
+    every follower (a plausible 7.0) and states of every agent far from the truth (x = 100),
+    each under a fresh sender lifetime, as a restarted process would send them."""
     info = json.loads((run_dir / "run.json").read_text())
     run = info["run"]
     endpoints = sorted({ep for spec in info["processes"].values() for ep in spec["listen"]})
     n = sum(1 for name in info["processes"] if name.startswith("controller-"))
     rnd = random.Random(seed)
-    session = open_session(connect=endpoints)
+    session = _session(endpoints, credentials)
     received = {"samples": 0}
+    own = random.getrandbits(48) | 1            # the lifetime every forged message carries
 
-    def on_sample(_sample):
+    def on_sample(sample):
+        """Count what reached us from the run (not our own puts, which zenoh delivers locally)."""
+        try:
+            import msgpack
+            if msgpack.unpackb(sample.payload.to_bytes(), raw=False).get("origin") == own:
+                return
+        except Exception:
+            pass
         received["samples"] += 1
 
-    sub = session.declare_subscriber(f"{info['prefix']}/**", on_sample)
+    subs = [session.declare_subscriber(f"{info['prefix']}/**", on_sample)]
+    subs += [session.declare_subscriber(key, on_sample) for i in range(1, n + 1)
+             for key in (keys.state(run, i), keys.cmd(run, i), keys.telemetry(run, i))]
     pubs = {}
 
     def put(key, payload):
@@ -43,6 +71,9 @@ def attack(run_dir: pathlib.Path, seconds: float, rate_hz: float = 200.0, seed: 
             pubs[key] = session.declare_publisher(key)
         pubs[key].put(payload)
 
+    if mode == "forge":
+        return _forge(session, subs, put, run, n, time.monotonic() + seconds, 1.0 / rate_hz,
+                      received, endpoints, own)
     sent = {"random_bytes": 0, "truncated": 0, "non_finite": 0, "wrong_agent": 0, "wrong_kind": 0,
             "oversized_command": 0}
     t_end = time.monotonic() + seconds
@@ -81,9 +112,29 @@ def attack(run_dir: pathlib.Path, seconds: float, rate_hz: float = 200.0, seed: 
             sent["oversized_command"] += 1
         k += 1
         time.sleep(period)
-    sub.undeclare()
+    for sub in subs:
+        sub.undeclare()
     session.close()
     return {"sent": sent, "received": received["samples"], "endpoints": endpoints}
+
+
+def _forge(session, subs, put, run, n, t_end, period, received, endpoints, origin) -> dict:
+    sent = {"forged_command": 0, "forged_state": 0}
+    k = 0
+    while time.monotonic() < t_end:
+        for i in range(1, n + 1):
+            put(keys.cmd(run, i), encode(Message("cmd", i, k, k, 0.0, time.time_ns(), {"vr": np.array([7.0])},
+                                                 {"state_tick": k, "state_stamp_ns": time.time_ns()}, origin)))
+            put(keys.state(run, i), encode(Message("state", i, k, k, 0.0, time.time_ns(),
+                                                   {"x": np.array([100.0]), "v": np.zeros(1)}, {}, origin)))
+            sent["forged_command"] += 1
+            sent["forged_state"] += 1
+        k += 1
+        time.sleep(period)
+    for sub in subs:
+        sub.undeclare()
+    session.close()
+    return {"sent": sent, "received": received["samples"], "endpoints": endpoints, "origin": origin}
 
 
 def main(argv=None) -> int:
@@ -91,8 +142,10 @@ def main(argv=None) -> int:
     p.add_argument("run_dir", type=pathlib.Path)
     p.add_argument("--seconds", type=float, default=3.0)
     p.add_argument("--rate", type=float, default=200.0)
+    p.add_argument("--mode", choices=("garbage", "forge"), default="garbage")
+    p.add_argument("--credentials", metavar="USER:PASSWORD", help="authenticate as this user (stolen ones, say)")
     args = p.parse_args(argv)
-    print(json.dumps(attack(args.run_dir, args.seconds, args.rate)))
+    print(json.dumps(attack(args.run_dir, args.seconds, args.rate, mode=args.mode, credentials=args.credentials)))
     sys.stdout.flush()
     return 0
 

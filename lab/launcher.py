@@ -59,11 +59,25 @@ def plan(sc: Scenario, run: str, groups: list[list[int]], lockstep: bool, config
 
 
 def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: int = 1,
-           config_file=None, ready_timeout: float = 60.0) -> dict:
-    """Run the networked system; return what the post-processing needs."""
+           config_file=None, ready_timeout: float = 60.0, access_control: bool | None = None) -> dict:
+    """Run the networked system; return what the post-processing needs.
+
+    ``access_control`` (default: on unless a ``config_file`` is given) generates each
+    process's credentials and access-control table from the graph
+    (:mod:`transport.security`)."""
     run = f"{''.join(c if c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(3)}"
     groups = [list(range(s, min(s + per_process, sc.n))) for s in range(0, sc.n, per_process)]
     info = plan(sc, run, groups, lockstep, config_file)
+    if access_control is None:
+        access_control = config_file is None
+    info["access_control"] = bool(access_control)
+    configs = {}
+    if access_control:
+        if config_file is not None:
+            raise ValueError("--zenoh-config and the generated access control exclude each other: "
+                             "pass --access-control off, or put access control in your configuration")
+        from transport.security import generate
+        configs = generate(sc, run, info["processes"], out_dir)
     (out_dir / "logs").mkdir(parents=True, exist_ok=True)
     (out_dir / "reports").mkdir(exist_ok=True)
     scenario_file = out_dir / "scenario.json"
@@ -87,8 +101,8 @@ def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: 
                 argv += ["--listen", ep]
             for ep in spec["connect"]:
                 argv += ["--connect", ep]
-            if config_file:
-                argv += ["--zenoh-config", str(config_file)]
+            if config_file or name in configs:
+                argv += ["--zenoh-config", str(configs.get(name, config_file))]
             if lockstep and spec["role"] != "recorder":
                 argv.append("--lockstep")
             if spec["role"] == "controller":

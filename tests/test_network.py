@@ -195,6 +195,7 @@ def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
     safe command for each oversized one, and the run still tracks within 2x the in-process
     error."""
     run = subprocess.Popen([sys.executable, "-m", "lab.cli", "run", str(PAPER), "--duration", "6",
+                            "--access-control", "off",                 # so that the garbage gets in
                             "--out", str(tmp_path), "--no-figures"], cwd=ROOT, stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     try:
@@ -223,3 +224,48 @@ def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
     ref = summarize(load(PAPER, ["duration_s=6"]), simulate(load(PAPER, ["duration_s=6"])))
     assert summary["stable"] and summary["tracking_rms_tail"] <= 2 * ref["tracking_rms_tail"], (
         summary["tracking_rms_tail"], summary["timing"], refused, reports["plant"]["fallback_ticks"])
+
+
+def test_access_control_keeps_an_intruder_out(tmp_path):
+    """Issue 5: with the generated access control (the default), two outside sessions try
+    for 2 s to command every follower (a plausible 7.0), to publish states far from the
+    truth (x = 100) and to subscribe to everything: one without credentials, one with the
+    recorder's stolen password.  Neither receives a sample, the plant takes commands from
+    one sender lifetime per follower and the controllers states from one, both attempts
+    are in the processes' logs, and the run tracks within 2x the in-process error."""
+    run = subprocess.Popen([sys.executable, "-m", "lab.cli", "run", str(PAPER), "--duration", "6",
+                            "--out", str(tmp_path), "--no-figures"], cwd=ROOT, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while not (tmp_path / "run.json").exists():
+            assert time.monotonic() < deadline and run.poll() is None
+            time.sleep(0.05)
+        stolen = next(line for line in (tmp_path / "security" / "credentials.txt").read_text().split()
+                      if line.startswith("recorder:"))
+        attacks = [subprocess.Popen([sys.executable, "-m", "lab.intruder", str(tmp_path), "--mode", "forge",
+                                     "--seconds", "2", "--rate", "100", *extra], cwd=ROOT,
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                   for extra in ([], ["--credentials", stolen])]
+        results = [json.loads(a.communicate(timeout=60)[0]) for a in attacks]
+        out, err = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 0, out + err
+    info = json.loads((tmp_path / "run.json").read_text())
+    assert info["access_control"]
+    for res in results:
+        assert res["sent"]["forged_command"] > 100 and res["received"] == 0, res
+    reports = {p.stem: json.loads(p.read_text()) for p in (tmp_path / "reports").glob("*.json")}
+    cmd_keys = [k for k in reports["plant"]["origins"] if k.endswith("/cmd")]
+    assert len(cmd_keys) == 4 and all(reports["plant"]["origins"][k] == 1 for k in cmd_keys)
+    for i in range(1, 5):
+        origins = reports[f"controller-{i}"]["origins"]
+        assert all(n == 1 for k, n in origins.items()), origins
+    logs = "".join(p.read_text(errors="replace") for p in (tmp_path / "logs").glob("*.log"))
+    assert "did not match any configured ACL subject" in logs                 # the stolen password
+    assert "UsrPwd extension - Recv InitSyn. Expected extension" in logs      # no credentials
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    ref = summarize(load(PAPER, ["duration_s=6"]), simulate(load(PAPER, ["duration_s=6"])))
+    assert summary["stable"] and summary["tracking_rms_tail"] <= 2 * ref["tracking_rms_tail"], summary

@@ -63,6 +63,7 @@ class Inbox:
         self._line: list = []         # the delay line: (release_s, order, key, message)
         self._order = itertools.count()
         self.injected: Counter = Counter()
+        self.origins: dict[str, set] = {}     # per key, the sender lifetimes whose messages were taken
 
     def impair(self, key: str, channel) -> None:
         """Pass ``key``'s messages through ``channel`` (before subscribing; poll mode only)."""
@@ -116,6 +117,7 @@ class Inbox:
                 slot.clear()                      # the sender restarted: its sequence starts over
             slot.append((msg, arrival))
             self.received[key] += 1
+            self.origins.setdefault(key, set()).add(msg.origin)
             # wake the waiting loop only when what it waits for is complete: one wake-up a
             # tick instead of one a message (lockstep)
             if self._waiting is not None and self._waiting():

@@ -138,7 +138,8 @@ class Node:
     def write_report(self, path, report: dict) -> None:
         if path:
             with self.inbox.cond:              # zenoh's threads may still be counting
-                counts = {"rejected": dict(self.inbox.rejected), "received": dict(self.inbox.received)}
+                counts = {"rejected": dict(self.inbox.rejected), "received": dict(self.inbox.received),
+                          "origins": {k: len(v) for k, v in self.inbox.origins.items()}}
             report = {"name": self.name, "run": self.run, **counts, **report}
             if self.inbox._impair:             # the delay lines: realised per link, and every event
                 report["network"] = {"injected": dict(self.inbox.injected),

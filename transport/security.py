@@ -1,0 +1,146 @@
+"""Access control for a run, generated from its graph (issue 5).
+
+For a local ``smdob run`` every process gets, in ``DIR/security/<name>.json5`` (mode 0600):
+
+- a user name and a random password (zenoh's user/password authentication), checked
+  against ``DIR/security/credentials.txt``: a session without valid credentials cannot
+  open a link to any process of the run;
+- a zenoh id of its own, and an access-control table (``default_permission: deny``)
+  whose subjects are the other processes by zenoh id.  Each process allows exactly the
+  flows its role and graph row need and denies everything else, in both directions:
+
+  ========================  =================================================================
+  process                   may publish (``put``) / is allowed to receive (``put`` in)
+  ========================  =================================================================
+  plant                     the states of agent j to the controllers whose row names j, the
+                            leader's state to those that use it, plant telemetry to the
+                            recorder / follower i's command from controller i only
+  controller i              its command to the plant, its leader-velocity estimate to the
+                            controllers whose row names i, its telemetry to the recorder /
+                            the states (and estimates) of its graph row, from the plant (and
+                            those neighbours) only
+  recorder                  nothing / telemetry only
+  ========================  =================================================================
+
+  Subscriptions are allowed the same way (a process may declare a subscriber only on the
+  keys it may receive), and the liveliness handshake (``alive``/``ready``) among the run's
+  processes.  User/password authentication identifies only the side that connects, so the
+  subjects are zenoh ids, which only an authenticated peer can present.
+
+An outsider therefore cannot connect without a password; with a stolen one it still
+matches no subject, so every message to or from it is denied, and the processes log it
+("did not match any configured ACL subject"; no credentials: "UsrPwd extension - Recv InitSyn.
+Expected extension"; a wrong password: "Invalid user").
+What this does not protect against: a process of the run that is itself compromised
+(it keeps its own rights), and anyone who can read ``DIR/security``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import secrets
+
+from . import keys
+
+LIVELINESS = ["liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
+# what the processes log for zenoh: the warnings, every peer the access control does not
+# know, and refused authentications
+LOG_FILTER = ("warn,zenoh::net::routing::interceptor::access_control=info,"
+              "zenoh_transport::unicast::establishment::accept=debug")
+
+
+def flows(sc, run: str, procs: dict) -> dict[str, dict[str, dict[str, set]]]:
+    """``{process: {peer: {"out": keys it publishes to peer, "in": keys it receives from peer}}}``."""
+    g = sc.graph
+    host = {}                                   # follower (0-based) -> its controller process
+    for name, spec in procs.items():
+        for a in spec.get("agents", []):
+            host[a - 1] = name
+    out = {name: {peer: {"out": set(), "in": set()} for peer in procs if peer != name} for name in procs}
+
+    def send(src, dst, key):
+        if src != dst:
+            out[src][dst]["out"].add(key)
+            out[dst][src]["in"].add(key)
+
+    estimated = sc.leader_velocity.mode == "estimated"
+    for i in range(sc.n):
+        ctrl = host[i]
+        send("plant", ctrl, keys.state(run, i + 1))
+        for j in g.in_neighbours(i):
+            send("plant", ctrl, keys.state(run, j + 1))
+            if estimated:
+                send(host[j], ctrl, keys.leader_estimate(run, j + 1))
+        if g.pinned(i) or not estimated:
+            send("plant", ctrl, keys.leader(run))
+        send(ctrl, "plant", keys.cmd(run, i + 1))
+        send(ctrl, "recorder", keys.telemetry(run, i + 1))
+    send("plant", "recorder", keys.plant_telemetry(run))
+    return out
+
+
+def acl(sc, run: str, procs: dict, name: str, zids: dict[str, str]) -> dict:
+    """The ``access_control`` table of process ``name``."""
+    rules, subjects, policies = [], [], []
+    prefix = keys.prefix(run)
+    for peer, f in flows(sc, run, procs)[name].items():
+        subjects.append({"id": peer, "zids": [zids[peer]]})
+        ids = []
+        if f["out"]:
+            rules.append({"id": f"put-to-{peer}", "permission": "allow", "flows": ["egress"],
+                          "messages": ["put"], "key_exprs": sorted(f["out"])})
+            # the peer's subscriptions on what it may receive from us; the recorder
+            # subscribes with a wildcard, which must be allowed as written
+            wanted = sorted(f["out"]) + ([f"{prefix}/agent/*/telemetry", keys.plant_telemetry(run)]
+                                         if peer == "recorder" else [])
+            rules.append({"id": f"sub-by-{peer}", "permission": "allow", "flows": ["ingress"],
+                          "messages": ["declare_subscriber"], "key_exprs": wanted})
+            ids += [f"put-to-{peer}", f"sub-by-{peer}"]
+        if f["in"]:
+            mine = sorted(f["in"]) + ([f"{prefix}/agent/*/telemetry", keys.plant_telemetry(run)]
+                                      if name == "recorder" else [])
+            rules.append({"id": f"put-from-{peer}", "permission": "allow", "flows": ["ingress"],
+                          "messages": ["put"], "key_exprs": sorted(f["in"])})
+            rules.append({"id": f"sub-to-{peer}", "permission": "allow", "flows": ["egress"],
+                          "messages": ["declare_subscriber"], "key_exprs": mine})
+            ids += [f"put-from-{peer}", f"sub-to-{peer}"]
+        rules.append({"id": f"handshake-{peer}", "permission": "allow", "flows": ["ingress", "egress"],
+                      "messages": LIVELINESS, "key_exprs": [f"{prefix}/alive/*", f"{prefix}/ready/*"]})
+        ids.append(f"handshake-{peer}")
+        policies.append({"id": f"policy-{peer}", "rules": ids, "subjects": [peer]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def _zid() -> str:
+    """A random zenoh id: 16 bytes in hex, no leading zero (zenoh refuses those)."""
+    return f"{secrets.randbelow(15) + 1:x}" + secrets.token_hex(16)[1:]
+
+
+def _private(path: pathlib.Path, text: str) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        fh.write(text)
+
+
+def generate(sc, run: str, procs: dict, out_dir: pathlib.Path) -> dict[str, pathlib.Path]:
+    """Write the credentials and one zenoh configuration per process; returns their paths.
+    Each process's spec in ``procs`` gains its ``zid`` (recorded in run.json)."""
+    sec = out_dir / "security"
+    sec.mkdir(parents=True, exist_ok=True)
+    os.chmod(sec, 0o700)
+    passwords = {name: secrets.token_hex(16) for name in procs}
+    zids = {name: _zid() for name in procs}
+    credentials = sec / "credentials.txt"
+    _private(credentials, "".join(f"{name}:{pw}\n" for name, pw in passwords.items()))
+    paths = {}
+    for name in procs:
+        procs[name]["zid"] = zids[name]
+        config = {"id": zids[name],
+                  "transport": {"auth": {"usrpwd": {"user": name, "password": passwords[name],
+                                                    "dictionary_file": str(credentials.resolve())}}},
+                  "access_control": acl(sc, run, procs, name, zids)}
+        paths[name] = sec / f"{name}.json5"
+        _private(paths[name], json.dumps(config, indent=2) + "\n")
+    return paths
