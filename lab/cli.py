@@ -46,6 +46,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--agents-per-process", type=int, default=1, metavar="K",
                      help="followers hosted by each controller process (default 1)")
     run.add_argument("--zenoh-config", help="a zenoh json5 configuration for every process")
+    run.add_argument("--fault", action="append", default=[], metavar="ACTION:PROCESS@SECONDS",
+                     help="inject a fault, seconds after the plant's first tick: kill (SIGKILL), term "
+                          "(SIGTERM) or restart, e.g. kill:controller-2@2 restart:controller-2@2.5 (repeatable)")
     run.add_argument("--access-control", choices=("on", "off"),
                      help="generated credentials and access control from the graph (default: on, "
                           "unless --zenoh-config is given)")
@@ -89,6 +92,9 @@ def _parser() -> argparse.ArgumentParser:
             q.add_argument("--lockstep", action="store_true")
         if role == "plant":
             q.add_argument("--duration", type=float, help="seconds (default: the scenario's duration_s)")
+            q.add_argument("--snapshot", help="save the plant's state to this file every 0.1 s of run")
+            q.add_argument("--resume", help="start from this snapshot (if it exists) instead of the initial state")
+            q.add_argument("--started", help="write this file at the first tick (wall time, tick)")
         if role == "controller":
             q.add_argument("--agent", required=True, help="follower number(s), from 1: 1 or 1,2")
         if role == "recorder":
@@ -198,7 +204,8 @@ def _node(args) -> int:
         if args.command == "plant":
             from .plant_node import run_plant
             rc = run_plant(sc, node, lockstep=args.lockstep, ticks=sc.ticks, expect=expect,
-                           report_path=args.report, ready_timeout=args.ready_timeout)
+                           report_path=args.report, ready_timeout=args.ready_timeout,
+                           snapshot=args.snapshot, resume=args.resume, started=args.started)
         elif args.command == "controller":
             from .controller_node import run_controllers
             rc = run_controllers(sc, node, agents, lockstep=args.lockstep, expect=expect,
@@ -217,7 +224,7 @@ def _node(args) -> int:
 
 
 def _run_networked(args) -> int:
-    from .launcher import launch, timing_summary
+    from .launcher import launch, parse_faults, timing_summary
     from .metrics import summarize
     from .output import default_out_dir, table, write_run
     from .replay import trajectories_from_recording
@@ -234,8 +241,9 @@ def _run_networked(args) -> int:
     out_dir = _make_out(args.out or default_out_dir(sc))
     acl = None if getattr(args, "access_control", None) is None else args.access_control == "on"
     try:
+        faults = parse_faults(getattr(args, "fault", []), sc, args.agents_per_process, args.lockstep)
         result = launch(sc, out_dir, lockstep=args.lockstep, per_process=args.agents_per_process,
-                        config_file=args.zenoh_config, access_control=acl)
+                        config_file=args.zenoh_config, access_control=acl, faults=faults)
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
     recording = out_dir / "recording.msgpack"

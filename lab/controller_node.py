@@ -237,6 +237,7 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
     wall0 = time.perf_counter()
     inbox = node.inbox
     k = 0
+    plant_present, plant_outages = True, 0
     if not lockstep:
         loop.start(_phase_locked_start(node, followers[0].own_key, loop.period, ready_timeout))
     while not node.stop.is_set():
@@ -257,6 +258,10 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
             k += 1
         else:
             k = loop.wait()
+            present = "plant" in node._seen["alive"]      # its liveliness token (a set lookup, no copy)
+            if plant_present and not present:
+                plant_outages += 1                 # noticed ~3 ms after the plant died; we hold
+            plant_present = present
             inbox.poll()
             now = time.time_ns()
             for f in followers:
@@ -300,6 +305,7 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
         "steps": {str(f.i + 1): {"stepped": f.stepped, "stale_measurement": f.reused, "caught_up": f.caught_up,
                                  "lost": f.lost, "idle": f.idle, "stale_inputs": f.stale_inputs}
                   for f in followers},
+        "plant_outages": plant_outages,
         "subscribed": node.inbox.keys,
         "edges": {key: {"age_s": quantiles(ages[key]), "network_s": quantiles(nets[key]),
                         "waiting_s": quantiles(waits[key])} for key in node.inbox.keys},

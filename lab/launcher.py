@@ -58,8 +58,32 @@ def plan(sc: Scenario, run: str, groups: list[list[int]], lockstep: bool, config
             "zenoh_config": str(config_file) if config_file else None, "processes": procs}
 
 
+FAULT_ACTIONS = ("kill", "term", "restart")
+
+
+def parse_faults(specs: list[str], sc: Scenario, per_process: int, lockstep: bool) -> list[tuple[float, str, str]]:
+    """``ACTION:PROCESS@SECONDS`` -> ``(seconds, action, process)``, sorted; ValueError names the bad one."""
+    names = {"plant", "recorder"} | ({f"controller-{i + 1}" for i in range(sc.n)} if per_process == 1 else set())
+    out = []
+    for spec in specs:
+        action, _, rest = spec.partition(":")
+        name, _, when = rest.partition("@")
+        try:
+            at = float(when)
+        except ValueError:
+            at = -1.0
+        if action not in FAULT_ACTIONS or name not in names or not at >= 0:
+            raise ValueError(f"--fault {spec!r}: expected ACTION:PROCESS@SECONDS with ACTION one of "
+                             f"{', '.join(FAULT_ACTIONS)} and PROCESS one of {', '.join(sorted(names))}")
+        out.append((at, action, name))
+    if out and lockstep:
+        raise ValueError("--fault: faults need real time (lockstep waits for every process)")
+    return sorted(out)
+
+
 def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: int = 1,
-           config_file=None, ready_timeout: float = 60.0, access_control: bool | None = None) -> dict:
+           config_file=None, ready_timeout: float = 60.0, access_control: bool | None = None,
+           faults: list[tuple[float, str, str]] = ()) -> dict:
     """Run the networked system; return what the post-processing needs.
 
     ``access_control`` (default: on unless a ``config_file`` is given) generates each
@@ -92,6 +116,43 @@ def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: 
     procs: dict[str, subprocess.Popen] = {}
     wall0 = time.perf_counter()
     failed = None
+    argvs: dict[str, list[str]] = {}
+    started_file = out_dir / "reports" / "plant-started.json"
+    snapshot_file = out_dir / "reports" / "plant-snapshot.npz"
+    pending = list(faults)
+    faulted: set[str] = set()             # processes a fault stopped: their exit is no failure
+    lives: dict[str, int] = {}
+    fault_log: list[dict] = []
+    info["faults"] = fault_log
+
+    def spawn(name, argv, suffix=""):
+        log = open(out_dir / "logs" / f"{name}{suffix}.log", "w")
+        procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                       preexec_fn=_die_with_parent, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        log.close()
+
+    def inject(action, name):
+        p = procs[name]
+        if action in ("kill", "term"):
+            faulted.add(name)
+            if p.poll() is None:
+                p.send_signal(signal.SIGKILL if action == "kill" else signal.SIGTERM)
+        else:                              # restart: a fresh process with the same arguments
+            if p.poll() is None:
+                p.kill()
+            p.wait()
+            lives[name] = lives.get(name, 0) + 1
+            suffix = f"-restart{lives[name]}"
+            argv = list(argvs[name])
+            at = argv.index("--report") + 1           # the new lifetime reports apart
+            argv[at] = str(out_dir / "reports" / f"{name}{suffix}.json")
+            if name == "plant":
+                argv += ["--resume", str(snapshot_file)]
+            spawn(name, argv, suffix)
+            faulted.discard(name)
+            info["processes"][name].setdefault("restarts", []).append(procs[name].pid)
+        fault_log.append({"action": action, "process": name, "wall_time": time.time()})
+
     try:
         for name, spec in info["processes"].items():
             argv = [sys.executable, "-m", "lab.cli", spec["role"], str(scenario_file), "--run", run,
@@ -109,21 +170,32 @@ def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: 
                 argv += ["--agent", ",".join(map(str, spec["agents"]))]
             if spec["role"] == "recorder":
                 argv += ["--output", str(out_dir / "recording.msgpack")]
-            log = open(out_dir / "logs" / f"{name}.log", "w")
-            procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                           preexec_fn=_die_with_parent, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-            log.close()
+            if spec["role"] == "plant" and not lockstep:
+                argv += ["--snapshot", str(snapshot_file), "--started", str(started_file)]
+            argvs[name] = argv
+            spawn(name, argv)
             spec["pid"] = procs[name].pid
         _write_json(out_dir / "run.json", info)
         # The run lasts as long as the plant: a controller that dies is the plant's to survive
         # (its watchdog falls back and counts); it is reported, and the status is 1.
+        t_start = None
         while not stop["asked"]:
+            if pending and t_start is None and started_file.exists():
+                try:
+                    t_start = json.loads(started_file.read_text())["wall_time"]
+                except (ValueError, KeyError):
+                    pass                          # being written
+            while pending and t_start is not None and time.time() >= t_start + pending[0][0]:
+                _, action, name = pending.pop(0)
+                inject(action, name)
             code = procs["plant"].poll()
-            if code is not None:
+            if code is not None and "plant" not in faulted:
                 if code != 0:
                     failed = f"plant exited with status {code}"
                 break
-            if procs["recorder"].poll() is not None:
+            if code is not None and not any(a == "restart" and n == "plant" for _, a, n in pending):
+                break                             # the plant was stopped for good: so is the run
+            if procs["recorder"].poll() is not None and "recorder" not in faulted:
                 failed = f"recorder exited early with status {procs['recorder'].returncode}"
                 break
             if lockstep:                          # lockstep cannot go on without every follower
@@ -133,7 +205,7 @@ def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: 
                     break
             time.sleep(0.05)
         if failed is None:
-            dead = [n for n, p in procs.items() if n != "plant" and p.poll() is not None]
+            dead = [n for n, p in procs.items() if n != "plant" and n not in faulted and p.poll() is not None]
             if dead:
                 failed = f"{dead[0]} exited early with status {procs[dead[0]].returncode}"
         if not stop["asked"] and failed is None:
@@ -142,6 +214,8 @@ def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: 
         stopped = _stop_all(procs)
         for s, h in old.items():
             signal.signal(s, h)
+        if fault_log:
+            _write_json(out_dir / "run.json", info)      # with the faults and the restarted pids
     return {"run": run, "info": info, "wall_s": time.perf_counter() - wall0, "interrupted": stop["asked"],
             "failed": failed, "exit_codes": {n: p.returncode for n, p in procs.items()}, "stopped": stopped}
 

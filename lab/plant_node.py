@@ -15,6 +15,9 @@ computed from it, so the run computes exactly what ``smdob sim`` computes.
 """
 from __future__ import annotations
 
+import json
+import os
+import pathlib
 import time
 
 import numpy as np
@@ -32,11 +35,32 @@ def telemetry_batch(rate_hz: float) -> int:
     return max(1, int(round(rate_hz / 100.0)))
 
 
+def save_snapshot(path, plant, held) -> None:
+    """The plant's state and held commands, replaced atomically (a reader never sees half)."""
+    path = pathlib.Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, y=plant.y, tick=plant.tick, held=held)
+    os.replace(tmp, path)
+
+
 def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: list[str],
-              report_path=None, ready_timeout: float = 60.0) -> int:
+              report_path=None, ready_timeout: float = 60.0, snapshot=None, resume=None,
+              started=None) -> int:
+    """``snapshot``: a file the plant saves its state to every 0.1 s of run; ``resume``: a
+    snapshot to start from instead of the initial conditions (a restarted simulator: the
+    agents' physical state is kept); ``started``: a file written at the first tick."""
     run, n, m = node.run, sc.n, sc.m
     build_plant(sc).step(np.zeros((n, m)))           # load the compiled RK4 before the first tick
     plant = build_plant(sc)
+    resumed_from = None
+    if resume is not None and pathlib.Path(resume).exists():
+        with np.load(resume) as snap:
+            plant.y[...] = snap["y"]
+            plant.tick = int(snap["tick"])
+            resumed_held = np.array(snap["held"])
+        resumed_from = plant.tick
+    snapshot_every = max(1, int(round(sc.rate_hz / 10)))
     timeout_ns = int(sc.plant_net["command_timeout_s"] * 1e9)
     safe = np.full((n, m), sc.plant_net["safe_command"])
     if sc.network is not None and not lockstep:     # the command links' delay lines
@@ -56,7 +80,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
     batch = telemetry_batch(sc.rate_hz)
     tel = {name: [] for name in ("ticks", "x", "v", "x0", "v0", "u", "fallback")}
     fallback_ticks = np.zeros(n, dtype=int)
-    held = safe.copy()
+    held = safe.copy() if resumed_from is None else resumed_held
     last_seq = [-1] * n
     latency, cmd_net = [], []
     loop = FixedRateLoop(sc.rate_hz)
@@ -103,7 +127,10 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
 
     wall0 = time.perf_counter()
     loop.start()
-    k = 0
+    k0 = plant.tick                                   # 0, or the resumed snapshot's tick
+    k = k0
+    if started is not None:
+        pathlib.Path(started).write_text(json.dumps({"wall_time": time.time(), "tick": k0}))
     stuck = False
     held_fb = np.ones(n, dtype=bool)                  # before any command: the safe one
     while k < ticks and not node.stop.is_set():
@@ -117,7 +144,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
             for i in range(n):
                 held[i], fb[i] = take(i, node.inbox.find(cmd_keys[i], k, "state_tick"))
         else:
-            k = min(loop.wait(), ticks)
+            k = min(loop.wait() + k0, ticks)
             while plant.tick < k:                     # a stall: the hardware kept moving
                 record(np.ascontiguousarray(plant.saturation.apply(held)), held_fb)
                 plant.step(held)
@@ -138,6 +165,8 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
         plant.step(held)
         flush()
         k = plant.tick
+        if snapshot is not None and k % snapshot_every == 0:
+            save_snapshot(snapshot, plant, held)
     if not node.stop.is_set() and plant.tick >= ticks:
         publish_state(plant.tick)                    # the final state, t = duration
         record(np.zeros((n, m)), np.zeros(n, dtype=bool))   # no input after the end
@@ -148,6 +177,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
         "role": "plant", "ticks": plant.tick, "timing": timing, "stuck": stuck,
         "fallback_ticks": fallback_ticks.tolist(),
         "refused_commands": refused,
+        "resumed_from_tick": resumed_from,
         "sensor_to_command_latency_s": quantiles(latency),
         "command_network_s": quantiles(cmd_net),
     })

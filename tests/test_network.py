@@ -269,3 +269,92 @@ def test_access_control_keeps_an_intruder_out(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     ref = summarize(load(PAPER, ["duration_s=6"]), simulate(load(PAPER, ["duration_s=6"])))
     assert summary["stable"] and summary["tracking_rms_tail"] <= 2 * ref["tracking_rms_tail"], summary
+
+
+def _follower_error(out, i):
+    d = np.load(out / "trajectories.npz")
+    return d["t"], np.abs(d["x"][:, i, 0] - d["x0"][:, 0])
+
+
+def test_a_killed_controller_restarted_brings_its_follower_back(tmp_path):
+    """Issue 5: controller-2 gets SIGKILL 2 s into the run and is restarted 0.2 s later.
+    The plant holds follower 2 on the safe command meanwhile (about 1.5 s with the new
+    process's start), counting it; the new controller starts from the current
+    measurements.  Without saturation (with it, a start from a 2-unit error can leave
+    the basin: see README), follower 2's error is back within its pre-fault band 16 s
+    after the fault (measured: 0.094 over the last 2 s against a band of 0.42)."""
+    r = _smdob("run", str(PAPER), "--duration", "20", "--set", "plant.saturation=false",
+               "--fault", "kill:controller-2@2", "--fault", "restart:controller-2@2.2",
+               "--out", str(tmp_path), "--no-figures", timeout=240)
+    assert r.returncode == 0, r.stdout + r.stderr
+    info = json.loads((tmp_path / "run.json").read_text())
+    assert [f["action"] for f in info["faults"]] == ["kill", "restart"]
+    plant = json.loads((tmp_path / "reports" / "plant.json").read_text())
+    assert plant["fallback_ticks"][1] > 1000 and max(plant["fallback_ticks"][i] for i in (0, 2, 3)) < 200
+    again = json.loads((tmp_path / "reports" / "controller-2-restart1.json").read_text())
+    assert again["steps"]["2"]["stepped"] > 12_000
+    t, e = _follower_error(tmp_path, 1)
+    band = np.nanmax(e[(t >= 1) & (t < 2)])
+    assert np.nanmax(e[(t >= 2.2) & (t < 5)]) > band               # the fault did knock it out
+    assert np.nanmax(e[t >= 18]) <= band, (np.nanmax(e[t >= 18]), band)
+
+
+def test_a_restarted_plant_is_noticed_and_nothing_winds_up(tmp_path):
+    """The plant gets SIGKILL 2 s in and is restarted 0.5 s later from its last snapshot
+    (the agents' physical state is kept).  The controllers see its liveliness token go,
+    hold while their measurements are stale (no step: their integrators do not move)
+    and resume on the new plant's samples; the run tracks within 2x the in-process error."""
+    r = _smdob("run", str(PAPER), "--duration", "8", "--fault", "kill:plant@2", "--fault", "restart:plant@2.5",
+               "--out", str(tmp_path), "--no-figures", timeout=240)
+    assert r.returncode == 0, r.stdout + r.stderr
+    plant = json.loads((tmp_path / "reports" / "plant-restart1.json").read_text())
+    assert plant["resumed_from_tick"] >= 1900 and plant["ticks"] == 8000
+    for i in range(1, 5):
+        rp = json.loads((tmp_path / "reports" / f"controller-{i}.json").read_text())
+        steps = rp["steps"][str(i)]
+        assert rp["plant_outages"] >= 2                     # the fault, and the end of the run
+        assert steps["idle"] >= 400                          # the outage: at least 0.5 s held
+        # no windup: the periods stepped are the plant's 8000, plus up to 100 it simulates
+        # again from its snapshot, plus 0.1 s (the stale timeout) after each of its two
+        # endings: about 8320 (measured 8321).  Stepping through the outage would add ~1600.
+        assert steps["stepped"] + steps["lost"] <= 8000 + 400, (i, steps)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    ref = summarize(load(PAPER, ["duration_s=8"]), simulate(load(PAPER, ["duration_s=8"])))
+    assert summary["stable"] and summary["tracking_rms_tail"] <= 2 * ref["tracking_rms_tail"], summary
+
+
+def test_a_silent_neighbour_is_dropped_and_the_others_keep_tracking(tmp_path):
+    """Follower 2's samples stop reaching follower 1 for good (an absorbing burst loss on
+    that link, injected in controller-1's delay line).  Under the stale policy's ``drop``
+    follower 1 renormalises onto its other inputs; the run tracks within 1.5x its virtual
+    twin and controller-1 counted the stale inputs."""
+    over = ["--set", 'network.edge."neighbour:2->1".burst.p=0.002', "--set", 'network.edge."neighbour:2->1".burst.r=0.0',
+            "--set", "network.seed=3"]
+    r = _smdob("run", str(PAPER), "--duration", "6", *over, "--out", str(tmp_path), "--no-figures", timeout=240)
+    assert r.returncode == 0, r.stdout + r.stderr
+    rp = json.loads((tmp_path / "reports" / "controller-1.json").read_text())
+    assert rp["steps"]["1"]["stale_inputs"] > 2000
+    assert rp["network"]["links"]["neighbour:2->1"]["loss_rate"] > 0.5
+    from lab.netsim import simulate_network
+    sc = load(PAPER, ["duration_s=6", *[o for o in over if o != "--set"]])
+    twin = summarize(sc, simulate_network(sc)[0])
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["stable"] and summary["tracking_rms_tail"] <= 1.5 * twin["tracking_rms_tail"], (summary, twin)
+
+
+def test_a_recorder_stopped_with_sigterm_leaves_all_it_got_on_disk(tmp_path):
+    """SIGTERM to the recorder 2 s in: it drains, flushes and closes; the run goes on.
+    Every frame it counted is in the file, readable, and the telemetry reaches 2 s."""
+    from transport.recording import read_recording
+
+    r = _smdob("run", str(PAPER), "--duration", "4", "--fault", "term:recorder@2", "--out", str(tmp_path),
+               "--no-figures", timeout=240)
+    assert r.returncode == 0, r.stdout + r.stderr
+    rec = json.loads((tmp_path / "reports" / "recorder.json").read_text())
+    frames = list(read_recording(tmp_path / "recording.msgpack"))
+    assert rec["frames"] == len(frames) > 100
+    plant = json.loads((tmp_path / "reports" / "plant.json").read_text())
+    assert plant["ticks"] == 4000                                          # the run went on
+    t, e = _follower_error(tmp_path, 0)
+    known = t[np.isfinite(e)]
+    assert 1.9 <= known.max() < 3.0, known.max()
