@@ -49,6 +49,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--fault", action="append", default=[], metavar="ACTION:PROCESS@SECONDS",
                      help="inject a fault, seconds after the plant's first tick: kill (SIGKILL), term "
                           "(SIGTERM) or restart, e.g. kill:controller-2@2 restart:controller-2@2.5 (repeatable)")
+    run.add_argument("--tls", metavar="DIR", help="mutual TLS between the processes, with DIR/ca.pem, "
+                     "DIR/node.key and DIR/node.pem (a certificate for localhost)")
     run.add_argument("--access-control", choices=("on", "off"),
                      help="generated credentials and access control from the graph (default: on, "
                           "unless --zenoh-config is given)")
@@ -243,7 +245,8 @@ def _run_networked(args) -> int:
     try:
         faults = parse_faults(getattr(args, "fault", []), sc, args.agents_per_process, args.lockstep)
         result = launch(sc, out_dir, lockstep=args.lockstep, per_process=args.agents_per_process,
-                        config_file=args.zenoh_config, access_control=acl, faults=faults)
+                        config_file=args.zenoh_config, access_control=acl, faults=faults,
+                        tls_dir=getattr(args, "tls", None))
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
     recording = out_dir / "recording.msgpack"
@@ -278,7 +281,8 @@ def main(argv: list[str] | None = None) -> int:
                 return _run(PAPER, [], args.out)
             return _run_networked(argparse.Namespace(
                 scenario=PAPER, overrides=[], lockstep=False, duration=None, out=args.out,
-                agents_per_process=1, zenoh_config=None, no_figures=False, access_control=None))
+                agents_per_process=1, zenoh_config=None, no_figures=False, access_control=None, tls=None,
+                fault=[]))
         if args.command == "run":
             return _run_networked(args)
         if args.command == "sweep":

@@ -35,14 +35,16 @@ def _die_with_parent():                     # Linux: a child gets SIGTERM when t
         pass
 
 
-def plan(sc: Scenario, run: str, groups: list[list[int]], lockstep: bool, config_file=None) -> dict:
-    """Who runs, where it listens, what it connects to and subscribes to: the content of run.json."""
+def plan(sc: Scenario, run: str, groups: list[list[int]], lockstep: bool, config_file=None,
+         tls: bool = False) -> dict:
+    """Who runs, where it listens, what it connects to and subscribes to: the content of run.json.
+    ``tls``: TLS endpoints (``tls/localhost:PORT``, the name the certificates carry)."""
     procs = {"plant": {"role": "plant"}}
     for g in groups:
         procs["controller-" + "-".join(str(i + 1) for i in g)] = {"role": "controller", "agents": [i + 1 for i in g]}
     procs["recorder"] = {"role": "recorder"}
     for spec in procs.values():
-        spec["listen"] = [f"tcp/127.0.0.1:{free_port()}"]
+        spec["listen"] = [f"tls/localhost:{free_port()}" if tls else f"tcp/127.0.0.1:{free_port()}"]
     for name, spec in procs.items():
         spec["connect"] = [ep for other, o in procs.items() if other != name for ep in o["listen"]]
     controller_names = [f"controller-{i + 1}" for i in range(sc.n)]
@@ -83,7 +85,7 @@ def parse_faults(specs: list[str], sc: Scenario, per_process: int, lockstep: boo
 
 def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: int = 1,
            config_file=None, ready_timeout: float = 60.0, access_control: bool | None = None,
-           faults: list[tuple[float, str, str]] = ()) -> dict:
+           faults: list[tuple[float, str, str]] = (), tls_dir=None) -> dict:
     """Run the networked system; return what the post-processing needs.
 
     ``access_control`` (default: on unless a ``config_file`` is given) generates each
@@ -91,17 +93,18 @@ def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: 
     (:mod:`transport.security`)."""
     run = f"{''.join(c if c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(3)}"
     groups = [list(range(s, min(s + per_process, sc.n))) for s in range(0, sc.n, per_process)]
-    info = plan(sc, run, groups, lockstep, config_file)
+    info = plan(sc, run, groups, lockstep, config_file, tls=tls_dir is not None)
     if access_control is None:
         access_control = config_file is None
     info["access_control"] = bool(access_control)
+    info["tls"] = tls_dir is not None
     configs = {}
-    if access_control:
+    if access_control or tls_dir is not None:
         if config_file is not None:
-            raise ValueError("--zenoh-config and the generated access control exclude each other: "
-                             "pass --access-control off, or put access control in your configuration")
+            raise ValueError("--zenoh-config excludes the generated access control and --tls: pass "
+                             "--access-control off, or put them in your configuration")
         from transport.security import generate
-        configs = generate(sc, run, info["processes"], out_dir)
+        configs = generate(sc, run, info["processes"], out_dir, access_control=access_control, tls_dir=tls_dir)
     (out_dir / "logs").mkdir(parents=True, exist_ok=True)
     (out_dir / "reports").mkdir(exist_ok=True)
     scenario_file = out_dir / "scenario.json"

@@ -358,3 +358,72 @@ def test_a_recorder_stopped_with_sigterm_leaves_all_it_got_on_disk(tmp_path):
     t, e = _follower_error(tmp_path, 0)
     known = t[np.isfinite(e)]
     assert 1.9 <= known.max() < 3.0, known.max()
+
+
+def _certificates(d: pathlib.Path) -> pathlib.Path:
+    """A throwaway CA and a certificate for localhost (openssl, as README: TLS shows)."""
+    import shutil
+
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed: cannot make test certificates")
+    d.mkdir()
+    ext = d / "ext.cnf"
+    ext.write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\nextendedKeyUsage=serverAuth,clientAuth\n")
+    for cmd in (
+        ["req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes", "-keyout", "ca.key",
+         "-out", "ca.pem", "-days", "2", "-subj", "/CN=smdob test CA"],
+        ["req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes", "-keyout", "node.key",
+         "-out", "node.csr", "-subj", "/CN=localhost"],
+        ["x509", "-req", "-in", "node.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
+         "-out", "node.pem", "-days", "2", "-extfile", "ext.cnf"]):
+        subprocess.run(["openssl", *cmd], cwd=d, check=True, capture_output=True)
+    return d
+
+
+def _run_with_intruder(out: pathlib.Path, *run_args, seconds=4):
+    run = subprocess.Popen([sys.executable, "-m", "lab.cli", "run", str(PAPER), "--duration", str(seconds),
+                            "--out", str(out), "--no-figures", *run_args], cwd=ROOT, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "run.json").exists():
+            assert time.monotonic() < deadline and run.poll() is None
+            time.sleep(0.05)
+        attack = subprocess.run([sys.executable, "-m", "lab.intruder", str(out), "--mode", "forge",
+                                 "--seconds", "1.5", "--rate", "100"], cwd=ROOT, capture_output=True,
+                                text=True, timeout=60)
+        stdout, stderr = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 0, stdout + stderr
+    return json.loads(attack.stdout)
+
+
+@pytest.mark.parametrize("how", ["tls", "usrpwd"])
+def test_across_hosts_configurations_keep_an_outsider_out(how, tmp_path):
+    """The two configurations README: "Across hosts" documents, on loopback: mutual TLS
+    (``smdob run --tls DIR``, certificates made here with openssl) and user/password
+    authentication (``docs/zenoh/usrpwd.json5`` as given, its dictionary beside it).  The
+    run tracks within 2x the in-process error; an outside session without the certificate
+    or the password receives nothing and none of its forged messages is taken."""
+    if how == "tls":
+        args = ["--tls", str(_certificates(tmp_path / "tls"))]
+    else:
+        cfg = json.loads("\n".join(line for line in (ROOT / "docs" / "zenoh" / "usrpwd.json5").read_text()
+                                   .splitlines() if not line.strip().startswith("//")))
+        (tmp_path / "credentials.txt").write_text("smdob:change-me\n")
+        cfg["transport"]["auth"]["usrpwd"]["dictionary_file"] = str(tmp_path / "credentials.txt")
+        (tmp_path / "usrpwd.json5").write_text(json.dumps(cfg))
+        args = ["--zenoh-config", str(tmp_path / "usrpwd.json5"), "--access-control", "off"]
+    out = tmp_path / "run"
+    res = _run_with_intruder(out, *args)
+    assert res["sent"]["forged_command"] > 100 and res["received"] == 0, res
+    info = json.loads((out / "run.json").read_text())
+    assert all(ep.startswith("tls/" if how == "tls" else "tcp/")
+               for spec in info["processes"].values() for ep in spec["listen"])
+    plant = json.loads((out / "reports" / "plant.json").read_text())
+    assert all(n == 1 for n in plant["origins"].values()), plant["origins"]
+    summary = json.loads((out / "summary.json").read_text())
+    ref = summarize(load(PAPER, ["duration_s=4"]), simulate(load(PAPER, ["duration_s=4"])))
+    assert summary["stable"] and summary["tracking_rms_tail"] <= 2 * ref["tracking_rms_tail"], summary

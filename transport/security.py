@@ -124,9 +124,28 @@ def _private(path: pathlib.Path, text: str) -> None:
         fh.write(text)
 
 
-def generate(sc, run: str, procs: dict, out_dir: pathlib.Path) -> dict[str, pathlib.Path]:
+TLS_FILES = ("ca.pem", "node.key", "node.pem")
+
+
+def tls_block(tls_dir) -> dict:
+    """Mutual TLS from ``tls_dir``: the CA (``ca.pem``) and one key and certificate for
+    ``localhost`` (``node.key``, ``node.pem``) that every process presents and checks."""
+    d = pathlib.Path(tls_dir).resolve()
+    missing = [f for f in TLS_FILES if not (d / f).is_file()]
+    if missing:
+        raise ValueError(f"--tls {tls_dir}: missing {', '.join(missing)} (see README: TLS)")
+    return {"root_ca_certificate": str(d / "ca.pem"), "listen_private_key": str(d / "node.key"),
+            "listen_certificate": str(d / "node.pem"), "enable_mtls": True,
+            "connect_private_key": str(d / "node.key"), "connect_certificate": str(d / "node.pem"),
+            "verify_name_on_connect": True}
+
+
+def generate(sc, run: str, procs: dict, out_dir: pathlib.Path, *, access_control: bool = True,
+             tls_dir=None) -> dict[str, pathlib.Path]:
     """Write the credentials and one zenoh configuration per process; returns their paths.
-    Each process's spec in ``procs`` gains its ``zid`` (recorded in run.json)."""
+    Each process's spec in ``procs`` gains its ``zid`` (recorded in run.json).  ``tls_dir``
+    adds mutual TLS; without ``access_control`` only that."""
+    tls = tls_block(tls_dir) if tls_dir is not None else None
     sec = out_dir / "security"
     sec.mkdir(parents=True, exist_ok=True)
     os.chmod(sec, 0o700)
@@ -136,11 +155,15 @@ def generate(sc, run: str, procs: dict, out_dir: pathlib.Path) -> dict[str, path
     _private(credentials, "".join(f"{name}:{pw}\n" for name, pw in passwords.items()))
     paths = {}
     for name in procs:
-        procs[name]["zid"] = zids[name]
-        config = {"id": zids[name],
-                  "transport": {"auth": {"usrpwd": {"user": name, "password": passwords[name],
-                                                    "dictionary_file": str(credentials.resolve())}}},
-                  "access_control": acl(sc, run, procs, name, zids)}
+        config: dict = {"transport": {}}
+        if access_control:
+            procs[name]["zid"] = zids[name]
+            config["id"] = zids[name]
+            config["transport"]["auth"] = {"usrpwd": {"user": name, "password": passwords[name],
+                                                      "dictionary_file": str(credentials.resolve())}}
+            config["access_control"] = acl(sc, run, procs, name, zids)
+        if tls is not None:
+            config["transport"]["link"] = {"tls": tls}
         paths[name] = sec / f"{name}.json5"
         _private(paths[name], json.dumps(config, indent=2) + "\n")
     return paths
