@@ -20,6 +20,7 @@ import numpy as np
 from controller import LeaderVelocityEstimator, make_protocol
 from transport import keys
 from transport.loop import FixedRateLoop, quantiles
+from transport.stats import Recent
 from transport.node import Node
 
 from .plant_node import telemetry_batch
@@ -217,7 +218,7 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
     if not node.handshake(expect, ready_timeout):
         return node.handshake_failed(report_path)
 
-    ages, nets, waits = defaultdict(list), defaultdict(list), defaultdict(list)
+    ages, nets, waits = defaultdict(Recent), defaultdict(Recent), defaultdict(Recent)   # bounded
 
     def gather(f: _Follower, item_of, now):
         """``(own, neighbours, leader, estimates)`` of follower f, noting each sample's age,

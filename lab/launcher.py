@@ -120,8 +120,9 @@ def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: 
     wall0 = time.perf_counter()
     failed = None
     argvs: dict[str, list[str]] = {}
-    started_file = out_dir / "reports" / "plant-started.json"
-    snapshot_file = out_dir / "reports" / "plant-snapshot.npz"
+    (out_dir / "state").mkdir(exist_ok=True)       # the plant's snapshot and start mark
+    started_file = out_dir / "state" / "plant-started.json"
+    snapshot_file = out_dir / "state" / "plant-snapshot.npz"
     pending = list(faults)
     faulted: set[str] = set()             # processes a fault stopped: their exit is no failure
     lives: dict[str, int] = {}

@@ -24,6 +24,7 @@ import numpy as np
 
 from transport import keys
 from transport.loop import FixedRateLoop, quantiles
+from transport.stats import Recent
 from transport.node import Node
 
 from .runner import build_plant
@@ -82,7 +83,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
     fallback_ticks = np.zeros(n, dtype=int)
     held = safe.copy() if resumed_from is None else resumed_held
     last_seq = [-1] * n
-    latency, cmd_net = [], []
+    latency, cmd_net = Recent(), Recent()              # bounded: a run may last hours
     loop = FixedRateLoop(sc.rate_hz)
     cmd_keys = [keys.cmd(run, i + 1) for i in range(n)]
 

@@ -15,6 +15,10 @@ import time
 
 import numpy as np
 
+from .stats import Recent
+
+WINDOW_S = 10.0          # deadline misses are also counted per window of this many seconds
+
 
 class FixedRateLoop:
     def __init__(self, rate_hz: float, clock=time.perf_counter, sleep=time.sleep, max_ticks: int | None = None):
@@ -26,8 +30,10 @@ class FixedRateLoop:
         self.tick = -1
         self.ticks_run = 0
         self.missed = 0
-        self._starts: list[float] = []
-        self._ticks: list[int] = []
+        self._last: tuple[int, float] | None = None      # (tick, start) of the previous tick
+        self._jitter = Recent()
+        self._window_ticks = max(1, int(round(WINDOW_S * rate_hz)))
+        self.missed_per_window: list[int] = []
 
     def start(self, t0: float | None = None) -> None:
         self.t0 = self._clock() if t0 is None else t0
@@ -44,28 +50,35 @@ class FixedRateLoop:
         now = self._clock()
         latest_due = int(math.floor((now - self.t0) / self.period))
         if latest_due > k:                       # held up past tick k's window: skip to the newest
-            self.missed += latest_due - k
+            self._miss(k, latest_due - k)
             k = latest_due
         delay = self.due(k) - now
         if delay > 0:
             self._sleep(delay)
             now = self._clock()
         if now > self.due(k + 1):                # started after the next deadline
-            self.missed += 1
+            self._miss(k, 1)
+        # period jitter: |interval - period| between consecutive ticks that both ran (an
+        # interval across skipped ticks is a miss, counted above, not a jitter)
+        if self._last is not None and self._last[0] == k - 1:
+            self._jitter.append(abs(now - self._last[1] - self.period))
+        self._last = (k, now)
         self.tick = k
         self.ticks_run += 1
-        self._starts.append(now)
-        self._ticks.append(k)
         return k
+
+    def _miss(self, k: int, count: int) -> None:
+        self.missed += count
+        w = k // self._window_ticks
+        while len(self.missed_per_window) <= w:
+            self.missed_per_window.append(0)
+        self.missed_per_window[w] += count
 
     def report(self) -> dict:
         """``ticks``, ``deadline_miss_fraction`` over the ticks due, period jitter p50/p99 [s]."""
         due = self.tick + 1 if self.tick >= 0 else 0
-        starts, ticks = np.array(self._starts), np.array(self._ticks)
-        # period jitter: |interval - period| between consecutive ticks that both ran (an
-        # interval across skipped ticks is a miss, counted above, not a jitter)
-        consecutive = np.diff(ticks) == 1 if ticks.size > 1 else np.zeros(0, dtype=bool)
-        jitter = np.abs(np.diff(starts)[consecutive] - self.period) if starts.size > 1 else np.zeros(0)
+        jitter = self._jitter.values()
+        windows = self.missed_per_window + [0] * (-(-due // self._window_ticks) - len(self.missed_per_window))
         return {
             "rate_hz": 1.0 / self.period,
             "started_wall": getattr(self, "started_wall", None),
@@ -75,13 +88,21 @@ class FixedRateLoop:
             "deadline_miss_fraction": self.missed / due if due else 0.0,
             "jitter_p50_s": float(np.percentile(jitter, 50)) if jitter.size else None,
             "jitter_p99_s": float(np.percentile(jitter, 99)) if jitter.size else None,
+            "window_s": WINDOW_S,
+            "missed_per_window": windows,
         }
 
 
 def quantiles(values, qs=(50, 99)) -> dict:
-    """``{"p50": .., "p99": .., "max": .., "n": ..}`` of ``values`` (None when empty)."""
-    a = np.asarray(values, dtype=float)
+    """``{"p50": .., "p99": .., "max": .., "n": ..}`` of ``values`` (None when empty); a
+    :class:`transport.stats.Recent` gives its quantiles over the kept values and the max
+    and count over all."""
+    if isinstance(values, Recent):
+        a, n, top = values.values(), values.count, values.max
+    else:
+        a = np.asarray(values, dtype=float)
+        n, top = int(a.size), (float(a.max()) if a.size else None)
     out = {f"p{q}": (float(np.percentile(a, q)) if a.size else None) for q in qs}
-    out["max"] = float(a.max()) if a.size else None
-    out["n"] = int(a.size)
+    out["max"] = float(top) if n else None
+    out["n"] = int(n)
     return out
