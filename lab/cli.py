@@ -107,6 +107,9 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--network", action="store_true",
                        help="the real-time runs over zenoh at 1 kHz and 100 Hz beside their baselines")
     bench.add_argument("--seconds", type=float, default=10.0, help="duration of each --network run")
+    bench.add_argument("--soak", action="store_true",
+                       help="the paper scenario in real time for --minutes, memory and deadline misses over time")
+    bench.add_argument("--minutes", type=float, default=10.0, help="length of the --soak run (default 10)")
     bench.add_argument("--sweep", action="store_true",
                        help="the impaired virtual network: one run against its baselines, and the 60-run grid")
     return p
@@ -291,6 +294,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in ("plant", "controller", "recorder"):
             return _node(args)
         if args.command == "bench":
+            if args.soak:
+                from .soakbench import run_soak
+                return run_soak(PAPER, minutes=args.minutes)
             if args.sweep:
                 from .sweepbench import run_sweep_bench
                 return run_sweep_bench(PAPER, repeat=args.repeat if args.repeat != 5 else 3, quick=args.quick)
