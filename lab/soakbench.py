@@ -46,6 +46,12 @@ def run_soak(paper_path, minutes: float = 10.0, out=None) -> int:
                 samples.setdefault(name, []).append((time.monotonic() - t0, rss))
     text = run.stdout.read()
     print("\n".join(line for line in text.splitlines() if "tracking RMS" in line or line.startswith("smdob")))
+    marks = [m for m in range(1, int(minutes) + 1)]
+    print("\nresident memory [MiB] at each minute:")
+    print(f"{'process':<14} " + " ".join(f"{m:>6}" for m in marks))
+    for name, series in samples.items():
+        at = [min(series, key=lambda s: abs(s[0] - 60 * m))[1] for m in marks]
+        print(f"{name:<14} " + " ".join(f"{v:6.1f}" for v in at))
     print(f"\n{'process':<14} {'RSS first [MiB]':>16} {'RSS last [MiB]':>15} {'growth':>8} "
           f"{'misses 1st min':>15} {'misses last min':>16}")
     for name, series in samples.items():
