@@ -162,22 +162,25 @@ def test_sigterm_stops_the_whole_run_within_2s_and_leaves_no_process(tmp_path):
 
 
 def test_an_impaired_zenoh_run_agrees_with_its_virtual_twin(tmp_path):
-    """``smdob sweep --transport zenoh``: one grid point (40 ms, 20 % loss on every link,
-    no saturation, where the network triples the error of an ideal one) over real
-    processes, with the same seeded channels in the receivers' delay lines.  Measured
-    here: the zenoh run's tail RMS is 1.04-1.19 times its virtual twin's; the test
-    allows 0.7-1.5 (an unimpaired run, at 0.35, fails it).  Every drop is one the delay
-    lines injected: the realised loss is the configured one and zenoh rejected nothing."""
-    r = _smdob("sweep", str(PAPER), "--set", "duration_s=5", "--set", "metrics.tail_s=2.5",
-               "--set", "plant.saturation=false", "--delay-ms", "0,40", "--drop", "0.2", "--seeds", "1",
-               "--no-thresholds", "--no-figures", "--transport", "zenoh", "--zenoh-points", "40:0.2",
+    """``smdob sweep --transport zenoh``: one grid point (80 ms, 20 % loss on every link,
+    no saturation, where the network makes the error 7x that of an ideal one) over real
+    processes, with the same seeded channels in the receivers' delay lines.  At 100 Hz,
+    where real time keeps its deadlines here (at 1 kHz the loops miss 20-30 % of them and
+    the ratio wandered from 1.04 to 1.85 between runs near the stability edge).
+    Measured: the zenoh run's tail RMS is 1.08-1.14 times its twin's; the test allows
+    0.7-1.5 (an unimpaired run, at 0.14, fails it).  Every drop is one the delay lines
+    injected: the realised loss is the configured one and zenoh rejected nothing."""
+    r = _smdob("sweep", str(PAPER), "--set", "duration_s=6", "--set", "metrics.tail_s=3",
+               "--set", "plant.saturation=false", "--set", "controller.rate_hz=100",
+               "--delay-ms", "0,80", "--drop", "0.2", "--seeds", "1",
+               "--no-thresholds", "--no-figures", "--transport", "zenoh", "--zenoh-points", "80:0.2",
                "--out", str(tmp_path), timeout=240)
     assert r.returncode == 0, r.stdout + r.stderr
     res = json.loads((tmp_path / "results.json").read_text())
     (z,) = [row for row in res["rows"] if row["kind"] == "zenoh"]
     ideal = next(row for row in res["rows"] if row["kind"] == "grid" and row["delay_ms"] == 0)
     assert z["stable"] and 0.7 <= z["twin_ratio"] <= 1.5, z
-    assert z["twin_tracking_rms_tail"] > 2 * ideal["tracking_rms_tail"]        # the point is impaired
+    assert z["twin_tracking_rms_tail"] > 3 * ideal["tracking_rms_tail"]        # the point is impaired
     assert abs(z["realised_loss"] - 0.2) < 0.02
     reports = [json.loads(p.read_text()) for p in (pathlib.Path(z["run_dir"]) / "reports").glob("*.json")]
     lines = [rp for rp in reports if "network" in rp]
@@ -185,7 +188,7 @@ def test_an_impaired_zenoh_run_agrees_with_its_virtual_twin(tmp_path):
     for rp in lines:
         assert not rp["rejected"], rp["rejected"]
         for name, link in rp["network"]["links"].items():
-            assert link["delay_p50_s"] == pytest.approx(0.040, abs=1e-5), name
+            assert link["delay_p50_s"] == pytest.approx(0.080, abs=1e-5), name
 
 
 def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
