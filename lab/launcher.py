@@ -132,7 +132,7 @@ def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: 
     def spawn(name, argv, suffix=""):
         log = open(out_dir / "logs" / f"{name}{suffix}.log", "w")
         procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                       preexec_fn=_die_with_parent, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                       preexec_fn=_die_with_parent, env={**os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1"})
         log.close()
 
     def inject(action, name):
