@@ -268,3 +268,16 @@ class Channel:
         return {"sent": sent, "lost": lost, "loss_rate": lost / sent if sent else None,
                 "duplicated": int((~np.isnan(tab["copy_arrives"])).sum()),
                 "delay_p50_s": q(50), "delay_p99_s": q(99), "delay_max_s": q(100)}
+
+
+def log_table(channels) -> dict[str, np.ndarray]:
+    """The logs of several channels in one table: ``link`` indexes ``link_names``, the
+    other columns are those of :meth:`Channel.table`."""
+    channels = list(channels)
+    parts = [ch.table() for ch in channels]
+    out = {"link_names": np.array([ch.name for ch in channels]),
+           "link": np.concatenate([np.full(p["seq"].size, e, dtype=np.int32) for e, p in enumerate(parts)])
+           if parts else np.zeros(0, np.int32)}
+    for col in ("seq", "sent", "arrives", "copy_arrives"):
+        out[col] = np.concatenate([p[col] for p in parts]) if parts else np.zeros(0)
+    return out

@@ -23,19 +23,6 @@ from .messages import Message, encode
 from .session import open_session
 
 
-def _write_events(path: str, channels) -> None:
-    """The channels' logs in the layout of ``network.npz`` of ``smdob sim``."""
-    import numpy as np
-
-    channels = list(channels)
-    parts = [ch.table() for ch in channels]
-    out = {"link_names": np.array([ch.name for ch in channels]),
-           "link": np.concatenate([np.full(p["seq"].size, e) for e, p in enumerate(parts)]).astype(np.int32)}
-    for col in ("seq", "sent", "arrives", "copy_arrives"):
-        out[col] = np.concatenate([p[col] for p in parts])
-    np.savez_compressed(path, **out)
-
-
 class Node:
     """``names``: the liveliness names this process answers for (one per hosted follower
     for a controller process, ``plant``, ``recorder``)."""
@@ -144,7 +131,11 @@ class Node:
             if self.inbox._impair:             # the delay lines: realised per link, and every event
                 report["network"] = {"injected": dict(self.inbox.injected),
                                      "links": {ch.name: ch.realised() for ch in self.inbox._impair.values()}}
-                _write_events(str(path).removesuffix(".json") + "-network.npz", self.inbox._impair.values())
+                import numpy as np
+
+                from .impairment import log_table
+                np.savez_compressed(str(path).removesuffix(".json") + "-network.npz",
+                                    **log_table(self.inbox._impair.values()))
             with open(path, "w", encoding="utf-8") as fh:
                 json.dump(report, fh, indent=2)
 
