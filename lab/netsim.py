@@ -42,7 +42,7 @@ import numpy as np
 
 from controller import LeaderVelocityEstimator, make_protocol
 from transport import keys
-from transport.impairment import Channel
+from transport.impairment import Channel, log_table
 from transport.messages import Message
 
 from .controller_node import _Follower, subscriptions
@@ -152,7 +152,6 @@ def _brackets(X, V, X0, V0, W, w_own, so, sl, pinned, ss, s_row, s_agent, ws, ps
 def _step_rows(proto, x, v, ex, evc, v_ff, first, active):
     """Step the batch protocol for the ``active`` rows only, ``first`` of them for the
     first time (the measured initialisation); the other rows keep their state."""
-    n = x.shape[0]
     if active.all() and (first.all() or not first.any()):
         proto.started = not first.any()
         return proto.step(x, v, ex, evc, v_ff), proto.sliding, proto.dh_hat
@@ -435,10 +434,7 @@ def _simulate_network(sc: Scenario):
         k = T
     if k == T:
         X[k], V[k] = plant.x, plant.v
-    t = np.arange(T + 1) / rate
-    tr = Trajectories(t=t, x=X, v=V, x0=sc.leader.positions(t), v0=sc.leader.velocities(t),
-                      dh=sc.plant["unmatched"].values(t), vr=VR, u=U, clipped=sc.plant["saturation"].clipped(VR),
-                      sliding=S, dh_hat=DH, w=WU, ticks_run=k, wall_s=time.perf_counter() - wall0)
+    tr = _trajectories(sc, X, V, VR, U, S, DH, WU, k, wall0)
 
     used = {lk.name: src[lk.name] for lk in all_links if lk.name in src}
     used.update({lk.name: sw[:, e] for e, lk in enumerate(w_links)})
@@ -476,12 +472,7 @@ def report(sc: Scenario, record: dict) -> dict:
 def event_table(record: dict) -> dict[str, np.ndarray]:
     """Every channel's log in one table (``link`` indexes ``link_names``), and per link
     the sample used at each tick: join the two on ``(link, seq)``."""
-    names = [lk.name for lk in record["links"]]
-    parts = [record["channels"][name].table() for name in names]
-    out = {"link_names": np.array(names),
-           "link": np.concatenate([np.full(p["seq"].size, e) for e, p in enumerate(parts)]).astype(np.int32)}
-    for col in ("seq", "sent", "arrives", "copy_arrives"):
-        out[col] = np.concatenate([p[col] for p in parts])
+    out = log_table(record["channels"][lk.name] for lk in record["links"])
     k = record["ticks_run"]
     used_names = list(record["used"])
     out["used_link_names"] = np.array(used_names)
@@ -627,10 +618,15 @@ def _reference(sc: Scenario) -> Trajectories:
         k = ticks
     if k == ticks:
         rec["x"][k], rec["v"][k] = plant.x, plant.v
-    t = np.arange(ticks + 1) / rate
-    vr = rec["vr"]
-    return Trajectories(t=t, x=rec["x"], v=rec["v"], x0=sc.leader.positions(t), v0=sc.leader.velocities(t),
-                        dh=sc.plant["unmatched"].values(t), vr=vr, u=rec["u"],
-                        clipped=sc.plant["saturation"].clipped(vr), sliding=rec["sliding"],
-                        dh_hat=rec.get("dh_hat"), w=rec.get("w"), ticks_run=k,
+    return _trajectories(sc, rec["x"], rec["v"], rec["vr"], rec["u"], rec["sliding"], rec.get("dh_hat"),
+                         rec.get("w"), k, wall0)
+
+
+def _trajectories(sc: Scenario, x, v, vr, u, sliding, dh_hat, w, ticks_run: int, wall0: float) -> Trajectories:
+    """What both implementations recorded, with the exogenous signals and the clipping
+    computed after the loop (a NaN command, none that tick, is not clipped)."""
+    t = np.arange(sc.ticks + 1) / sc.rate_hz
+    return Trajectories(t=t, x=x, v=v, x0=sc.leader.positions(t), v0=sc.leader.velocities(t),
+                        dh=sc.plant["unmatched"].values(t), vr=vr, u=u, clipped=sc.plant["saturation"].clipped(vr),
+                        sliding=sliding, dh_hat=dh_hat, w=w, ticks_run=ticks_run,
                         wall_s=time.perf_counter() - wall0)
