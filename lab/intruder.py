@@ -71,13 +71,22 @@ def attack(run_dir: pathlib.Path, seconds: float, rate_hz: float = 200.0, seed: 
             pubs[key] = session.declare_publisher(key)
         pubs[key].put(payload)
 
+    t_end, period = time.monotonic() + seconds, 1.0 / rate_hz
+    try:
+        sent = (_forge if mode == "forge" else _garbage)(put, run, n, t_end, period, rnd, own)
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        session.close()
+    out = {"sent": sent, "received": received["samples"], "endpoints": endpoints}
     if mode == "forge":
-        return _forge(session, subs, put, run, n, time.monotonic() + seconds, 1.0 / rate_hz,
-                      received, endpoints, own)
+        out["origin"] = own
+    return out
+
+
+def _garbage(put, run, n, t_end, period, rnd, _origin) -> dict:
     sent = {"random_bytes": 0, "truncated": 0, "non_finite": 0, "wrong_agent": 0, "wrong_kind": 0,
             "oversized_command": 0}
-    t_end = time.monotonic() + seconds
-    period = 1.0 / rate_hz
     k = 0
     while time.monotonic() < t_end:
         i = rnd.randrange(1, n + 1)
@@ -112,13 +121,10 @@ def attack(run_dir: pathlib.Path, seconds: float, rate_hz: float = 200.0, seed: 
             sent["oversized_command"] += 1
         k += 1
         time.sleep(period)
-    for sub in subs:
-        sub.undeclare()
-    session.close()
-    return {"sent": sent, "received": received["samples"], "endpoints": endpoints}
+    return sent
 
 
-def _forge(session, subs, put, run, n, t_end, period, received, endpoints, origin) -> dict:
+def _forge(put, run, n, t_end, period, _rnd, origin) -> dict:
     sent = {"forged_command": 0, "forged_state": 0}
     k = 0
     while time.monotonic() < t_end:
@@ -131,10 +137,7 @@ def _forge(session, subs, put, run, n, t_end, period, received, endpoints, origi
             sent["forged_state"] += 1
         k += 1
         time.sleep(period)
-    for sub in subs:
-        sub.undeclare()
-    session.close()
-    return {"sent": sent, "received": received["samples"], "endpoints": endpoints, "origin": origin}
+    return sent
 
 
 def main(argv=None) -> int:

@@ -102,13 +102,12 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
         ``plant.max_command``: non-finite ones the decoder has refused already."""
         msg, arrival = item
         vr = msg.arrays["vr"]
+        ok = bool((np.abs(vr) <= limit).all())
         if msg.seq != last_seq[i]:
             last_seq[i] = msg.seq
             latency.append((arrival - int(msg.scalars["state_stamp_ns"])) / 1e9)
             cmd_net.append((arrival - msg.stamp_ns) / 1e9)
-            if not (np.abs(vr) <= limit).all():
-                refused[i] += 1
-        ok = bool((np.abs(vr) <= limit).all())
+            refused[i] += not ok                 # counted once per command, held every tick
         return (vr if ok else safe[i]), not ok
 
     def record(u, fb):
