@@ -191,6 +191,34 @@ def test_an_impaired_zenoh_run_agrees_with_its_virtual_twin(tmp_path):
             assert link["delay_p50_s"] == pytest.approx(0.080, abs=1e-5), name
 
 
+def _run_under_attack(out: pathlib.Path, run_args, attacks, seconds: float) -> list[dict]:
+    """``smdob run`` for ``seconds`` and, once its run.json exists (before any process
+    starts), one ``lab.intruder`` per argument list of ``attacks(out)``, side by side;
+    returns what each intruder printed."""
+    run = subprocess.Popen([sys.executable, "-m", "lab.cli", "run", str(PAPER), "--duration", str(seconds),
+                            "--out", str(out), "--no-figures", *run_args], cwd=ROOT, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    intruders: list[subprocess.Popen] = []
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "run.json").exists():
+            assert time.monotonic() < deadline and run.poll() is None
+            time.sleep(0.05)
+        intruders += [subprocess.Popen([sys.executable, "-m", "lab.intruder", str(out), *args], cwd=ROOT,
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                     for args in attacks(out)]
+        printed = [p.communicate(timeout=60) for p in intruders]
+        stdout, stderr = run.communicate(timeout=120)
+    finally:
+        for p in [run, *intruders]:
+            if p.poll() is None:
+                p.kill()
+    assert run.returncode == 0, stdout + stderr
+    for p, (text, err) in zip(intruders, printed):
+        assert p.returncode == 0, err
+    return [json.loads(text) for text, _ in printed]
+
+
 def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
     """Issue 5: an outside session (``lab.intruder``) publishes garbage on the run's keys
     for 3 s: random bytes, truncated, NaN, wrong agent, wrong kind, and commands of 1e9.
@@ -200,26 +228,10 @@ def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
     and this test once failed there (tail RMS 3.19, once in its first 3 runs; the cause was
     not found, a machine stall pushing a follower out of Theorem 11's basin under saturation
     being the likely one), which says nothing about the decoders."""
-    run = subprocess.Popen([sys.executable, "-m", "lab.cli", "run", str(PAPER), "--duration", "6",
-                            "--access-control", "off",                 # so that the garbage gets in
-                            "--set", "controller.rate_hz=100",         # see the docstring
-                            "--out", str(tmp_path), "--no-figures"], cwd=ROOT, stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 60
-        while not (tmp_path / "run.json").exists():          # written before any process starts
-            assert time.monotonic() < deadline and run.poll() is None
-            time.sleep(0.05)
-        attack = subprocess.run([sys.executable, "-m", "lab.intruder", str(tmp_path), "--seconds", "3",
-                                 "--rate", "100"],
-                                cwd=ROOT, capture_output=True, text=True, timeout=60)
-        assert attack.returncode == 0, attack.stderr
-        out, err = run.communicate(timeout=120)
-    finally:
-        if run.poll() is None:
-            run.kill()
-    assert run.returncode == 0, out + err
-    sent = json.loads(attack.stdout)["sent"]
+    (attack,) = _run_under_attack(tmp_path, ["--access-control", "off",            # so that the garbage gets in
+                                             "--set", "controller.rate_hz=100"],   # see the docstring
+                                  lambda out: [["--seconds", "3", "--rate", "100"]], seconds=6)
+    sent = attack["sent"]
     assert min(sent.values()) > 25, sent
     reports = {p.stem: json.loads(p.read_text()) for p in (tmp_path / "reports").glob("*.json")}
     refused = {name: rp["rejected"] for name, rp in reports.items()}
@@ -241,27 +253,14 @@ def test_access_control_keeps_an_intruder_out(tmp_path):
     recorder's stolen password.  Neither receives a sample, the plant takes commands from
     one sender lifetime per follower and the controllers states from one, both attempts
     are in the processes' logs, and the run tracks within 2x the in-process error."""
-    run = subprocess.Popen([sys.executable, "-m", "lab.cli", "run", str(PAPER), "--duration", "6",
-                            "--set", "controller.rate_hz=100",    # two intruders' start-up: see above
-                            "--out", str(tmp_path), "--no-figures"], cwd=ROOT, stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 60
-        while not (tmp_path / "run.json").exists():
-            assert time.monotonic() < deadline and run.poll() is None
-            time.sleep(0.05)
-        stolen = next(line for line in (tmp_path / "security" / "credentials.txt").read_text().split()
+    def attacks(out):
+        stolen = next(line for line in (out / "security" / "credentials.txt").read_text().split()
                       if line.startswith("recorder:"))
-        attacks = [subprocess.Popen([sys.executable, "-m", "lab.intruder", str(tmp_path), "--mode", "forge",
-                                     "--seconds", "2", "--rate", "100", *extra], cwd=ROOT,
-                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                   for extra in ([], ["--credentials", stolen])]
-        results = [json.loads(a.communicate(timeout=60)[0]) for a in attacks]
-        out, err = run.communicate(timeout=120)
-    finally:
-        if run.poll() is None:
-            run.kill()
-    assert run.returncode == 0, out + err
+        return [["--mode", "forge", "--seconds", "2", "--rate", "100", *extra]
+                for extra in ([], ["--credentials", stolen])]
+
+    results = _run_under_attack(tmp_path, ["--set", "controller.rate_hz=100"],   # two intruders' start-up
+                                attacks, seconds=6)
     info = json.loads((tmp_path / "run.json").read_text())
     assert info["access_control"]
     for res in results:
@@ -392,26 +391,6 @@ def _certificates(d: pathlib.Path) -> pathlib.Path:
     return d
 
 
-def _run_with_intruder(out: pathlib.Path, *run_args, seconds=4):
-    run = subprocess.Popen([sys.executable, "-m", "lab.cli", "run", str(PAPER), "--duration", str(seconds),
-                            "--out", str(out), "--no-figures", *run_args], cwd=ROOT, stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 60
-        while not (out / "run.json").exists():
-            assert time.monotonic() < deadline and run.poll() is None
-            time.sleep(0.05)
-        attack = subprocess.run([sys.executable, "-m", "lab.intruder", str(out), "--mode", "forge",
-                                 "--seconds", "1.5", "--rate", "100"], cwd=ROOT, capture_output=True,
-                                text=True, timeout=60)
-        stdout, stderr = run.communicate(timeout=120)
-    finally:
-        if run.poll() is None:
-            run.kill()
-    assert run.returncode == 0, stdout + stderr
-    return json.loads(attack.stdout)
-
-
 @pytest.mark.parametrize("how", ["tls", "usrpwd"])
 def test_across_hosts_configurations_keep_an_outsider_out(how, tmp_path):
     """The two configurations README: "Across hosts" documents, on loopback: mutual TLS
@@ -429,7 +408,8 @@ def test_across_hosts_configurations_keep_an_outsider_out(how, tmp_path):
         (tmp_path / "usrpwd.json5").write_text(json.dumps(cfg))
         args = ["--zenoh-config", str(tmp_path / "usrpwd.json5"), "--access-control", "off"]
     out = tmp_path / "run"
-    res = _run_with_intruder(out, *args)
+    (res,) = _run_under_attack(out, args, lambda _: [["--mode", "forge", "--seconds", "1.5", "--rate", "100"]],
+                               seconds=4)
     assert res["sent"]["forged_command"] > 100 and res["received"] == 0, res
     info = json.loads((out / "run.json").read_text())
     assert all(ep.startswith("tls/" if how == "tls" else "tcp/")
