@@ -10,7 +10,6 @@
 """
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
 import tempfile
@@ -52,11 +51,11 @@ def run_sweep_bench(paper_path, repeat: int = 3, quick: bool = False, jobs: int 
 
     jobs = jobs or os.cpu_count() or 1
     with tempfile.TemporaryDirectory() as out:
-        args = argparse.Namespace(
-            scenario=str(paper_path), overrides=extra, delay_ms="0,5,10,20,50", drop="0,0.1,0.2,0.4",
-            jitter_ms="0", seeds=3, seed0=0, protocols=None, channels=None, jobs=jobs, threshold=None,
-            threshold_factor=2.0, bisect_steps=0, no_thresholds=True, transport="virtual", zenoh_points="",
-            out=out, no_figures=True)
+        from .cli import _parser      # the sweep exactly as the command line would set it up
+        args = _parser().parse_args(["sweep", str(paper_path), "--delay-ms", "0,5,10,20,50",
+                                     "--drop", "0,0.1,0.2,0.4", "--seeds", "3", "--jobs", str(jobs),
+                                     "--no-thresholds", "--no-figures", "--out", out,
+                                     *[a for o in extra for a in ("--set", o)]])
         t0 = time.perf_counter()
         run_sweep(args)
         wall = time.perf_counter() - t0
