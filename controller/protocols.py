@@ -33,7 +33,7 @@ class Protocol(Stateful):
     only, else ``None``) describe that step; each step writes new arrays.
     """
 
-    _scalars = ("started",)
+    _scalars = ("_started",)
 
     def __init__(self, params: ProtocolParams, model: Model, shape):
         self.params = params
@@ -42,7 +42,7 @@ class Protocol(Stateful):
         self.h = params.h
         self._eta = float(params.eta)
         self._k = float(params.k)
-        self.started = False
+        self._started = False
         self.command = np.zeros(self.shape)
         self.sliding = np.zeros(self.shape)
         self.dh_hat = None
@@ -53,10 +53,21 @@ class Protocol(Stateful):
         return (x, v, as_input("ex", ex, shape), as_input("evc", evc, shape),
                 as_input("v_ff", v_ff, shape), as_input("model(x, v)", self.model(x, v), shape))
 
+    @property
+    def started(self) -> bool:
+        """Whether a step has been taken: the next one is not a first step."""
+        return self._started
+
+    def set_started(self, started: bool) -> None:
+        """Make the next step a first step (``False``: the ``measured`` initialisation of
+        docs/paper.md section 5 applies to it) or a continuing one (``True``).  For a batch
+        whose agents start at different ticks (the impaired virtual network)."""
+        self._started = bool(started)
+
     def _start(self) -> bool:
         """True on the first step when the ``measured`` initialisation applies."""
-        first = not self.started
-        self.started = True
+        first = not self._started
+        self._started = True
         return first and self.params.init == "measured"
 
     def step(self, x, v, ex, evc, v_ff) -> np.ndarray:  # pragma: no cover - abstract
@@ -67,7 +78,7 @@ class NoObserverProtocol(Protocol):
     """Consensus tracking with no observer: ``vr = -H - k ev`` (the baseline)."""
 
     def step(self, x, v, ex, evc, v_ff):
-        self.started = True
+        self._started = True
         x, v, ex, evc, v_ff, fx = self._inputs(x, v, ex, evc, v_ff)
         self.command, self.sliding = np.empty(self.shape), np.empty(self.shape)
         kernels.none_step(v, ex, evc, v_ff, fx, self._eta, self._k, self.command, self.sliding)

@@ -1,7 +1,8 @@
 """Explicit, restorable state for the step objects (STYLE.md point 4).
 
 Every step object lists its array state in ``_arrays``, its scalar state in
-``_scalars`` and its nested step objects in ``_children``; ``snapshot()`` copies all
+``_scalars`` (a private attribute ``_name`` is stored under ``name``) and its nested
+step objects in ``_children``; ``snapshot()`` copies all
 of it and ``restore()`` puts it back after checking that all of it fits, so a
 restarted process can resume and a test can replay.  A snapshot that does not fit
 raises :class:`StateError` and leaves the object as it was.
@@ -25,7 +26,7 @@ class Stateful:
         for name in self._arrays:
             snap[name] = getattr(self, name).copy()
         for name in self._scalars:
-            snap[name] = getattr(self, name)
+            snap[name.lstrip("_")] = getattr(self, name)
         for name in self._children:
             snap[name] = getattr(self, name).snapshot()
         return snap
@@ -54,7 +55,7 @@ class Stateful:
         if not isinstance(snap, dict) or snap.get("type") != cls:
             got = snap.get("type") if isinstance(snap, dict) else type(snap).__name__
             raise StateError(f"snapshot of {got!r} cannot be restored into {cls}")
-        expected = {"type", *self._arrays, *self._scalars, *self._children}
+        expected = {"type", *self._arrays, *(name.lstrip("_") for name in self._scalars), *self._children}
         if set(snap) != expected:
             raise StateError(f"{cls} snapshot keys {sorted(map(str, set(snap) ^ expected))} do not match")
         for name in self._arrays:
@@ -67,7 +68,7 @@ class Stateful:
                 raise StateError(f"{cls}.{name}: shape {value.shape}, expected {current.shape}")
             plan.append((self, name, value.copy(), True))
         for name in self._scalars:
-            current, value = getattr(self, name), snap[name]
+            current, value = getattr(self, name), snap[name.lstrip("_")]
             if type(value) is not type(current) or (isinstance(value, int) and value < 0):
                 raise StateError(f"{cls}.{name}: {value!r} does not fit {type(current).__name__} {current!r}")
             plan.append((self, name, value, False))

@@ -6,10 +6,10 @@ import pathlib
 import numpy as np
 import pytest
 
-from lab.baseline import run_baseline
-from lab.metrics import summarize
-from lab.runner import simulate
-from lab.scenario import load
+from smdob.sim.baseline import run_baseline
+from smdob.results.metrics import summarize
+from smdob.sim.runner import simulate
+from smdob.scenario import load
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 
@@ -84,7 +84,7 @@ def test_same_scenario_gives_bit_identical_trajectories():
 
 
 def test_runner_agrees_with_the_straightforward_baseline():
-    """Two implementations that share no control or plant code: the runner and lab.baseline."""
+    """Two implementations that share no control or plant code: the runner and smdob.sim.baseline."""
     sc = load(PAPER, ["controller.leader_velocity=broadcast", "duration_s=10", "metrics.tail_s=5"])
     ours = simulate(sc)
     base = run_baseline(sc)

@@ -1,13 +1,13 @@
-"""Tests of lab.figures: the paper's Figures 2-6 are written as PNGs, and the
+"""Tests of smdob.results.figures: the paper's Figures 2-6 are written as PNGs, and the
 min/max envelope used to thin long runs keeps the extremes."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from lab.figures import FILES, envelope, write_figures
-from lab.runner import simulate
-from lab.scenario import build, load
+from smdob.results.figures import FILES, envelope, write_figures
+from smdob.sim.runner import simulate
+from smdob.scenario import build, load
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SHORT = ["duration_s=2", "metrics.tail_s=1"]
@@ -72,7 +72,7 @@ def test_envelope_keeps_extremes(n):
 
 
 def test_moving_mean_is_the_centred_window_average_and_skips_nan():
-    from lab.figures import moving_mean
+    from smdob.results.figures import moving_mean
     t = np.arange(1000) * 1e-3
     y = np.sin(37 * t) + np.where(np.arange(1000) % 2 == 0, 0.3, -0.3)   # chatter of +-0.3
     got = moving_mean(t, y, 0.01)                                        # 10 samples

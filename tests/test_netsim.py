@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from controller import Graph
-from lab.netsim import event_table, report, simulate_network, simulate_network_reference
-from lab.runner import simulate
-from lab.scenario import ScenarioError, load
+from smdob.sim.network import event_table, report, simulate_network, simulate_network_reference
+from smdob.sim.runner import simulate
+from smdob.scenario import ScenarioError, load
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 SIGNALS = ("x", "v", "vr", "u", "sliding", "dh_hat", "w")
@@ -46,7 +46,7 @@ def test_an_ideal_virtual_network_computes_exactly_what_smdob_sim_computes():
 ])
 def test_the_fast_virtual_network_computes_what_the_controllers_own_code_computes(over):
     """simulate_network schedules every link up front and steps the batch; the reference
-    sends message by message through lab.controller_node._Follower, the code the zenoh
+    sends message by message through smdob.follower.Follower, the code the zenoh
     controllers run.  Bit for bit the same, impaired."""
     sc = load(PAPER, ["duration_s=1.5", *over])
     fast, record = simulate_network(sc)
@@ -125,7 +125,7 @@ def test_a_silent_neighbour_is_dropped_and_the_others_keep_tracking():
     its other inputs, renormalised; under ``hold`` it keeps using a frozen sample."""
     base = ["duration_s=6", "plant.saturation=false", 'network.edge."neighbour:2->1".burst.p=0.001',
             'network.edge."neighbour:2->1".burst.r=0.0', "network.seed=1", "metrics.tail_s=2"]
-    from lab.metrics import summarize
+    from smdob.results.metrics import summarize
     drop_sc = load(PAPER, base + ["controller.stale_policy=drop"])
     hold_sc = load(PAPER, base + ["controller.stale_policy=hold"])
     drop_tr, drop_rec = simulate_network(drop_sc)

@@ -17,16 +17,16 @@ import time
 import numpy as np
 import pytest
 
-from lab.metrics import summarize
-from lab.runner import simulate
-from lab.scenario import load
+from smdob.results.metrics import summarize
+from smdob.sim.runner import simulate
+from smdob.scenario import load
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
 
 
 def _smdob(*args, timeout=180):
-    return subprocess.run([sys.executable, "-m", "lab.cli", *args], cwd=ROOT, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "smdob.cli", *args], cwd=ROOT, capture_output=True,
                           text=True, timeout=timeout, stdin=subprocess.DEVNULL)
 
 
@@ -115,7 +115,7 @@ def test_real_time_run_at_1khz_tracks_within_twice_the_in_process_error(tmp_path
 
 
 def _start(out, *args):
-    proc = subprocess.Popen([sys.executable, "-m", "lab.cli", "run", str(PAPER), "--out", str(out),
+    proc = subprocess.Popen([sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--out", str(out),
                              "--no-figures", *args], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     deadline = time.monotonic() + 60
@@ -193,9 +193,9 @@ def test_an_impaired_zenoh_run_agrees_with_its_virtual_twin(tmp_path):
 
 def _run_under_attack(out: pathlib.Path, run_args, attacks, seconds: float) -> list[dict]:
     """``smdob run`` for ``seconds`` and, once its run.json exists (before any process
-    starts), one ``lab.intruder`` per argument list of ``attacks(out)``, side by side;
+    starts), one ``tests/intruder.py`` per argument list of ``attacks(out)``, side by side;
     returns what each intruder printed."""
-    run = subprocess.Popen([sys.executable, "-m", "lab.cli", "run", str(PAPER), "--duration", str(seconds),
+    run = subprocess.Popen([sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--duration", str(seconds),
                             "--out", str(out), "--no-figures", *run_args], cwd=ROOT, stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     intruders: list[subprocess.Popen] = []
@@ -204,7 +204,7 @@ def _run_under_attack(out: pathlib.Path, run_args, attacks, seconds: float) -> l
         while not (out / "run.json").exists():
             assert time.monotonic() < deadline and run.poll() is None
             time.sleep(0.05)
-        intruders += [subprocess.Popen([sys.executable, "-m", "lab.intruder", str(out), *args], cwd=ROOT,
+        intruders += [subprocess.Popen([sys.executable, str(ROOT / "tests" / "intruder.py"), str(out), *args], cwd=ROOT,
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
                      for args in attacks(out)]
         printed = [p.communicate(timeout=60) for p in intruders]
@@ -220,7 +220,7 @@ def _run_under_attack(out: pathlib.Path, run_args, attacks, seconds: float) -> l
 
 
 def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
-    """Issue 5: an outside session (``lab.intruder``) publishes garbage on the run's keys
+    """Issue 5: an outside session (``tests/intruder.py``) publishes garbage on the run's keys
     for 3 s: random bytes, truncated, NaN, wrong agent, wrong kind, and commands of 1e9.
     Nothing crashes, every process counts what it refused by reason, the plant holds the
     safe command for each oversized one, and the run still tracks within 2x the in-process
@@ -346,7 +346,7 @@ def test_a_silent_neighbour_is_dropped_and_the_others_keep_tracking(tmp_path):
     rp = json.loads((tmp_path / "reports" / "controller-1.json").read_text())
     assert rp["steps"]["1"]["stale_inputs"] > 2000
     assert rp["network"]["links"]["neighbour:2->1"]["loss_rate"] > 0.5
-    from lab.netsim import simulate_network
+    from smdob.sim.network import simulate_network
     sc = load(PAPER, ["duration_s=6", *[o for o in over if o != "--set"]])
     twin = summarize(sc, simulate_network(sc)[0])
     summary = json.loads((tmp_path / "summary.json").read_text())

@@ -13,8 +13,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lab.runner import build_plant
-from lab.scenario import load
+from smdob.scenario import build_plant
+from smdob.scenario import load
 from plant_sim.plant import Plant
 
 PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
@@ -139,7 +139,7 @@ def test_leader_state_is_the_leader_at_tick_over_rate_across_table_chunks(overri
             assert x0.shape == (1,) and v0.shape == (1,)
             np.testing.assert_allclose(x0, sc.leader.position(t), rtol=0, atol=1e-15)
             np.testing.assert_allclose(v0, sc.leader.velocity(t), rtol=0, atol=1e-15)
-            np.testing.assert_allclose(plant.unmatched_now(), sc.plant["unmatched"].value(t),
+            np.testing.assert_allclose(plant.unmatched_now(), sc.plant.unmatched.value(t),
                                        rtol=0, atol=1e-15)
             assert plant.t == t
         plant.step(zero)
@@ -163,8 +163,8 @@ def test_leader_state_reads_the_same_after_jumping_back_across_a_chunk():
 def test_chunk_size_does_not_change_the_trajectory(ticks, chunk, seed):
     sc = load(PAPER)
     p = sc.plant
-    small = Plant(p["dynamics"], p["unmatched"], p["matched"], p["saturation"], sc.leader,
-                  sc.x0, sc.v0, sc.rate_hz, p["substeps"], chunk_ticks=chunk)
+    small = Plant(p.dynamics, p.unmatched, p.matched, p.saturation, sc.leader,
+                  sc.x0, sc.v0, sc.rate_hz, p.substeps, chunk_ticks=chunk)
     big = build_plant(sc)
     rng = np.random.default_rng(seed)
     for _ in range(ticks):
@@ -191,7 +191,7 @@ def test_bad_command_shape_raises_value_error_and_leaves_the_plant_alone(vr):
 def test_bad_construction_raises_value_error():
     sc = load(PAPER)
     p = sc.plant
-    args = (p["dynamics"], p["unmatched"], p["matched"], p["saturation"], sc.leader)
+    args = (p.dynamics, p.unmatched, p.matched, p.saturation, sc.leader)
     with pytest.raises(ValueError, match="x0"):
         Plant(*args, sc.x0, sc.v0[:3], sc.rate_hz)
     with pytest.raises(ValueError, match="plant.unmatched"):

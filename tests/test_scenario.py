@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from controller import Lemma2Warning
-from lab import cli
-from lab.runner import simulate
-from lab.scenario import ScenarioError, apply_set, build, load, parse_value
+from smdob import cli
+from smdob.sim.runner import simulate
+from smdob.scenario import ScenarioError, apply_set, build, load, parse_value
 from plant_sim.saturation import NoSaturation, Saturation
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -40,7 +40,7 @@ def test_paper_scenario_is_section_4():
     assert (sc.n, sc.m) == (4, 1)
     np.testing.assert_array_equal(sc.graph.adjacency, EQ37)            # eq. (37)
     np.testing.assert_array_equal(sc.graph.pinning, [0.3, 0.0, 0.0, 0.3])
-    sat = sc.plant["saturation"]
+    sat = sc.plant.saturation
     assert isinstance(sat, Saturation) and (sat.u_min, sat.u_max) == (5.0, 10.0)   # eq. (20)
     assert sc.rate_hz == 1000.0 and sc.protocol.rate_hz == 1000.0
     assert sc.duration_s == 30.0 and sc.ticks == 30_000
@@ -52,7 +52,7 @@ def test_paper_scenario_is_section_4():
     assert (p.eso_x.rho, p.eso_x.lam, p.smdob_x.c1, p.smdob_x.c2) == (2.0, 0.6, 5.0, 5.0)
     assert (p.eso_alpha.rho, p.eso_alpha.lam, p.smdob_alpha.c1, p.smdob_alpha.c2) == (2.0, 0.8, 9.0, 10.0)
     assert sc.leader_velocity.mode == "estimated"
-    assert sc.plant["substeps"] == 1
+    assert sc.plant.substeps == 1
 
 
 def test_build_of_the_parsed_file_equals_load():
@@ -241,8 +241,8 @@ def test_every_issue_key_changes_the_built_scenario():
     assert sc.rate_hz == 500.0 and sc.protocol.h == 1 / 500 and sc.ticks == 15_000
     sc = load(PAPER, ["duration_s=2", "metrics.tail_s=1"])
     assert sc.duration_s == 2.0 and sc.ticks == 2000 and sc.tail_s == 1.0
-    assert isinstance(load(PAPER, ["plant.saturation=false"]).plant["saturation"], NoSaturation)
-    sat = load(PAPER, ["plant.saturation=[4.0, 8.0]"]).plant["saturation"]
+    assert isinstance(load(PAPER, ["plant.saturation=false"]).plant.saturation, NoSaturation)
+    sat = load(PAPER, ["plant.saturation=[4.0, 8.0]"]).plant.saturation
     assert (sat.u_min, sat.u_max) == (4.0, 8.0)
     assert sat.apply(np.array([[-100.0], [100.0], [1.0], [-4.5]])).tolist() == [[-4.0], [8.0], [1.0], [-4.0]]
     lead = load(PAPER, ["leader.amplitude=0.5"]).leader
@@ -250,17 +250,17 @@ def test_every_issue_key_changes_the_built_scenario():
     lead = load(PAPER, ["leader.omega=2"]).leader
     assert lead.position(np.pi / 4)[0] == pytest.approx(1.0, abs=1e-15)   # sin(2 t) at t = pi/4
     assert lead.velocity(0.0)[0] == 2.0
-    assert base.plant["unmatched"].terms == 1 and base.plant["matched"].terms == 1
+    assert base.plant.unmatched.terms == 1 and base.plant.matched.terms == 1
     off = load(PAPER, ["plant.unmatched=false"]).plant
-    assert off["unmatched"].terms == 0 and off["matched"].terms == 1
-    np.testing.assert_array_equal(off["unmatched"].values(np.array([0.7, 3.0])), np.zeros((2, 4, 1)))
+    assert off.unmatched.terms == 0 and off.matched.terms == 1
+    np.testing.assert_array_equal(off.unmatched.values(np.array([0.7, 3.0])), np.zeros((2, 4, 1)))
     off = load(PAPER, ["plant.matched=false"]).plant
-    assert off["matched"].terms == 0 and off["unmatched"].terms == 1
+    assert off.matched.terms == 0 and off.unmatched.terms == 1
     assert load(PAPER, ["controller.leader_velocity=broadcast"]).leader_velocity.mode == "broadcast"
     assert base.leader_velocity.mode == "estimated"
     assert load(PAPER, ["controller.init=zeros"]).protocol.init == "zeros"
     assert load(PAPER, ["controller.eso_sign=paper"]).protocol.eso_sign == "paper"
-    assert load(PAPER, ["plant.substeps=4"]).plant["substeps"] == 4
+    assert load(PAPER, ["plant.substeps=4"]).plant.substeps == 4
     # later overrides win
     assert load(PAPER, ["controller.k=3", "controller.k=4"]).protocol.k == 4.0
 
@@ -387,7 +387,7 @@ def test_cli_bad_arguments_exit_2_without_usage_dump(capsys):
 
 def test_cli_subprocess_bad_scenario_real_exit_status(tmp_path):
     path, key = _bad_files(tmp_path)["unknown key"]
-    r = subprocess.run([sys.executable, "-m", "lab.cli", "sim", str(path), "--no-figures",
+    r = subprocess.run([sys.executable, "-m", "smdob.cli", "sim", str(path), "--no-figures",
                         "--out", str(tmp_path / "run")], cwd=ROOT, capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 2, r.stderr
@@ -440,7 +440,7 @@ def test_cli_lemma2_violation_is_a_warning_line_and_the_run_goes_on(tmp_path, ca
 def test_cli_out_path_that_is_a_file_is_a_clean_error(tmp_path):
     blocker = tmp_path / "taken"
     blocker.write_text("", encoding="utf-8")
-    r = subprocess.run([sys.executable, "-m", "lab.cli", "sim", str(PAPER), "--set", "duration_s=0.05",
+    r = subprocess.run([sys.executable, "-m", "smdob.cli", "sim", str(PAPER), "--set", "duration_s=0.05",
                         "--set", "metrics.tail_s=0.01", "--no-figures", "--out", str(blocker)],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr

@@ -21,8 +21,8 @@ from hypothesis.stateful import Bundle, RuleBasedStateMachine, invariant, rule
 from controller import (FiniteTimeESO, LeaderVelocityEstimator, LeaderVelocityParams,
                         NoObserverProtocol, ProtocolParams, SlidingModeDO, Smeso, StateError,
                         Theorem7Protocol, Theorem11Protocol)
-from lab.runner import build_plant
-from lab.scenario import load
+from smdob.scenario import build_plant
+from smdob.scenario import load
 from plant_sim.dynamics import VanDerPol
 from plant_sim.plant import Plant
 
@@ -322,8 +322,8 @@ def make_plant(chunk_ticks: int | None = None) -> Plant:
     if chunk_ticks is None:
         return build_plant(SC)
     p = SC.plant
-    return Plant(p["dynamics"], p["unmatched"], p["matched"], p["saturation"], SC.leader,
-                 SC.x0, SC.v0, SC.rate_hz, p["substeps"], chunk_ticks=chunk_ticks)
+    return Plant(p.dynamics, p.unmatched, p.matched, p.saturation, SC.leader,
+                 SC.x0, SC.v0, SC.rate_hz, p.substeps, chunk_ticks=chunk_ticks)
 
 
 def commands(seed: int, steps: int) -> list[np.ndarray]:

@@ -8,7 +8,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from lab.cli import main
+from smdob.cli import main
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 # no saturation: with it the actuator, not the network, sets the error up to 20 ms of delay

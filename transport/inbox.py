@@ -73,6 +73,10 @@ class Inbox:
             raise ValueError(f"impair {key} before subscribing to it")
         self._impair[key] = channel
 
+    def impaired_channels(self) -> list:
+        """The channels of the impaired keys (see :meth:`impair`), in the order they were given."""
+        return list(self._impair.values())
+
     @property
     def keys(self) -> list[str]:
         return list(self._slots)

@@ -42,11 +42,6 @@ def plant_telemetry(run: str) -> str:
     return f"{prefix(run)}/plant/telemetry"
 
 
-def everything(run: str) -> str:
-    """The whole run."""
-    return f"{prefix(run)}/**"
-
-
 def all_telemetry(run: str) -> list[str]:
     """The recorder's subscriptions: every follower's telemetry and the plant's."""
     return [f"{prefix(run)}/agent/*/telemetry", plant_telemetry(run)]

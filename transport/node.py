@@ -15,9 +15,11 @@ import signal
 import threading
 import time
 
+import numpy as np
 import zenoh
 
 from . import keys
+from .impairment import log_table
 from .inbox import Inbox
 from .messages import Message, encode
 from .session import open_session
@@ -56,6 +58,17 @@ class Node:
                     self._seen[phase].discard(who)
                 self._seen_cond.notify_all()
         return on_sample
+
+    def __enter__(self) -> "Node":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def peer_alive(self, name: str) -> bool:
+        """Whether ``name``'s alive token is up now: a set lookup without a lock or a copy
+        (zenoh's thread replaces the set's members, never the set), cheap enough for a tick."""
+        return name in self._seen["alive"]
 
     def install_signal_handlers(self) -> None:
         def handler(signum, frame):
@@ -128,14 +141,11 @@ class Node:
                 counts = {"rejected": dict(self.inbox.rejected), "received": dict(self.inbox.received),
                           "origins": {k: len(v) for k, v in self.inbox.origins.items()}}
             report = {"name": self.name, "run": self.run, **counts, **report}
-            if self.inbox._impair:             # the delay lines: realised per link, and every event
+            channels = self.inbox.impaired_channels()
+            if channels:                       # the delay lines: realised per link, and every event
                 report["network"] = {"injected": dict(self.inbox.injected),
-                                     "links": {ch.name: ch.realised() for ch in self.inbox._impair.values()}}
-                import numpy as np
-
-                from .impairment import log_table
-                np.savez_compressed(str(path).removesuffix(".json") + "-network.npz",
-                                    **log_table(self.inbox._impair.values()))
+                                     "links": {ch.name: ch.realised() for ch in channels}}
+                np.savez_compressed(str(path).removesuffix(".json") + "-network.npz", **log_table(channels))
             with open(path, "w", encoding="utf-8") as fh:
                 json.dump(report, fh, indent=2)
 

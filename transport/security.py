@@ -1,4 +1,4 @@
-"""Access control for a run, generated from its graph (issue 5).
+"""Access control for a run, generated from the flows its graph needs.
 
 For a local ``smdob run`` every process gets, in ``DIR/security/<name>.json5`` (mode 0600):
 
@@ -50,41 +50,12 @@ LOG_FILTER = ("warn,zenoh::net::routing::interceptor::access_control=info,"
               "zenoh_transport::unicast::establishment::accept=debug")
 
 
-def flows(sc, run: str, procs: dict) -> dict[str, dict[str, dict[str, set]]]:
-    """``{process: {peer: {"out": keys it publishes to peer, "in": keys it receives from peer}}}``."""
-    g = sc.graph
-    host = {}                                   # follower (0-based) -> its controller process
-    for name, spec in procs.items():
-        for a in spec.get("agents", []):
-            host[a - 1] = name
-    out = {name: {peer: {"out": set(), "in": set()} for peer in procs if peer != name} for name in procs}
-
-    def send(src, dst, key):
-        if src != dst:
-            out[src][dst]["out"].add(key)
-            out[dst][src]["in"].add(key)
-
-    estimated = sc.leader_velocity.mode == "estimated"
-    for i in range(sc.n):
-        ctrl = host[i]
-        send("plant", ctrl, keys.state(run, i + 1))
-        for j in g.in_neighbours(i):
-            send("plant", ctrl, keys.state(run, j + 1))
-            if estimated:
-                send(host[j], ctrl, keys.leader_estimate(run, j + 1))
-        if g.pinned(i) or not estimated:
-            send("plant", ctrl, keys.leader(run))
-        send(ctrl, "plant", keys.cmd(run, i + 1))
-        send(ctrl, "recorder", keys.telemetry(run, i + 1))
-    send("plant", "recorder", keys.plant_telemetry(run))
-    return out
-
-
-def acl(sc, run: str, procs: dict, name: str, zids: dict[str, str]) -> dict:
-    """The ``access_control`` table of process ``name``."""
+def acl(run: str, name: str, peers: dict[str, dict[str, set]], zids: dict[str, str]) -> dict:
+    """The ``access_control`` table of process ``name``, whose flows to and from each peer are
+    ``peers[peer]["out"]`` and ``peers[peer]["in"]`` (key expressions)."""
     rules, subjects, policies = [], [], []
     prefix = keys.prefix(run)
-    for peer, f in flows(sc, run, procs)[name].items():
+    for peer, f in peers.items():
         subjects.append({"id": peer, "zids": [zids[peer]]})
         ids = []
         if f["out"]:
@@ -140,10 +111,13 @@ def tls_block(tls_dir) -> dict:
             "verify_name_on_connect": True}
 
 
-def generate(sc, run: str, procs: dict, out_dir: pathlib.Path, *, access_control: bool = True,
+def generate(run: str, procs: dict, flows: dict, out_dir: pathlib.Path, *, access_control: bool = True,
              tls_dir=None) -> dict[str, pathlib.Path]:
     """Write the credentials and one zenoh configuration per process; returns their paths.
-    Each process's spec in ``procs`` gains its ``zid`` (recorded in run.json).  ``tls_dir``
+
+    ``flows[process][peer]`` holds the keys ``process`` sends to (``"out"``) and receives
+    from (``"in"``) ``peer``: what the run's graph needs, worked out by the caller.  Each
+    process's spec in ``procs`` gains its ``zid`` (recorded in run.json).  ``tls_dir``
     adds mutual TLS; without ``access_control`` only that."""
     tls = tls_block(tls_dir) if tls_dir is not None else None
     sec = out_dir / "security"
@@ -161,7 +135,7 @@ def generate(sc, run: str, procs: dict, out_dir: pathlib.Path, *, access_control
             config["id"] = zids[name]
             config["transport"]["auth"] = {"usrpwd": {"user": name, "password": passwords[name],
                                                       "dictionary_file": str(credentials.resolve())}}
-            config["access_control"] = acl(sc, run, procs, name, zids)
+            config["access_control"] = acl(run, name, flows[name], zids)
         if tls is not None:
             config["transport"]["link"] = {"tls": tls}
         paths[name] = sec / f"{name}.json5"

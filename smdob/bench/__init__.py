@@ -1,0 +1,1 @@
+"""``smdob bench``: each figure beside a baseline measured in the same command."""

@@ -1,0 +1,83 @@
+"""``smdob bench``: the figures of issue 2, each beside a baseline measured in the same run.
+
+1. Wall time of the 30 s paper scenario (in-process, virtual time), median of
+   ``repeat`` runs after one warm-up run (which also loads the compiled kernels and
+   is reported apart), against the straightforward baseline of :mod:`smdob.sim.baseline`
+   on the same scenario with the broadcast leader velocity, the variant the
+   baseline implements.
+2. Controller step time per agent, Theorem 11, for 1 agent and for 1000 agents in
+   one batch, median over blocks of steps.
+
+Medians, not means: this machine stalls now and then.
+"""
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+
+from controller import Theorem11Protocol
+from plant_sim.dynamics import VanDerPol
+
+from ..sim.baseline import run_baseline
+from ..sim.runner import simulate
+from ..scenario import load
+
+
+def _median_wall(fn, repeat: int) -> tuple[float, list[float]]:
+    walls = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        walls.append(time.perf_counter() - t0)
+    return statistics.median(walls), walls
+
+
+def step_time(params, agents: int, m: int = 1, steps: int = 2000, blocks: int = 7, seed: int = 0) -> float:
+    """Median seconds per ``Theorem11Protocol.step`` on a batch of ``agents`` (random inputs)."""
+    rng = np.random.default_rng(seed)
+    proto = Theorem11Protocol(params, VanDerPol().f, (agents, m))
+    inputs = [rng.normal(scale=0.5, size=(5, agents, m)) for _ in range(16)]
+    proto.step(*inputs[0])                                 # first call: kernel load
+    per_step = []
+    for _ in range(blocks):
+        t0 = time.perf_counter()
+        for s in range(steps):
+            proto.step(*inputs[s & 15])
+        per_step.append((time.perf_counter() - t0) / steps)
+    return statistics.median(per_step)
+
+
+def run_bench(paper_path, repeat: int = 5, quick: bool = False) -> int:
+    extra = ["duration_s=3", "metrics.tail_s=1"] if quick else []
+    sc = load(paper_path, extra)
+    sc_b = load(paper_path, extra + ["controller.leader_velocity=broadcast"])
+    print(f"smdob bench: paper scenario, {sc.duration_s:g} s at {sc.rate_hz:g} Hz, "
+          f"{sc.n} followers; medians of {repeat} runs")
+
+    t0 = time.perf_counter()
+    tr_first = simulate(sc)
+    first = time.perf_counter() - t0
+    ours, _ = _median_wall(lambda: simulate(sc), repeat)
+    ours_b, _ = _median_wall(lambda: simulate(sc_b), repeat)
+    base_runs = max(1, min(repeat, 3))
+    holder = {}
+    base, _ = _median_wall(lambda: holder.setdefault("x", run_baseline(sc_b)), base_runs)
+    agree = float(np.abs(holder["x"]["x"] - simulate(sc_b).x).max())
+    del tr_first
+
+    print("\n1. paper scenario wall time")
+    print(f"  smdob sim, estimated v0 (default)  {ours:8.3f} s   (first run, with kernel load: {first:.3f} s)")
+    print(f"  smdob sim, broadcast v0            {ours_b:8.3f} s")
+    print(f"  straightforward baseline           {base:8.3f} s   (broadcast v0, median of {base_runs})")
+    print(f"  speed-up over the baseline         {base / ours_b:8.2f} x   (target >= 3)")
+    print(f"  largest |x| difference, smdob vs baseline: {agree:.2e}")
+
+    print("\n2. Theorem 11 controller step")
+    for agents in (1, 1000):
+        t = step_time(sc.protocol, agents, steps=2000 if agents == 1 else 300)
+        print(f"  {agents:5d} agent(s) per batch: {t * 1e6:9.2f} us per step, "
+              f"{t / agents * 1e9:9.1f} ns per agent-step, {agents / t:14,.0f} agent-steps/s")
+    print("  target: >= 2,000,000 agent-steps/s for the 1000-agent batch")
+    return 0

@@ -1,0 +1,144 @@
+"""``smdob bench --network``: the real-time paper scenario over zenoh, beside its baselines.
+
+Measured in one command, one after the other on the same machine:
+- a plain zenoh ping-pong round trip between two processes (``smdob.bench.pingpong``);
+- a plain fixed-rate Python timer loop with no zenoh, at each rate (this machine
+  stalls now and then: a deadline-miss fraction means something only beside it);
+- ``smdob run`` of the paper scenario in real time at 1 kHz and at 100 Hz for 10 s:
+  every process's deadline misses and period jitter, sensor-to-command latency, and
+  the latency split per hop into network time (publish to zenoh's RECEIVE stamp) and
+  waiting time (receive to use);
+- ``smdob run --lockstep``: ticks per second.
+"""
+from __future__ import annotations
+
+import json
+import pathlib
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from transport.loop import FixedRateLoop
+
+from .pingpong import ping
+
+
+def bare_loop(rate_hz: float, seconds: float, out_path: str, stop: dict | None = None) -> None:
+    """A fixed-rate loop doing nothing; saves the wall time and the miss count of every tick
+    (also when ``stop["now"]`` is set early, as SIGTERM does)."""
+    loop = FixedRateLoop(rate_hz)
+    loop.start()
+    walls, missed = [], []
+    n = int(round(rate_hz * seconds))
+    stop = stop if stop is not None else {"now": False}
+    while loop.tick < n - 1 and not stop["now"]:
+        before = loop.missed
+        loop.wait()
+        walls.append(time.time())
+        missed.append(loop.missed - before)
+    np.savez(out_path, wall=np.array(walls), missed=np.array(missed), period=loop.period)
+
+
+def _bare_during(path: str, start: float | None, seconds: float) -> dict:
+    """The bare loop's misses over the same wall-clock window as the measured process."""
+    z = np.load(path)
+    wall, missed = z["wall"], z["missed"]
+    if start is not None:
+        sel = (wall >= start) & (wall <= start + seconds)
+        wall, missed = wall[sel], missed[sel]
+    due = len(wall) + int(missed.sum())
+    return {"deadline_miss_fraction": float(missed.sum()) / due if due else float("nan"), "ticks": int(due)}
+
+
+def _run(paper, out: pathlib.Path, *args) -> dict:
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "smdob.cli", "run", str(paper), "--out", str(out), "--no-figures", *args],
+                       capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    if r.returncode != 0:
+        raise RuntimeError(f"smdob run failed: {r.stderr.strip()}")
+    summary = json.loads((out / "summary.json").read_text())
+    summary["_wall"] = wall
+    return summary
+
+
+def _ms(x):
+    return "n/a" if x is None else f"{x * 1e3:.3f}"
+
+
+def _hops(timing: dict) -> dict:
+    """Per-hop network and waiting medians over the edges of each kind."""
+    out = {}
+    for kind in ("state", "leader/state", "leader_estimate"):
+        edges = [e for k, e in timing["edges"].items() if k.endswith("/" + kind) or k.endswith(kind)]
+        if kind == "state":
+            edges = [e for k, e in timing["edges"].items() if k.endswith("/state") and "/leader/" not in k]
+        if edges:
+            out[kind] = {
+                "network_p50_s": statistics.median(e["network_p50_s"] for e in edges),
+                "network_p99_s": max(e["network_p99_s"] for e in edges),
+                "waiting_p50_s": statistics.median(e["waiting_p50_s"] for e in edges),
+                "age_p99_s": max(e["age_p99_s"] for e in edges)}
+    return out
+
+
+def run_network_bench(paper, seconds: float = 10.0) -> int:
+    print(f"smdob bench --network: paper scenario over zenoh, {seconds:g} s per rate")
+    pp = ping(count=2000)
+    rtt = np.array(pp["rtt_s"])
+    half = float(np.median(rtt)) / 2
+    print(f"\nping-pong round trip (2 processes): p50 {np.median(rtt) * 1e6:.0f} us, "
+          f"p99 {np.percentile(rtt, 99) * 1e6:.0f} us, min {rtt.min() * 1e6:.0f} us, lost {pp['lost']}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for rate in (1000.0, 100.0):
+            # the bare loop runs beside the networked run, over its whole length
+            bare_path = str(pathlib.Path(tmp) / f"bare{int(rate)}.npz")
+            bare_proc = subprocess.Popen([sys.executable, "-m", "smdob.bench.network", "bare", str(rate),
+                                          str(seconds + 20), bare_path], stdin=subprocess.DEVNULL)
+            s = _run(paper, pathlib.Path(tmp) / f"rt{int(rate)}", "--duration", str(seconds),
+                     "--set", f"controller.rate_hz={rate}")
+            bare_proc.terminate()
+            bare_proc.wait()
+            t = s["timing"]
+            plant_start = t["processes"]["plant"].get("started_wall")
+            try:
+                bare = _bare_during(bare_path, plant_start, seconds)
+            except (OSError, ValueError):         # terminated before it saved: run it alone
+                bare_loop(rate, seconds, bare_path)
+                bare = _bare_during(bare_path, None, seconds)
+            print(f"\n{rate:g} Hz, real time: stable {s['stable']}, tracking RMS {s['tracking_rms_tail']}")
+            print(f"  bare Python loop (no zenoh, run beside it): misses {bare['deadline_miss_fraction'] * 100:6.2f} %")
+            for name, p in t["processes"].items():
+                if p.get("deadline_miss_fraction") is None:
+                    continue
+                extra = p["deadline_miss_fraction"] - bare["deadline_miss_fraction"]
+                print(f"  {name:14s} misses {p['deadline_miss_fraction'] * 100:6.2f} % ({extra * 100:+.2f} pp vs bare), "
+                      f"jitter p99 {_ms(p['jitter_p99_s'])} ms")
+            lat = t["sensor_to_command_latency_s"]
+            print(f"  sensor-to-command latency p50 {_ms(lat['p50'])} ms, p99 {_ms(lat['p99'])} ms, "
+                  f"max {_ms(lat['max'])} ms")
+            cmd = t["command_network_s"]
+            print(f"  command hop: network p50 {_ms(cmd['p50'])} ms, p99 {_ms(cmd['p99'])} ms")
+            for kind, h in _hops(t).items():
+                print(f"  {kind:16s} hop: network p50 {_ms(h['network_p50_s'])} ms "
+                      f"({h['network_p50_s'] / half:.2f}x half the ping-pong), p99 {_ms(h['network_p99_s'])} ms; "
+                      f"waiting p50 {_ms(h['waiting_p50_s'])} ms; sample age p99 {_ms(h['age_p99_s'])} ms")
+            print(f"  watchdog fallback ticks per follower: {t['fallback_ticks']}")
+        s = _run(paper, pathlib.Path(tmp) / "lockstep", "--lockstep", "--duration", "3")
+        ticks = s["ticks_run"]
+        plant_wall = s["timing"]["processes"]["plant"]["wall_s"]
+        print(f"\nlockstep: {ticks} ticks in {plant_wall:.2f} s of ticking = {ticks / plant_wall:.0f} ticks/s "
+              f"(whole command {s['_wall']:.1f} s with start-up); target >= 1000 ticks/s")
+    return 0
+
+
+if __name__ == "__main__":
+    if sys.argv[1] == "bare":
+        import signal
+        flag = {"now": False}
+        signal.signal(signal.SIGTERM, lambda *a: flag.update(now=True))
+        bare_loop(float(sys.argv[2]), float(sys.argv[3]), sys.argv[4], flag)

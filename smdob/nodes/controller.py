@@ -1,0 +1,203 @@
+"""``smdob controller --agent I[,J...]``: one follower's controller (or a few) as a process.
+
+Each hosted follower subscribes to exactly its graph row (:func:`smdob.wiring.subscriptions`)
+and runs :class:`smdob.follower.Follower`: the same protocol objects as ``smdob sim`` on
+``(1, m)`` arrays, publishing its command, its own leader-velocity estimate and batched
+telemetry.
+
+Real time: a fixed-rate loop reads the newest samples without blocking.  Lockstep:
+tick k waits for the samples of tick k, so the run reproduces ``smdob sim`` exactly.
+"""
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+
+from transport.loop import FixedRateLoop, quantiles
+from transport.node import Node
+from transport.stats import Recent
+
+from ..follower import Follower, warm_up
+from ..scenario import Scenario
+from ..wiring import links, make_channels, subscriptions
+
+# At most this much real time is stepped through after a stall: a step is about 30 us,
+# so the few-hundred-millisecond stalls of these machines cost a few ms to catch up.
+CATCH_UP_S = 1.0
+SHAPES = ("x", "v", "x0", "v0", "w")      # every array a controller receives has shape (m,)
+
+
+class EdgeTimes:
+    """Per key, bounded records of each used sample's age, network time and waiting time."""
+
+    def __init__(self):
+        self.ages, self.nets, self.waits = defaultdict(Recent), defaultdict(Recent), defaultdict(Recent)
+
+    def note(self, key: str, item, now: int):
+        """``item`` is ``(message, arrival_ns)``; ``now`` wall-clock ns.  Returns the message."""
+        msg, arrival = item
+        self.ages[key].append((now - msg.stamp_ns) / 1e9)
+        self.nets[key].append((arrival - msg.stamp_ns) / 1e9)
+        self.waits[key].append((now - arrival) / 1e9)
+        return msg
+
+    def gather(self, f: Follower, item_of, now: int):
+        """``(own, neighbours, leader, estimates)`` of follower f; ``item_of(key)`` gives its item."""
+        return (self.note(f.own_key, item_of(f.own_key), now),
+                {j: self.note(key, item_of(key), now) for j, key in f.nbr_keys.items()},
+                self.note(f.leader_key, item_of(f.leader_key), now) if f.needs_leader else None,
+                {j: self.note(key, item_of(key), now) for j, key in f.est_keys.items()})
+
+    def report(self, key: str) -> dict:
+        return {"age_s": quantiles(self.ages[key]), "network_s": quantiles(self.nets[key]),
+                "waiting_s": quantiles(self.waits[key])}
+
+
+def _phase_locked_start(node: Node, own_key: str, period: float, timeout: float) -> float | None:
+    """The loop's first deadline: just after a measurement arrives, in ``time.perf_counter`` time.
+
+    The plant publishes at its own fixed rate on the same clock, so a controller whose
+    ticks fall ``margin`` after the plant's samples arrive uses each one fresh instead
+    of up to a period late (at 100 Hz that is 8 ms of waiting saved).  The plant starts
+    only when every process is ready, so the first sample may take a while; ``None``
+    (start now) when none comes within ``timeout``.
+    """
+    margin = min(0.5 * period, 0.002)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not node.stop.is_set():
+        node.inbox.poll()
+        item = node.inbox.latest(own_key)
+        if item is not None:
+            arrival_perf = time.perf_counter() - (time.time_ns() - item[1]) / 1e9
+            return arrival_perf + margin
+        time.sleep(min(period, 0.001))
+    return None
+
+
+def _prepare(sc: Scenario, node: Node, agents: list[int], lockstep: bool) -> list[Follower]:
+    """The hosted followers, their delay lines (impaired real time), subscriptions and publishers."""
+    for i in agents:
+        warm_up(sc, i)
+    followers = [Follower(sc, node.run, i) for i in agents]
+    if sc.network is not None and not lockstep:     # the delay lines of this process's links
+        run_links = links(sc.graph, sc.estimated, node.run)
+        chans = make_channels(run_links, sc.network)
+        for lk in run_links:
+            if lk.receiver in agents:
+                node.inbox.impair(lk.key, chans[lk.name])
+    shapes = {name: (sc.m,) for name in SHAPES}
+    for f in followers:
+        for key, kind, agent in subscriptions(sc.graph, sc.estimated, node.run, f.i):
+            if key not in node.inbox.keys:           # two hosted followers may share a neighbour
+                node.inbox.subscribe(key, kind, agent, shapes)
+        for key in (f.cmd_key, f.est_key, f.tel_key):
+            node.publisher(key)
+    return followers
+
+
+def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bool, expect: list[str],
+                    report_path=None, ready_timeout: float = 60.0) -> int:
+    followers = _prepare(sc, node, agents, lockstep)
+    if not node.handshake(expect, ready_timeout):
+        return node.handshake_failed(report_path)
+    edges = EdgeTimes()
+    wall0 = time.perf_counter()
+    if lockstep:
+        timing, plant_outages = {"ticks_run": _lockstep_loop(node, followers, edges), "lockstep": True}, 0
+    else:
+        loop = FixedRateLoop(sc.rate_hz)
+        plant_outages = _real_time_loop(sc, node, followers, edges, loop, ready_timeout)
+        timing = loop.report()
+    for f in followers:
+        f.flush(node, force=True)
+    timing["wall_s"] = time.perf_counter() - wall0
+    node.write_report(report_path, {
+        "role": "controller", "agents": [i + 1 for i in agents], "timing": timing,
+        "steps": {str(f.i + 1): {"stepped": f.stepped, "stale_measurement": f.reused, "caught_up": f.caught_up,
+                                 "lost": f.lost, "idle": f.idle, "stale_inputs": f.stale_inputs}
+                  for f in followers},
+        "plant_outages": plant_outages,
+        "subscribed": node.inbox.keys,
+        "edges": {key: edges.report(key) for key in node.inbox.keys},
+    })
+    return 0
+
+
+def _lockstep_loop(node: Node, followers: list[Follower], edges: EdgeTimes) -> int:
+    """Tick k waits for every sample of tick k (states, then the estimates the starts sent);
+    returns the ticks run."""
+    inbox = node.inbox
+    need = [key for f in followers for key in f.state_keys()]
+    need_est = [key for f in followers for key in f.est_keys.values()]
+    k = 0
+    while not node.stop.is_set():
+        if not node.wait_until(lambda: all(inbox.find(key, k) for key in need), timeout=1e9):
+            break
+        for f in followers:
+            f.start_estimate(node, inbox.find(f.own_key, k)[0],
+                             inbox.find(f.leader_key, k)[0] if f.needs_leader else None)
+        if not node.wait_until(lambda: all(inbox.find(key, k) for key in need_est), timeout=1e9):
+            break
+        now = time.time_ns()
+        for f in followers:
+            f.step(node, k, *edges.gather(f, lambda key: inbox.find(key, k), now))
+            f.flush(node)
+        k += 1
+    return k
+
+
+def _real_time_loop(sc: Scenario, node: Node, followers: list[Follower], edges: EdgeTimes,
+                    loop: FixedRateLoop, ready_timeout: float) -> int:
+    """Every period: poll the inbox and step each follower on the newest samples it has;
+    returns how often the plant's liveliness token went away."""
+    cap = max(1, int(round(CATCH_UP_S * sc.rate_hz)))
+    plant_present, plant_outages = True, 0
+    loop.start(_phase_locked_start(node, followers[0].own_key, loop.period, ready_timeout))
+    while not node.stop.is_set():
+        k = loop.wait()
+        present = node.peer_alive("plant")
+        if plant_present and not present:
+            plant_outages += 1                 # noticed ~3 ms after the plant died; we hold
+        plant_present = present
+        node.inbox.poll()
+        now = time.time_ns()
+        for f in followers:
+            _real_time_step(node, f, k, now, edges, cap)
+    return plant_outages
+
+
+def _real_time_step(node: Node, f: Follower, k: int, now: int, edges: EdgeTimes, cap: int) -> None:
+    """Follower f at loop tick k, on the newest samples: hold until its whole row has been
+    heard, idle while its own measurement is stale, else step (catching up after a stall)."""
+    inbox = node.inbox
+    items = {key: inbox.latest(key) for key in f.state_keys()}
+    if any(item is None for item in items.values()):
+        return                                 # not everything heard yet: hold
+    own_item = items[f.own_key]
+    f.start_estimate(node, own_item[0], items[f.leader_key][0] if f.needs_leader else None)
+    est_items = {j: inbox.latest(key) for j, key in f.est_keys.items()}
+    if any(item is None for item in est_items.values()):
+        return
+    f.reused += own_item[0].seq == f.last_own_seq
+    f.last_own_seq = own_item[0].seq
+    items.update((f.est_keys[j], item) for j, item in est_items.items())
+    own, nbr, leader, est = edges.gather(f, items.__getitem__, now)
+    age = {key: (now - item[0].stamp_ns) / 1e9 for key, item in items.items()}
+    if f.idle_now(age):
+        f.last_k = None                        # resume with one period, not the spell
+        return
+    # The step objects are fixed-rate: one step is one period.  After a stall the loop
+    # skipped periods; stepping once would leave the observers' clock behind the plant's,
+    # so the skipped periods are stepped too (on the newest samples, up to CATCH_UP_S),
+    # and only the last one publishes.
+    steps = 1 if f.last_k is None else k - f.last_k
+    if steps > cap:
+        f.lost += steps - cap
+        steps = cap
+    f.caught_up += steps - 1
+    for _ in range(steps - 1):
+        f.step(node, k, own, nbr, leader, est, publish=False, ages=age)
+    f.step(node, k, own, nbr, leader, est, ages=age)
+    f.stepped += steps
+    f.last_k = k
+    f.flush(node)

@@ -1,0 +1,226 @@
+"""``smdob plant``: the plant simulator as a process, the followers' hardware.
+
+It integrates every follower and the leader, publishes each agent's state on its own
+key and the leader's state every control period, applies the newest command of each
+follower (zero-order hold, saturated by the actuator model), and falls back to the
+safe command, counted, when a follower's commands stop arriving for
+``plant.command_timeout_s``.
+
+Real time: tick k starts at its deadline; the plant publishes the state at t_k, then
+integrates [t_k, t_k+1) with the newest command it has (computed from an earlier
+state: one period of delay, as sampled hardware has).  After a stall it integrates the
+missed periods with the held commands and publishes only the newest state.
+Lockstep: tick k publishes the state at t_k and waits for every follower's command
+computed from it, so the run computes exactly what ``smdob sim`` computes.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import time
+
+import numpy as np
+
+from transport import keys
+from transport.loop import FixedRateLoop, quantiles
+from transport.node import Node
+from transport.stats import Recent
+
+from ..scenario import Scenario, build_plant
+from ..wiring import links, make_channels, telemetry_batch
+
+TELEMETRY = ("ticks", "x", "v", "x0", "v0", "u", "fallback")
+
+
+def save_snapshot(path, plant, held) -> None:
+    """The plant's state and held commands, replaced atomically (a reader never sees half)."""
+    path = pathlib.Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, y=plant.y, tick=plant.tick, held=held)
+    os.replace(tmp, path)
+
+
+class PlantProcess:
+    """The plant, the commands it holds, and what it counts and reports."""
+
+    def __init__(self, sc: Scenario, node: Node, resume=None):
+        self.sc, self.node, self.run, n, m = sc, node, node.run, sc.n, sc.m
+        build_plant(sc).step(np.zeros((n, m)))       # load the compiled RK4 before the first tick
+        self.plant = build_plant(sc)
+        self.safe = np.full((n, m), sc.guard.safe_command)
+        self.held = self.safe.copy()
+        self.resumed_from = None
+        if resume is not None and pathlib.Path(resume).exists():
+            with np.load(resume) as snap:
+                self.plant.y[...] = snap["y"]
+                self.plant.tick = int(snap["tick"])
+                self.held = np.array(snap["held"])
+            self.resumed_from = self.plant.tick
+        self.cmd_keys = [keys.cmd(self.run, i + 1) for i in range(n)]
+        self.fallback_ticks = np.zeros(n, dtype=int)
+        self.last_seq = [-1] * n
+        self.refused = [0] * n
+        self.latency, self.cmd_net = Recent(), Recent()      # bounded: a run may last hours
+        self.batch = telemetry_batch(sc.rate_hz)
+        self.tel = {name: [] for name in TELEMETRY}
+
+    def prepare(self, lockstep: bool) -> None:
+        """Delay lines on the command links (impaired real time), subscriptions, publishers."""
+        sc, node, run = self.sc, self.node, self.run
+        if sc.network is not None and not lockstep:
+            run_links = links(sc.graph, sc.estimated, run)
+            chans = make_channels(run_links, sc.network)
+            for lk in run_links:
+                if lk.receiver < 0:
+                    node.inbox.impair(lk.key, chans[lk.name])
+        for i in range(sc.n):
+            node.inbox.subscribe(self.cmd_keys[i], "cmd", i + 1, {"vr": (sc.m,)})
+            node.publisher(keys.state(run, i + 1))
+        node.publisher(keys.leader(run))
+        node.publisher(keys.plant_telemetry(run))
+
+    def publish_state(self, k: int) -> None:
+        t = k / self.sc.rate_hz
+        plant, node, run = self.plant, self.node, self.run
+        x0, v0 = plant.leader_state()
+        node.publish(keys.leader(run), "leader", 0, k, t, {"x0": x0, "v0": v0})
+        for i in range(self.sc.n):
+            node.publish(keys.state(run, i + 1), "state", i + 1, k, t, {"x": plant.x[i], "v": plant.v[i]})
+
+    def take(self, i: int, item) -> tuple[np.ndarray, bool]:
+        """The command of follower i to apply, or the safe one (counted) when it exceeds
+        ``plant.max_command``: non-finite ones the decoder has refused already."""
+        msg, arrival = item
+        vr = msg.arrays["vr"]
+        ok = bool((np.abs(vr) <= self.sc.guard.max_command).all())
+        if msg.seq != self.last_seq[i]:
+            self.last_seq[i] = msg.seq
+            self.latency.append((arrival - int(msg.scalars["state_stamp_ns"])) / 1e9)
+            self.cmd_net.append((arrival - msg.stamp_ns) / 1e9)
+            self.refused[i] += not ok            # counted once per command, held every tick
+        return (vr if ok else self.safe[i]), not ok
+
+    def record(self, fallback: np.ndarray, u: np.ndarray | None = None) -> None:
+        """Telemetry row of the current tick: the state at t_k and the input applied over
+        [t_k, t_k+1) (the saturated held commands unless ``u`` is given)."""
+        plant = self.plant
+        if u is None:
+            u = np.ascontiguousarray(plant.saturation.apply(self.held))
+        x0, v0 = plant.leader_state()
+        for name, value in (("ticks", float(plant.tick)), ("x", plant.x.copy()), ("v", plant.v.copy()),
+                            ("x0", x0), ("v0", v0), ("u", u), ("fallback", fallback)):
+            self.tel[name].append(value)
+
+    def flush(self, force: bool = False) -> None:
+        tel = self.tel
+        if tel["ticks"] and (force or len(tel["ticks"]) >= self.batch):
+            tick0 = int(tel["ticks"][0])
+            self.node.publish(keys.plant_telemetry(self.run), "plant", 0, tick0, tick0 / self.sc.rate_hz,
+                              {name: np.array(vals, dtype=float) for name, vals in tel.items()})
+            for vals in tel.values():
+                vals.clear()
+
+    def advance(self, fallback: np.ndarray) -> None:
+        """Count the fallbacks, record the tick, integrate one period with the held commands."""
+        self.fallback_ticks += fallback
+        self.record(fallback)
+        self.plant.step(self.held)
+        self.flush()
+
+    def finish(self, ticks: int) -> None:
+        """The final state (t = duration) when the run was not stopped, then the last telemetry."""
+        n, m = self.sc.n, self.sc.m
+        if not self.node.stop.is_set() and self.plant.tick >= ticks:
+            self.publish_state(self.plant.tick)
+            self.record(np.zeros(n, dtype=bool), u=np.zeros((n, m)))   # no input after the end
+        self.flush(force=True)
+
+    def report(self, timing: dict, stuck: bool) -> dict:
+        return {"role": "plant", "ticks": self.plant.tick, "timing": timing, "stuck": stuck,
+                "fallback_ticks": self.fallback_ticks.tolist(), "refused_commands": self.refused,
+                "resumed_from_tick": self.resumed_from,
+                "sensor_to_command_latency_s": quantiles(self.latency),
+                "command_network_s": quantiles(self.cmd_net)}
+
+
+def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: list[str],
+              report_path=None, ready_timeout: float = 60.0, snapshot=None, resume=None,
+              started=None) -> int:
+    """``snapshot``: a file the plant saves its state to every 0.1 s of run; ``resume``: a
+    snapshot to start from instead of the initial conditions (a restarted simulator: the
+    agents' physical state is kept); ``started``: a file written at the first tick."""
+    proc = PlantProcess(sc, node, resume)
+    proc.prepare(lockstep)
+    if not node.handshake(expect, ready_timeout) or not node.wait_seen("ready", expect, ready_timeout):
+        return node.handshake_failed(report_path)
+    wall0 = time.perf_counter()
+    if lockstep:
+        if started is not None:
+            _mark_started(started, proc.plant.tick)
+        stuck = _lockstep_loop(proc, ticks)
+        timing = {"ticks_run": proc.plant.tick, "lockstep": True}
+    else:
+        loop = FixedRateLoop(sc.rate_hz)
+        loop.start()
+        if started is not None:
+            _mark_started(started, proc.plant.tick)
+        _real_time_loop(proc, loop, ticks, snapshot)
+        stuck = False
+        timing = loop.report()
+    proc.finish(ticks)
+    timing["wall_s"] = time.perf_counter() - wall0
+    node.write_report(report_path, proc.report(timing, stuck))
+    return 4 if stuck else 0            # lockstep: a follower's command never came
+
+
+def _mark_started(path, tick: int) -> None:
+    pathlib.Path(path).write_text(json.dumps({"wall_time": time.time(), "tick": tick}))
+
+
+def _lockstep_loop(proc: PlantProcess, ticks: int) -> bool:
+    """Tick k: publish the state at t_k, wait for every command computed from it, integrate.
+    Returns True when a command never came (the run is stuck)."""
+    node, n = proc.node, proc.sc.n
+    while proc.plant.tick < ticks and not node.stop.is_set():
+        k = proc.plant.tick
+        proc.publish_state(k)
+        if not node.wait_until(lambda: all(node.inbox.find(key, k, "state_tick") for key in proc.cmd_keys)):
+            return not node.stop.is_set()
+        fallback = np.zeros(n, dtype=bool)
+        for i in range(n):
+            proc.held[i], fallback[i] = proc.take(i, node.inbox.find(proc.cmd_keys[i], k, "state_tick"))
+        proc.advance(fallback)
+    return False
+
+
+def _real_time_loop(proc: PlantProcess, loop: FixedRateLoop, ticks: int, snapshot) -> None:
+    """At each deadline: integrate any missed periods, publish the state, take the newest
+    command of each follower (the watchdog's safe one when none is fresh), integrate."""
+    sc, node, plant, n = proc.sc, proc.node, proc.plant, proc.sc.n
+    timeout_ns = int(sc.guard.command_timeout_s * 1e9)
+    snapshot_every = max(1, int(round(sc.rate_hz / 10)))
+    k0 = plant.tick                                   # 0, or the resumed snapshot's tick
+    held_fb = np.ones(n, dtype=bool)                  # before any command: the safe one
+    while plant.tick < ticks and not node.stop.is_set():
+        k = min(loop.wait() + k0, ticks)
+        while plant.tick < k:                         # a stall: the hardware kept moving
+            proc.record(held_fb)
+            plant.step(proc.held)
+        if k >= ticks:
+            break
+        proc.publish_state(k)
+        node.inbox.poll()
+        now = time.time_ns()
+        fallback = np.zeros(n, dtype=bool)
+        for i in range(n):
+            item = node.inbox.latest(proc.cmd_keys[i])
+            if item is None or now - item[1] > timeout_ns:
+                proc.held[i], fallback[i] = proc.safe[i], True    # watchdog: no fresh command
+            else:
+                proc.held[i], fallback[i] = proc.take(i, item)
+        held_fb = fallback                            # what the held commands are, for catch-up rows
+        proc.advance(fallback)
+        if snapshot is not None and plant.tick % snapshot_every == 0:
+            save_snapshot(snapshot, plant, proc.held)

@@ -1,0 +1,70 @@
+"""Summary figures of a run: tracking, estimation, saturation, over the tail of the run."""
+from __future__ import annotations
+
+import numpy as np
+
+from .trajectories import Trajectories
+from ..scenario import Scenario
+
+
+def _rms(a: np.ndarray) -> float:
+    """RMS over the finite entries (a networked run leaves NaN where no telemetry came)."""
+    a = a[np.isfinite(a)]
+    return float(np.sqrt(np.mean(np.square(a)))) if a.size else float("nan")
+
+
+def _finite_or_none(x: float):
+    return x if np.isfinite(x) else None
+
+
+def summarize(sc: Scenario, tr: Trajectories) -> dict:
+    """The numbers of ``summary.json``.
+
+    ``stable``: the run finished with every state finite and within
+    ``metrics.divergence_bound``.  Tail metrics cover the last ``metrics.tail_s``
+    seconds, over all followers and components.
+    """
+    ticks = sc.ticks
+    tail0 = max(0, ticks - int(round(sc.tail_s * sc.rate_hz)))
+    finished = tr.ticks_run == ticks
+    xs = tr.x[: tr.ticks_run + 1] if finished else tr.x[: tr.ticks_run]
+    vs = tr.v[: len(xs)]
+    stable = bool(finished and np.all(np.isfinite(xs)) and np.all(np.isfinite(vs))
+                  and np.abs(xs).max() <= sc.divergence_bound and np.abs(vs).max() <= sc.divergence_bound)
+    out = {
+        "scenario": sc.name,
+        "protocol": sc.protocol.protocol,
+        "leader_velocity": sc.leader_velocity.mode,
+        "init": sc.protocol.init,
+        "saturation": sc.plant.saturation.describe(),
+        "stable": stable,
+        "tracking_rms_tail": None,
+        "tracking_max_tail": None,
+        "velocity_rms_tail": None,
+        "unmatched_estimation_rms_tail": None,
+        "saturation_fraction": None,
+        "rate_hz": sc.rate_hz,
+        "duration_s": sc.duration_s,
+        "ticks": ticks,
+        "ticks_run": tr.ticks_run,
+        "diverged_at_s": None if finished else tr.ticks_run / sc.rate_hz,
+        "tail_s": sc.tail_s,
+        "wall_s": tr.wall_s,
+    }
+    k_run = tr.ticks_run
+    if k_run > 0:
+        known = np.isfinite(tr.vr[:k_run])
+        if known.any():
+            out["saturation_fraction"] = float(np.mean(tr.clipped[:k_run][known]))
+    if not finished:
+        return out
+    sl = slice(tail0, ticks + 1)
+    ex = tr.x[sl] - tr.x0[sl][:, None, :]
+    ev = tr.v[sl] - tr.v0[sl][:, None, :]
+    out["tracking_rms_tail"] = _finite_or_none(_rms(ex))
+    out["tracking_max_tail"] = _finite_or_none(float(np.abs(ex).max()))
+    out["velocity_rms_tail"] = _finite_or_none(_rms(ev))
+    if tr.dh_hat is not None:
+        est = tr.dh_hat[tail0:ticks] - tr.dh[tail0:ticks]
+        out["unmatched_estimation_rms_tail"] = _finite_or_none(_rms(est))
+    return out

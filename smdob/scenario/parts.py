@@ -1,0 +1,123 @@
+"""The typed parts of a validated scenario, each with its defaults written once.
+
+Table 1's gains and the protocol's defaults live in :class:`controller.ProtocolParams`;
+the controller table's defaults below are read off it, so they cannot drift apart.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controller import Graph, LeaderVelocityParams, ProtocolParams
+from transport.impairment import ChannelModel
+
+STALE_POLICIES = ("drop", "hold")
+CHANNELS = ("sensor", "neighbour", "command", "leader")
+
+
+def _controller_defaults() -> dict:
+    """``[controller]`` keys and their defaults: Table 1 of the paper, from ProtocolParams."""
+    p, lv = ProtocolParams(), LeaderVelocityParams()
+    return {
+        "protocol": p.protocol, "rate_hz": p.rate_hz, "eta": p.eta, "k": p.k,
+        "rho1": p.eso_x.rho, "lam1": p.eso_x.lam, "rho2": p.smdob_x.c1, "rho3": p.smdob_x.c2,
+        "rho4": p.eso_alpha.rho, "lam3": p.eso_alpha.lam, "rho5": p.smdob_alpha.c1, "rho6": p.smdob_alpha.c2,
+        "init": p.init, "scheme": p.scheme, "eso_sign": p.eso_sign,
+        "leader_velocity": lv.mode, "leader_velocity_gain": lv.beta,
+    }
+
+
+CONTROLLER_DEFAULTS = _controller_defaults()
+
+
+@dataclass(frozen=True)
+class PlantPart:
+    """``[plant]``: the followers' physics, as :class:`plant_sim.plant.Plant` takes them."""
+
+    dynamics: object          # plant_sim.dynamics: VanDerPol, DoubleIntegrator, ...
+    unmatched: object         # plant_sim.disturbance.SumOfSinusoids, dh of eq. (19)
+    matched: object           # df of eq. (19)
+    saturation: object        # plant_sim.saturation: Saturation (eq. 20) or NoSaturation
+    substeps: int = 1
+
+
+@dataclass(frozen=True)
+class CommandGuard:
+    """What the plant process does with late or implausible commands (``[plant]`` keys)."""
+
+    command_timeout_s: float = 0.05   # the watchdog: no new command for this long -> safe command
+    safe_command: float = 0.0
+    max_command: float = 1e6          # beyond it a command is refused (corrupted or hostile): safe, counted
+
+
+@dataclass(frozen=True)
+class StalePolicy:
+    """``controller.stale_timeout_s`` and ``controller.stale_policy``."""
+
+    timeout_s: float = 0.1            # past it a sample is stale
+    policy: str = "drop"              # drop (re-weight the row) or hold (use it as it is)
+
+
+@dataclass(frozen=True)
+class MetricsPart:
+    """``[metrics]``: the tail the summary measures and where a run counts as diverged."""
+
+    tail_s: float = 10.0              # clamped to the duration when the file does not set it
+    divergence_bound: float = 1e3
+
+
+@dataclass(frozen=True)
+class NetworkPart:
+    """``[network]``: a seed, one channel model per channel, and per-edge overrides."""
+
+    seed: int
+    channels: dict[str, ChannelModel]
+    edges: dict[str, ChannelModel] = field(default_factory=dict)
+
+    def model(self, channel: str, edge: str) -> ChannelModel:
+        """The model of one link: its edge's override, else its channel's."""
+        return self.edges.get(edge, self.channels[channel])
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: the raw table (for records) and the built parts."""
+
+    raw: dict
+    name: str
+    duration_s: float
+    graph: Graph
+    n: int
+    m: int
+    x0: np.ndarray
+    v0: np.ndarray
+    plant: PlantPart
+    guard: CommandGuard
+    leader: object
+    protocol: ProtocolParams
+    leader_velocity: LeaderVelocityParams
+    metrics: MetricsPart
+    network: NetworkPart | None = None
+    stale: StalePolicy = StalePolicy()
+
+    @property
+    def rate_hz(self) -> float:
+        return self.protocol.rate_hz
+
+    @property
+    def ticks(self) -> int:
+        return int(round(self.duration_s * self.rate_hz))
+
+    @property
+    def tail_s(self) -> float:
+        return self.metrics.tail_s
+
+    @property
+    def divergence_bound(self) -> float:
+        return self.metrics.divergence_bound
+
+    @property
+    def estimated(self) -> bool:
+        """Whether followers estimate v0 from their neighbours (else it is broadcast)."""
+        return self.leader_velocity.mode == "estimated"

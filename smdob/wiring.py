@@ -1,0 +1,112 @@
+"""The one place where a graph row becomes what flows over the network.
+
+Follower i (0-based here, from 1 in keys and names) subscribes to exactly its graph row:
+its own state, the states of its in-neighbours (``a_ij > 0``), the leader's state when
+``b_i > 0`` (or, with the broadcast leader velocity, always), and with the estimated
+leader velocity its in-neighbours' estimates.  From that one rule come
+
+- :func:`subscriptions`: the keys a controller subscribes to;
+- :func:`links`: every receiving edge of a run, each of which is one impairment channel
+  in the virtual network and in the zenoh delay lines (:func:`make_channels`);
+- :func:`flows`: which process sends which key to which, for the generated access control
+  (:mod:`transport.security`).
+
+It knows the graph and the key layout, nothing of scenario files or processes' code.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from transport import keys
+from transport.impairment import Channel
+
+RUN = "sim"             # the run id of the virtual paths (its keys are never on a network)
+
+
+def subscriptions(graph, estimated: bool, run: str, i: int) -> list[tuple[str, str, int]]:
+    """``(key, kind, agent)`` that follower ``i`` (0-based) subscribes to: exactly its graph row."""
+    subs = [(keys.state(run, i + 1), "state", i + 1)]
+    subs += [(keys.state(run, j + 1), "state", j + 1) for j in graph.in_neighbours(i)]
+    if graph.pinned(i) or not estimated:
+        subs.append((keys.leader(run), "leader", 0))
+    if estimated:
+        subs += [(keys.leader_estimate(run, j + 1), "leader_estimate", j + 1) for j in graph.in_neighbours(i)]
+    return subs
+
+
+@dataclass(frozen=True)
+class Link:
+    """One receiving edge: ``receiver`` is a follower (0-based) or -1 for the plant."""
+
+    name: str            # "neighbour:2->1", "neighbour:2->1/w" (its estimate), "command:1->plant", ...
+    edge: str            # the [network.edge] name: the name without "/w"
+    channel: str         # sensor, neighbour, leader, command
+    kind: str            # state, leader, leader_estimate, cmd
+    key: str
+    receiver: int
+    sender: int          # 0-based follower, or -1 for the leader
+
+
+def links(graph, estimated: bool, run: str = RUN) -> list[Link]:
+    """Every link, in the order the channels' seeds are spawned (both virtual paths and the
+    zenoh delay lines: one seed gives every path the same channels)."""
+    out = []
+    for i in range(graph.n):
+        own = keys.state(run, i + 1)
+        for key, kind, agent in subscriptions(graph, estimated, run, i):
+            if kind == "leader":
+                channel, edge = "leader", f"leader:0->{i + 1}"
+            elif key == own:
+                channel, edge = "sensor", f"sensor:{i + 1}->{i + 1}"
+            else:
+                channel, edge = "neighbour", f"neighbour:{agent}->{i + 1}"
+            name = edge + ("/w" if kind == "leader_estimate" else "")
+            out.append(Link(name, edge, channel, kind, key, i, agent - 1))
+        edge = f"command:{i + 1}->plant"
+        out.append(Link(edge, edge, "command", "cmd", keys.cmd(run, i + 1), -1, i))
+    return out
+
+
+def edge_names(graph, estimated: bool) -> list[str]:
+    """The links' edges, ``channel:from->to`` with agents from 1 and the leader 0:
+    ``sensor:i->i``, ``neighbour:j->i`` (a state and, estimated, an estimate),
+    ``leader:0->i`` and ``command:i->plant``.  ``[network.edge."NAME"]`` overrides one."""
+    return list(dict.fromkeys(lk.edge for lk in links(graph, estimated)))
+
+
+def make_channels(all_links: list[Link], network) -> dict[str, Channel]:
+    """One seeded channel per link: ``network.model(channel, edge)`` (its edge's override,
+    else its channel's), seeds spawned from ``network.seed`` in link order."""
+    seeds = np.random.SeedSequence(network.seed).spawn(len(all_links))
+    return {lk.name: Channel(lk.name, network.model(lk.channel, lk.edge), seed)
+            for lk, seed in zip(all_links, seeds)}
+
+
+def flows(graph, estimated: bool, run: str, procs: dict) -> dict[str, dict[str, dict[str, set]]]:
+    """``{process: {peer: {"out": keys it publishes to peer, "in": keys it receives from peer}}}``
+    for the processes ``procs`` of ``smdob run`` (``plant``, ``recorder`` and controllers
+    with their ``agents``, from 1): each controller's subscriptions, its command to the
+    plant and its telemetry to the recorder, and the plant's telemetry to the recorder."""
+    host = {a - 1: name for name, spec in procs.items() for a in spec.get("agents", [])}
+    out = {name: {peer: {"out": set(), "in": set()} for peer in procs if peer != name} for name in procs}
+
+    def send(src, dst, key):
+        if src != dst:
+            out[src][dst]["out"].add(key)
+            out[dst][src]["in"].add(key)
+
+    for i in range(graph.n):
+        ctrl = host[i]
+        for key, kind, agent in subscriptions(graph, estimated, run, i):
+            send(host[agent - 1] if kind == "leader_estimate" else "plant", ctrl, key)
+        send(ctrl, "plant", keys.cmd(run, i + 1))
+        send(ctrl, "recorder", keys.telemetry(run, i + 1))
+    send("plant", "recorder", keys.plant_telemetry(run))
+    return out
+
+
+def telemetry_batch(rate_hz: float) -> int:
+    """Ticks per telemetry message: about 100 messages a second."""
+    return max(1, int(round(rate_hz / 100.0)))
