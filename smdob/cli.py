@@ -234,29 +234,30 @@ def _node(args) -> int:
         node = Node(names, args.run, args.listen, args.connect, args.zenoh_config, mode=mode)
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
-    node.install_signal_handlers()
-    rc = 1
-    try:
-        if args.command == "plant":
-            from .nodes.plant import run_plant
-            rc = run_plant(sc, node, lockstep=args.lockstep, ticks=sc.ticks, expect=expect,
-                           report_path=args.report, ready_timeout=args.ready_timeout,
-                           snapshot=args.snapshot, resume=args.resume, started=args.started)
-        elif args.command == "controller":
-            from .nodes.controller import run_controllers
-            rc = run_controllers(sc, node, agents, lockstep=args.lockstep, expect=expect,
-                                 report_path=args.report, ready_timeout=args.ready_timeout)
-        else:
-            from .nodes.recorder import run_recorder
-            rc = run_recorder(node, args.output, expect=expect, report_path=args.report,
-                              ready_timeout=args.ready_timeout)
-    finally:
-        node.close()
+    with node:
+        node.install_signal_handlers()
+        rc = _run_role(args, sc, node, agents if args.command == "controller" else [], expect)
     # Everything is written and the session closed; zenoh's native teardown at interpreter
     # exit takes most of a second more, which a run stopping in 2 s cannot spare.
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(rc)
+
+
+def _run_role(args, sc, node, agents: list[int], expect: list[str]) -> int:
+    """The process's own loop, until its run ends or it is stopped; its exit status."""
+    if args.command == "plant":
+        from .nodes.plant import run_plant
+        return run_plant(sc, node, lockstep=args.lockstep, ticks=sc.ticks, expect=expect,
+                         report_path=args.report, ready_timeout=args.ready_timeout,
+                         snapshot=args.snapshot, resume=args.resume, started=args.started)
+    if args.command == "controller":
+        from .nodes.controller import run_controllers
+        return run_controllers(sc, node, agents, lockstep=args.lockstep, expect=expect,
+                               report_path=args.report, ready_timeout=args.ready_timeout)
+    from .nodes.recorder import run_recorder
+    return run_recorder(node, args.output, expect=expect, report_path=args.report,
+                        ready_timeout=args.ready_timeout)
 
 
 def _run_networked(args) -> int:

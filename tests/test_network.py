@@ -214,7 +214,7 @@ def _run_under_attack(out: pathlib.Path, run_args, attacks, seconds: float) -> l
             if p.poll() is None:
                 p.kill()
     assert run.returncode == 0, stdout + stderr
-    for p, (text, err) in zip(intruders, printed):
+    for p, (_, err) in zip(intruders, printed):
         assert p.returncode == 0, err
     return [json.loads(text) for text, _ in printed]
 

@@ -131,16 +131,16 @@ def _lockstep_loop(node: Node, followers: list[Follower], edges: EdgeTimes) -> i
     need_est = [key for f in followers for key in f.est_keys.values()]
     k = 0
     while not node.stop.is_set():
-        if not node.wait_until(lambda: all(inbox.find(key, k) for key in need), timeout=1e9):
+        if not node.wait_until(lambda k=k: all(inbox.find(key, k) for key in need), timeout=1e9):
             break
         for f in followers:
             f.start_estimate(node, inbox.find(f.own_key, k)[0],
                              inbox.find(f.leader_key, k)[0] if f.needs_leader else None)
-        if not node.wait_until(lambda: all(inbox.find(key, k) for key in need_est), timeout=1e9):
+        if not node.wait_until(lambda k=k: all(inbox.find(key, k) for key in need_est), timeout=1e9):
             break
         now = time.time_ns()
         for f in followers:
-            f.step(node, k, *edges.gather(f, lambda key: inbox.find(key, k), now))
+            f.step(node, k, *edges.gather(f, lambda key, k=k: inbox.find(key, k), now))
             f.flush(node)
         k += 1
     return k

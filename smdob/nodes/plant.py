@@ -186,7 +186,7 @@ def _lockstep_loop(proc: PlantProcess, ticks: int) -> bool:
     while proc.plant.tick < ticks and not node.stop.is_set():
         k = proc.plant.tick
         proc.publish_state(k)
-        if not node.wait_until(lambda: all(node.inbox.find(key, k, "state_tick") for key in proc.cmd_keys)):
+        if not node.wait_until(lambda k=k: all(node.inbox.find(key, k, "state_tick") for key in proc.cmd_keys)):
             return not node.stop.is_set()
         fallback = np.zeros(n, dtype=bool)
         for i in range(n):

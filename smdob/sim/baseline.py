@@ -71,7 +71,7 @@ def run_baseline(sc: Scenario) -> dict:
         # plant (19) with u = sat(vr) (20), one RK4 step
         u = sat.apply(vr)
 
-        def rhs(tt, xx, vv):
+        def rhs(tt, xx, vv, u=u):
             return vv + dh_of.value(tt), dyn.f(xx, vv) + u + dd_of.value(tt)
 
         k1 = rhs(t, x, v)
