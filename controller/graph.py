@@ -180,7 +180,3 @@ class Graph:
             return a, b
         scale = total / kept
         return ({j: a[j] * scale if fresh[j] else 0.0 for j in nbrs}, b * scale if leader_fresh else 0.0)
-
-    def eigen_test(self) -> bool:
-        """``Re(eig(L + B)) > 0``: the algebraic form of the reachability condition."""
-        return bool(np.all(np.linalg.eigvals(self.lb).real > 1e-12 * max(1.0, float(np.abs(self.lb).max()))))

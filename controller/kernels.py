@@ -5,122 +5,244 @@ Each kernel walks the ``(agents, m)`` elements and applies the laws of
 independent, so a batch computes exactly, bit for bit, what one agent alone would.
 The callers check shapes before calling: compiled loops do not bounds-check.
 
-Observer parameters travel as one tuple
-``p = (rho, lam1, th1, lam2, th2, c1, c2, h, flip)`` with ``flip = 1`` for
-eq. (12)'s ``xi = y - s_hat`` and ``flip = -1`` for eq. (24) as printed.
+The kernels take named records (``NamedTuple``\\ s, which numba compiles as tuples and
+reads by field name): :class:`ObserverParams` and :class:`ObserverState` for one
+observer, :class:`ProtocolScalars` for a protocol's ``eta, k, h``, and per protocol a
+state record, a parameter record, :class:`Inputs` and an output record.  The step
+objects build their state and parameter records once, at construction, over their own
+arrays (which are only ever updated in place), and call each kernel through
+:func:`entry_point`, typed once; see there for why.
 """
 from __future__ import annotations
 
-from numba import njit
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit, typeof
 
 from .laws import eso_rates, sgn, smdob_output
+
+
+class ObserverParams(NamedTuple):
+    """One observer's constants: the ESO of eq. (12)/(24), the SMDOB of eq. (13)/(26)/(32).
+
+    ``flip = 1`` gives eq. (12)'s ``xi = y - s_hat``, ``flip = -1`` eq. (24) as printed.
+    """
+
+    rho: float
+    lam1: float
+    th1: float
+    lam2: float
+    th2: float
+    c1: float
+    c2: float
+    h: float
+    flip: float
+
+
+class ObserverState(NamedTuple):
+    """One ESO + SMDOB pair's state arrays, each ``(agents, m)``."""
+
+    s_hat: np.ndarray
+    a_hat: np.ndarray
+    integral: np.ndarray
+
+
+class ProtocolScalars(NamedTuple):
+    """A protocol's gains ``eta`` (eqs. 8, 29) and ``k`` (eqs. 16, 33) and its period ``h``."""
+
+    eta: float
+    k: float
+    h: float
+
+
+class Inputs(NamedTuple):
+    """One step's inputs, each ``(agents, m)``: the states, the consensus brackets of
+    eqs. (7)/(29) and (9)/(31), the leader-velocity feedforward and ``model(x, v)``."""
+
+    x: np.ndarray
+    v: np.ndarray
+    ex: np.ndarray
+    evc: np.ndarray
+    v_ff: np.ndarray
+    fx: np.ndarray
+
+
+class Outputs(NamedTuple):
+    """What a step writes: the command (``vr`` or ``u``) and the sliding variable
+    (``ev``, or ``alpha = ev + dh_hat`` of eq. 30)."""
+
+    command: np.ndarray
+    sliding: np.ndarray
+
+
+class Theorem7State(NamedTuple):
+    zv: np.ndarray                  # auxiliary state of eq. (10)
+    obs: ObserverState              # ESO + SMDOB on sv, eqs. (12), (13)
+
+
+class Theorem7Params(NamedTuple):
+    scalars: ProtocolScalars
+    obs: ObserverParams
+
+
+class Theorem11State(NamedTuple):
+    zx: np.ndarray                  # auxiliary state of eq. (22)
+    alpha_hat: np.ndarray           # auxiliary state of eq. (32)
+    obs_x: ObserverState            # ESO + SMDOB on sx, eqs. (24), (26)
+    obs_alpha: ObserverState        # ESO + SMDOB on zeta, eq. (32)
+
+
+class Theorem11Params(NamedTuple):
+    scalars: ProtocolScalars
+    obs_x: ObserverParams
+    obs_alpha: ObserverParams
+
+
+class Theorem11Outputs(NamedTuple):
+    command: np.ndarray             # vr of eq. (33)
+    sliding: np.ndarray             # alpha of eq. (30)
+    dh_hat: np.ndarray              # unmatched estimate of eq. (26)
+
+
+def entry_point(kernel, *args):
+    """``kernel`` compiled (or loaded from the disk cache) for the numba types of ``args``,
+    as its bare entry point.
+
+    A numba dispatcher types every argument on every call to pick the compiled version.
+    For arrays and plain tuples that is a table look-up, but a ``NamedTuple``'s type key
+    spells out its class and field names, about 0.7-1 us per record, nested ones
+    included: through the dispatcher, a one-agent Theorem 11 step took 15 us instead of
+    7.8 us even with its records built once.  The entry point skips that typing and only
+    unboxes the arguments, so every call must pass arguments of the types it was compiled
+    for: the records built at construction, the outputs of :func:`~controller.shapes.as_input`
+    (float64, C-contiguous, 2-d; a read-only one unboxes the same, and the kernels do not
+    write their inputs) and fresh ``np.empty`` outputs.  The step objects bind on their
+    first call (:class:`Bound`), so the compiled code is the one the dispatcher itself
+    would pick for those arguments, and the disk cache serves it.
+    """
+    return kernel.compile(tuple(typeof(a) for a in args))
+
+
+class Bound:
+    """A kernel for one step object: typed on its first call, called through
+    :func:`entry_point` from then on (the argument types must not change)."""
+
+    __slots__ = ("kernel", "entry")
+
+    def __init__(self, kernel):
+        self.kernel = kernel
+        self.entry = None
+
+    def __call__(self, *args):
+        entry = self.entry
+        if entry is None:
+            entry = self.entry = entry_point(self.kernel, *args)
+        entry(*args)
 
 
 @njit(cache=True, inline="always")
 def smeso_element(y, s_hat, a_hat, integral, p):
     """One period of ESO + SMDOB on one element; returns ``(d_hat, s_hat, a_hat, integral)`` next."""
-    rho, lam1, th1, lam2, th2, c1, c2, h, flip = p
     sbar = y + a_hat                                       # sbar = s + a_hat (13), (26)
-    d_hat = smdob_output(sbar, a_hat, integral, c1, c2)    # (13) / (26) / (32)
-    xi = flip * (y - s_hat)                                # (12); (24) as printed when flip = -1
-    ds, da = eso_rates(xi, a_hat, rho, lam1, th1, lam2, th2)
-    # explicit Euler of (12) and of integral(sign(sbar))
-    return d_hat, s_hat + h * ds, a_hat + h * da, integral + h * sgn(sbar)
+    d_hat = smdob_output(sbar, a_hat, integral, p.c1, p.c2)  # (13) / (26) / (32)
+    xi = p.flip * (y - s_hat)                              # (12); (24) as printed when flip = -1
+    ds, da = eso_rates(xi, a_hat, p.rho, p.lam1, p.th1, p.lam2, p.th2)  # (12) / (24)
+    # explicit Euler of (12) and of the integral of sign(sbar) in (13)
+    return d_hat, s_hat + p.h * ds, a_hat + p.h * da, integral + p.h * sgn(sbar)  # (12), (13)
 
 
 @njit(cache=True)
 def eso_step(y, s_hat, a_hat, p):
     """FiniteTimeESO: advance ``s_hat``, ``a_hat`` on ``y`` (eq. 12/24, explicit Euler)."""
-    rho, lam1, th1, lam2, th2, _, _, h, flip = p
     n, m = y.shape
     for i in range(n):
         for j in range(m):
-            xi = flip * (y[i, j] - s_hat[i, j])
-            ds, da = eso_rates(xi, a_hat[i, j], rho, lam1, th1, lam2, th2)
-            s_hat[i, j] += h * ds
-            a_hat[i, j] += h * da
+            xi = p.flip * (y[i, j] - s_hat[i, j])                            # (12) / (24)
+            ds, da = eso_rates(xi, a_hat[i, j], p.rho, p.lam1, p.th1, p.lam2, p.th2)  # (12)
+            s_hat[i, j] += p.h * ds                                          # (12), explicit Euler
+            a_hat[i, j] += p.h * da                                          # (12), explicit Euler
 
 
 @njit(cache=True)
 def smdob_step(y, a_hat, integral, p, out):
     """SlidingModeDO: ``out = d_hat`` (eqs. 13/26/32) and advance the integral of sign(sbar)."""
-    c1, c2, h = p[5], p[6], p[7]
     n, m = y.shape
     for i in range(n):
         for j in range(m):
-            sbar = y[i, j] + a_hat[i, j]
-            out[i, j] = smdob_output(sbar, a_hat[i, j], integral[i, j], c1, c2)
-            integral[i, j] += h * sgn(sbar)
+            sbar = y[i, j] + a_hat[i, j]                                     # (13), (26)
+            out[i, j] = smdob_output(sbar, a_hat[i, j], integral[i, j], p.c1, p.c2)  # (13)
+            integral[i, j] += p.h * sgn(sbar)                                # integral of (13)
 
 
 @njit(cache=True)
-def smeso_step(y, s_hat, a_hat, integral, p, out):
-    """Smeso: ``out = d_hat`` from the held state, then advance ESO and integral."""
+def smeso_step(y, obs, p, out):
+    """Smeso: ``out = d_hat`` from the held state ``obs``, then advance ESO and integral."""
     n, m = y.shape
     for i in range(n):
         for j in range(m):
-            out[i, j], s_hat[i, j], a_hat[i, j], integral[i, j] = smeso_element(
-                y[i, j], s_hat[i, j], a_hat[i, j], integral[i, j], p)
+            out[i, j], obs.s_hat[i, j], obs.a_hat[i, j], obs.integral[i, j] = smeso_element(
+                y[i, j], obs.s_hat[i, j], obs.a_hat[i, j], obs.integral[i, j], p)  # (12), (13)
 
 
 @njit(cache=True)
-def none_step(v, ex, evc, v_ff, fx, eta, k, out_vr, out_ev):
+def none_step(inp, sc, out):
     """Consensus tracking with no observer: ``vr = -H - k ev``."""
-    n, m = v.shape
+    n, m = inp.v.shape
     for i in range(n):
         for j in range(m):
-            ev = v[i, j] - (-eta * ex[i, j] + v_ff[i, j])         # (7), (8)
-            big_h = fx[i, j] + eta * evc[i, j]                     # (31)
-            out_vr[i, j] = -big_h - k * ev
-            out_ev[i, j] = ev
+            ev = inp.v[i, j] - (-sc.eta * inp.ex[i, j] + inp.v_ff[i, j])    # (7), (8)
+            big_h = inp.fx[i, j] + sc.eta * inp.evc[i, j]                    # (31)
+            out.command[i, j] = -big_h - sc.k * ev                           # baseline: (33), no estimates
+            out.sliding[i, j] = ev
 
 
 @njit(cache=True)
-def theorem7_step(v, ex, evc, v_ff, fx, zv, s_hat, a_hat, integral, p, eta, k, h, start,
-                  out_u, out_ev):
+def theorem7_step(inp, st, par, start, out):
     """Theorem 7, eqs. (7)-(16); ``start`` applies the measured initialisation."""
-    n, m = v.shape
+    sc, ob, p = par.scalars, st.obs, par.obs
+    n, m = inp.v.shape
     for i in range(n):
         for j in range(m):
-            ev = v[i, j] - (-eta * ex[i, j] + v_ff[i, j])         # (7), (8)
-            big_f = fx[i, j] + eta * evc[i, j]                     # (9)
+            ev = inp.v[i, j] - (-sc.eta * inp.ex[i, j] + inp.v_ff[i, j])    # (7), (8)
+            big_f = inp.fx[i, j] + sc.eta * inp.evc[i, j]                    # (9)
             if start:
-                zv[i, j] = ev                                      # sv(0) = 0 (SPEC section 5)
-            sv = zv[i, j] - ev                                     # (11)
-            df_hat, s_hat[i, j], a_hat[i, j], integral[i, j] = smeso_element(
-                sv, s_hat[i, j], a_hat[i, j], integral[i, j], p)   # (12), (13)
-            u = -big_f - df_hat - k * zv[i, j]                     # (16)
-            zv[i, j] += h * (big_f + u + df_hat)                   # (10), explicit Euler
-            out_u[i, j] = u
-            out_ev[i, j] = ev
+                st.zv[i, j] = ev                               # sv(0) = 0 (docs/paper.md section 5)
+            sv = st.zv[i, j] - ev                                            # (11)
+            df_hat, ob.s_hat[i, j], ob.a_hat[i, j], ob.integral[i, j] = smeso_element(
+                sv, ob.s_hat[i, j], ob.a_hat[i, j], ob.integral[i, j], p)   # (12), (13)
+            u = -big_f - df_hat - sc.k * st.zv[i, j]                         # (16)
+            st.zv[i, j] += sc.h * (big_f + u + df_hat)                       # (10), explicit Euler
+            out.command[i, j] = u
+            out.sliding[i, j] = ev
 
 
 @njit(cache=True)
-def theorem11_step(x, v, ex, evc, v_ff, fx, zx, alpha_hat, s1, a1, i1, px, s2, a2, i2, pa,
-                   eta, k, h, start, out_vr, out_alpha, out_dh):
+def theorem11_step(inp, st, par, start, out):
     """Theorem 11, eqs. (22)-(33); ``start`` applies the measured initialisation."""
-    n, m = x.shape
+    sc, o1, p1, o2, p2 = par.scalars, st.obs_x, par.obs_x, st.obs_alpha, par.obs_alpha
+    n, m = inp.x.shape
     for i in range(n):
         for j in range(m):
             if start:
-                zx[i, j] = x[i, j]                                 # sx(0) = 0 (SPEC section 5)
-            sx = zx[i, j] - x[i, j]                                # (23)
-            dh_hat, s1[i, j], a1[i, j], i1[i, j] = smeso_element(
-                sx, s1[i, j], a1[i, j], i1[i, j], px)              # (24), (26)
-            ev = v[i, j] - (-eta * ex[i, j] + v_ff[i, j])         # (29), ev of (30)
-            alpha = ev + dh_hat                                    # (30)
-            big_h = fx[i, j] + eta * evc[i, j]                     # (31)
+                st.zx[i, j] = inp.x[i, j]                      # sx(0) = 0 (docs/paper.md section 5)
+            sx = st.zx[i, j] - inp.x[i, j]                                   # (23)
+            dh_hat, o1.s_hat[i, j], o1.a_hat[i, j], o1.integral[i, j] = smeso_element(
+                sx, o1.s_hat[i, j], o1.a_hat[i, j], o1.integral[i, j], p1)  # (24), (26)
+            ev = inp.v[i, j] - (-sc.eta * inp.ex[i, j] + inp.v_ff[i, j])    # (29), ev of (30)
+            alpha = ev + dh_hat                                              # (30)
+            big_h = inp.fx[i, j] + sc.eta * inp.evc[i, j]                    # (31)
             if start:
-                alpha_hat[i, j] = alpha                            # zeta(0) = 0 (SPEC section 5)
-            zeta = alpha_hat[i, j] - alpha                         # (32)
-            dbig_h, s2[i, j], a2[i, j], i2[i, j] = smeso_element(
-                zeta, s2[i, j], a2[i, j], i2[i, j], pa)            # second ESO, (32)
-            vr = -big_h - dbig_h - k * alpha_hat[i, j]             # (33)
-            zx[i, j] += h * (v[i, j] + dh_hat)                     # (22), explicit Euler
-            alpha_hat[i, j] += h * (big_h + vr + dbig_h)           # (32), explicit Euler
-            out_vr[i, j] = vr
-            out_alpha[i, j] = alpha
-            out_dh[i, j] = dh_hat
+                st.alpha_hat[i, j] = alpha                     # zeta(0) = 0 (docs/paper.md section 5)
+            zeta = st.alpha_hat[i, j] - alpha                                # (32)
+            dbig_h, o2.s_hat[i, j], o2.a_hat[i, j], o2.integral[i, j] = smeso_element(
+                zeta, o2.s_hat[i, j], o2.a_hat[i, j], o2.integral[i, j], p2)  # second ESO, (32)
+            vr = -big_h - dbig_h - sc.k * st.alpha_hat[i, j]                 # (33)
+            st.zx[i, j] += sc.h * (inp.v[i, j] + dh_hat)                     # (22), explicit Euler
+            st.alpha_hat[i, j] += sc.h * (big_h + vr + dbig_h)               # (32), explicit Euler
+            out.command[i, j] = vr
+            out.sliding[i, j] = alpha
+            out.dh_hat[i, j] = dh_hat
 
 
 @njit(cache=True)
@@ -129,7 +251,7 @@ def cao_ren_step(w, d, step):
     n, m = w.shape
     for i in range(n):
         for j in range(m):
-            w[i, j] -= step * sgn(d[i, j])
+            w[i, j] -= step * sgn(d[i, j])                                   # Cao-Ren, explicit Euler
 
 
 @njit(cache=True)
@@ -140,7 +262,7 @@ def disagreement_step(z, z0, pin, slot_idx, slot_w, out):
     for i in range(n):
         for j in range(m):
             zi = z[i, j]
-            acc = pin[i] * (zi - z0[j])
+            acc = pin[i] * (zi - z0[j])                                      # b_i (z_i - z0), eqs. (7), (9)
             for s in range(slots):
-                acc += slot_w[s, i] * (zi - z[slot_idx[s, i], j])
+                acc += slot_w[s, i] * (zi - z[slot_idx[s, i], j])            # sum_j a_ij (z_i - z_j)
             out[i, j] = acc

@@ -3,7 +3,7 @@
 One law, one function; the array loops in :mod:`controller.kernels` call them per
 element, so the same arithmetic serves one agent and a batch, bit for bit.  They are
 plain Python functions too (``law.py_func``), which the tests use against numpy.
-Notation follows SPEC section 2: ``sig(e, p) = |e|**p * sign(e)``.
+Notation of eq. (1) (docs/paper.md section 2): ``sig(e, p) = |e|**p * sign(e)``.
 """
 from __future__ import annotations
 

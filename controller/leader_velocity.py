@@ -1,4 +1,4 @@
-"""Distributed estimate of the leader velocity v0 (SPEC section 4).
+"""Distributed estimate of the leader velocity v0 (docs/paper.md section 4).
 
 Eq. (7) gives every follower ``+ v0``, also those with ``b_i = 0`` that never hear
 the leader.  In ``estimated`` mode each follower runs the finite-time estimator of
@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 from . import kernels
-from .observers import _shape, as_input
 from .params import LeaderVelocityParams, check_number
+from .shapes import as_input, check_shape
 from .state import Stateful
 
 
@@ -27,7 +27,7 @@ class LeaderVelocityEstimator(Stateful):
     def __init__(self, params: LeaderVelocityParams, rate_hz: float, shape):
         self.params = params
         self.h = 1.0 / check_number("rate_hz", rate_hz, positive=True)
-        self.shape = _shape(shape)
+        self.shape = check_shape(shape)
         self._beta = float(params.beta)
         self.w = np.zeros(self.shape)
         self.started = False

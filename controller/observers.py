@@ -2,7 +2,7 @@
 
 Discretisation: explicit Euler at the control rate, the paper's equations as written
 (``scheme="euler"``).  Every step uses the states held from the previous step, so
-there is no algebraic loop (SPEC section 3).  The arithmetic is in
+there is no algebraic loop (docs/paper.md section 3).  The arithmetic is in
 :mod:`controller.kernels`; these classes hold the state and check shapes.
 """
 from __future__ import annotations
@@ -11,33 +11,17 @@ import numpy as np
 
 from . import kernels
 from .params import ESO_SIGNS, SCHEMES, EsoParams, SmdobParams, check_choice, check_number
+from .shapes import as_input, check_shape
 from .state import Stateful
 
 
-def _shape(shape) -> tuple[int, int]:
-    shape = tuple(int(s) for s in shape)
-    if len(shape) != 2 or shape[0] < 1 or shape[1] < 1:
-        raise ValueError(f"shape: expected (agents, m) with both >= 1, got {shape}")
-    return shape
-
-
-def as_input(name: str, value, shape: tuple[int, int]) -> np.ndarray:
-    """``value`` as a C-contiguous float array of ``shape`` (the kernels index it blindly)."""
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != shape:
-        try:
-            arr = np.broadcast_to(arr, shape)
-        except ValueError:
-            raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}") from None
-    return np.ascontiguousarray(arr)
-
-
-def observer_tuple(eso: EsoParams | None, smdob: SmdobParams | None, h: float, sign: str) -> tuple:
-    """The kernels' parameter tuple ``(rho, lam1, th1, lam2, th2, c1, c2, h, flip)``."""
+def observer_params(eso: EsoParams | None, smdob: SmdobParams | None, h: float,
+                    sign: str) -> kernels.ObserverParams:
+    """The kernels' record ``ObserverParams(rho, lam1, th1, lam2, th2, c1, c2, h, flip)``."""
     rho, exps = (eso.rho, eso.exponents) if eso is not None else (0.0, (0.0, 0.0, 0.0, 0.0))
     c1, c2 = (smdob.c1, smdob.c2) if smdob is not None else (0.0, 0.0)
     flip = 1.0 if sign == "corrected" else -1.0
-    return tuple(float(x) for x in (rho, *exps, c1, c2, h, flip))
+    return kernels.ObserverParams(*(float(x) for x in (rho, *exps, c1, c2, h, flip)))
 
 
 class FiniteTimeESO(Stateful):
@@ -56,9 +40,10 @@ class FiniteTimeESO(Stateful):
         self.h = 1.0 / check_number("rate_hz", rate_hz, positive=True)
         self.scheme = check_choice("scheme", scheme, SCHEMES)
         self.sign = check_choice("eso_sign", sign, ESO_SIGNS)
-        self.shape = _shape(shape)
-        self._p = observer_tuple(params, None, self.h, sign)
-        self.s_hat = np.zeros(self.shape)
+        self.shape = check_shape(shape)
+        self._p = observer_params(params, None, self.h, sign)
+        self._kernel = kernels.Bound(kernels.eso_step)
+        self.s_hat = np.zeros(self.shape)     # updated in place only (the kernels' records hold them)
         self.a_hat = np.zeros(self.shape)
 
     def step(self, y) -> tuple[np.ndarray, np.ndarray]:
@@ -66,7 +51,7 @@ class FiniteTimeESO(Stateful):
 
         The returned arrays are the observer's own state: copy them to keep them.
         """
-        kernels.eso_step(as_input("y", y, self.shape), self.s_hat, self.a_hat, self._p)  # (12)
+        self._kernel(as_input("y", y, self.shape), self.s_hat, self.a_hat, self._p)  # (12)
         return self.s_hat, self.a_hat
 
 
@@ -84,15 +69,16 @@ class SlidingModeDO(Stateful):
         self.params = params
         self.h = 1.0 / check_number("rate_hz", rate_hz, positive=True)
         self.scheme = check_choice("scheme", scheme, SCHEMES)
-        self.shape = _shape(shape)
-        self._p = observer_tuple(None, params, self.h, "corrected")
-        self.integral = np.zeros(self.shape)
+        self.shape = check_shape(shape)
+        self._p = observer_params(None, params, self.h, "corrected")
+        self._kernel = kernels.Bound(kernels.smdob_step)
+        self.integral = np.zeros(self.shape)  # updated in place only (the kernels' records hold it)
 
     def step(self, y, a_hat=0.0) -> np.ndarray:
         """Return ``d_hat`` for this period and advance the integral of ``sign(sbar)``."""
         out = np.empty(self.shape)
-        kernels.smdob_step(as_input("y", y, self.shape), as_input("a_hat", a_hat, self.shape),
-                           self.integral, self._p, out)                      # (13)/(26)/(32)
+        self._kernel(as_input("y", y, self.shape), as_input("a_hat", a_hat, self.shape),
+                     self.integral, self._p, out)                            # (13)/(26)/(32)
         return out
 
 
@@ -100,7 +86,9 @@ class Smeso(Stateful):
     """The ESO and the SMDOB together on one measured error ``y`` (eqs. 12-13, 24-26, 32).
 
     ``step(y)`` returns the disturbance estimate from the ESO state held from the
-    last period, then advances both.
+    last period, then advances both.  ``kernel_params`` and ``kernel_state`` are the
+    records the kernels read: the pair's constants and, over the children's own arrays,
+    its state.
     """
 
     _children = ("eso", "smdob")
@@ -110,10 +98,13 @@ class Smeso(Stateful):
         self.eso = FiniteTimeESO(eso, rate_hz, shape, scheme, eso_sign)
         self.smdob = SlidingModeDO(smdob, rate_hz, shape, scheme)
         self.shape = self.eso.shape
-        self.p = observer_tuple(eso, smdob, self.eso.h, eso_sign)
+        self.kernel_params = observer_params(eso, smdob, self.eso.h, eso_sign)
+        self.kernel_state = kernels.ObserverState(self.eso.s_hat, self.eso.a_hat,
+                                                  self.smdob.integral)
+        self._kernel = kernels.Bound(kernels.smeso_step)
 
     def step(self, y) -> np.ndarray:
         out = np.empty(self.shape)
-        kernels.smeso_step(as_input("y", y, self.shape), self.eso.s_hat, self.eso.a_hat,
-                           self.smdob.integral, self.p, out)
+        self._kernel(as_input("y", y, self.shape), self.kernel_state, self.kernel_params,
+                     out)                                                    # (12), (13)
         return out

@@ -117,7 +117,7 @@ class SmdobParams:
 
 @dataclass(frozen=True, slots=True)
 class LeaderVelocityParams:
-    """Distributed leader-velocity estimator (Cao and Ren 2012; SPEC section 4).
+    """Distributed leader-velocity estimator (Cao and Ren 2012; docs/paper.md section 4).
 
     ``beta`` must exceed the bound of the leader's acceleration for finite-time
     convergence.  ``mode`` is ``estimated`` (default, neighbours only) or

@@ -18,8 +18,9 @@ from typing import Callable
 import numpy as np
 
 from . import kernels
-from .observers import Smeso, _shape, as_input
+from .observers import Smeso
 from .params import ProtocolParams
+from .shapes import as_input, check_shape
 from .state import Stateful
 
 Model = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -38,20 +39,22 @@ class Protocol(Stateful):
     def __init__(self, params: ProtocolParams, model: Model, shape):
         self.params = params
         self.model = model
-        self.shape = _shape(shape)
+        self.shape = check_shape(shape)
         self.h = params.h
         self._eta = float(params.eta)
         self._k = float(params.k)
+        self._protocol_scalars = kernels.ProtocolScalars(self._eta, self._k, float(self.h))
         self._started = False
         self.command = np.zeros(self.shape)
         self.sliding = np.zeros(self.shape)
         self.dh_hat = None
 
-    def _inputs(self, x, v, ex, evc, v_ff):
+    def _inputs(self, x, v, ex, evc, v_ff) -> kernels.Inputs:
         shape = self.shape
         x, v = as_input("x", x, shape), as_input("v", v, shape)
-        return (x, v, as_input("ex", ex, shape), as_input("evc", evc, shape),
-                as_input("v_ff", v_ff, shape), as_input("model(x, v)", self.model(x, v), shape))
+        return kernels.Inputs(x, v, as_input("ex", ex, shape), as_input("evc", evc, shape),
+                              as_input("v_ff", v_ff, shape),
+                              as_input("model(x, v)", self.model(x, v), shape))
 
     @property
     def started(self) -> bool:
@@ -77,11 +80,16 @@ class Protocol(Stateful):
 class NoObserverProtocol(Protocol):
     """Consensus tracking with no observer: ``vr = -H - k ev`` (the baseline)."""
 
+    def __init__(self, params: ProtocolParams, model: Model, shape):
+        super().__init__(params, model, shape)
+        self._kernel = kernels.Bound(kernels.none_step)
+
     def step(self, x, v, ex, evc, v_ff):
         self._started = True
-        x, v, ex, evc, v_ff, fx = self._inputs(x, v, ex, evc, v_ff)
-        self.command, self.sliding = np.empty(self.shape), np.empty(self.shape)
-        kernels.none_step(v, ex, evc, v_ff, fx, self._eta, self._k, self.command, self.sliding)
+        inp = self._inputs(x, v, ex, evc, v_ff)
+        out = kernels.Outputs(np.empty(self.shape), np.empty(self.shape))
+        self._kernel(inp, self._protocol_scalars, out)
+        self.command, self.sliding = out
         return self.command
 
 
@@ -95,16 +103,18 @@ class Theorem7Protocol(Protocol):
         super().__init__(params, model, shape)
         p = params
         self.observer = Smeso(p.eso_x, p.smdob_x, p.rate_hz, self.shape, p.scheme, p.eso_sign)
-        self.zv = np.zeros(self.shape)
+        self.zv = np.zeros(self.shape)        # updated in place only (the state record holds it)
+        o = self.observer
+        self._state = kernels.Theorem7State(self.zv, o.kernel_state)
+        self._params = kernels.Theorem7Params(self._protocol_scalars, o.kernel_params)
+        self._kernel = kernels.Bound(kernels.theorem7_step)
 
     def step(self, x, v, ex, evc, v_ff):
         start = self._start()
-        x, v, ex, evc, v_ff, fx = self._inputs(x, v, ex, evc, v_ff)
-        o = self.observer
-        self.command, self.sliding = np.empty(self.shape), np.empty(self.shape)
-        kernels.theorem7_step(v, ex, evc, v_ff, fx, self.zv, o.eso.s_hat, o.eso.a_hat,
-                              o.smdob.integral, o.p, self._eta, self._k, self.h, start,
-                              self.command, self.sliding)
+        inp = self._inputs(x, v, ex, evc, v_ff)
+        out = kernels.Outputs(np.empty(self.shape), np.empty(self.shape))
+        self._kernel(inp, self._state, self._params, start, out)
+        self.command, self.sliding = out
         return self.command
 
 
@@ -120,21 +130,23 @@ class Theorem11Protocol(Protocol):
         self.observer_x = Smeso(p.eso_x, p.smdob_x, p.rate_hz, self.shape, p.scheme, p.eso_sign)
         self.observer_alpha = Smeso(p.eso_alpha, p.smdob_alpha, p.rate_hz, self.shape, p.scheme,
                                     p.eso_sign)
-        self.zx = np.zeros(self.shape)
-        self.alpha_hat = np.zeros(self.shape)
+        self.zx = np.zeros(self.shape)        # zx, alpha_hat: updated in place only (the state
+        self.alpha_hat = np.zeros(self.shape)  # record holds them)
         self.dh_hat = np.zeros(self.shape)
+        ox, oa = self.observer_x, self.observer_alpha
+        self._state = kernels.Theorem11State(self.zx, self.alpha_hat, ox.kernel_state,
+                                             oa.kernel_state)
+        self._params = kernels.Theorem11Params(self._protocol_scalars, ox.kernel_params,
+                                               oa.kernel_params)
+        self._kernel = kernels.Bound(kernels.theorem11_step)
 
     def step(self, x, v, ex, evc, v_ff):
         start = self._start()
-        x, v, ex, evc, v_ff, fx = self._inputs(x, v, ex, evc, v_ff)
-        ox, oa = self.observer_x, self.observer_alpha
-        self.command, self.sliding, self.dh_hat = (np.empty(self.shape), np.empty(self.shape),
-                                                   np.empty(self.shape))
-        kernels.theorem11_step(x, v, ex, evc, v_ff, fx, self.zx, self.alpha_hat,
-                               ox.eso.s_hat, ox.eso.a_hat, ox.smdob.integral, ox.p,
-                               oa.eso.s_hat, oa.eso.a_hat, oa.smdob.integral, oa.p,
-                               self._eta, self._k, self.h, start,
-                               self.command, self.sliding, self.dh_hat)
+        inp = self._inputs(x, v, ex, evc, v_ff)
+        out = kernels.Theorem11Outputs(np.empty(self.shape), np.empty(self.shape),
+                                       np.empty(self.shape))
+        self._kernel(inp, self._state, self._params, start, out)
+        self.command, self.sliding, self.dh_hat = out
         return self.command
 
 

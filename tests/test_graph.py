@@ -1,4 +1,4 @@
-"""Tests of the follower graph (Section 2.1, Remark 10; SPEC section 1).
+"""Tests of the follower graph (Section 2.1, Remark 10; docs/paper.md section 1).
 
 The expected values are computed here, independently of ``controller.graph``:
 acceptance from the eigenvalues of ``L + B`` (numpy), the unreachable followers from a

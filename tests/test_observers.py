@@ -155,7 +155,7 @@ def test_eso_order_is_sharp_on_a_ramp():
 
 
 def test_eso_paper_sign_of_eq24_diverges_and_the_corrected_sign_converges():
-    """eq. (24) as printed (``xi = s_hat - s``) is positive feedback (SPEC section 3)."""
+    """eq. (24) as printed (``xi = s_hat - s``) is positive feedback (docs/paper.md section 3)."""
     good = FiniteTimeESO(EsoParams(2.0, 0.6), 1000.0, (1, 1), sign="corrected")
     bad = FiniteTimeESO(EsoParams(2.0, 0.6), 1000.0, (1, 1), sign="paper")
     y = np.array([[0.5]])

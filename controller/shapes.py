@@ -1,0 +1,23 @@
+"""Shape checks shared by the step objects: the compiled kernels index their arrays blindly."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def check_shape(shape) -> tuple[int, int]:
+    """``shape`` as ``(agents, m)`` ints, both >= 1, or ``ValueError``."""
+    shape = tuple(int(s) for s in shape)
+    if len(shape) != 2 or shape[0] < 1 or shape[1] < 1:
+        raise ValueError(f"shape: expected (agents, m) with both >= 1, got {shape}")
+    return shape
+
+
+def as_input(name: str, value, shape: tuple[int, int]) -> np.ndarray:
+    """``value`` as a C-contiguous float array of ``shape`` (the kernels index it blindly)."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != shape:
+        try:
+            arr = np.broadcast_to(arr, shape)
+        except ValueError:
+            raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}") from None
+    return np.ascontiguousarray(arr)
