@@ -7,6 +7,7 @@ weighted graphs are supported.  What tracking needs is that every follower is re
 from the leader along directed edges (a spanning tree rooted at the leader),
 equivalently that every eigenvalue of ``L + B`` has a positive real part.
 """
+
 from __future__ import annotations
 
 from collections import deque
@@ -71,10 +72,12 @@ class Graph:
         # in-neighbour (ascending) or, past its in-degree, itself with weight 0.
         rows = [self.in_neighbours(i) for i in range(n)]
         width = max((len(r) for r in rows), default=0)
-        self._slot_idx = np.array([[r[s] if s < len(r) else i for i, r in enumerate(rows)]
-                                   for s in range(width)], dtype=np.int64).reshape(width, n)
-        self._slot_w = np.array([[a[i, r[s]] if s < len(r) else 0.0 for i, r in enumerate(rows)]
-                                 for s in range(width)], dtype=np.float64).reshape(width, n)
+        self._slot_idx = np.array(
+            [[r[s] if s < len(r) else i for i, r in enumerate(rows)] for s in range(width)], dtype=np.int64
+        ).reshape(width, n)
+        self._slot_w = np.array(
+            [[a[i, r[s]] if s < len(r) else 0.0 for i, r in enumerate(rows)] for s in range(width)], dtype=np.float64
+        ).reshape(width, n)
         unreachable = self.unreachable()
         if unreachable:
             names = ", ".join(str(i + 1) for i in unreachable)
@@ -128,14 +131,23 @@ class Graph:
         z = np.ascontiguousarray(z, dtype=np.float64)
         z0 = np.ascontiguousarray(z0, dtype=np.float64)
         if z.ndim != 2 or z.shape[0] != self.n or z0.shape != z.shape[1:]:
-            raise GraphError(f"disagreement: expected ({self.n}, m) values and (m,) leader values, "
-                             f"got shapes {z.shape} and {z0.shape}")
+            raise GraphError(
+                f"disagreement: expected ({self.n}, m) values and (m,) leader values, "
+                f"got shapes {z.shape} and {z0.shape}"
+            )
         out = np.empty_like(z)
         disagreement_step(z, z0, self.pinning, self._slot_idx, self._slot_w, out)
         return out
 
-    def row_disagreement(self, i: int, z_i, neighbours: dict[int, np.ndarray], z0=None,
-                         weights: dict[int, float] | None = None, pin: float | None = None) -> np.ndarray:
+    def row_disagreement(
+        self,
+        i: int,
+        z_i,
+        neighbours: dict[int, np.ndarray],
+        z0=None,
+        weights: dict[int, float] | None = None,
+        pin: float | None = None,
+    ) -> np.ndarray:
         """The same bracket for follower i alone, from the data it receives.
 
         ``neighbours`` maps each in-neighbour j to its ``z_j``; ``z0`` is needed only
@@ -155,8 +167,9 @@ class Graph:
             acc += a * (z_i - neighbours[j])
         return acc  # the batch's padded slots and zero pins add exact zeros: same values
 
-    def row_weights(self, i: int, fresh: dict[int, bool], leader_fresh: bool,
-                    policy: str = "drop") -> tuple[dict[int, float], float]:
+    def row_weights(
+        self, i: int, fresh: dict[int, bool], leader_fresh: bool, policy: str = "drop"
+    ) -> tuple[dict[int, float], float]:
         """Row i's weights ``({j: a_ij}, b_i)`` when some of its inputs are stale.
 
         ``hold``: the nominal weights (stale samples are used as they are).  ``drop``:

@@ -10,6 +10,7 @@ pinned, the leader's velocity:
 and uses ``w_i`` in place of v0 in eq. (7)/(29).  ``broadcast`` mode (the paper's
 literal assumption) needs no state: the caller passes v0 itself.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -41,6 +42,7 @@ class LeaderVelocityEstimator(Stateful):
     def step(self, disagreement: np.ndarray) -> np.ndarray:
         """Advance on ``sum_j a_ij (w_i - w_j) + b_i (w_i - v0)``; return the new ``w``."""
         self.started = True
-        kernels.cao_ren_step(self.w, as_input("disagreement", disagreement, self.shape),
-                             self.h * self._beta)                  # Cao-Ren, explicit Euler
+        kernels.cao_ren_step(
+            self.w, as_input("disagreement", disagreement, self.shape), self.h * self._beta
+        )  # Cao-Ren, explicit Euler
         return self.w

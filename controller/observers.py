@@ -5,6 +5,7 @@ Discretisation: explicit Euler at the control rate, the paper's equations as wri
 there is no algebraic loop (docs/paper.md section 3).  The arithmetic is in
 :mod:`controller.kernels`; these classes hold the state and check shapes.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -15,8 +16,7 @@ from .shapes import as_input, check_shape
 from .state import Stateful
 
 
-def observer_params(eso: EsoParams | None, smdob: SmdobParams | None, h: float,
-                    sign: str) -> kernels.ObserverParams:
+def observer_params(eso: EsoParams | None, smdob: SmdobParams | None, h: float, sign: str) -> kernels.ObserverParams:
     """The kernels' record ``ObserverParams(rho, lam1, th1, lam2, th2, c1, c2, h, flip)``."""
     rho, exps = (eso.rho, eso.exponents) if eso is not None else (0.0, (0.0, 0.0, 0.0, 0.0))
     c1, c2 = (smdob.c1, smdob.c2) if smdob is not None else (0.0, 0.0)
@@ -34,8 +34,7 @@ class FiniteTimeESO(Stateful):
 
     _arrays = ("s_hat", "a_hat")
 
-    def __init__(self, params: EsoParams, rate_hz: float, shape, scheme: str = "euler",
-                 sign: str = "corrected"):
+    def __init__(self, params: EsoParams, rate_hz: float, shape, scheme: str = "euler", sign: str = "corrected"):
         self.params = params
         self.h = 1.0 / check_number("rate_hz", rate_hz, positive=True)
         self.scheme = check_choice("scheme", scheme, SCHEMES)
@@ -43,7 +42,7 @@ class FiniteTimeESO(Stateful):
         self.shape = check_shape(shape)
         self._p = observer_params(params, None, self.h, sign)
         self._kernel = kernels.Bound(kernels.eso_step)
-        self.s_hat = np.zeros(self.shape)     # updated in place only (the kernels' records hold them)
+        self.s_hat = np.zeros(self.shape)  # updated in place only (the kernels' records hold them)
         self.a_hat = np.zeros(self.shape)
 
     def step(self, y) -> tuple[np.ndarray, np.ndarray]:
@@ -77,8 +76,9 @@ class SlidingModeDO(Stateful):
     def step(self, y, a_hat=0.0) -> np.ndarray:
         """Return ``d_hat`` for this period and advance the integral of ``sign(sbar)``."""
         out = np.empty(self.shape)
-        self._kernel(as_input("y", y, self.shape), as_input("a_hat", a_hat, self.shape),
-                     self.integral, self._p, out)                            # (13)/(26)/(32)
+        self._kernel(
+            as_input("y", y, self.shape), as_input("a_hat", a_hat, self.shape), self.integral, self._p, out
+        )  # (13)/(26)/(32)
         return out
 
 
@@ -93,18 +93,23 @@ class Smeso(Stateful):
 
     _children = ("eso", "smdob")
 
-    def __init__(self, eso: EsoParams, smdob: SmdobParams, rate_hz: float, shape,
-                 scheme: str = "euler", eso_sign: str = "corrected"):
+    def __init__(
+        self,
+        eso: EsoParams,
+        smdob: SmdobParams,
+        rate_hz: float,
+        shape,
+        scheme: str = "euler",
+        eso_sign: str = "corrected",
+    ):
         self.eso = FiniteTimeESO(eso, rate_hz, shape, scheme, eso_sign)
         self.smdob = SlidingModeDO(smdob, rate_hz, shape, scheme)
         self.shape = self.eso.shape
         self.kernel_params = observer_params(eso, smdob, self.eso.h, eso_sign)
-        self.kernel_state = kernels.ObserverState(self.eso.s_hat, self.eso.a_hat,
-                                                  self.smdob.integral)
+        self.kernel_state = kernels.ObserverState(self.eso.s_hat, self.eso.a_hat, self.smdob.integral)
         self._kernel = kernels.Bound(kernels.smeso_step)
 
     def step(self, y) -> np.ndarray:
         out = np.empty(self.shape)
-        self._kernel(as_input("y", y, self.shape), self.kernel_state, self.kernel_params,
-                     out)                                                    # (12), (13)
+        self._kernel(as_input("y", y, self.shape), self.kernel_state, self.kernel_params, out)  # (12), (13)
         return out

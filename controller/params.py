@@ -6,6 +6,7 @@ super-twisting observer whose perturbation has a derivative bounded by ``C``.
 Remark 5 is a hard rule here (the exponents are derived, not chosen); Lemma 2 depends
 on a bound only the user knows, so breaking it is a warning that gives the numbers.
 """
+
 from __future__ import annotations
 
 import math
@@ -22,8 +23,9 @@ class Lemma2Warning(UserWarning):
     """The SMDOB gains do not meet Lemma 2 for the stated disturbance-rate bound."""
 
 
-def check_number(name: str, value, *, positive: bool = False, above: float | None = None,
-                 below: float | None = None) -> float:
+def check_number(
+    name: str, value, *, positive: bool = False, above: float | None = None, below: float | None = None
+) -> float:
     """Return ``value`` as a float or raise ``ValueError`` naming ``name``.
 
     NaN is rejected explicitly: ``nan <= 0`` is False and would slip through a

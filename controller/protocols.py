@@ -11,9 +11,10 @@ estimate of it), so the same object serves the in-process batch and a controller
 alone in its process.  ``model(x, v)`` is the known drift ``f_i`` of eq. (4).
 The per-element arithmetic, with its equation numbers, is in :mod:`controller.kernels`.
 """
+
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -52,9 +53,14 @@ class Protocol(Stateful):
     def _inputs(self, x, v, ex, evc, v_ff) -> kernels.Inputs:
         shape = self.shape
         x, v = as_input("x", x, shape), as_input("v", v, shape)
-        return kernels.Inputs(x, v, as_input("ex", ex, shape), as_input("evc", evc, shape),
-                              as_input("v_ff", v_ff, shape),
-                              as_input("model(x, v)", self.model(x, v), shape))
+        return kernels.Inputs(
+            x,
+            v,
+            as_input("ex", ex, shape),
+            as_input("evc", evc, shape),
+            as_input("v_ff", v_ff, shape),
+            as_input("model(x, v)", self.model(x, v), shape),
+        )
 
     @property
     def started(self) -> bool:
@@ -103,7 +109,7 @@ class Theorem7Protocol(Protocol):
         super().__init__(params, model, shape)
         p = params
         self.observer = Smeso(p.eso_x, p.smdob_x, p.rate_hz, self.shape, p.scheme, p.eso_sign)
-        self.zv = np.zeros(self.shape)        # updated in place only (the state record holds it)
+        self.zv = np.zeros(self.shape)  # updated in place only (the state record holds it)
         o = self.observer
         self._state = kernels.Theorem7State(self.zv, o.kernel_state)
         self._params = kernels.Theorem7Params(self._protocol_scalars, o.kernel_params)
@@ -128,23 +134,19 @@ class Theorem11Protocol(Protocol):
         super().__init__(params, model, shape)
         p = params
         self.observer_x = Smeso(p.eso_x, p.smdob_x, p.rate_hz, self.shape, p.scheme, p.eso_sign)
-        self.observer_alpha = Smeso(p.eso_alpha, p.smdob_alpha, p.rate_hz, self.shape, p.scheme,
-                                    p.eso_sign)
-        self.zx = np.zeros(self.shape)        # zx, alpha_hat: updated in place only (the state
+        self.observer_alpha = Smeso(p.eso_alpha, p.smdob_alpha, p.rate_hz, self.shape, p.scheme, p.eso_sign)
+        self.zx = np.zeros(self.shape)  # zx, alpha_hat: updated in place only (the state
         self.alpha_hat = np.zeros(self.shape)  # record holds them)
         self.dh_hat = np.zeros(self.shape)
         ox, oa = self.observer_x, self.observer_alpha
-        self._state = kernels.Theorem11State(self.zx, self.alpha_hat, ox.kernel_state,
-                                             oa.kernel_state)
-        self._params = kernels.Theorem11Params(self._protocol_scalars, ox.kernel_params,
-                                               oa.kernel_params)
+        self._state = kernels.Theorem11State(self.zx, self.alpha_hat, ox.kernel_state, oa.kernel_state)
+        self._params = kernels.Theorem11Params(self._protocol_scalars, ox.kernel_params, oa.kernel_params)
         self._kernel = kernels.Bound(kernels.theorem11_step)
 
     def step(self, x, v, ex, evc, v_ff):
         start = self._start()
         inp = self._inputs(x, v, ex, evc, v_ff)
-        out = kernels.Theorem11Outputs(np.empty(self.shape), np.empty(self.shape),
-                                       np.empty(self.shape))
+        out = kernels.Theorem11Outputs(np.empty(self.shape), np.empty(self.shape), np.empty(self.shape))
         self._kernel(inp, self._state, self._params, start, out)
         self.command, self.sliding, self.dh_hat = out
         return self.command

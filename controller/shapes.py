@@ -1,4 +1,5 @@
 """Shape checks shared by the step objects: the compiled kernels index their arrays blindly."""
+
 from __future__ import annotations
 
 import numpy as np

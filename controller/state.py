@@ -7,6 +7,7 @@ of it and ``restore()`` puts it back after checking that all of it fits, so a
 restarted process can resume and a test can replay.  A snapshot that does not fit
 raises :class:`StateError` and leaves the object as it was.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -33,7 +34,7 @@ class Stateful:
 
     def restore(self, snap: dict) -> None:
         plan: list[tuple[object, str, object, bool]] = []
-        self._check(snap, plan)                  # everything is checked before anything changes
+        self._check(snap, plan)  # everything is checked before anything changes
         for obj, name, value, is_array in plan:
             if is_array:
                 getattr(obj, name)[...] = value  # in place: other objects may hold views of it

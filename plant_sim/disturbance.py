@@ -140,9 +140,7 @@ def make_disturbance(spec: object, n: int, m: int, key: str) -> SumOfSinusoids:
     if spec is False:
         return SumOfSinusoids.zero(n, m)
     if not isinstance(spec, (list, tuple)):
-        raise ValueError(
-            f"{key}: expected false or a list of terms {{amp, omega, phase}}, got {short_repr(spec)}"
-        )
+        raise ValueError(f"{key}: expected false or a list of terms {{amp, omega, phase}}, got {short_repr(spec)}")
     tables = {name: np.zeros((len(spec), n, m)) for name in _TERM_KEYS}
     for i, term in enumerate(spec):
         where = f"{key}[{i}]"

@@ -41,9 +41,7 @@ def short_repr(value: object) -> str:
 
 def is_number(value: object) -> bool:
     """True for int/float (numpy ones too) but not bool: `true` in a spec is a typo."""
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
-        value, (bool, np.bool_)
-    )
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
 
 
 def per_agent_array(value: object, n: int, m: int, key: str) -> float | np.ndarray:
@@ -66,10 +64,7 @@ def per_agent_array(value: object, n: int, m: int, key: str) -> float | np.ndarr
     elif isinstance(value, (list, tuple)) and len(value) == n:
         if all(is_number(x) for x in value):
             arr = np.array(value, dtype=float).reshape(n, 1)
-        elif all(
-            isinstance(row, (list, tuple)) and len(row) == m and all(is_number(x) for x in row)
-            for row in value
-        ):
+        elif all(isinstance(row, (list, tuple)) and len(row) == m and all(is_number(x) for x in row) for row in value):
             arr = np.array(value, dtype=float)
     if arr is None or arr.shape not in ((n, 1), (n, m)):
         raise ValueError(f"{key}: {expected}, got {short_repr(value)}")
@@ -140,8 +135,10 @@ class VanDerPol:
 
     def coefficients(self, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(a, b, b c)`` as full (n, m) arrays, for the plant's compiled RK4."""
-        full = [np.ascontiguousarray(np.broadcast_to(np.asarray(c, dtype=float), (n, m)))
-                for c in (self.a, self.b, self._bc)]
+        full = [
+            np.ascontiguousarray(np.broadcast_to(np.asarray(c, dtype=float), (n, m)))
+            for c in (self.a, self.b, self._bc)
+        ]
         return full[0], full[1], full[2]
 
     def subset(self, idx: Sequence[int]) -> VanDerPol:
@@ -185,9 +182,7 @@ def make_dynamics(spec: dict, n: int, m: int) -> VanDerPol | DoubleIntegrator:
         raise ValueError(f"{_PREFIX}: expected a table with a 'kind', got {short_repr(spec)}")
     kind = spec.get("kind")
     if kind not in _KEYS:
-        raise ValueError(
-            f"{_PREFIX}.kind: expected one of {sorted(_KEYS)}, got {short_repr(kind)}"
-        )
+        raise ValueError(f"{_PREFIX}.kind: expected one of {sorted(_KEYS)}, got {short_repr(kind)}")
     unknown = sorted(str(k) for k in spec if k not in _KEYS[kind])
     if unknown:
         raise ValueError(
@@ -198,7 +193,6 @@ def make_dynamics(spec: dict, n: int, m: int) -> VanDerPol | DoubleIntegrator:
         return DoubleIntegrator()
     defaults = {"a": 2.0, "b": 3.0, "c": 1.0}  # eq. (38)
     coeffs = {
-        name: per_agent_array(spec.get(name, default), n, m, f"{_PREFIX}.{name}")
-        for name, default in defaults.items()
+        name: per_agent_array(spec.get(name, default), n, m, f"{_PREFIX}.{name}") for name, default in defaults.items()
     }
     return VanDerPol(**coeffs)

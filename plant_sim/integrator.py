@@ -10,6 +10,7 @@ stage times) instead of evaluating sinusoids in the inner loop.  Each element of
 state is independent of the others, so the loop runs element by element with the
 whole period's substeps in registers.
 """
+
 from __future__ import annotations
 
 from numba import njit
@@ -39,16 +40,16 @@ def rk4_period(y, e, base, substeps, hs, u, a, b, bc):
                 q = base + 2 * s
                 dh0, dh1, dh2 = e[q, 0, i, j], e[q + 1, 0, i, j], e[q + 2, 0, i, j]
                 dd0, dd1, dd2 = e[q, 1, i, j], e[q + 1, 1, i, j], e[q + 2, 1, i, j]
-                k1x = v + dh0                                   # (19), stage 1
+                k1x = v + dh0  # (19), stage 1
                 k1v = van_der_pol(x, v, ai, bi, bci) + uu + dd0
                 x2, v2 = x + half * k1x, v + half * k1v
-                k2x = v2 + dh1                                  # stage 2
+                k2x = v2 + dh1  # stage 2
                 k2v = van_der_pol(x2, v2, ai, bi, bci) + uu + dd1
                 x3, v3 = x + half * k2x, v + half * k2v
-                k3x = v3 + dh1                                  # stage 3
+                k3x = v3 + dh1  # stage 3
                 k3v = van_der_pol(x3, v3, ai, bi, bci) + uu + dd1
                 x4, v4 = x + hs * k3x, v + hs * k3v
-                k4x = v4 + dh2                                  # stage 4
+                k4x = v4 + dh2  # stage 4
                 k4v = van_der_pol(x4, v4, ai, bi, bci) + uu + dd2
                 x = x + sixth * (k1x + 2.0 * (k2x + k3x) + k4x)
                 v = v + sixth * (k1v + 2.0 * (k2v + k3v) + k4v)

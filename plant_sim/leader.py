@@ -163,9 +163,7 @@ class SmoothPiecewiseLeader:
     def __init__(self, times: object, positions: object, m: int | None = None) -> None:
         times = _vector(times, "times")
         if not (isinstance(positions, (list, tuple, np.ndarray)) and len(positions) == times.size):
-            raise ValueError(
-                f"positions: expected {times.size} entries (one per time), got {short_repr(positions)}"
-            )
+            raise ValueError(f"positions: expected {times.size} entries (one per time), got {short_repr(positions)}")
         steps = np.diff(times)
         if np.any(steps <= 0):
             k = int(np.argmax(steps <= 0)) + 1

@@ -6,6 +6,7 @@ tabulated a chunk of ticks at a time, vectorised, and the inner loop only indexe
 The command is zero-order held over the period and saturated by the actuator model
 of eq. (20) before it enters the dynamics.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -27,9 +28,19 @@ class Plant(Stateful):
     _arrays = ("y",)
     _scalars = ("tick",)
 
-    def __init__(self, dynamics, unmatched: SumOfSinusoids, matched: SumOfSinusoids,
-                 saturation: Saturation | NoSaturation, leader, x0, v0, rate_hz: float,
-                 substeps: int = 1, chunk_ticks: int = 2048):
+    def __init__(
+        self,
+        dynamics,
+        unmatched: SumOfSinusoids,
+        matched: SumOfSinusoids,
+        saturation: Saturation | NoSaturation,
+        leader,
+        x0,
+        v0,
+        rate_hz: float,
+        substeps: int = 1,
+        chunk_ticks: int = 2048,
+    ):
         x0 = np.array(x0, dtype=float)
         v0 = np.array(v0, dtype=float)
         if x0.ndim != 2 or x0.shape != v0.shape:
@@ -53,7 +64,7 @@ class Plant(Stateful):
         self.matched = matched
         self.saturation = saturation
         self.leader = leader
-        self.y = np.stack((x0, v0))                   # (x, v) stacked, (2, n, m)
+        self.y = np.stack((x0, v0))  # (x, v) stacked, (2, n, m)
         self.tick = 0
         self.u = np.zeros((n, m))
         self._chunk = int(chunk_ticks)
@@ -77,9 +88,9 @@ class Plant(Stateful):
         if start is None or not (start <= tick < start + self._chunk):
             two_s = 2 * self.substeps
             q = np.arange(tick * two_s, (tick + self._chunk) * two_s + 1, dtype=np.float64)
-            ts = q / (two_s * self.rate_hz)           # half-substep grid: RK4 stage times
+            ts = q / (two_s * self.rate_hz)  # half-substep grid: RK4 stage times
             self._e = np.stack((self.unmatched.values(ts), self.matched.values(ts)), axis=1)
-            tk = ts[::two_s]                          # control ticks
+            tk = ts[::two_s]  # control ticks
             self._x0 = self.leader.positions(tk)
             self._v0 = self.leader.velocities(tk)
             self._dh_tick = self._e[::two_s, 0]
@@ -101,7 +112,7 @@ class Plant(Stateful):
         vr = np.asarray(vr, dtype=np.float64)
         if vr.shape != (self.n, self.m):
             raise ValueError(f"plant: command shape {vr.shape}, expected {(self.n, self.m)}")
-        u = np.ascontiguousarray(self.saturation.apply(vr))   # (20)
+        u = np.ascontiguousarray(self.saturation.apply(vr))  # (20)
         self.u = u
         a, b, bc = self._coeffs
         rk4_period(self.y, self._e, 2 * self.substeps * off, self.substeps, self.hs, u, a, b, bc)

@@ -46,9 +46,7 @@ class Saturation:
         for name in ("u_min", "u_max"):
             value = coefficient(name, getattr(self, name))
             if np.any(np.asarray(value) < 0):
-                raise ValueError(
-                    f"{name}: must be >= 0 (eq. 20: u in [-u_min, u_max]), got {short_repr(value)}"
-                )
+                raise ValueError(f"{name}: must be >= 0 (eq. 20: u in [-u_min, u_max]), got {short_repr(value)}")
             object.__setattr__(self, name, value)
         lo = -self.u_min
         if isinstance(lo, np.ndarray):

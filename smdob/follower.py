@@ -6,6 +6,7 @@ the same commands from the same messages.  It steps the same protocol objects as
 in-process batch, on ``(1, m)`` arrays, applies the stale-data policy, and publishes its
 command, its own leader-velocity estimate and batched telemetry.
 """
+
 from __future__ import annotations
 
 from collections import defaultdict
@@ -21,10 +22,9 @@ from .wiring import telemetry_batch
 
 
 class Publisher(Protocol):
-    def publish(self, key: str, kind: str, agent: int, tick: int, t: float, arrays: dict,
-                scalars: dict | None = None) -> int: ...
-
-
+    def publish(
+        self, key: str, kind: str, agent: int, tick: int, t: float, arrays: dict, scalars: dict | None = None
+    ) -> int: ...
 
 
 class Follower:
@@ -48,24 +48,28 @@ class Follower:
         self.nbr_keys = {j: keys.state(run, j + 1) for j in self.nbrs}
         self.est_keys = {j: keys.leader_estimate(run, j + 1) for j in self.nbrs} if self.estimated else {}
         self.leader_key = keys.leader(run)
-        self.cmd_key, self.est_key, self.tel_key = (keys.cmd(run, i + 1), keys.leader_estimate(run, i + 1),
-                                                    keys.telemetry(run, i + 1))
+        self.cmd_key, self.est_key, self.tel_key = (
+            keys.cmd(run, i + 1),
+            keys.leader_estimate(run, i + 1),
+            keys.telemetry(run, i + 1),
+        )
         self.tel = defaultdict(list)
         self.last_own_seq = -1
-        self.last_k = None       # loop tick of the last step (real time)
-        self.reused = 0          # steps on a measurement already used
-        self.caught_up = 0       # extra steps run after a stall, to keep the observers' clock
-        self.lost = 0            # periods beyond the catch-up cap, not stepped
-        self.idle = 0            # ticks not stepped: own measurement stale
-        self.stale_inputs = 0    # stale inputs summed over steps (neighbours, estimates, leader)
+        self.last_k = None  # loop tick of the last step (real time)
+        self.reused = 0  # steps on a measurement already used
+        self.caught_up = 0  # extra steps run after a stall, to keep the observers' clock
+        self.lost = 0  # periods beyond the catch-up cap, not stepped
+        self.idle = 0  # ticks not stepped: own measurement stale
+        self.stale_inputs = 0  # stale inputs summed over steps (neighbours, estimates, leader)
         self.has_stepped = False
-        self.stepped = 0         # periods the step objects advanced (real time)
+        self.stepped = 0  # periods the step objects advanced (real time)
 
     def state_keys(self) -> list[str]:
         return [self.own_key, *self.nbr_keys.values(), *([self.leader_key] if self.needs_leader else [])]
 
-    def step(self, node: Publisher, k: int, own, nbr, leader, est, publish: bool = True,
-             ages: dict[str, float] | None = None) -> None:
+    def step(
+        self, node: Publisher, k: int, own, nbr, leader, est, publish: bool = True, ages: dict[str, float] | None = None
+    ) -> None:
         """One period from the messages given; publishes estimate, command and telemetry
         (``publish=False``: a catch-up period after a stall, state advanced only).
 
@@ -77,35 +81,44 @@ class Follower:
         g, i = self.sc.graph, self.i
         timeout, policy = self.sc.stale.timeout_s, self.sc.stale.policy
         ages = ages or {}
-        fresh = (lambda key: ages.get(key, 0.0) <= timeout)
+        fresh = lambda key: ages.get(key, 0.0) <= timeout
         leader_fresh = fresh(self.leader_key)
         wx, bx = g.row_weights(i, {j: fresh(key) for j, key in self.nbr_keys.items()}, leader_fresh, policy)
         x, v = own.arrays["x"][None], own.arrays["v"][None]
         x0 = leader.arrays["x0"] if leader is not None and self.pinned else None
         v0 = leader.arrays["v0"] if leader is not None else None
         ex = g.row_disagreement(i, x[0], {j: m.arrays["x"] for j, m in nbr.items()}, x0, wx, bx)[None]
-        evc = g.row_disagreement(i, v[0], {j: m.arrays["v"] for j, m in nbr.items()},
-                                 v0 if self.pinned else None, wx, bx)[None]
+        evc = g.row_disagreement(
+            i, v[0], {j: m.arrays["v"] for j, m in nbr.items()}, v0 if self.pinned else None, wx, bx
+        )[None]
         t = k / self.sc.rate_hz
         if self.estimated:
             ww, bw = g.row_weights(i, {j: fresh(key) for j, key in self.est_keys.items()}, leader_fresh, policy)
             v_ff = self.lve.w.copy()
-            ew = g.row_disagreement(i, v_ff[0], {j: m.arrays["w"] for j, m in est.items()},
-                                    v0 if self.pinned else None, ww, bw)
+            ew = g.row_disagreement(
+                i, v_ff[0], {j: m.arrays["w"] for j, m in est.items()}, v0 if self.pinned else None, ww, bw
+            )
             self.lve.step(ew[None])
-            if publish:   # the neighbours need it for the next tick: send it before the command
+            if publish:  # the neighbours need it for the next tick: send it before the command
                 node.publish(self.est_key, "leader_estimate", i + 1, k + 1, t, {"w": self.lve.w[0]})
         else:
             v_ff = v0[None]
         vr = self.proto.step(x, v, ex, evc, v_ff)
-        stale = sum(not fresh(key) for key in (*self.nbr_keys.values(), *self.est_keys.values(),
-                                                *([self.leader_key] if self.needs_leader else [])))
+        stale = sum(
+            not fresh(key)
+            for key in (
+                *self.nbr_keys.values(),
+                *self.est_keys.values(),
+                *([self.leader_key] if self.needs_leader else []),
+            )
+        )
         self.stale_inputs += stale
         self.has_stepped = True
         if not publish:
             return
-        node.publish(self.cmd_key, "cmd", i + 1, k, t, {"vr": vr[0]},
-                     {"state_tick": own.tick, "state_stamp_ns": own.stamp_ns})
+        node.publish(
+            self.cmd_key, "cmd", i + 1, k, t, {"vr": vr[0]}, {"state_tick": own.tick, "state_stamp_ns": own.stamp_ns}
+        )
         self.tel["ticks"].append(float(own.tick))
         self.tel["vr"].append(vr[0].copy())
         self.tel["sliding"].append(self.proto.sliding[0].copy())
@@ -137,8 +150,9 @@ class Follower:
         if not self.lve.started:
             w0 = leader.arrays["v0"] if self.pinned else own.arrays["v"]
             self.lve.start(np.asarray(w0)[None])
-        node.publish(self.est_key, "leader_estimate", self.i + 1, own.tick, own.tick / self.sc.rate_hz,
-                     {"w": self.lve.w[0]})
+        node.publish(
+            self.est_key, "leader_estimate", self.i + 1, own.tick, own.tick / self.sc.rate_hz, {"w": self.lve.w[0]}
+        )
 
     def flush(self, node: Publisher, force: bool = False) -> None:
         batch = telemetry_batch(self.sc.rate_hz)

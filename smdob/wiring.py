@@ -13,6 +13,7 @@ leader velocity its in-neighbours' estimates.  From that one rule come
 
 It knows the graph and the key layout, nothing of scenario files or processes' code.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ import numpy as np
 from transport import keys
 from transport.impairment import Channel
 
-RUN = "sim"             # the run id of the virtual paths (its keys are never on a network)
+RUN = "sim"  # the run id of the virtual paths (its keys are never on a network)
 
 
 def subscriptions(graph, estimated: bool, run: str, i: int) -> list[tuple[str, str, int]]:
@@ -40,13 +41,13 @@ def subscriptions(graph, estimated: bool, run: str, i: int) -> list[tuple[str, s
 class Link:
     """One receiving edge: ``receiver`` is a follower (0-based) or -1 for the plant."""
 
-    name: str            # "neighbour:2->1", "neighbour:2->1/w" (its estimate), "command:1->plant", ...
-    edge: str            # the [network.edge] name: the name without "/w"
-    channel: str         # sensor, neighbour, leader, command
-    kind: str            # state, leader, leader_estimate, cmd
+    name: str  # "neighbour:2->1", "neighbour:2->1/w" (its estimate), "command:1->plant", ...
+    edge: str  # the [network.edge] name: the name without "/w"
+    channel: str  # sensor, neighbour, leader, command
+    kind: str  # state, leader, leader_estimate, cmd
     key: str
     receiver: int
-    sender: int          # 0-based follower, or -1 for the leader
+    sender: int  # 0-based follower, or -1 for the leader
 
 
 def links(graph, estimated: bool, run: str = RUN) -> list[Link]:
@@ -80,8 +81,7 @@ def make_channels(all_links: list[Link], network) -> dict[str, Channel]:
     """One seeded channel per link: ``network.model(channel, edge)`` (its edge's override,
     else its channel's), seeds spawned from ``network.seed`` in link order."""
     seeds = np.random.SeedSequence(network.seed).spawn(len(all_links))
-    return {lk.name: Channel(lk.name, network.model(lk.channel, lk.edge), seed)
-            for lk, seed in zip(all_links, seeds)}
+    return {lk.name: Channel(lk.name, network.model(lk.channel, lk.edge), seed) for lk, seed in zip(all_links, seeds)}
 
 
 def flows(graph, estimated: bool, run: str, procs: dict) -> dict[str, dict[str, dict[str, set]]]:

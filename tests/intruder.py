@@ -7,6 +7,7 @@ going backwards, and well-formed commands far beyond any actuator (a fresh sende
 lifetime each, as a restarted controller would look).  It subscribes to ``<prefix>/**``
 and prints, as JSON, what it sent per kind and how many samples it received.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,8 +38,14 @@ def _session(endpoints, credentials: str | None):
         pathlib.Path(fh.name).unlink()
 
 
-def attack(run_dir: pathlib.Path, seconds: float, rate_hz: float = 200.0, seed: int = 0,
-           mode: str = "garbage", credentials: str | None = None) -> dict:
+def attack(
+    run_dir: pathlib.Path,
+    seconds: float,
+    rate_hz: float = 200.0,
+    seed: int = 0,
+    mode: str = "garbage",
+    credentials: str | None = None,
+) -> dict:
     """``garbage``: malformed messages of every kind.  ``forge``: well-formed commands for
     every follower (a plausible 7.0) and states of every agent far from the truth (x = 100),
     each under a fresh sender lifetime, as a restarted process would send them."""
@@ -49,12 +56,13 @@ def attack(run_dir: pathlib.Path, seconds: float, rate_hz: float = 200.0, seed: 
     rnd = random.Random(seed)
     session = _session(endpoints, credentials)
     received = {"samples": 0}
-    own = random.getrandbits(48) | 1            # the lifetime every forged message carries
+    own = random.getrandbits(48) | 1  # the lifetime every forged message carries
 
     def on_sample(sample):
         """Count what reached us from the run (not our own puts, which zenoh delivers locally)."""
         try:
             import msgpack
+
             if msgpack.unpackb(sample.payload.to_bytes(), raw=False).get("origin") == own:
                 return
         except Exception:
@@ -62,8 +70,11 @@ def attack(run_dir: pathlib.Path, seconds: float, rate_hz: float = 200.0, seed: 
         received["samples"] += 1
 
     subs = [session.declare_subscriber(f"{info['prefix']}/**", on_sample)]
-    subs += [session.declare_subscriber(key, on_sample) for i in range(1, n + 1)
-             for key in (keys.state(run, i), keys.cmd(run, i), keys.telemetry(run, i))]
+    subs += [
+        session.declare_subscriber(key, on_sample)
+        for i in range(1, n + 1)
+        for key in (keys.state(run, i), keys.cmd(run, i), keys.telemetry(run, i))
+    ]
     pubs = {}
 
     def put(key, payload):
@@ -85,38 +96,93 @@ def attack(run_dir: pathlib.Path, seconds: float, rate_hz: float = 200.0, seed: 
 
 
 def _garbage(put, run, n, t_end, period, rnd, _origin) -> dict:
-    sent = {"random_bytes": 0, "truncated": 0, "non_finite": 0, "wrong_agent": 0, "wrong_kind": 0,
-            "oversized_command": 0}
+    sent = {
+        "random_bytes": 0,
+        "truncated": 0,
+        "non_finite": 0,
+        "wrong_agent": 0,
+        "wrong_kind": 0,
+        "oversized_command": 0,
+    }
     k = 0
     while time.monotonic() < t_end:
         i = rnd.randrange(1, n + 1)
         state_key, cmd_key = keys.state(run, i), keys.cmd(run, i)
-        good = Message("state", i, 0, 0, 0.0, time.time_ns(), {"x": np.zeros(1), "v": np.zeros(1)}, {},
-                       rnd.getrandbits(48))
+        good = Message(
+            "state", i, 0, 0, 0.0, time.time_ns(), {"x": np.zeros(1), "v": np.zeros(1)}, {}, rnd.getrandbits(48)
+        )
         what = k % 6
         if what == 0:
-            put(rnd.choice([state_key, cmd_key, keys.leader_estimate(run, i)]),
-                bytes(rnd.getrandbits(8) for _ in range(rnd.randrange(1, 80))))
+            put(
+                rnd.choice([state_key, cmd_key, keys.leader_estimate(run, i)]),
+                bytes(rnd.getrandbits(8) for _ in range(rnd.randrange(1, 80))),
+            )
             sent["random_bytes"] += 1
         elif what == 1:
             put(state_key, encode(good)[:-5])
             sent["truncated"] += 1
         elif what == 2:
-            bad = Message("state", i, 10**6, 10**6, 0.0, time.time_ns(),
-                          {"x": np.array([np.nan]), "v": np.array([np.inf])}, {}, good.origin)
+            bad = Message(
+                "state",
+                i,
+                10**6,
+                10**6,
+                0.0,
+                time.time_ns(),
+                {"x": np.array([np.nan]), "v": np.array([np.inf])},
+                {},
+                good.origin,
+            )
             put(state_key, encode(bad))
             sent["non_finite"] += 1
         elif what == 3:
-            put(state_key, encode(Message("state", i % n + 1, 10**6, 10**6, 0.0, time.time_ns(),
-                                          {"x": np.zeros(1), "v": np.zeros(1)}, {}, good.origin)))
+            put(
+                state_key,
+                encode(
+                    Message(
+                        "state",
+                        i % n + 1,
+                        10**6,
+                        10**6,
+                        0.0,
+                        time.time_ns(),
+                        {"x": np.zeros(1), "v": np.zeros(1)},
+                        {},
+                        good.origin,
+                    )
+                ),
+            )
             sent["wrong_agent"] += 1
         elif what == 4:
-            put(state_key, encode(Message("leader", 0, 10**6, 10**6, 0.0, time.time_ns(),
-                                          {"x0": np.zeros(1), "v0": np.zeros(1)}, {}, good.origin)))
+            put(
+                state_key,
+                encode(
+                    Message(
+                        "leader",
+                        0,
+                        10**6,
+                        10**6,
+                        0.0,
+                        time.time_ns(),
+                        {"x0": np.zeros(1), "v0": np.zeros(1)},
+                        {},
+                        good.origin,
+                    )
+                ),
+            )
             sent["wrong_kind"] += 1
         else:
-            cmd = Message("cmd", i, 10**6 + k, 10**6, 0.0, time.time_ns(), {"vr": np.array([1e9])},
-                          {"state_tick": 0, "state_stamp_ns": time.time_ns()}, rnd.getrandbits(48))
+            cmd = Message(
+                "cmd",
+                i,
+                10**6 + k,
+                10**6,
+                0.0,
+                time.time_ns(),
+                {"vr": np.array([1e9])},
+                {"state_tick": 0, "state_stamp_ns": time.time_ns()},
+                rnd.getrandbits(48),
+            )
             put(cmd_key, encode(cmd))
             sent["oversized_command"] += 1
         k += 1
@@ -129,10 +195,30 @@ def _forge(put, run, n, t_end, period, _rnd, origin) -> dict:
     k = 0
     while time.monotonic() < t_end:
         for i in range(1, n + 1):
-            put(keys.cmd(run, i), encode(Message("cmd", i, k, k, 0.0, time.time_ns(), {"vr": np.array([7.0])},
-                                                 {"state_tick": k, "state_stamp_ns": time.time_ns()}, origin)))
-            put(keys.state(run, i), encode(Message("state", i, k, k, 0.0, time.time_ns(),
-                                                   {"x": np.array([100.0]), "v": np.zeros(1)}, {}, origin)))
+            put(
+                keys.cmd(run, i),
+                encode(
+                    Message(
+                        "cmd",
+                        i,
+                        k,
+                        k,
+                        0.0,
+                        time.time_ns(),
+                        {"vr": np.array([7.0])},
+                        {"state_tick": k, "state_stamp_ns": time.time_ns()},
+                        origin,
+                    )
+                ),
+            )
+            put(
+                keys.state(run, i),
+                encode(
+                    Message(
+                        "state", i, k, k, 0.0, time.time_ns(), {"x": np.array([100.0]), "v": np.zeros(1)}, {}, origin
+                    )
+                ),
+            )
             sent["forged_command"] += 1
             sent["forged_state"] += 1
         k += 1

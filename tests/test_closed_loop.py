@@ -1,4 +1,5 @@
 """The closed loop on the paper's Section 4 scenario, against the baseline protocol and the baseline code."""
+
 from __future__ import annotations
 
 import pathlib
@@ -6,10 +7,10 @@ import pathlib
 import numpy as np
 import pytest
 
-from smdob.sim.baseline import run_baseline
 from smdob.results.metrics import summarize
-from smdob.sim.runner import simulate
 from smdob.scenario import load
+from smdob.sim.baseline import run_baseline
+from smdob.sim.runner import simulate
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 
@@ -28,7 +29,7 @@ def test_theorem11_tracks_the_paper_scenario(theorem11):
     assert theorem11["stable"]
     assert theorem11["tracking_rms_tail"] < 0.5
     assert theorem11["unmatched_estimation_rms_tail"] < 0.3
-    assert 0.0 < theorem11["saturation_fraction"] < 0.5    # the actuator limits do bind
+    assert 0.0 < theorem11["saturation_fraction"] < 0.5  # the actuator limits do bind
 
 
 def test_none_baseline_does_not_survive_the_saturated_scenario(theorem11):
@@ -96,8 +97,7 @@ def test_summary_keys_and_tail_definition():
     tr = simulate(sc)
     s = summarize(sc, tr)
     tail = tr.x[2000:] - tr.x0[2000:][:, None, :]
-    assert s["tracking_rms_tail"] == pytest.approx(float(np.sqrt(np.mean(tail ** 2))), rel=1e-12)
+    assert s["tracking_rms_tail"] == pytest.approx(float(np.sqrt(np.mean(tail**2))), rel=1e-12)
     assert s["tracking_max_tail"] == pytest.approx(float(np.abs(tail).max()), rel=1e-12)
     assert s["rate_hz"] == 1000.0 and s["duration_s"] == 4.0 and s["wall_s"] > 0
-    assert s["saturation_fraction"] == pytest.approx(float(np.mean(
-        (tr.vr > 10.0) | (tr.vr < -5.0))), rel=1e-12)
+    assert s["saturation_fraction"] == pytest.approx(float(np.mean((tr.vr > 10.0) | (tr.vr < -5.0))), rel=1e-12)

@@ -1,13 +1,14 @@
 """Tests of smdob.results.figures: the paper's Figures 2-6 are written as PNGs, and the
 min/max envelope used to thin long runs keeps the extremes."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from smdob.results.figures import FILES, envelope, write_figures
-from smdob.sim.runner import simulate
 from smdob.scenario import build, load
+from smdob.sim.runner import simulate
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SHORT = ["duration_s=2", "metrics.tail_s=1"]
@@ -34,11 +35,17 @@ def test_two_component_scenario(tmp_path):
     raw = {
         "name": "m2",
         "duration_s": 1.0,
-        "graph": {"adjacency": [[0, 0.2, 0, 0.3], [0.2, 0, 0.3, 0], [0, 0.2, 0, 0.3], [0.3, 0, 0.2, 0]],
-                  "pinning": [0.3, 0, 0, 0.3]},
-        "plant": {"x0": [[-0.5, 0.1], [-0.4, 0.2], [0.7, -0.3], [0.4, 0.0]],
-                  "v0": [[0.5, 0.0], [0.1, 0.1], [0.2, -0.1], [0.0, 0.2]],
-                  "saturation": [5.0, 10.0], "unmatched": False, "matched": False},
+        "graph": {
+            "adjacency": [[0, 0.2, 0, 0.3], [0.2, 0, 0.3, 0], [0, 0.2, 0, 0.3], [0.3, 0, 0.2, 0]],
+            "pinning": [0.3, 0, 0, 0.3],
+        },
+        "plant": {
+            "x0": [[-0.5, 0.1], [-0.4, 0.2], [0.7, -0.3], [0.4, 0.0]],
+            "v0": [[0.5, 0.0], [0.1, 0.1], [0.2, -0.1], [0.0, 0.2]],
+            "saturation": [5.0, 10.0],
+            "unmatched": False,
+            "matched": False,
+        },
         "leader": {"kind": "sinusoid", "amplitude": [1.0, 0.5]},
         "metrics": {"tail_s": 0.5},
     }
@@ -51,7 +58,7 @@ def test_two_component_scenario(tmp_path):
 def test_diverged_run_draws_only_valid_part(tmp_path):
     sc = load("scenarios/paper.toml", SHORT)
     tr = simulate(sc)
-    tr.ticks_run = 500                      # pretend the run stopped early
+    tr.ticks_run = 500  # pretend the run stopped early
     tr.x[501:] = np.nan
     _check(write_figures(sc, tr, tmp_path), tmp_path)
 
@@ -61,11 +68,11 @@ def test_envelope_keeps_extremes(n):
     rng = np.random.default_rng(n)
     t = np.arange(n) / 1000.0
     y = np.sin(3 * t) + 0.1 * rng.standard_normal(n)
-    y[rng.integers(n)] = 7.5                # an isolated spike must survive
+    y[rng.integers(n)] = 7.5  # an isolated spike must survive
     td, yd = envelope(t, y, 4000)
     assert td.shape == yd.shape and yd.size <= 4000
     assert yd.max() == y.max() and yd.min() == y.min()
-    assert np.all(np.diff(td) >= 0)         # still in time order
+    assert np.all(np.diff(td) >= 0)  # still in time order
     assert np.all(np.isin(yd, y)) and td[0] == t[0] and td[-1] == t[-1]
     if n <= 4000:
         assert yd.size == n
@@ -73,13 +80,14 @@ def test_envelope_keeps_extremes(n):
 
 def test_moving_mean_is_the_centred_window_average_and_skips_nan():
     from smdob.results.figures import moving_mean
+
     t = np.arange(1000) * 1e-3
-    y = np.sin(37 * t) + np.where(np.arange(1000) % 2 == 0, 0.3, -0.3)   # chatter of +-0.3
-    got = moving_mean(t, y, 0.01)                                        # 10 samples
+    y = np.sin(37 * t) + np.where(np.arange(1000) % 2 == 0, 0.3, -0.3)  # chatter of +-0.3
+    got = moving_mean(t, y, 0.01)  # 10 samples
     i = 500
-    assert got[i] == pytest.approx(np.mean(y[i - 5:i + 5]), abs=1e-12)
-    assert np.max(np.abs(got[5:-5] - np.sin(37 * t[5:-5]))) < 0.05      # the chatter averages out
-    y[100:104] = np.nan                                                  # a gap in the telemetry
+    assert got[i] == pytest.approx(np.mean(y[i - 5 : i + 5]), abs=1e-12)
+    assert np.max(np.abs(got[5:-5] - np.sin(37 * t[5:-5]))) < 0.05  # the chatter averages out
+    y[100:104] = np.nan  # a gap in the telemetry
     got = moving_mean(t, y, 0.01)
     assert np.isfinite(got).all()
-    assert got[105] == pytest.approx(np.mean(y[104:110]), abs=1e-12)     # the window, minus the gap
+    assert got[105] == pytest.approx(np.mean(y[104:110]), abs=1e-12)  # the window, minus the gap

@@ -4,6 +4,7 @@ The expected values are computed here, independently of ``controller.graph``:
 acceptance from the eigenvalues of ``L + B`` (numpy), the unreachable followers from a
 boolean transitive closure, the brackets of eqs. (7)/(9) from a matrix product.
 """
+
 from __future__ import annotations
 
 import re
@@ -38,8 +39,7 @@ def graphs(draw, n_min: int = 1, n_max: int = 8):
         for j in range(n):
             if i != j and draw(st.floats(0.0, 1.0)) < density:
                 a[i, j] = draw(weight)
-    b = np.array([draw(weight) if draw(st.floats(0.0, 1.0)) < pin_density else 0.0
-                  for _ in range(n)])
+    b = np.array([draw(weight) if draw(st.floats(0.0, 1.0)) < pin_density else 0.0 for _ in range(n)])
     return a, b
 
 
@@ -132,7 +132,7 @@ def test_paper_graph_is_accepted_although_not_symmetric():
     raw = tomllib.loads(PAPER.read_text(encoding="utf-8"))
     a = np.array(raw["graph"]["adjacency"])
     b = np.array(raw["graph"]["pinning"])
-    assert not np.array_equal(a, a.T)             # eq. (37): a_23 = 0.3, a_32 = 0.2
+    assert not np.array_equal(a, a.T)  # eq. (37): a_23 = 0.3, a_32 = 0.2
     assert a[1, 2] == 0.3 and a[2, 1] == 0.2
     g = Graph(a, b)
     np.testing.assert_array_equal(g.adjacency, a)
@@ -175,8 +175,7 @@ def test_disagreement_matches_matrix_form_and_each_row_bit_for_bit(g, m, seed):
     expected = (laplacian(a) + np.diag(b)) @ z - b[:, None] * z0[None, :]
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
     for i in range(n):
-        row = graph.row_disagreement(i, z[i], {j: z[j] for j in graph.in_neighbours(i)},
-                                     z0 if b[i] > 0 else None)
+        row = graph.row_disagreement(i, z[i], {j: z[j] for j in graph.in_neighbours(i)}, z0 if b[i] > 0 else None)
         assert np.array_equal(row, got[i]), (i, row, got[i])
 
 
@@ -229,11 +228,14 @@ def test_graph_error_is_a_value_error():
     assert issubclass(GraphError, ValueError)
 
 
-@pytest.mark.parametrize("adjacency, pinning, name", [
-    ([[0.0, 0.2], [0.3]], [1, 1], "adjacency"),
-    ([[0.0, "x"], [0.3, 0.0]], [1, 1], "adjacency"),
-    (GOOD_A, ["a", 1], "pinning"),
-])
+@pytest.mark.parametrize(
+    "adjacency, pinning, name",
+    [
+        ([[0.0, 0.2], [0.3]], [1, 1], "adjacency"),
+        ([[0.0, "x"], [0.3, 0.0]], [1, 1], "adjacency"),
+        (GOOD_A, ["a", 1], "pinning"),
+    ],
+)
 def test_ragged_or_non_numeric_input_raises_graph_error(adjacency, pinning, name):
     with pytest.raises(GraphError, match=name):
         Graph(adjacency, pinning)

@@ -1,4 +1,5 @@
 """Properties of the impairment models (issue 4, first part): seeded, bounded, as configured."""
+
 from __future__ import annotations
 
 import math
@@ -29,8 +30,7 @@ def test_bernoulli_loss_within_a_binomial_interval(p, seed):
 
 
 @settings(max_examples=15, deadline=None)
-@given(st.floats(0.05, 0.5), st.floats(0.05, 0.5), st.floats(0.0, 0.3), st.floats(0.5, 1.0),
-       st.integers(0, 2**32 - 1))
+@given(st.floats(0.05, 0.5), st.floats(0.05, 0.5), st.floats(0.0, 0.3), st.floats(0.5, 1.0), st.integers(0, 2**32 - 1))
 def test_gilbert_elliott_long_run_loss_matches_its_stationary_formula(p, r, lg, lb, seed):
     """With p, r >= 0.05 the chain forgets its state within about 1 / (p + r) <= 10 messages,
     so 100 000 messages give at least 10 000 independent ones: a standard deviation of at
@@ -53,12 +53,17 @@ def test_gilbert_elliott_losses_come_in_bursts():
         elif current:
             runs.append(current)
             current = 0
-    assert sum(runs) / len(runs) > 3.0           # mean burst 1 / r = 5; independent losses give ~1.1
+    assert sum(runs) / len(runs) > 3.0  # mean burst 1 / r = 5; independent losses give ~1.1
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.floats(0.0, 0.05), st.floats(0.0, 0.05), st.sampled_from(["uniform", "normal"]),
-       st.booleans(), st.integers(0, 2**32 - 1))
+@given(
+    st.floats(0.0, 0.05),
+    st.floats(0.0, 0.05),
+    st.sampled_from(["uniform", "normal"]),
+    st.booleans(),
+    st.integers(0, 2**32 - 1),
+)
 def test_delays_are_within_bounds_and_never_negative(delay, jitter, kind, reorder, seed):
     ch = Channel("e", ChannelModel(delay_s=delay, jitter_s=jitter, jitter=kind, reorder=reorder), seed)
     for k, arrivals in enumerate(_send(ch, 500)):
@@ -86,8 +91,7 @@ def test_reordering_on_lets_messages_overtake():
 @settings(max_examples=20, deadline=None)
 @given(st.integers(0, 2**32 - 1), prob, prob)
 def test_the_same_seed_gives_the_same_events(seed, loss, dup):
-    model = ChannelModel(delay_s=0.005, jitter_s=0.002, loss=loss, duplicate=dup,
-                         burst=GilbertElliott(0.1, 0.3))
+    model = ChannelModel(delay_s=0.005, jitter_s=0.002, loss=loss, duplicate=dup, burst=GilbertElliott(0.1, 0.3))
     a, b = Channel("e", model, seed), Channel("e", model, seed)
     _send(a, 300)
     _send(b, 300)
@@ -100,10 +104,17 @@ def test_duplicates_are_logged_and_arrive_twice():
     assert sum(e.what == "duplicated" for e in ch.events) == 10
 
 
-@pytest.mark.parametrize("kwargs, needle", [
-    ({"loss": 1.5}, "loss"), ({"loss": float("nan")}, "loss"), ({"delay_s": -1.0}, "delay_s"),
-    ({"jitter": "cauchy"}, "jitter"), ({"duplicate": -0.1}, "duplicate"), ({"reorder": "yes"}, "reorder"),
-])
+@pytest.mark.parametrize(
+    "kwargs, needle",
+    [
+        ({"loss": 1.5}, "loss"),
+        ({"loss": float("nan")}, "loss"),
+        ({"delay_s": -1.0}, "delay_s"),
+        ({"jitter": "cauchy"}, "jitter"),
+        ({"duplicate": -0.1}, "duplicate"),
+        ({"reorder": "yes"}, "reorder"),
+    ],
+)
 def test_bad_models_name_the_parameter(kwargs, needle):
     with pytest.raises(ValueError, match=needle):
         ChannelModel(**kwargs)
@@ -119,8 +130,9 @@ def test_a_chain_that_never_moves_is_refused():
 def test_one_message_at_a_time_or_all_at_once_gives_the_same_arrivals(seed, loss, dup, reorder, split):
     """The delay line of ``smdob run`` sends one message at a time, the virtual network a
     whole schedule: for one seed they must make the same decisions (more than one block)."""
-    model = ChannelModel(delay_s=0.004, jitter_s=0.003, loss=loss, duplicate=dup, reorder=reorder,
-                         burst=GilbertElliott(0.05, 0.4))
+    model = ChannelModel(
+        delay_s=0.004, jitter_s=0.003, loss=loss, duplicate=dup, reorder=reorder, burst=GilbertElliott(0.05, 0.4)
+    )
     times = [k * 1e-3 for k in range(10_000)]
     a, b = Channel("e", model, seed), Channel("e", model, seed)
     one = [a.send(t, k) for k, t in enumerate(times)]
@@ -140,4 +152,4 @@ def test_changing_the_loss_rate_keeps_the_delays():
     both = ~np.isnan(low) & ~np.isnan(high)
     assert np.isnan(low).sum() < np.isnan(high).sum() and both.sum() > 1000
     assert np.array_equal(low[both], high[both])
-    assert np.isnan(high[np.isnan(low)]).all()      # what the low rate lost, the high one lost too
+    assert np.isnan(high[np.isnan(low)]).all()  # what the low rate lost, the high one lost too

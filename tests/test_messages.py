@@ -4,6 +4,7 @@ Whatever arrives, ``decode`` raises only :class:`DecodeError` with a reason, and
 inbox counts it by that reason, keeps nothing of it, and hands the loop exactly what it
 would have handed it without the garbage.
 """
+
 from __future__ import annotations
 
 import math
@@ -23,8 +24,9 @@ SHAPES = {"x": (M,), "v": (M,)}
 
 
 def _state(seq: int, agent: int = 1, origin: int = 7, x=(0.5, -1.0)) -> Message:
-    return Message("state", agent, seq, seq, seq / 1000.0, 10**18 + seq, {"x": np.array(x, float),
-                                                                          "v": np.zeros(M)}, {}, origin)
+    return Message(
+        "state", agent, seq, seq, seq / 1000.0, 10**18 + seq, {"x": np.array(x, float), "v": np.zeros(M)}, {}, origin
+    )
 
 
 def _raw(msg: Message) -> dict:
@@ -42,17 +44,29 @@ def _reason(payload, **kw) -> str:
 
 
 any_value = st.recursive(
-    st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats() | st.text(max_size=8)
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**70), 2**70)
+    | st.floats()
+    | st.text(max_size=8)
     | st.binary(max_size=40),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4),
-    max_leaves=12)
+    max_leaves=12,
+)
 
 
 def test_a_valid_message_round_trips():
     msg = _state(3)
     got = decode(encode(msg), kind="state", agent=1, shapes=SHAPES)
-    assert (got.kind, got.agent, got.seq, got.tick, got.t, got.stamp_ns, got.origin) == \
-        (msg.kind, msg.agent, msg.seq, msg.tick, msg.t, msg.stamp_ns, msg.origin)
+    assert (got.kind, got.agent, got.seq, got.tick, got.t, got.stamp_ns, got.origin) == (
+        msg.kind,
+        msg.agent,
+        msg.seq,
+        msg.tick,
+        msg.t,
+        msg.stamp_ns,
+        msg.origin,
+    )
     assert all(np.array_equal(got.arrays[k], msg.arrays[k]) for k in msg.arrays)
 
 
@@ -75,15 +89,17 @@ def test_truncated_msgpack_is_malformed(cut):
 
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.sampled_from(["version", "kind", "agent", "origin", "seq", "tick", "t", "stamp_ns", "arrays",
-                        "scalars"]), any_value)
+@given(
+    st.sampled_from(["version", "kind", "agent", "origin", "seq", "tick", "t", "stamp_ns", "arrays", "scalars"]),
+    any_value,
+)
 def test_any_field_replaced_by_anything_is_refused_or_harmless(field, value):
     raw = _raw(_state(1))
     raw[field] = value
     try:
         payload = _pack(raw)
     except (TypeError, ValueError, OverflowError):
-        return                                          # not even encodable: cannot arrive
+        return  # not even encodable: cannot arrive
     try:
         msg = decode(payload, kind="state", agent=1, shapes=SHAPES)
     except DecodeError:
@@ -93,21 +109,24 @@ def test_any_field_replaced_by_anything_is_refused_or_harmless(field, value):
     assert all(np.isfinite(a).all() and a.shape == (M,) for a in msg.arrays.values())
 
 
-@pytest.mark.parametrize("mutate, reason", [
-    (lambda r: r.update(version=SCHEMA_VERSION + 1), "version"),
-    (lambda r: r.update(agent=2), "agent"),
-    (lambda r: r.update(kind="cmd"), "kind"),
-    (lambda r: r.update(kind="launch"), "kind"),
-    (lambda r: r["arrays"].update(x=[[3], np.zeros(3).tobytes()]), "shape"),
-    (lambda r: r["arrays"].update(x=[[2], np.zeros(3).tobytes()]), "shape"),
-    (lambda r: r["arrays"].update(x=[[2], np.array([np.nan, 0.0]).tobytes()]), "non_finite"),
-    (lambda r: r["arrays"].update(x=[[2], np.array([np.inf, 0.0]).tobytes()]), "non_finite"),
-    (lambda r: r["arrays"].update(x=[[MAX_ELEMENTS + 1], b""]), "too_large"),
-    (lambda r: r["arrays"].pop("v"), "field"),
-    (lambda r: r.update(seq=-1), "range"),
-    (lambda r: r.update(t=float("nan")), "type"),
-    (lambda r: r.pop("stamp_ns"), "field"),
-])
+@pytest.mark.parametrize(
+    "mutate, reason",
+    [
+        (lambda r: r.update(version=SCHEMA_VERSION + 1), "version"),
+        (lambda r: r.update(agent=2), "agent"),
+        (lambda r: r.update(kind="cmd"), "kind"),
+        (lambda r: r.update(kind="launch"), "kind"),
+        (lambda r: r["arrays"].update(x=[[3], np.zeros(3).tobytes()]), "shape"),
+        (lambda r: r["arrays"].update(x=[[2], np.zeros(3).tobytes()]), "shape"),
+        (lambda r: r["arrays"].update(x=[[2], np.array([np.nan, 0.0]).tobytes()]), "non_finite"),
+        (lambda r: r["arrays"].update(x=[[2], np.array([np.inf, 0.0]).tobytes()]), "non_finite"),
+        (lambda r: r["arrays"].update(x=[[MAX_ELEMENTS + 1], b""]), "too_large"),
+        (lambda r: r["arrays"].pop("v"), "field"),
+        (lambda r: r.update(seq=-1), "range"),
+        (lambda r: r.update(t=float("nan")), "type"),
+        (lambda r: r.pop("stamp_ns"), "field"),
+    ],
+)
 def test_each_kind_of_bad_message_has_its_reason(mutate, reason):
     raw = _raw(_state(1))
     mutate(raw)
@@ -127,12 +146,14 @@ def session():
 
 garbage = st.one_of(
     st.binary(max_size=120),
-    st.builds(lambda m: encode(m)[:-3], st.builds(_state, st.integers(0, 50))),               # truncated
-    st.builds(lambda s: encode(_state(s, agent=2)), st.integers(0, 50)),                    # wrong agent
-    st.builds(lambda s: encode(_state(s, x=(np.nan, 0.0))), st.integers(0, 50)),           # NaN
-    st.builds(lambda s: encode(Message("state", 1, s, s, 0.0, 0, {"x": np.zeros(3), "v": np.zeros(M)}, {}, 7)),
-              st.integers(0, 50)),                                                          # wrong shape
-    st.builds(lambda s: encode(_state(s)), st.integers(0, 50)),                            # old or duplicate seq
+    st.builds(lambda m: encode(m)[:-3], st.builds(_state, st.integers(0, 50))),  # truncated
+    st.builds(lambda s: encode(_state(s, agent=2)), st.integers(0, 50)),  # wrong agent
+    st.builds(lambda s: encode(_state(s, x=(np.nan, 0.0))), st.integers(0, 50)),  # NaN
+    st.builds(
+        lambda s: encode(Message("state", 1, s, s, 0.0, 0, {"x": np.zeros(3), "v": np.zeros(M)}, {}, 7)),
+        st.integers(0, 50),
+    ),  # wrong shape
+    st.builds(lambda s: encode(_state(s)), st.integers(0, 50)),  # old or duplicate seq
 )
 
 
@@ -161,7 +182,7 @@ def test_the_inbox_hands_on_what_it_would_without_the_garbage(session, mixed, rn
         assert (a.seq, a.origin) == (b.seq, b.origin)
         assert all(np.array_equal(a.arrays[k], b.arrays[k]) for k in a.arrays)
     rejected = sum(dirty.rejected.values())
-    valid_junk = dirty.received[key] - clean.received[key]    # garbage that was a valid newer message
+    valid_junk = dirty.received[key] - clean.received[key]  # garbage that was a valid newer message
     assert rejected + valid_junk == len(mixed)
     for box in (clean, dirty):
         box.close()
@@ -174,6 +195,6 @@ def test_sequence_numbers_going_backwards_and_duplicates_are_counted(session):
     for seq in (5, 6, 6, 4, 7):
         box._accept(key, encode(_state(seq)), 0)
     assert box.latest(key)[0].seq == 7 and box.rejected["seq_not_advancing"] == 2
-    box._accept(key, encode(_state(0, origin=8)), 0)                   # the sender restarted
+    box._accept(key, encode(_state(0, origin=8)), 0)  # the sender restarted
     assert box.latest(key)[0].seq == 0 and box.latest(key)[0].origin == 8
     box.close()

@@ -1,4 +1,5 @@
 """smdob sim over an impaired virtual network (issue 4)."""
+
 from __future__ import annotations
 
 import math
@@ -8,9 +9,9 @@ import numpy as np
 import pytest
 
 from controller import Graph
+from smdob.scenario import ScenarioError, load
 from smdob.sim.network import event_table, report, simulate_network, simulate_network_reference
 from smdob.sim.runner import simulate
-from smdob.scenario import ScenarioError, load
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 SIGNALS = ("x", "v", "vr", "u", "sliding", "dh_hat", "w")
@@ -30,20 +31,43 @@ def test_an_ideal_virtual_network_computes_exactly_what_smdob_sim_computes():
     _same(ours, net)
 
 
-@pytest.mark.parametrize("over", [
-    # losses and duplicates: followers start late, at different ticks
-    ["network.default.loss=0.3", "network.default.delay_ms=7", "network.default.jitter_ms=4",
-     "network.default.duplicate=0.2"],
-    # reordering, large jitter, a short timeout: stale neighbours dropped, idle steps, the watchdog
-    ["network.default.loss=0.5", "network.default.delay_ms=30", "network.default.jitter_ms=40",
-     "network.default.reorder=true", "controller.stale_timeout_s=0.02", "network.seed=5"],
-    # burst loss with the hold policy, Theorem 7 with the leader's velocity broadcast
-    ["network.default.burst.p=0.02", "network.default.burst.r=0.05", "controller.stale_timeout_s=0.01",
-     "controller.stale_policy=hold", "controller.leader_velocity=broadcast", "controller.protocol=theorem7"],
-    # the no-observer baseline, per-edge overrides
-    ["controller.protocol=none", 'network.edge."neighbour:2->1".loss=0.9',
-     'network.edge."command:3->plant".delay_ms=40', "controller.stale_timeout_s=0.01"],
-])
+@pytest.mark.parametrize(
+    "over",
+    [
+        # losses and duplicates: followers start late, at different ticks
+        [
+            "network.default.loss=0.3",
+            "network.default.delay_ms=7",
+            "network.default.jitter_ms=4",
+            "network.default.duplicate=0.2",
+        ],
+        # reordering, large jitter, a short timeout: stale neighbours dropped, idle steps, the watchdog
+        [
+            "network.default.loss=0.5",
+            "network.default.delay_ms=30",
+            "network.default.jitter_ms=40",
+            "network.default.reorder=true",
+            "controller.stale_timeout_s=0.02",
+            "network.seed=5",
+        ],
+        # burst loss with the hold policy, Theorem 7 with the leader's velocity broadcast
+        [
+            "network.default.burst.p=0.02",
+            "network.default.burst.r=0.05",
+            "controller.stale_timeout_s=0.01",
+            "controller.stale_policy=hold",
+            "controller.leader_velocity=broadcast",
+            "controller.protocol=theorem7",
+        ],
+        # the no-observer baseline, per-edge overrides
+        [
+            "controller.protocol=none",
+            'network.edge."neighbour:2->1".loss=0.9',
+            'network.edge."command:3->plant".delay_ms=40',
+            "controller.stale_timeout_s=0.01",
+        ],
+    ],
+)
 def test_the_fast_virtual_network_computes_what_the_controllers_own_code_computes(over):
     """simulate_network schedules every link up front and steps the batch; the reference
     sends message by message through smdob.follower.Follower, the code the zenoh
@@ -55,8 +79,7 @@ def test_the_fast_virtual_network_computes_what_the_controllers_own_code_compute
 
 
 def test_configured_loss_and_delay_are_what_the_edges_realise():
-    sc = load(PAPER, ["duration_s=2", "network.default.loss=0.2", "network.default.delay_ms=5",
-                      "network.seed=7"])
+    sc = load(PAPER, ["duration_s=2", "network.default.loss=0.2", "network.default.delay_ms=5", "network.seed=7"])
     tr, record = simulate_network(sc)
     links = report(sc, record)["links"]
     assert np.isfinite(tr.x[-1]).all()
@@ -69,8 +92,15 @@ def test_configured_loss_and_delay_are_what_the_edges_realise():
 
 
 def test_a_per_edge_override_changes_that_edge_only():
-    sc = load(PAPER, ["duration_s=1", "network.default.delay_ms=2", 'network.edge."neighbour:2->1".delay_ms=30',
-                      'network.edge."neighbour:2->1".loss=0.5'])
+    sc = load(
+        PAPER,
+        [
+            "duration_s=1",
+            "network.default.delay_ms=2",
+            'network.edge."neighbour:2->1".delay_ms=30',
+            'network.edge."neighbour:2->1".loss=0.5',
+        ],
+    )
     links = report(sc, simulate_network(sc)[1])["links"]
     for name, e in links.items():
         want = (0.03, 0.5) if name.startswith("neighbour:2->1") else (0.002, 0.0)
@@ -81,14 +111,22 @@ def test_a_per_edge_override_changes_that_edge_only():
 def test_the_event_log_joins_the_samples_used_by_sequence_number():
     """For every tick and link, the sample used was sent before the tick, arrived by it,
     and its age is the tick's time minus the time the sample is of."""
-    sc = load(PAPER, ["duration_s=1", "network.default.loss=0.3", "network.default.delay_ms=4",
-                      "network.default.jitter_ms=3", "network.seed=11"])
+    sc = load(
+        PAPER,
+        [
+            "duration_s=1",
+            "network.default.loss=0.3",
+            "network.default.delay_ms=4",
+            "network.default.jitter_ms=3",
+            "network.seed=11",
+        ],
+    )
     tab = event_table(simulate_network(sc)[1])
     names = list(tab["link_names"])
     checked = 0
     for col, name in enumerate(tab["used_link_names"]):
         if "/w" in name:
-            continue                                    # estimates: seq is not the tick
+            continue  # estimates: seq is not the tick
         rows = tab["link"] == names.index(name)
         arrives = np.fmin(tab["arrives"][rows], tab["copy_arrives"][rows])
         for k in range(0, tab["used_seq"].shape[0], 97):
@@ -98,7 +136,7 @@ def test_the_event_log_joins_the_samples_used_by_sequence_number():
             assert arrives[seq] <= k / sc.rate_hz + 1e-9 and not np.isnan(arrives[seq])
             assert tab["used_age_s"][k, col] == pytest.approx((k - seq) / sc.rate_hz)
             # nothing newer had arrived: the receiver used the newest sample it had
-            newer = arrives[seq + 1:k + 1]
+            newer = arrives[seq + 1 : k + 1]
             assert not (newer <= k / sc.rate_hz - 1e-9).any()
             checked += 1
     assert checked > 100
@@ -123,9 +161,16 @@ def test_a_lost_first_estimate_on_a_cycle_does_not_stall_the_start():
 def test_a_silent_neighbour_is_dropped_and_the_others_keep_tracking():
     """Link 2->1 loses everything after the start: under ``drop`` follower 1 uses only
     its other inputs, renormalised; under ``hold`` it keeps using a frozen sample."""
-    base = ["duration_s=6", "plant.saturation=false", 'network.edge."neighbour:2->1".burst.p=0.001',
-            'network.edge."neighbour:2->1".burst.r=0.0', "network.seed=1", "metrics.tail_s=2"]
+    base = [
+        "duration_s=6",
+        "plant.saturation=false",
+        'network.edge."neighbour:2->1".burst.p=0.001',
+        'network.edge."neighbour:2->1".burst.r=0.0',
+        "network.seed=1",
+        "metrics.tail_s=2",
+    ]
     from smdob.results.metrics import summarize
+
     drop_sc = load(PAPER, base + ["controller.stale_policy=drop"])
     hold_sc = load(PAPER, base + ["controller.stale_policy=hold"])
     drop_tr, drop_rec = simulate_network(drop_sc)
@@ -140,24 +185,27 @@ def test_a_silent_neighbour_is_dropped_and_the_others_keep_tracking():
 def test_row_weights_drop_and_renormalise():
     g = Graph([[0, 1, 0], [1, 0, 2], [0, 1, 0]], [1, 0, 0])
     assert g.row_weights(0, {1: True}, True) == ({1: 1.0}, 1.0)
-    assert g.row_weights(0, {1: False}, True) == ({1: 0.0}, 2.0)      # total 2 kept by the leader
+    assert g.row_weights(0, {1: False}, True) == ({1: 0.0}, 2.0)  # total 2 kept by the leader
     assert g.row_weights(1, {0: True, 2: False}, True) == ({0: 3.0, 2: 0.0}, 0.0)
-    assert g.row_weights(1, {0: False, 2: False}, True) == ({0: 1.0, 2: 2.0}, 0.0)   # nothing fresh: hold
+    assert g.row_weights(1, {0: False, 2: False}, True) == ({0: 1.0, 2: 2.0}, 0.0)  # nothing fresh: hold
     assert g.row_weights(0, {1: False}, False, "hold") == ({1: 1.0}, 1.0)
 
 
-@pytest.mark.parametrize("override, needle", [
-    ("network.default.loss=1.5", "network.default: loss"),
-    ("network.sensor.delay_ms=-1", "network.sensor: delay_s"),
-    ("network.default.lag=3", "network.default.lag: unknown key"),
-    ("network.bogus=1", "network.bogus: unknown key"),
-    ("network.seed=-1", "network.seed"),
-    ("network.command.burst.q=0.1", "network.command.burst.q: unknown key"),
-    ('network.edge."neighbour:3->1".loss=0.1', 'network.edge."neighbour:3->1": no such edge'),
-    ('network.edge."neighbour:2->1".loss=2', 'network.edge."neighbour:2->1": loss'),
-    ("controller.stale_policy=forget", "controller.stale_policy"),
-    ("controller.stale_timeout_s=0", "controller.stale_timeout_s"),
-])
+@pytest.mark.parametrize(
+    "override, needle",
+    [
+        ("network.default.loss=1.5", "network.default: loss"),
+        ("network.sensor.delay_ms=-1", "network.sensor: delay_s"),
+        ("network.default.lag=3", "network.default.lag: unknown key"),
+        ("network.bogus=1", "network.bogus: unknown key"),
+        ("network.seed=-1", "network.seed"),
+        ("network.command.burst.q=0.1", "network.command.burst.q: unknown key"),
+        ('network.edge."neighbour:3->1".loss=0.1', 'network.edge."neighbour:3->1": no such edge'),
+        ('network.edge."neighbour:2->1".loss=2', 'network.edge."neighbour:2->1": loss'),
+        ("controller.stale_policy=forget", "controller.stale_policy"),
+        ("controller.stale_timeout_s=0", "controller.stale_timeout_s"),
+    ],
+)
 def test_bad_network_tables_name_the_key(override, needle):
     with pytest.raises(ScenarioError, match=needle.replace(".", r"\.").replace(">", ">")):
         load(PAPER, [override])

@@ -4,6 +4,7 @@ Each test launches ``smdob run`` as a subprocess (never a fork: zenoh sessions a
 fork-safe) and reads what it leaves: run.json, the processes' reports, summary.json
 and the trajectories.  Waits are on files and exit statuses, bounded by timeouts.
 """
+
 from __future__ import annotations
 
 import json
@@ -18,16 +19,22 @@ import numpy as np
 import pytest
 
 from smdob.results.metrics import summarize
-from smdob.sim.runner import simulate
 from smdob.scenario import load
+from smdob.sim.runner import simulate
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
 
 
 def _smdob(*args, timeout=180):
-    return subprocess.run([sys.executable, "-m", "smdob.cli", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=timeout, stdin=subprocess.DEVNULL)
+    return subprocess.run(
+        [sys.executable, "-m", "smdob.cli", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def _alive(pid: int) -> bool:
@@ -35,7 +42,7 @@ def _alive(pid: int) -> bool:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    try:                                   # a zombie is not alive either
+    try:  # a zombie is not alive either
         with open(f"/proc/{pid}/stat") as fh:
             return fh.read().split()[2] != "Z"
     except FileNotFoundError:
@@ -72,7 +79,7 @@ def test_lockstep_over_zenoh_reproduces_smdob_sim_exactly(lockstep_run):
 def test_each_controller_subscribes_to_exactly_its_graph_row(lockstep_run):
     info = json.loads((lockstep_run / "run.json").read_text())
     run = info["run"]
-    adjacency = [[0, 0.2, 0, 0.3], [0.2, 0, 0.3, 0], [0, 0.2, 0, 0.3], [0.3, 0, 0.2, 0]]   # eq. (37)
+    adjacency = [[0, 0.2, 0, 0.3], [0.2, 0, 0.3, 0], [0, 0.2, 0, 0.3], [0.3, 0, 0.2, 0]]  # eq. (37)
     pinning = [0.3, 0, 0, 0.3]
     controllers = {n: p for n, p in info["processes"].items() if p["role"] == "controller"}
     assert sorted(controllers) == ["controller-1", "controller-2", "controller-3", "controller-4"]
@@ -82,7 +89,7 @@ def test_each_controller_subscribes_to_exactly_its_graph_row(lockstep_run):
         assert set(spec["subscribed"][str(agent)]) == expected, name
         report = json.loads((lockstep_run / "reports" / f"{name}.json").read_text())
         assert set(report["subscribed"]) == expected, name
-        assert set(report["received"]) == expected, name          # what actually arrived
+        assert set(report["received"]) == expected, name  # what actually arrived
         assert all(report["received"][k] > 0 for k in expected)
         assert not any("*" in k for k in report["subscribed"])
 
@@ -97,7 +104,11 @@ def test_real_time_run_at_1khz_tracks_within_twice_the_in_process_error(tmp_path
     misses = {k: v["deadline_miss_fraction"] for k, v in timing["processes"].items()}
     assert summary["stable"], misses
     assert summary["tracking_rms_tail"] <= 2 * reference["tracking_rms_tail"], (
-        summary["tracking_rms_tail"], reference["tracking_rms_tail"], misses, timing["fallback_ticks"])
+        summary["tracking_rms_tail"],
+        reference["tracking_rms_tail"],
+        misses,
+        timing["fallback_ticks"],
+    )
     assert set(timing["processes"]) >= {"plant", "controller-1", "controller-4", "recorder"}
     # the observers' clock kept up with the plant's: every period was stepped (a controller
     # that stepped once per loop iteration, or only on new samples, falls behind here)
@@ -105,7 +116,7 @@ def test_real_time_run_at_1khz_tracks_within_twice_the_in_process_error(tmp_path
     assert plant_ticks == 5000
     for i in range(1, 5):
         steps = timing["processes"][f"controller-{i}"]["steps"][str(i)]
-        accounted = steps["stepped"] + steps["lost"]        # lost: beyond a 1 s stall, if any
+        accounted = steps["stepped"] + steps["lost"]  # lost: beyond a 1 s stall, if any
         assert accounted >= 0.95 * plant_ticks, (i, steps, plant_ticks)
         # after the plant's last sample, at most controller.stale_timeout_s (0.1 s) of steps:
         # then the own measurement is stale and the controller holds
@@ -115,16 +126,24 @@ def test_real_time_run_at_1khz_tracks_within_twice_the_in_process_error(tmp_path
 
 
 def _start(out, *args):
-    proc = subprocess.Popen([sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--out", str(out),
-                             "--no-figures", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--out", str(out), "--no-figures", *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        stdin=subprocess.DEVNULL,
+    )
     deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:                       # wait for the processes to start ticking
+    while time.monotonic() < deadline:  # wait for the processes to start ticking
         info = out / "run.json"
         if info.exists():
-            spec = json.loads(info.read_text())            # replaced atomically by the launcher
-            if all("pid" in p for p in spec["processes"].values()) and (out / "recording.msgpack").exists() \
-                    and (out / "recording.msgpack").stat().st_size > 10_000:
+            spec = json.loads(info.read_text())  # replaced atomically by the launcher
+            if (
+                all("pid" in p for p in spec["processes"].values())
+                and (out / "recording.msgpack").exists()
+                and (out / "recording.msgpack").stat().st_size > 10_000
+            ):
                 return proc, spec
         if proc.poll() is not None:
             break
@@ -140,7 +159,7 @@ def test_killed_controller_makes_the_plant_fall_back_and_count_it(tmp_path):
     assert proc.returncode == 1 and "controller-2 exited early" in err
     summary = json.loads((tmp_path / "summary.json").read_text())
     fallback = summary["timing"]["fallback_ticks"]
-    assert fallback[1] > 1000                 # the dead follower's commands stopped for seconds
+    assert fallback[1] > 1000  # the dead follower's commands stopped for seconds
     assert summary["transport"]["exit_codes"]["controller-2"] == -signal.SIGKILL
 
 
@@ -153,12 +172,12 @@ def test_sigterm_stops_the_whole_run_within_2s_and_leaves_no_process(tmp_path):
     # every process of the run is gone within 2 s of the signal (the outputs are written after)
     stopped = json.loads((tmp_path / "summary.json").read_text())["transport"]
     assert stopped["interrupted"] and stopped["killed"] == []
-    assert stopped["stop_s"] < 2.0                             # every child gone within 2 s
+    assert stopped["stop_s"] < 2.0  # every child gone within 2 s
     assert not any(_alive(pid) for pid in pids)
     assert time.monotonic() - t0 < 30
     assert (tmp_path / "trajectories.npz").exists()
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["ticks_run"] > 0                            # the recording so far was readable
+    assert summary["ticks_run"] > 0  # the recording so far was readable
 
 
 def test_an_impaired_zenoh_run_agrees_with_its_virtual_twin(tmp_path):
@@ -170,21 +189,43 @@ def test_an_impaired_zenoh_run_agrees_with_its_virtual_twin(tmp_path):
     Measured: the zenoh run's tail RMS is 1.08-1.14 times its twin's; the test allows
     0.7-1.5 (an unimpaired run, at 0.14, fails it).  Every drop is one the delay lines
     injected: the realised loss is the configured one and zenoh rejected nothing."""
-    r = _smdob("sweep", str(PAPER), "--set", "duration_s=6", "--set", "metrics.tail_s=3",
-               "--set", "plant.saturation=false", "--set", "controller.rate_hz=100",
-               "--delay-ms", "0,80", "--drop", "0.2", "--seeds", "1",
-               "--no-thresholds", "--no-figures", "--transport", "zenoh", "--zenoh-points", "80:0.2",
-               "--out", str(tmp_path), timeout=240)
+    r = _smdob(
+        "sweep",
+        str(PAPER),
+        "--set",
+        "duration_s=6",
+        "--set",
+        "metrics.tail_s=3",
+        "--set",
+        "plant.saturation=false",
+        "--set",
+        "controller.rate_hz=100",
+        "--delay-ms",
+        "0,80",
+        "--drop",
+        "0.2",
+        "--seeds",
+        "1",
+        "--no-thresholds",
+        "--no-figures",
+        "--transport",
+        "zenoh",
+        "--zenoh-points",
+        "80:0.2",
+        "--out",
+        str(tmp_path),
+        timeout=240,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     res = json.loads((tmp_path / "results.json").read_text())
     (z,) = [row for row in res["rows"] if row["kind"] == "zenoh"]
     ideal = next(row for row in res["rows"] if row["kind"] == "grid" and row["delay_ms"] == 0)
     assert z["stable"] and 0.7 <= z["twin_ratio"] <= 1.5, z
-    assert z["twin_tracking_rms_tail"] > 3 * ideal["tracking_rms_tail"]        # the point is impaired
+    assert z["twin_tracking_rms_tail"] > 3 * ideal["tracking_rms_tail"]  # the point is impaired
     assert abs(z["realised_loss"] - 0.2) < 0.02
     reports = [json.loads(p.read_text()) for p in (pathlib.Path(z["run_dir"]) / "reports").glob("*.json")]
     lines = [rp for rp in reports if "network" in rp]
-    assert len(lines) == 5                                              # the plant and four controllers
+    assert len(lines) == 5  # the plant and four controllers
     for rp in lines:
         assert not rp["rejected"], rp["rejected"]
         for name, link in rp["network"]["links"].items():
@@ -195,18 +236,42 @@ def _run_under_attack(out: pathlib.Path, run_args, attacks, seconds: float) -> l
     """``smdob run`` for ``seconds`` and, once its run.json exists (before any process
     starts), one ``tests/intruder.py`` per argument list of ``attacks(out)``, side by side;
     returns what each intruder printed."""
-    run = subprocess.Popen([sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--duration", str(seconds),
-                            "--out", str(out), "--no-figures", *run_args], cwd=ROOT, stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    run = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "smdob.cli",
+            "run",
+            str(PAPER),
+            "--duration",
+            str(seconds),
+            "--out",
+            str(out),
+            "--no-figures",
+            *run_args,
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        stdin=subprocess.DEVNULL,
+    )
     intruders: list[subprocess.Popen] = []
     try:
         deadline = time.monotonic() + 60
         while not (out / "run.json").exists():
             assert time.monotonic() < deadline and run.poll() is None
             time.sleep(0.05)
-        intruders += [subprocess.Popen([sys.executable, str(ROOT / "tests" / "intruder.py"), str(out), *args], cwd=ROOT,
-                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                     for args in attacks(out)]
+        intruders += [
+            subprocess.Popen(
+                [sys.executable, str(ROOT / "tests" / "intruder.py"), str(out), *args],
+                cwd=ROOT,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            for args in attacks(out)
+        ]
         printed = [p.communicate(timeout=60) for p in intruders]
         stdout, stderr = run.communicate(timeout=120)
     finally:
@@ -228,9 +293,17 @@ def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
     and this test once failed there (tail RMS 3.19, once in its first 3 runs; the cause was
     not found, a machine stall pushing a follower out of Theorem 11's basin under saturation
     being the likely one), which says nothing about the decoders."""
-    (attack,) = _run_under_attack(tmp_path, ["--access-control", "off",            # so that the garbage gets in
-                                             "--set", "controller.rate_hz=100"],   # see the docstring
-                                  lambda out: [["--seconds", "3", "--rate", "100"]], seconds=6)
+    (attack,) = _run_under_attack(
+        tmp_path,
+        [
+            "--access-control",
+            "off",  # so that the garbage gets in
+            "--set",
+            "controller.rate_hz=100",
+        ],  # see the docstring
+        lambda out: [["--seconds", "3", "--rate", "100"]],
+        seconds=6,
+    )
     sent = attack["sent"]
     assert min(sent.values()) > 25, sent
     reports = {p.stem: json.loads(p.read_text()) for p in (tmp_path / "reports").glob("*.json")}
@@ -243,7 +316,11 @@ def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
     sc = load(PAPER, ["duration_s=6", "controller.rate_hz=100"])
     ref = summarize(sc, simulate(sc))
     assert summary["stable"] and summary["tracking_rms_tail"] <= 2 * ref["tracking_rms_tail"], (
-        summary["tracking_rms_tail"], summary["timing"], refused, reports["plant"]["fallback_ticks"])
+        summary["tracking_rms_tail"],
+        summary["timing"],
+        refused,
+        reports["plant"]["fallback_ticks"],
+    )
 
 
 def test_access_control_keeps_an_intruder_out(tmp_path):
@@ -253,14 +330,21 @@ def test_access_control_keeps_an_intruder_out(tmp_path):
     recorder's stolen password.  Neither receives a sample, the plant takes commands from
     one sender lifetime per follower and the controllers states from one, both attempts
     are in the processes' logs, and the run tracks within 2x the in-process error."""
-    def attacks(out):
-        stolen = next(line for line in (out / "security" / "credentials.txt").read_text().split()
-                      if line.startswith("recorder:"))
-        return [["--mode", "forge", "--seconds", "2", "--rate", "100", *extra]
-                for extra in ([], ["--credentials", stolen])]
 
-    results = _run_under_attack(tmp_path, ["--set", "controller.rate_hz=100"],   # two intruders' start-up
-                                attacks, seconds=6)
+    def attacks(out):
+        stolen = next(
+            line for line in (out / "security" / "credentials.txt").read_text().split() if line.startswith("recorder:")
+        )
+        return [
+            ["--mode", "forge", "--seconds", "2", "--rate", "100", *extra] for extra in ([], ["--credentials", stolen])
+        ]
+
+    results = _run_under_attack(
+        tmp_path,
+        ["--set", "controller.rate_hz=100"],  # two intruders' start-up
+        attacks,
+        seconds=6,
+    )
     info = json.loads((tmp_path / "run.json").read_text())
     assert info["access_control"]
     for res in results:
@@ -272,8 +356,8 @@ def test_access_control_keeps_an_intruder_out(tmp_path):
         origins = reports[f"controller-{i}"]["origins"]
         assert all(n == 1 for k, n in origins.items()), origins
     logs = "".join(p.read_text(errors="replace") for p in (tmp_path / "logs").glob("*.log"))
-    assert "did not match any configured ACL subject" in logs                 # the stolen password
-    assert "UsrPwd extension - Recv InitSyn. Expected extension" in logs      # no credentials
+    assert "did not match any configured ACL subject" in logs  # the stolen password
+    assert "UsrPwd extension - Recv InitSyn. Expected extension" in logs  # no credentials
     summary = json.loads((tmp_path / "summary.json").read_text())
     sc = load(PAPER, ["duration_s=6", "controller.rate_hz=100"])
     ref = summarize(sc, simulate(sc))
@@ -294,9 +378,22 @@ def test_a_killed_controller_restarted_brings_its_follower_back(tmp_path):
     pre-fault band.  Measured at 16 s: 0.22x and 1.29x, the spread coming from how long
     the new process takes to start (1.7 s and 2.1 s on the safe command; the peak error
     then was 2.1 and 4.6); the error still falls by about a third every 2 s then."""
-    r = _smdob("run", str(PAPER), "--duration", "24", "--set", "plant.saturation=false",
-               "--fault", "kill:controller-2@2", "--fault", "restart:controller-2@2.2",
-               "--out", str(tmp_path), "--no-figures", timeout=240)
+    r = _smdob(
+        "run",
+        str(PAPER),
+        "--duration",
+        "24",
+        "--set",
+        "plant.saturation=false",
+        "--fault",
+        "kill:controller-2@2",
+        "--fault",
+        "restart:controller-2@2.2",
+        "--out",
+        str(tmp_path),
+        "--no-figures",
+        timeout=240,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     info = json.loads((tmp_path / "run.json").read_text())
     assert [f["action"] for f in info["faults"]] == ["kill", "restart"]
@@ -306,7 +403,7 @@ def test_a_killed_controller_restarted_brings_its_follower_back(tmp_path):
     assert again["steps"]["2"]["stepped"] > 16_000
     t, e = _follower_error(tmp_path, 1)
     band = np.nanmax(e[(t >= 1) & (t < 2)])
-    assert np.nanmax(e[(t >= 2.2) & (t < 5)]) > band               # the fault did knock it out
+    assert np.nanmax(e[(t >= 2.2) & (t < 5)]) > band  # the fault did knock it out
     assert np.nanmax(e[t >= 22]) <= 1.5 * band, (np.nanmax(e[t >= 22]), band)
 
 
@@ -315,16 +412,28 @@ def test_a_restarted_plant_is_noticed_and_nothing_winds_up(tmp_path):
     (the agents' physical state is kept).  The controllers see its liveliness token go,
     hold while their measurements are stale (no step: their integrators do not move)
     and resume on the new plant's samples; the run tracks within 2x the in-process error."""
-    r = _smdob("run", str(PAPER), "--duration", "8", "--fault", "kill:plant@2", "--fault", "restart:plant@2.5",
-               "--out", str(tmp_path), "--no-figures", timeout=240)
+    r = _smdob(
+        "run",
+        str(PAPER),
+        "--duration",
+        "8",
+        "--fault",
+        "kill:plant@2",
+        "--fault",
+        "restart:plant@2.5",
+        "--out",
+        str(tmp_path),
+        "--no-figures",
+        timeout=240,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     plant = json.loads((tmp_path / "reports" / "plant-restart1.json").read_text())
     assert plant["resumed_from_tick"] >= 1900 and plant["ticks"] == 8000
     for i in range(1, 5):
         rp = json.loads((tmp_path / "reports" / f"controller-{i}.json").read_text())
         steps = rp["steps"][str(i)]
-        assert rp["plant_outages"] >= 2                     # the fault, and the end of the run
-        assert steps["idle"] >= 400                          # the outage: at least 0.5 s held
+        assert rp["plant_outages"] >= 2  # the fault, and the end of the run
+        assert steps["idle"] >= 400  # the outage: at least 0.5 s held
         # no windup: the periods stepped are the plant's 8000, plus up to 100 it simulates
         # again from its snapshot, plus 0.1 s (the stale timeout) after each of its two
         # endings: about 8320 (measured 8321).  Stepping through the outage would add ~1600.
@@ -339,14 +448,21 @@ def test_a_silent_neighbour_is_dropped_and_the_others_keep_tracking(tmp_path):
     that link, injected in controller-1's delay line).  Under the stale policy's ``drop``
     follower 1 renormalises onto its other inputs; the run tracks within 1.5x its virtual
     twin and controller-1 counted the stale inputs."""
-    over = ["--set", 'network.edge."neighbour:2->1".burst.p=0.002', "--set", 'network.edge."neighbour:2->1".burst.r=0.0',
-            "--set", "network.seed=3"]
+    over = [
+        "--set",
+        'network.edge."neighbour:2->1".burst.p=0.002',
+        "--set",
+        'network.edge."neighbour:2->1".burst.r=0.0',
+        "--set",
+        "network.seed=3",
+    ]
     r = _smdob("run", str(PAPER), "--duration", "6", *over, "--out", str(tmp_path), "--no-figures", timeout=240)
     assert r.returncode == 0, r.stdout + r.stderr
     rp = json.loads((tmp_path / "reports" / "controller-1.json").read_text())
     assert rp["steps"]["1"]["stale_inputs"] > 2000
     assert rp["network"]["links"]["neighbour:2->1"]["loss_rate"] > 0.5
     from smdob.sim.network import simulate_network
+
     sc = load(PAPER, ["duration_s=6", *[o for o in over if o != "--set"]])
     twin = summarize(sc, simulate_network(sc)[0])
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -358,14 +474,24 @@ def test_a_recorder_stopped_with_sigterm_leaves_all_it_got_on_disk(tmp_path):
     Every frame it counted is in the file, readable, and the telemetry reaches 2 s."""
     from transport.recording import read_recording
 
-    r = _smdob("run", str(PAPER), "--duration", "4", "--fault", "term:recorder@2", "--out", str(tmp_path),
-               "--no-figures", timeout=240)
+    r = _smdob(
+        "run",
+        str(PAPER),
+        "--duration",
+        "4",
+        "--fault",
+        "term:recorder@2",
+        "--out",
+        str(tmp_path),
+        "--no-figures",
+        timeout=240,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     rec = json.loads((tmp_path / "reports" / "recorder.json").read_text())
     frames = list(read_recording(tmp_path / "recording.msgpack"))
     assert rec["frames"] == len(frames) > 100
     plant = json.loads((tmp_path / "reports" / "plant.json").read_text())
-    assert plant["ticks"] == 4000                                          # the run went on
+    assert plant["ticks"] == 4000  # the run went on
     t, e = _follower_error(tmp_path, 0)
     known = t[np.isfinite(e)]
     assert 1.9 <= known.max() < 3.0, known.max()
@@ -381,12 +507,55 @@ def _certificates(d: pathlib.Path) -> pathlib.Path:
     ext = d / "ext.cnf"
     ext.write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\nextendedKeyUsage=serverAuth,clientAuth\n")
     for cmd in (
-        ["req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes", "-keyout", "ca.key",
-         "-out", "ca.pem", "-days", "2", "-subj", "/CN=smdob test CA"],
-        ["req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes", "-keyout", "node.key",
-         "-out", "node.csr", "-subj", "/CN=localhost"],
-        ["x509", "-req", "-in", "node.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
-         "-out", "node.pem", "-days", "2", "-extfile", "ext.cnf"]):
+        [
+            "req",
+            "-x509",
+            "-newkey",
+            "ec",
+            "-pkeyopt",
+            "ec_paramgen_curve:P-256",
+            "-nodes",
+            "-keyout",
+            "ca.key",
+            "-out",
+            "ca.pem",
+            "-days",
+            "2",
+            "-subj",
+            "/CN=smdob test CA",
+        ],
+        [
+            "req",
+            "-newkey",
+            "ec",
+            "-pkeyopt",
+            "ec_paramgen_curve:P-256",
+            "-nodes",
+            "-keyout",
+            "node.key",
+            "-out",
+            "node.csr",
+            "-subj",
+            "/CN=localhost",
+        ],
+        [
+            "x509",
+            "-req",
+            "-in",
+            "node.csr",
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca.key",
+            "-CAcreateserial",
+            "-out",
+            "node.pem",
+            "-days",
+            "2",
+            "-extfile",
+            "ext.cnf",
+        ],
+    ):
         subprocess.run(["openssl", *cmd], cwd=d, check=True, capture_output=True)
     return d
 
@@ -401,19 +570,28 @@ def test_across_hosts_configurations_keep_an_outsider_out(how, tmp_path):
     if how == "tls":
         args = ["--tls", str(_certificates(tmp_path / "tls"))]
     else:
-        cfg = json.loads("\n".join(line for line in (ROOT / "docs" / "zenoh" / "usrpwd.json5").read_text()
-                                   .splitlines() if not line.strip().startswith("//")))
+        cfg = json.loads(
+            "\n".join(
+                line
+                for line in (ROOT / "docs" / "zenoh" / "usrpwd.json5").read_text().splitlines()
+                if not line.strip().startswith("//")
+            )
+        )
         (tmp_path / "credentials.txt").write_text("smdob:change-me\n")
         cfg["transport"]["auth"]["usrpwd"]["dictionary_file"] = str(tmp_path / "credentials.txt")
         (tmp_path / "usrpwd.json5").write_text(json.dumps(cfg))
         args = ["--zenoh-config", str(tmp_path / "usrpwd.json5"), "--access-control", "off"]
     out = tmp_path / "run"
-    (res,) = _run_under_attack(out, args, lambda _: [["--mode", "forge", "--seconds", "1.5", "--rate", "100"]],
-                               seconds=4)
+    (res,) = _run_under_attack(
+        out, args, lambda _: [["--mode", "forge", "--seconds", "1.5", "--rate", "100"]], seconds=4
+    )
     assert res["sent"]["forged_command"] > 100 and res["received"] == 0, res
     info = json.loads((out / "run.json").read_text())
-    assert all(ep.startswith("tls/" if how == "tls" else "tcp/")
-               for spec in info["processes"].values() for ep in spec["listen"])
+    assert all(
+        ep.startswith("tls/" if how == "tls" else "tcp/")
+        for spec in info["processes"].values()
+        for ep in spec["listen"]
+    )
     plant = json.loads((out / "reports" / "plant.json").read_text())
     assert all(n == 1 for n in plant["origins"].values()), plant["origins"]
     summary = json.loads((out / "summary.json").read_text())

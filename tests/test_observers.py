@@ -5,6 +5,7 @@ approach to high-order sliding mode design", Automatica 41): sampled with step h
 homogeneous finite-time observer of negative degree keeps each state within
 ``mu * h**(weight / -degree)`` of the ideal one after its convergence time.
 """
+
 from __future__ import annotations
 
 import math
@@ -14,8 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller import EsoParams, FiniteTimeESO, SlidingModeDO, Smeso, SmdobParams
-from controller import laws
+from controller import EsoParams, FiniteTimeESO, SlidingModeDO, SmdobParams, Smeso, laws
 
 finite = st.floats(min_value=-50, max_value=50, allow_nan=False, allow_infinity=False)
 
@@ -43,13 +43,14 @@ def _eso12_numpy(y, s_hat, a_hat, rho, lam):
     xi = y - s_hat
     sg = lambda e, p: np.sign(e) * np.abs(e) ** p  # noqa: E731
     ds = a_hat + rho * (sg(xi, lam) + sg(xi, 1 / lam))
-    da = rho ** 2 * (sg(xi, 2 * lam - 1) + sg(xi, 1 / lam + lam - 1))
+    da = rho**2 * (sg(xi, 2 * lam - 1) + sg(xi, 1 / lam + lam - 1))
     return s_hat + h * ds, a_hat + h * da
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 2**32 - 1), st.floats(1.1, 5.0), st.floats(0.51, 0.99),
-       st.floats(0.1, 10.0), st.floats(0.1, 10.0))
+@given(
+    st.integers(0, 2**32 - 1), st.floats(1.1, 5.0), st.floats(0.51, 0.99), st.floats(0.1, 10.0), st.floats(0.1, 10.0)
+)
 def test_smeso_kernel_matches_eqs_12_13_written_in_numpy(seed, rho, lam, c1, c2):
     rng = np.random.default_rng(seed)
     obs = Smeso(EsoParams(rho, lam), SmdobParams(c1, c2), 1000.0, (5, 2))
@@ -57,7 +58,7 @@ def test_smeso_kernel_matches_eqs_12_13_written_in_numpy(seed, rho, lam, c1, c2)
     for _ in range(20):
         y = rng.normal(size=(5, 2))
         sbar = y + a_hat
-        expected = -a_hat - c1 * np.sign(sbar) * np.sqrt(np.abs(sbar)) - c2 * integral   # (13)
+        expected = -a_hat - c1 * np.sign(sbar) * np.sqrt(np.abs(sbar)) - c2 * integral  # (13)
         got = obs.step(y)
         np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
         integral = integral + 1e-3 * np.sign(sbar)
@@ -75,7 +76,7 @@ def _sta_tail_error(h, c1, c2, amp, omega, phase, t_conv, t_tail):
     """
     obs = SlidingModeDO(SmdobParams(c1, c2), 1.0 / h, (1, 1))
     n_conv, n_tail = int(round(t_conv / h)), int(round(t_tail / h))
-    d = lambda t: float(np.sum(amp * np.sin(omega * t + phase)))            # noqa: E731
+    d = lambda t: float(np.sum(amp * np.sin(omega * t + phase)))  # noqa: E731
     big_d = lambda t: float(np.sum(-amp / omega * np.cos(omega * t + phase)))  # antiderivative
     sx, worst = np.zeros((1, 1)), 0.0
     for k in range(n_conv + n_tail):
@@ -88,9 +89,11 @@ def _sta_tail_error(h, c1, c2, amp, omega, phase, t_conv, t_tail):
 
 
 @settings(max_examples=12, deadline=None)
-@given(st.lists(st.tuples(st.floats(0.3, 2.0), st.floats(0.2, 3.0), st.floats(0.0, 6.28)),
-                min_size=1, max_size=3),
-       st.floats(1.0, 3.0), st.floats(1.2, 3.0))
+@given(
+    st.lists(st.tuples(st.floats(0.3, 2.0), st.floats(0.2, 3.0), st.floats(0.0, 6.28)), min_size=1, max_size=3),
+    st.floats(1.0, 3.0),
+    st.floats(1.2, 3.0),
+)
 def test_smdob_alone_error_within_lemma2_discrete_bound(terms, g1, g2):
     """After Lemma 2's convergence time, ``|d_hat - d| <= (c2 + C + c1 sqrt(c2 + C)) h``.
 
@@ -104,13 +107,13 @@ def test_smdob_alone_error_within_lemma2_discrete_bound(terms, g1, g2):
     c_rate = float(np.sum(amp * omega))
     c1, c2 = 1.5 * math.sqrt(c_rate) * g1, 1.1 * c_rate * g2
     d0 = abs(float(np.sum(amp * np.sin(phase))))
-    t_conv = 7.6 * (d0 + 1.0) / (c2 - c_rate)          # (6) with the initial error |d(0)| + 1
+    t_conv = 7.6 * (d0 + 1.0) / (c2 - c_rate)  # (6) with the initial error |d(0)| + 1
     bound_unit = c2 + c_rate + c1 * math.sqrt(c2 + c_rate)
     errors = {}
     for h in (4e-3, 1e-3):
         errors[h] = _sta_tail_error(h, c1, c2, amp, omega, phase, t_conv, 4.0)
         assert errors[h] <= bound_unit * h, (h, errors[h], bound_unit * h)
-    assert errors[1e-3] < errors[4e-3] / 2.5          # shrinks with h, about linearly
+    assert errors[1e-3] < errors[4e-3] / 2.5  # shrinks with h, about linearly
 
 
 # ---------------------------------------------------------------- the ESO's accuracy order
@@ -163,14 +166,22 @@ def test_eso_paper_sign_of_eq24_diverges_and_the_corrected_sign_converges():
         good.step(y)
         bad.step(y)
     assert abs(good.s_hat[0, 0] - 0.5) < 1e-3 and abs(good.a_hat[0, 0]) < 1e-2
-    assert not abs(bad.s_hat[0, 0] - 0.5) < 1.0      # far away, or NaN
+    assert not abs(bad.s_hat[0, 0] - 0.5) < 1.0  # far away, or NaN
 
 
 # ---------------------------------------------------------------- parameter rules
-@pytest.mark.parametrize("rho, lam, needle", [
-    (1.0, 0.6, "rho1"), (0.5, 0.6, "rho1"), (float("nan"), 0.6, "rho1"), (2.0, 0.5, "lam1"),
-    (2.0, 1.0, "lam1"), (2.0, float("nan"), "lam1"), (2.0, float("inf"), "lam1"),
-])
+@pytest.mark.parametrize(
+    "rho, lam, needle",
+    [
+        (1.0, 0.6, "rho1"),
+        (0.5, 0.6, "rho1"),
+        (float("nan"), 0.6, "rho1"),
+        (2.0, 0.5, "lam1"),
+        (2.0, 1.0, "lam1"),
+        (2.0, float("nan"), "lam1"),
+        (2.0, float("inf"), "lam1"),
+    ],
+)
 def test_remark5_rules_are_enforced(rho, lam, needle):
     with pytest.raises(ValueError, match=needle):
         EsoParams(rho, lam)
@@ -179,11 +190,12 @@ def test_remark5_rules_are_enforced(rho, lam, needle):
 def test_remark5_exponents():
     lam1, th1, lam2, th2 = EsoParams(2.0, 0.6).exponents
     assert (lam1, lam2) == pytest.approx((0.6, 0.2))
-    assert (th1, th2) == pytest.approx((1 / 0.6, 1 / 0.6 - 0.4))   # Table 1 prints 1.67, 1.27
+    assert (th1, th2) == pytest.approx((1 / 0.6, 1 / 0.6 - 0.4))  # Table 1 prints 1.67, 1.27
 
 
 def test_lemma2_warning_gives_the_numbers():
     from controller import Lemma2Warning
+
     with pytest.warns(Lemma2Warning, match=r"rho2 = 5 < 1.5 sqrt\(C\) = 15 for C = 100"):
         SmdobParams(5.0, 500.0, ("rho2", "rho3"), rate_bound=100.0)
     with pytest.warns(Lemma2Warning, match=r"rho3 = 5 < 1.1 C = 110"):

@@ -4,6 +4,7 @@ Expected values come from hand derivations (the double integrator under a held
 command), from the scenario's own leader and disturbance objects evaluated at
 ``t = tick / rate``, and from the order of RK4 (error ~ h**4 per unit time).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -13,14 +14,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from smdob.scenario import build_plant
-from smdob.scenario import load
 from plant_sim.plant import Plant
+from smdob.scenario import build_plant, load
 
 PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 BARE_DOUBLE_INTEGRATOR = [
-    'plant.dynamics={kind = "double_integrator"}', "plant.unmatched=false", "plant.matched=false",
-    "plant.saturation=false", "plant.x0=[0.0, 0.0, 0.0, 0.0]", "plant.v0=[0.0, 0.0, 0.0, 0.0]",
+    'plant.dynamics={kind = "double_integrator"}',
+    "plant.unmatched=false",
+    "plant.matched=false",
+    "plant.saturation=false",
+    "plant.x0=[0.0, 0.0, 0.0, 0.0]",
+    "plant.v0=[0.0, 0.0, 0.0, 0.0]",
 ]
 
 
@@ -40,13 +44,13 @@ def _run_open_loop(substeps: int, seconds: float = 2.0) -> np.ndarray:
 
 
 def test_rk4_converges_at_fourth_order():
-    ref = _run_open_loop(64)          # error ~ 64**-4 of substeps=1: far below the others
+    ref = _run_open_loop(64)  # error ~ 64**-4 of substeps=1: far below the others
     err1 = np.abs(_run_open_loop(1) - ref).max()
     err2 = np.abs(_run_open_loop(2) - ref).max()
-    assert np.all(np.isfinite(ref)) and np.abs(ref).max() > 0.5    # the state did move
-    assert err1 < 1e-8, err1          # one RK4 step per 1 ms period is accurate to ~4e-10
+    assert np.all(np.isfinite(ref)) and np.abs(ref).max() > 0.5  # the state did move
+    assert err1 < 1e-8, err1  # one RK4 step per 1 ms period is accurate to ~4e-10
     assert err2 < err1
-    assert err1 / err2 > 8.0, (err1, err2)   # 4th order: halving h divides the error by ~16
+    assert err1 / err2 > 8.0, (err1, err2)  # 4th order: halving h divides the error by ~16
     assert err1 / err2 < 32.0, (err1, err2)  # ... and not by more (that would be a higher order)
 
 
@@ -82,8 +86,11 @@ def test_held_commands_over_many_periods_follow_the_hand_recursion(substeps):
 
 def test_unmatched_disturbance_enters_the_position_equation_only():
     # x' = v + dh(t), v' = u (eq. 19), dh = 0.5 constant (omega 0, phase pi/2): x = 0.5 t
-    plant = paper_plant(*BARE_DOUBLE_INTEGRATOR[:1], *BARE_DOUBLE_INTEGRATOR[2:],
-                        "plant.unmatched=[{amp = 0.5, omega = 0.0, phase = 1.5707963267948966}]")
+    plant = paper_plant(
+        *BARE_DOUBLE_INTEGRATOR[:1],
+        *BARE_DOUBLE_INTEGRATOR[2:],
+        "plant.unmatched=[{amp = 0.5, omega = 0.0, phase = 1.5707963267948966}]",
+    )
     for _ in range(10):
         plant.step(np.zeros((4, 1)))
     np.testing.assert_allclose(plant.x, 0.5 * 10 * plant.h, rtol=1e-13)
@@ -125,8 +132,10 @@ def test_without_saturation_the_command_passes_through():
 TICKS = [0, 1, 2, 1000, 2046, 2047, 2048, 2049, 4095, 4096, 4097, 5000]
 
 
-@pytest.mark.parametrize("overrides", [[], ["plant.substeps=3"], ["leader.omega=2", "leader.amplitude=0.5",
-                                                                    "leader.phase=0.3", "leader.offset=-1"]])
+@pytest.mark.parametrize(
+    "overrides",
+    [[], ["plant.substeps=3"], ["leader.omega=2", "leader.amplitude=0.5", "leader.phase=0.3", "leader.offset=-1"]],
+)
 def test_leader_state_is_the_leader_at_tick_over_rate_across_table_chunks(overrides):
     sc = load(PAPER, overrides)
     plant = build_plant(sc)
@@ -139,8 +148,7 @@ def test_leader_state_is_the_leader_at_tick_over_rate_across_table_chunks(overri
             assert x0.shape == (1,) and v0.shape == (1,)
             np.testing.assert_allclose(x0, sc.leader.position(t), rtol=0, atol=1e-15)
             np.testing.assert_allclose(v0, sc.leader.velocity(t), rtol=0, atol=1e-15)
-            np.testing.assert_allclose(plant.unmatched_now(), sc.plant.unmatched.value(t),
-                                       rtol=0, atol=1e-15)
+            np.testing.assert_allclose(plant.unmatched_now(), sc.plant.unmatched.value(t), rtol=0, atol=1e-15)
             assert plant.t == t
         plant.step(zero)
 
@@ -151,7 +159,7 @@ def test_leader_state_reads_the_same_after_jumping_back_across_a_chunk():
     for _ in range(2050):
         plant.step(np.zeros((4, 1)))
     snap = plant.snapshot()
-    snap["tick"] = 10                        # back into the first table
+    snap["tick"] = 10  # back into the first table
     plant.restore(snap)
     x0, v0 = plant.leader_state()
     np.testing.assert_allclose(x0, sc.leader.position(0.01), rtol=0, atol=1e-15)
@@ -163,8 +171,18 @@ def test_leader_state_reads_the_same_after_jumping_back_across_a_chunk():
 def test_chunk_size_does_not_change_the_trajectory(ticks, chunk, seed):
     sc = load(PAPER)
     p = sc.plant
-    small = Plant(p.dynamics, p.unmatched, p.matched, p.saturation, sc.leader,
-                  sc.x0, sc.v0, sc.rate_hz, p.substeps, chunk_ticks=chunk)
+    small = Plant(
+        p.dynamics,
+        p.unmatched,
+        p.matched,
+        p.saturation,
+        sc.leader,
+        sc.x0,
+        sc.v0,
+        sc.rate_hz,
+        p.substeps,
+        chunk_ticks=chunk,
+    )
     big = build_plant(sc)
     rng = np.random.default_rng(seed)
     for _ in range(ticks):
@@ -176,8 +194,9 @@ def test_chunk_size_does_not_change_the_trajectory(ticks, chunk, seed):
 
 
 # ------------------------------------------------------------------ bad input
-@pytest.mark.parametrize("vr", [np.zeros(4), np.zeros((4, 2)), np.zeros((1, 1)), np.zeros((3, 1)), 0.0,
-                                np.zeros((4, 1, 1))])
+@pytest.mark.parametrize(
+    "vr", [np.zeros(4), np.zeros((4, 2)), np.zeros((1, 1)), np.zeros((3, 1)), 0.0, np.zeros((4, 1, 1))]
+)
 def test_bad_command_shape_raises_value_error_and_leaves_the_plant_alone(vr):
     plant = paper_plant()
     plant.step(np.ones((4, 1)))

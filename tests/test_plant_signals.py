@@ -126,7 +126,9 @@ def test_make_saturation_rejects_bad_specs(spec):
         make_saturation(spec)
 
 
-@pytest.mark.parametrize("u_min, u_max, name", [(-1.0, 1.0, "u_min"), (1.0, float("nan"), "u_max"), (1.0, np.array([1.0, -2.0]), "u_max")])
+@pytest.mark.parametrize(
+    "u_min, u_max, name", [(-1.0, 1.0, "u_min"), (1.0, float("nan"), "u_max"), (1.0, np.array([1.0, -2.0]), "u_max")]
+)
 def test_saturation_validates_bounds(u_min, u_max, name):
     with pytest.raises(ValueError, match=name):
         Saturation(u_min, u_max)
@@ -173,8 +175,12 @@ def test_paper_disturbances_match_section_4():
     dd = make_disturbance(PAPER_MATCHED, 4, 1, "plant.matched")
     for t in (0.0, 0.7, 3.1, 25.0):
         s, c = math.sin, math.cos
-        np.testing.assert_allclose(dh.value(t).ravel(), [s(0.2 * t), c(0.3 * t), 2 * s(0.1 * t), 2 * c(0.1 * t)], atol=1e-14)
-        np.testing.assert_allclose(dd.value(t).ravel(), [0.9 * s(t), 1.5 * c(2 * t), 1.8 * s(3 * t), 2.1 * c(2 * t)], atol=1e-14)
+        np.testing.assert_allclose(
+            dh.value(t).ravel(), [s(0.2 * t), c(0.3 * t), 2 * s(0.1 * t), 2 * c(0.1 * t)], atol=1e-14
+        )
+        np.testing.assert_allclose(
+            dd.value(t).ravel(), [0.9 * s(t), 1.5 * c(2 * t), 1.8 * s(3 * t), 2.1 * c(2 * t)], atol=1e-14
+        )
     np.testing.assert_allclose(dd.rate_bound().ravel(), [0.9, 3.0, 5.4, 4.2])
     ts = np.linspace(0.0, 200.0, 200001)  # single terms: the rate bound is attained
     np.testing.assert_allclose(np.abs(dd.derivatives(ts)).max(axis=0), dd.rate_bound(), rtol=1e-4)
@@ -186,7 +192,9 @@ def test_make_disturbance_forms():
     assert np.array_equal(zero.rate_bound(), np.zeros((3, 2)))
     d = make_disturbance(
         [{"amp": 2.0, "omega": [1, 2, 3]}, {"amp": [[1, 0], [0, 1], [1, 1]], "omega": 0.5, "phase": 1.0}],
-        3, 2, "plant.matched",
+        3,
+        2,
+        "plant.matched",
     )
     t = 0.9
     expect = 2.0 * np.sin(np.array([[1.0], [2.0], [3.0]]) * t) * np.ones((3, 2))

@@ -3,6 +3,7 @@
 Every bad scenario must raise ``ScenarioError`` whose message starts with the dotted key
 at fault; the command line turns it into one ``smdob: ...`` line on stderr and status 2.
 """
+
 from __future__ import annotations
 
 import json
@@ -16,17 +17,14 @@ import numpy as np
 import pytest
 
 from controller import Lemma2Warning
-from smdob import cli
-from smdob.sim.runner import simulate
-from smdob.scenario import ScenarioError, apply_set, build, load, parse_value
 from plant_sim.saturation import NoSaturation, Saturation
+from smdob import cli
+from smdob.scenario import ScenarioError, apply_set, build, load, parse_value
+from smdob.sim.runner import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
-EQ37 = [[0.0, 0.2, 0.0, 0.3],
-        [0.2, 0.0, 0.3, 0.0],
-        [0.0, 0.2, 0.0, 0.3],
-        [0.3, 0.0, 0.2, 0.0]]
+EQ37 = [[0.0, 0.2, 0.0, 0.3], [0.2, 0.0, 0.3, 0.0], [0.0, 0.2, 0.0, 0.3], [0.3, 0.0, 0.2, 0.0]]
 SHORT = ["duration_s=1", "metrics.tail_s=0.5"]
 
 
@@ -38,16 +36,16 @@ def paper_raw() -> dict:
 def test_paper_scenario_is_section_4():
     sc = load(PAPER)
     assert (sc.n, sc.m) == (4, 1)
-    np.testing.assert_array_equal(sc.graph.adjacency, EQ37)            # eq. (37)
+    np.testing.assert_array_equal(sc.graph.adjacency, EQ37)  # eq. (37)
     np.testing.assert_array_equal(sc.graph.pinning, [0.3, 0.0, 0.0, 0.3])
     sat = sc.plant.saturation
-    assert isinstance(sat, Saturation) and (sat.u_min, sat.u_max) == (5.0, 10.0)   # eq. (20)
+    assert isinstance(sat, Saturation) and (sat.u_min, sat.u_max) == (5.0, 10.0)  # eq. (20)
     assert sc.rate_hz == 1000.0 and sc.protocol.rate_hz == 1000.0
     assert sc.duration_s == 30.0 and sc.ticks == 30_000
     assert sc.tail_s == 10.0
     np.testing.assert_array_equal(sc.x0[:, 0], [-0.5649, -0.4979, 0.7858, 0.4064])
     np.testing.assert_array_equal(sc.v0[:, 0], [0.5557, 0.1844, 0.2120, 0.0773])
-    p = sc.protocol                                                    # Table 1
+    p = sc.protocol  # Table 1
     assert (p.protocol, p.k, p.eta) == ("theorem11", 2.0, 1.0)
     assert (p.eso_x.rho, p.eso_x.lam, p.smdob_x.c1, p.smdob_x.c2) == (2.0, 0.6, 5.0, 5.0)
     assert (p.eso_alpha.rho, p.eso_alpha.lam, p.smdob_alpha.c1, p.smdob_alpha.c2) == (2.0, 0.8, 9.0, 10.0)
@@ -76,6 +74,7 @@ def _set(path: str, value):
         for p in parents:
             node = node.setdefault(p, {})
         node[last] = value
+
     return mutate
 
 
@@ -86,6 +85,7 @@ def _del(path: str):
         for p in parents:
             node = node[p]
         del node[last]
+
     return mutate
 
 
@@ -116,8 +116,12 @@ BAD = [
     ("adjacency ragged", _set("graph.adjacency", [[0.0, 0.2], [0.2]]), "graph.adjacency", "lengths"),
     ("nan duration", _set("duration_s", float("nan")), "duration_s", "finite"),
     ("inf gain", _set("controller.rho2", float("inf")), "controller.rho2", "finite"),
-    ("nan in adjacency", _set("graph.adjacency", [[0.0, float("nan"), 0.0, 0.3]] + EQ37[1:]),
-     "graph.adjacency[0][1]", "finite"),
+    (
+        "nan in adjacency",
+        _set("graph.adjacency", [[0.0, float("nan"), 0.0, 0.3]] + EQ37[1:]),
+        "graph.adjacency[0][1]",
+        "finite",
+    ),
     ("inf in x0", _set("plant.x0", [0.1, 0.2, float("-inf"), 0.3]), "plant.x0[2]", "finite"),
     ("unreachable follower", _unreachable_3, "graph", "followers 3 "),
     ("no follower pinned", _set("graph.pinning", [0.0, 0.0, 0.0, 0.0]), "graph", "followers 1, 2, 3, 4 "),
@@ -132,8 +136,7 @@ BAD = [
     ("duration 0", _set("duration_s", 0), "duration_s", "> 0"),
     ("bad protocol", _set("controller.protocol", "theorem12"), "controller.protocol", "theorem11"),
     ("bad init", _set("controller.init", "random"), "controller.init", "measured"),
-    ("bad leader velocity", _set("controller.leader_velocity", "psychic"), "controller.leader_velocity",
-     "broadcast"),
+    ("bad leader velocity", _set("controller.leader_velocity", "psychic"), "controller.leader_velocity", "broadcast"),
     ("saturation yes", _set("plant.saturation", "yes"), "plant.saturation", "false"),
     ("saturation true", _set("plant.saturation", True), "plant.saturation", "false"),
     ("saturation of 3", _set("plant.saturation", [1.0, 2.0, 3.0]), "plant.saturation", "u_min"),
@@ -191,12 +194,26 @@ def test_load_errors_name_the_file(tmp_path):
 
 
 # ------------------------------------------------------------------ --set
-@pytest.mark.parametrize("text, value", [
-    ("500", 500), ("2.5", 2.5), ("-3", -3), ("1e3", 1000.0), ("true", True), ("false", False),
-    ("[4.0, 8.0]", [4.0, 8.0]), ("[[1, 2], [3, 4]]", [[1, 2], [3, 4]]), ('"quoted"', "quoted"),
-    ("theorem7", "theorem7"), ("none", "none"), ("broadcast", "broadcast"), ("my run", "my run"),
-    ("a=b", "a=b"), ("{kind = \"double_integrator\"}", {"kind": "double_integrator"}),
-])
+@pytest.mark.parametrize(
+    "text, value",
+    [
+        ("500", 500),
+        ("2.5", 2.5),
+        ("-3", -3),
+        ("1e3", 1000.0),
+        ("true", True),
+        ("false", False),
+        ("[4.0, 8.0]", [4.0, 8.0]),
+        ("[[1, 2], [3, 4]]", [[1, 2], [3, 4]]),
+        ('"quoted"', "quoted"),
+        ("theorem7", "theorem7"),
+        ("none", "none"),
+        ("broadcast", "broadcast"),
+        ("my run", "my run"),
+        ("a=b", "a=b"),
+        ('{kind = "double_integrator"}', {"kind": "double_integrator"}),
+    ],
+)
 def test_parse_value_is_toml_else_a_bare_string(text, value):
     got = parse_value(text)
     assert got == value and type(got) is type(value)
@@ -213,15 +230,17 @@ def test_apply_set_dotted_keys_create_tables_and_override_in_place():
     apply_set(raw, "a.b.c=[1, 2]")
     apply_set(raw, "  name = trial ")
     apply_set(raw, "plant.saturation=false")
-    assert raw == {"controller": {"k": 3}, "a": {"b": {"c": [1, 2]}}, "name": "trial",
-                   "plant": {"saturation": False}}
+    assert raw == {"controller": {"k": 3}, "a": {"b": {"c": [1, 2]}}, "name": "trial", "plant": {"saturation": False}}
 
 
-@pytest.mark.parametrize("assignment, pattern", [
-    ("duration_s", "expected KEY=VALUE"),
-    ("=5", "expected KEY=VALUE"),
-    ("name.first=5", r"^name: is not a table, cannot set name\.first"),
-])
+@pytest.mark.parametrize(
+    "assignment, pattern",
+    [
+        ("duration_s", "expected KEY=VALUE"),
+        ("=5", "expected KEY=VALUE"),
+        ("name.first=5", r"^name: is not a table, cannot set name\.first"),
+    ],
+)
 def test_apply_set_rejects(assignment, pattern):
     raw = {"name": "paper"}
     with pytest.raises(ScenarioError, match=pattern):
@@ -248,7 +267,7 @@ def test_every_issue_key_changes_the_built_scenario():
     lead = load(PAPER, ["leader.amplitude=0.5"]).leader
     assert lead.position(np.pi / 2)[0] == 0.5 and base.leader.position(np.pi / 2)[0] == 1.0
     lead = load(PAPER, ["leader.omega=2"]).leader
-    assert lead.position(np.pi / 4)[0] == pytest.approx(1.0, abs=1e-15)   # sin(2 t) at t = pi/4
+    assert lead.position(np.pi / 4)[0] == pytest.approx(1.0, abs=1e-15)  # sin(2 t) at t = pi/4
     assert lead.velocity(0.0)[0] == 2.0
     assert base.plant.unmatched.terms == 1 and base.plant.matched.terms == 1
     off = load(PAPER, ["plant.unmatched=false"]).plant
@@ -283,7 +302,7 @@ def test_six_followers_in_three_dimensions_from_a_scenario_dict():
     rng = np.random.default_rng(20240601)
     a = np.where(rng.uniform(size=(n, n)) < 0.4, rng.uniform(0.05, 1.0, size=(n, n)), 0.0)
     np.fill_diagonal(a, 0.0)
-    for i in range(1, n):                     # a chain 1 <- 2 <- ... <- 6 keeps everyone reachable
+    for i in range(1, n):  # a chain 1 <- 2 <- ... <- 6 keeps everyone reachable
         a[i, i - 1] = max(a[i, i - 1], 0.3)
     raw = {
         "name": "six-by-three",
@@ -319,7 +338,7 @@ def test_lemma2_violation_warns_with_the_numbers():
     # rho2 = 5 < 1.5 sqrt(100) = 15 and rho3 = 5 < 1.1 * 100 = 110
     assert any("controller.rho2 = 5" in s and "15" in s and "100" in s for s in msgs), msgs
     assert any("controller.rho3 = 5" in s and "110" in s for s in msgs), msgs
-    assert sc.protocol.smdob_x.rate_bound == 100.0          # a warning, not a refusal
+    assert sc.protocol.smdob_x.rate_bound == 100.0  # a warning, not a refusal
     with pytest.warns(Lemma2Warning) as record:
         load(PAPER, ["controller.rate_bound_alpha=100"])
     msgs = [str(w.message) for w in record]
@@ -346,8 +365,12 @@ def _bad_files(tmp_path: Path) -> dict[str, tuple[Path, str]]:
     not_toml = tmp_path / "not_toml.toml"
     not_toml.write_text("this is [not toml\n", encoding="utf-8")
     unreachable = tmp_path / "unreachable.toml"
-    unreachable.write_text(text.replace("  [0.0, 0.2, 0.0, 0.3],\n  [0.3, 0.0, 0.2, 0.0],",
-                                        "  [0.0, 0.0, 0.0, 0.0],\n  [0.3, 0.0, 0.2, 0.0],"), encoding="utf-8")
+    unreachable.write_text(
+        text.replace(
+            "  [0.0, 0.2, 0.0, 0.3],\n  [0.3, 0.0, 0.2, 0.0],", "  [0.0, 0.0, 0.0, 0.0],\n  [0.3, 0.0, 0.2, 0.0],"
+        ),
+        encoding="utf-8",
+    )
     assert unreachable.read_text() != text
     return {
         "unknown key": (unknown, "metrics.tail"),
@@ -387,9 +410,13 @@ def test_cli_bad_arguments_exit_2_without_usage_dump(capsys):
 
 def test_cli_subprocess_bad_scenario_real_exit_status(tmp_path):
     path, key = _bad_files(tmp_path)["unknown key"]
-    r = subprocess.run([sys.executable, "-m", "smdob.cli", "sim", str(path), "--no-figures",
-                        "--out", str(tmp_path / "run")], cwd=ROOT, capture_output=True, text=True,
-                       timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "smdob.cli", "sim", str(path), "--no-figures", "--out", str(tmp_path / "run")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2, r.stderr
     lines = r.stderr.splitlines()
     assert len(lines) == 1, r.stderr
@@ -397,14 +424,32 @@ def test_cli_subprocess_bad_scenario_real_exit_status(tmp_path):
     assert "Traceback" not in r.stderr + r.stdout
 
 
-SUMMARY_KEYS = {"stable", "tracking_rms_tail", "tracking_max_tail", "velocity_rms_tail",
-                "unmatched_estimation_rms_tail", "saturation_fraction", "rate_hz", "duration_s", "wall_s"}
+SUMMARY_KEYS = {
+    "stable",
+    "tracking_rms_tail",
+    "tracking_max_tail",
+    "velocity_rms_tail",
+    "unmatched_estimation_rms_tail",
+    "saturation_fraction",
+    "rate_hz",
+    "duration_s",
+    "wall_s",
+}
 
 
 def test_cli_good_sim_writes_summary_and_trajectories(tmp_path, capsys):
     out = tmp_path / "run"
-    argv = ["sim", str(PAPER), "--set", "duration_s=1", "--set", "metrics.tail_s=0.5",
-            "--no-figures", "--out", str(out)]
+    argv = [
+        "sim",
+        str(PAPER),
+        "--set",
+        "duration_s=1",
+        "--set",
+        "metrics.tail_s=0.5",
+        "--no-figures",
+        "--out",
+        str(out),
+    ]
     assert cli.main(argv) == 0
     captured = capsys.readouterr()
     assert "Traceback" not in captured.err
@@ -413,8 +458,13 @@ def test_cli_good_sim_writes_summary_and_trajectories(tmp_path, capsys):
     assert summary["stable"] is True
     assert summary["rate_hz"] == 1000.0 and summary["duration_s"] == 1.0
     assert summary["wall_s"] > 0
-    for key in ("tracking_rms_tail", "tracking_max_tail", "velocity_rms_tail",
-                "unmatched_estimation_rms_tail", "saturation_fraction"):
+    for key in (
+        "tracking_rms_tail",
+        "tracking_max_tail",
+        "velocity_rms_tail",
+        "unmatched_estimation_rms_tail",
+        "saturation_fraction",
+    ):
         assert isinstance(summary[key], float) and np.isfinite(summary[key]), key
     assert 0.0 <= summary["saturation_fraction"] <= 1.0
     assert summary["tracking_rms_tail"] <= summary["tracking_max_tail"]
@@ -422,13 +472,21 @@ def test_cli_good_sim_writes_summary_and_trajectories(tmp_path, capsys):
         assert tr["x"].shape == (1001, 4, 1) and tr["vr"].shape == (1000, 4, 1)
         assert np.all(np.isfinite(tr["x"]))
         np.testing.assert_array_equal(tr["t"], np.arange(1001) / 1000.0)
-    assert not list(out.glob("*.png"))                       # --no-figures
+    assert not list(out.glob("*.png"))  # --no-figures
 
 
 def test_cli_lemma2_violation_is_a_warning_line_and_the_run_goes_on(tmp_path, capsys):
     out = tmp_path / "run"
-    argv = ["sim", str(PAPER), *[a for s in SHORT for a in ("--set", s)],
-            "--set", "controller.rate_bound_x=100", "--no-figures", "--out", str(out)]
+    argv = [
+        "sim",
+        str(PAPER),
+        *[a for s in SHORT for a in ("--set", s)],
+        "--set",
+        "controller.rate_bound_x=100",
+        "--no-figures",
+        "--out",
+        str(out),
+    ]
     assert cli.main(argv) == 0
     err = capsys.readouterr().err
     warn = [ln for ln in err.splitlines() if ln.startswith("smdob: warning: ")]
@@ -440,14 +498,31 @@ def test_cli_lemma2_violation_is_a_warning_line_and_the_run_goes_on(tmp_path, ca
 def test_cli_out_path_that_is_a_file_is_a_clean_error(tmp_path):
     blocker = tmp_path / "taken"
     blocker.write_text("", encoding="utf-8")
-    r = subprocess.run([sys.executable, "-m", "smdob.cli", "sim", str(PAPER), "--set", "duration_s=0.05",
-                        "--set", "metrics.tail_s=0.01", "--no-figures", "--out", str(blocker)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "smdob.cli",
+            "sim",
+            str(PAPER),
+            "--set",
+            "duration_s=0.05",
+            "--set",
+            "metrics.tail_s=0.01",
+            "--no-figures",
+            "--out",
+            str(blocker),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert r.stderr.startswith("smdob: ") and str(blocker) in r.stderr
 
 
-BAD_CONFIG = {      # class of error -> (--set, what the message must name)
+BAD_CONFIG = {  # class of error -> (--set, what the message must name)
     "unknown key": ("controller.gain=3", "controller.gain"),
     "wrong type": ('controller.k="fast"', "controller.k"),
     "wrong shape": ("plant.x0=[[1.0, 2.0], [3.0]]", "plant.x0"),

@@ -6,6 +6,7 @@ aliases the live state, so each is paired with a second property: the snapshot i
 copy (stepping on does not change it) and restoring it into a *fresh* object of the
 same construction reproduces the same continuation.
 """
+
 from __future__ import annotations
 
 import copy
@@ -18,18 +19,26 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from hypothesis.stateful import Bundle, RuleBasedStateMachine, invariant, rule
 
-from controller import (FiniteTimeESO, LeaderVelocityEstimator, LeaderVelocityParams,
-                        NoObserverProtocol, ProtocolParams, SlidingModeDO, Smeso, StateError,
-                        Theorem7Protocol, Theorem11Protocol)
-from smdob.scenario import build_plant
-from smdob.scenario import load
+from controller import (
+    FiniteTimeESO,
+    LeaderVelocityEstimator,
+    LeaderVelocityParams,
+    NoObserverProtocol,
+    ProtocolParams,
+    SlidingModeDO,
+    Smeso,
+    StateError,
+    Theorem7Protocol,
+    Theorem11Protocol,
+)
 from plant_sim.dynamics import VanDerPol
 from plant_sim.plant import Plant
+from smdob.scenario import build_plant, load
 
 PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 RATE = 1000.0
-P11 = ProtocolParams()                                # Table 1
-MODEL = VanDerPol().f                                 # eq. (38)
+P11 = ProtocolParams()  # Table 1
+MODEL = VanDerPol().f  # eq. (38)
 FAST = settings(max_examples=25, deadline=None)
 
 
@@ -69,13 +78,13 @@ def feed(kind: str, obj, u: dict) -> tuple:
     """One step of ``obj``; returns copies of everything it outputs."""
     if kind == "eso":
         s, a = obj.step(u["y"])
-        return s.copy(), a.copy()                     # step returns the live state
+        return s.copy(), a.copy()  # step returns the live state
     if kind == "smdob":
         return (obj.step(u["y"], u["a_hat"]).copy(),)
     if kind == "smeso":
         return (obj.step(u["y"]).copy(),)
     if kind == "lve":
-        obj.start(u["w0"])                            # takes effect only before the first step
+        obj.start(u["w0"])  # takes effect only before the first step
         return (obj.step(u["d"]).copy(),)
     cmd = obj.step(u["x"], u["v"], u["ex"], u["evc"], u["v_ff"]).copy()
     out = (cmd, obj.sliding.copy())
@@ -119,7 +128,7 @@ seeds = st.integers(0, 2**32 - 1)
 @given(shape=shapes, steps=st.integers(1, 40), seed=seeds)
 def test_two_fresh_objects_fed_the_same_sequence_agree_bit_for_bit(kind, shape, steps, seed):
     a, b = make(kind, shape), make(kind, shape)
-    for step, u in enumerate(inputs(seed, steps, shape)):
+    for u in inputs(seed, steps, shape):
         # interleaved, so state shared between instances would show
         out_a, out_b = feed(kind, a, u), feed(kind, b, u)
         assert_outputs_equal([out_a], [out_b])
@@ -147,9 +156,9 @@ def test_snapshot_restore_round_trip(kind, shape, k, j, seed):
 
     obj.restore(snap)
     assert_outputs_equal([feed(kind, obj, u) for u in seq[k:]], recorded)
-    assert_snap_equal(snap, frozen)                   # restore copied in, did not alias
+    assert_snap_equal(snap, frozen)  # restore copied in, did not alias
 
-    fresh = make(kind, shape)                         # same construction, never stepped
+    fresh = make(kind, shape)  # same construction, never stepped
     fresh.restore(snap)
     assert_outputs_equal([feed(kind, fresh, u) for u in seq[k:]], recorded)
 
@@ -184,7 +193,7 @@ def test_restore_rejects_a_snapshot_of_another_type(kind):
             obj.restore(junk)
 
 
-@pytest.mark.parametrize("kind", [k for k in KINDS if k != "none"])   # "none" has no arrays
+@pytest.mark.parametrize("kind", [k for k in KINDS if k != "none"])  # "none" has no arrays
 @pytest.mark.parametrize("other_shape", [(3, 1), (1, 1), (2, 2)])
 def test_restore_rejects_a_snapshot_of_another_shape(kind, other_shape):
     obj = make(kind, (2, 1))
@@ -206,7 +215,7 @@ def test_restore_rejects_missing_and_extra_keys():
     with pytest.raises(StateError, match="extra"):
         obj.restore(snap)
     snap = obj.snapshot()
-    snap["observer_x"]["eso"] = make("smdob", (2, 1)).snapshot()      # nested wrong type
+    snap["observer_x"]["eso"] = make("smdob", (2, 1)).snapshot()  # nested wrong type
     with pytest.raises(StateError):
         obj.restore(snap)
 
@@ -219,8 +228,8 @@ def test_failed_restore_leaves_the_object_unchanged():
     other = make("theorem11", (2, 1))
     for u in inputs(4, 10, (2, 1)):
         feed("theorem11", other, u)
-    bad = other.snapshot()                                             # fits everywhere ...
-    bad["observer_alpha"]["smdob"]["integral"] = np.zeros((3, 1))      # ... except here
+    bad = other.snapshot()  # fits everywhere ...
+    bad["observer_alpha"]["smdob"]["integral"] = np.zeros((3, 1))  # ... except here
     with pytest.raises(StateError):
         obj.restore(bad)
     assert_snap_equal(obj.snapshot(), before)
@@ -237,8 +246,13 @@ def test_restore_rejects_non_numeric_array_content_with_state_error(junk):
 
 # ------------------------------------------------------------------ batch = single agent
 @settings(max_examples=30, deadline=None)
-@given(n=st.integers(1, 4), m=st.integers(1, 3), steps=st.integers(1, 40), seed=seeds,
-       init=st.sampled_from(["measured", "zeros"]))
+@given(
+    n=st.integers(1, 4),
+    m=st.integers(1, 3),
+    steps=st.integers(1, 40),
+    seed=seeds,
+    init=st.sampled_from(["measured", "zeros"]),
+)
 def test_theorem11_batch_equals_each_agent_alone(n, m, steps, seed, init):
     params = ProtocolParams(init=init)
     batch = Theorem11Protocol(params, MODEL, (n, m))
@@ -247,7 +261,7 @@ def test_theorem11_batch_equals_each_agent_alone(n, m, steps, seed, init):
     for u in inputs(seed, steps, (n, m)):
         cmd = batch.step(*(u[k] for k in names)).copy()
         for i, p in enumerate(alone):
-            c = p.step(*(u[k][i:i + 1] for k in names))
+            c = p.step(*(u[k][i : i + 1] for k in names))
             assert np.all(np.isfinite(cmd[i]))
             assert np.array_equal(c[0], cmd[i])
             assert np.array_equal(p.sliding[0], batch.sliding[i])
@@ -256,8 +270,7 @@ def test_theorem11_batch_equals_each_agent_alone(n, m, steps, seed, init):
 
 # ------------------------------------------------------------------ stateful machine
 SHAPE = (2, 2)
-step_inputs = hnp.arrays(np.float64, (5, *SHAPE),
-                         elements=st.floats(-3, 3, allow_nan=False, allow_infinity=False))
+step_inputs = hnp.arrays(np.float64, (5, *SHAPE), elements=st.floats(-3, 3, allow_nan=False, allow_infinity=False))
 
 
 class Theorem11Machine(RuleBasedStateMachine):
@@ -292,7 +305,7 @@ class Theorem11Machine(RuleBasedStateMachine):
         snap, history = entry
         self.obj.restore(snap)
         self.history = list(history)
-        self.last_command = None            # telemetry of the last step is not state
+        self.last_command = None  # telemetry of the last step is not state
 
     @invariant()
     def matches_twin_replayed_from_history(self):
@@ -322,20 +335,29 @@ def make_plant(chunk_ticks: int | None = None) -> Plant:
     if chunk_ticks is None:
         return build_plant(SC)
     p = SC.plant
-    return Plant(p.dynamics, p.unmatched, p.matched, p.saturation, SC.leader,
-                 SC.x0, SC.v0, SC.rate_hz, p.substeps, chunk_ticks=chunk_ticks)
+    return Plant(
+        p.dynamics,
+        p.unmatched,
+        p.matched,
+        p.saturation,
+        SC.leader,
+        SC.x0,
+        SC.v0,
+        SC.rate_hz,
+        p.substeps,
+        chunk_ticks=chunk_ticks,
+    )
 
 
 def commands(seed: int, steps: int) -> list[np.ndarray]:
     rng = np.random.default_rng(seed)
-    return [rng.uniform(-12, 12, size=(SC.n, SC.m)) for _ in range(steps)]   # saturates both ways
+    return [rng.uniform(-12, 12, size=(SC.n, SC.m)) for _ in range(steps)]  # saturates both ways
 
 
 def plant_step(plant: Plant, vr) -> tuple:
     plant.step(vr)
     x0, v0 = plant.leader_state()
-    return (plant.y.copy(), plant.u.copy(), x0.copy(), v0.copy(), plant.unmatched_now().copy(),
-            np.array([plant.tick]))
+    return (plant.y.copy(), plant.u.copy(), x0.copy(), v0.copy(), plant.unmatched_now().copy(), np.array([plant.tick]))
 
 
 @settings(max_examples=20, deadline=None)
@@ -375,9 +397,9 @@ def test_plant_round_trip_across_the_table_chunk_boundary():
     snap = plant.snapshot()
     recorded = [plant_step(plant, vr) for vr in seq[2040:]]
     assert plant.tick == 2060
-    plant.restore(snap)                     # the table now starts at 2048, after the snapshot
+    plant.restore(snap)  # the table now starts at 2048, after the snapshot
     assert_outputs_equal([plant_step(plant, vr) for vr in seq[2040:]], recorded)
-    fresh = make_plant(chunk_ticks=5)       # a different tabulation gives the same numbers
+    fresh = make_plant(chunk_ticks=5)  # a different tabulation gives the same numbers
     fresh.restore(snap)
     assert_outputs_equal([plant_step(fresh, vr) for vr in seq[2040:]], recorded)
 

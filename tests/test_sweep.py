@@ -1,4 +1,5 @@
 """smdob sweep (issue 4): the grid, its outputs, the thresholds, bad arguments."""
+
 from __future__ import annotations
 
 import csv
@@ -18,8 +19,27 @@ FAST = ["--set", "duration_s=4", "--set", "metrics.tail_s=2", "--set", "plant.sa
 @pytest.fixture(scope="module")
 def small_sweep(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
-    rc = main(["sweep", str(PAPER), *FAST, "--delay-ms", "0,20,40,60", "--drop", "0,0.3", "--seeds", "2",
-               "--jobs", "2", "--threshold", "0.2", "--bisect-steps", "4", "--out", str(out)])
+    rc = main(
+        [
+            "sweep",
+            str(PAPER),
+            *FAST,
+            "--delay-ms",
+            "0,20,40,60",
+            "--drop",
+            "0,0.3",
+            "--seeds",
+            "2",
+            "--jobs",
+            "2",
+            "--threshold",
+            "0.2",
+            "--bisect-steps",
+            "4",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     return out
 
@@ -33,9 +53,16 @@ def test_the_error_grows_with_the_delay(small_sweep):
     rows = _grid(small_sweep)
     assert len(rows) == 4 * 2 * 2
     for drop in ("0.0", "0.3"):
-        med = [np.median([float(r["tracking_rms_tail"]) for r in rows
-                          if float(r["delay_ms"]) == d and r["drop"] == drop and r["stable"] == "True"])
-               for d in (0, 20, 40, 60)]
+        med = [
+            np.median(
+                [
+                    float(r["tracking_rms_tail"])
+                    for r in rows
+                    if float(r["delay_ms"]) == d and r["drop"] == drop and r["stable"] == "True"
+                ]
+            )
+            for d in (0, 20, 40, 60)
+        ]
         assert all(a < b for a, b in zip(med, med[1:])), (drop, med)
         assert med[-1] > 3 * med[0], (drop, med)
 
@@ -48,12 +75,17 @@ def test_each_row_reports_the_impairment_it_realised(small_sweep):
 
 def test_the_outputs_are_written(small_sweep):
     names = {p.name for p in small_sweep.iterdir()}
-    assert {"results.csv", "results.json", "heatmap_theorem11.png", "error_vs_delay.png",
-            "error_vs_drop.png"} <= names
+    assert {"results.csv", "results.json", "heatmap_theorem11.png", "error_vs_delay.png", "error_vs_drop.png"} <= names
     res = json.loads((small_sweep / "results.json").read_text())
     assert res["runs"] == 16 and res["grid"]["delays"] == [0.0, 20.0, 40.0, 60.0]
-    assert {"stable", "tracking_rms_tail", "tracking_max_tail", "unmatched_estimation_rms_tail",
-            "realised_loss", "realised_delay_p50_ms"} <= set(res["rows"][0])
+    assert {
+        "stable",
+        "tracking_rms_tail",
+        "tracking_max_tail",
+        "unmatched_estimation_rms_tail",
+        "realised_loss",
+        "realised_delay_p50_ms",
+    } <= set(res["rows"][0])
 
 
 def test_the_bisected_delay_threshold_separates_good_from_bad(small_sweep):
@@ -71,17 +103,38 @@ def test_the_bisected_delay_threshold_separates_good_from_bad(small_sweep):
         assert (med <= 0.2) == (r["delay_ms"] <= d["value"]), (r["delay_ms"], med)
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["--drop", "0,1.5"], "--drop"),
-    (["--delay-ms", "ten"], "--delay-ms"),
-    (["--protocols", "theorem12"], "--protocols"),
-    (["--channels", "radio"], "--channels"),
-    (["--seeds", "0"], "--seeds"),
-    (["--zenoh-points", "10-0.2", "--transport", "zenoh"], "--zenoh-points"),
-    (["--set", "controller.stale_policy=forget"], "controller.stale_policy"),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--drop", "0,1.5"], "--drop"),
+        (["--delay-ms", "ten"], "--delay-ms"),
+        (["--protocols", "theorem12"], "--protocols"),
+        (["--channels", "radio"], "--channels"),
+        (["--seeds", "0"], "--seeds"),
+        (["--zenoh-points", "10-0.2", "--transport", "zenoh"], "--zenoh-points"),
+        (["--set", "controller.stale_policy=forget"], "controller.stale_policy"),
+    ],
+)
 def test_bad_arguments_are_one_line_and_status_2(argv, needle, tmp_path, capsys):
-    rc = main(["sweep", str(PAPER), *FAST, "--delay-ms", "0", "--drop", "0", "--seeds", "1", "--jobs", "1",
-               "--no-figures", "--no-thresholds", "--out", str(tmp_path), *argv])
+    rc = main(
+        [
+            "sweep",
+            str(PAPER),
+            *FAST,
+            "--delay-ms",
+            "0",
+            "--drop",
+            "0",
+            "--seeds",
+            "1",
+            "--jobs",
+            "1",
+            "--no-figures",
+            "--no-thresholds",
+            "--out",
+            str(tmp_path),
+            *argv,
+        ]
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and needle in err[0] and "Traceback" not in err[0], err

@@ -17,6 +17,7 @@ leader link); ``send(t, seq)`` says when, if ever, each copy of that message arr
 The same objects serve virtual time and the wall clock: times are plain seconds.  Every
 decision is logged as an :class:`Event`, and one seed makes a channel repeatable.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,8 +30,12 @@ JITTER_KINDS = ("uniform", "normal")
 
 
 def _prob(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-            or not 0.0 <= value <= 1.0:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or not 0.0 <= value <= 1.0
+    ):
         raise ValueError(f"{name}: expected a probability in [0, 1], got {value!r}")
     return float(value)
 
@@ -43,8 +48,8 @@ def _nonneg(name: str, value) -> float:
 
 @dataclass(frozen=True, slots=True)
 class GilbertElliott:
-    p: float            # good -> bad, per message
-    r: float            # bad -> good, per message
+    p: float  # good -> bad, per message
+    r: float  # bad -> good, per message
     loss_good: float = 0.0
     loss_bad: float = 1.0
 
@@ -82,8 +87,9 @@ class ChannelModel:
 
     @property
     def ideal(self) -> bool:
-        return (self.delay_s == 0 and self.jitter_s == 0 and self.loss == 0 and self.burst is None
-                and self.duplicate == 0)
+        return (
+            self.delay_s == 0 and self.jitter_s == 0 and self.loss == 0 and self.burst is None and self.duplicate == 0
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,11 +103,11 @@ class Event:
     arrives: float | None
 
 
-_BLOCK = 4096          # decisions drawn per block
+_BLOCK = 4096  # decisions drawn per block
 
 
 @numba.njit(cache=True)
-def _gilbert_elliott(u_move, u_loss, p, r, loss_good, loss_bad, bad):   # pragma: no cover - compiled
+def _gilbert_elliott(u_move, u_loss, p, r, loss_good, loss_bad, bad):  # pragma: no cover - compiled
     """Step the two-state chain once per message; returns the losses and the last state."""
     lost = np.empty(u_move.size, dtype=np.bool_)
     for i in range(u_move.size):
@@ -128,9 +134,9 @@ class Channel:
         self._rng = np.random.default_rng(seed)
         self._bad = False
         self._last_arrival = -math.inf
-        self._drawn = 0                      # decisions drawn so far
-        self._offset = 0                     # the message the kept decisions start at
-        self._used = 0                       # messages sent so far
+        self._drawn = 0  # decisions drawn so far
+        self._offset = 0  # the message the kept decisions start at
+        self._used = 0  # messages sent so far
         self._lost = np.empty(0, dtype=bool)
         self._d1 = self._d2 = np.empty(0)
         self._dup = np.empty(0, dtype=bool)
@@ -138,13 +144,13 @@ class Channel:
         self._log_sent: list[np.ndarray] = []
         self._log_a1: list[np.ndarray] = []
         self._log_a2: list[np.ndarray] = []
-        self._one: list[tuple] = []          # messages sent one at a time, not yet in the log arrays
+        self._one: list[tuple] = []  # messages sent one at a time, not yet in the log arrays
 
     # -- decisions ---------------------------------------------------------------------
     def _jitter(self, n: int) -> np.ndarray:
         m = self.model
         noise = self._rng.uniform(-1.0, 1.0, n) if m.jitter == "uniform" else self._rng.standard_normal(n)
-        return np.maximum(0.0, m.delay_s + m.jitter_s * noise)            # truncated at zero
+        return np.maximum(0.0, m.delay_s + m.jitter_s * noise)  # truncated at zero
 
     def _draw(self, need: int) -> None:
         """Make sure decisions exist for the first ``need`` messages."""
@@ -157,7 +163,7 @@ class Channel:
                 b = m.burst
                 burst, self._bad = _gilbert_elliott(u_move, u_state, b.p, b.r, b.loss_good, b.loss_bad, self._bad)
                 lost |= burst
-            keep = slice(self._used - self._offset, None)   # decisions already used are not kept
+            keep = slice(self._used - self._offset, None)  # decisions already used are not kept
             self._lost = np.concatenate([self._lost[keep], lost])
             self._d1 = np.concatenate([self._d1[keep], d1])
             self._d2 = np.concatenate([self._d2[keep], d2])
@@ -173,11 +179,11 @@ class Channel:
         a1 = np.where(self._lost[sel], np.nan, times + self._d1[sel])
         a2 = np.where(self._lost[sel] | ~self._dup[sel], np.nan, times + self._d2[sel])
         last = self._last_arrival
-        if not self.model.reorder:                  # nothing overtakes what was sent before
+        if not self.model.reorder:  # nothing overtakes what was sent before
             both = np.empty(2 * n + 1)
             both[0] = last
             both[1::2], both[2::2] = a1, a2
-            run = np.fmax.accumulate(both)          # the latest arrival so far, NaN skipped
+            run = np.fmax.accumulate(both)  # the latest arrival so far, NaN skipped
             a1 = np.where(np.isnan(a1), np.nan, run[1::2])
             a2 = np.where(np.isnan(a2), np.nan, run[2::2])
             last = float(run[-1])
@@ -239,16 +245,21 @@ class Channel:
     def table(self) -> dict[str, np.ndarray]:
         """Every message sent: ``seq``, ``sent``, ``arrives`` and ``copy_arrives`` (NaN: lost / none)."""
         self._flush()
-        cat = (lambda parts, dtype: np.concatenate(parts) if parts else np.empty(0, dtype))
-        return {"seq": cat(self._log_seq, np.int64), "sent": cat(self._log_sent, float),
-                "arrives": cat(self._log_a1, float), "copy_arrives": cat(self._log_a2, float)}
+        cat = lambda parts, dtype: np.concatenate(parts) if parts else np.empty(0, dtype)
+        return {
+            "seq": cat(self._log_seq, np.int64),
+            "sent": cat(self._log_sent, float),
+            "arrives": cat(self._log_a1, float),
+            "copy_arrives": cat(self._log_a2, float),
+        }
 
     @property
     def events(self) -> list[Event]:
         """The log as one :class:`Event` per decision (a duplicated message gives two)."""
         tab, out = self.table(), []
-        for seq, sent, a1, a2 in zip(tab["seq"].tolist(), tab["sent"].tolist(), tab["arrives"].tolist(),
-                                     tab["copy_arrives"].tolist()):
+        for seq, sent, a1, a2 in zip(
+            tab["seq"].tolist(), tab["sent"].tolist(), tab["arrives"].tolist(), tab["copy_arrives"].tolist()
+        ):
             if math.isnan(a1):
                 out.append(Event(self.name, seq, sent, "lost", None))
                 continue
@@ -264,10 +275,16 @@ class Channel:
         lost = int(np.isnan(tab["arrives"]).sum())
         d = np.concatenate([tab["arrives"] - tab["sent"], tab["copy_arrives"] - tab["sent"]])
         d = d[~np.isnan(d)]
-        q = (lambda p: float(np.percentile(d, p)) if d.size else None)
-        return {"sent": sent, "lost": lost, "loss_rate": lost / sent if sent else None,
-                "duplicated": int((~np.isnan(tab["copy_arrives"])).sum()),
-                "delay_p50_s": q(50), "delay_p99_s": q(99), "delay_max_s": q(100)}
+        q = lambda p: float(np.percentile(d, p)) if d.size else None
+        return {
+            "sent": sent,
+            "lost": lost,
+            "loss_rate": lost / sent if sent else None,
+            "duplicated": int((~np.isnan(tab["copy_arrives"])).sum()),
+            "delay_p50_s": q(50),
+            "delay_p99_s": q(99),
+            "delay_max_s": q(100),
+        }
 
 
 def log_table(channels) -> dict[str, np.ndarray]:
@@ -275,9 +292,12 @@ def log_table(channels) -> dict[str, np.ndarray]:
     other columns are those of :meth:`Channel.table`."""
     channels = list(channels)
     parts = [ch.table() for ch in channels]
-    out = {"link_names": np.array([ch.name for ch in channels]),
-           "link": np.concatenate([np.full(p["seq"].size, e, dtype=np.int32) for e, p in enumerate(parts)])
-           if parts else np.zeros(0, np.int32)}
+    out = {
+        "link_names": np.array([ch.name for ch in channels]),
+        "link": np.concatenate([np.full(p["seq"].size, e, dtype=np.int32) for e, p in enumerate(parts)])
+        if parts
+        else np.zeros(0, np.int32),
+    }
     for col in ("seq", "sent", "arrives", "copy_arrives"):
         out[col] = np.concatenate([p[col] for p in parts]) if parts else np.zeros(0)
     return out

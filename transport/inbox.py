@@ -23,6 +23,7 @@ it is lost, or held in a delay line until the wall-clock time the channel gives 
 zenoh arrival plus the drawn delay), and then taken as if it had just arrived.
 All times are wall-clock nanoseconds (``time.time_ns``), the clock zenoh's stamps use.
 """
+
 from __future__ import annotations
 
 import heapq
@@ -58,12 +59,12 @@ class Inbox:
         self._slots: dict[str, deque] = {}
         self._specs: dict[str, tuple] = {}
         self._subs: dict[str, object] = {}
-        self._waiting = None          # the predicate a wait_for is blocked on, if any
+        self._waiting = None  # the predicate a wait_for is blocked on, if any
         self._impair: dict[str, object] = {}
-        self._line: list = []         # the delay line: (release_s, order, key, message)
+        self._line: list = []  # the delay line: (release_s, order, key, message)
         self._order = itertools.count()
         self.injected: Counter = Counter()
-        self.origins: dict[str, set] = {}     # per key, the sender lifetimes whose messages were taken
+        self.origins: dict[str, set] = {}  # per key, the sender lifetimes whose messages were taken
 
     def impair(self, key: str, channel) -> None:
         """Pass ``key``'s messages through ``channel`` (before subscribing; poll mode only)."""
@@ -91,8 +92,10 @@ class Inbox:
         elif self.mode == "poll":
             self._subs[key] = self._session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
         else:
+
             def on_sample(sample, key=key):
                 self._accept(key, sample.payload.to_bytes(), arrival_ns(sample))
+
             self._subs[key] = self._session.declare_subscriber(key, on_sample)
 
     def _decode(self, key: str, payload: bytes):
@@ -102,7 +105,7 @@ class Inbox:
         except DecodeError as exc:
             with self.cond:
                 self.rejected[exc.reason] += 1
-        except Exception:                        # never let a payload kill the loop or zenoh's thread
+        except Exception:  # never let a payload kill the loop or zenoh's thread
             with self.cond:
                 self.rejected["internal"] += 1
         return None
@@ -118,7 +121,7 @@ class Inbox:
                 self.rejected["seq_not_advancing"] += 1
                 return False
             if slot and msg.origin != slot[-1][0].origin:
-                slot.clear()                      # the sender restarted: its sequence starts over
+                slot.clear()  # the sender restarted: its sequence starts over
             slot.append((msg, arrival))
             self.received[key] += 1
             self.origins.setdefault(key, set()).add(msg.origin)
@@ -138,7 +141,7 @@ class Inbox:
                 if sample is not None:
                     accepted += self._accept(key, sample.payload.to_bytes(), arrival_ns(sample))
                 continue
-            while (sample := sub.try_recv()) is not None:      # every sample through the channel
+            while (sample := sub.try_recv()) is not None:  # every sample through the channel
                 msg = self._decode(key, sample.payload.to_bytes())
                 if msg is None:
                     continue

@@ -1,6 +1,7 @@
 """Key expressions of a run: ``smdob/<run>/...``.  Followers are numbered from 1 (as in
 the paper); no key here is a wildcard over agents, except the recorder's.
 """
+
 from __future__ import annotations
 
 import re

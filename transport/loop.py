@@ -8,6 +8,7 @@ piles up after a stall.  A tick also counts as missed when it started after the 
 tick's deadline.  The clock and the sleep are parameters, so tests run on simulated
 time.
 """
+
 from __future__ import annotations
 
 import math
@@ -17,7 +18,7 @@ import numpy as np
 
 from .stats import Recent
 
-WINDOW_S = 10.0          # deadline misses are also counted per window of this many seconds
+WINDOW_S = 10.0  # deadline misses are also counted per window of this many seconds
 
 
 class FixedRateLoop:
@@ -30,14 +31,14 @@ class FixedRateLoop:
         self.tick = -1
         self.ticks_run = 0
         self.missed = 0
-        self._last: tuple[int, float] | None = None      # (tick, start) of the previous tick
+        self._last: tuple[int, float] | None = None  # (tick, start) of the previous tick
         self._jitter = Recent()
         self._window_ticks = max(1, int(round(WINDOW_S * rate_hz)))
         self.missed_per_window: list[int] = []
 
     def start(self, t0: float | None = None) -> None:
         self.t0 = self._clock() if t0 is None else t0
-        self.started_wall = time.time() - (self._clock() - self.t0)   # for lining up with other loops
+        self.started_wall = time.time() - (self._clock() - self.t0)  # for lining up with other loops
 
     def due(self, k: int) -> float:
         return self.t0 + k * self.period
@@ -49,14 +50,14 @@ class FixedRateLoop:
         k = self.tick + 1
         now = self._clock()
         latest_due = int(math.floor((now - self.t0) / self.period))
-        if latest_due > k:                       # held up past tick k's window: skip to the newest
+        if latest_due > k:  # held up past tick k's window: skip to the newest
             self._miss(k, latest_due - k)
             k = latest_due
         delay = self.due(k) - now
         if delay > 0:
             self._sleep(delay)
             now = self._clock()
-        if now > self.due(k + 1):                # started after the next deadline
+        if now > self.due(k + 1):  # started after the next deadline
             self._miss(k, 1)
         # period jitter: |interval - period| between consecutive ticks that both ran (an
         # interval across skipped ticks is a miss, counted above, not a jitter)

@@ -7,6 +7,7 @@ clock zenoh's own stamps use; comparable between processes of one host), its arr
 named scalars.  :func:`decode` checks all of it and raises :class:`DecodeError` with a
 short ``reason``; a receiver counts rejections per reason and drops the message.
 """
+
 from __future__ import annotations
 
 import math
@@ -16,8 +17,8 @@ import msgpack
 import numpy as np
 
 SCHEMA_VERSION = 1
-MAX_PAYLOAD = 1 << 20          # bytes; a larger payload is refused before it is parsed
-MAX_ELEMENTS = 1 << 16         # per array
+MAX_PAYLOAD = 1 << 20  # bytes; a larger payload is refused before it is parsed
+MAX_ELEMENTS = 1 << 16  # per array
 
 # kind -> (required arrays, optional arrays, required scalars)
 _SCHEMAS = {
@@ -66,12 +67,21 @@ def encode(msg: Message) -> bytes:
     for name, arr in msg.arrays.items():
         a = np.ascontiguousarray(arr, dtype="<f8")
         arrays[name] = [list(a.shape), a.tobytes()]
-    return msgpack.packb({
-        "version": SCHEMA_VERSION, "kind": msg.kind, "agent": int(msg.agent), "origin": int(msg.origin),
-        "seq": int(msg.seq),
-        "tick": int(msg.tick), "t": float(msg.t), "stamp_ns": int(msg.stamp_ns),
-        "arrays": arrays, "scalars": dict(msg.scalars),
-    }, use_bin_type=True)
+    return msgpack.packb(
+        {
+            "version": SCHEMA_VERSION,
+            "kind": msg.kind,
+            "agent": int(msg.agent),
+            "origin": int(msg.origin),
+            "seq": int(msg.seq),
+            "tick": int(msg.tick),
+            "t": float(msg.t),
+            "stamp_ns": int(msg.stamp_ns),
+            "arrays": arrays,
+            "scalars": dict(msg.scalars),
+        },
+        use_bin_type=True,
+    )
 
 
 def _int(name, value, lo=0) -> int:
@@ -94,18 +104,24 @@ def _array(name: str, value) -> np.ndarray:
     if size > MAX_ELEMENTS:
         raise DecodeError("too_large", f"array {name} has {size} elements")
     if data.__class__ is not bytes or len(data) != 8 * size:
-        raise DecodeError("shape", f"array {name}: {len(data) if isinstance(data, bytes) else 'no'} "
-                                   f"bytes for shape {list(shape)}")
+        raise DecodeError(
+            "shape", f"array {name}: {len(data) if isinstance(data, bytes) else 'no'} bytes for shape {list(shape)}"
+        )
     arr = np.frombuffer(data, dtype="<f8")
     # np.all(np.isfinite(a)) costs 8 us on a tiny array, a Python loop 0.5 us
     finite = all(map(math.isfinite, arr.tolist())) if size <= 64 else bool(np.isfinite(arr).all())
     if not finite:
         raise DecodeError("non_finite", f"array {name} holds NaN or infinity")
-    return arr.reshape(shape).copy()       # writable, native float64
+    return arr.reshape(shape).copy()  # writable, native float64
 
 
-def decode(payload: bytes, *, kind: str | None = None, agent: int | None = None,
-           shapes: dict[str, tuple[int, ...]] | None = None) -> Message:
+def decode(
+    payload: bytes,
+    *,
+    kind: str | None = None,
+    agent: int | None = None,
+    shapes: dict[str, tuple[int, ...]] | None = None,
+) -> Message:
     """Parse and validate ``payload``.
 
     ``kind`` and ``agent`` are what the key it arrived on says it must be;
@@ -116,9 +132,10 @@ def decode(payload: bytes, *, kind: str | None = None, agent: int | None = None,
     if len(payload) > MAX_PAYLOAD:
         raise DecodeError("too_large", f"payload of {len(payload)} bytes")
     try:
-        raw = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True,
-                              max_bin_len=MAX_PAYLOAD, max_array_len=64, max_map_len=64)
-    except Exception as exc:     # msgpack raises several types for malformed input
+        raw = msgpack.unpackb(
+            bytes(payload), raw=False, strict_map_key=True, max_bin_len=MAX_PAYLOAD, max_array_len=64, max_map_len=64
+        )
+    except Exception as exc:  # msgpack raises several types for malformed input
         raise DecodeError("malformed", f"not msgpack ({type(exc).__name__})") from None
     if not isinstance(raw, dict):
         raise DecodeError("malformed", "not a map")
@@ -164,12 +181,13 @@ def decode(payload: bytes, *, kind: str | None = None, agent: int | None = None,
     missing = [s for s in scalars_needed if s not in scalars]
     if missing:
         raise DecodeError("field", f"{k} lacks scalars {missing}")
-    if k in BATCHED:              # one row per tick: every array has as many rows as "ticks"
+    if k in BATCHED:  # one row per tick: every array has as many rows as "ticks"
         rows = arrays["ticks"].shape
         if len(rows) != 1 or any(a.ndim < 1 or a.shape[0] != rows[0] for a in arrays.values()):
             raise DecodeError("shape", f"{k} batch arrays disagree on the number of rows")
         for name, row in (shapes or {}).items():
             if name in arrays and arrays[name].shape[1:] != tuple(row):
-                raise DecodeError("shape", f"{k} array {name} rows of shape {arrays[name].shape[1:]}, "
-                                           f"expected {tuple(row)}")
+                raise DecodeError(
+                    "shape", f"{k} array {name} rows of shape {arrays[name].shape[1:]}, expected {tuple(row)}"
+                )
     return Message(k, sender, seq, tick, t, stamp, arrays, scalars, origin)

@@ -7,6 +7,7 @@ every process it expects, it declares ``ready/<name>``.  The plant starts tickin
 when every other process is ready: by then each has seen every other's alive token,
 which each declared after its subscriptions.
 """
+
 from __future__ import annotations
 
 import json
@@ -31,7 +32,7 @@ class Node:
 
     def __init__(self, names, run: str, listen=(), connect=(), config_file=None, mode: str = "poll"):
         self.names = [names] if isinstance(names, str) else list(names)
-        self.origin = secrets.randbits(31) + 1          # this process's lifetime, in every message
+        self.origin = secrets.randbits(31) + 1  # this process's lifetime, in every message
         self.name, self.run = "+".join(self.names), keys.check_run(run)
         self.stop = threading.Event()
         self.session = open_session(listen, connect, config_file)
@@ -45,8 +46,11 @@ class Node:
         self._seen_cond = threading.Condition()
         self._live_subs = []
         for phase in ("alive", "ready"):
-            self._live_subs.append(self.session.liveliness().declare_subscriber(
-                f"{keys.prefix(run)}/{phase}/*", self._on_token(phase), history=True))
+            self._live_subs.append(
+                self.session.liveliness().declare_subscriber(
+                    f"{keys.prefix(run)}/{phase}/*", self._on_token(phase), history=True
+                )
+            )
 
     def _on_token(self, phase):
         def on_sample(sample):
@@ -57,9 +61,10 @@ class Node:
                 else:
                     self._seen[phase].discard(who)
                 self._seen_cond.notify_all()
+
         return on_sample
 
-    def __enter__(self) -> "Node":
+    def __enter__(self) -> Node:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -73,24 +78,27 @@ class Node:
     def install_signal_handlers(self) -> None:
         def handler(signum, frame):
             self.stop.set()
+
         signal.signal(signal.SIGTERM, handler)
         signal.signal(signal.SIGINT, handler)
 
     def publisher(self, key: str) -> None:
         # BLOCK: zenoh itself drops nothing unseen.  Not express: an express put writes to
         # the socket in the caller's thread (31 us here); a queued one costs 1-2 us.
-        self._pubs[key] = self.session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._pubs[key] = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
         self._seq[key] = 0
 
-    def publish(self, key: str, kind: str, agent: int, tick: int, t: float, arrays: dict,
-                scalars: dict | None = None) -> int:
+    def publish(
+        self, key: str, kind: str, agent: int, tick: int, t: float, arrays: dict, scalars: dict | None = None
+    ) -> int:
         """Publish one message on ``key``; returns its publish stamp (wall-clock ns)."""
         seq = self._seq[key]
         self._seq[key] = seq + 1
         stamp = time.time_ns()
-        self._pubs[key].put(encode(Message(kind, agent, seq, tick, t, stamp, arrays, scalars or {}, self.origin)),
-                            timestamp_instrumentation=self._instrument)
+        self._pubs[key].put(
+            encode(Message(kind, agent, seq, tick, t, stamp, arrays, scalars or {}, self.origin)),
+            timestamp_instrumentation=self._instrument,
+        )
         return stamp
 
     def _declare(self, phase: str) -> None:
@@ -137,14 +145,19 @@ class Node:
 
     def write_report(self, path, report: dict) -> None:
         if path:
-            with self.inbox.cond:              # zenoh's threads may still be counting
-                counts = {"rejected": dict(self.inbox.rejected), "received": dict(self.inbox.received),
-                          "origins": {k: len(v) for k, v in self.inbox.origins.items()}}
+            with self.inbox.cond:  # zenoh's threads may still be counting
+                counts = {
+                    "rejected": dict(self.inbox.rejected),
+                    "received": dict(self.inbox.received),
+                    "origins": {k: len(v) for k, v in self.inbox.origins.items()},
+                }
             report = {"name": self.name, "run": self.run, **counts, **report}
             channels = self.inbox.impaired_channels()
-            if channels:                       # the delay lines: realised per link, and every event
-                report["network"] = {"injected": dict(self.inbox.injected),
-                                     "links": {ch.name: ch.realised() for ch in channels}}
+            if channels:  # the delay lines: realised per link, and every event
+                report["network"] = {
+                    "injected": dict(self.inbox.injected),
+                    "links": {ch.name: ch.realised() for ch in channels},
+                }
                 np.savez_compressed(str(path).removesuffix(".json") + "-network.npz", **log_table(channels))
             with open(path, "w", encoding="utf-8") as fh:
                 json.dump(report, fh, indent=2)

@@ -4,6 +4,7 @@ Written by the recorder as samples arrive and flushed every few tens of
 milliseconds, so that a recorder stopped at any moment leaves a readable file: the
 reader stops cleanly at a truncated last frame.
 """
+
 from __future__ import annotations
 
 import msgpack
@@ -11,7 +12,7 @@ import msgpack
 
 class RecordingWriter:
     def __init__(self, path):
-        self._fh = open(path, "wb")           # a recording holds one run, never an earlier one
+        self._fh = open(path, "wb")  # a recording holds one run, never an earlier one
         self._packer = msgpack.Packer(use_bin_type=True)
         self.frames = 0
 
@@ -38,6 +39,11 @@ def read_recording(path):
                 return
             except Exception:
                 return
-            if (isinstance(frame, list) and len(frame) == 3 and isinstance(frame[0], str)
-                    and isinstance(frame[1], int) and isinstance(frame[2], bytes)):
+            if (
+                isinstance(frame, list)
+                and len(frame) == 3
+                and isinstance(frame[0], str)
+                and isinstance(frame[1], int)
+                and isinstance(frame[2], bytes)
+            ):
                 yield frame[0], frame[1], frame[2]

@@ -34,6 +34,7 @@ Expected extension"; a wrong password: "Invalid user").
 What this does not protect against: a process of the run that is itself compromised
 (it keeps its own rights), and anyone who can read ``DIR/security``.
 """
+
 from __future__ import annotations
 
 import json
@@ -46,8 +47,9 @@ from . import keys
 LIVELINESS = ["liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
 # what the processes log for zenoh: the warnings, every peer the access control does not
 # know, and refused authentications
-LOG_FILTER = ("warn,zenoh::net::routing::interceptor::access_control=info,"
-              "zenoh_transport::unicast::establishment::accept=debug")
+LOG_FILTER = (
+    "warn,zenoh::net::routing::interceptor::access_control=info,zenoh_transport::unicast::establishment::accept=debug"
+)
 
 
 def acl(run: str, name: str, peers: dict[str, dict[str, set]], zids: dict[str, str]) -> dict:
@@ -59,29 +61,65 @@ def acl(run: str, name: str, peers: dict[str, dict[str, set]], zids: dict[str, s
         subjects.append({"id": peer, "zids": [zids[peer]]})
         ids = []
         if f["out"]:
-            rules.append({"id": f"put-to-{peer}", "permission": "allow", "flows": ["egress"],
-                          "messages": ["put"], "key_exprs": sorted(f["out"])})
+            rules.append(
+                {
+                    "id": f"put-to-{peer}",
+                    "permission": "allow",
+                    "flows": ["egress"],
+                    "messages": ["put"],
+                    "key_exprs": sorted(f["out"]),
+                }
+            )
             # the peer's subscriptions on what it may receive from us; the recorder
             # subscribes with a wildcard, which must be allowed as written
-            wanted = sorted(f["out"]) + ([f"{prefix}/agent/*/telemetry", keys.plant_telemetry(run)]
-                                         if peer == "recorder" else [])
-            rules.append({"id": f"sub-by-{peer}", "permission": "allow", "flows": ["ingress"],
-                          "messages": ["declare_subscriber"], "key_exprs": wanted})
+            wanted = sorted(f["out"]) + (
+                [f"{prefix}/agent/*/telemetry", keys.plant_telemetry(run)] if peer == "recorder" else []
+            )
+            rules.append(
+                {
+                    "id": f"sub-by-{peer}",
+                    "permission": "allow",
+                    "flows": ["ingress"],
+                    "messages": ["declare_subscriber"],
+                    "key_exprs": wanted,
+                }
+            )
             ids += [f"put-to-{peer}", f"sub-by-{peer}"]
         if f["in"]:
-            mine = sorted(f["in"]) + ([f"{prefix}/agent/*/telemetry", keys.plant_telemetry(run)]
-                                      if name == "recorder" else [])
-            rules.append({"id": f"put-from-{peer}", "permission": "allow", "flows": ["ingress"],
-                          "messages": ["put"], "key_exprs": sorted(f["in"])})
-            rules.append({"id": f"sub-to-{peer}", "permission": "allow", "flows": ["egress"],
-                          "messages": ["declare_subscriber"], "key_exprs": mine})
+            mine = sorted(f["in"]) + (
+                [f"{prefix}/agent/*/telemetry", keys.plant_telemetry(run)] if name == "recorder" else []
+            )
+            rules.append(
+                {
+                    "id": f"put-from-{peer}",
+                    "permission": "allow",
+                    "flows": ["ingress"],
+                    "messages": ["put"],
+                    "key_exprs": sorted(f["in"]),
+                }
+            )
+            rules.append(
+                {
+                    "id": f"sub-to-{peer}",
+                    "permission": "allow",
+                    "flows": ["egress"],
+                    "messages": ["declare_subscriber"],
+                    "key_exprs": mine,
+                }
+            )
             ids += [f"put-from-{peer}", f"sub-to-{peer}"]
-        rules.append({"id": f"handshake-{peer}", "permission": "allow", "flows": ["ingress", "egress"],
-                      "messages": LIVELINESS, "key_exprs": [f"{prefix}/alive/*", f"{prefix}/ready/*"]})
+        rules.append(
+            {
+                "id": f"handshake-{peer}",
+                "permission": "allow",
+                "flows": ["ingress", "egress"],
+                "messages": LIVELINESS,
+                "key_exprs": [f"{prefix}/alive/*", f"{prefix}/ready/*"],
+            }
+        )
         ids.append(f"handshake-{peer}")
         policies.append({"id": f"policy-{peer}", "rules": ids, "subjects": [peer]})
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
-            "policies": policies}
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
 def _zid() -> str:
@@ -105,14 +143,20 @@ def tls_block(tls_dir) -> dict:
     missing = [f for f in TLS_FILES if not (d / f).is_file()]
     if missing:
         raise ValueError(f"--tls {tls_dir}: missing {', '.join(missing)} (see README: TLS)")
-    return {"root_ca_certificate": str(d / "ca.pem"), "listen_private_key": str(d / "node.key"),
-            "listen_certificate": str(d / "node.pem"), "enable_mtls": True,
-            "connect_private_key": str(d / "node.key"), "connect_certificate": str(d / "node.pem"),
-            "verify_name_on_connect": True}
+    return {
+        "root_ca_certificate": str(d / "ca.pem"),
+        "listen_private_key": str(d / "node.key"),
+        "listen_certificate": str(d / "node.pem"),
+        "enable_mtls": True,
+        "connect_private_key": str(d / "node.key"),
+        "connect_certificate": str(d / "node.pem"),
+        "verify_name_on_connect": True,
+    }
 
 
-def generate(run: str, procs: dict, flows: dict, out_dir: pathlib.Path, *, access_control: bool = True,
-             tls_dir=None) -> dict[str, pathlib.Path]:
+def generate(
+    run: str, procs: dict, flows: dict, out_dir: pathlib.Path, *, access_control: bool = True, tls_dir=None
+) -> dict[str, pathlib.Path]:
     """Write the credentials and one zenoh configuration per process; returns their paths.
 
     ``flows[process][peer]`` holds the keys ``process`` sends to (``"out"``) and receives
@@ -133,8 +177,9 @@ def generate(run: str, procs: dict, flows: dict, out_dir: pathlib.Path, *, acces
         if access_control:
             procs[name]["zid"] = zids[name]
             config["id"] = zids[name]
-            config["transport"]["auth"] = {"usrpwd": {"user": name, "password": passwords[name],
-                                                      "dictionary_file": str(credentials.resolve())}}
+            config["transport"]["auth"] = {
+                "usrpwd": {"user": name, "password": passwords[name], "dictionary_file": str(credentials.resolve())}
+            }
             config["access_control"] = acl(run, name, flows[name], zids)
         if tls is not None:
             config["transport"]["link"] = {"tls": tls}

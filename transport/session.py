@@ -3,6 +3,7 @@
 ``--zenoh-config FILE`` (json5) replaces the defaults with a user's own configuration,
 for routers, TLS or other hosts; endpoints given on the command line are then added to it.
 """
+
 from __future__ import annotations
 
 import json
@@ -22,7 +23,7 @@ def make_config(listen: list[str] = (), connect: list[str] = (), config_file: st
     if config_file:
         try:
             conf = zenoh.Config.from_file(str(config_file))
-        except Exception as exc:      # zenoh reports a bad file as a generic error
+        except Exception as exc:  # zenoh reports a bad file as a generic error
             raise ValueError(f"--zenoh-config {config_file}: {exc}") from None
     else:
         conf = zenoh.Config()
@@ -30,7 +31,7 @@ def make_config(listen: list[str] = (), connect: list[str] = (), config_file: st
         conf.insert_json5("scouting/multicast/enabled", "false")
     for key, extra in (("listen/endpoints", listen), ("connect/endpoints", connect)):
         if extra:
-            have = _endpoints(conf, key) if config_file else []   # the defaults are replaced
+            have = _endpoints(conf, key) if config_file else []  # the defaults are replaced
             conf.insert_json5(key, json.dumps(have + [e for e in extra if e not in have]))
     return conf
 
@@ -39,9 +40,9 @@ def _endpoints(conf: zenoh.Config, key: str) -> list[str]:
     """The endpoints a configuration already has under ``key`` (added to, not replaced)."""
     try:
         value = json.loads(conf.get_json(key))
-    except Exception:                      # absent from the configuration
+    except Exception:  # absent from the configuration
         return []
-    if isinstance(value, dict):            # per-mode maps {peer: [...], ...}: the file's own mode
+    if isinstance(value, dict):  # per-mode maps {peer: [...], ...}: the file's own mode
         value = value.get(json.loads(conf.get_json("mode")) if _has(conf, "mode") else "peer", [])
     return [e for e in value if isinstance(e, str)] if isinstance(value, list) else []
 

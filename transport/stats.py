@@ -1,4 +1,5 @@
 """Bounded statistics for processes that run for hours: nothing here grows with the run."""
+
 from __future__ import annotations
 
 import numpy as np

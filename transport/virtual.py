@@ -6,6 +6,7 @@ t on a key goes to every edge of that key; it becomes usable at the first tick a
 after its arrival (and never before the tick it is for), and a receiver keeps the
 newest sequence number it has, as :class:`transport.inbox.Inbox` does.
 """
+
 from __future__ import annotations
 
 import heapq
@@ -31,7 +32,7 @@ class VirtualEdge:
 
     def send(self, msg: Message, t: float) -> None:
         for arrives in self.channel.send(t, msg.seq):
-            usable = max(math.ceil(arrives * self.rate_hz - 1e-9), msg.tick)   # not before the tick it is for
+            usable = max(math.ceil(arrives * self.rate_hz - 1e-9), msg.tick)  # not before the tick it is for
             heapq.heappush(self.inflight, (usable, msg.seq, arrives, next(self._order), msg))
 
     def deliver(self, k: int) -> None:
@@ -61,8 +62,16 @@ class VirtualNetwork:
     def publish(self, key, kind, agent, tick, t, arrays, scalars=None) -> int:
         seq = self._seq.get(key, 0)
         self._seq[key] = seq + 1
-        msg = Message(kind, agent, seq, tick, t, int(round(self.t * 1e9)),
-                      {k: np.array(v, dtype=float, copy=True) for k, v in arrays.items()}, dict(scalars or {}))
+        msg = Message(
+            kind,
+            agent,
+            seq,
+            tick,
+            t,
+            int(round(self.t * 1e9)),
+            {k: np.array(v, dtype=float, copy=True) for k, v in arrays.items()},
+            dict(scalars or {}),
+        )
         for edge in self._edges.get(key, ()):
             edge.send(msg, self.t)
         return msg.stamp_ns

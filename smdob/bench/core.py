@@ -10,6 +10,7 @@
 
 Medians, not means: this machine stalls now and then.
 """
+
 from __future__ import annotations
 
 import statistics
@@ -20,9 +21,9 @@ import numpy as np
 from controller import Theorem11Protocol
 from plant_sim.dynamics import VanDerPol
 
+from ..scenario import load
 from ..sim.baseline import run_baseline
 from ..sim.runner import simulate
-from ..scenario import load
 
 
 def _median_wall(fn, repeat: int) -> tuple[float, list[float]]:
@@ -39,7 +40,7 @@ def step_time(params, agents: int, m: int = 1, steps: int = 2000, blocks: int = 
     rng = np.random.default_rng(seed)
     proto = Theorem11Protocol(params, VanDerPol().f, (agents, m))
     inputs = [rng.normal(scale=0.5, size=(5, agents, m)) for _ in range(16)]
-    proto.step(*inputs[0])                                 # first call: kernel load
+    proto.step(*inputs[0])  # first call: kernel load
     per_step = []
     for _ in range(blocks):
         t0 = time.perf_counter()
@@ -53,8 +54,10 @@ def run_bench(paper_path, repeat: int = 5, quick: bool = False) -> int:
     extra = ["duration_s=3", "metrics.tail_s=1"] if quick else []
     sc = load(paper_path, extra)
     sc_b = load(paper_path, extra + ["controller.leader_velocity=broadcast"])
-    print(f"smdob bench: paper scenario, {sc.duration_s:g} s at {sc.rate_hz:g} Hz, "
-          f"{sc.n} followers; medians of {repeat} runs")
+    print(
+        f"smdob bench: paper scenario, {sc.duration_s:g} s at {sc.rate_hz:g} Hz, "
+        f"{sc.n} followers; medians of {repeat} runs"
+    )
 
     t0 = time.perf_counter()
     tr_first = simulate(sc)
@@ -77,7 +80,9 @@ def run_bench(paper_path, repeat: int = 5, quick: bool = False) -> int:
     print("\n2. Theorem 11 controller step")
     for agents in (1, 1000):
         t = step_time(sc.protocol, agents, steps=2000 if agents == 1 else 300)
-        print(f"  {agents:5d} agent(s) per batch: {t * 1e6:9.2f} us per step, "
-              f"{t / agents * 1e9:9.1f} ns per agent-step, {agents / t:14,.0f} agent-steps/s")
+        print(
+            f"  {agents:5d} agent(s) per batch: {t * 1e6:9.2f} us per step, "
+            f"{t / agents * 1e9:9.1f} ns per agent-step, {agents / t:14,.0f} agent-steps/s"
+        )
     print("  target: >= 2,000,000 agent-steps/s for the 1000-agent batch")
     return 0

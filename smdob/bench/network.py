@@ -10,6 +10,7 @@ Measured in one command, one after the other on the same machine:
   waiting time (receive to use);
 - ``smdob run --lockstep``: ticks per second.
 """
+
 from __future__ import annotations
 
 import json
@@ -56,8 +57,12 @@ def _bare_during(path: str, start: float | None, seconds: float) -> dict:
 
 def _run(paper, out: pathlib.Path, *args) -> dict:
     t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, "-m", "smdob.cli", "run", str(paper), "--out", str(out), "--no-figures", *args],
-                       capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    r = subprocess.run(
+        [sys.executable, "-m", "smdob.cli", "run", str(paper), "--out", str(out), "--no-figures", *args],
+        capture_output=True,
+        text=True,
+        stdin=subprocess.DEVNULL,
+    )
     wall = time.perf_counter() - t0
     if r.returncode != 0:
         raise RuntimeError(f"smdob run failed: {r.stderr.strip()}")
@@ -82,7 +87,8 @@ def _hops(timing: dict) -> dict:
                 "network_p50_s": statistics.median(e["network_p50_s"] for e in edges),
                 "network_p99_s": max(e["network_p99_s"] for e in edges),
                 "waiting_p50_s": statistics.median(e["waiting_p50_s"] for e in edges),
-                "age_p99_s": max(e["age_p99_s"] for e in edges)}
+                "age_p99_s": max(e["age_p99_s"] for e in edges),
+            }
     return out
 
 
@@ -91,23 +97,33 @@ def run_network_bench(paper, seconds: float = 10.0) -> int:
     pp = ping(count=2000)
     rtt = np.array(pp["rtt_s"])
     half = float(np.median(rtt)) / 2
-    print(f"\nping-pong round trip (2 processes): p50 {np.median(rtt) * 1e6:.0f} us, "
-          f"p99 {np.percentile(rtt, 99) * 1e6:.0f} us, min {rtt.min() * 1e6:.0f} us, lost {pp['lost']}")
+    print(
+        f"\nping-pong round trip (2 processes): p50 {np.median(rtt) * 1e6:.0f} us, "
+        f"p99 {np.percentile(rtt, 99) * 1e6:.0f} us, min {rtt.min() * 1e6:.0f} us, lost {pp['lost']}"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         for rate in (1000.0, 100.0):
             # the bare loop runs beside the networked run, over its whole length
             bare_path = str(pathlib.Path(tmp) / f"bare{int(rate)}.npz")
-            bare_proc = subprocess.Popen([sys.executable, "-m", "smdob.bench.network", "bare", str(rate),
-                                          str(seconds + 20), bare_path], stdin=subprocess.DEVNULL)
-            s = _run(paper, pathlib.Path(tmp) / f"rt{int(rate)}", "--duration", str(seconds),
-                     "--set", f"controller.rate_hz={rate}")
+            bare_proc = subprocess.Popen(
+                [sys.executable, "-m", "smdob.bench.network", "bare", str(rate), str(seconds + 20), bare_path],
+                stdin=subprocess.DEVNULL,
+            )
+            s = _run(
+                paper,
+                pathlib.Path(tmp) / f"rt{int(rate)}",
+                "--duration",
+                str(seconds),
+                "--set",
+                f"controller.rate_hz={rate}",
+            )
             bare_proc.terminate()
             bare_proc.wait()
             t = s["timing"]
             plant_start = t["processes"]["plant"].get("started_wall")
             try:
                 bare = _bare_during(bare_path, plant_start, seconds)
-            except (OSError, ValueError):         # terminated before it saved: run it alone
+            except (OSError, ValueError):  # terminated before it saved: run it alone
                 bare_loop(rate, seconds, bare_path)
                 bare = _bare_during(bare_path, None, seconds)
             print(f"\n{rate:g} Hz, real time: stable {s['stable']}, tracking RMS {s['tracking_rms_tail']}")
@@ -116,29 +132,38 @@ def run_network_bench(paper, seconds: float = 10.0) -> int:
                 if p.get("deadline_miss_fraction") is None:
                     continue
                 extra = p["deadline_miss_fraction"] - bare["deadline_miss_fraction"]
-                print(f"  {name:14s} misses {p['deadline_miss_fraction'] * 100:6.2f} % ({extra * 100:+.2f} pp vs bare), "
-                      f"jitter p99 {_ms(p['jitter_p99_s'])} ms")
+                print(
+                    f"  {name:14s} misses {p['deadline_miss_fraction'] * 100:6.2f} % ({extra * 100:+.2f} pp vs bare), "
+                    f"jitter p99 {_ms(p['jitter_p99_s'])} ms"
+                )
             lat = t["sensor_to_command_latency_s"]
-            print(f"  sensor-to-command latency p50 {_ms(lat['p50'])} ms, p99 {_ms(lat['p99'])} ms, "
-                  f"max {_ms(lat['max'])} ms")
+            print(
+                f"  sensor-to-command latency p50 {_ms(lat['p50'])} ms, p99 {_ms(lat['p99'])} ms, "
+                f"max {_ms(lat['max'])} ms"
+            )
             cmd = t["command_network_s"]
             print(f"  command hop: network p50 {_ms(cmd['p50'])} ms, p99 {_ms(cmd['p99'])} ms")
             for kind, h in _hops(t).items():
-                print(f"  {kind:16s} hop: network p50 {_ms(h['network_p50_s'])} ms "
-                      f"({h['network_p50_s'] / half:.2f}x half the ping-pong), p99 {_ms(h['network_p99_s'])} ms; "
-                      f"waiting p50 {_ms(h['waiting_p50_s'])} ms; sample age p99 {_ms(h['age_p99_s'])} ms")
+                print(
+                    f"  {kind:16s} hop: network p50 {_ms(h['network_p50_s'])} ms "
+                    f"({h['network_p50_s'] / half:.2f}x half the ping-pong), p99 {_ms(h['network_p99_s'])} ms; "
+                    f"waiting p50 {_ms(h['waiting_p50_s'])} ms; sample age p99 {_ms(h['age_p99_s'])} ms"
+                )
             print(f"  watchdog fallback ticks per follower: {t['fallback_ticks']}")
         s = _run(paper, pathlib.Path(tmp) / "lockstep", "--lockstep", "--duration", "3")
         ticks = s["ticks_run"]
         plant_wall = s["timing"]["processes"]["plant"]["wall_s"]
-        print(f"\nlockstep: {ticks} ticks in {plant_wall:.2f} s of ticking = {ticks / plant_wall:.0f} ticks/s "
-              f"(whole command {s['_wall']:.1f} s with start-up); target >= 1000 ticks/s")
+        print(
+            f"\nlockstep: {ticks} ticks in {plant_wall:.2f} s of ticking = {ticks / plant_wall:.0f} ticks/s "
+            f"(whole command {s['_wall']:.1f} s with start-up); target >= 1000 ticks/s"
+        )
     return 0
 
 
 if __name__ == "__main__":
     if sys.argv[1] == "bare":
         import signal
+
         flag = {"now": False}
         signal.signal(signal.SIGTERM, lambda *a: flag.update(now=True))
         bare_loop(float(sys.argv[2]), float(sys.argv[3]), sys.argv[4], flag)

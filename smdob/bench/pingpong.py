@@ -7,6 +7,7 @@ subscriber callback; the pinger waits for each pong on a ``threading.Event`` (no
 polling), one ping at a time.  A pong that does not come within a second is counted
 as lost, not as a round trip.
 """
+
 from __future__ import annotations
 
 import signal
@@ -48,7 +49,7 @@ def ping(count: int = 2000, warmup: int = 200) -> dict:
             pub = _publisher(session, PING)
             payload = bytes(64)
             deadline = time.monotonic() + 30
-            while not got.is_set():               # until the pong process answers
+            while not got.is_set():  # until the pong process answers
                 if time.monotonic() > deadline:
                     raise RuntimeError("pong process did not come up")
                 pub.put(payload)
@@ -74,5 +75,6 @@ if __name__ == "__main__":
     if sys.argv[1] == "pong":
         sys.exit(pong(sys.argv[2], sys.argv[3]))
     import numpy as np
+
     r = np.array(ping()["rtt_s"]) * 1e6
     print(f"rtt p50 {np.percentile(r, 50):.0f} us, p99 {np.percentile(r, 99):.0f} us, min {r.min():.0f} us")

@@ -6,6 +6,7 @@ end it prints, per process, the memory at the first and last sample and the dead
 misses of the first and the last minute (the loops count misses per 10 s window), so
 that growth in either shows.  Not part of the tests: it takes as long as it says.
 """
+
 from __future__ import annotations
 
 import json
@@ -30,9 +31,23 @@ def run_soak(paper_path, minutes: float = 10.0, out=None) -> int:
     seconds = minutes * 60.0
     out = pathlib.Path(out or tempfile.mkdtemp(prefix="smdob-soak-"))
     print(f"smdob bench --soak: the paper scenario for {minutes:g} min in real time at 1 kHz; output {out}")
-    run = subprocess.Popen([sys.executable, "-m", "smdob.cli", "run", str(paper_path), "--duration", str(seconds),
-                            "--out", str(out), "--no-figures"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                           text=True)
+    run = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "smdob.cli",
+            "run",
+            str(paper_path),
+            "--duration",
+            str(seconds),
+            "--out",
+            str(out),
+            "--no-figures",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     samples: dict[str, list[tuple[float, float]]] = {}
     t0 = time.monotonic()
     while run.poll() is None:
@@ -52,15 +67,17 @@ def run_soak(paper_path, minutes: float = 10.0, out=None) -> int:
     for name, series in samples.items():
         at = [min(series, key=lambda s: abs(s[0] - 60 * m))[1] for m in marks]
         print(f"{name:<14} " + " ".join(f"{v:6.1f}" for v in at))
-    print(f"\n{'process':<14} {'RSS first [MiB]':>16} {'RSS last [MiB]':>15} {'growth':>8} "
-          f"{'misses 1st min':>15} {'misses last min':>16}")
+    print(
+        f"\n{'process':<14} {'RSS first [MiB]':>16} {'RSS last [MiB]':>15} {'growth':>8} "
+        f"{'misses 1st min':>15} {'misses last min':>16}"
+    )
     for name, series in samples.items():
         try:
             timing = json.loads((out / "reports" / f"{name}.json").read_text())["timing"]
             windows, per_min = timing["missed_per_window"], int(60 / timing["window_s"])
             rate = timing["rate_hz"]
             first = sum(windows[:per_min]) / (60 * rate)
-            last = sum(windows[-per_min - 1:-1]) / (60 * rate)   # the last full minute
+            last = sum(windows[-per_min - 1 : -1]) / (60 * rate)  # the last full minute
             miss = f"{100 * first:14.2f}% {100 * last:15.2f}%"
         except (OSError, KeyError, ValueError, ZeroDivisionError):
             miss = f"{'n/a':>15} {'n/a':>16}"

@@ -8,6 +8,7 @@
    0.4 x 3 seeds, 30 s each) on ``jobs`` worker processes, as ``smdob sweep`` runs it:
    wall time and runs per second (target: within 2 minutes).
 """
+
 from __future__ import annotations
 
 import os
@@ -39,7 +40,7 @@ def run_sweep_bench(paper_path, repeat: int = 3, quick: bool = False, jobs: int 
         plain = load(paper_path, extra)
         sc = load(paper_path, extra + ["network.default.delay_ms=20", "network.default.loss=0.2"])
     simulate(plain)
-    simulate_network(sc)                                   # kernel loads
+    simulate_network(sc)  # kernel loads
     print(f"smdob bench --sweep: paper scenario, {sc.duration_s:g} s at {sc.rate_hz:g} Hz")
     fast = _median(lambda: simulate_network(sc), repeat)
     ref = _median(lambda: simulate_network_reference(sc), min(repeat, 2))
@@ -51,11 +52,22 @@ def run_sweep_bench(paper_path, repeat: int = 3, quick: bool = False, jobs: int 
 
     jobs = jobs or os.cpu_count() or 1
     with tempfile.TemporaryDirectory() as out:
-        args = SweepOptions(str(paper_path), delay_ms="0,5,10,20,50", drop="0,0.1,0.2,0.4", seeds=3, jobs=jobs,
-                            no_thresholds=True, no_figures=True, out=out, overrides=tuple(extra))
+        args = SweepOptions(
+            str(paper_path),
+            delay_ms="0,5,10,20,50",
+            drop="0,0.1,0.2,0.4",
+            seeds=3,
+            jobs=jobs,
+            no_thresholds=True,
+            no_figures=True,
+            out=out,
+            overrides=tuple(extra),
+        )
         t0 = time.perf_counter()
         run_sweep(args)
         wall = time.perf_counter() - t0
-    print(f"\n2. the 60-run grid on {jobs} processes: {wall:.1f} s, including the workers' start "
-          f"({60 / wall:.2f} runs/s; target: 60 runs within 120 s)")
+    print(
+        f"\n2. the 60-run grid on {jobs} processes: {wall:.1f} s, including the workers' start "
+        f"({60 / wall:.2f} runs/s; target: 60 runs within 120 s)"
+    )
     return 0

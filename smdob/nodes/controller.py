@@ -8,6 +8,7 @@ telemetry.
 Real time: a fixed-rate loop reads the newest samples without blocking.  Lockstep:
 tick k waits for the samples of tick k, so the run reproduces ``smdob sim`` exactly.
 """
+
 from __future__ import annotations
 
 import time
@@ -24,7 +25,7 @@ from ..wiring import links, make_channels, subscriptions
 # At most this much real time is stepped through after a stall: a step is about 30 us,
 # so the few-hundred-millisecond stalls of these machines cost a few ms to catch up.
 CATCH_UP_S = 1.0
-SHAPES = ("x", "v", "x0", "v0", "w")      # every array a controller receives has shape (m,)
+SHAPES = ("x", "v", "x0", "v0", "w")  # every array a controller receives has shape (m,)
 
 
 class EdgeTimes:
@@ -43,14 +44,19 @@ class EdgeTimes:
 
     def gather(self, f: Follower, item_of, now: int):
         """``(own, neighbours, leader, estimates)`` of follower f; ``item_of(key)`` gives its item."""
-        return (self.note(f.own_key, item_of(f.own_key), now),
-                {j: self.note(key, item_of(key), now) for j, key in f.nbr_keys.items()},
-                self.note(f.leader_key, item_of(f.leader_key), now) if f.needs_leader else None,
-                {j: self.note(key, item_of(key), now) for j, key in f.est_keys.items()})
+        return (
+            self.note(f.own_key, item_of(f.own_key), now),
+            {j: self.note(key, item_of(key), now) for j, key in f.nbr_keys.items()},
+            self.note(f.leader_key, item_of(f.leader_key), now) if f.needs_leader else None,
+            {j: self.note(key, item_of(key), now) for j, key in f.est_keys.items()},
+        )
 
     def report(self, key: str) -> dict:
-        return {"age_s": quantiles(self.ages[key]), "network_s": quantiles(self.nets[key]),
-                "waiting_s": quantiles(self.waits[key])}
+        return {
+            "age_s": quantiles(self.ages[key]),
+            "network_s": quantiles(self.nets[key]),
+            "waiting_s": quantiles(self.waits[key]),
+        }
 
 
 def _phase_locked_start(node: Node, own_key: str, period: float, timeout: float) -> float | None:
@@ -79,7 +85,7 @@ def _prepare(sc: Scenario, node: Node, agents: list[int], lockstep: bool) -> lis
     for i in agents:
         warm_up(sc, i)
     followers = [Follower(sc, node.run, i) for i in agents]
-    if sc.network is not None and not lockstep:     # the delay lines of this process's links
+    if sc.network is not None and not lockstep:  # the delay lines of this process's links
         run_links = links(sc.graph, sc.estimated, node.run)
         chans = make_channels(run_links, sc.network)
         for lk in run_links:
@@ -88,15 +94,23 @@ def _prepare(sc: Scenario, node: Node, agents: list[int], lockstep: bool) -> lis
     shapes = {name: (sc.m,) for name in SHAPES}
     for f in followers:
         for key, kind, agent in subscriptions(sc.graph, sc.estimated, node.run, f.i):
-            if key not in node.inbox.keys:           # two hosted followers may share a neighbour
+            if key not in node.inbox.keys:  # two hosted followers may share a neighbour
                 node.inbox.subscribe(key, kind, agent, shapes)
         for key in (f.cmd_key, f.est_key, f.tel_key):
             node.publisher(key)
     return followers
 
 
-def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bool, expect: list[str],
-                    report_path=None, ready_timeout: float = 60.0) -> int:
+def run_controllers(
+    sc: Scenario,
+    node: Node,
+    agents: list[int],
+    *,
+    lockstep: bool,
+    expect: list[str],
+    report_path=None,
+    ready_timeout: float = 60.0,
+) -> int:
     followers = _prepare(sc, node, agents, lockstep)
     if not node.handshake(expect, ready_timeout):
         return node.handshake_failed(report_path)
@@ -111,15 +125,28 @@ def run_controllers(sc: Scenario, node: Node, agents: list[int], *, lockstep: bo
     for f in followers:
         f.flush(node, force=True)
     timing["wall_s"] = time.perf_counter() - wall0
-    node.write_report(report_path, {
-        "role": "controller", "agents": [i + 1 for i in agents], "timing": timing,
-        "steps": {str(f.i + 1): {"stepped": f.stepped, "stale_measurement": f.reused, "caught_up": f.caught_up,
-                                 "lost": f.lost, "idle": f.idle, "stale_inputs": f.stale_inputs}
-                  for f in followers},
-        "plant_outages": plant_outages,
-        "subscribed": node.inbox.keys,
-        "edges": {key: edges.report(key) for key in node.inbox.keys},
-    })
+    node.write_report(
+        report_path,
+        {
+            "role": "controller",
+            "agents": [i + 1 for i in agents],
+            "timing": timing,
+            "steps": {
+                str(f.i + 1): {
+                    "stepped": f.stepped,
+                    "stale_measurement": f.reused,
+                    "caught_up": f.caught_up,
+                    "lost": f.lost,
+                    "idle": f.idle,
+                    "stale_inputs": f.stale_inputs,
+                }
+                for f in followers
+            },
+            "plant_outages": plant_outages,
+            "subscribed": node.inbox.keys,
+            "edges": {key: edges.report(key) for key in node.inbox.keys},
+        },
+    )
     return 0
 
 
@@ -134,8 +161,9 @@ def _lockstep_loop(node: Node, followers: list[Follower], edges: EdgeTimes) -> i
         if not node.wait_until(lambda k=k: all(inbox.find(key, k) for key in need), timeout=1e9):
             break
         for f in followers:
-            f.start_estimate(node, inbox.find(f.own_key, k)[0],
-                             inbox.find(f.leader_key, k)[0] if f.needs_leader else None)
+            f.start_estimate(
+                node, inbox.find(f.own_key, k)[0], inbox.find(f.leader_key, k)[0] if f.needs_leader else None
+            )
         if not node.wait_until(lambda k=k: all(inbox.find(key, k) for key in need_est), timeout=1e9):
             break
         now = time.time_ns()
@@ -146,8 +174,9 @@ def _lockstep_loop(node: Node, followers: list[Follower], edges: EdgeTimes) -> i
     return k
 
 
-def _real_time_loop(sc: Scenario, node: Node, followers: list[Follower], edges: EdgeTimes,
-                    loop: FixedRateLoop, ready_timeout: float) -> int:
+def _real_time_loop(
+    sc: Scenario, node: Node, followers: list[Follower], edges: EdgeTimes, loop: FixedRateLoop, ready_timeout: float
+) -> int:
     """Every period: poll the inbox and step each follower on the newest samples it has;
     returns how often the plant's liveliness token went away."""
     cap = max(1, int(round(CATCH_UP_S * sc.rate_hz)))
@@ -157,7 +186,7 @@ def _real_time_loop(sc: Scenario, node: Node, followers: list[Follower], edges: 
         k = loop.wait()
         present = node.peer_alive("plant")
         if plant_present and not present:
-            plant_outages += 1                 # noticed ~3 ms after the plant died; we hold
+            plant_outages += 1  # noticed ~3 ms after the plant died; we hold
         plant_present = present
         node.inbox.poll()
         now = time.time_ns()
@@ -172,7 +201,7 @@ def _real_time_step(node: Node, f: Follower, k: int, now: int, edges: EdgeTimes,
     inbox = node.inbox
     items = {key: inbox.latest(key) for key in f.state_keys()}
     if any(item is None for item in items.values()):
-        return                                 # not everything heard yet: hold
+        return  # not everything heard yet: hold
     own_item = items[f.own_key]
     f.start_estimate(node, own_item[0], items[f.leader_key][0] if f.needs_leader else None)
     est_items = {j: inbox.latest(key) for j, key in f.est_keys.items()}
@@ -184,7 +213,7 @@ def _real_time_step(node: Node, f: Follower, k: int, now: int, edges: EdgeTimes,
     own, nbr, leader, est = edges.gather(f, items.__getitem__, now)
     age = {key: (now - item[0].stamp_ns) / 1e9 for key, item in items.items()}
     if f.idle_now(age):
-        f.last_k = None                        # resume with one period, not the spell
+        f.last_k = None  # resume with one period, not the spell
         return
     # The step objects are fixed-rate: one step is one period.  After a stall the loop
     # skipped periods; stepping once would leave the observers' clock behind the plant's,

@@ -7,6 +7,7 @@ recording becomes the same outputs as ``smdob sim``.  Ctrl-C or SIGTERM stops ev
 process within 2 s (SIGTERM, then SIGKILL after 1.5 s) and the recording made so far
 is still turned into outputs.
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -30,15 +31,14 @@ STOP_GRACE_S = 1.5
 FAULT_ACTIONS = ("kill", "term", "restart")
 
 
-def _die_with_parent():                     # Linux: a child gets SIGTERM when the launcher dies
+def _die_with_parent():  # Linux: a child gets SIGTERM when the launcher dies
     try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except OSError:
         pass
 
 
-def plan(sc: Scenario, run: str, groups: list[list[int]], lockstep: bool, config_file=None,
-         tls: bool = False) -> dict:
+def plan(sc: Scenario, run: str, groups: list[list[int]], lockstep: bool, config_file=None, tls: bool = False) -> dict:
     """Who runs, where it listens, what it connects to and subscribes to: the content of run.json.
     ``tls``: TLS endpoints (``tls/localhost:PORT``, the name the certificates carry)."""
     procs = {"plant": {"role": "plant"}}
@@ -54,13 +54,23 @@ def plan(sc: Scenario, run: str, groups: list[list[int]], lockstep: bool, config
         if spec["role"] == "controller":
             own = {f"controller-{a}" for a in spec["agents"]}
             spec["expect"] = ["plant", "recorder", *[c for c in controller_names if c not in own]]
-            spec["subscribed"] = {str(a): [k for k, _, _ in subscriptions(sc.graph, sc.estimated, run, a - 1)]
-                                  for a in spec["agents"]}
+            spec["subscribed"] = {
+                str(a): [k for k, _, _ in subscriptions(sc.graph, sc.estimated, run, a - 1)] for a in spec["agents"]
+            }
         else:
-            spec["expect"] = [*(["plant"] if name != "plant" else []), *controller_names,
-                              *(["recorder"] if name == "plant" else [])]
-    return {"run": run, "prefix": keys.prefix(run), "lockstep": lockstep, "scenario": sc.name,
-            "zenoh_config": str(config_file) if config_file else None, "processes": procs}
+            spec["expect"] = [
+                *(["plant"] if name != "plant" else []),
+                *controller_names,
+                *(["recorder"] if name == "plant" else []),
+            ]
+    return {
+        "run": run,
+        "prefix": keys.prefix(run),
+        "lockstep": lockstep,
+        "scenario": sc.name,
+        "zenoh_config": str(config_file) if config_file else None,
+        "processes": procs,
+    }
 
 
 def parse_faults(specs: list[str], sc: Scenario, per_process: int, lockstep: bool) -> list[tuple[float, str, str]]:
@@ -75,20 +85,35 @@ def parse_faults(specs: list[str], sc: Scenario, per_process: int, lockstep: boo
         except ValueError:
             at = -1.0
         if action not in FAULT_ACTIONS or name not in names or not at >= 0:
-            raise ValueError(f"--fault {spec!r}: expected ACTION:PROCESS@SECONDS with ACTION one of "
-                             f"{', '.join(FAULT_ACTIONS)} and PROCESS one of {', '.join(sorted(names))}")
+            raise ValueError(
+                f"--fault {spec!r}: expected ACTION:PROCESS@SECONDS with ACTION one of "
+                f"{', '.join(FAULT_ACTIONS)} and PROCESS one of {', '.join(sorted(names))}"
+            )
         out.append((at, action, name))
     if out and lockstep:
         raise ValueError("--fault: faults need real time (lockstep waits for every process)")
     return sorted(out)
 
 
-def _argv(name: str, spec: dict, run: str, out_dir: pathlib.Path, lockstep: bool, ready_timeout: float,
-          config: str | None) -> list[str]:
+def _argv(
+    name: str, spec: dict, run: str, out_dir: pathlib.Path, lockstep: bool, ready_timeout: float, config: str | None
+) -> list[str]:
     """The command line of one process of the run."""
-    argv = [sys.executable, "-m", "smdob.cli", spec["role"], str(out_dir / "scenario.json"), "--run", run,
-            "--report", str(out_dir / "reports" / f"{name}.json"),
-            "--expect", ",".join(spec["expect"]), "--ready-timeout", str(ready_timeout)]
+    argv = [
+        sys.executable,
+        "-m",
+        "smdob.cli",
+        spec["role"],
+        str(out_dir / "scenario.json"),
+        "--run",
+        run,
+        "--report",
+        str(out_dir / "reports" / f"{name}.json"),
+        "--expect",
+        ",".join(spec["expect"]),
+        "--ready-timeout",
+        str(ready_timeout),
+    ]
     for ep in spec["listen"]:
         argv += ["--listen", ep]
     for ep in spec["connect"]:
@@ -102,14 +127,27 @@ def _argv(name: str, spec: dict, run: str, out_dir: pathlib.Path, lockstep: bool
     if spec["role"] == "recorder":
         argv += ["--output", str(out_dir / "recording.msgpack")]
     if spec["role"] == "plant" and not lockstep:
-        argv += ["--snapshot", str(out_dir / "state" / "plant-snapshot.npz"),
-                 "--started", str(out_dir / "state" / "plant-started.json")]
+        argv += [
+            "--snapshot",
+            str(out_dir / "state" / "plant-snapshot.npz"),
+            "--started",
+            str(out_dir / "state" / "plant-started.json"),
+        ]
     return argv
 
 
-def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: int = 1,
-           config_file=None, ready_timeout: float = 60.0, access_control: bool | None = None,
-           faults: list[tuple[float, str, str]] = (), tls_dir=None) -> dict:
+def launch(
+    sc: Scenario,
+    out_dir: pathlib.Path,
+    *,
+    lockstep: bool,
+    per_process: int = 1,
+    config_file=None,
+    ready_timeout: float = 60.0,
+    access_control: bool | None = None,
+    faults: list[tuple[float, str, str]] = (),
+    tls_dir=None,
+) -> dict:
     """Run the networked system; return what the post-processing needs.
 
     ``access_control`` (default: on unless a ``config_file`` is given) generates each
@@ -125,17 +163,34 @@ def launch(sc: Scenario, out_dir: pathlib.Path, *, lockstep: bool, per_process: 
     configs = {}
     if access_control or tls_dir is not None:
         if config_file is not None:
-            raise ValueError("--zenoh-config excludes the generated access control and --tls: pass "
-                             "--access-control off, or put them in your configuration")
-        configs = generate(run, info["processes"], flows(sc.graph, sc.estimated, run, info["processes"]),
-                           out_dir, access_control=access_control, tls_dir=tls_dir)
-    for sub in ("logs", "reports", "state"):         # state: the plant's snapshot and start mark
+            raise ValueError(
+                "--zenoh-config excludes the generated access control and --tls: pass "
+                "--access-control off, or put them in your configuration"
+            )
+        configs = generate(
+            run,
+            info["processes"],
+            flows(sc.graph, sc.estimated, run, info["processes"]),
+            out_dir,
+            access_control=access_control,
+            tls_dir=tls_dir,
+        )
+    for sub in ("logs", "reports", "state"):  # state: the plant's snapshot and start mark
         (out_dir / sub).mkdir(parents=True, exist_ok=True)
     (out_dir / "scenario.json").write_text(json.dumps(sc.raw, indent=2) + "\n", encoding="utf-8")
     write_json(out_dir / "run.json", info)
-    argvs = {name: _argv(name, spec, run, out_dir, lockstep, ready_timeout,
-                         str(configs.get(name, config_file)) if (config_file or name in configs) else None)
-             for name, spec in info["processes"].items()}
+    argvs = {
+        name: _argv(
+            name,
+            spec,
+            run,
+            out_dir,
+            lockstep,
+            ready_timeout,
+            str(configs.get(name, config_file)) if (config_file or name in configs) else None,
+        )
+        for name, spec in info["processes"].items()
+    }
     return Supervisor(out_dir, info, argvs, lockstep, faults).run()
 
 
@@ -146,11 +201,11 @@ class Supervisor:
         self.out_dir, self.info, self.argvs, self.lockstep = out_dir, info, argvs, lockstep
         self.procs: dict[str, subprocess.Popen] = {}
         self.pending = list(faults)
-        self.faulted: set[str] = set()             # processes a fault stopped: their exit is no failure
+        self.faulted: set[str] = set()  # processes a fault stopped: their exit is no failure
         self.lives: dict[str, int] = {}
         self.fault_log: list[dict] = []
         info["faults"] = self.fault_log
-        self.asked = False                         # a SIGINT or SIGTERM came
+        self.asked = False  # a SIGINT or SIGTERM came
 
     def run(self) -> dict:
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -163,25 +218,36 @@ class Supervisor:
             write_json(self.out_dir / "run.json", self.info)
             failed = self.watch()
             if not self.asked and failed is None:
-                time.sleep(0.3)                   # let the last telemetry reach the recorder
+                time.sleep(0.3)  # let the last telemetry reach the recorder
         finally:
             stopped = stop_all(self.procs)
             for s, h in old.items():
                 signal.signal(s, h)
             if self.fault_log:
-                write_json(self.out_dir / "run.json", self.info)   # with the faults and the restarted pids
-        return {"run": self.info["run"], "info": self.info, "wall_s": time.perf_counter() - wall0,
-                "interrupted": self.asked, "failed": failed,
-                "exit_codes": {n: p.returncode for n, p in self.procs.items()}, "stopped": stopped}
+                write_json(self.out_dir / "run.json", self.info)  # with the faults and the restarted pids
+        return {
+            "run": self.info["run"],
+            "info": self.info,
+            "wall_s": time.perf_counter() - wall0,
+            "interrupted": self.asked,
+            "failed": failed,
+            "exit_codes": {n: p.returncode for n, p in self.procs.items()},
+            "stopped": stopped,
+        }
 
     def _on_signal(self, signum, frame):
         self.asked = True
 
     def spawn(self, name: str, argv: list[str], suffix: str = "") -> None:
         log = open(self.out_dir / "logs" / f"{name}{suffix}.log", "w")
-        self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                            preexec_fn=_die_with_parent,
-                                            env={**os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1"})
+        self.procs[name] = subprocess.Popen(
+            argv,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            preexec_fn=_die_with_parent,
+            env={**os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1"},
+        )
         log.close()
 
     def inject(self, action: str, name: str) -> None:
@@ -190,14 +256,14 @@ class Supervisor:
             self.faulted.add(name)
             if p.poll() is None:
                 p.send_signal(signal.SIGKILL if action == "kill" else signal.SIGTERM)
-        else:                              # restart: a fresh process with the same arguments
+        else:  # restart: a fresh process with the same arguments
             if p.poll() is None:
                 p.kill()
             p.wait()
             self.lives[name] = self.lives.get(name, 0) + 1
             suffix = f"-restart{self.lives[name]}"
             argv = list(self.argvs[name])
-            at = argv.index("--report") + 1           # the new lifetime reports apart
+            at = argv.index("--report") + 1  # the new lifetime reports apart
             argv[at] = str(self.out_dir / "reports" / f"{name}{suffix}.json")
             if name == "plant":
                 argv += ["--resume", str(self.out_dir / "state" / "plant-snapshot.npz")]
@@ -217,7 +283,7 @@ class Supervisor:
                 try:
                     t_start = json.loads(started_file.read_text())["wall_time"]
                 except (ValueError, KeyError):
-                    pass                          # being written
+                    pass  # being written
             while self.pending and t_start is not None and time.time() >= t_start + self.pending[0][0]:
                 _, action, name = self.pending.pop(0)
                 self.inject(action, name)
@@ -225,10 +291,10 @@ class Supervisor:
             if code is not None and "plant" not in self.faulted:
                 return f"plant exited with status {code}" if code != 0 else self._dead_early()
             if code is not None and not any(a == "restart" and n == "plant" for _, a, n in self.pending):
-                return self._dead_early()         # the plant was stopped for good: so is the run
+                return self._dead_early()  # the plant was stopped for good: so is the run
             if procs["recorder"].poll() is not None and "recorder" not in self.faulted:
                 return f"recorder exited early with status {procs['recorder'].returncode}"
-            if self.lockstep:                     # lockstep cannot go on without every follower
+            if self.lockstep:  # lockstep cannot go on without every follower
                 dead = [n for n, p in procs.items() if p.poll() is not None]
                 if dead:
                     return f"{dead[0]} exited early with status {procs[dead[0]].returncode}"
@@ -259,7 +325,7 @@ def stop_all(procs: dict) -> dict:
             p.wait(max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
             pass
-    stopped_s = time.monotonic() - t0          # until every child had exited or was due a SIGKILL
+    stopped_s = time.monotonic() - t0  # until every child had exited or was due a SIGKILL
     killed = []
     for name, p in procs.items():
         if p.poll() is None:

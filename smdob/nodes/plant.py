@@ -13,6 +13,7 @@ missed periods with the held commands and publishes only the newest state.
 Lockstep: tick k publishes the state at t_k and waits for every follower's command
 computed from it, so the run computes exactly what ``smdob sim`` computes.
 """
+
 from __future__ import annotations
 
 import json
@@ -47,7 +48,7 @@ class PlantProcess:
 
     def __init__(self, sc: Scenario, node: Node, resume=None):
         self.sc, self.node, self.run, n, m = sc, node, node.run, sc.n, sc.m
-        build_plant(sc).step(np.zeros((n, m)))       # load the compiled RK4 before the first tick
+        build_plant(sc).step(np.zeros((n, m)))  # load the compiled RK4 before the first tick
         self.plant = build_plant(sc)
         self.safe = np.full((n, m), sc.guard.safe_command)
         self.held = self.safe.copy()
@@ -62,7 +63,7 @@ class PlantProcess:
         self.fallback_ticks = np.zeros(n, dtype=int)
         self.last_seq = [-1] * n
         self.refused = [0] * n
-        self.latency, self.cmd_net = Recent(), Recent()      # bounded: a run may last hours
+        self.latency, self.cmd_net = Recent(), Recent()  # bounded: a run may last hours
         self.batch = telemetry_batch(sc.rate_hz)
         self.tel = {name: [] for name in TELEMETRY}
 
@@ -99,7 +100,7 @@ class PlantProcess:
             self.last_seq[i] = msg.seq
             self.latency.append((arrival - int(msg.scalars["state_stamp_ns"])) / 1e9)
             self.cmd_net.append((arrival - msg.stamp_ns) / 1e9)
-            self.refused[i] += not ok            # counted once per command, held every tick
+            self.refused[i] += not ok  # counted once per command, held every tick
         return (vr if ok else self.safe[i]), not ok
 
     def record(self, fallback: np.ndarray, u: np.ndarray | None = None) -> None:
@@ -109,16 +110,29 @@ class PlantProcess:
         if u is None:
             u = np.ascontiguousarray(plant.saturation.apply(self.held))
         x0, v0 = plant.leader_state()
-        for name, value in (("ticks", float(plant.tick)), ("x", plant.x.copy()), ("v", plant.v.copy()),
-                            ("x0", x0), ("v0", v0), ("u", u), ("fallback", fallback)):
+        for name, value in (
+            ("ticks", float(plant.tick)),
+            ("x", plant.x.copy()),
+            ("v", plant.v.copy()),
+            ("x0", x0),
+            ("v0", v0),
+            ("u", u),
+            ("fallback", fallback),
+        ):
             self.tel[name].append(value)
 
     def flush(self, force: bool = False) -> None:
         tel = self.tel
         if tel["ticks"] and (force or len(tel["ticks"]) >= self.batch):
             tick0 = int(tel["ticks"][0])
-            self.node.publish(keys.plant_telemetry(self.run), "plant", 0, tick0, tick0 / self.sc.rate_hz,
-                              {name: np.array(vals, dtype=float) for name, vals in tel.items()})
+            self.node.publish(
+                keys.plant_telemetry(self.run),
+                "plant",
+                0,
+                tick0,
+                tick0 / self.sc.rate_hz,
+                {name: np.array(vals, dtype=float) for name, vals in tel.items()},
+            )
             for vals in tel.values():
                 vals.clear()
 
@@ -134,20 +148,36 @@ class PlantProcess:
         n, m = self.sc.n, self.sc.m
         if not self.node.stop.is_set() and self.plant.tick >= ticks:
             self.publish_state(self.plant.tick)
-            self.record(np.zeros(n, dtype=bool), u=np.zeros((n, m)))   # no input after the end
+            self.record(np.zeros(n, dtype=bool), u=np.zeros((n, m)))  # no input after the end
         self.flush(force=True)
 
     def report(self, timing: dict, stuck: bool) -> dict:
-        return {"role": "plant", "ticks": self.plant.tick, "timing": timing, "stuck": stuck,
-                "fallback_ticks": self.fallback_ticks.tolist(), "refused_commands": self.refused,
-                "resumed_from_tick": self.resumed_from,
-                "sensor_to_command_latency_s": quantiles(self.latency),
-                "command_network_s": quantiles(self.cmd_net)}
+        return {
+            "role": "plant",
+            "ticks": self.plant.tick,
+            "timing": timing,
+            "stuck": stuck,
+            "fallback_ticks": self.fallback_ticks.tolist(),
+            "refused_commands": self.refused,
+            "resumed_from_tick": self.resumed_from,
+            "sensor_to_command_latency_s": quantiles(self.latency),
+            "command_network_s": quantiles(self.cmd_net),
+        }
 
 
-def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: list[str],
-              report_path=None, ready_timeout: float = 60.0, snapshot=None, resume=None,
-              started=None) -> int:
+def run_plant(
+    sc: Scenario,
+    node: Node,
+    *,
+    lockstep: bool,
+    ticks: int,
+    expect: list[str],
+    report_path=None,
+    ready_timeout: float = 60.0,
+    snapshot=None,
+    resume=None,
+    started=None,
+) -> int:
     """``snapshot``: a file the plant saves its state to every 0.1 s of run; ``resume``: a
     snapshot to start from instead of the initial conditions (a restarted simulator: the
     agents' physical state is kept); ``started``: a file written at the first tick."""
@@ -172,7 +202,7 @@ def run_plant(sc: Scenario, node: Node, *, lockstep: bool, ticks: int, expect: l
     proc.finish(ticks)
     timing["wall_s"] = time.perf_counter() - wall0
     node.write_report(report_path, proc.report(timing, stuck))
-    return 4 if stuck else 0            # lockstep: a follower's command never came
+    return 4 if stuck else 0  # lockstep: a follower's command never came
 
 
 def _mark_started(path, tick: int) -> None:
@@ -201,11 +231,11 @@ def _real_time_loop(proc: PlantProcess, loop: FixedRateLoop, ticks: int, snapsho
     sc, node, plant, n = proc.sc, proc.node, proc.plant, proc.sc.n
     timeout_ns = int(sc.guard.command_timeout_s * 1e9)
     snapshot_every = max(1, int(round(sc.rate_hz / 10)))
-    k0 = plant.tick                                   # 0, or the resumed snapshot's tick
-    held_fb = np.ones(n, dtype=bool)                  # before any command: the safe one
+    k0 = plant.tick  # 0, or the resumed snapshot's tick
+    held_fb = np.ones(n, dtype=bool)  # before any command: the safe one
     while plant.tick < ticks and not node.stop.is_set():
         k = min(loop.wait() + k0, ticks)
-        while plant.tick < k:                         # a stall: the hardware kept moving
+        while plant.tick < k:  # a stall: the hardware kept moving
             proc.record(held_fb)
             plant.step(proc.held)
         if k >= ticks:
@@ -217,10 +247,10 @@ def _real_time_loop(proc: PlantProcess, loop: FixedRateLoop, ticks: int, snapsho
         for i in range(n):
             item = node.inbox.latest(proc.cmd_keys[i])
             if item is None or now - item[1] > timeout_ns:
-                proc.held[i], fallback[i] = proc.safe[i], True    # watchdog: no fresh command
+                proc.held[i], fallback[i] = proc.safe[i], True  # watchdog: no fresh command
             else:
                 proc.held[i], fallback[i] = proc.take(i, item)
-        held_fb = fallback                            # what the held commands are, for catch-up rows
+        held_fb = fallback  # what the held commands are, for catch-up rows
         proc.advance(fallback)
         if snapshot is not None and plant.tick % snapshot_every == 0:
             save_snapshot(snapshot, plant, proc.held)

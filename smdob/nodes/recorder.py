@@ -7,6 +7,7 @@ control traffic) into a large FIFO, drains it every 20 ms into the recording and
 Python runs in zenoh's threads.  SIGTERM drains, flushes and closes, so everything
 received up to then is on disk and readable.
 """
+
 from __future__ import annotations
 
 import zenoh
@@ -16,13 +17,13 @@ from transport.inbox import arrival_ns
 from transport.node import Node
 from transport.recording import RecordingWriter
 
-
-FIFO = 1 << 17        # samples; about 20 ms of a run is a few hundred
+FIFO = 1 << 17  # samples; about 20 ms of a run is a few hundred
 
 
 def run_recorder(node: Node, path, *, expect: list[str], report_path=None, ready_timeout: float = 60.0) -> int:
-    subs = [node.session.declare_subscriber(key, zenoh.handlers.FifoChannel(FIFO))
-            for key in keys.all_telemetry(node.run)]
+    subs = [
+        node.session.declare_subscriber(key, zenoh.handlers.FifoChannel(FIFO)) for key in keys.all_telemetry(node.run)
+    ]
     writer = RecordingWriter(path)
     if not node.handshake(expect, ready_timeout):
         for sub in subs:
@@ -38,7 +39,7 @@ def run_recorder(node: Node, path, *, expect: list[str], report_path=None, ready
 
     while not node.stop.wait(0.02):
         drain()
-    drain()                                  # what arrived up to the stop, then no more
+    drain()  # what arrived up to the stop, then no more
     for sub in subs:
         sub.undeclare()
     writer.close()

@@ -11,6 +11,7 @@ Only the valid part of a run is drawn (``ticks_run`` ticks; the rest is NaN when
 run diverged).  Long runs are thinned with a min/max envelope per bucket, so that
 extremes and the chattering band stay visible at any length.
 """
+
 from __future__ import annotations
 
 import pathlib
@@ -21,11 +22,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .trajectories import Trajectories  # noqa: E402
 from ..scenario import Scenario  # noqa: E402
+from .trajectories import Trajectories  # noqa: E402
 
 MAX_POINTS = 4000
-SMOOTH_S = 0.1          # running mean drawn over the chattering of Figures 2 and 5
+SMOOTH_S = 0.1  # running mean drawn over the chattering of Figures 2 and 5
 FIGSIZE = (8.0, 4.5)
 DPI = 120
 
@@ -56,15 +57,15 @@ def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tupl
     n = y.shape[0]
     if n <= max_points:
         return t, y
-    buckets = max(1, (max_points - 2) // 2)             # room for the first and last samples
-    size = -(-n // buckets)                              # ceil(n / buckets)
+    buckets = max(1, (max_points - 2) // 2)  # room for the first and last samples
+    size = -(-n // buckets)  # ceil(n / buckets)
     rows = -(-n // size)
-    idx = np.minimum(np.arange(rows * size), n - 1).reshape(rows, size)   # pad with the last sample
+    idx = np.minimum(np.arange(rows * size), n - 1).reshape(rows, size)  # pad with the last sample
     block = y[idx]
     i_min = idx[np.arange(rows), block.argmin(axis=1)]
     i_max = idx[np.arange(rows), block.argmax(axis=1)]
     keep = np.stack([np.minimum(i_min, i_max), np.maximum(i_min, i_max)], axis=1).ravel()
-    keep = np.unique(np.concatenate(([0], keep, [n - 1])))   # sorted, so still in time order
+    keep = np.unique(np.concatenate(([0], keep, [n - 1])))  # sorted, so still in time order
     return t[keep], y[keep]
 
 
@@ -102,9 +103,18 @@ def _bounds(sc: Scenario, c: int) -> list[float]:
     return sorted(set(np.unique(lo).tolist()) | set(np.unique(hi).tolist()))
 
 
-def _draw(sc: Scenario, number: int, path: pathlib.Path, t: np.ndarray, series: np.ndarray | None,
-          ylabel: str, leader: np.ndarray | None = None, bounds: bool = False, note: str = "",
-          smooth_s: float | None = None) -> pathlib.Path:
+def _draw(
+    sc: Scenario,
+    number: int,
+    path: pathlib.Path,
+    t: np.ndarray,
+    series: np.ndarray | None,
+    ylabel: str,
+    leader: np.ndarray | None = None,
+    bounds: bool = False,
+    note: str = "",
+    smooth_s: float | None = None,
+) -> pathlib.Path:
     """One figure: a subplot row per component, a line per follower; save as PNG and close.
 
     ``smooth_s``: for chattering signals, draw the raw band faintly and a running mean
@@ -123,9 +133,13 @@ def _draw(sc: Scenario, number: int, path: pathlib.Path, t: np.ndarray, series: 
                 if smooth_s is None:
                     ax.plot(*envelope(t, series[:, i, c]), lw=0.8, label=f"agent {i + 1}")
                     continue
-                raw, = ax.plot(*envelope(t, series[:, i, c]), lw=0.5, alpha=0.25)
-                ax.plot(*envelope(t, moving_mean(t, series[:, i, c], smooth_s)), lw=1.2,
-                        color=raw.get_color(), label=f"agent {i + 1} ({smooth_s:g} s mean)")
+                (raw,) = ax.plot(*envelope(t, series[:, i, c]), lw=0.5, alpha=0.25)
+                ax.plot(
+                    *envelope(t, moving_mean(t, series[:, i, c], smooth_s)),
+                    lw=1.2,
+                    color=raw.get_color(),
+                    label=f"agent {i + 1} ({smooth_s:g} s mean)",
+                )
             if leader is not None:
                 ax.plot(*envelope(t, leader[:, c]), "k--", lw=1.0, label="leader")
             if bounds:

@@ -1,10 +1,11 @@
 """Summary figures of a run: tracking, estimation, saturation, over the tail of the run."""
+
 from __future__ import annotations
 
 import numpy as np
 
-from .trajectories import Trajectories
 from ..scenario import Scenario
+from .trajectories import Trajectories
 
 
 def _rms(a: np.ndarray) -> float:
@@ -29,8 +30,13 @@ def summarize(sc: Scenario, tr: Trajectories) -> dict:
     finished = tr.ticks_run == ticks
     xs = tr.x[: tr.ticks_run + 1] if finished else tr.x[: tr.ticks_run]
     vs = tr.v[: len(xs)]
-    stable = bool(finished and np.all(np.isfinite(xs)) and np.all(np.isfinite(vs))
-                  and np.abs(xs).max() <= sc.divergence_bound and np.abs(vs).max() <= sc.divergence_bound)
+    stable = bool(
+        finished
+        and np.all(np.isfinite(xs))
+        and np.all(np.isfinite(vs))
+        and np.abs(xs).max() <= sc.divergence_bound
+        and np.abs(vs).max() <= sc.divergence_bound
+    )
     out = {
         "scenario": sc.name,
         "protocol": sc.protocol.protocol,

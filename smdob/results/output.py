@@ -1,4 +1,5 @@
 """What a run leaves on disk and on the terminal: summary.json, trajectories.npz, figures, a table."""
+
 from __future__ import annotations
 
 import json
@@ -7,8 +8,8 @@ import time
 
 import numpy as np
 
-from .trajectories import Trajectories
 from ..scenario import Scenario
+from .trajectories import Trajectories
 
 TABLE_KEYS = (
     ("stable", "stable"),
@@ -26,8 +27,9 @@ def default_out_dir(sc: Scenario, root: str | pathlib.Path = "runs") -> pathlib.
     return pathlib.Path(root) / f"{sc.name}-{sc.protocol.protocol}-{stamp}"
 
 
-def write_run(sc: Scenario, tr: Trajectories, summary: dict, out_dir: pathlib.Path,
-              figures: bool = True) -> list[pathlib.Path]:
+def write_run(
+    sc: Scenario, tr: Trajectories, summary: dict, out_dir: pathlib.Path, figures: bool = True
+) -> list[pathlib.Path]:
     """Write summary.json, scenario.json (the scenario as run), trajectories.npz and the figures."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
@@ -35,7 +37,8 @@ def write_run(sc: Scenario, tr: Trajectories, summary: dict, out_dir: pathlib.Pa
     np.savez_compressed(out_dir / "trajectories.npz", **tr.arrays())
     written = [out_dir / "summary.json", out_dir / "scenario.json", out_dir / "trajectories.npz"]
     if figures:
-        from .figures import write_figures   # matplotlib only when figures are wanted
+        from .figures import write_figures  # matplotlib only when figures are wanted
+
         written += write_figures(sc, tr, out_dir)
     return written
 
@@ -52,8 +55,10 @@ def _fmt(value) -> str:
 
 def table(summary: dict) -> str:
     """The few numbers a person reads first, one per line."""
-    head = f"{summary['scenario']}: protocol {summary['protocol']}, leader velocity " \
-           f"{summary['leader_velocity']}, {summary['duration_s']:g} s at {summary['rate_hz']:g} Hz"
+    head = (
+        f"{summary['scenario']}: protocol {summary['protocol']}, leader velocity "
+        f"{summary['leader_velocity']}, {summary['duration_s']:g} s at {summary['rate_hz']:g} Hz"
+    )
     width = max(len(label) for _, label in TABLE_KEYS)
     rows = [f"  {label:<{width}}  {_fmt(summary.get(key))}" for key, label in TABLE_KEYS]
     return "\n".join([head, *rows])

@@ -7,6 +7,7 @@ estimates from the controllers' telemetry, indexed by the tick of the state they
 Exogenous signals (the unmatched disturbance) come from the scenario.  Ticks that
 nobody reported stay NaN.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -15,12 +16,13 @@ from transport import keys
 from transport.messages import DecodeError, decode
 from transport.recording import read_recording
 
-from .trajectories import Trajectories
 from ..scenario import Scenario
+from .trajectories import Trajectories
 
 
-def trajectories_from_recording(sc: Scenario, path, ticks: int, wall_s: float = float("nan"),
-                                run: str | None = None) -> tuple[Trajectories, dict]:
+def trajectories_from_recording(
+    sc: Scenario, path, ticks: int, wall_s: float = float("nan"), run: str | None = None
+) -> tuple[Trajectories, dict]:
     """``run``: keep only frames of this run id (a recording of another run is ignored)."""
     n, m = sc.n, sc.m
     shape_t = (ticks + 1, n, m)
@@ -35,8 +37,10 @@ def trajectories_from_recording(sc: Scenario, path, ticks: int, wall_s: float = 
     fallback = np.zeros((ticks, n), dtype=bool)
     stats = {"frames": 0, "rejected": 0}
     prefix = keys.prefix(run) + "/" if run else ""
-    rows = {"plant": {"x": (n, m), "v": (n, m), "x0": (m,), "v0": (m,), "u": (n, m), "fallback": (n,)},
-            "telemetry": {"vr": (m,), "sliding": (m,), "dh_hat": (m,), "w": (m,)}}
+    rows = {
+        "plant": {"x": (n, m), "v": (n, m), "x0": (m,), "v0": (m,), "u": (n, m), "fallback": (n,)},
+        "telemetry": {"vr": (m,), "sliding": (m,), "dh_hat": (m,), "w": (m,)},
+    }
     for key, _arrival, payload in read_recording(path):
         stats["frames"] += 1
         try:
@@ -69,8 +73,22 @@ def trajectories_from_recording(sc: Scenario, path, ticks: int, wall_s: float = 
     dh = sc.plant.unmatched.values(t)
     done = np.flatnonzero(np.all(np.isfinite(x.reshape(ticks + 1, -1)), axis=1))
     ticks_run = int(done.max()) if done.size else 0
-    clipped = sc.plant.saturation.clipped(vr)      # a NaN (no command that tick) is not clipped
-    tr = Trajectories(t=t, x=x, v=v, x0=x0, v0=v0, dh=dh, vr=vr, u=u, clipped=clipped, sliding=sliding,
-                      dh_hat=dh_hat, w=w, ticks_run=ticks_run, wall_s=wall_s)
+    clipped = sc.plant.saturation.clipped(vr)  # a NaN (no command that tick) is not clipped
+    tr = Trajectories(
+        t=t,
+        x=x,
+        v=v,
+        x0=x0,
+        v0=v0,
+        dh=dh,
+        vr=vr,
+        u=u,
+        clipped=clipped,
+        sliding=sliding,
+        dh_hat=dh_hat,
+        w=w,
+        ticks_run=ticks_run,
+        wall_s=wall_s,
+    )
     stats["fallback_ticks"] = fallback.sum(axis=0).tolist()
     return tr, stats

@@ -1,11 +1,34 @@
 """Scenario files: TOML in, typed and validated parts out; errors name the dotted key."""
+
 from .build import LeaderVelocityWarning, apply_set, build, build_plant, load, parse_value
 from .fields import ScenarioError
-from .parts import (CHANNELS, CONTROLLER_DEFAULTS, STALE_POLICIES, CommandGuard, MetricsPart, NetworkPart,
-                    PlantPart, Scenario, StalePolicy)
+from .parts import (
+    CHANNELS,
+    CONTROLLER_DEFAULTS,
+    STALE_POLICIES,
+    CommandGuard,
+    MetricsPart,
+    NetworkPart,
+    PlantPart,
+    Scenario,
+    StalePolicy,
+)
 
 __all__ = [
-    "CHANNELS", "CONTROLLER_DEFAULTS", "STALE_POLICIES", "CommandGuard", "LeaderVelocityWarning", "MetricsPart",
-    "NetworkPart", "PlantPart", "Scenario", "ScenarioError", "StalePolicy", "apply_set", "build", "build_plant",
-    "load", "parse_value",
+    "CHANNELS",
+    "CONTROLLER_DEFAULTS",
+    "STALE_POLICIES",
+    "CommandGuard",
+    "LeaderVelocityWarning",
+    "MetricsPart",
+    "NetworkPart",
+    "PlantPart",
+    "Scenario",
+    "ScenarioError",
+    "StalePolicy",
+    "apply_set",
+    "build",
+    "build_plant",
+    "load",
+    "parse_value",
 ]

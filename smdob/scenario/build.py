@@ -7,6 +7,7 @@ one line and exit with status 2.  ``--set KEY=VALUE`` overrides take dotted keys
 values (a bare word is taken as a string, so ``--set controller.protocol=none`` works
 unquoted).
 """
+
 from __future__ import annotations
 
 import copy
@@ -26,8 +27,7 @@ from plant_sim.saturation import make_saturation
 from ..wiring import edge_names
 from .fields import ScenarioError, initial_state, matrix, number, string, table, vector
 from .network import network_part
-from .parts import (CONTROLLER_DEFAULTS, STALE_POLICIES, CommandGuard, MetricsPart, PlantPart, Scenario,
-                    StalePolicy)
+from .parts import CONTROLLER_DEFAULTS, STALE_POLICIES, CommandGuard, MetricsPart, PlantPart, Scenario, StalePolicy
 
 
 class LeaderVelocityWarning(UserWarning):
@@ -36,12 +36,21 @@ class LeaderVelocityWarning(UserWarning):
 
 # Allowed keys per table
 SCHEMA = {
-    "": {"name", "description", "duration_s", "seed", "graph", "plant", "leader", "controller", "metrics",
-         "network"},
+    "": {"name", "description", "duration_s", "seed", "graph", "plant", "leader", "controller", "metrics", "network"},
     "network": {"seed", "default", "sensor", "neighbour", "command", "leader", "edge"},
     "graph": {"adjacency", "pinning"},
-    "plant": {"dynamics", "x0", "v0", "saturation", "unmatched", "matched", "substeps",
-              "command_timeout_s", "safe_command", "max_command"},
+    "plant": {
+        "dynamics",
+        "x0",
+        "v0",
+        "saturation",
+        "unmatched",
+        "matched",
+        "substeps",
+        "command_timeout_s",
+        "safe_command",
+        "max_command",
+    },
     "controller": {*CONTROLLER_DEFAULTS, "rate_bound_x", "rate_bound_alpha", "stale_timeout_s", "stale_policy"},
     "metrics": {"tail_s", "divergence_bound"},
 }
@@ -83,17 +92,38 @@ def build(raw: dict) -> Scenario:
     stale = _stale(c)
     protocol, leader_velocity = _controller(c)
     if leader_velocity.mode == "estimated" and not leader_velocity.beta > leader.accel_bound():
-        warnings.warn(f"controller.leader_velocity_gain = {leader_velocity.beta:g} is not above the "
-                      f"leader's peak acceleration {leader.accel_bound():.4g}: the neighbours-only "
-                      "estimate of v0 need not converge (Cao and Ren need beta > sup |u0|)",
-                      LeaderVelocityWarning, stacklevel=2)
+        warnings.warn(
+            f"controller.leader_velocity_gain = {leader_velocity.beta:g} is not above the "
+            f"leader's peak acceleration {leader.accel_bound():.4g}: the neighbours-only "
+            "estimate of v0 need not converge (Cao and Ren need beta > sup |u0|)",
+            LeaderVelocityWarning,
+            stacklevel=2,
+        )
     metrics = _metrics(table("metrics", raw.get("metrics", {}), SCHEMA["metrics"]), duration)
     estimated = leader_velocity.mode == "estimated"
-    network = (network_part(table("network", raw["network"], SCHEMA["network"]), edge_names(graph, estimated))
-               if "network" in raw else None)
-    return Scenario(raw=raw, name=name, duration_s=duration, graph=graph, n=n, m=m, x0=x0, v0=v0,
-                    plant=plant, guard=guard, leader=leader, protocol=protocol, leader_velocity=leader_velocity,
-                    metrics=metrics, network=network, stale=stale)
+    network = (
+        network_part(table("network", raw["network"], SCHEMA["network"]), edge_names(graph, estimated))
+        if "network" in raw
+        else None
+    )
+    return Scenario(
+        raw=raw,
+        name=name,
+        duration_s=duration,
+        graph=graph,
+        n=n,
+        m=m,
+        x0=x0,
+        v0=v0,
+        plant=plant,
+        guard=guard,
+        leader=leader,
+        protocol=protocol,
+        leader_velocity=leader_velocity,
+        metrics=metrics,
+        network=network,
+        stale=stale,
+    )
 
 
 def _graph(g: dict) -> Graph:
@@ -114,10 +144,12 @@ def _graph(g: dict) -> Graph:
 def _guard(p: dict) -> CommandGuard:
     d = CommandGuard()
     return CommandGuard(
-        command_timeout_s=float(number("plant.command_timeout_s", p.get("command_timeout_s", d.command_timeout_s),
-                                       positive=True)),
+        command_timeout_s=float(
+            number("plant.command_timeout_s", p.get("command_timeout_s", d.command_timeout_s), positive=True)
+        ),
         safe_command=float(number("plant.safe_command", p.get("safe_command", d.safe_command))),
-        max_command=float(number("plant.max_command", p.get("max_command", d.max_command), positive=True)))
+        max_command=float(number("plant.max_command", p.get("max_command", d.max_command), positive=True)),
+    )
 
 
 def _substeps(p: dict) -> int:
@@ -131,11 +163,13 @@ def _plant(p: dict, n: int, m: int, substeps: int) -> PlantPart:
     dyn = p.get("dynamics", {"kind": "van_der_pol"})
     if isinstance(dyn, str):
         dyn = {"kind": dyn}
-    return PlantPart(dynamics=make_dynamics(dyn, n, m),
-                     unmatched=make_disturbance(p.get("unmatched", False), n, m, "plant.unmatched"),
-                     matched=make_disturbance(p.get("matched", False), n, m, "plant.matched"),
-                     saturation=make_saturation(p.get("saturation", False), "plant.saturation"),
-                     substeps=substeps)
+    return PlantPart(
+        dynamics=make_dynamics(dyn, n, m),
+        unmatched=make_disturbance(p.get("unmatched", False), n, m, "plant.unmatched"),
+        matched=make_disturbance(p.get("matched", False), n, m, "plant.matched"),
+        saturation=make_saturation(p.get("saturation", False), "plant.saturation"),
+        substeps=substeps,
+    )
 
 
 def _stale(c: dict) -> StalePolicy:
@@ -156,8 +190,9 @@ def _metrics(metrics: dict, duration: float) -> MetricsPart:
             raise ScenarioError(f"metrics.tail_s: {tail} is longer than duration_s = {duration}")
     else:
         tail = min(d.tail_s, duration)
-    bound = float(number("metrics.divergence_bound", metrics.get("divergence_bound", d.divergence_bound),
-                         positive=True))
+    bound = float(
+        number("metrics.divergence_bound", metrics.get("divergence_bound", d.divergence_bound), positive=True)
+    )
     return MetricsPart(tail, bound)
 
 
@@ -174,22 +209,49 @@ def _controller(c: dict) -> tuple[ProtocolParams, LeaderVelocityParams]:
 def _controller_params(c: dict) -> tuple[ProtocolParams, LeaderVelocityParams]:
     for key in ("protocol", "init", "scheme", "eso_sign", "leader_velocity"):
         string(f"controller.{key}", c[key])
-    for key in ("rate_hz", "eta", "k", "rho1", "lam1", "rho2", "rho3", "rho4", "lam3", "rho5", "rho6",
-                "leader_velocity_gain"):
+    for key in (
+        "rate_hz",
+        "eta",
+        "k",
+        "rho1",
+        "lam1",
+        "rho2",
+        "rho3",
+        "rho4",
+        "lam3",
+        "rho5",
+        "rho6",
+        "leader_velocity_gain",
+    ):
         number(f"controller.{key}", c[key])
     bounds = {}
     for key in ("rate_bound_x", "rate_bound_alpha"):
         if key in c:
             bounds[key] = float(number(f"controller.{key}", c[key]))
     protocol = ProtocolParams(
-        protocol=c["protocol"], rate_hz=float(c["rate_hz"]), eta=float(c["eta"]), k=float(c["k"]),
+        protocol=c["protocol"],
+        rate_hz=float(c["rate_hz"]),
+        eta=float(c["eta"]),
+        k=float(c["k"]),
         eso_x=EsoParams(float(c["rho1"]), float(c["lam1"]), ("controller.rho1", "controller.lam1")),
-        smdob_x=SmdobParams(float(c["rho2"]), float(c["rho3"]), ("controller.rho2", "controller.rho3"),
-                            bounds.get("rate_bound_x"), "controller.rate_bound_x"),
+        smdob_x=SmdobParams(
+            float(c["rho2"]),
+            float(c["rho3"]),
+            ("controller.rho2", "controller.rho3"),
+            bounds.get("rate_bound_x"),
+            "controller.rate_bound_x",
+        ),
         eso_alpha=EsoParams(float(c["rho4"]), float(c["lam3"]), ("controller.rho4", "controller.lam3")),
-        smdob_alpha=SmdobParams(float(c["rho5"]), float(c["rho6"]), ("controller.rho5", "controller.rho6"),
-                                bounds.get("rate_bound_alpha"), "controller.rate_bound_alpha"),
-        init=c["init"], scheme=c["scheme"], eso_sign=c["eso_sign"],
+        smdob_alpha=SmdobParams(
+            float(c["rho5"]),
+            float(c["rho6"]),
+            ("controller.rho5", "controller.rho6"),
+            bounds.get("rate_bound_alpha"),
+            "controller.rate_bound_alpha",
+        ),
+        init=c["init"],
+        scheme=c["scheme"],
+        eso_sign=c["eso_sign"],
     )
     return protocol, LeaderVelocityParams(c["leader_velocity"], float(c["leader_velocity_gain"]))
 
@@ -197,8 +259,7 @@ def _controller_params(c: dict) -> tuple[ProtocolParams, LeaderVelocityParams]:
 def build_plant(sc: Scenario) -> Plant:
     """The scenario's plant at its initial state, stepping at the control rate."""
     p = sc.plant
-    return Plant(p.dynamics, p.unmatched, p.matched, p.saturation, sc.leader, sc.x0, sc.v0, sc.rate_hz,
-                 p.substeps)
+    return Plant(p.dynamics, p.unmatched, p.matched, p.saturation, sc.leader, sc.x0, sc.v0, sc.rate_hz, p.substeps)
 
 
 def parse_value(text: str):
@@ -215,12 +276,12 @@ def apply_set(raw: dict, assignment: str) -> None:
     key = key.strip()
     if not sep or not key:
         raise ScenarioError(f"--set {assignment!r}: expected KEY=VALUE with a dotted key")
-    parts = [p.strip('"') for p in re.findall(r'"[^"]*"|[^.]+', key)]   # a."b.c".d: quoted parts keep dots
+    parts = [p.strip('"') for p in re.findall(r'"[^"]*"|[^.]+', key)]  # a."b.c".d: quoted parts keep dots
     node = raw
     for i, part in enumerate(parts[:-1]):
         child = node.setdefault(part, {})
         if not isinstance(child, dict):
-            raise ScenarioError(f"{'.'.join(parts[:i + 1])}: is not a table, cannot set {key}")
+            raise ScenarioError(f"{'.'.join(parts[: i + 1])}: is not a table, cannot set {key}")
         node = child
     node[parts[-1]] = parse_value(text.strip())
 

@@ -1,5 +1,6 @@
 """Checkers for the values of a scenario table: each returns the checked value or raises
 :class:`ScenarioError` whose message starts with the dotted key at fault."""
+
 from __future__ import annotations
 
 import math

@@ -1,6 +1,7 @@
 """``[network]``: a seed, a ``default`` channel, per-channel overrides of it, and per-edge
 overrides of those (``[network.edge."neighbour:2->1"]``), each a
 :class:`transport.impairment.ChannelModel`."""
+
 from __future__ import annotations
 
 from transport.impairment import ChannelModel, GilbertElliott

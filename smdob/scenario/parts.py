@@ -3,6 +3,7 @@
 Table 1's gains and the protocol's defaults live in :class:`controller.ProtocolParams`;
 the controller table's defaults below are read off it, so they cannot drift apart.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -20,11 +21,23 @@ def _controller_defaults() -> dict:
     """``[controller]`` keys and their defaults: Table 1 of the paper, from ProtocolParams."""
     p, lv = ProtocolParams(), LeaderVelocityParams()
     return {
-        "protocol": p.protocol, "rate_hz": p.rate_hz, "eta": p.eta, "k": p.k,
-        "rho1": p.eso_x.rho, "lam1": p.eso_x.lam, "rho2": p.smdob_x.c1, "rho3": p.smdob_x.c2,
-        "rho4": p.eso_alpha.rho, "lam3": p.eso_alpha.lam, "rho5": p.smdob_alpha.c1, "rho6": p.smdob_alpha.c2,
-        "init": p.init, "scheme": p.scheme, "eso_sign": p.eso_sign,
-        "leader_velocity": lv.mode, "leader_velocity_gain": lv.beta,
+        "protocol": p.protocol,
+        "rate_hz": p.rate_hz,
+        "eta": p.eta,
+        "k": p.k,
+        "rho1": p.eso_x.rho,
+        "lam1": p.eso_x.lam,
+        "rho2": p.smdob_x.c1,
+        "rho3": p.smdob_x.c2,
+        "rho4": p.eso_alpha.rho,
+        "lam3": p.eso_alpha.lam,
+        "rho5": p.smdob_alpha.c1,
+        "rho6": p.smdob_alpha.c2,
+        "init": p.init,
+        "scheme": p.scheme,
+        "eso_sign": p.eso_sign,
+        "leader_velocity": lv.mode,
+        "leader_velocity_gain": lv.beta,
     }
 
 
@@ -35,10 +48,10 @@ CONTROLLER_DEFAULTS = _controller_defaults()
 class PlantPart:
     """``[plant]``: the followers' physics, as :class:`plant_sim.plant.Plant` takes them."""
 
-    dynamics: object          # plant_sim.dynamics: VanDerPol, DoubleIntegrator, ...
-    unmatched: object         # plant_sim.disturbance.SumOfSinusoids, dh of eq. (19)
-    matched: object           # df of eq. (19)
-    saturation: object        # plant_sim.saturation: Saturation (eq. 20) or NoSaturation
+    dynamics: object  # plant_sim.dynamics: VanDerPol, DoubleIntegrator, ...
+    unmatched: object  # plant_sim.disturbance.SumOfSinusoids, dh of eq. (19)
+    matched: object  # df of eq. (19)
+    saturation: object  # plant_sim.saturation: Saturation (eq. 20) or NoSaturation
     substeps: int = 1
 
 
@@ -46,24 +59,24 @@ class PlantPart:
 class CommandGuard:
     """What the plant process does with late or implausible commands (``[plant]`` keys)."""
 
-    command_timeout_s: float = 0.05   # the watchdog: no new command for this long -> safe command
+    command_timeout_s: float = 0.05  # the watchdog: no new command for this long -> safe command
     safe_command: float = 0.0
-    max_command: float = 1e6          # beyond it a command is refused (corrupted or hostile): safe, counted
+    max_command: float = 1e6  # beyond it a command is refused (corrupted or hostile): safe, counted
 
 
 @dataclass(frozen=True)
 class StalePolicy:
     """``controller.stale_timeout_s`` and ``controller.stale_policy``."""
 
-    timeout_s: float = 0.1            # past it a sample is stale
-    policy: str = "drop"              # drop (re-weight the row) or hold (use it as it is)
+    timeout_s: float = 0.1  # past it a sample is stale
+    policy: str = "drop"  # drop (re-weight the row) or hold (use it as it is)
 
 
 @dataclass(frozen=True)
 class MetricsPart:
     """``[metrics]``: the tail the summary measures and where a run counts as diverged."""
 
-    tail_s: float = 10.0              # clamped to the duration when the file does not set it
+    tail_s: float = 10.0  # clamped to the duration when the file does not set it
     divergence_bound: float = 1e3
 
 

@@ -6,6 +6,7 @@ used.  It shares no code with the controller, plant or runner, so it doubles as 
 independent check of them (``tests/test_closed_loop.py`` compares the two).
 Theorem 11 with the broadcast leader velocity and the ``measured`` start only.
 """
+
 from __future__ import annotations
 
 import time
@@ -36,7 +37,7 @@ def run_baseline(sc: Scenario) -> dict:
     sat, leader = sc.plant.saturation, sc.leader
 
     x, v = sc.x0.copy(), sc.v0.copy()
-    zx = x.copy()                                   # measured start
+    zx = x.copy()  # measured start
     s1, a1, i1 = np.zeros_like(x), np.zeros_like(x), np.zeros_like(x)
     s2, a2, i2 = np.zeros_like(x), np.zeros_like(x), np.zeros_like(x)
     alpha_hat = None
@@ -44,28 +45,32 @@ def run_baseline(sc: Scenario) -> dict:
     for step in range(sc.ticks):
         t = step * h
         x0, v0 = leader.position(t), leader.velocity(t)
-        sx = zx - x                                                     # (23)
-        xi1 = sx - s1                                                   # (24), sign of (12)
+        sx = zx - x  # (23)
+        xi1 = sx - s1  # (24), sign of (12)
         sbar1 = sx + a1
-        dh_hat = -a1 - rho2 * sig(sbar1, 0.5) - rho3 * i1               # (26)
-        vd = -eta * (lap @ x + b * (x - x0)) + v0                       # (29)
+        dh_hat = -a1 - rho2 * sig(sbar1, 0.5) - rho3 * i1  # (26)
+        vd = -eta * (lap @ x + b * (x - x0)) + v0  # (29)
         ev = v - vd
-        alpha = ev + dh_hat                                             # (30)
-        big_h = dyn.f(x, v) + eta * (lap @ v + b * (v - v0))            # (31)
+        alpha = ev + dh_hat  # (30)
+        big_h = dyn.f(x, v) + eta * (lap @ v + b * (v - v0))  # (31)
         if alpha_hat is None:
-            alpha_hat = alpha.copy()                                    # measured start
+            alpha_hat = alpha.copy()  # measured start
         zeta = alpha_hat - alpha
         xi2 = zeta - s2
         zbar = zeta + a2
-        d_big_h = -a2 - rho5 * sig(zbar, 0.5) - rho6 * i2               # (32)
-        vr = -big_h - d_big_h - k * alpha_hat                           # (33)
+        d_big_h = -a2 - rho5 * sig(zbar, 0.5) - rho6 * i2  # (32)
+        vr = -big_h - d_big_h - k * alpha_hat  # (33)
         # explicit Euler of (22), (24), (26), (32)
         zx = zx + h * (v + dh_hat)
-        s1, a1 = (s1 + h * (a1 + rho1 * (sig(xi1, lam1) + sig(xi1, 1 / lam1))),
-                  a1 + h * rho1 ** 2 * (sig(xi1, 2 * lam1 - 1) + sig(xi1, 1 / lam1 + lam1 - 1)))
+        s1, a1 = (
+            s1 + h * (a1 + rho1 * (sig(xi1, lam1) + sig(xi1, 1 / lam1))),
+            a1 + h * rho1**2 * (sig(xi1, 2 * lam1 - 1) + sig(xi1, 1 / lam1 + lam1 - 1)),
+        )
         i1 = i1 + h * np.sign(sbar1)
-        s2, a2 = (s2 + h * (a2 + rho4 * (sig(xi2, lam3) + sig(xi2, 1 / lam3))),
-                  a2 + h * rho4 ** 2 * (sig(xi2, 2 * lam3 - 1) + sig(xi2, 1 / lam3 + lam3 - 1)))
+        s2, a2 = (
+            s2 + h * (a2 + rho4 * (sig(xi2, lam3) + sig(xi2, 1 / lam3))),
+            a2 + h * rho4**2 * (sig(xi2, 2 * lam3 - 1) + sig(xi2, 1 / lam3 + lam3 - 1)),
+        )
         i2 = i2 + h * np.sign(zbar)
         alpha_hat = alpha_hat + h * (big_h + vr + d_big_h)
         # plant (19) with u = sat(vr) (20), one RK4 step

@@ -6,6 +6,7 @@ own controller would compute from its neighbours); the commands are held over
 ``[t_k, t_k+1)``.  Leader-velocity estimates are exchanged the same way: at tick k
 follower i uses its neighbours' estimates of the end of tick k - 1.
 """
+
 from __future__ import annotations
 
 import time
@@ -67,8 +68,8 @@ def _simulate(sc: Scenario) -> Trajectories:
             lve.step(graph.disagreement(v_ff, v0))
         else:
             v_ff = v0
-        ex = graph.disagreement(x, x0)           # bracket of (7)/(29)
-        evc = graph.disagreement(v, v0)          # bracket of (9)/(31)
+        ex = graph.disagreement(x, x0)  # bracket of (7)/(29)
+        evc = graph.disagreement(v, v0)  # bracket of (9)/(31)
         vr = proto.step(x, v, ex, evc, v_ff)
         plant.step(vr)
         rec_vr[k], rec_u[k], rec_s[k] = vr, plant.u, proto.sliding
@@ -76,7 +77,7 @@ def _simulate(sc: Scenario) -> Trajectories:
             rec_dhh[k] = proto.dh_hat
         if k % 64 == 63 and not (np.abs(plant.x).max() <= bound and np.abs(plant.v).max() <= bound):
             k += 1
-            break                                # diverged (NaN fails the comparison too)
+            break  # diverged (NaN fails the comparison too)
     else:
         k = ticks
     if k == ticks:
@@ -86,6 +87,19 @@ def _simulate(sc: Scenario) -> Trajectories:
     rec_v0[:] = sc.leader.velocities(rec_t)
     rec_dh[:] = sc.plant.unmatched.values(rec_t)
     rec_clip[:k] = sc.plant.saturation.clipped(rec_vr[:k])
-    return Trajectories(t=rec_t, x=rec_x, v=rec_v, x0=rec_x0, v0=rec_v0, dh=rec_dh, vr=rec_vr, u=rec_u,
-                        clipped=rec_clip, sliding=rec_s, dh_hat=rec_dhh, w=rec_w, ticks_run=k,
-                        wall_s=time.perf_counter() - wall0)
+    return Trajectories(
+        t=rec_t,
+        x=rec_x,
+        v=rec_v,
+        x0=rec_x0,
+        v0=rec_v0,
+        dh=rec_dh,
+        vr=rec_vr,
+        u=rec_u,
+        clipped=rec_clip,
+        sliding=rec_s,
+        dh_hat=rec_dhh,
+        w=rec_w,
+        ticks_run=k,
+        wall_s=time.perf_counter() - wall0,
+    )

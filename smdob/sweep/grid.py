@@ -1,4 +1,5 @@
 """The grid of ``smdob sweep``: its options, its points, and the scenario overrides of a point."""
+
 from __future__ import annotations
 
 import math
@@ -14,19 +15,19 @@ class SweepOptions:
     """What ``smdob sweep`` is asked to do; the command line's defaults are these."""
 
     scenario: str
-    delay_ms: str = "0,5,10,20,50"        # comma-separated, as on the command line
+    delay_ms: str = "0,5,10,20,50"  # comma-separated, as on the command line
     drop: str = "0,0.1,0.2,0.4"
     jitter_ms: str = "0"
     seeds: int = 3
     seed0: int = 0
-    protocols: str | None = None          # default: the scenario's
-    channels: str | None = None           # default: all four
-    jobs: int | None = None               # default: one per core
+    protocols: str | None = None  # default: the scenario's
+    channels: str | None = None  # default: all four
+    jobs: int | None = None  # default: one per core
     threshold: float | None = None
     threshold_factor: float = 2.0
     bisect_steps: int = 6
     no_thresholds: bool = False
-    transport: str = "virtual"            # or zenoh: --zenoh-points over real processes too
+    transport: str = "virtual"  # or zenoh: --zenoh-points over real processes too
     zenoh_points: str = ""
     overrides: tuple[str, ...] = ()
     out: str | None = None
@@ -40,14 +41,17 @@ class Point:
     drop: float
     jitter_ms: float
     seed: int
-    kind: str = "grid"            # grid, bisect-delay, bisect-drop
+    kind: str = "grid"  # grid, bisect-delay, bisect-drop
 
 
 def point_overrides(p: Point, channels: tuple[str, ...]) -> list[str]:
     over = [f"controller.protocol={p.protocol}", f"network.seed={p.seed}"]
     for ch in channels:
-        over += [f"network.{ch}.delay_ms={p.delay_ms!r}", f"network.{ch}.loss={p.drop!r}",
-                 f"network.{ch}.jitter_ms={p.jitter_ms!r}"]
+        over += [
+            f"network.{ch}.delay_ms={p.delay_ms!r}",
+            f"network.{ch}.loss={p.drop!r}",
+            f"network.{ch}.jitter_ms={p.jitter_ms!r}",
+        ]
     return over
 
 
@@ -75,11 +79,18 @@ def parse_grid(args: SweepOptions, protocol_default: str) -> dict:
     channels = tuple(c for c in args.channels.split(",") if c) if args.channels else CHANNELS
     bad = [c for c in channels if c not in CHANNELS]
     if bad or not channels:
-        raise ScenarioError(f"--channels: unknown channel {bad[0] if bad else ''!r} (sensor, neighbour, command, leader)")
+        raise ScenarioError(
+            f"--channels: unknown channel {bad[0] if bad else ''!r} (sensor, neighbour, command, leader)"
+        )
     if args.seeds < 1:
         raise ScenarioError("--seeds: must be >= 1")
     if args.jobs is not None and args.jobs < 1:
         raise ScenarioError("--jobs: must be >= 1")
-    return {"protocols": protocols, "delays": floats("--delay-ms", args.delay_ms, 0.0),
-            "drops": floats("--drop", args.drop, 0.0, 1.0), "jitters": floats("--jitter-ms", args.jitter_ms, 0.0),
-            "seeds": list(range(args.seed0, args.seed0 + args.seeds)), "channels": channels}
+    return {
+        "protocols": protocols,
+        "delays": floats("--delay-ms", args.delay_ms, 0.0),
+        "drops": floats("--drop", args.drop, 0.0, 1.0),
+        "jitters": floats("--jitter-ms", args.jitter_ms, 0.0),
+        "seeds": list(range(args.seed0, args.seed0 + args.seeds)),
+        "channels": channels,
+    }

@@ -1,5 +1,6 @@
 """Running sweep points: one run of the virtual network per point, on a pool of spawned
 worker processes (or in this process), with a progress line."""
+
 from __future__ import annotations
 
 import multiprocessing
@@ -16,12 +17,11 @@ from ..scenario import load
 from ..sim.network import report, simulate_network
 from .grid import Point, channel_prefixes, point_overrides
 
-
 _WORKER: dict = {}
 
 
 def _init_worker(path: str, overrides: list[str]) -> None:
-    warnings.simplefilter("ignore")             # the parent already showed the scenario's warnings
+    warnings.simplefilter("ignore")  # the parent already showed the scenario's warnings
     _WORKER["path"], _WORKER["overrides"] = path, overrides
 
 
@@ -40,17 +40,21 @@ def run_point(p: Point, channels: tuple[str, ...]) -> dict:
     p99 = [e["delay_p99_s"] for e in links if e["delay_p99_s"] is not None]
     stale = [e["stale_fraction"] for e in links if e.get("stale_fraction") is not None]
     k = max(1, record["ticks_run"])
-    return {**asdict(p), "stable": s["stable"], "tracking_rms_tail": s["tracking_rms_tail"],
-            "tracking_max_tail": s["tracking_max_tail"],
-            "unmatched_estimation_rms_tail": s["unmatched_estimation_rms_tail"],
-            "diverged_at_s": s["diverged_at_s"],
-            "realised_loss": lost / sent if sent else None,
-            "realised_delay_p50_ms": 1e3 * float(np.median(p50)) if p50 else None,
-            "realised_delay_p99_ms": 1e3 * float(np.max(p99)) if p99 else None,
-            "stale_fraction": float(np.mean(stale)) if stale else None,
-            "idle_fraction": float(record["idle"][:k].mean()),
-            "plant_fallback_fraction": float(record["fallback"][:k].mean()),
-            "wall_s": tr.wall_s}
+    return {
+        **asdict(p),
+        "stable": s["stable"],
+        "tracking_rms_tail": s["tracking_rms_tail"],
+        "tracking_max_tail": s["tracking_max_tail"],
+        "unmatched_estimation_rms_tail": s["unmatched_estimation_rms_tail"],
+        "diverged_at_s": s["diverged_at_s"],
+        "realised_loss": lost / sent if sent else None,
+        "realised_delay_p50_ms": 1e3 * float(np.median(p50)) if p50 else None,
+        "realised_delay_p99_ms": 1e3 * float(np.max(p99)) if p99 else None,
+        "stale_fraction": float(np.mean(stale)) if stale else None,
+        "idle_fraction": float(record["idle"][:k].mean()),
+        "plant_fallback_fraction": float(record["fallback"][:k].mean()),
+        "wall_s": tr.wall_s,
+    }
 
 
 class Progress:
@@ -58,7 +62,7 @@ class Progress:
 
     def __init__(self, total: int, stream=None):
         self.total, self.done = total, 0
-        self.stream = stream if stream is not None else sys.stderr    # now, not at import time
+        self.stream = stream if stream is not None else sys.stderr  # now, not at import time
         self.t0 = time.perf_counter()
         self.tty = self.stream.isatty()
         self._last_tenth = -1
@@ -85,9 +89,8 @@ class Runner:
     def __init__(self, path: str, overrides: list[str], jobs: int, channels: tuple[str, ...]):
         self.channels, self.jobs = channels, jobs
         if jobs > 1:
-            ctx = multiprocessing.get_context("spawn")   # no zenoh or numba state crosses a fork
-            self.pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker,
-                                            initargs=(path, overrides))
+            ctx = multiprocessing.get_context("spawn")  # no zenoh or numba state crosses a fork
+            self.pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker, initargs=(path, overrides))
         else:
             self.pool = None
             _init_worker(path, overrides)

@@ -1,4 +1,5 @@
 """What a sweep writes: results.csv, the heatmaps and curves, and the headline table."""
+
 from __future__ import annotations
 
 import csv
@@ -6,10 +7,29 @@ import pathlib
 
 import numpy as np
 
-COLUMNS = ("protocol", "delay_ms", "drop", "jitter_ms", "seed", "stable", "tracking_rms_tail",
-           "tracking_max_tail", "unmatched_estimation_rms_tail", "diverged_at_s", "realised_loss",
-           "realised_delay_p50_ms", "realised_delay_p99_ms", "stale_fraction", "idle_fraction",
-           "plant_fallback_fraction", "wall_s", "kind", "twin_tracking_rms_tail", "twin_ratio")
+COLUMNS = (
+    "protocol",
+    "delay_ms",
+    "drop",
+    "jitter_ms",
+    "seed",
+    "stable",
+    "tracking_rms_tail",
+    "tracking_max_tail",
+    "unmatched_estimation_rms_tail",
+    "diverged_at_s",
+    "realised_loss",
+    "realised_delay_p50_ms",
+    "realised_delay_p99_ms",
+    "stale_fraction",
+    "idle_fraction",
+    "plant_fallback_fraction",
+    "wall_s",
+    "kind",
+    "twin_tracking_rms_tail",
+    "twin_ratio",
+)
+
 
 def write_csv(rows: list[dict], path: pathlib.Path) -> None:
     with path.open("w", newline="", encoding="utf-8") as fh:
@@ -24,8 +44,15 @@ def medians(rows, protocol, delays, drops, jitter):
     med, lo, hi = (np.full((len(delays), len(drops)), np.nan) for _ in range(3))
     for a, d in enumerate(delays):
         for b, p in enumerate(drops):
-            cell = [r for r in rows if r["protocol"] == protocol and r["delay_ms"] == d and r["drop"] == p
-                    and r["jitter_ms"] == jitter and r["kind"] == "grid"]
+            cell = [
+                r
+                for r in rows
+                if r["protocol"] == protocol
+                and r["delay_ms"] == d
+                and r["drop"] == p
+                and r["jitter_ms"] == jitter
+                and r["kind"] == "grid"
+            ]
             if cell and all(r["stable"] and r["tracking_rms_tail"] is not None for r in cell):
                 vals = [r["tracking_rms_tail"] for r in cell]
                 med[a, b], lo[a, b], hi[a, b] = np.median(vals), min(vals), max(vals)
@@ -43,16 +70,22 @@ def write_figures(rows, protocols, delays, drops, jitter, out: pathlib.Path) -> 
         med, _, _ = medians(rows, proto, delays, drops, jitter)
         fig, ax = plt.subplots(figsize=(6, 4.5))
         shown = np.ma.masked_invalid(med)
-        im = ax.imshow(shown, origin="lower", aspect="auto", cmap="viridis",
-                       norm=matplotlib.colors.LogNorm() if np.nanmin(np.where(med > 0, med, np.nan), initial=np.inf)
-                       < np.inf and np.isfinite(med).sum() > 1 else None)
-        ax.set_facecolor("#d62728")                  # masked (unstable) cells show red
+        im = ax.imshow(
+            shown,
+            origin="lower",
+            aspect="auto",
+            cmap="viridis",
+            norm=matplotlib.colors.LogNorm()
+            if np.nanmin(np.where(med > 0, med, np.nan), initial=np.inf) < np.inf and np.isfinite(med).sum() > 1
+            else None,
+        )
+        ax.set_facecolor("#d62728")  # masked (unstable) cells show red
         ax.set_xticks(range(len(drops)), [f"{p:g}" for p in drops])
         ax.set_yticks(range(len(delays)), [f"{d:g}" for d in delays])
         for a in range(len(delays)):
             for b in range(len(drops)):
                 txt = "unstable" if np.isnan(med[a, b]) else f"{med[a, b]:.3g}"
-                light = not np.isnan(med[a, b]) and im.norm(med[a, b]) > 0.6    # viridis is light up there
+                light = not np.isnan(med[a, b]) and im.norm(med[a, b]) > 0.6  # viridis is light up there
                 ax.text(b, a, txt, ha="center", va="center", fontsize=8, color="black" if light else "white")
         ax.set_xlabel("drop rate (every channel)")
         ax.set_ylabel("delay [ms]")
@@ -71,7 +104,7 @@ def write_figures(rows, protocols, delays, drops, jitter, out: pathlib.Path) -> 
             for c, other in enumerate(others):
                 y, yl, yh = (a[:, c] if along == "delay" else a[c, :] for a in (med, lo, hi))
                 label = f"drop {other:g}" if along == "delay" else f"delay {other:g} ms"
-                line, = ax.plot(xs, y, marker="o", label=label)
+                (line,) = ax.plot(xs, y, marker="o", label=label)
                 ax.fill_between(xs, yl, yh, color=line.get_color(), alpha=0.15)
             ax.set_yscale("log")
             ax.set_xlabel("delay [ms]" if along == "delay" else "drop rate")
@@ -100,8 +133,10 @@ def headline(rows, protocols, delays, drops, jitter, limits) -> str:
         if lim.get("threshold") is None:
             lines.append(f"  thresholds: n/a ({lim.get('note', 'no threshold')})")
         else:
-            lines.append(f"  threshold {lim['threshold']:.4g}: largest tolerable delay {_fmt_limit(lim['max_delay_ms'], ' ms')}"
-                         f", critical drop rate {_fmt_limit(lim['critical_drop'], '')}")
+            lines.append(
+                f"  threshold {lim['threshold']:.4g}: largest tolerable delay {_fmt_limit(lim['max_delay_ms'], ' ms')}"
+                f", critical drop rate {_fmt_limit(lim['critical_drop'], '')}"
+            )
     return "\n".join(lines)
 
 

@@ -21,6 +21,7 @@ parameters (:class:`transport.impairment.Channel`), points with the same seed sh
 their randomness: a lost message at drop 0.1 is lost at 0.2 too.  The curves differ by
 the impairment, not by luck.
 """
+
 from __future__ import annotations
 
 import json
@@ -31,14 +32,68 @@ import time
 import warnings
 
 from ..scenario import ScenarioError, load
-from .thresholds import thresholds
 from .grid import Point, SweepOptions, channel_prefixes, parse_grid, point_overrides
 from .pool import Progress, Runner
 from .report import headline, write_csv, write_figures
+from .thresholds import thresholds
 from .zenoh import parse_points, run_zenoh_points
 
 
 def run_sweep(args: SweepOptions) -> int:
+    base, grid, out = _prepare(args)
+    jobs = args.jobs or os.cpu_count() or 1
+    points = [
+        Point(p, d, q, j, s)
+        for p in grid["protocols"]
+        for j in grid["jitters"]
+        for d in grid["delays"]
+        for q in grid["drops"]
+        for s in grid["seeds"]
+    ]
+    print(
+        f"smdob sweep: {len(points)} runs of {base.duration_s:g} s ({base.name}) on {jobs} processes", file=sys.stderr
+    )
+    wall0 = time.perf_counter()
+    runner = Runner(str(args.scenario), list(args.overrides), jobs, grid["channels"])
+    try:
+        rows = runner.run(points, Progress(len(points)))
+        grid_wall = time.perf_counter() - wall0
+        limits, log = {}, []
+        if not args.no_thresholds:
+            for proto in grid["protocols"]:
+                limits[proto] = thresholds(
+                    runner, rows, proto, grid["delays"], grid["drops"], grid["jitters"][0], grid["seeds"],
+                    args.threshold, args.threshold_factor, args.bisect_steps, log,
+                )  # fmt: skip
+    finally:
+        runner.close()
+    zenoh_rows = run_zenoh_points(args, base, grid, rows, out) if args.transport == "zenoh" else []
+    all_rows = rows + log + zenoh_rows
+    result = {
+        "scenario": base.name,
+        "duration_s": base.duration_s,
+        "rate_hz": base.rate_hz,
+        "channels": list(grid["channels"]),
+        "grid": {k: grid[k] for k in ("protocols", "delays", "drops", "jitters", "seeds")},
+        "runs": len(points),
+        "jobs": jobs,
+        "grid_wall_s": grid_wall,
+        "runs_per_s": len(points) / grid_wall if grid_wall > 0 else None,
+        "thresholds": limits,
+        "rows": all_rows,
+    }
+    written = _write(args, out, grid, rows, all_rows, result)
+    print(
+        f"{len(points)} runs in {grid_wall:.1f} s ({len(points) / grid_wall:.2f} runs/s on {jobs} processes)"
+        + (f", {len(log)} bisection runs" if log else "")
+    )
+    print(f"wrote {out}/: " + ", ".join(p.name for p in written))
+    return 0
+
+
+def _prepare(args: SweepOptions):
+    """The base scenario (its warnings printed), the grid and the output folder; every bad
+    option or grid extreme is a one-line error now, not in a worker after the grid."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         base = load(args.scenario, args.overrides)
@@ -46,55 +101,27 @@ def run_sweep(args: SweepOptions) -> int:
         print(f"smdob: warning: {w.message}", file=sys.stderr)
     grid = parse_grid(args, base.protocol.protocol)
     if args.transport == "zenoh":
-        parse_points(args.zenoh_points, grid)        # a bad point is an error now, not after the grid
-    # the grid's extremes must be valid scenarios: a one-line error now, not in a worker
+        parse_points(args.zenoh_points, grid)
     for d in (grid["delays"][0], grid["delays"][-1]):
+        extreme = Point(grid["protocols"][0], d, grid["drops"][-1], grid["jitters"][-1], grid["seeds"][0])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            load(args.scenario, [*args.overrides, *point_overrides(
-                Point(grid["protocols"][0], d, grid["drops"][-1], grid["jitters"][-1], grid["seeds"][0]),
-                channel_prefixes(grid["channels"]))])
+            load(args.scenario, [*args.overrides, *point_overrides(extreme, channel_prefixes(grid["channels"]))])
     out = pathlib.Path(args.out or f"runs/sweep-{base.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ScenarioError(f"--out {out}: cannot create the output folder ({exc.strerror})") from None
-    jobs = args.jobs or os.cpu_count() or 1
-    points = [Point(p, d, q, j, s) for p in grid["protocols"] for j in grid["jitters"] for d in grid["delays"]
-              for q in grid["drops"] for s in grid["seeds"]]
-    print(f"smdob sweep: {len(points)} runs of {base.duration_s:g} s ({base.name}) on {jobs} processes",
-          file=sys.stderr)
-    wall0 = time.perf_counter()
-    runner = Runner(str(args.scenario), list(args.overrides), jobs, grid["channels"])
-    try:
-        rows = runner.run(points, Progress(len(points)))
-        grid_wall = time.perf_counter() - wall0
-        limits, log = {}, []
-        jitter0 = grid["jitters"][0]
-        if not args.no_thresholds:
-            for proto in grid["protocols"]:
-                limits[proto] = thresholds(runner, rows, proto, grid["delays"], grid["drops"], jitter0,
-                                           grid["seeds"], args.threshold, args.threshold_factor,
-                                           args.bisect_steps, log)
-    finally:
-        runner.close()
-    zenoh_rows = []
-    if args.transport == "zenoh":
-        zenoh_rows = run_zenoh_points(args, base, grid, rows, out)
-    all_rows = rows + log + zenoh_rows
+    return base, grid, out
+
+
+def _write(args: SweepOptions, out: pathlib.Path, grid: dict, rows, all_rows, result: dict) -> list[pathlib.Path]:
+    """results.csv, results.json, the figures, and the headline table on stdout; the files written."""
+    jitter0 = grid["jitters"][0]
     write_csv(all_rows, out / "results.csv")
-    result = {"scenario": base.name, "duration_s": base.duration_s, "rate_hz": base.rate_hz,
-              "channels": list(grid["channels"]), "grid": {k: grid[k] for k in ("protocols", "delays", "drops",
-                                                                                   "jitters", "seeds")},
-              "runs": len(points), "jobs": jobs, "grid_wall_s": grid_wall,
-              "runs_per_s": len(points) / grid_wall if grid_wall > 0 else None,
-              "thresholds": limits, "rows": all_rows}
     (out / "results.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     written = [out / "results.csv", out / "results.json"]
     if not args.no_figures:
         written += write_figures(rows, grid["protocols"], grid["delays"], grid["drops"], jitter0, out)
-    print(headline(rows, grid["protocols"], grid["delays"], grid["drops"], jitter0, limits))
-    print(f"{len(points)} runs in {grid_wall:.1f} s ({len(points) / grid_wall:.2f} runs/s on {jobs} processes)"
-          + (f", {len(log)} bisection runs" if log else ""))
-    print(f"wrote {out}/: " + ", ".join(p.name for p in written))
-    return 0
+    print(headline(rows, grid["protocols"], grid["delays"], grid["drops"], jitter0, result["thresholds"]))
+    return written

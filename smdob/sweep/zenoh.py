@@ -9,6 +9,7 @@ cannot agree exactly: the real loop misses deadlines on a loaded machine, the re
 network adds its own sub-millisecond latency, and a message's fate is drawn in the
 order it arrives, which real time can shuffle.
 """
+
 from __future__ import annotations
 
 import json
@@ -49,8 +50,11 @@ def run_zenoh_points(args: SweepOptions, base, grid: dict, rows: list[dict], out
                 sc = load(args.scenario, [*args.overrides, *point_overrides(pt, channel_prefixes(grid["channels"]))])
             run_dir = out / "zenoh" / f"{proto}-delay{d:g}-drop{p:g}-seed{seed}"
             run_dir.mkdir(parents=True, exist_ok=True)
-            print(f"smdob sweep: over zenoh, {proto} delay {d:g} ms drop {p:g} seed {seed} "
-                  f"({sc.duration_s:g} s in real time)", file=sys.stderr)
+            print(
+                f"smdob sweep: over zenoh, {proto} delay {d:g} ms drop {p:g} seed {seed} "
+                f"({sc.duration_s:g} s in real time)",
+                file=sys.stderr,
+            )
             res = launch(sc, run_dir, lockstep=False)
             rec = run_dir / "recording.msgpack"
             if res["failed"] or not rec.exists():
@@ -62,21 +66,43 @@ def run_zenoh_points(args: SweepOptions, base, grid: dict, rows: list[dict], out
                 net = json.loads(rp.read_text()).get("network")
                 for link in (net or {}).get("links", {}).values():
                     sent, lost = sent + link["sent"], lost + link["lost"]
-            twin = next((r for r in rows if r["kind"] == "grid" and r["protocol"] == proto and r["delay_ms"] == d
-                         and r["drop"] == p and r["jitter_ms"] == jitter and r["seed"] == seed), None)
-            row = {**pt.__dict__, "stable": s["stable"], "tracking_rms_tail": s["tracking_rms_tail"],
-                   "tracking_max_tail": s["tracking_max_tail"],
-                   "unmatched_estimation_rms_tail": s["unmatched_estimation_rms_tail"],
-                   "diverged_at_s": s["diverged_at_s"], "realised_loss": lost / sent if sent else None,
-                   "wall_s": res["wall_s"], "run_dir": str(run_dir)}
+            twin = next(
+                (
+                    r
+                    for r in rows
+                    if r["kind"] == "grid"
+                    and r["protocol"] == proto
+                    and r["delay_ms"] == d
+                    and r["drop"] == p
+                    and r["jitter_ms"] == jitter
+                    and r["seed"] == seed
+                ),
+                None,
+            )
+            row = {
+                **pt.__dict__,
+                "stable": s["stable"],
+                "tracking_rms_tail": s["tracking_rms_tail"],
+                "tracking_max_tail": s["tracking_max_tail"],
+                "unmatched_estimation_rms_tail": s["unmatched_estimation_rms_tail"],
+                "diverged_at_s": s["diverged_at_s"],
+                "realised_loss": lost / sent if sent else None,
+                "wall_s": res["wall_s"],
+                "run_dir": str(run_dir),
+            }
             if twin is not None and twin["tracking_rms_tail"] and s["tracking_rms_tail"]:
                 row["twin_tracking_rms_tail"] = twin["tracking_rms_tail"]
                 row["twin_ratio"] = s["tracking_rms_tail"] / twin["tracking_rms_tail"]
             result.append(row)
-            twin_txt = (f"virtual twin {row['twin_tracking_rms_tail']:.4g}, ratio {row['twin_ratio']:.3f}"
-                        if "twin_ratio" in row else "no virtual twin in the grid")
+            twin_txt = (
+                f"virtual twin {row['twin_tracking_rms_tail']:.4g}, ratio {row['twin_ratio']:.3f}"
+                if "twin_ratio" in row
+                else "no virtual twin in the grid"
+            )
             rms, loss = s["tracking_rms_tail"], row["realised_loss"]
-            print(f"zenoh {proto} delay {d:g} ms drop {p:g}: tail tracking RMS "
-                  f"{'n/a' if rms is None else f'{rms:.4g}'}, {twin_txt}, realised loss "
-                  f"{'n/a' if loss is None else f'{loss:.4f}'}")
+            print(
+                f"zenoh {proto} delay {d:g} ms drop {p:g}: tail tracking RMS "
+                f"{'n/a' if rms is None else f'{rms:.4g}'}, {twin_txt}, realised loss "
+                f"{'n/a' if loss is None else f'{loss:.4f}'}"
+            )
     return result

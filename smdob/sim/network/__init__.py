@@ -29,6 +29,7 @@ Two implementations of these semantics, held equal bit for bit by a test:
 
 :mod:`.record` turns a run's network record into ``summary.json``'s and ``network.npz``'s.
 """
+
 from .fast import simulate_network
 from .record import describe, event_table, report
 from .reference import simulate_network_reference

@@ -6,6 +6,7 @@ into the recorded history (the loop stage, here).  The semantics are those of
 :mod:`smdob.sim.network` (its docstring), and a test holds this path equal, bit for bit,
 to :mod:`smdob.sim.network.reference`.
 """
+
 from __future__ import annotations
 
 import time
@@ -22,9 +23,32 @@ from .schedule import Schedule, make_schedule
 
 # -- the fast implementation -----------------------------------------------------------
 @numba.njit(cache=True)
-def _brackets(rec_x, rec_v, rec_x0, rec_v0, estimate_by_seq, w_own, own_sample, leader_sample, pinned,
-              nbr_sample, nbr_row, nbr_agent, nbr_w, pin_w, est_sample, nbr_w_est, pin_w_est, estimated,
-              own_x, own_v, lead_v, ex, evc, ew):  # pragma: no cover - compiled
+def _brackets(
+    rec_x,
+    rec_v,
+    rec_x0,
+    rec_v0,
+    estimate_by_seq,
+    w_own,
+    own_sample,
+    leader_sample,
+    pinned,
+    nbr_sample,
+    nbr_row,
+    nbr_agent,
+    nbr_w,
+    pin_w,
+    est_sample,
+    nbr_w_est,
+    pin_w_est,
+    estimated,
+    own_x,
+    own_v,
+    lead_v,
+    ex,
+    evc,
+    ew,
+):  # pragma: no cover - compiled
     """Every follower's brackets of eqs. (7)/(29) and (9)/(31), and of the Cao-Ren
     estimator, from the samples it holds: ``rec_x[own_sample[i], i]`` its own state,
     ``rec_x[nbr_sample[e], nbr_agent[e]]`` the neighbour state of link e (row
@@ -99,8 +123,9 @@ def _simulate_network(sc: Scenario):
     sched = make_schedule(sc)
     loop = _Loop(sc, sched)
     k = loop.run()
-    tr = with_exogenous(sc, loop.rec_x, loop.rec_v, loop.rec_vr, loop.rec_u, loop.rec_sliding, loop.rec_dh_hat,
-                        loop.rec_w, k, wall0)
+    tr = with_exogenous(
+        sc, loop.rec_x, loop.rec_v, loop.rec_vr, loop.rec_u, loop.rec_sliding, loop.rec_dh_hat, loop.rec_w, k, wall0
+    )
     return tr, _network_record(sched, k)
 
 
@@ -115,9 +140,19 @@ def _network_record(sched: Schedule, ticks_run: int) -> dict:
     ages.update({lk.name: sched.estimate_age[:, e] for e, lk in enumerate(ln.estimate)})
     ticks = np.arange(sched.now.size, dtype=np.int64)
     s = sched.first_step
-    return {"links": ln.every, "channels": sched.channels, "used": used, "age_s": ages, "timeout_s": sched.timeout,
-            "start_tick": s, "ticks_run": ticks_run, "idle": sched.idle & (ticks[:, None] >= s[None, :]),
-            "fallback": sched.fallback, "cmd_used": sched.command_sample, "active": sched.active}
+    return {
+        "links": ln.every,
+        "channels": sched.channels,
+        "used": used,
+        "age_s": ages,
+        "timeout_s": sched.timeout,
+        "start_tick": s,
+        "ticks_run": ticks_run,
+        "idle": sched.idle & (ticks[:, None] >= s[None, :]),
+        "fallback": sched.fallback,
+        "cmd_used": sched.command_sample,
+        "active": sched.active,
+    }
 
 
 class _Loop:
@@ -133,10 +168,10 @@ class _Loop:
         self.theorem11 = sc.protocol.protocol == "theorem11"
         self.rec_x, self.rec_v = np.full((T + 1, n, m), np.nan), np.full((T + 1, n, m), np.nan)
         self.rec_x0, self.rec_v0 = np.full((T + 1, m), np.nan), np.full((T + 1, m), np.nan)
-        self.estimate_by_seq = np.zeros((T + 2, n, m))              # estimates by sequence number
+        self.estimate_by_seq = np.zeros((T + 2, n, m))  # estimates by sequence number
         self.rec_vr, self.rec_u, self.rec_sliding = (np.full((T, n, m), np.nan) for _ in range(3))
         self.rec_dh_hat = np.full((T, n, m), np.nan) if self.theorem11 else None
-        self.rec_w = np.full((T, n, m), np.nan) if sc.estimated else None   # the estimate each step used
+        self.rec_w = np.full((T, n, m), np.nan) if sc.estimated else None  # the estimate each step used
         self.safe = np.full((n, m), sc.guard.safe_command)
         self.own_x, self.own_v, self.lead_v, self.ex, self.evc, self.ew = (np.zeros((n, m)) for _ in range(6))
         self.cols = np.arange(n)
@@ -153,13 +188,14 @@ class _Loop:
         r, s, so, sl = sched.ready_tick, sched.first_step, sched.own_sample, sched.leader_sample
         for i in np.flatnonzero((r == k) & ~self.started_lve):
             lve.w[i] = self.rec_v0[sl[k, i]] if sched.pinned[i] else self.rec_v[so[k, i], i]
-            self.estimate_by_seq[:s[i] - r[i] + 1, i] = lve.w[i]       # republished until the first step
+            self.estimate_by_seq[: s[i] - r[i] + 1, i] = lve.w[i]  # republished until the first step
             self.started_lve[i] = True
 
     def _step_some(self, k: int, act: np.ndarray, v_ff: np.ndarray) -> None:
         """Step the ``act`` rows at tick k (some first, some idle or not started); NaN elsewhere."""
-        vr, sliding, dh_hat = _step_rows(self.proto, self.own_x, self.own_v, self.ex, self.evc, v_ff,
-                                         self.sched.first_step == k, act)
+        vr, sliding, dh_hat = _step_rows(
+            self.proto, self.own_x, self.own_v, self.ex, self.evc, v_ff, self.sched.first_step == k, act
+        )
         self.rec_vr[k] = np.where(act[:, None], vr, np.nan)
         self.rec_sliding[k] = np.where(act[:, None], sliding, np.nan)
         if self.theorem11:
@@ -196,14 +232,16 @@ class _Loop:
                 full = all_active[k]
                 act = active[k]
                 ws, ps, ww, pw = weights(k) if row_stale[k] else nominal
+                # fmt: off
                 _brackets(rec_x, rec_v, rec_x0, rec_v0, estimate_by_seq, lve.w if estimated else own_v,
                           own_sample[k], leader_sample[k], pinned, nbr_sample[k], nbr_row, nbr_agent, ws, ps,
                           nbr_est_sample[k], ww, pw, estimated, own_x, own_v, lead_v, ex, evc, ew)
+                # fmt: on
                 if estimated:
                     v_ff = lve.w.copy()
                     lve.step(ew)
                     if full:
-                        estimate_by_seq[w_seq[k], cols] = lve.w                 # the estimates sent at tick k
+                        estimate_by_seq[w_seq[k], cols] = lve.w  # the estimates sent at tick k
                     else:
                         lve.w[~act] = v_ff[~act]
                         estimate_by_seq[w_seq[k][act], cols[act]] = lve.w[act]

@@ -1,4 +1,5 @@
 """A virtual network's record as ``summary.json`` says it and ``network.npz`` stores it."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -9,12 +10,23 @@ from ...scenario import Scenario
 
 
 def describe(model) -> dict:
-    return {"delay_s": model.delay_s, "jitter_s": model.jitter_s, "jitter": model.jitter, "loss": model.loss,
-            "burst": None if model.burst is None else {"p": model.burst.p, "r": model.burst.r,
-                                                       "loss_good": model.burst.loss_good,
-                                                       "loss_bad": model.burst.loss_bad,
-                                                       "stationary_loss": model.burst.stationary_loss},
-            "duplicate": model.duplicate, "reorder": model.reorder}
+    return {
+        "delay_s": model.delay_s,
+        "jitter_s": model.jitter_s,
+        "jitter": model.jitter,
+        "loss": model.loss,
+        "burst": None
+        if model.burst is None
+        else {
+            "p": model.burst.p,
+            "r": model.burst.r,
+            "loss_good": model.burst.loss_good,
+            "loss_bad": model.burst.loss_bad,
+            "stationary_loss": model.burst.stationary_loss,
+        },
+        "duplicate": model.duplicate,
+        "reorder": model.reorder,
+    }
 
 
 def report(sc: Scenario, record: dict) -> dict:
@@ -27,15 +39,27 @@ def report(sc: Scenario, record: dict) -> dict:
         if lk.name in record["age_s"]:
             a = record["age_s"][lk.name][:k]
             a = a[record["active"][:k, lk.receiver] & ~np.isnan(a)]
-            entry["age_used_s"] = ({"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-                                    "max": float(a.max())} if a.size else None)
+            entry["age_used_s"] = (
+                {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+                if a.size
+                else None
+            )
             entry["stale_fraction"] = float((a > record["timeout_s"]).mean()) if a.size else None
         out_links[lk.name] = entry
-    followers = {str(i + 1): {"start_tick": int(record["start_tick"][i]),
-                              "idle_ticks": int(record["idle"][:k, i].sum()),
-                              "plant_fallback_ticks": int(record["fallback"][:k, i].sum())}
-                 for i in range(sc.n)}
-    return {"seed": sc.network.seed, "stale": {"timeout_s": sc.stale.timeout_s, "policy": sc.stale.policy}, "links": out_links, "followers": followers}
+    followers = {
+        str(i + 1): {
+            "start_tick": int(record["start_tick"][i]),
+            "idle_ticks": int(record["idle"][:k, i].sum()),
+            "plant_fallback_ticks": int(record["fallback"][:k, i].sum()),
+        }
+        for i in range(sc.n)
+    }
+    return {
+        "seed": sc.network.seed,
+        "stale": {"timeout_s": sc.stale.timeout_s, "policy": sc.stale.policy},
+        "links": out_links,
+        "followers": followers,
+    }
 
 
 def event_table(record: dict) -> dict[str, np.ndarray]:

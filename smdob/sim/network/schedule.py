@@ -11,6 +11,7 @@ per stale pattern) the weights of each follower's row.  The loop stage
 Each channel's random draws depend on the calls made on it: the order and the arguments
 of every ``schedule``/``preview`` call here are part of the behaviour.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -45,25 +46,27 @@ def _age(now: np.ndarray, rate: float, used: np.ndarray, sent_tick: np.ndarray) 
 class LinkSet:
     """A run's links (:func:`smdob.wiring.links`) grouped by what they carry."""
 
-    every: list[Link]                # every link, in wiring (seed) order: the record's "links"
-    own: list[Link]                  # (n,) follower i's own state (its sensor)
-    leader: list[Link | None]        # (n,) follower i's leader state, None where it has none
-    neighbour: list[Link]            # (E,) the neighbour-state links, by receiver, in wiring order
-    estimate: list[Link]             # (W,) the neighbours' estimate links, by receiver, in wiring order
+    every: list[Link]  # every link, in wiring (seed) order: the record's "links"
+    own: list[Link]  # (n,) follower i's own state (its sensor)
+    leader: list[Link | None]  # (n,) follower i's leader state, None where it has none
+    neighbour: list[Link]  # (E,) the neighbour-state links, by receiver, in wiring order
+    estimate: list[Link]  # (W,) the neighbours' estimate links, by receiver, in wiring order
     estimate_into: list[list[Link]]  # (n,) per follower, the estimate links it receives
-    command: list[Link]              # (n,) follower i's command to the plant
+    command: list[Link]  # (n,) follower i's command to the plant
 
 
 def _link_set(every: list[Link], n: int) -> LinkSet:
     """Group ``every`` link by follower and kind (per receiver, in wiring order)."""
     own = [next(lk for lk in every if lk.receiver == i and lk.channel == "sensor") for i in range(n)]
     lead = [next((lk for lk in every if lk.receiver == i and lk.channel == "leader"), None) for i in range(n)]
-    nbr = [[lk for lk in every if lk.receiver == i and lk.kind == "state" and lk.channel == "neighbour"]
-           for i in range(n)]
+    nbr = [
+        [lk for lk in every if lk.receiver == i and lk.kind == "state" and lk.channel == "neighbour"] for i in range(n)
+    ]
     est = [[lk for lk in every if lk.receiver == i and lk.kind == "leader_estimate"] for i in range(n)]
     cmd = [next(lk for lk in every if lk.kind == "cmd" and lk.sender == i) for i in range(n)]
-    return LinkSet(every, own, lead, [lk for i in range(n) for lk in nbr[i]], [lk for i in range(n) for lk in est[i]],
-                   est, cmd)
+    return LinkSet(
+        every, own, lead, [lk for i in range(n) for lk in nbr[i]], [lk for i in range(n) for lk in est[i]], est, cmd
+    )
 
 
 def _state_samples(every: list[Link], chans: dict, now: np.ndarray, rate: float) -> dict[str, np.ndarray]:
@@ -128,7 +131,7 @@ def _first_steps(ready_tick: np.ndarray, idle: np.ndarray) -> np.ndarray:
     T, n = idle.shape
     r, s = ready_tick, np.full(n, T)
     for i in range(n):
-        ok = np.flatnonzero(~idle[r[i]:, i]) if r[i] < T else []
+        ok = np.flatnonzero(~idle[r[i] :, i]) if r[i] < T else []
         s[i] = r[i] + ok[0] if len(ok) else T
     return s
 
@@ -158,8 +161,11 @@ def _first_steps_estimated(ln: LinkSet, sends: EstimateSends, ready_tick: np.nda
     pending = {i for i in range(n) if r[i] < T}
     k = int(r.min()) if n else T
     while pending and k < T:
-        started = [i for i in sorted(pending)
-                   if r[i] <= k and not idle[k, i] and all(_heard(reach[lk.name], k) for lk in ln.estimate_into[i])]
+        started = [
+            i
+            for i in sorted(pending)
+            if r[i] <= k and not idle[k, i] and all(_heard(reach[lk.name], k) for lk in ln.estimate_into[i])
+        ]
         for i in started:
             s[i] = k
             pending.discard(i)
@@ -201,7 +207,7 @@ def _estimate_ages(ln: LinkSet, sw: np.ndarray, data_tick: dict, now: np.ndarray
         if data.size == 0:
             ages.append(np.full(T, np.nan))
         else:
-            ages.append(_age(now, rate, sw[:, e:e + 1], data[np.maximum(sw[:, e:e + 1], 0)])[:, 0])
+            ages.append(_age(now, rate, sw[:, e : e + 1], data[np.maximum(sw[:, e : e + 1], 0)])[:, 0])
     return np.stack(ages, axis=1) if ln.estimate else np.zeros((T, 0))
 
 
@@ -221,7 +227,7 @@ def _commands(ln: LinkSet, chans: dict, active: np.ndarray, now: np.ndarray, rat
         cmd_used[:, i] = newest
         ok = newest >= 0
         cmd_tick[ok, i] = sent[newest[ok]]
-        fallback[ok, i] = now[ok] - arr[newest[ok]] > cmd_timeout         # the plant's watchdog
+        fallback[ok, i] = now[ok] - arr[newest[ok]] > cmd_timeout  # the plant's watchdog
     fallback[cmd_tick < 0] = True
     return cmd_used, cmd_tick, fallback
 
@@ -233,8 +239,8 @@ class StaleWeights:
 
     def __init__(self, g, policy: str, estimated: bool, ln: LinkSet, stale_s, stale_l, stale_w, w_pos: dict):
         self.g, self.policy, self.estimated, self.ln, self.w_pos = g, policy, estimated, ln, w_pos
-        self.stale_s, self.stale_l, self.stale_w = stale_s, stale_l, stale_w      # (T, E), (T, n), (T, W)
-        any_stale = stale_l.copy()                                               # (T, n): some input stale
+        self.stale_s, self.stale_l, self.stale_w = stale_s, stale_l, stale_w  # (T, E), (T, n), (T, W)
+        any_stale = stale_l.copy()  # (T, n): some input stale
         for e, lk in enumerate(ln.neighbour):
             any_stale[:, lk.receiver] |= stale_s[:, e]
         for e, lk in enumerate(ln.estimate):
@@ -277,32 +283,32 @@ class Schedule:
     neighbour-state links, W estimate links).  Samples are the sender's sequence number
     (for states: the tick), -1 where nothing is held yet."""
 
-    links: LinkSet                   # the run's links, grouped
-    channels: dict                   # link name -> its seeded channel (all its draws made)
-    now: np.ndarray                  # (T,) the time of each tick [s]
-    timeout: float                   # controller.stale_timeout_s [s]
-    state_sample: dict               # link name -> (T,) newest sample of a state/leader link held
-    own_sample: np.ndarray           # (T, n) the own state follower i holds at tick k
-    leader_sample: np.ndarray        # (T, n) the leader state i holds (-1 also where it has no leader link)
-    neighbour_sample: np.ndarray     # (T, E) the neighbour state link e's receiver holds
-    neighbour_row: np.ndarray        # (E,) link e's receiver (the row of its bracket term)
-    neighbour_agent: np.ndarray      # (E,) link e's sender
-    pinned: np.ndarray               # (n,) b_i > 0
-    ready_tick: np.ndarray           # (n,) the first tick i has heard its whole graph row (T: never)
-    idle: np.ndarray                 # (T, n) i's own measurement is stale: it holds (no step, no command)
-    first_step: np.ndarray           # (n,) the first tick i steps: inputs complete, own measurement fresh (T: never)
-    active: np.ndarray               # (T, n) the ticks i steps
-    estimate_sample: np.ndarray      # (T, W) the estimate (seq) link e's receiver holds
-    estimate_seq: np.ndarray         # (T, n) the seq of the estimate a step of i at tick k sends
+    links: LinkSet  # the run's links, grouped
+    channels: dict  # link name -> its seeded channel (all its draws made)
+    now: np.ndarray  # (T,) the time of each tick [s]
+    timeout: float  # controller.stale_timeout_s [s]
+    state_sample: dict  # link name -> (T,) newest sample of a state/leader link held
+    own_sample: np.ndarray  # (T, n) the own state follower i holds at tick k
+    leader_sample: np.ndarray  # (T, n) the leader state i holds (-1 also where it has no leader link)
+    neighbour_sample: np.ndarray  # (T, E) the neighbour state link e's receiver holds
+    neighbour_row: np.ndarray  # (E,) link e's receiver (the row of its bracket term)
+    neighbour_agent: np.ndarray  # (E,) link e's sender
+    pinned: np.ndarray  # (n,) b_i > 0
+    ready_tick: np.ndarray  # (n,) the first tick i has heard its whole graph row (T: never)
+    idle: np.ndarray  # (T, n) i's own measurement is stale: it holds (no step, no command)
+    first_step: np.ndarray  # (n,) the first tick i steps: inputs complete, own measurement fresh (T: never)
+    active: np.ndarray  # (T, n) the ticks i steps
+    estimate_sample: np.ndarray  # (T, W) the estimate (seq) link e's receiver holds
+    estimate_seq: np.ndarray  # (T, n) the seq of the estimate a step of i at tick k sends
     neighbour_estimate_sample: np.ndarray  # (T, E) the estimate held from link e's sender (its "/w" link)
-    own_age: np.ndarray              # (T, n) age [s] of the own state held (NaN: none)
-    leader_age: np.ndarray           # (T, n) age [s] of the leader state held
-    neighbour_age: np.ndarray        # (T, E) age [s] of the neighbour state held
-    estimate_age: np.ndarray         # (T, W) age [s] of the estimate held: of its data, see _estimate_samples
-    weights: StaleWeights            # the rows' weights per stale pattern; .any_stale (T, n)
-    command_sample: np.ndarray       # (T, n) the command (index among i's) the plant holds
-    command_tick: np.ndarray         # (T, n) the tick the held command was sent at (-1: none yet)
-    fallback: np.ndarray             # (T, n) the plant applies the safe command: none yet, or its watchdog
+    own_age: np.ndarray  # (T, n) age [s] of the own state held (NaN: none)
+    leader_age: np.ndarray  # (T, n) age [s] of the leader state held
+    neighbour_age: np.ndarray  # (T, E) age [s] of the neighbour state held
+    estimate_age: np.ndarray  # (T, W) age [s] of the estimate held: of its data, see _estimate_samples
+    weights: StaleWeights  # the rows' weights per stale pattern; .any_stale (T, n)
+    command_sample: np.ndarray  # (T, n) the command (index among i's) the plant holds
+    command_tick: np.ndarray  # (T, n) the tick the held command was sent at (-1: none yet)
+    fallback: np.ndarray  # (T, n) the plant applies the safe command: none yet, or its watchdog
 
 
 def make_schedule(sc: Scenario) -> Schedule:
@@ -320,7 +326,7 @@ def make_schedule(sc: Scenario) -> Schedule:
     # ages (the time a sample is of: its tick; an estimate's: the tick it was sent at, or
     # before the first step the tick of the state it started from)
     age_o = _age(now, rate, so, so)
-    idle = age_o > timeout           # own measurement stale: the follower holds (no step)
+    idle = age_o > timeout  # own measurement stale: the follower holds (no step)
     sends = EstimateSends(r, idle, chans, rate)
     s = _first_steps_estimated(ln, sends, r, idle) if estimated else _first_steps(r, idle)
     active = (ticks[:, None] >= s[None, :]) & ~idle
@@ -328,19 +334,39 @@ def make_schedule(sc: Scenario) -> Schedule:
     age_l, age_s = _age(now, rate, sl, sl), _age(now, rate, ss, ss)
     age_w = _estimate_ages(ln, sw, data_tick, now, rate)
     w_pos = {lk.name: e for e, lk in enumerate(ln.estimate)}
-    weights = StaleWeights(sc.graph, sc.stale.policy, estimated, ln, age_s > timeout, age_l > timeout,
-                           age_w > timeout, w_pos)
+    weights = StaleWeights(
+        sc.graph, sc.stale.policy, estimated, ln, age_s > timeout, age_l > timeout, age_w > timeout, w_pos
+    )
     cmd_used, cmd_tick, fallback = _commands(ln, chans, active, now, rate, sc.guard.command_timeout_s)
     if estimated:
         sw_of_s = sw[:, np.array([w_pos[lk.name + "/w"] for lk in ln.neighbour], dtype=np.int64)]
     else:
         sw_of_s = np.zeros((T, len(ln.neighbour)), np.int64)
     return Schedule(
-        links=ln, channels=chans, now=now, timeout=timeout, state_sample=src,
-        own_sample=so, leader_sample=sl, neighbour_sample=ss,
+        links=ln,
+        channels=chans,
+        now=now,
+        timeout=timeout,
+        state_sample=src,
+        own_sample=so,
+        leader_sample=sl,
+        neighbour_sample=ss,
         neighbour_row=np.array([lk.receiver for lk in ln.neighbour], dtype=np.int64),
         neighbour_agent=np.array([lk.sender for lk in ln.neighbour], dtype=np.int64),
-        pinned=sc.graph.pinning > 0, ready_tick=r, idle=idle, first_step=s, active=active,
-        estimate_sample=sw, estimate_seq=w_seq, neighbour_estimate_sample=sw_of_s,
-        own_age=age_o, leader_age=age_l, neighbour_age=age_s, estimate_age=age_w, weights=weights,
-        command_sample=cmd_used, command_tick=cmd_tick, fallback=fallback)
+        pinned=sc.graph.pinning > 0,
+        ready_tick=r,
+        idle=idle,
+        first_step=s,
+        active=active,
+        estimate_sample=sw,
+        estimate_seq=w_seq,
+        neighbour_estimate_sample=sw_of_s,
+        own_age=age_o,
+        leader_age=age_l,
+        neighbour_age=age_s,
+        estimate_age=age_w,
+        weights=weights,
+        command_sample=cmd_used,
+        command_tick=cmd_tick,
+        fallback=fallback,
+    )

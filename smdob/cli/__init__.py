@@ -1,0 +1,74 @@
+"""``smdob``: the command line.  ``sim`` runs a scenario in virtual time, ``run`` as
+processes over zenoh (``plant``, ``controller`` and ``recorder`` are those processes),
+``demo`` the paper's Section 4 over zenoh, ``bench`` the benchmarks.
+
+A bad scenario or argument is one line on stderr and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+from ..scenario import ScenarioError
+from .args import parser, sweep_options
+from .commands import run_networked, run_process, run_sim
+
+PAPER = pathlib.Path(__file__).resolve().parent.parent.parent / "scenarios" / "paper.toml"
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        if args.command == "sim":
+            return run_sim(args.scenario, args.overrides, args.out, figures=not args.no_figures)
+        if args.command == "demo":
+            if args.in_process:
+                return run_sim(PAPER, [], args.out)
+            return run_networked(
+                argparse.Namespace(
+                    scenario=PAPER,
+                    overrides=[],
+                    lockstep=False,
+                    duration=None,
+                    out=args.out,
+                    agents_per_process=1,
+                    zenoh_config=None,
+                    no_figures=False,
+                    access_control=None,
+                    tls=None,
+                    fault=[],
+                )
+            )
+        if args.command == "run":
+            return run_networked(args)
+        if args.command == "sweep":
+            from ..sweep.run import run_sweep
+
+            return run_sweep(sweep_options(args))
+        if args.command in ("plant", "controller", "recorder"):
+            return run_process(args)
+        if args.command == "bench":
+            if args.soak:
+                from ..bench.soak import run_soak
+
+                return run_soak(PAPER, minutes=args.minutes)
+            if args.sweep:
+                from ..bench.sweep import run_sweep_bench
+
+                return run_sweep_bench(PAPER, repeat=args.repeat if args.repeat != 5 else 3, quick=args.quick)
+            if args.network:
+                from ..bench.network import run_network_bench
+
+                return run_network_bench(PAPER, seconds=args.seconds)
+            from ..bench.core import run_bench
+
+            return run_bench(PAPER, repeat=args.repeat, quick=args.quick)
+    except ScenarioError as exc:
+        print(f"smdob: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("smdob: interrupted", file=sys.stderr)
+        return 130
+    return 2

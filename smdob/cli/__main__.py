@@ -1,0 +1,7 @@
+"""``python -m smdob.cli``: what the ``smdob`` command runs (the launcher starts its processes this way)."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

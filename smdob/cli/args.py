@@ -1,0 +1,192 @@
+"""The command line's arguments: one parser per command, and the typed options built from them."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import pathlib
+
+from ..sweep.grid import SweepOptions
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse's own exit code is 2 as well
+        self.exit(2, f"smdob: {message}\n")
+
+
+def parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="smdob", description="Multi-agent tracking with sliding-mode disturbance observers")
+    sub = p.add_subparsers(dest="command", required=True)
+    _add_sim(sub)
+    _add_run(sub)
+    _add_sweep(sub)
+    _add_processes(sub)
+    _add_bench(sub)
+    return p
+
+
+def _add_sim(sub) -> None:
+    sim = sub.add_parser("sim", help="run a scenario in virtual time")
+    sim.add_argument("scenario", help="scenario file (TOML)")
+    sim.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a dotted scenario key with a TOML value (repeatable)",
+    )
+    sim.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
+    sim.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    demo = sub.add_parser("demo", help="run the paper's Section 4 scenario over zenoh and draw Figures 2-6")
+    demo.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
+    demo.add_argument(
+        "--in-process",
+        action="store_true",
+        help="in one process, in virtual time (smdob sim), instead of six processes over zenoh",
+    )
+
+
+def _add_run(sub) -> None:
+    run = sub.add_parser("run", help="run the plant, one controller process per follower and the recorder over zenoh")
+    run.add_argument("scenario")
+    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    run.add_argument("--lockstep", action="store_true", help="tick k of the plant waits for tick k's commands")
+    run.add_argument("--duration", type=float, help="seconds (default: the scenario's duration_s)")
+    run.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
+    run.add_argument(
+        "--agents-per-process",
+        type=int,
+        default=1,
+        metavar="K",
+        help="followers hosted by each controller process (default 1)",
+    )
+    run.add_argument("--zenoh-config", help="a zenoh json5 configuration for every process")
+    run.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="ACTION:PROCESS@SECONDS",
+        help="inject a fault, seconds after the plant's first tick: kill (SIGKILL), term "
+        "(SIGTERM) or restart, e.g. kill:controller-2@2 restart:controller-2@2.5 (repeatable)",
+    )
+    run.add_argument(
+        "--tls",
+        metavar="DIR",
+        help="mutual TLS between the processes, with DIR/ca.pem, "
+        "DIR/node.key and DIR/node.pem (a certificate for localhost)",
+    )
+    run.add_argument(
+        "--access-control",
+        choices=("on", "off"),
+        help="generated credentials and access control from the graph (default: on, unless --zenoh-config is given)",
+    )
+    run.add_argument("--no-figures", action="store_true")
+
+
+def _add_sweep(sub) -> None:
+    D = SweepOptions  # its defaults are the command line's
+    sw = sub.add_parser("sweep", help="tracking under a grid of network delays and drop rates, in virtual time")
+    sw.add_argument("scenario")
+    sw.add_argument("--delay-ms", default=D.delay_ms, help="delays to sweep, ms (default 0,5,10,20,50)")
+    sw.add_argument("--drop", default=D.drop, help="drop rates to sweep (default 0,0.1,0.2,0.4)")
+    sw.add_argument("--jitter-ms", default=D.jitter_ms, help="uniform jitters to sweep, ms (default 0)")
+    sw.add_argument("--seeds", type=int, default=D.seeds, help="network seeds per point (default 3)")
+    sw.add_argument("--seed0", type=int, default=D.seed0, help="first network seed (default 0)")
+    sw.add_argument("--protocols", help="comma-separated: theorem11,theorem7,none (default: the scenario's)")
+    sw.add_argument("--channels", help="channels the impairment applies to (default: all four)")
+    sw.add_argument("--jobs", type=int, help="worker processes (default: one per core)")
+    sw.add_argument("--threshold", type=float, help="tail tracking RMS that counts as failure")
+    sw.add_argument(
+        "--threshold-factor",
+        type=float,
+        default=D.threshold_factor,
+        help="without --threshold: this times the ideal network's error (default 2)",
+    )
+    sw.add_argument(
+        "--bisect-steps", type=int, default=D.bisect_steps, help="bisection steps per threshold (default 6)"
+    )
+    sw.add_argument("--no-thresholds", action="store_true", help="skip the bisection")
+    sw.add_argument(
+        "--transport",
+        choices=("virtual", "zenoh"),
+        default=D.transport,
+        help="zenoh: also run --zenoh-points over real processes, next to their virtual twins",
+    )
+    sw.add_argument(
+        "--zenoh-points",
+        default=D.zenoh_points,
+        metavar="DELAY:DROP[,...]",
+        help="grid points for --transport zenoh (default: the middle of the grid)",
+    )
+    sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    sw.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
+    sw.add_argument("--no-figures", action="store_true")
+
+
+def _add_processes(sub) -> None:
+    for role, text in (
+        ("plant", "the plant simulator process"),
+        ("controller", "a follower's controller process"),
+        ("recorder", "the recorder process"),
+    ):
+        q = sub.add_parser(role, help=text)
+        q.add_argument("scenario")
+        q.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+        q.add_argument("--run", default="local", help="run id: the keys are smdob/<run>/... (default: local)")
+        q.add_argument(
+            "--listen",
+            action="append",
+            default=[],
+            metavar="ENDPOINT",
+            help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447",
+        )
+        q.add_argument(
+            "--connect", action="append", default=[], metavar="ENDPOINT", help="zenoh endpoint to connect to"
+        )
+        q.add_argument("--zenoh-config", help="a zenoh json5 configuration (routers, TLS, other hosts)")
+        q.add_argument("--expect", help="comma-separated process names to wait for before starting")
+        q.add_argument("--ready-timeout", type=float, default=60.0)
+        q.add_argument("--report", help="write this process's timing report (JSON) here at exit")
+        if role != "recorder":
+            q.add_argument("--lockstep", action="store_true")
+        if role == "plant":
+            q.add_argument("--duration", type=float, help="seconds (default: the scenario's duration_s)")
+            q.add_argument("--snapshot", help="save the plant's state to this file every 0.1 s of run")
+            q.add_argument("--resume", help="start from this snapshot (if it exists) instead of the initial state")
+            q.add_argument("--started", help="write this file at the first tick (wall time, tick)")
+        if role == "controller":
+            q.add_argument("--agent", required=True, help="follower number(s), from 1: 1 or 1,2")
+        if role == "recorder":
+            q.add_argument("--output", required=True, help="recording file to append to")
+
+
+def _add_bench(sub) -> None:
+    bench = sub.add_parser("bench", help="benchmark against the straightforward baseline")
+    bench.add_argument("--repeat", type=int, default=5, help="timed runs per measurement (median)")
+    bench.add_argument("--quick", action="store_true", help="a 3 s scenario instead of 30 s, for smoke tests")
+    bench.add_argument(
+        "--network",
+        action="store_true",
+        help="the real-time runs over zenoh at 1 kHz and 100 Hz beside their baselines",
+    )
+    bench.add_argument("--seconds", type=float, default=10.0, help="duration of each --network run")
+    bench.add_argument(
+        "--soak",
+        action="store_true",
+        help="the paper scenario in real time for --minutes, memory and deadline misses over time",
+    )
+    bench.add_argument("--minutes", type=float, default=10.0, help="length of the --soak run (default 10)")
+    bench.add_argument(
+        "--sweep",
+        action="store_true",
+        help="the impaired virtual network: one run against its baselines, and the 60-run grid",
+    )
+
+
+def sweep_options(args) -> SweepOptions:
+    names = [f.name for f in dataclasses.fields(SweepOptions)]
+    opts = {name: getattr(args, name) for name in names}
+    opts["scenario"], opts["overrides"] = str(args.scenario), tuple(args.overrides)
+    opts["out"] = None if args.out is None else str(args.out)
+    return SweepOptions(**opts)

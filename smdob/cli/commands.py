@@ -1,0 +1,209 @@
+"""What each command does: load the scenario, run it, write and print what it produced."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import sys
+import warnings
+
+import numpy as np
+
+from ..scenario import ScenarioError, load
+
+
+def run_sim(scenario_path, overrides, out, figures=True) -> int:
+    from ..results.metrics import summarize
+    from ..results.output import default_out_dir, table, write_run
+    from ..sim.runner import simulate
+
+    sc = load_quiet(scenario_path, overrides)
+    out_dir = make_out(out or default_out_dir(sc))
+    if sc.network is None:
+        tr = simulate(sc)
+        summary = summarize(sc, tr)
+    else:  # [network]: the virtual network, impaired
+        from ..sim.network import event_table, report, simulate_network
+
+        tr, record = simulate_network(sc)
+        summary = summarize(sc, tr)
+        summary["network"] = report(sc, record)
+    written = write_run(sc, tr, summary, out_dir, figures=figures)
+    if sc.network is not None:  # the channels' logs and the samples each receiver used
+        np.savez_compressed(out_dir / "network.npz", **event_table(record))
+        written.append(out_dir / "network.npz")
+    print(table(summary))
+    print(f"wrote {out_dir}/: " + ", ".join(p.name for p in written))
+    return 0
+
+
+def make_out(out_dir: pathlib.Path) -> pathlib.Path:
+    """Create the output folder before the run, so that a bad --out costs no run."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ScenarioError(f"--out {out_dir}: cannot create the output folder ({exc.strerror})") from None
+    return out_dir
+
+
+def with_duration(args) -> list[str]:
+    """The --set overrides, plus --duration as duration_s when given."""
+    overrides = list(args.overrides)
+    if getattr(args, "duration", None) is not None:
+        overrides.append(f"duration_s={args.duration}")
+    return overrides
+
+
+def load_quiet(path, overrides):
+    """Load a scenario; its warnings become ``smdob: warning:`` lines on stderr."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sc = load(path, overrides)
+    for w in caught:
+        print(f"smdob: warning: {w.message}", file=sys.stderr)
+    return sc
+
+
+def agents_of(text: str, n: int) -> list[int]:
+    try:
+        agents = [int(a) for a in text.split(",") if a.strip()]
+    except ValueError:
+        raise ScenarioError(f"--agent {text!r}: expected follower numbers such as 1 or 1,2") from None
+    bad = [a for a in agents if not 1 <= a <= n]
+    if not agents or bad:
+        raise ScenarioError(f"--agent {text!r}: followers are numbered 1 to {n}")
+    return [a - 1 for a in agents]
+
+
+def run_process(args) -> int:
+    import zenoh
+
+    from transport.node import Node
+    from transport.security import LOG_FILTER
+
+    zenoh.init_log_from_env_or(LOG_FILTER)  # to this process's log: refused peers, warnings
+    sc = load_quiet(args.scenario, with_duration(args))
+    controllers = [f"controller-{i + 1}" for i in range(sc.n)]
+    if args.command == "plant":
+        names = ["plant"]
+    elif args.command == "controller":
+        agents = agents_of(args.agent, sc.n)
+        names = [f"controller-{i + 1}" for i in agents]
+    else:
+        names = ["recorder"]
+    if args.expect is not None:
+        expect = [e for e in args.expect.split(",") if e]
+    else:  # by hand: the plant and every controller
+        expect = [e for e in ["plant", *controllers] if e not in names]
+    try:
+        # real time polls at the tick (no Python in zenoh's threads); lockstep waits on arrivals
+        mode = "callback" if getattr(args, "lockstep", False) else "poll"
+        node = Node(names, args.run, args.listen, args.connect, args.zenoh_config, mode=mode)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+    with node:
+        node.install_signal_handlers()
+        rc = run_role(args, sc, node, agents if args.command == "controller" else [], expect)
+    # Everything is written and the session closed; zenoh's native teardown at interpreter
+    # exit takes most of a second more, which a run stopping in 2 s cannot spare.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
+
+
+def run_role(args, sc, node, agents: list[int], expect: list[str]) -> int:
+    """The process's own loop, until its run ends or it is stopped; its exit status."""
+    if args.command == "plant":
+        from ..nodes.plant import run_plant
+
+        return run_plant(
+            sc,
+            node,
+            lockstep=args.lockstep,
+            ticks=sc.ticks,
+            expect=expect,
+            report_path=args.report,
+            ready_timeout=args.ready_timeout,
+            snapshot=args.snapshot,
+            resume=args.resume,
+            started=args.started,
+        )
+    if args.command == "controller":
+        from ..nodes.controller import run_controllers
+
+        return run_controllers(
+            sc,
+            node,
+            agents,
+            lockstep=args.lockstep,
+            expect=expect,
+            report_path=args.report,
+            ready_timeout=args.ready_timeout,
+        )
+    from ..nodes.recorder import run_recorder
+
+    return run_recorder(node, args.output, expect=expect, report_path=args.report, ready_timeout=args.ready_timeout)
+
+
+def run_networked(args) -> int:
+    from ..nodes.launcher import launch, parse_faults
+    from ..nodes.reports import timing_summary
+    from ..results.metrics import summarize
+    from ..results.output import default_out_dir, table, write_run
+    from ..results.replay import trajectories_from_recording
+
+    sc = load_quiet(args.scenario, with_duration(args))
+    if args.agents_per_process < 1:
+        raise ScenarioError("--agents-per-process: must be >= 1")
+    if sc.network is not None and args.lockstep:
+        raise ScenarioError(
+            "--lockstep: a [network] table needs real time (lockstep waits for every message); "
+            "use smdob sim for the impaired network in virtual time"
+        )
+    if sc.network is not None and args.agents_per_process > 1:
+        raise ScenarioError(
+            "--agents-per-process: a [network] table needs one follower per process (each link has its own delay line)"
+        )
+    out_dir = make_out(args.out or default_out_dir(sc))
+    acl = None if getattr(args, "access_control", None) is None else args.access_control == "on"
+    try:
+        faults = parse_faults(getattr(args, "fault", []), sc, args.agents_per_process, args.lockstep)
+        result = launch(
+            sc,
+            out_dir,
+            lockstep=args.lockstep,
+            per_process=args.agents_per_process,
+            config_file=args.zenoh_config,
+            access_control=acl,
+            faults=faults,
+            tls_dir=getattr(args, "tls", None),
+        )
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+    recording = out_dir / "recording.msgpack"
+    if not recording.exists():
+        print(
+            f"smdob: no recording was made ({result['failed'] or 'interrupted'}); see {out_dir}/logs/", file=sys.stderr
+        )
+        return 1
+    tr, stats = trajectories_from_recording(sc, recording, sc.ticks, wall_s=result["wall_s"], run=result["run"])
+    summary = summarize(sc, tr)
+    summary["transport"] = {
+        "mode": "lockstep" if args.lockstep else "real-time",
+        "run": result["run"],
+        "processes": len(result["info"]["processes"]),
+        "interrupted": result["interrupted"],
+        "failed": result["failed"],
+        "exit_codes": result["exit_codes"],
+        "killed": result["stopped"]["killed"],
+        "stop_s": result["stopped"]["stop_s"],
+        "recording": stats,
+    }
+    summary["timing"] = timing_summary(out_dir, result["info"])
+    written = write_run(sc, tr, summary, out_dir, figures=not args.no_figures)
+    print(table(summary))
+    print(f"wrote {out_dir}/: run.json, recording.msgpack, " + ", ".join(p.name for p in written))
+    if result["failed"]:
+        print(f"smdob: {result['failed']}; see {out_dir}/logs/", file=sys.stderr)
+        return 1
+    return 130 if result["interrupted"] else 0
