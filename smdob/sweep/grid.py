@@ -8,6 +8,8 @@ from dataclasses import dataclass
 from ..scenario import CHANNELS, ScenarioError
 
 PROTOCOLS = ("theorem11", "theorem7", "none")
+# what a results row takes from a run's summary.json, in the row's order
+SUMMARY_KEYS = ("stable", "tracking_rms_tail", "tracking_max_tail", "unmatched_estimation_rms_tail", "diverged_at_s")
 
 
 @dataclass(frozen=True)

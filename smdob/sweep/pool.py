@@ -15,7 +15,7 @@ import numpy as np
 from ..results.metrics import summarize
 from ..scenario import load
 from ..sim.network import report, simulate_network
-from .grid import Point, channel_prefixes, point_overrides
+from .grid import SUMMARY_KEYS, Point, channel_prefixes, point_overrides
 
 _WORKER: dict = {}
 
@@ -42,11 +42,7 @@ def run_point(p: Point, channels: tuple[str, ...]) -> dict:
     k = max(1, record["ticks_run"])
     return {
         **asdict(p),
-        "stable": s["stable"],
-        "tracking_rms_tail": s["tracking_rms_tail"],
-        "tracking_max_tail": s["tracking_max_tail"],
-        "unmatched_estimation_rms_tail": s["unmatched_estimation_rms_tail"],
-        "diverged_at_s": s["diverged_at_s"],
+        **{key: s[key] for key in SUMMARY_KEYS},
         "realised_loss": lost / sent if sent else None,
         "realised_delay_p50_ms": 1e3 * float(np.median(p50)) if p50 else None,
         "realised_delay_p99_ms": 1e3 * float(np.max(p99)) if p99 else None,

@@ -21,7 +21,7 @@ from ..nodes.launcher import launch
 from ..results.metrics import summarize
 from ..results.replay import trajectories_from_recording
 from ..scenario import ScenarioError, load
-from .grid import Point, SweepOptions, channel_prefixes, point_overrides
+from .grid import SUMMARY_KEYS, Point, SweepOptions, channel_prefixes, point_overrides
 
 
 def parse_points(text: str, grid: dict) -> list[tuple[float, float]]:
@@ -81,11 +81,7 @@ def run_zenoh_points(args: SweepOptions, base, grid: dict, rows: list[dict], out
             )
             row = {
                 **pt.__dict__,
-                "stable": s["stable"],
-                "tracking_rms_tail": s["tracking_rms_tail"],
-                "tracking_max_tail": s["tracking_max_tail"],
-                "unmatched_estimation_rms_tail": s["unmatched_estimation_rms_tail"],
-                "diverged_at_s": s["diverged_at_s"],
+                **{key: s[key] for key in SUMMARY_KEYS},
                 "realised_loss": lost / sent if sent else None,
                 "wall_s": res["wall_s"],
                 "run_dir": str(run_dir),
