@@ -17,6 +17,7 @@ from collections import defaultdict
 from transport.loop import FixedRateLoop, quantiles
 from transport.node import Node
 from transport.stats import Recent
+from transport.usage import ProcessUsage
 
 from ..follower import Follower, warm_up
 from ..scenario import Scenario
@@ -26,6 +27,10 @@ from ..wiring import links, make_channels, subscriptions
 # so the few-hundred-millisecond stalls of these machines cost a few ms to catch up.
 CATCH_UP_S = 1.0
 SHAPES = ("x", "v", "x0", "v0", "w")  # every array a controller receives has shape (m,)
+
+
+def _message(key: str, item, now: int):
+    return item[0]
 
 
 class EdgeTimes:
@@ -42,13 +47,15 @@ class EdgeTimes:
         self.waits[key].append((now - arrival) / 1e9)
         return msg
 
-    def gather(self, f: Follower, item_of, now: int):
-        """``(own, neighbours, leader, estimates)`` of follower f; ``item_of(key)`` gives its item."""
+    def gather(self, f: Follower, item_of, now: int, record: bool = True):
+        """``(own, neighbours, leader, estimates)`` of follower f; ``item_of(key)`` gives its
+        item.  ``record=False``: the messages only, nothing noted."""
+        take = self.note if record else _message
         return (
-            self.note(f.own_key, item_of(f.own_key), now),
-            {j: self.note(key, item_of(key), now) for j, key in f.nbr_keys.items()},
-            self.note(f.leader_key, item_of(f.leader_key), now) if f.needs_leader else None,
-            {j: self.note(key, item_of(key), now) for j, key in f.est_keys.items()},
+            take(f.own_key, item_of(f.own_key), now),
+            {j: take(key, item_of(key), now) for j, key in f.nbr_keys.items()},
+            take(f.leader_key, item_of(f.leader_key), now) if f.needs_leader else None,
+            {j: take(key, item_of(key), now) for j, key in f.est_keys.items()},
         )
 
     def report(self, key: str) -> dict:
@@ -115,6 +122,7 @@ def run_controllers(
     if not node.handshake(expect, ready_timeout):
         return node.handshake_failed(report_path)
     edges = EdgeTimes()
+    usage = ProcessUsage()
     wall0 = time.perf_counter()
     if lockstep:
         timing, plant_outages = {"ticks_run": _lockstep_loop(node, followers, edges), "lockstep": True}, 0
@@ -125,6 +133,7 @@ def run_controllers(
     for f in followers:
         f.flush(node, force=True)
     timing["wall_s"] = time.perf_counter() - wall0
+    timing.update(usage.report())
     node.write_report(
         report_path,
         {
@@ -191,13 +200,14 @@ def _real_time_loop(
         node.inbox.poll()
         now = time.time_ns()
         for f in followers:
-            _real_time_step(node, f, k, now, edges, cap)
+            _real_time_step(node, f, k, now, edges, cap, present)
     return plant_outages
 
 
-def _real_time_step(node: Node, f: Follower, k: int, now: int, edges: EdgeTimes, cap: int) -> None:
+def _real_time_step(node: Node, f: Follower, k: int, now: int, edges: EdgeTimes, cap: int, plant_present: bool) -> None:
     """Follower f at loop tick k, on the newest samples: hold until its whole row has been
-    heard, idle while its own measurement is stale, else step (catching up after a stall)."""
+    heard, idle while its own measurement is stale, else step (catching up after a stall).
+    The edge figures note the samples of the steps taken while the plant is there."""
     inbox = node.inbox
     items = {key: inbox.latest(key) for key in f.state_keys()}
     if any(item is None for item in items.values()):
@@ -210,11 +220,14 @@ def _real_time_step(node: Node, f: Follower, k: int, now: int, edges: EdgeTimes,
     f.reused += own_item[0].seq == f.last_own_seq
     f.last_own_seq = own_item[0].seq
     items.update((f.est_keys[j], item) for j, item in est_items.items())
-    own, nbr, leader, est = edges.gather(f, items.__getitem__, now)
     age = {key: (now - item[0].stamp_ns) / 1e9 for key, item in items.items()}
     if f.idle_now(age):
         f.last_k = None  # resume with one period, not the spell
         return
+    # The edge figures describe the samples a step uses while the plant runs: noting idle
+    # ticks and the ticks after the plant's end, whose samples age until the process stops,
+    # made the last 0.3 s of every run the p99 (0.22-0.30 s on every edge, at any rate).
+    own, nbr, leader, est = edges.gather(f, items.__getitem__, now, record=plant_present)
     # The step objects are fixed-rate: one step is one period.  After a stall the loop
     # skipped periods; stepping once would leave the observers' clock behind the plant's,
     # so the skipped periods are stepped too (on the newest samples, up to CATCH_UP_S),
