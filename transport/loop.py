@@ -33,6 +33,8 @@ class FixedRateLoop:
         self.missed = 0
         self._last: tuple[int, float] | None = None  # (tick, start) of the previous tick
         self._jitter = Recent()
+        self._work = Recent()  # per tick: from waking to the next wait(), the loop's own work
+        self._woke: float | None = None
         self._window_ticks = max(1, int(round(WINDOW_S * rate_hz)))
         self.missed_per_window: list[int] = []
 
@@ -49,6 +51,8 @@ class FixedRateLoop:
             self.start()
         k = self.tick + 1
         now = self._clock()
+        if self._woke is not None:
+            self._work.append(now - self._woke)
         latest_due = int(math.floor((now - self.t0) / self.period))
         if latest_due > k:  # held up past tick k's window: skip to the newest
             self._miss(k, latest_due - k)
@@ -64,6 +68,7 @@ class FixedRateLoop:
         if self._last is not None and self._last[0] == k - 1:
             self._jitter.append(abs(now - self._last[1] - self.period))
         self._last = (k, now)
+        self._woke = now
         self.tick = k
         self.ticks_run += 1
         return k
@@ -76,9 +81,10 @@ class FixedRateLoop:
         self.missed_per_window[w] += count
 
     def report(self) -> dict:
-        """``ticks``, ``deadline_miss_fraction`` over the ticks due, period jitter p50/p99 [s]."""
+        """``ticks``, ``deadline_miss_fraction`` over the ticks due, period jitter p50/p99 [s],
+        and the work per tick p50/p99 [s] (from waking up to the next :meth:`wait`)."""
         due = self.tick + 1 if self.tick >= 0 else 0
-        jitter = self._jitter.values()
+        jitter, work = self._jitter.values(), self._work.values()
         windows = self.missed_per_window + [0] * (-(-due // self._window_ticks) - len(self.missed_per_window))
         return {
             "rate_hz": 1.0 / self.period,
@@ -89,6 +95,8 @@ class FixedRateLoop:
             "deadline_miss_fraction": self.missed / due if due else 0.0,
             "jitter_p50_s": float(np.percentile(jitter, 50)) if jitter.size else None,
             "jitter_p99_s": float(np.percentile(jitter, 99)) if jitter.size else None,
+            "work_p50_s": float(np.percentile(work, 50)) if work.size else None,
+            "work_p99_s": float(np.percentile(work, 99)) if work.size else None,
             "window_s": WINDOW_S,
             "missed_per_window": windows,
         }

@@ -4,10 +4,12 @@ Measured in one command, one after the other on the same machine:
 - a plain zenoh ping-pong round trip between two processes (``smdob.bench.pingpong``);
 - a plain fixed-rate Python timer loop with no zenoh, at each rate (this machine
   stalls now and then: a deadline-miss fraction means something only beside it);
-- ``smdob run`` of the paper scenario in real time at 1 kHz and at 100 Hz for 10 s:
-  every process's deadline misses and period jitter, sensor-to-command latency, and
-  the latency split per hop into network time (publish to zenoh's RECEIVE stamp) and
-  waiting time (receive to use);
+- ``smdob run`` of the paper scenario in real time at 1 kHz, 500 Hz and 100 Hz for 10 s:
+  every process's deadline misses, period jitter, Python work per tick (p50/p99), CPU
+  (user + system seconds per second of run, every thread) and peak RSS, whether real
+  time held (no process over 5 % misses), sensor-to-command latency, and the latency
+  split per hop into network time (publish to zenoh's RECEIVE stamp) and waiting time
+  (receive to use);
 - ``smdob run --lockstep``: ticks per second.
 """
 
@@ -71,6 +73,27 @@ def _run(paper, out: pathlib.Path, *args) -> dict:
     return summary
 
 
+def _num(x, fmt: str) -> str:
+    return "n/a" if x is None else format(x, fmt)
+
+
+def _process_line(p: dict, bare_miss: float) -> str:
+    """One process's misses (beside the bare loop's), jitter, work per tick, CPU and memory."""
+    out = ""
+    if p.get("deadline_miss_fraction") is not None:
+        extra = p["deadline_miss_fraction"] - bare_miss
+        out += (
+            f"misses {p['deadline_miss_fraction'] * 100:6.2f} % ({extra * 100:+.2f} pp vs bare), "
+            f"jitter p99 {_ms(p['jitter_p99_s'])} ms, work per tick p50 {_us(p.get('work_p50_s'))} "
+            f"p99 {_us(p.get('work_p99_s'))} us, "
+        )
+    return out + f"CPU {_num(p.get('cpu_per_s'), '.2f')} s/s, peak RSS {_num(p.get('peak_rss_mib'), '.0f')} MiB"
+
+
+def _us(x):
+    return "n/a" if x is None else f"{x * 1e6:.0f}"
+
+
 def _ms(x):
     return "n/a" if x is None else f"{x * 1e3:.3f}"
 
@@ -102,7 +125,7 @@ def run_network_bench(paper, seconds: float = 10.0) -> int:
         f"p99 {np.percentile(rtt, 99) * 1e6:.0f} us, min {rtt.min() * 1e6:.0f} us, lost {pp['lost']}"
     )
     with tempfile.TemporaryDirectory() as tmp:
-        for rate in (1000.0, 100.0):
+        for rate in (1000.0, 500.0, 100.0):
             # the bare loop runs beside the networked run, over its whole length
             bare_path = str(pathlib.Path(tmp) / f"bare{int(rate)}.npz")
             bare_proc = subprocess.Popen(
@@ -129,13 +152,11 @@ def run_network_bench(paper, seconds: float = 10.0) -> int:
             print(f"\n{rate:g} Hz, real time: stable {s['stable']}, tracking RMS {s['tracking_rms_tail']}")
             print(f"  bare Python loop (no zenoh, run beside it): misses {bare['deadline_miss_fraction'] * 100:6.2f} %")
             for name, p in t["processes"].items():
-                if p.get("deadline_miss_fraction") is None:
-                    continue
-                extra = p["deadline_miss_fraction"] - bare["deadline_miss_fraction"]
-                print(
-                    f"  {name:14s} misses {p['deadline_miss_fraction'] * 100:6.2f} % ({extra * 100:+.2f} pp vs bare), "
-                    f"jitter p99 {_ms(p['jitter_p99_s'])} ms"
-                )
+                print(f"  {name:14s} " + _process_line(p, bare["deadline_miss_fraction"]))
+            print(
+                f"  all processes: CPU {_num(t['cpu_total_per_s'], '.2f')} s/s; real time held: {t['real_time_ok']} "
+                f"(worst {t['worst_process']})"
+            )
             lat = t["sensor_to_command_latency_s"]
             print(
                 f"  sensor-to-command latency p50 {_ms(lat['p50'])} ms, p99 {_ms(lat['p99'])} ms, "

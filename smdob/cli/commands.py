@@ -147,7 +147,7 @@ def run_role(args, sc, node, agents: list[int], expect: list[str]) -> int:
 
 def run_networked(args) -> int:
     from ..nodes.launcher import launch, parse_faults
-    from ..nodes.reports import timing_summary
+    from ..nodes.reports import REAL_TIME_MISS_LIMIT, timing_summary
     from ..results.metrics import summarize
     from ..results.output import default_out_dir, table, write_run
     from ..results.replay import trajectories_from_recording
@@ -200,9 +200,18 @@ def run_networked(args) -> int:
         "recording": stats,
     }
     summary["timing"] = timing_summary(out_dir, result["info"])
+    summary["real_time_ok"] = summary["timing"]["real_time_ok"]
     written = write_run(sc, tr, summary, out_dir, figures=not args.no_figures)
     print(table(summary))
     print(f"wrote {out_dir}/: run.json, recording.msgpack, " + ", ".join(p.name for p in written))
+    if summary["real_time_ok"] is False:
+        t = summary["timing"]
+        print(
+            f"smdob: warning: real time did not hold at {sc.rate_hz:g} Hz: {t['worst_process']} missed "
+            f"{100 * t['worst_miss_fraction']:.1f} % of its deadlines (more than {100 * REAL_TIME_MISS_LIMIT:g} %); "
+            "the figures describe a slower, irregular loop (try a lower controller.rate_hz)",
+            file=sys.stderr,
+        )
     if result["failed"]:
         print(f"smdob: {result['failed']}; see {out_dir}/logs/", file=sys.stderr)
         return 1

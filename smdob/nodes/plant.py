@@ -27,6 +27,7 @@ from transport import keys
 from transport.loop import FixedRateLoop, quantiles
 from transport.node import Node
 from transport.stats import Recent
+from transport.usage import ProcessUsage
 
 from ..scenario import Scenario, build_plant
 from ..wiring import links, make_channels, telemetry_batch
@@ -185,6 +186,7 @@ def run_plant(
     proc.prepare(lockstep)
     if not node.handshake(expect, ready_timeout) or not node.wait_seen("ready", expect, ready_timeout):
         return node.handshake_failed(report_path)
+    usage = ProcessUsage()
     wall0 = time.perf_counter()
     if lockstep:
         if started is not None:
@@ -201,6 +203,7 @@ def run_plant(
         timing = loop.report()
     proc.finish(ticks)
     timing["wall_s"] = time.perf_counter() - wall0
+    timing.update(usage.report())
     node.write_report(report_path, proc.report(timing, stuck))
     return 4 if stuck else 0  # lockstep: a follower's command never came
 

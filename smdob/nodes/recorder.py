@@ -16,6 +16,7 @@ from transport import keys
 from transport.inbox import arrival_ns
 from transport.node import Node
 from transport.recording import RecordingWriter
+from transport.usage import ProcessUsage
 
 FIFO = 1 << 17  # samples; about 20 ms of a run is a few hundred
 
@@ -37,11 +38,12 @@ def run_recorder(node: Node, path, *, expect: list[str], report_path=None, ready
                 writer.write(str(sample.key_expr), arrival_ns(sample), sample.payload.to_bytes())
         writer.flush()
 
+    usage = ProcessUsage()
     while not node.stop.wait(0.02):
         drain()
     drain()  # what arrived up to the stop, then no more
     for sub in subs:
         sub.undeclare()
     writer.close()
-    node.write_report(report_path, {"role": "recorder", "frames": writer.frames})
+    node.write_report(report_path, {"role": "recorder", "frames": writer.frames, "timing": usage.report()})
     return 0

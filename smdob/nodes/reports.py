@@ -5,6 +5,12 @@ from __future__ import annotations
 import json
 import pathlib
 
+# A run whose processes miss more than this share of their deadlines did not hold real time.
+REAL_TIME_MISS_LIMIT = 0.05
+TIMING_KEYS = ("deadline_miss_fraction", "jitter_p50_s", "jitter_p99_s", "work_p50_s", "work_p99_s", "ticks_due",
+               "ticks_run", "missed", "wall_s", "started_wall", "cpu_per_s", "cpu_user_s", "cpu_system_s",
+               "peak_rss_mib")  # fmt: skip
+
 
 def timing_summary(out_dir: pathlib.Path, info: dict) -> dict:
     """The timing telemetry of summary.json, from the reports each process left."""
@@ -16,19 +22,7 @@ def timing_summary(out_dir: pathlib.Path, info: dict) -> dict:
     out = {"processes": {}, "rejected": {}, "edges": {}}
     for name, r in reports.items():
         t = r.get("timing", {})
-        out["processes"][name] = {
-            k: t.get(k)
-            for k in (
-                "deadline_miss_fraction",
-                "jitter_p50_s",
-                "jitter_p99_s",
-                "ticks_due",
-                "ticks_run",
-                "missed",
-                "wall_s",
-                "started_wall",
-            )
-        }
+        out["processes"][name] = {k: t.get(k) for k in TIMING_KEYS}
         if "steps" in r:
             out["processes"][name]["steps"] = r["steps"]
         out["rejected"][name] = r.get("rejected", {})
@@ -47,4 +41,19 @@ def timing_summary(out_dir: pathlib.Path, info: dict) -> dict:
     out["fallback_ticks"] = plant.get("fallback_ticks")
     out["plant_ticks"] = plant.get("ticks")
     out["recorder_frames"] = reports.get("recorder", {}).get("frames")
+    cpu = [p["cpu_per_s"] for p in out["processes"].values() if p.get("cpu_per_s") is not None]
+    out["cpu_total_per_s"] = sum(cpu) if cpu else None
+    out.update(real_time_verdict(out["processes"]))
     return out
+
+
+def real_time_verdict(processes: dict) -> dict:
+    """``real_time_ok``: no process missed more than REAL_TIME_MISS_LIMIT of its deadlines
+    (None when no process kept a fixed-rate loop: lockstep); ``worst_process`` and its share."""
+    misses = {n: p.get("deadline_miss_fraction") for n, p in processes.items()}
+    misses = {n: m for n, m in misses.items() if m is not None}
+    if not misses:
+        return {"real_time_ok": None, "worst_process": None, "worst_miss_fraction": None}
+    worst = max(misses, key=misses.get)
+    return {"real_time_ok": misses[worst] <= REAL_TIME_MISS_LIMIT, "worst_process": worst,
+            "worst_miss_fraction": misses[worst]}  # fmt: skip

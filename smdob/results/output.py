@@ -19,7 +19,9 @@ TABLE_KEYS = (
     ("unmatched_estimation_rms_tail", "dh estimation RMS (tail)"),
     ("saturation_fraction", "saturated commands"),
     ("wall_s", "wall time [s]"),
+    ("real_time_ok", "real time held"),  # smdob run only: no process missed over 5 % of its deadlines
 )
+OPTIONAL = {"real_time_ok"}
 
 
 def default_out_dir(sc: Scenario, root: str | pathlib.Path = "runs") -> pathlib.Path:
@@ -60,5 +62,9 @@ def table(summary: dict) -> str:
         f"{summary['leader_velocity']}, {summary['duration_s']:g} s at {summary['rate_hz']:g} Hz"
     )
     width = max(len(label) for _, label in TABLE_KEYS)
-    rows = [f"  {label:<{width}}  {_fmt(summary.get(key))}" for key, label in TABLE_KEYS]
+    rows = [
+        f"  {label:<{width}}  {_fmt(summary.get(key))}"
+        for key, label in TABLE_KEYS
+        if key not in OPTIONAL or summary.get(key) is not None
+    ]
     return "\n".join([head, *rows])
