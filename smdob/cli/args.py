@@ -41,6 +41,9 @@ def _add_sim(sub) -> None:
     demo = sub.add_parser("demo", help="run the paper's Section 4 scenario over zenoh and draw Figures 2-6")
     demo.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
     demo.add_argument(
+        "--rate", type=float, metavar="HZ", help="control rate over zenoh (default: the highest this host holds)"
+    )
+    demo.add_argument(
         "--in-process",
         action="store_true",
         help="in one process, in virtual time (smdob sim), instead of six processes over zenoh",
