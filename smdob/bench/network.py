@@ -4,7 +4,10 @@ Measured in one command, one after the other on the same machine:
 - a plain zenoh ping-pong round trip between two processes (``smdob.bench.pingpong``);
 - a plain fixed-rate Python timer loop with no zenoh, at each rate (this machine
   stalls now and then: a deadline-miss fraction means something only beside it);
-- ``smdob run`` of the paper scenario in real time at 1 kHz, 500 Hz and 100 Hz for 10 s:
+- the zenoh floor (:mod:`smdob.bench.floor`): the same processes doing only the run's
+  zenoh traffic, at each configuration, just before the run it is compared with;
+- ``smdob run`` of the paper scenario in real time for 10 s at 1 kHz (one follower per
+  controller process, and four), 500 Hz and 100 Hz:
   every process's deadline misses, period jitter, Python work per tick (p50/p99), CPU
   (user + system seconds per second of run, every thread) and peak RSS, whether real
   time held (no process over 5 % misses), sensor-to-command latency, and the latency
@@ -27,6 +30,8 @@ import numpy as np
 
 from transport.loop import FixedRateLoop
 
+from ..scenario import load
+from .floor import run_floor
 from .pingpong import ping
 
 
@@ -115,8 +120,12 @@ def _hops(timing: dict) -> dict:
     return out
 
 
+# (rate, followers per controller process): the configurations the targets name
+CONFIGS = ((1000.0, 1), (1000.0, 4), (500.0, 1), (100.0, 1))
+
+
 def run_network_bench(paper, seconds: float = 10.0) -> int:
-    print(f"smdob bench --network: paper scenario over zenoh, {seconds:g} s per rate")
+    print(f"smdob bench --network: paper scenario over zenoh, {seconds:g} s per configuration")
     pp = ping(count=2000)
     rtt = np.array(pp["rtt_s"])
     half = float(np.median(rtt)) / 2
@@ -124,53 +133,10 @@ def run_network_bench(paper, seconds: float = 10.0) -> int:
         f"\nping-pong round trip (2 processes): p50 {np.median(rtt) * 1e6:.0f} us, "
         f"p99 {np.percentile(rtt, 99) * 1e6:.0f} us, min {rtt.min() * 1e6:.0f} us, lost {pp['lost']}"
     )
+    sc = load(paper)
     with tempfile.TemporaryDirectory() as tmp:
-        for rate in (1000.0, 500.0, 100.0):
-            # the bare loop runs beside the networked run, over its whole length
-            bare_path = str(pathlib.Path(tmp) / f"bare{int(rate)}.npz")
-            bare_proc = subprocess.Popen(
-                [sys.executable, "-m", "smdob.bench.network", "bare", str(rate), str(seconds + 20), bare_path],
-                stdin=subprocess.DEVNULL,
-            )
-            s = _run(
-                paper,
-                pathlib.Path(tmp) / f"rt{int(rate)}",
-                "--duration",
-                str(seconds),
-                "--set",
-                f"controller.rate_hz={rate}",
-            )
-            bare_proc.terminate()
-            bare_proc.wait()
-            t = s["timing"]
-            plant_start = t["processes"]["plant"].get("started_wall")
-            try:
-                bare = _bare_during(bare_path, plant_start, seconds)
-            except (OSError, ValueError):  # terminated before it saved: run it alone
-                bare_loop(rate, seconds, bare_path)
-                bare = _bare_during(bare_path, None, seconds)
-            print(f"\n{rate:g} Hz, real time: stable {s['stable']}, tracking RMS {s['tracking_rms_tail']}")
-            print(f"  bare Python loop (no zenoh, run beside it): misses {bare['deadline_miss_fraction'] * 100:6.2f} %")
-            for name, p in t["processes"].items():
-                print(f"  {name:14s} " + _process_line(p, bare["deadline_miss_fraction"]))
-            print(
-                f"  all processes: CPU {_num(t['cpu_total_per_s'], '.2f')} s/s; real time held: {t['real_time_ok']} "
-                f"(worst {t['worst_process']})"
-            )
-            lat = t["sensor_to_command_latency_s"]
-            print(
-                f"  sensor-to-command latency p50 {_ms(lat['p50'])} ms, p99 {_ms(lat['p99'])} ms, "
-                f"max {_ms(lat['max'])} ms"
-            )
-            cmd = t["command_network_s"]
-            print(f"  command hop: network p50 {_ms(cmd['p50'])} ms, p99 {_ms(cmd['p99'])} ms")
-            for kind, h in _hops(t).items():
-                print(
-                    f"  {kind:16s} hop: network p50 {_ms(h['network_p50_s'])} ms "
-                    f"({h['network_p50_s'] / half:.2f}x half the ping-pong), p99 {_ms(h['network_p99_s'])} ms; "
-                    f"waiting p50 {_ms(h['waiting_p50_s'])} ms; sample age p99 {_ms(h['age_p99_s'])} ms"
-                )
-            print(f"  watchdog fallback ticks per follower: {t['fallback_ticks']}")
+        for rate, per_process in CONFIGS:
+            _configuration(paper, sc, pathlib.Path(tmp), rate, per_process, seconds, half)
         s = _run(paper, pathlib.Path(tmp) / "lockstep", "--lockstep", "--duration", "3")
         ticks = s["ticks_run"]
         plant_wall = s["timing"]["processes"]["plant"]["wall_s"]
@@ -179,6 +145,56 @@ def run_network_bench(paper, seconds: float = 10.0) -> int:
             f"(whole command {s['_wall']:.1f} s with start-up); target >= 1000 ticks/s"
         )
     return 0
+
+
+def _configuration(paper, sc, tmp: pathlib.Path, rate: float, per_process: int, seconds: float, half: float):
+    """One configuration: the zenoh floor with the same packing, then the real run with a
+    bare loop beside it; every process's figures beside the floor's and the bare loop's."""
+    floor = run_floor(sc, rate, seconds, per_process)
+    bare_path = str(tmp / f"bare{int(rate)}-{per_process}.npz")
+    bare_proc = subprocess.Popen(
+        [sys.executable, "-m", "smdob.bench.network", "bare", str(rate), str(seconds + 20), bare_path],
+        stdin=subprocess.DEVNULL,
+    )
+    s = _run(paper, tmp / f"rt{int(rate)}-{per_process}", "--duration", str(seconds),
+             "--set", f"controller.rate_hz={rate}", "--agents-per-process", str(per_process))  # fmt: skip
+    bare_proc.terminate()
+    bare_proc.wait()
+    t = s["timing"]
+    try:
+        bare = _bare_during(bare_path, t["processes"]["plant"].get("started_wall"), seconds)
+    except (OSError, ValueError):  # terminated before it saved: run it alone
+        bare_loop(rate, seconds, bare_path)
+        bare = _bare_during(bare_path, None, seconds)
+    print(f"\n{rate:g} Hz, {per_process} follower(s) per controller process: stable {s['stable']}, "
+          f"tracking RMS {s['tracking_rms_tail']}")  # fmt: skip
+    print(f"  bare Python loop (no zenoh, run beside it): misses {bare['deadline_miss_fraction'] * 100:6.2f} %")
+    for name, p in t["processes"].items():
+        print(f"  {name:18s} " + _process_line(p, bare["deadline_miss_fraction"]))
+        if name in floor:
+            f = floor[name]
+            print(f"  {'  its floor':18s} misses {f['deadline_miss_fraction'] * 100:6.2f} %, "
+                  f"CPU {_num(f['cpu_per_s'], '.2f')} s/s, peak RSS {_num(f['peak_rss_mib'], '.0f')} MiB")  # fmt: skip
+    worst_gap = max((p["deadline_miss_fraction"] - floor[n]["deadline_miss_fraction"] for n, p in t["processes"].items()
+                     if n in floor and p.get("deadline_miss_fraction") is not None), default=None)  # fmt: skip
+    cpu_ratio = t["cpu_total_per_s"] / floor["cpu_total_per_s"] if t["cpu_total_per_s"] else None
+    print(
+        f"  all processes: CPU {_num(t['cpu_total_per_s'], '.2f')} s/s, the floor's {floor['cpu_total_per_s']:.2f} "
+        f"({_num(cpu_ratio, '.2f')}x); worst miss gap to the floor {_num(worst_gap and worst_gap * 100, '+.2f')} pp; "
+        f"real time held: {t['real_time_ok']} (worst {t['worst_process']})"
+    )
+    lat = t["sensor_to_command_latency_s"]
+    print(f"  sensor-to-command latency p50 {_ms(lat['p50'])} ms, p99 {_ms(lat['p99'])} ms, max {_ms(lat['max'])} ms")
+    cmd = t["command_network_s"]
+    print(f"  command hop: network p50 {_ms(cmd['p50'])} ms, p99 {_ms(cmd['p99'])} ms")
+    for kind, h in _hops(t).items():
+        print(
+            f"  {kind:16s} hop: network p50 {_ms(h['network_p50_s'])} ms "
+            f"({h['network_p50_s'] / half:.2f}x half the ping-pong), p99 {_ms(h['network_p99_s'])} ms; "
+            f"waiting p50 {_ms(h['waiting_p50_s'])} ms; sample age p99 {_ms(h['age_p99_s'])} ms "
+            f"({h['age_p99_s'] * rate:.1f} periods)"
+        )
+    print(f"  watchdog fallback ticks per follower: {t['fallback_ticks']}")
 
 
 if __name__ == "__main__":
