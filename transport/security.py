@@ -173,7 +173,9 @@ def generate(
     _private(credentials, "".join(f"{name}:{pw}\n" for name, pw in passwords.items()))
     paths = {}
     for name in procs:
-        config: dict = {"transport": {}}
+        # the session defaults of transport.session (a configuration file replaces them):
+        # peers on the run's own endpoints, no multicast scouting of other runs on the host
+        config: dict = {"mode": "peer", "scouting": {"multicast": {"enabled": False}}, "transport": {}}
         if access_control:
             procs[name]["zid"] = zids[name]
             config["id"] = zids[name]
