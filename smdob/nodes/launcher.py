@@ -38,6 +38,15 @@ def _die_with_parent():  # Linux: a child gets SIGTERM when the launcher dies
         pass
 
 
+def spawn_logged(argv: list[str], log_path) -> subprocess.Popen:
+    """A fresh interpreter (never a fork: zenoh sessions are not fork-safe) writing to
+    ``log_path``, unbuffered and without colour codes, that gets SIGTERM if we die."""
+    with open(log_path, "w") as log:
+        return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                preexec_fn=_die_with_parent,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1"})  # fmt: skip
+
+
 def plan(sc: Scenario, run: str, groups: list[list[int]], lockstep: bool, config_file=None, tls: bool = False) -> dict:
     """Who runs, where it listens, what it connects to and subscribes to: the content of run.json.
     ``tls``: TLS endpoints (``tls/localhost:PORT``, the name the certificates carry)."""
@@ -239,16 +248,7 @@ class Supervisor:
         self.asked = True
 
     def spawn(self, name: str, argv: list[str], suffix: str = "") -> None:
-        log = open(self.out_dir / "logs" / f"{name}{suffix}.log", "w")
-        self.procs[name] = subprocess.Popen(
-            argv,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            preexec_fn=_die_with_parent,
-            env={**os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1"},
-        )
-        log.close()
+        self.procs[name] = spawn_logged(argv, self.out_dir / "logs" / f"{name}{suffix}.log")
 
     def inject(self, action: str, name: str) -> None:
         p = self.procs[name]
