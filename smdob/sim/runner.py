@@ -15,7 +15,7 @@ import numpy as np
 
 from controller import LeaderVelocityEstimator, make_protocol
 
-from ..results.trajectories import Trajectories
+from ..results.trajectories import Trajectories, with_exogenous
 from ..scenario import Scenario, build_plant
 
 
@@ -41,15 +41,10 @@ def _simulate(sc: Scenario) -> Trajectories:
     pinned = graph.pinning[:, None] > 0
     theorem11 = sc.protocol.protocol == "theorem11"
 
-    rec_t = np.arange(ticks + 1) / sc.rate_hz
     rec_x = np.full((ticks + 1, n, m), np.nan)
     rec_v = np.full((ticks + 1, n, m), np.nan)
-    rec_x0 = np.full((ticks + 1, m), np.nan)
-    rec_v0 = np.full((ticks + 1, m), np.nan)
-    rec_dh = np.full((ticks + 1, n, m), np.nan)
     rec_vr = np.full((ticks, n, m), np.nan)
     rec_u = np.full((ticks, n, m), np.nan)
-    rec_clip = np.zeros((ticks, n, m), dtype=bool)
     rec_s = np.full((ticks, n, m), np.nan)
     rec_dhh = np.full((ticks, n, m), np.nan) if theorem11 else None
     rec_w = np.full((ticks, n, m), np.nan) if estimated else None
@@ -82,24 +77,5 @@ def _simulate(sc: Scenario) -> Trajectories:
         k = ticks
     if k == ticks:
         rec_x[k], rec_v[k] = plant.x, plant.v
-    # exogenous signals and the actuator's clipping, vectorised after the loop
-    rec_x0[:] = sc.leader.positions(rec_t)
-    rec_v0[:] = sc.leader.velocities(rec_t)
-    rec_dh[:] = sc.plant.unmatched.values(rec_t)
-    rec_clip[:k] = sc.plant.saturation.clipped(rec_vr[:k])
-    return Trajectories(
-        t=rec_t,
-        x=rec_x,
-        v=rec_v,
-        x0=rec_x0,
-        v0=rec_v0,
-        dh=rec_dh,
-        vr=rec_vr,
-        u=rec_u,
-        clipped=rec_clip,
-        sliding=rec_s,
-        dh_hat=rec_dhh,
-        w=rec_w,
-        ticks_run=k,
-        wall_s=time.perf_counter() - wall0,
-    )
+    # the exogenous signals and the actuator's clipping, vectorised after the loop
+    return with_exogenous(sc, rec_x, rec_v, rec_vr, rec_u, rec_s, rec_dhh, rec_w, k, wall0)
