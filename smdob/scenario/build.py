@@ -233,27 +233,26 @@ def _controller_params(c: dict) -> tuple[ProtocolParams, LeaderVelocityParams]:
         rate_hz=float(c["rate_hz"]),
         eta=float(c["eta"]),
         k=float(c["k"]),
-        eso_x=EsoParams(float(c["rho1"]), float(c["lam1"]), ("controller.rho1", "controller.lam1")),
-        smdob_x=SmdobParams(
-            float(c["rho2"]),
-            float(c["rho3"]),
-            ("controller.rho2", "controller.rho3"),
-            bounds.get("rate_bound_x"),
-            "controller.rate_bound_x",
-        ),
-        eso_alpha=EsoParams(float(c["rho4"]), float(c["lam3"]), ("controller.rho4", "controller.lam3")),
-        smdob_alpha=SmdobParams(
-            float(c["rho5"]),
-            float(c["rho6"]),
-            ("controller.rho5", "controller.rho6"),
-            bounds.get("rate_bound_alpha"),
-            "controller.rate_bound_alpha",
-        ),
+        eso_x=_eso(c, "rho1", "lam1"),
+        smdob_x=_smdob(c, "rho2", "rho3", "rate_bound_x", bounds),
+        eso_alpha=_eso(c, "rho4", "lam3"),
+        smdob_alpha=_smdob(c, "rho5", "rho6", "rate_bound_alpha", bounds),
         init=c["init"],
         scheme=c["scheme"],
         eso_sign=c["eso_sign"],
     )
     return protocol, LeaderVelocityParams(c["leader_velocity"], float(c["leader_velocity_gain"]))
+
+
+def _eso(c: dict, rho: str, lam: str) -> EsoParams:
+    """The ESO gains of ``[controller]`` keys ``rho``, ``lam``; errors name those keys."""
+    return EsoParams(float(c[rho]), float(c[lam]), (f"controller.{rho}", f"controller.{lam}"))
+
+
+def _smdob(c: dict, c1: str, c2: str, bound: str, bounds: dict) -> SmdobParams:
+    """The SMDOB gains of keys ``c1``, ``c2`` with the optional Lemma 2 rate bound ``bound``."""
+    return SmdobParams(float(c[c1]), float(c[c2]), (f"controller.{c1}", f"controller.{c2}"), bounds.get(bound),
+                       f"controller.{bound}")  # fmt: skip
 
 
 def build_plant(sc: Scenario) -> Plant:
