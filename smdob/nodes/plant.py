@@ -256,4 +256,8 @@ def _real_time_loop(proc: PlantProcess, loop: FixedRateLoop, ticks: int, snapsho
         held_fb = fallback  # what the held commands are, for catch-up rows
         proc.advance(fallback)
         if snapshot is not None and plant.tick % snapshot_every == 0:
+            # every telemetry row before the snapshot's tick goes out first: a plant killed
+            # after saving and resumed from it would otherwise leave those rows unrecorded
+            # (a NaN row in the run, seen as tick 1999 of an 8 s restart test)
+            proc.flush(force=True)
             save_snapshot(snapshot, plant, proc.held)
