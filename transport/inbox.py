@@ -8,8 +8,18 @@ Two ways to receive, the same reads:
   keeps six processes at 1 kHz on two cores.  The arrival time is the RECEIVE stamp
   zenoh records on the sample (publishers ask for it), so network time and waiting
   time stay apart.
-- ``callback`` (lockstep): each sample is decoded in zenoh's thread on arrival and the
-  newest ``keep`` per key are kept, so the loop can wait for the one of a given tick.
+- ``callback`` (lockstep): the loop waits for the message of a given tick
+  (:meth:`Inbox.wait_for`) and the newest ``keep`` per key are kept.  Each subscription
+  is a zenoh ``RingChannel``; the loop drains it without blocking whenever it looks at a
+  key (:meth:`Inbox.find`, :meth:`Inbox.latest`), and while the message it waits for has
+  not come it blocks in zenoh on the channel of the key it misses, so a sample wakes it
+  straight from zenoh's receiving thread.  No Python runs in zenoh's threads here either:
+  a Python callback runs in a thread of its own per subscription, which must be woken
+  and take the GIL for every sample, and in lockstep every sample is on the critical
+  path (measured on the paper run: without those threads, 15-20 % more ticks/s).  The
+  channel holds ``RING`` samples a key (a lockstep loop reads every key each tick, so a
+  few at most).  A stop or a timeout ends a blocked wait by a session-local wake-up
+  sample (:meth:`Inbox.interrupt`, and a watchdog thread that looks every 50 ms).
 
 Either way a payload that fails validation is counted by reason and dropped, and a
 sequence number that does not advance (a duplicate, a reordering) is dropped too,
@@ -35,6 +45,9 @@ from collections import Counter, deque
 import zenoh
 
 from .messages import DecodeError, decode
+
+RING = 256  # callback mode: samples a key's channel holds before the oldest is dropped
+WATCH_S = 0.05  # callback mode: how often a blocked wait's stop and deadline are checked
 
 
 def arrival_ns(sample) -> int:
@@ -65,6 +78,14 @@ class Inbox:
         self._order = itertools.count()
         self.injected: Counter = Counter()
         self.origins: dict[str, set] = {}  # per key, the sender lifetimes whose messages were taken
+        # callback mode: the key the last empty find looked for, the wait blocked in zenoh
+        # ((key, deadline, stop) or None), the one already woken, the wake-up sample's mark
+        self._missed: str | None = None
+        self._blocked = None
+        self._woken = None
+        self._wake_mark = b"wake-%d" % id(self)
+        self._watchdog: threading.Thread | None = None
+        self._closed = False
 
     def impair(self, key: str, channel) -> None:
         """Pass ``key``'s messages through ``channel`` (before subscribing; poll mode only)."""
@@ -92,11 +113,7 @@ class Inbox:
         elif self.mode == "poll":
             self._subs[key] = self._session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
         else:
-
-            def on_sample(sample, key=key):
-                self._accept(key, sample.payload.to_bytes(), arrival_ns(sample))
-
-            self._subs[key] = self._session.declare_subscriber(key, on_sample)
+            self._subs[key] = self._session.declare_subscriber(key, zenoh.handlers.RingChannel(RING))
 
     def _decode(self, key: str, payload: bytes):
         kind, agent, shapes = self._specs[key]
@@ -132,7 +149,10 @@ class Inbox:
         return True
 
     def poll(self) -> int:
-        """Take the newest sample of every key (poll mode); returns how many were accepted."""
+        """Take the newest sample of every key (poll mode), or every sample that has come
+        (callback mode); returns how many were accepted."""
+        if self.mode == "callback":
+            return sum(self._drain(key) for key in self._subs)
         accepted = 0
         for key, sub in self._subs.items():
             channel = self._impair.get(key)
@@ -158,6 +178,8 @@ class Inbox:
 
     def latest(self, key: str):
         """``(message, arrival_ns)`` of the newest message on ``key``, or None."""
+        if self.mode == "callback":
+            self._drain(key)
         with self.cond:
             slot = self._slots[key]
             return slot[-1] if slot else None
@@ -165,16 +187,28 @@ class Inbox:
     def find(self, key: str, tick: int, field: str | None = None):
         """``(message, arrival_ns)`` of the newest kept message on ``key`` whose tick (or
         integer scalar ``field``) equals ``tick``, or None."""
+        if self.mode == "callback":
+            self._drain(key)
         with self.cond:
             for item in reversed(self._slots[key]):
                 have = item[0].tick if field is None else int(item[0].scalars[field])
                 if have == tick:
                     return item
                 if have < tick:
-                    return None
+                    break
+        self._missed = key
         return None
 
-    def wait_for(self, predicate, timeout: float) -> bool:
+    def wait_for(self, predicate, timeout: float, stop: threading.Event | None = None) -> bool:
+        """Wait until ``predicate()`` holds; False on timeout or when ``stop`` is set.
+
+        Callback mode: ``predicate`` is meant to be a conjunction of :meth:`find` calls
+        (``all(inbox.find(key, k) for key in keys)``).  While it is false the wait blocks
+        on the key of the find that came up empty last; any other predicate is polled
+        every 0.5 ms.  Each sample is taken as it comes, so a predicate is evaluated once
+        per arrival on a key it misses, never in zenoh's threads."""
+        if self.mode == "callback":
+            return self._pull_wait(predicate, timeout, stop)
         with self.cond:
             self._waiting = predicate
             try:
@@ -182,7 +216,86 @@ class Inbox:
             finally:
                 self._waiting = None
 
+    def _drain(self, key: str) -> int:
+        """Take every sample that has come on ``key`` (callback mode); how many were accepted."""
+        sub, accepted = self._subs[key], 0
+        while (sample := sub.try_recv()) is not None:
+            accepted += self._take(key, sample)
+        return accepted
+
+    def _take(self, key: str, sample) -> bool:
+        payload = sample.payload.to_bytes()
+        if not payload and self._is_wake(sample):
+            return False
+        return self._accept(key, payload, arrival_ns(sample))
+
+    def _is_wake(self, sample) -> bool:
+        attachment = sample.attachment
+        return attachment is not None and attachment.to_bytes() == self._wake_mark
+
+    def _pull_wait(self, predicate, timeout: float, stop) -> bool:
+        deadline = time.monotonic() + timeout
+        while stop is None or not stop.is_set():
+            self._missed = None
+            if predicate():
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            key = self._missed
+            if key is None:  # not a conjunction of finds: look at everything, now and then
+                self.poll()
+                if predicate():
+                    return True
+                time.sleep(min(0.0005, max(0.0, deadline - time.monotonic())))
+                continue
+            self._block_on(key, deadline, stop)
+        return False
+
+    def _block_on(self, key: str, deadline: float, stop) -> None:
+        """Block in zenoh until a sample comes on ``key`` (or a wake-up sample), and take it."""
+        if self._watchdog is None:
+            self._watchdog = threading.Thread(target=self._watch, name="inbox-watchdog", daemon=True)
+            self._watchdog.start()
+        blocked = (key, deadline, stop)
+        self._blocked = blocked
+        try:
+            if stop is not None and stop.is_set():  # set after the caller looked: do not block
+                return
+            sample = self._subs[key].recv()
+        finally:
+            self._blocked = None
+        self._take(key, sample)
+
+    def interrupt(self) -> None:
+        """End a wait blocked in zenoh now (a stop; safe to call from a signal handler)."""
+        blocked = self._blocked
+        if blocked is not None:
+            self._wake(blocked)
+
+    def _wake(self, blocked) -> None:
+        if blocked is self._woken:
+            return  # one wake-up sample per blocked wait
+        self._woken = blocked
+        try:
+            self._session.put(
+                blocked[0], b"", attachment=self._wake_mark, allowed_destination=zenoh.Locality.SESSION_LOCAL
+            )
+        except Exception:  # the session is closing
+            pass
+
+    def _watch(self) -> None:
+        """Every 50 ms: wake a blocked wait whose stop is set or whose deadline has passed."""
+        while not self._closed:
+            time.sleep(WATCH_S)
+            blocked = self._blocked
+            if blocked is None:
+                continue
+            _, deadline, stop = blocked
+            if (stop is not None and stop.is_set()) or time.monotonic() >= deadline:
+                self._wake(blocked)
+
     def close(self) -> None:
+        self._closed = True
         for sub in self._subs.values():
             sub.undeclare()
         self._subs.clear()

@@ -40,6 +40,8 @@ class Node:
         # every receiver stamps the sample's arrival in zenoh itself (no Python callback needed)
         self._instrument = zenoh.TimestampInstrumentationBuilder().set_receive(True).build()
         self._pubs: dict[str, zenoh.Publisher] = {}
+        # lockstep (callback mode): what publish() encoded, put at the next wait (see publish)
+        self._deferred: list[tuple[zenoh.Publisher, bytes]] | None = [] if mode == "callback" else None
         self._seq: dict[str, int] = {}
         self._tokens = []
         self._seen: dict[str, set] = {"alive": set(), "ready": set()}
@@ -78,28 +80,50 @@ class Node:
     def install_signal_handlers(self) -> None:
         def handler(signum, frame):
             self.stop.set()
+            self.inbox.interrupt()  # a wait blocked in zenoh (lockstep) ends now
 
         signal.signal(signal.SIGTERM, handler)
         signal.signal(signal.SIGINT, handler)
 
     def publisher(self, key: str) -> None:
         # BLOCK: zenoh itself drops nothing unseen.  Not express: an express put writes to
-        # the socket in the caller's thread (31 us here); a queued one costs 1-2 us.
+        # the socket in the caller's thread (31 us here); a queued one costs 1-2 us.  Not
+        # express in lockstep either, where every hop is on the critical path: there a
+        # process sends a burst a tick (the plant five states to each controller), which
+        # zenoh batches into one write per link when queued; express (one write per
+        # message per link, each waking the receiver) measured 15-20 % fewer ticks/s.
         self._pubs[key] = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
         self._seq[key] = 0
 
     def publish(
         self, key: str, kind: str, agent: int, tick: int, t: float, arrays: dict, scalars: dict | None = None
     ) -> int:
-        """Publish one message on ``key``; returns its publish stamp (wall-clock ns)."""
+        """Publish one message on ``key``; returns its publish stamp (wall-clock ns).
+
+        Lockstep (callback mode): the message is encoded now and put at the process's next
+        :meth:`wait_until` (or :meth:`flush`, :meth:`write_report`, :meth:`close`), with
+        the others of its tick.  A tick's puts then follow each other within microseconds
+        and zenoh sends them in one batch per link, where spread over the tick's work
+        (the plant's five states over 140 us) they went in several, each waking every
+        receiver's threads; and no put wakes zenoh's sending thread in the middle of the
+        work.  The stamp stays the time of this call, so the wait until the put counts
+        as network time."""
         seq = self._seq[key]
         self._seq[key] = seq + 1
         stamp = time.time_ns()
-        self._pubs[key].put(
-            encode(Message(kind, agent, seq, tick, t, stamp, arrays, scalars or {}, self.origin)),
-            timestamp_instrumentation=self._instrument,
-        )
+        payload = encode(Message(kind, agent, seq, tick, t, stamp, arrays, scalars or {}, self.origin))
+        if self._deferred is not None:
+            self._deferred.append((self._pubs[key], payload))
+        else:
+            self._pubs[key].put(payload, timestamp_instrumentation=self._instrument)
         return stamp
+
+    def flush(self) -> None:
+        """Put what :meth:`publish` deferred (lockstep), in the order it was published."""
+        if self._deferred:
+            deferred, self._deferred = self._deferred, []
+            for pub, payload in deferred:
+                pub.put(payload, timestamp_instrumentation=self._instrument)
 
     def _declare(self, phase: str) -> None:
         for name in self.names:
@@ -129,7 +153,16 @@ class Node:
         return True
 
     def wait_until(self, predicate, timeout: float = 30.0) -> bool:
-        """Wait for ``predicate`` on the inbox in short slices, so a stop is seen within 50 ms."""
+        """Wait for ``predicate`` on the inbox; False on timeout or stop.
+
+        Real time: in 50 ms slices, so a stop is seen within 50 ms.  Lockstep (callback
+        mode): puts what this process published (:meth:`publish`), then one wait, blocked
+        in zenoh on the key missing (:meth:`transport.inbox.Inbox.wait_for`); a stop ends
+        it within 50 ms, a SIGTERM/SIGINT within 100 ms (zenoh's blocking receive runs
+        Python's signal handlers every 100 ms; the handler then wakes it at once)."""
+        if self._deferred is not None:
+            self.flush()
+            return self.inbox.wait_for(predicate, timeout, stop=self.stop)
         deadline = time.monotonic() + timeout
         while not self.stop.is_set():
             if self.inbox.wait_for(predicate, 0.05):
@@ -144,6 +177,7 @@ class Node:
         return 3
 
     def write_report(self, path, report: dict) -> None:
+        self.flush()
         if path:
             with self.inbox.cond:  # zenoh's threads may still be counting
                 counts = {
@@ -163,6 +197,7 @@ class Node:
                 json.dump(report, fh, indent=2)
 
     def close(self) -> None:
+        self.flush()
         for tok in self._tokens:
             tok.undeclare()
         for sub in self._live_subs:
