@@ -45,6 +45,7 @@ def attack(
     seed: int = 0,
     mode: str = "garbage",
     credentials: str | None = None,
+    after_ready: bool = False,
 ) -> dict:
     """``garbage``: malformed messages of every kind.  ``forge``: well-formed commands for
     every follower (a plausible 7.0) and states of every agent far from the truth (x = 100),
@@ -82,6 +83,8 @@ def attack(
             pubs[key] = session.declare_publisher(key)
         pubs[key].put(payload)
 
+    if after_ready:
+        _wait_ready(session, info)
     t_end, period = time.monotonic() + seconds, 1.0 / rate_hz
     try:
         sent = (_forge if mode == "forge" else _garbage)(put, run, n, t_end, period, rnd, own)
@@ -93,6 +96,24 @@ def attack(
     if mode == "forge":
         out["origin"] = own
     return out
+
+
+def _wait_ready(session, info, timeout: float = 60.0) -> None:
+    """Until every process of the run holds its ``ready`` liveliness token: an attack meant
+    to reach the loops must not spend itself while they are still starting (importing and
+    loading compiled kernels takes seconds on a loaded 2-core machine)."""
+    names = set(info["processes"])
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        seen = {
+            str(reply.ok.key_expr).rsplit("/", 1)[-1]
+            for reply in session.liveliness().get(f"{info['prefix']}/ready/*")
+            if reply.ok
+        }
+        if names <= seen:
+            return
+        time.sleep(0.05)
+    raise SystemExit(f"intruder: the run's processes were not all ready within {timeout} s")
 
 
 def _garbage(put, run, n, t_end, period, rnd, _origin) -> dict:
@@ -233,8 +254,17 @@ def main(argv=None) -> int:
     p.add_argument("--rate", type=float, default=200.0)
     p.add_argument("--mode", choices=("garbage", "forge"), default="garbage")
     p.add_argument("--credentials", metavar="USER:PASSWORD", help="authenticate as this user (stolen ones, say)")
+    p.add_argument("--after-ready", action="store_true", help="start once every process of the run is ready")
     args = p.parse_args(argv)
-    print(json.dumps(attack(args.run_dir, args.seconds, args.rate, mode=args.mode, credentials=args.credentials)))
+    got = attack(
+        args.run_dir,
+        args.seconds,
+        args.rate,
+        mode=args.mode,
+        credentials=args.credentials,
+        after_ready=args.after_ready,
+    )
+    print(json.dumps(got))
     sys.stdout.flush()
     return 0
 

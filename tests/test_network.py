@@ -301,7 +301,7 @@ def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
             "--set",
             "controller.rate_hz=100",
         ],  # see the docstring
-        lambda out: [["--seconds", "3", "--rate", "100"]],
+        lambda out: [["--seconds", "3", "--rate", "100", "--after-ready"]],
         seconds=6,
     )
     sent = attack["sent"]
