@@ -46,6 +46,7 @@ def attack(
     mode: str = "garbage",
     credentials: str | None = None,
     after_ready: bool = False,
+    after_listening: bool = False,
 ) -> dict:
     """``garbage``: malformed messages of every kind.  ``forge``: well-formed commands for
     every follower (a plausible 7.0) and states of every agent far from the truth (x = 100),
@@ -55,6 +56,8 @@ def attack(
     endpoints = sorted({ep for spec in info["processes"].values() for ep in spec["listen"]})
     n = sum(1 for name in info["processes"] if name.startswith("controller-"))
     rnd = random.Random(seed)
+    if after_listening:
+        _wait_listening(endpoints)
     session = _session(endpoints, credentials)
     received = {"samples": 0}
     own = random.getrandbits(48) | 1  # the lifetime every forged message carries
@@ -96,6 +99,24 @@ def attack(
     if mode == "forge":
         out["origin"] = own
     return out
+
+
+def _wait_listening(endpoints, timeout: float = 60.0) -> None:
+    """Until every ``tcp/HOST:PORT`` endpoint of the run accepts a connection (its process
+    has opened its session), for an attack that cannot see the run's liveliness tokens."""
+    import socket
+
+    deadline = time.monotonic() + timeout
+    for ep in endpoints:
+        host, _, port = ep.split("/", 1)[1].rpartition(":")
+        while True:
+            try:
+                with socket.create_connection((host, int(port)), timeout=1.0):
+                    break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise SystemExit(f"intruder: {ep} did not listen within {timeout} s") from None
+                time.sleep(0.05)
 
 
 def _wait_ready(session, info, timeout: float = 60.0) -> None:
@@ -255,6 +276,7 @@ def main(argv=None) -> int:
     p.add_argument("--mode", choices=("garbage", "forge"), default="garbage")
     p.add_argument("--credentials", metavar="USER:PASSWORD", help="authenticate as this user (stolen ones, say)")
     p.add_argument("--after-ready", action="store_true", help="start once every process of the run is ready")
+    p.add_argument("--after-listening", action="store_true", help="connect once every process of the run listens")
     args = p.parse_args(argv)
     got = attack(
         args.run_dir,
@@ -263,6 +285,7 @@ def main(argv=None) -> int:
         mode=args.mode,
         credentials=args.credentials,
         after_ready=args.after_ready,
+        after_listening=args.after_listening,
     )
     print(json.dumps(got))
     sys.stdout.flush()

@@ -336,7 +336,8 @@ def test_access_control_keeps_an_intruder_out(tmp_path):
             line for line in (out / "security" / "credentials.txt").read_text().split() if line.startswith("recorder:")
         )
         return [
-            ["--mode", "forge", "--seconds", "2", "--rate", "100", *extra] for extra in ([], ["--credentials", stolen])
+            ["--mode", "forge", "--seconds", "2", "--rate", "100", "--after-listening", *extra]
+            for extra in ([], ["--credentials", stolen])
         ]
 
     results = _run_under_attack(
