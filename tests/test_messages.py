@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from transport.inbox import Inbox
-from transport.messages import MAX_ELEMENTS, SCHEMA_VERSION, DecodeError, Message, decode, encode
+from transport.messages import MAX_ELEMENTS, SCHEMA_VERSION, DecodeError, Message, decode, decode_full, encode
 from transport.session import open_session
 
 M = 2
@@ -198,3 +198,56 @@ def test_sequence_numbers_going_backwards_and_duplicates_are_counted(session):
     box._accept(key, encode(_state(0, origin=8)), 0)  # the sender restarted
     assert box.latest(key)[0].seq == 0 and box.latest(key)[0].origin == 8
     box.close()
+
+
+def _outcome(fn, payload, **kw):
+    """What a decoder makes of ``payload``: its refusal reason, or the message's fields."""
+    try:
+        msg = fn(payload, **kw)
+    except DecodeError as exc:
+        return ("refused", exc.reason)
+    arrays = {k: (a.shape, a.dtype.str, a.tobytes(), a.flags.writeable) for k, a in msg.arrays.items()}
+    fields = (msg.kind, msg.agent, msg.seq, msg.tick, msg.t, msg.stamp_ns, msg.origin)
+    return ("accepted", fields, arrays, dict(msg.scalars))
+
+
+HOT_MESSAGES = [
+    _state(3),
+    Message("cmd", 1, 4, 4, 0.004, 10**18, {"vr": np.array([1.0, -2.0])}, {"state_tick": 4, "state_stamp_ns": 5}, 9),
+    Message("leader", 0, 2, 2, 0.002, 10**18, {"x0": np.ones(M), "v0": np.zeros(M)}, {}, 9),
+    Message("leader_estimate", 1, 2, 3, 0.002, 10**18, {"w": np.ones(M)}, {}, 9),
+]
+FIELDS = ["version", "kind", "agent", "origin", "seq", "tick", "t", "stamp_ns", "arrays", "scalars"]
+
+
+@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.sampled_from(HOT_MESSAGES),
+    st.sampled_from(FIELDS),
+    any_value,
+    st.booleans(),
+    st.sampled_from([None, "state", "cmd"]),
+    st.sampled_from([None, 0, 1]),
+)
+def test_the_fast_decoder_says_exactly_what_the_full_validation_says(msg, field, value, replace, kind, agent):
+    """decode()'s fast path for per-tick messages either returns what the step-by-step
+    validation returns (the same fields, the same writable float64 arrays) or hands the
+    payload to it: on valid messages and on any one field replaced (or a value put inside
+    the arrays or scalars map), for any expected kind and agent."""
+    raw = _raw(msg)
+    if replace:
+        raw[field] = value
+    elif field in ("arrays", "scalars"):
+        raw[field]["x" if field == "arrays" else "extra"] = value
+    try:
+        payload = _pack(raw)
+    except (TypeError, ValueError, OverflowError):
+        return  # not even encodable: cannot arrive
+    kw = {"kind": kind, "agent": agent, "shapes": {n: (M,) for n in ("x", "v", "x0", "v0", "w", "vr")}}
+    assert _outcome(decode, payload, **kw) == _outcome(decode_full, payload, **kw)
+
+
+def test_the_fast_decoder_accepts_the_valid_per_tick_messages():
+    for msg in HOT_MESSAGES:
+        got = _outcome(decode, encode(msg))
+        assert got[0] == "accepted" and got == _outcome(decode_full, encode(msg))

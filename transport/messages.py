@@ -11,7 +11,6 @@ short ``reason``; a receiver counts rejections per reason and drops the message.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import msgpack
 import numpy as np
@@ -45,28 +44,47 @@ class DecodeError(ValueError):
         self.reason = reason
 
 
-@dataclass(frozen=True, slots=True)
 class Message:
-    """``origin`` identifies the sending process's lifetime (a random number drawn at its
-    start): sequence numbers restart from 0 when it changes, as after a restart."""
+    """One decoded (or to-be-encoded) message; treat it as immutable.
 
-    kind: str
-    agent: int
-    seq: int
-    tick: int
-    t: float
-    stamp_ns: int
-    arrays: dict[str, np.ndarray] = field(default_factory=dict)
-    scalars: dict[str, float | int] = field(default_factory=dict)
-    origin: int = 0
+    ``origin`` identifies the sending process's lifetime (a random number drawn at its
+    start): sequence numbers restart from 0 when it changes, as after a restart.
+
+    A plain class with slots, not a frozen dataclass: the frozen one's ``__init__``
+    assigns through ``object.__setattr__`` and cost 4.5 us a message here, a fifth of a
+    whole decode (every controller decodes five or six messages a tick).
+    """
+
+    __slots__ = ("kind", "agent", "seq", "tick", "t", "stamp_ns", "arrays", "scalars", "origin")
+
+    def __init__(self, kind, agent, seq, tick, t, stamp_ns, arrays=None, scalars=None, origin=0):
+        self.kind = kind
+        self.agent = agent
+        self.seq = seq
+        self.tick = tick
+        self.t = t
+        self.stamp_ns = stamp_ns
+        self.arrays = {} if arrays is None else arrays
+        self.scalars = {} if scalars is None else scalars
+        self.origin = origin
+
+    def __repr__(self) -> str:
+        return (
+            f"Message({self.kind!r}, agent={self.agent}, seq={self.seq}, tick={self.tick}, "
+            f"arrays={sorted(self.arrays)}, scalars={self.scalars!r}, origin={self.origin})"
+        )
+
+
+_F8 = np.dtype("<f8")
 
 
 def encode(msg: Message) -> bytes:
     """The msgpack bytes of ``msg`` (arrays as little-endian float64 with their shape)."""
     arrays = {}
     for name, arr in msg.arrays.items():
-        a = np.ascontiguousarray(arr, dtype="<f8")
-        arrays[name] = [list(a.shape), a.tobytes()]
+        if arr.__class__ is not np.ndarray or arr.dtype != _F8:  # tobytes() is C order anyway
+            arr = np.ascontiguousarray(arr, dtype=_F8)
+        arrays[name] = [list(arr.shape), arr.tobytes()]
     return msgpack.packb(
         {
             "version": SCHEMA_VERSION,
@@ -126,17 +144,110 @@ def decode(
 
     ``kind`` and ``agent`` are what the key it arrived on says it must be;
     ``shapes`` the array shapes the receiver expects.  Raises DecodeError.
+
+    A message of a per-tick kind (state, leader, leader estimate, command) takes a fast
+    path first, :func:`_decode_hot`: the same checks written for the common case, which
+    either returns exactly what the full validation returns or hands the payload to it
+    (then the full validation names what is wrong).  Measured here: 11 us a state
+    message instead of 32 (``tests/test_messages.py`` holds the two equal on fuzzed input).
     """
+    if payload.__class__ is not bytes:
+        return decode_full(payload, kind=kind, agent=agent, shapes=shapes)
+    if len(payload) > MAX_PAYLOAD:
+        raise DecodeError("too_large", f"payload of {len(payload)} bytes")
+    raw = _unpack(payload)
+    return _decode_hot(raw, kind, agent, shapes) or _validate(raw, kind, agent, shapes)
+
+
+def _unpack(payload: bytes):
+    try:
+        return msgpack.unpackb(
+            payload, raw=False, strict_map_key=True, max_bin_len=MAX_PAYLOAD, max_array_len=64, max_map_len=64
+        )
+    except Exception as exc:  # msgpack raises several types for malformed input
+        raise DecodeError("malformed", f"not msgpack ({type(exc).__name__})") from None
+
+
+# per-tick kinds: their arrays (no optional ones) and required scalars, for _decode_hot
+_HOT = {k: (frozenset(a), c) for k, (a, b, c) in _SCHEMAS.items() if k not in ("telemetry", "plant")}
+_isfinite = math.isfinite
+
+
+def _decode_hot(raw, kind, agent, shapes) -> Message | None:
+    """``raw`` (an unpacked payload) as a Message when it is a plain valid per-tick message,
+    else None.  Every check of :func:`_validate` is here, in the order that fails fastest;
+    whatever is unusual (a batched kind, a shape of more than one axis, an error) returns
+    None and goes the full way."""
+    if raw.__class__ is not dict or len(raw) != 10 or raw.keys() != _TOP_SET or raw["version"] != SCHEMA_VERSION:
+        return None
+    k = raw["kind"]
+    hot = _HOT.get(k) if k.__class__ is str else None
+    if hot is None or (kind is not None and k != kind):
+        return None
+    sender, seq, tick, origin = raw["agent"], raw["seq"], raw["tick"], raw["origin"]
+    stamp, t = raw["stamp_ns"], raw["t"]
+    if not (
+        sender.__class__ is int
+        and seq.__class__ is int
+        and tick.__class__ is int
+        and origin.__class__ is int
+        and stamp.__class__ is int
+        and t.__class__ is float
+        and sender >= 0
+        and (agent is None or sender == agent)
+        and 0 <= seq <= MAX_INT
+        and 0 <= tick <= MAX_INT
+        and 0 <= origin <= MAX_INT
+        and stamp >= 0
+        and _isfinite(t)
+    ):
+        return None
+    arrays_in, scalars = raw["arrays"], raw["scalars"]
+    if arrays_in.__class__ is not dict or scalars.__class__ is not dict or arrays_in.keys() != hot[0]:
+        return None
+    arrays = {}
+    for name, value in arrays_in.items():
+        if value.__class__ is not list or len(value) != 2:
+            return None
+        shape, data = value
+        if shape.__class__ is not list or len(shape) != 1:
+            return None
+        size = shape[0]
+        if size.__class__ is not int or not 0 <= size <= MAX_ELEMENTS or data.__class__ is not bytes:
+            return None
+        if len(data) != 8 * size or (shapes is not None and name in shapes and shapes[name] != (size,)):
+            return None
+        arr = np.frombuffer(data, dtype=_F8)
+        if not all(map(_isfinite, arr.tolist())):
+            return None
+        arrays[name] = arr.copy()  # writable, native float64
+    for name, value in scalars.items():
+        cls = value.__class__
+        if name.__class__ is not str or not (cls is int or (cls is float and _isfinite(value))):
+            return None
+    for name in hot[1]:
+        if name not in scalars:
+            return None
+    return Message(k, sender, seq, tick, t, stamp, arrays, scalars, origin)
+
+
+def decode_full(
+    payload: bytes,
+    *,
+    kind: str | None = None,
+    agent: int | None = None,
+    shapes: dict[str, tuple[int, ...]] | None = None,
+) -> Message:
+    """:func:`decode` without its fast path: every payload checked step by step."""
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise DecodeError("type", "payload is not bytes")
     if len(payload) > MAX_PAYLOAD:
         raise DecodeError("too_large", f"payload of {len(payload)} bytes")
-    try:
-        raw = msgpack.unpackb(
-            bytes(payload), raw=False, strict_map_key=True, max_bin_len=MAX_PAYLOAD, max_array_len=64, max_map_len=64
-        )
-    except Exception as exc:  # msgpack raises several types for malformed input
-        raise DecodeError("malformed", f"not msgpack ({type(exc).__name__})") from None
+    return _validate(_unpack(bytes(payload)), kind, agent, shapes)
+
+
+def _validate(raw, kind, agent, shapes) -> Message:
+    """Every check of an unpacked payload, one by one; raises DecodeError naming the first that fails."""
     if not isinstance(raw, dict):
         raise DecodeError("malformed", "not a map")
     if raw.get("version") != SCHEMA_VERSION:
