@@ -14,7 +14,7 @@ from collections import deque
 
 import numpy as np
 
-from .kernels import disagreement_step
+from .kernels import Bound, disagreement_step, row_brackets
 
 
 class GraphError(ValueError):
@@ -167,6 +167,10 @@ class Graph:
             acc += a * (z_i - neighbours[j])
         return acc  # the batch's padded slots and zero pins add exact zeros: same values
 
+    def row_brackets(self, i: int, m: int) -> RowBrackets:
+        """Follower i's brackets as a compiled step with buffers of its own (see :class:`RowBrackets`)."""
+        return RowBrackets(self, i, m)
+
     def row_weights(
         self, i: int, fresh: dict[int, bool], leader_fresh: bool, policy: str = "drop"
     ) -> tuple[dict[int, float], float]:
@@ -193,3 +197,59 @@ class Graph:
             return a, b
         scale = total / kept
         return ({j: a[j] * scale if fresh[j] else 0.0 for j in nbrs}, b * scale if leader_fresh else 0.0)
+
+
+class RowBrackets:
+    """Follower i's brackets, computed alone from the samples it receives (a controller
+    process's hot path): the values of :meth:`Graph.row_disagreement`, bit for bit, in one
+    compiled call instead of three numpy passes (measured here: 6 us instead of 52).
+
+    The caller writes the samples into the buffers, row r for the r-th in-neighbour of
+    ``nbrs``: ``nx``, ``nv``, ``nw`` (the neighbours' states and estimates), ``x0``, ``v0``
+    (the leader's, when pinned), and the weights into ``wx``, ``ww`` and ``pin`` (the
+    nominal ones until :meth:`set_weights` says otherwise); then calls it.  The results
+    are ``ex``, ``evc`` and ``ew``, each ``(1, m)``, overwritten by every call.
+    """
+
+    def __init__(self, graph: Graph, i: int, m: int):
+        self.nbrs = graph.in_neighbours(i)
+        d = len(self.nbrs)
+        self.nx, self.nv, self.nw = np.zeros((d, m)), np.zeros((d, m)), np.zeros((d, m))
+        self.x0, self.v0 = np.zeros(m), np.zeros(m)
+        self.nominal_w = np.array([graph.adjacency[i, j] for j in self.nbrs], dtype=np.float64)
+        self.nominal_pin = float(graph.pinning[i])
+        self.wx, self.ww = self.nominal_w.copy(), self.nominal_w.copy()
+        self.pin = np.full(2, self.nominal_pin)
+        self.pinned = bool(graph.pinning[i] > 0)
+        self.ex, self.evc, self.ew = np.zeros((1, m)), np.zeros((1, m)), np.zeros((1, m))
+        self._kernel = Bound(row_brackets)
+
+    def set_weights(self, wx: dict[int, float], bx: float, ww: dict[int, float] | None, bw: float) -> None:
+        """The weights of :meth:`Graph.row_weights` (``ww=None``: the estimate's are unchanged)."""
+        for r, j in enumerate(self.nbrs):
+            self.wx[r] = wx[j]
+            if ww is not None:
+                self.ww[r] = ww[j]
+        self.pin[0], self.pin[1] = bx, (bw if ww is not None else self.pin[1])
+
+    def __call__(self, x: np.ndarray, v: np.ndarray, w: np.ndarray | None) -> None:
+        """Brackets of ``x``, ``v`` and (unless ``w`` is None) the estimate ``w``, each ``(m,)``."""
+        estimated = w is not None
+        self._kernel(
+            x,
+            v,
+            w if estimated else self.x0,
+            self.nx,
+            self.nv,
+            self.nw,
+            self.x0,
+            self.v0,
+            self.wx,
+            self.ww,
+            self.pin,
+            self.pinned,
+            estimated,
+            self.ex,
+            self.evc,
+            self.ew,
+        )

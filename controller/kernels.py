@@ -266,3 +266,31 @@ def disagreement_step(z, z0, pin, slot_idx, slot_w, out):
             for s in range(slots):
                 acc += slot_w[s, i] * (zi - z[slot_idx[s, i], j])            # sum_j a_ij (z_i - z_j)
             out[i, j] = acc
+
+
+@njit(cache=True)
+def row_brackets(x, v, w, nx, nv, nw, x0, v0, wx, ww, pin, pinned, estimated, ex, evc, ew):
+    """One follower's three brackets from the samples it received, in one call: ``ex`` of
+    eqs. (7)/(29) on ``x``, ``evc`` of (9)/(31) on ``v``, and (``estimated``) the Cao-Ren
+    estimator's on its own estimate ``w``.  Row r of ``nx``/``nv``/``nw`` is its r-th
+    in-neighbour's sample, ``wx``/``ww`` their weights, ``pin`` = (b_i for the states,
+    b_i for the estimate).  The operations, in order, of ``Graph.row_disagreement``
+    (pinned: ``b (z_i - z0)``, else 0; then ``+= a_ij (z_i - z_j)`` per in-neighbour in
+    ascending order), so the two agree bit for bit."""
+    m = x.shape[0]
+    d = nx.shape[0]
+    for j in range(m):
+        if pinned:
+            a = pin[0] * (x[j] - x0[j])                                      # b_i (x_i - x0), (7), (29)
+            b = pin[0] * (v[j] - v0[j])                                      # b_i (v_i - v0), (9), (31)
+            c = pin[1] * (w[j] - v0[j]) if estimated else 0.0                # b_i (w_i - v0), Cao-Ren
+        else:
+            a, b, c = 0.0, 0.0, 0.0
+        for r in range(d):
+            a += wx[r] * (x[j] - nx[r, j])                                   # sum_j a_ij (x_i - x_j)
+            b += wx[r] * (v[j] - nv[r, j])                                   # sum_j a_ij (v_i - v_j)
+            if estimated:
+                c += ww[r] * (w[j] - nw[r, j])                               # sum_j a_ij (w_i - w_j)
+        ex[0, j] = a
+        evc[0, j] = b
+        ew[0, j] = c

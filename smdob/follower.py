@@ -9,7 +9,6 @@ command, its own leader-velocity estimate and batched telemetry.
 
 from __future__ import annotations
 
-from collections import defaultdict
 from typing import Protocol
 
 import numpy as np
@@ -53,7 +52,14 @@ class Follower:
             keys.leader_estimate(run, i + 1),
             keys.telemetry(run, i + 1),
         )
-        self.tel = defaultdict(list)
+        self.row = sc.graph.row_brackets(i, sc.m)
+        self._nominal = True  # the row holds its nominal weights
+        self._input_keys = (
+            *self.nbr_keys.values(),
+            *self.est_keys.values(),
+            *([self.leader_key] if self.needs_leader else []),
+        )
+        self.tel = TelemetryRows(telemetry_batch(sc.rate_hz), sc.m, self.proto.dh_hat is not None, self.estimated)
         self.last_own_seq = -1
         self.last_k = None  # loop tick of the last step (real time)
         self.reused = 0  # steps on a measurement already used
@@ -67,6 +73,33 @@ class Follower:
     def state_keys(self) -> list[str]:
         return [self.own_key, *self.nbr_keys.values(), *([self.leader_key] if self.needs_leader else [])]
 
+    def _weights(self, ages: dict[str, float] | None) -> int:
+        """Set the row's weights for the freshness of its inputs (``controller.stale_*``);
+        returns how many inputs are stale.  All fresh, the usual case: the nominal weights,
+        left in place from the last step when they were nominal then too."""
+        if not ages:
+            stale_keys = ()
+        else:
+            timeout = self.sc.stale.timeout_s
+            stale_keys = [key for key in self._input_keys if ages.get(key, 0.0) > timeout]
+        if not stale_keys:
+            if not self._nominal:
+                rb = self.row
+                rb.wx[:], rb.ww[:], rb.pin[:] = rb.nominal_w, rb.nominal_w, rb.nominal_pin
+                self._nominal = True
+            return 0
+        g, i, policy = self.sc.graph, self.i, self.sc.stale.policy
+        leader_fresh = self.leader_key not in stale_keys
+        wx, bx = g.row_weights(i, {j: key not in stale_keys for j, key in self.nbr_keys.items()}, leader_fresh, policy)
+        ww, bw = None, 0.0
+        if self.estimated:
+            ww, bw = g.row_weights(
+                i, {j: key not in stale_keys for j, key in self.est_keys.items()}, leader_fresh, policy
+            )
+        self.row.set_weights(wx, bx, ww, bw)
+        self._nominal = False
+        return len(stale_keys)
+
     def step(
         self, node: Publisher, k: int, own, nbr, leader, est, publish: bool = True, ages: dict[str, float] | None = None
     ) -> None:
@@ -78,40 +111,27 @@ class Follower:
         ``drop``, leaves the row (:meth:`controller.Graph.row_weights`).  An own
         measurement that old is the callers' business (:meth:`idle`): they do not step.
         """
-        g, i = self.sc.graph, self.i
-        timeout, policy = self.sc.stale.timeout_s, self.sc.stale.policy
-        ages = ages or {}
-        fresh = lambda key: ages.get(key, 0.0) <= timeout
-        leader_fresh = fresh(self.leader_key)
-        wx, bx = g.row_weights(i, {j: fresh(key) for j, key in self.nbr_keys.items()}, leader_fresh, policy)
-        x, v = own.arrays["x"][None], own.arrays["v"][None]
-        x0 = leader.arrays["x0"] if leader is not None and self.pinned else None
-        v0 = leader.arrays["v0"] if leader is not None else None
-        ex = g.row_disagreement(i, x[0], {j: m.arrays["x"] for j, m in nbr.items()}, x0, wx, bx)[None]
-        evc = g.row_disagreement(
-            i, v[0], {j: m.arrays["v"] for j, m in nbr.items()}, v0 if self.pinned else None, wx, bx
-        )[None]
+        i, rb = self.i, self.row
+        stale = self._weights(ages)
+        x, v = own.arrays["x"], own.arrays["v"]
+        for r, j in enumerate(self.nbrs):  # the samples into the row's buffers
+            arrays = nbr[j].arrays
+            rb.nx[r], rb.nv[r] = arrays["x"], arrays["v"]
+            if self.estimated:
+                rb.nw[r] = est[j].arrays["w"]
+        if leader is not None:
+            rb.x0[:], rb.v0[:] = leader.arrays["x0"], leader.arrays["v0"]
         t = k / self.sc.rate_hz
         if self.estimated:
-            ww, bw = g.row_weights(i, {j: fresh(key) for j, key in self.est_keys.items()}, leader_fresh, policy)
-            v_ff = self.lve.w.copy()
-            ew = g.row_disagreement(
-                i, v_ff[0], {j: m.arrays["w"] for j, m in est.items()}, v0 if self.pinned else None, ww, bw
-            )
-            self.lve.step(ew[None])
+            v_ff = self.lve.w.copy()  # the estimate before this step's update feeds (7)/(29)
+            rb(x, v, v_ff[0])  # brackets of (7)/(29), (9)/(31) and the estimator's
+            self.lve.step(rb.ew)
             if publish:  # the neighbours need it for the next tick: send it before the command
                 node.publish(self.est_key, "leader_estimate", i + 1, k + 1, t, {"w": self.lve.w[0]})
         else:
-            v_ff = v0[None]
-        vr = self.proto.step(x, v, ex, evc, v_ff)
-        stale = sum(
-            not fresh(key)
-            for key in (
-                *self.nbr_keys.values(),
-                *self.est_keys.values(),
-                *([self.leader_key] if self.needs_leader else []),
-            )
-        )
+            rb(x, v, None)
+            v_ff = rb.v0[None]
+        vr = self.proto.step(x[None], v[None], rb.ex, rb.evc, v_ff)
         self.stale_inputs += stale
         self.has_stepped = True
         if not publish:
@@ -119,15 +139,16 @@ class Follower:
         node.publish(
             self.cmd_key, "cmd", i + 1, k, t, {"vr": vr[0]}, {"state_tick": own.tick, "state_stamp_ns": own.stamp_ns}
         )
-        self.tel["ticks"].append(float(own.tick))
-        self.tel["vr"].append(vr[0].copy())
-        self.tel["sliding"].append(self.proto.sliding[0].copy())
-        if self.proto.dh_hat is not None:
-            self.tel["dh_hat"].append(self.proto.dh_hat[0].copy())
-        if self.estimated:
-            self.tel["w"].append(v_ff[0])
-        self.tel["age_max"].append(max(ages.values(), default=0.0))
-        self.tel["stale"].append(float(stale))
+        proto = self.proto
+        self.tel.add(
+            own.tick,
+            vr[0],
+            proto.sliding[0],
+            proto.dh_hat[0] if proto.dh_hat is not None else None,
+            v_ff[0] if self.estimated else None,
+            max(ages.values(), default=0.0) if ages else 0.0,
+            stale,
+        )
 
     def idle_now(self, ages: dict[str, float]) -> bool:
         """True when the own measurement is older than ``controller.stale_timeout_s``: the
@@ -155,12 +176,56 @@ class Follower:
         )
 
     def flush(self, node: Publisher, force: bool = False) -> None:
-        batch = telemetry_batch(self.sc.rate_hz)
-        if self.tel["ticks"] and (force or len(self.tel["ticks"]) >= batch):
-            arrays = {name: np.array(vals, dtype=float) for name, vals in self.tel.items()}
+        """Publish the telemetry rows gathered, once a batch is full (``force``: any)."""
+        if self.tel.rows and (force or self.tel.full()):
+            arrays = self.tel.take()
             tick0 = int(arrays["ticks"][0])
             node.publish(self.tel_key, "telemetry", self.i + 1, tick0, tick0 / self.sc.rate_hz, arrays)
-            self.tel.clear()
+
+
+class TelemetryRows:
+    """A follower's telemetry rows until they are sent, in arrays allocated once: a step
+    writes its row in place (no lists, no per-tick copies), a flush copies the filled rows
+    out.  The names are the ``telemetry`` message's arrays."""
+
+    def __init__(self, batch: int, m: int, dh_hat: bool, w: bool):
+        self.batch, self.rows = batch, 0
+        self._ticks = np.zeros(batch)
+        self._age, self._stale = np.zeros(batch), np.zeros(batch)
+        self._vr, self._sliding = np.zeros((batch, m)), np.zeros((batch, m))
+        self._dh = np.zeros((batch, m)) if dh_hat else None
+        self._w = np.zeros((batch, m)) if w else None
+
+    def full(self) -> bool:
+        return self.rows >= self.batch
+
+    def add(self, tick: int, vr, sliding, dh_hat, w, age_max: float, stale: int) -> None:
+        r = self.rows
+        if r >= self.batch:  # a flush was skipped (the reference network records itself)
+            self.clear()
+            r = 0
+        self._ticks[r], self._age[r], self._stale[r] = tick, age_max, stale
+        self._vr[r], self._sliding[r] = vr, sliding
+        if self._dh is not None:
+            self._dh[r] = dh_hat
+        if self._w is not None:
+            self._w[r] = w
+        self.rows = r + 1
+
+    def take(self) -> dict[str, np.ndarray]:
+        """The filled rows (copies), and start over."""
+        r = self.rows
+        arrays = {"ticks": self._ticks[:r].copy(), "vr": self._vr[:r].copy(), "sliding": self._sliding[:r].copy()}
+        if self._dh is not None:
+            arrays["dh_hat"] = self._dh[:r].copy()
+        if self._w is not None:
+            arrays["w"] = self._w[:r].copy()
+        arrays["age_max"], arrays["stale"] = self._age[:r].copy(), self._stale[:r].copy()
+        self.rows = 0
+        return arrays
+
+    def clear(self) -> None:
+        self.rows = 0
 
 
 def warm_up(sc: Scenario, i: int) -> None:
@@ -172,4 +237,4 @@ def warm_up(sc: Scenario, i: int) -> None:
         scratch.lve.start(z)
         scratch.lve.step(z)
     scratch.proto.step(z, z, z, z, z)
-    sc.graph.row_disagreement(i, z[0], {j: z[0] for j in scratch.nbrs}, z[0])
+    scratch.row(z[0], z[0], z[0] if scratch.estimated else None)

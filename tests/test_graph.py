@@ -179,6 +179,35 @@ def test_disagreement_matches_matrix_form_and_each_row_bit_for_bit(g, m, seed):
         assert np.array_equal(row, got[i]), (i, row, got[i])
 
 
+@FAST
+@given(reachable_graphs(), st.integers(1, 4), st.integers(0, 2**32 - 1), st.booleans())
+def test_the_compiled_row_brackets_equal_row_disagreement_bit_for_bit(g, m, seed, reweight):
+    """What a controller process computes (:class:`controller.graph.RowBrackets`, one
+    compiled call) is what :meth:`Graph.row_disagreement` computes, bit for bit, for the
+    states, the velocities and the estimate, with nominal weights or the stale policy's."""
+    a, b = g
+    graph = Graph(a, b)
+    n = a.shape[0]
+    rng = np.random.default_rng(seed)
+    x, v, w = (rng.uniform(-3, 3, size=(n, m)) for _ in range(3))
+    x0, v0 = rng.uniform(-3, 3, size=m), rng.uniform(-3, 3, size=m)
+    for i in range(n):
+        rb = graph.row_brackets(i, m)
+        nbrs = graph.in_neighbours(i)
+        wx = {j: float(rng.uniform(0, 2)) for j in nbrs} if reweight else None
+        bx = float(rng.uniform(0, 2)) if reweight and b[i] > 0 else None
+        if reweight:
+            rb.set_weights(wx, b[i] if bx is None else bx, wx, b[i] if bx is None else bx)
+        for r, j in enumerate(nbrs):
+            rb.nx[r], rb.nv[r], rb.nw[r] = x[j], v[j], w[j]
+        rb.x0[:], rb.v0[:] = x0, v0
+        rb(x[i], v[i], w[i])
+        lead = b[i] > 0
+        for got, z, z_lead in ((rb.ex, x, x0), (rb.evc, v, v0), (rb.ew, w, v0)):
+            want = graph.row_disagreement(i, z[i], {j: z[j] for j in nbrs}, z_lead if lead else None, wx, bx)
+            assert np.array_equal(got[0], want), (i, got, want)
+
+
 def test_disagreement_hand_example():
     # 2 hears 1 with 0.5; 1 pinned with 2: e_1 = 2 (z1 - z0), e_2 = 0.5 (z2 - z1)
     graph = Graph([[0, 0], [0.5, 0]], [2.0, 0])
