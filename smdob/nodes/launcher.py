@@ -138,7 +138,7 @@ def _argv(
     if spec["role"] == "plant" and not lockstep:
         argv += [
             "--snapshot",
-            str(out_dir / "state" / "plant-snapshot.npz"),
+            str(out_dir / "state" / "plant-snapshot.bin"),
             "--started",
             str(out_dir / "state" / "plant-started.json"),
         ]
@@ -266,7 +266,7 @@ class Supervisor:
             at = argv.index("--report") + 1  # the new lifetime reports apart
             argv[at] = str(self.out_dir / "reports" / f"{name}{suffix}.json")
             if name == "plant":
-                argv += ["--resume", str(self.out_dir / "state" / "plant-snapshot.npz")]
+                argv += ["--resume", str(self.out_dir / "state" / "plant-snapshot.bin")]
             self.spawn(name, argv, suffix)
             self.faulted.discard(name)
             self.info["processes"][name].setdefault("restarts", []).append(self.procs[name].pid)

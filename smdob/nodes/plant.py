@@ -19,6 +19,8 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import struct
+import threading
 import time
 
 import numpy as np
@@ -35,13 +37,74 @@ from ..wiring import links, make_channels, telemetry_batch
 TELEMETRY = ("ticks", "x", "v", "x0", "v0", "u", "fallback")
 
 
-def save_snapshot(path, plant, held) -> None:
-    """The plant's state and held commands, replaced atomically (a reader never sees half)."""
-    path = pathlib.Path(path)
+_SNAPSHOT = struct.Struct("<8sqqq")  # magic, tick, elements of y, elements of held
+_MAGIC = b"SMDOBSN1"
+
+
+def snapshot_bytes(plant, held) -> bytes:
+    """The plant's state and held commands as a snapshot file's bytes: raw float64 behind a
+    small header (``np.savez``'s zip archive cost 1 ms here)."""
+    y, held = np.ascontiguousarray(plant.y, dtype=np.float64), np.ascontiguousarray(held, dtype=np.float64)
+    return _SNAPSHOT.pack(_MAGIC, int(plant.tick), y.size, held.size) + y.tobytes() + held.tobytes()
+
+
+def _write_atomically(path: pathlib.Path, data: bytes) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as fh:
-        np.savez(fh, y=plant.y, tick=plant.tick, held=held)
+        fh.write(data)
     os.replace(tmp, path)
+
+
+class SnapshotWriter:
+    """Writes the newest snapshot in a thread of its own: the file write and rename cost
+    about 0.45 ms on these disks, ten times a second, which in the loop was a late tick
+    each time at 1 kHz.  The loop only packs the bytes (a few us); a snapshot not yet
+    written when the next comes is replaced by it.  :meth:`close` writes what is pending."""
+
+    def __init__(self, path):
+        self.path = pathlib.Path(path)
+        self._pending: bytes | None = None
+        self._cond = threading.Condition()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="snapshot-writer", daemon=True)
+        self._thread.start()
+
+    def save(self, plant, held) -> None:
+        data = snapshot_bytes(plant, held)
+        with self._cond:
+            self._pending = data
+            self._cond.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while self._pending is None and not self._closed:
+                    self._cond.wait()
+                data, self._pending = self._pending, None
+                closed = self._closed
+            if data is not None:
+                _write_atomically(self.path, data)
+            if closed and data is None:
+                return
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+        self._thread.join()
+
+
+def load_snapshot(path, y_shape, held_shape) -> tuple[np.ndarray, int, np.ndarray]:
+    """``(y, tick, held)`` of a snapshot :class:`SnapshotWriter` wrote, for a plant of these shapes."""
+    data = pathlib.Path(path).read_bytes()
+    if len(data) < _SNAPSHOT.size:
+        raise ValueError(f"{path}: not a plant snapshot (too short)")
+    magic, tick, ny, nh = _SNAPSHOT.unpack_from(data)
+    want_y, want_h = int(np.prod(y_shape)), int(np.prod(held_shape))
+    if magic != _MAGIC or (ny, nh) != (want_y, want_h) or len(data) != _SNAPSHOT.size + 8 * (ny + nh):
+        raise ValueError(f"{path}: not a snapshot of this plant ({ny} + {nh} values, expected {want_y} + {want_h})")
+    values = np.frombuffer(data, dtype=np.float64, offset=_SNAPSHOT.size)
+    return values[:ny].reshape(y_shape).copy(), int(tick), values[ny:].reshape(held_shape).copy()
 
 
 class PlantProcess:
@@ -55,10 +118,9 @@ class PlantProcess:
         self.held = self.safe.copy()
         self.resumed_from = None
         if resume is not None and pathlib.Path(resume).exists():
-            with np.load(resume) as snap:
-                self.plant.y[...] = snap["y"]
-                self.plant.tick = int(snap["tick"])
-                self.held = np.array(snap["held"])
+            y, tick, self.held = load_snapshot(resume, self.plant.y.shape, self.held.shape)
+            self.plant.y[...] = y
+            self.plant.tick = tick
             self.resumed_from = self.plant.tick
         self.cmd_keys = [keys.cmd(self.run, i + 1) for i in range(n)]
         self.fallback_ticks = np.zeros(n, dtype=int)
@@ -96,7 +158,8 @@ class PlantProcess:
         ``plant.max_command``: non-finite ones the decoder has refused already."""
         msg, arrival = item
         vr = msg.arrays["vr"]
-        ok = bool((np.abs(vr) <= self.sc.guard.max_command).all())
+        limit = self.sc.guard.max_command  # finite: the decoder refused the rest
+        ok = all(-limit <= c <= limit for c in vr.tolist())
         if msg.seq != self.last_seq[i]:
             self.last_seq[i] = msg.seq
             self.latency.append((arrival - int(msg.scalars["state_stamp_ns"])) / 1e9)
@@ -231,11 +294,21 @@ def _lockstep_loop(proc: PlantProcess, ticks: int) -> bool:
 def _real_time_loop(proc: PlantProcess, loop: FixedRateLoop, ticks: int, snapshot) -> None:
     """At each deadline: integrate any missed periods, publish the state, take the newest
     command of each follower (the watchdog's safe one when none is fresh), integrate."""
-    sc, node, plant, n = proc.sc, proc.node, proc.plant, proc.sc.n
+    sc, plant, n = proc.sc, proc.plant, proc.sc.n
     timeout_ns = int(sc.guard.command_timeout_s * 1e9)
     snapshot_every = max(1, int(round(sc.rate_hz / 10)))
     k0 = plant.tick  # 0, or the resumed snapshot's tick
     held_fb = np.ones(n, dtype=bool)  # before any command: the safe one
+    writer = SnapshotWriter(snapshot) if snapshot is not None else None
+    try:
+        _real_time_ticks(proc, loop, ticks, writer, timeout_ns, snapshot_every, k0, held_fb)
+    finally:
+        if writer is not None:
+            writer.close()
+
+
+def _real_time_ticks(proc: PlantProcess, loop: FixedRateLoop, ticks: int, writer, timeout_ns, every, k0, held_fb):
+    node, plant, n = proc.node, proc.plant, proc.sc.n
     while plant.tick < ticks and not node.stop.is_set():
         k = min(loop.wait() + k0, ticks)
         while plant.tick < k:  # a stall: the hardware kept moving
@@ -255,9 +328,9 @@ def _real_time_loop(proc: PlantProcess, loop: FixedRateLoop, ticks: int, snapsho
                 proc.held[i], fallback[i] = proc.take(i, item)
         held_fb = fallback  # what the held commands are, for catch-up rows
         proc.advance(fallback)
-        if snapshot is not None and plant.tick % snapshot_every == 0:
+        if writer is not None and plant.tick % every == 0:
             # every telemetry row before the snapshot's tick goes out first: a plant killed
             # after saving and resumed from it would otherwise leave those rows unrecorded
             # (a NaN row in the run, seen as tick 1999 of an 8 s restart test)
             proc.flush(force=True)
-            save_snapshot(snapshot, plant, proc.held)
+            writer.save(plant, proc.held)
