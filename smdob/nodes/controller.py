@@ -190,6 +190,7 @@ def _real_time_loop(
     returns how often the plant's liveliness token went away."""
     cap = max(1, int(round(CATCH_UP_S * sc.rate_hz)))
     plant_present, plant_outages = True, 0
+    node.defer_puts()  # the tick's estimates and commands go out together, after the last step
     loop.start(_phase_locked_start(node, followers[0].own_key, loop.period, ready_timeout))
     while not node.stop.is_set():
         k = loop.wait()
@@ -201,6 +202,7 @@ def _real_time_loop(
         now = time.time_ns()
         for f in followers:
             _real_time_step(node, f, k, now, edges, cap, present)
+        node.flush()
     return plant_outages
 
 

@@ -309,6 +309,7 @@ def _real_time_loop(proc: PlantProcess, loop: FixedRateLoop, ticks: int, snapsho
 
 def _real_time_ticks(proc: PlantProcess, loop: FixedRateLoop, ticks: int, writer, timeout_ns, every, k0, held_fb):
     node, plant, n = proc.node, proc.plant, proc.sc.n
+    node.defer_puts()  # the tick's states go out together (flushed right after publish_state)
     next_snapshot = (plant.tick // every + 1) * every
     while plant.tick < ticks and not node.stop.is_set():
         k = min(loop.wait() + k0, ticks)
@@ -318,6 +319,7 @@ def _real_time_ticks(proc: PlantProcess, loop: FixedRateLoop, ticks: int, writer
         if k >= ticks:
             break
         proc.publish_state(k)
+        node.flush()
         node.inbox.poll()
         now = time.time_ns()
         fallback = np.zeros(n, dtype=bool)
@@ -329,10 +331,12 @@ def _real_time_ticks(proc: PlantProcess, loop: FixedRateLoop, ticks: int, writer
                 proc.held[i], fallback[i] = proc.take(i, item)
         held_fb = fallback  # what the held commands are, for catch-up rows
         proc.advance(fallback)
+        node.flush()
         if writer is not None and plant.tick >= next_snapshot:  # also when a catch-up skipped the boundary
             # every telemetry row before the snapshot's tick goes out first: a plant killed
             # after saving and resumed from it would otherwise leave those rows unrecorded
             # (a NaN row in the run, seen as tick 1999 of an 8 s restart test)
             proc.flush(force=True)
+            node.flush()
             writer.save(plant, proc.held)
             next_snapshot = (plant.tick // every + 1) * every
