@@ -24,6 +24,14 @@ from smdob.sim.runner import simulate
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
+# The real-process tests whose subject is not the rate run at RT_HZ.  On a 2-core host the
+# six processes (plant, four controllers, recorder) hold 200 Hz with margin (0.0-0.1 % of
+# deadlines missed, 1.45 cores), 250 Hz barely (0.5-1.3 %), 500 Hz and 1 kHz not (17-23 %
+# and 60-66 %, CPU saturated; the zenoh traffic alone takes 1.8 cores at 1 kHz): measured
+# with ``smdob run --set controller.rate_hz=R`` and ``smdob bench --network``.  At 1 kHz
+# their tracking depended on the machine's load, and each of them failed in some runs.
+RT_HZ = 200
+RT = ["--set", f"controller.rate_hz={RT_HZ}"]
 
 
 def _smdob(*args, timeout=180):
@@ -94,11 +102,11 @@ def test_each_controller_subscribes_to_exactly_its_graph_row(lockstep_run):
         assert not any("*" in k for k in report["subscribed"])
 
 
-def test_real_time_run_at_1khz_tracks_within_twice_the_in_process_error(tmp_path):
-    r = _smdob("run", str(PAPER), "--duration", "5", "--out", str(tmp_path), "--no-figures")
+def test_real_time_run_tracks_within_twice_the_in_process_error(tmp_path):
+    r = _smdob("run", str(PAPER), "--duration", "5", *RT, "--out", str(tmp_path), "--no-figures")
     assert r.returncode == 0, r.stdout + r.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
-    sc = load(PAPER, ["duration_s=5"])
+    sc = load(PAPER, ["duration_s=5", f"controller.rate_hz={RT_HZ}"])
     reference = summarize(sc, simulate(sc))
     timing = summary["timing"]
     misses = {k: v["deadline_miss_fraction"] for k, v in timing["processes"].items()}
@@ -113,16 +121,38 @@ def test_real_time_run_at_1khz_tracks_within_twice_the_in_process_error(tmp_path
     # the observers' clock kept up with the plant's: every period was stepped (a controller
     # that stepped once per loop iteration, or only on new samples, falls behind here)
     plant_ticks = timing["plant_ticks"]
-    assert plant_ticks == 5000
+    assert plant_ticks == 5 * RT_HZ
     for i in range(1, 5):
         steps = timing["processes"][f"controller-{i}"]["steps"][str(i)]
         accounted = steps["stepped"] + steps["lost"]  # lost: beyond a 1 s stall, if any
         assert accounted >= 0.95 * plant_ticks, (i, steps, plant_ticks)
         # after the plant's last sample, at most controller.stale_timeout_s (0.1 s) of steps:
         # then the own measurement is stale and the controller holds
-        assert accounted <= plant_ticks + 105, (i, steps, plant_ticks)
-    assert timing["sensor_to_command_latency_s"]["p50"] < 0.01
+        assert accounted <= plant_ticks + 0.105 * RT_HZ, (i, steps, plant_ticks)
+    assert timing["sensor_to_command_latency_s"]["p50"] < 2 / RT_HZ  # within two periods
     assert all(rej == {} for rej in timing["rejected"].values())
+    assert summary["real_time_ok"], timing["worst_process"]
+
+
+def test_a_run_at_1khz_says_whether_real_time_held(tmp_path):
+    """Issue 10: at 1 kHz this host's processes may or may not keep their deadlines; either
+    way the run says which, in summary.json and on the terminal, naming the worst process."""
+    r = _smdob("run", str(PAPER), "--duration", "3", "--out", str(tmp_path), "--no-figures")
+    assert r.returncode == 0, r.stdout + r.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    timing = summary["timing"]
+    misses = {
+        k: v["deadline_miss_fraction"]
+        for k, v in timing["processes"].items()
+        if v.get("deadline_miss_fraction") is not None
+    }
+    worst = max(misses, key=misses.get)
+    assert summary["real_time_ok"] == (misses[worst] <= 0.05), (summary["real_time_ok"], misses)
+    assert worst in json.dumps(timing["worst_process"]), (timing["worst_process"], misses)
+    warned = "real time did not hold" in r.stderr
+    assert warned == (not summary["real_time_ok"]), r.stderr
+    if warned:
+        assert worst in r.stderr
 
 
 def _start(out, *args):
@@ -153,13 +183,13 @@ def _start(out, *args):
 
 
 def test_killed_controller_makes_the_plant_fall_back_and_count_it(tmp_path):
-    proc, spec = _start(tmp_path, "--duration", "6")
+    proc, spec = _start(tmp_path, "--duration", "6", *RT)
     os.kill(spec["processes"]["controller-2"]["pid"], signal.SIGKILL)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 1 and "controller-2 exited early" in err
     summary = json.loads((tmp_path / "summary.json").read_text())
     fallback = summary["timing"]["fallback_ticks"]
-    assert fallback[1] > 1000  # the dead follower's commands stopped for seconds
+    assert fallback[1] > RT_HZ  # the dead follower's commands stopped for seconds
     assert summary["transport"]["exit_codes"]["controller-2"] == -signal.SIGKILL
 
 
@@ -376,14 +406,16 @@ def test_a_killed_controller_restarted_brings_its_follower_back(tmp_path):
     process's start), counting it; the new controller starts from the current
     measurements.  Without saturation (with it, a start from a 2-unit error can leave
     the basin: see README), 20 s after the fault follower 2's error is within 1.5x its
-    pre-fault band.  Measured at 16 s: 0.22x and 1.29x, the spread coming from how long
-    the new process takes to start (1.7 s and 2.1 s on the safe command; the peak error
-    then was 2.1 and 4.6); the error still falls by about a third every 2 s then."""
+    pre-fault band.  Measured at 16 s and 1 kHz: 0.22x and 1.29x, the spread coming from how
+    long the new process takes to start (1.7 s and 2.1 s on the safe command; the peak error
+    then was 2.1 and 4.6); the error still falls by about a third every 2 s then.  Now at
+    RT_HZ (see there)."""
     r = _smdob(
         "run",
         str(PAPER),
         "--duration",
         "24",
+        *RT,
         "--set",
         "plant.saturation=false",
         "--fault",
@@ -399,9 +431,9 @@ def test_a_killed_controller_restarted_brings_its_follower_back(tmp_path):
     info = json.loads((tmp_path / "run.json").read_text())
     assert [f["action"] for f in info["faults"]] == ["kill", "restart"]
     plant = json.loads((tmp_path / "reports" / "plant.json").read_text())
-    assert plant["fallback_ticks"][1] > 1000 and max(plant["fallback_ticks"][i] for i in (0, 2, 3)) < 200
+    assert plant["fallback_ticks"][1] > RT_HZ and max(plant["fallback_ticks"][i] for i in (0, 2, 3)) < 0.2 * RT_HZ
     again = json.loads((tmp_path / "reports" / "controller-2-restart1.json").read_text())
-    assert again["steps"]["2"]["stepped"] > 16_000
+    assert again["steps"]["2"]["stepped"] > 16 * RT_HZ  # of about 21.8 s
     t, e = _follower_error(tmp_path, 1)
     band = np.nanmax(e[(t >= 1) & (t < 2)])
     assert np.nanmax(e[(t >= 2.2) & (t < 5)]) > band  # the fault did knock it out
@@ -418,6 +450,7 @@ def test_a_restarted_plant_is_noticed_and_nothing_winds_up(tmp_path):
         str(PAPER),
         "--duration",
         "8",
+        *RT,
         "--fault",
         "kill:plant@2",
         "--fault",
@@ -429,18 +462,20 @@ def test_a_restarted_plant_is_noticed_and_nothing_winds_up(tmp_path):
     )
     assert r.returncode == 0, r.stdout + r.stderr
     plant = json.loads((tmp_path / "reports" / "plant-restart1.json").read_text())
-    assert plant["resumed_from_tick"] >= 1900 and plant["ticks"] == 8000
+    assert plant["resumed_from_tick"] >= 1.9 * RT_HZ and plant["ticks"] == 8 * RT_HZ
     for i in range(1, 5):
         rp = json.loads((tmp_path / "reports" / f"controller-{i}.json").read_text())
         steps = rp["steps"][str(i)]
         assert rp["plant_outages"] >= 2  # the fault, and the end of the run
-        assert steps["idle"] >= 400  # the outage: at least 0.5 s held
-        # no windup: the periods stepped are the plant's 8000, plus up to 100 it simulates
+        assert steps["idle"] >= 0.4 * RT_HZ  # the outage: at least 0.5 s held
+        # no windup: the periods stepped are the plant's 8 s, plus up to 0.1 s it simulates
         # again from its snapshot, plus 0.1 s (the stale timeout) after each of its two
-        # endings: about 8320 (measured 8321).  Stepping through the outage would add ~1600.
-        assert steps["stepped"] + steps["lost"] <= 8000 + 400, (i, steps)
+        # endings: about 8.32 s (measured 8321 at 1 kHz).  Stepping through the outage would
+        # add about 1.6 s.
+        assert steps["stepped"] + steps["lost"] <= 8.4 * RT_HZ, (i, steps)
     summary = json.loads((tmp_path / "summary.json").read_text())
-    ref = summarize(load(PAPER, ["duration_s=8"]), simulate(load(PAPER, ["duration_s=8"])))
+    sc = load(PAPER, ["duration_s=8", f"controller.rate_hz={RT_HZ}"])
+    ref = summarize(sc, simulate(sc))
     assert summary["stable"] and summary["tracking_rms_tail"] <= 2 * ref["tracking_rms_tail"], summary
 
 
@@ -451,7 +486,9 @@ def test_a_silent_neighbour_is_dropped_and_the_others_keep_tracking(tmp_path):
     twin and controller-1 counted the stale inputs."""
     over = [
         "--set",
-        'network.edge."neighbour:2->1".burst.p=0.002',
+        f'network.edge."neighbour:2->1".burst.p={2 / RT_HZ}',  # about 0.5 s in
+        "--set",
+        f"controller.rate_hz={RT_HZ}",
         "--set",
         'network.edge."neighbour:2->1".burst.r=0.0',
         "--set",
@@ -460,7 +497,7 @@ def test_a_silent_neighbour_is_dropped_and_the_others_keep_tracking(tmp_path):
     r = _smdob("run", str(PAPER), "--duration", "6", *over, "--out", str(tmp_path), "--no-figures", timeout=240)
     assert r.returncode == 0, r.stdout + r.stderr
     rp = json.loads((tmp_path / "reports" / "controller-1.json").read_text())
-    assert rp["steps"]["1"]["stale_inputs"] > 2000
+    assert rp["steps"]["1"]["stale_inputs"] > 2 * RT_HZ
     assert rp["network"]["links"]["neighbour:2->1"]["loss_rate"] > 0.5
     from smdob.sim.network import simulate_network
 
@@ -480,6 +517,7 @@ def test_a_recorder_stopped_with_sigterm_leaves_all_it_got_on_disk(tmp_path):
         str(PAPER),
         "--duration",
         "4",
+        *RT,
         "--fault",
         "term:recorder@2",
         "--out",
@@ -492,7 +530,7 @@ def test_a_recorder_stopped_with_sigterm_leaves_all_it_got_on_disk(tmp_path):
     frames = list(read_recording(tmp_path / "recording.msgpack"))
     assert rec["frames"] == len(frames) > 100
     plant = json.loads((tmp_path / "reports" / "plant.json").read_text())
-    assert plant["ticks"] == 4000  # the run went on
+    assert plant["ticks"] == 4 * RT_HZ  # the run went on
     t, e = _follower_error(tmp_path, 0)
     known = t[np.isfinite(e)]
     assert 1.9 <= known.max() < 3.0, known.max()
@@ -569,7 +607,7 @@ def test_across_hosts_configurations_keep_an_outsider_out(how, tmp_path):
     run tracks within 2x the in-process error; an outside session without the certificate
     or the password receives nothing and none of its forged messages is taken."""
     if how == "tls":
-        args = ["--tls", str(_certificates(tmp_path / "tls"))]
+        args = ["--tls", str(_certificates(tmp_path / "tls")), *RT]
     else:
         cfg = json.loads(
             "\n".join(
@@ -581,7 +619,7 @@ def test_across_hosts_configurations_keep_an_outsider_out(how, tmp_path):
         (tmp_path / "credentials.txt").write_text("smdob:change-me\n")
         cfg["transport"]["auth"]["usrpwd"]["dictionary_file"] = str(tmp_path / "credentials.txt")
         (tmp_path / "usrpwd.json5").write_text(json.dumps(cfg))
-        args = ["--zenoh-config", str(tmp_path / "usrpwd.json5"), "--access-control", "off"]
+        args = ["--zenoh-config", str(tmp_path / "usrpwd.json5"), "--access-control", "off", *RT]
     out = tmp_path / "run"
     (res,) = _run_under_attack(
         out, args, lambda _: [["--mode", "forge", "--seconds", "1.5", "--rate", "100"]], seconds=4
@@ -596,5 +634,6 @@ def test_across_hosts_configurations_keep_an_outsider_out(how, tmp_path):
     plant = json.loads((out / "reports" / "plant.json").read_text())
     assert all(n == 1 for n in plant["origins"].values()), plant["origins"]
     summary = json.loads((out / "summary.json").read_text())
-    ref = summarize(load(PAPER, ["duration_s=4"]), simulate(load(PAPER, ["duration_s=4"])))
+    sc = load(PAPER, ["duration_s=4", f"controller.rate_hz={RT_HZ}"])
+    ref = summarize(sc, simulate(sc))
     assert summary["stable"] and summary["tracking_rms_tail"] <= 2 * ref["tracking_rms_tail"], summary
