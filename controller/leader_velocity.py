@@ -32,6 +32,7 @@ class LeaderVelocityEstimator(Stateful):
         self._beta = float(params.beta)
         self.w = np.zeros(self.shape)
         self.started = False
+        self._kernel = kernels.Bound(kernels.cao_ren_step)
 
     def start(self, w0: np.ndarray) -> None:
         """Set the first estimate (the ``measured`` initialisation); idempotent after the first call."""
@@ -42,7 +43,5 @@ class LeaderVelocityEstimator(Stateful):
     def step(self, disagreement: np.ndarray) -> np.ndarray:
         """Advance on ``sum_j a_ij (w_i - w_j) + b_i (w_i - v0)``; return the new ``w``."""
         self.started = True
-        kernels.cao_ren_step(
-            self.w, as_input("disagreement", disagreement, self.shape), self.h * self._beta
-        )  # Cao-Ren, explicit Euler
+        self._kernel(self.w, as_input("disagreement", disagreement, self.shape), self.h * self._beta)  # Cao-Ren
         return self.w

@@ -22,6 +22,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controller.kernels import Bound
+
+from .integrator import van_der_pol_drift
+
 __all__ = [
     "VanDerPol",
     "DoubleIntegrator",
@@ -111,6 +115,23 @@ def _listed(value: float | np.ndarray) -> float | list:
     return value if isinstance(value, float) else value.tolist()
 
 
+class CompiledDrift:
+    """``VanDerPol.f`` for one array shape in one compiled call, into a buffer of its own
+    (overwritten by the next call): the same operations in the same order, so the same
+    values bit for bit, for 2 us instead of six numpy ufunc calls (10 us here)."""
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, bc: np.ndarray):
+        self.a, self.b, self.bc = a, b, bc
+        self.out = np.empty(a.shape)
+        self._kernel = Bound(van_der_pol_drift)
+
+    def __call__(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        if x.shape != self.out.shape or v.shape != self.out.shape:
+            raise ValueError(f"drift: expected arrays of shape {self.out.shape}, got {x.shape} and {v.shape}")
+        self._kernel(x, v, self.a, self.b, self.bc, self.out)
+        return self.out
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class VanDerPol:
     """f(x, v) = -a x + b (1 - c x**2) v  (eq. 38 with a = 2, b = 3, c = 1)."""
@@ -132,6 +153,10 @@ class VanDerPol:
         """Drift f(x, v), same shape as x (hot path: 6 ufunc calls)."""
         # eq. (38): -a x + b (1 - c x^2) v, rewritten as (b - b c x x) v - a x
         return (self.b - self._bc * x * x) * v - self.a * x
+
+    def drift(self, shape) -> CompiledDrift:
+        """:meth:`f` for arrays of ``shape`` only, compiled (a controller's hot path)."""
+        return CompiledDrift(*self.coefficients(*shape))
 
     def coefficients(self, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(a, b, b c)`` as full (n, m) arrays, for the plant's compiled RK4."""
@@ -155,6 +180,10 @@ class DoubleIntegrator:
 
     def f(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         return np.zeros_like(x)
+
+    def drift(self, shape):
+        """:meth:`f` (zeros, the sign of a zero kept: not the compiled Van der Pol with a = b = c = 0)."""
+        return self.f
 
     def coefficients(self, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The Van der Pol family with a = b = c = 0."""

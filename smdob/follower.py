@@ -37,7 +37,7 @@ class Follower:
         self.sc, self.i, self.m = sc, i, sc.m
         self.run = run
         shape = (1, sc.m)
-        self.proto = make_protocol(sc.protocol, sc.plant.dynamics.subset([i]).f, shape)
+        self.proto = make_protocol(sc.protocol, sc.plant.dynamics.subset([i]).drift(shape), shape)
         self.estimated = sc.estimated
         self.lve = LeaderVelocityEstimator(sc.leader_velocity, sc.rate_hz, shape) if self.estimated else None
         self.pinned = sc.graph.pinned(i)
