@@ -82,6 +82,10 @@ def main(argv: list[str] | None = None) -> int:
                 from ..bench.sweep import run_sweep_bench
 
                 return run_sweep_bench(PAPER, repeat=args.repeat if args.repeat != 5 else 3, quick=args.quick)
+            if args.tick:
+                from ..bench.tick import run_tick_bench
+
+                return run_tick_bench(PAPER)
             if args.network:
                 from ..bench.network import run_network_bench
 

@@ -175,6 +175,11 @@ def _add_bench(sub) -> None:
     )
     bench.add_argument("--seconds", type=float, default=10.0, help="duration of each --network run")
     bench.add_argument(
+        "--tick",
+        action="store_true",
+        help="the pieces of one real-time tick in process (decode, step, plant), each beside its baseline",
+    )
+    bench.add_argument(
         "--soak",
         action="store_true",
         help="the paper scenario in real time for --minutes, memory and deadline misses over time",
