@@ -213,11 +213,11 @@ def test_sigterm_stops_the_whole_run_within_2s_and_leaves_no_process(tmp_path):
 def test_an_impaired_zenoh_run_agrees_with_its_virtual_twin(tmp_path):
     """``smdob sweep --transport zenoh``: one grid point (80 ms, 20 % loss on every link,
     no saturation, where the network makes the error 7x that of an ideal one) over real
-    processes, with the same seeded channels in the receivers' delay lines.  At 100 Hz,
+    processes, with the same seeded channels in the receivers' delay lines.  At RT_HZ,
     where real time keeps its deadlines here (at 1 kHz the loops miss 20-30 % of them and
     the ratio wandered from 1.04 to 1.85 between runs near the stability edge).
-    Measured: the zenoh run's tail RMS is 1.08-1.14 times its twin's; the test allows
-    0.7-1.5 (an unimpaired run, at 0.14, fails it).  Every drop is one the delay lines
+    Measured: the zenoh run's tail RMS is 1.08-1.14 times its twin's at 100 Hz, 1.06-1.07
+    at 200 Hz; the test allows 0.7-1.5 (an unimpaired run, at 0.14, fails it).  Every drop is one the delay lines
     injected: the realised loss is the configured one and zenoh rejected nothing."""
     r = _smdob(
         "sweep",
@@ -229,7 +229,7 @@ def test_an_impaired_zenoh_run_agrees_with_its_virtual_twin(tmp_path):
         "--set",
         "plant.saturation=false",
         "--set",
-        "controller.rate_hz=100",
+        f"controller.rate_hz={RT_HZ}",
         "--delay-ms",
         "0,80",
         "--drop",
@@ -319,7 +319,7 @@ def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
     for 3 s: random bytes, truncated, NaN, wrong agent, wrong kind, and commands of 1e9.
     Nothing crashes, every process counts what it refused by reason, the plant holds the
     safe command for each oversized one, and the run still tracks within 2x the in-process
-    error.  At 100 Hz: at 1 kHz this 2-core machine already misses 20-30 % of the deadlines,
+    error.  At RT_HZ: at 1 kHz this 2-core machine already misses 20-60 % of the deadlines,
     and this test once failed there (tail RMS 3.19, once in its first 3 runs; the cause was
     not found, a machine stall pushing a follower out of Theorem 11's basin under saturation
     being the likely one), which says nothing about the decoders."""
@@ -329,7 +329,7 @@ def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
             "--access-control",
             "off",  # so that the garbage gets in
             "--set",
-            "controller.rate_hz=100",
+            f"controller.rate_hz={RT_HZ}",
         ],  # see the docstring
         lambda out: [["--seconds", "3", "--rate", "100", "--after-ready"]],
         seconds=6,
@@ -343,7 +343,7 @@ def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
     assert {"malformed", "non_finite", "agent", "kind"} <= set().union(*map(set, refused.values())), refused
     assert sum(reports["plant"]["refused_commands"]) > 0
     summary = json.loads((tmp_path / "summary.json").read_text())
-    sc = load(PAPER, ["duration_s=6", "controller.rate_hz=100"])
+    sc = load(PAPER, ["duration_s=6", f"controller.rate_hz={RT_HZ}"])
     ref = summarize(sc, simulate(sc))
     assert summary["stable"] and summary["tracking_rms_tail"] <= 2 * ref["tracking_rms_tail"], (
         summary["tracking_rms_tail"],
@@ -372,7 +372,7 @@ def test_access_control_keeps_an_intruder_out(tmp_path):
 
     results = _run_under_attack(
         tmp_path,
-        ["--set", "controller.rate_hz=100"],  # two intruders' start-up
+        RT,
         attacks,
         seconds=6,
     )
@@ -390,7 +390,7 @@ def test_access_control_keeps_an_intruder_out(tmp_path):
     assert "did not match any configured ACL subject" in logs  # the stolen password
     assert "UsrPwd extension - Recv InitSyn. Expected extension" in logs  # no credentials
     summary = json.loads((tmp_path / "summary.json").read_text())
-    sc = load(PAPER, ["duration_s=6", "controller.rate_hz=100"])
+    sc = load(PAPER, ["duration_s=6", f"controller.rate_hz={RT_HZ}"])
     ref = summarize(sc, simulate(sc))
     assert summary["stable"] and summary["tracking_rms_tail"] <= 2 * ref["tracking_rms_tail"], summary
 
