@@ -124,8 +124,9 @@ def _hops(timing: dict) -> dict:
 CONFIGS = ((1000.0, 1), (1000.0, 4), (500.0, 1), (100.0, 1))
 
 
-def run_network_bench(paper, seconds: float = 10.0) -> int:
-    print(f"smdob bench --network: paper scenario over zenoh, {seconds:g} s per configuration")
+def run_network_bench(paper, seconds: float = 10.0, repeat: int = 3) -> int:
+    """Every configuration ``repeat`` times (each run printed in full), then the medians."""
+    print(f"smdob bench --network: paper scenario over zenoh, {seconds:g} s per configuration, {repeat} round(s)")
     pp = ping(count=2000)
     rtt = np.array(pp["rtt_s"])
     half = float(np.median(rtt)) / 2
@@ -134,17 +135,48 @@ def run_network_bench(paper, seconds: float = 10.0) -> int:
         f"p99 {np.percentile(rtt, 99) * 1e6:.0f} us, min {rtt.min() * 1e6:.0f} us, lost {pp['lost']}"
     )
     sc = load(paper)
+    rounds: dict[tuple, list[dict]] = {config: [] for config in CONFIGS}
+    lockstep = []
     with tempfile.TemporaryDirectory() as tmp:
-        for rate, per_process in CONFIGS:
-            _configuration(paper, sc, pathlib.Path(tmp), rate, per_process, seconds, half)
-        s = _run(paper, pathlib.Path(tmp) / "lockstep", "--lockstep", "--duration", "3")
-        ticks = s["ticks_run"]
-        plant_wall = s["timing"]["processes"]["plant"]["wall_s"]
-        print(
-            f"\nlockstep: {ticks} ticks in {plant_wall:.2f} s of ticking = {ticks / plant_wall:.0f} ticks/s "
-            f"(whole command {s['_wall']:.1f} s with start-up); target >= 1000 ticks/s"
-        )
+        for r in range(repeat):
+            for rate, per_process in CONFIGS:
+                out = pathlib.Path(tmp) / f"round{r}"
+                out.mkdir(exist_ok=True)
+                rounds[(rate, per_process)].append(_configuration(paper, sc, out, rate, per_process, seconds, half))
+            s = _run(paper, pathlib.Path(tmp) / f"round{r}" / "lockstep", "--lockstep", "--duration", "3")
+            ticks, plant_wall = s["ticks_run"], s["timing"]["processes"]["plant"]["wall_s"]
+            lockstep.append(ticks / plant_wall)
+            print(
+                f"\nlockstep: {ticks} ticks in {plant_wall:.2f} s of ticking = {ticks / plant_wall:.0f} ticks/s "
+                f"(whole command {s['_wall']:.1f} s with start-up); target >= 1000 ticks/s"
+            )
+    _print_medians(rounds, lockstep)
     return 0
+
+
+MEDIAN_FIELDS = (
+    ("worst_miss", "worst misses %", 100.0),
+    ("floor_worst_miss", "floor's worst %", 100.0),
+    ("bare_miss", "bare loop %", 100.0),
+    ("worst_gap", "gap to floor pp", 100.0),
+    ("cpu", "CPU, all", 1.0),
+    ("floor_cpu", "floor CPU", 1.0),
+    ("age_p99_periods", "age p99, periods", 1.0),
+    ("tracking", "tracking RMS", 1.0),
+)
+
+
+def _print_medians(rounds: dict, lockstep: list[float]) -> None:
+    n = len(lockstep)
+    print(f"\nmedians over {n} round(s):")
+    print("  " + f"{'configuration':<22}" + "".join(f"{label:>18}" for _, label, _ in MEDIAN_FIELDS))
+    for (rate, per_process), runs in rounds.items():
+        cells = []
+        for key, _, scale in MEDIAN_FIELDS:
+            values = [r[key] for r in runs if r.get(key) is not None]
+            cells.append(f"{statistics.median(values) * scale:18.2f}" if values else f"{'-':>18}")
+        print("  " + f"{f'{rate:g} Hz, {per_process} per process':<22}" + "".join(cells))
+    print(f"  lockstep: {statistics.median(lockstep):.0f} ticks/s (median of {n})")
 
 
 def _configuration(paper, sc, tmp: pathlib.Path, rate: float, per_process: int, seconds: float, half: float):
@@ -195,6 +227,18 @@ def _configuration(paper, sc, tmp: pathlib.Path, rate: float, per_process: int, 
             f"({h['age_p99_s'] * rate:.1f} periods)"
         )
     print(f"  watchdog fallback ticks per follower: {t['fallback_ticks']}")
+    floor_misses = [f["deadline_miss_fraction"] for n, f in floor.items() if n in t["processes"]]
+    ages = [h["age_p99_s"] * rate for h in _hops(t).values() if h.get("age_p99_s") is not None]
+    return {
+        "worst_miss": t.get("worst_miss_fraction"),
+        "floor_worst_miss": max((m for m in floor_misses if m is not None), default=None),
+        "bare_miss": bare["deadline_miss_fraction"],
+        "worst_gap": worst_gap,
+        "cpu": t["cpu_total_per_s"],
+        "floor_cpu": floor["cpu_total_per_s"],
+        "age_p99_periods": max(ages, default=None),
+        "tracking": s["tracking_rms_tail"],
+    }
 
 
 if __name__ == "__main__":

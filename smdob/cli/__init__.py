@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.network:
                 from ..bench.network import run_network_bench
 
-                return run_network_bench(PAPER, seconds=args.seconds)
+                return run_network_bench(PAPER, seconds=args.seconds, repeat=args.repeat if args.repeat != 5 else 3)
             from ..bench.core import run_bench
 
             return run_bench(PAPER, repeat=args.repeat, quick=args.quick)

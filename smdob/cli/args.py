@@ -166,7 +166,9 @@ def _add_processes(sub) -> None:
 
 def _add_bench(sub) -> None:
     bench = sub.add_parser("bench", help="benchmark against the straightforward baseline")
-    bench.add_argument("--repeat", type=int, default=5, help="timed runs per measurement (median)")
+    bench.add_argument(
+        "--repeat", type=int, default=5, help="timed runs per measurement, median (--network: rounds, default 3)"
+    )
     bench.add_argument("--quick", action="store_true", help="a 3 s scenario instead of 30 s, for smoke tests")
     bench.add_argument(
         "--network",
