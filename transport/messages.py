@@ -149,18 +149,22 @@ def decode(
     A message of a per-tick kind (state, leader, leader estimate, command) takes a fast
     path first, :func:`_decode_hot`: the same checks written for the common case, which
     either returns exactly what the full validation returns or hands the payload to it
-    (then the full validation names what is wrong).  Measured here: 11 us a state
-    message instead of 32 (``tests/test_messages.py`` holds the two equal on fuzzed input).
+    (then the full validation names what is wrong).  Measured here (``smdob bench --tick``):
+    17-23 us a state message instead of 28-38 (``tests/test_messages.py`` holds the two
+    equal on fuzzed input).
     """
-    if payload.__class__ is not bytes:
-        return decode_full(payload, kind=kind, agent=agent, shapes=shapes)
-    if len(payload) > MAX_PAYLOAD:
-        raise DecodeError("too_large", f"payload of {len(payload)} bytes")
-    raw = _unpack(payload)
+    raw = _parse(payload)
     return _decode_hot(raw, kind, agent, shapes) or _validate(raw, kind, agent, shapes)
 
 
-def _unpack(payload: bytes):
+def _parse(payload):
+    """``payload`` unpacked, once it is bytes of an acceptable size (both decoders' first step)."""
+    if payload.__class__ is not bytes:
+        if not isinstance(payload, (bytes, bytearray, memoryview)):
+            raise DecodeError("type", "payload is not bytes")
+        payload = bytes(payload)
+    if len(payload) > MAX_PAYLOAD:
+        raise DecodeError("too_large", f"payload of {len(payload)} bytes")
     try:
         return msgpack.unpackb(
             payload, raw=False, strict_map_key=True, max_bin_len=MAX_PAYLOAD, max_array_len=64, max_map_len=64
@@ -170,7 +174,7 @@ def _unpack(payload: bytes):
 
 
 # per-tick kinds: their arrays (no optional ones) and required scalars, for _decode_hot
-_HOT = {k: (frozenset(a), c) for k, (a, b, c) in _SCHEMAS.items() if k not in ("telemetry", "plant")}
+_HOT = {k: (frozenset(a), c) for k, (a, b, c) in _SCHEMAS.items() if k not in BATCHED}
 _isfinite = math.isfinite
 _UNPACK: dict = {}  # size -> struct unpack of that many little-endian float64
 
@@ -246,11 +250,7 @@ def decode_full(
     shapes: dict[str, tuple[int, ...]] | None = None,
 ) -> Message:
     """:func:`decode` without its fast path: every payload checked step by step."""
-    if not isinstance(payload, (bytes, bytearray, memoryview)):
-        raise DecodeError("type", "payload is not bytes")
-    if len(payload) > MAX_PAYLOAD:
-        raise DecodeError("too_large", f"payload of {len(payload)} bytes")
-    return _validate(_unpack(bytes(payload)), kind, agent, shapes)
+    return _validate(_parse(payload), kind, agent, shapes)
 
 
 def _validate(raw, kind, agent, shapes) -> Message:
