@@ -216,21 +216,27 @@ class RowBrackets:
         d = len(self.nbrs)
         self.nx, self.nv, self.nw = np.zeros((d, m)), np.zeros((d, m)), np.zeros((d, m))
         self.x0, self.v0 = np.zeros(m), np.zeros(m)
-        self.nominal_w = np.array([graph.adjacency[i, j] for j in self.nbrs], dtype=np.float64)
-        self.nominal_pin = float(graph.pinning[i])
-        self.wx, self.ww = self.nominal_w.copy(), self.nominal_w.copy()
-        self.pin = np.full(2, self.nominal_pin)
+        self._nominal_w = np.array([graph.adjacency[i, j] for j in self.nbrs], dtype=np.float64)
+        self._nominal_pin = float(graph.pinning[i])
+        self.wx, self.ww, self.pin = np.empty(d), np.empty(d), np.empty(2)
+        self.set_nominal()
         self.pinned = bool(graph.pinning[i] > 0)
         self.ex, self.evc, self.ew = np.zeros((1, m)), np.zeros((1, m)), np.zeros((1, m))
         self._kernel = Bound(row_brackets)
+
+    def set_nominal(self) -> None:
+        """The nominal weights ``a_ij`` and ``b_i``, for the states and the estimate."""
+        self.wx[:], self.ww[:], self.pin[:] = self._nominal_w, self._nominal_w, self._nominal_pin
 
     def set_weights(self, wx: dict[int, float], bx: float, ww: dict[int, float] | None, bw: float) -> None:
         """The weights of :meth:`Graph.row_weights` (``ww=None``: the estimate's are unchanged)."""
         for r, j in enumerate(self.nbrs):
             self.wx[r] = wx[j]
-            if ww is not None:
+        self.pin[0] = bx
+        if ww is not None:
+            for r, j in enumerate(self.nbrs):
                 self.ww[r] = ww[j]
-        self.pin[0], self.pin[1] = bx, (bw if ww is not None else self.pin[1])
+            self.pin[1] = bw
 
     def __call__(self, x: np.ndarray, v: np.ndarray, w: np.ndarray | None) -> None:
         """Brackets of ``x``, ``v`` and (unless ``w`` is None) the estimate ``w``, each ``(m,)``."""

@@ -84,8 +84,7 @@ class Follower:
             stale_keys = [key for key in self._input_keys if ages.get(key, 0.0) > timeout]
         if not stale_keys:
             if not self._nominal:
-                rb = self.row
-                rb.wx[:], rb.ww[:], rb.pin[:] = rb.nominal_w, rb.nominal_w, rb.nominal_pin
+                self.row.set_nominal()
                 self._nominal = True
             return 0
         g, i, policy = self.sc.graph, self.i, self.sc.stale.policy
