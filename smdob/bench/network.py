@@ -139,11 +139,11 @@ def run_network_bench(paper, seconds: float = 10.0, repeat: int = 3) -> int:
     lockstep = []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(repeat):
+            out = pathlib.Path(tmp) / f"round{r}"
+            out.mkdir()
             for rate, per_process in CONFIGS:
-                out = pathlib.Path(tmp) / f"round{r}"
-                out.mkdir(exist_ok=True)
                 rounds[(rate, per_process)].append(_configuration(paper, sc, out, rate, per_process, seconds, half))
-            s = _run(paper, pathlib.Path(tmp) / f"round{r}" / "lockstep", "--lockstep", "--duration", "3")
+            s = _run(paper, out / "lockstep", "--lockstep", "--duration", "3")
             ticks, plant_wall = s["ticks_run"], s["timing"]["processes"]["plant"]["wall_s"]
             lockstep.append(ticks / plant_wall)
             print(

@@ -294,21 +294,20 @@ def _lockstep_loop(proc: PlantProcess, ticks: int) -> bool:
 def _real_time_loop(proc: PlantProcess, loop: FixedRateLoop, ticks: int, snapshot) -> None:
     """At each deadline: integrate any missed periods, publish the state, take the newest
     command of each follower (the watchdog's safe one when none is fresh), integrate."""
-    sc, plant, n = proc.sc, proc.plant, proc.sc.n
-    timeout_ns = int(sc.guard.command_timeout_s * 1e9)
-    snapshot_every = max(1, int(round(sc.rate_hz / 10)))
-    k0 = plant.tick  # 0, or the resumed snapshot's tick
-    held_fb = np.ones(n, dtype=bool)  # before any command: the safe one
     writer = SnapshotWriter(snapshot) if snapshot is not None else None
     try:
-        _real_time_ticks(proc, loop, ticks, writer, timeout_ns, snapshot_every, k0, held_fb)
+        _real_time_ticks(proc, loop, ticks, writer)
     finally:
         if writer is not None:
             writer.close()
 
 
-def _real_time_ticks(proc: PlantProcess, loop: FixedRateLoop, ticks: int, writer, timeout_ns, every, k0, held_fb):
-    node, plant, n = proc.node, proc.plant, proc.sc.n
+def _real_time_ticks(proc: PlantProcess, loop: FixedRateLoop, ticks: int, writer) -> None:
+    sc, node, plant, n = proc.sc, proc.node, proc.plant, proc.sc.n
+    timeout_ns = int(sc.guard.command_timeout_s * 1e9)
+    every = max(1, int(round(sc.rate_hz / 10)))  # snapshot ticks
+    k0 = plant.tick  # 0, or the resumed snapshot's tick
+    held_fb = np.ones(n, dtype=bool)  # before any command: the safe one
     node.defer_puts()  # the tick's states go out together (flushed right after publish_state)
     next_snapshot = (plant.tick // every + 1) * every
     while plant.tick < ticks and not node.stop.is_set():
