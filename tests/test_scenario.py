@@ -555,3 +555,15 @@ def test_every_command_refuses_every_class_of_bad_scenario_in_one_line(case, com
     assert len(lines) == 1 and lines[0].startswith("smdob: ") and key in lines[0], err
     assert "Traceback" not in out + err
     assert not (tmp_path / "out").exists()
+
+
+def test_the_demo_picks_the_highest_rate_a_host_holds_and_says_why(capsys):
+    """Issue 10: 200 Hz on 2 cores (where 500 Hz and 1 kHz miss 11-57 % of their deadlines),
+    1 kHz from 5 cores; the message names the rate and the CPU it needs."""
+    from smdob.cli import demo_rate
+
+    assert demo_rate(2) == 200.0
+    assert "200 Hz" in capsys.readouterr().err
+    assert demo_rate(1, say=False) == 100.0
+    assert demo_rate(3, say=False) == 500.0
+    assert demo_rate(5, say=False) == 1000.0

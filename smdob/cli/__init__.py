@@ -17,24 +17,29 @@ from .args import parser, sweep_options
 from .commands import run_networked, run_process, run_sim
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent.parent / "scenarios" / "paper.toml"
-# What smdob run's six processes cost at 1 kHz, all together (CPU seconds per second; measured
-# on the paper scenario, `smdob bench --network`), and the share of a host's cores up to
-# which their loops keep their deadlines (measured on 2 cores: 1.9 of 2 misses a third, 0.4
-# of 2 at 200 Hz misses 0.1 %, 0.95 at 500 Hz 7 %).
-CPU_AT_1KHZ = 1.9
-USABLE_SHARE = 0.4
-DEMO_RATES = (1000.0, 500.0, 200.0, 100.0)
+# What smdob run's six processes need at each rate, all together (CPU seconds per second, the
+# paper scenario, after issue 10's cuts).  200 and 100 Hz measured on 2 cores (`smdob run
+# --set controller.rate_hz=R`, `smdob bench --network`): 1.45 and 0.8-0.9.  500 Hz and 1 kHz
+# saturate 2 cores (1.9 measured), so their need is estimated as the zenoh floor measured
+# beside them (1.1-1.3 and 1.7-1.8) plus the processes' Python work per tick (about 150 and
+# 300 us of CPU a tick in each of six processes).  The CPU does not scale with the rate:
+# zenoh's threads cost most per wake-up.  The loops keep their deadlines up to about
+# USABLE_SHARE of the cores: on 2 cores 1.45 (72 %) missed 0.0-0.1 %, 1.75 at 250 Hz
+# (87 %) 0.5-1.3 %.
+CPU_NEEDED = {1000.0: 3.6, 500.0: 2.1, 200.0: 1.45, 100.0: 0.85}
+USABLE_SHARE = 0.75
+DEMO_RATES = tuple(CPU_NEEDED)
 
 
 def demo_rate(cores: int, say=True) -> float:
-    """The highest of DEMO_RATES whose expected CPU fits USABLE_SHARE of ``cores``; says why."""
+    """The highest of DEMO_RATES whose CPU need fits USABLE_SHARE of ``cores``; says why."""
     for rate in DEMO_RATES:
-        if CPU_AT_1KHZ * rate / 1000.0 <= USABLE_SHARE * cores:
+        if CPU_NEEDED[rate] <= USABLE_SHARE * cores:
             break
     if say:
         print(
-            f"smdob demo: {rate:g} Hz. Six processes need about {CPU_AT_1KHZ * rate / 1000:.2g} CPU-s/s at this rate "
-            f"({CPU_AT_1KHZ:g} at 1 kHz), and their loops keep their deadlines up to about "
+            f"smdob demo: {rate:g} Hz. Six processes need about {CPU_NEEDED[rate]:.2g} CPU-s/s at this rate "
+            f"({CPU_NEEDED[1000.0]:g} at 1 kHz), and their loops keep their deadlines up to about "
             f"{USABLE_SHARE:.0%} of this host's {cores} cores; --rate HZ overrides.",
             file=sys.stderr,
         )
