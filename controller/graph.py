@@ -103,6 +103,12 @@ class Graph:
         """Whether follower i receives the leader's state (``b_i > 0``)."""
         return bool(self.pinning[i] > 0)
 
+    @property
+    def degree(self) -> np.ndarray:
+        """Each follower's row total ``sum_j a_ij + b_i``: the gain of its own value in its
+        brackets (the implicit leader-velocity step divides by it)."""
+        return self.adjacency.sum(axis=1) + self.pinning
+
     def unreachable(self) -> list[int]:
         """Followers with no directed path from the leader, by breadth-first search.
 

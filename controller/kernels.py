@@ -21,12 +21,15 @@ import numpy as np
 from numba import njit, typeof
 
 from .laws import eso_rates, sgn, smdob_output
+from .schemes import cao_ren_implicit, eso_implicit, smdob_implicit, smeso_implicit, smeso_substeps
 
 
 class ObserverParams(NamedTuple):
     """One observer's constants: the ESO of eq. (12)/(24), the SMDOB of eq. (13)/(26)/(32).
 
     ``flip = 1`` gives eq. (12)'s ``xi = y - s_hat``, ``flip = -1`` eq. (24) as printed.
+    ``scheme`` is the discretisation (:data:`EULER`, :data:`SUBSTEPS`, :data:`IMPLICIT`;
+    :mod:`controller.schemes`), ``substeps`` the number of steps a period for ``SUBSTEPS``.
     """
 
     rho: float
@@ -38,6 +41,12 @@ class ObserverParams(NamedTuple):
     c2: float
     h: float
     flip: float
+    scheme: int = 0
+    substeps: int = 1
+
+
+EULER, SUBSTEPS, IMPLICIT = 0, 1, 2
+SCHEME_CODES = {"euler": EULER, "substeps": SUBSTEPS, "implicit": IMPLICIT}
 
 
 class ObserverState(NamedTuple):
@@ -144,6 +153,10 @@ class Bound:
 @njit(cache=True, inline="always")
 def smeso_element(y, s_hat, a_hat, integral, p):
     """One period of ESO + SMDOB on one element; returns ``(d_hat, s_hat, a_hat, integral)`` next."""
+    if p.scheme == IMPLICIT:
+        return smeso_implicit(y, s_hat, a_hat, integral, p)           # (12), (13), backward Euler
+    if p.scheme == SUBSTEPS:
+        return smeso_substeps(y, s_hat, a_hat, integral, p, p.substeps)  # (12), (13), h / n
     sbar = y + a_hat                                       # sbar = s + a_hat (13), (26)
     d_hat = smdob_output(sbar, a_hat, integral, p.c1, p.c2)  # (13) / (26) / (32)
     xi = p.flip * (y - s_hat)                              # (12); (24) as printed when flip = -1
@@ -158,6 +171,16 @@ def eso_step(y, s_hat, a_hat, p):
     n, m = y.shape
     for i in range(n):
         for j in range(m):
+            if p.scheme == IMPLICIT:
+                s_hat[i, j], a_hat[i, j] = eso_implicit(y[i, j], s_hat[i, j], a_hat[i, j], p)  # (12)
+                continue
+            if p.scheme == SUBSTEPS:
+                for _ in range(p.substeps):
+                    xi = p.flip * (y[i, j] - s_hat[i, j])                    # (12) / (24)
+                    ds, da = eso_rates(xi, a_hat[i, j], p.rho, p.lam1, p.th1, p.lam2, p.th2)  # (12)
+                    s_hat[i, j] += p.h / p.substeps * ds                     # (12), h / n
+                    a_hat[i, j] += p.h / p.substeps * da                     # (12), h / n
+                continue
             xi = p.flip * (y[i, j] - s_hat[i, j])                            # (12) / (24)
             ds, da = eso_rates(xi, a_hat[i, j], p.rho, p.lam1, p.th1, p.lam2, p.th2)  # (12)
             s_hat[i, j] += p.h * ds                                          # (12), explicit Euler
@@ -170,6 +193,19 @@ def smdob_step(y, a_hat, integral, p, out):
     n, m = y.shape
     for i in range(n):
         for j in range(m):
+            if p.scheme == IMPLICIT:
+                out[i, j], integral[i, j] = smdob_implicit(y[i, j], a_hat[i, j], integral[i, j], p)  # (13)
+                continue
+            if p.scheme == SUBSTEPS:
+                yy, acc, hs = y[i, j], 0.0, p.h / p.substeps
+                for _ in range(p.substeps):                                  # y moving by d_hat
+                    sbar = yy + a_hat[i, j]                                  # (13)
+                    d_hat = smdob_output(sbar, a_hat[i, j], integral[i, j], p.c1, p.c2)  # (13)
+                    integral[i, j] += hs * sgn(sbar)                         # integral of (13), h / n
+                    yy += hs * d_hat
+                    acc += d_hat
+                out[i, j] = acc / p.substeps
+                continue
             sbar = y[i, j] + a_hat[i, j]                                     # (13), (26)
             out[i, j] = smdob_output(sbar, a_hat[i, j], integral[i, j], p.c1, p.c2)  # (13)
             integral[i, j] += p.h * sgn(sbar)                                # integral of (13)
@@ -246,12 +282,16 @@ def theorem11_step(inp, st, par, start, out):
 
 
 @njit(cache=True)
-def cao_ren_step(w, d, step):
-    """Leader-velocity estimator: ``w -= h beta sign(d)`` (Cao and Ren 2012, explicit Euler)."""
+def cao_ren_step(w, d, step, degree, implicit):
+    """Leader-velocity estimator: ``w -= h beta sign(d)`` (Cao and Ren 2012), explicit Euler,
+    or (``implicit``) with ``sign`` taken at the new step, ``degree[i] = sum_j a_ij + b_i``."""
     n, m = w.shape
     for i in range(n):
         for j in range(m):
-            w[i, j] -= step * sgn(d[i, j])                                   # Cao-Ren, explicit Euler
+            if implicit:
+                w[i, j] = cao_ren_implicit(w[i, j], d[i, j], step, degree[i])  # Cao-Ren, backward Euler
+            else:
+                w[i, j] -= step * sgn(d[i, j])                               # Cao-Ren, explicit Euler
 
 
 @njit(cache=True)

@@ -9,6 +9,13 @@ pinned, the leader's velocity:
 
 and uses ``w_i`` in place of v0 in eq. (7)/(29).  ``broadcast`` mode (the paper's
 literal assumption) needs no state: the caller passes v0 itself.
+
+``scheme = "implicit"`` takes the sign at the new step, with the neighbours' estimates
+held: ``d+ = d - degree h beta sign``, ``degree_i = sum_j a_ij + b_i``, so that a follower
+within ``degree h beta`` of agreement lands on it (``w -= d / degree``) instead of
+stepping across it every period.  The ``drop`` stale policy keeps each row's total
+weight, so the nominal degree stays exact.  ``substeps`` has no within-period model
+for its neighbours and steps as ``euler``.
 """
 
 from __future__ import annotations
@@ -16,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import kernels
-from .params import LeaderVelocityParams, check_number
+from .params import SCHEMES, LeaderVelocityParams, check_choice, check_number
 from .shapes import as_input, check_shape
 from .state import Stateful
 
@@ -25,11 +32,18 @@ class LeaderVelocityEstimator(Stateful):
     _arrays = ("w",)
     _scalars = ("started",)
 
-    def __init__(self, params: LeaderVelocityParams, rate_hz: float, shape):
+    def __init__(self, params: LeaderVelocityParams, rate_hz: float, shape, scheme: str = "euler", degree=None):
         self.params = params
         self.h = 1.0 / check_number("rate_hz", rate_hz, positive=True)
         self.shape = check_shape(shape)
+        self.scheme = check_choice("scheme", scheme, SCHEMES)
         self._beta = float(params.beta)
+        self._implicit = scheme == "implicit"
+        self._degree = np.ones(self.shape[0]) if degree is None else np.array(degree, dtype=float).reshape(-1)
+        if self._degree.shape != (self.shape[0],) or not np.all(self._degree > 0):
+            raise ValueError(f"degree: expected {self.shape[0]} positive row weights, got {degree!r}")
+        if self._implicit and degree is None:
+            raise ValueError("scheme 'implicit': the estimator needs each row's degree sum_j a_ij + b_i")
         self.w = np.zeros(self.shape)
         self.started = False
         self._kernel = kernels.Bound(kernels.cao_ren_step)
@@ -43,5 +57,6 @@ class LeaderVelocityEstimator(Stateful):
     def step(self, disagreement: np.ndarray) -> np.ndarray:
         """Advance on ``sum_j a_ij (w_i - w_j) + b_i (w_i - v0)``; return the new ``w``."""
         self.started = True
-        self._kernel(self.w, as_input("disagreement", disagreement, self.shape), self.h * self._beta)  # Cao-Ren
+        d = as_input("disagreement", disagreement, self.shape)
+        self._kernel(self.w, d, self.h * self._beta, self._degree, self._implicit)  # Cao-Ren
         return self.w

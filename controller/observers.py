@@ -1,9 +1,12 @@
 """Fixed-rate observers: the finite-time ESO (eqs. 12, 24) and the SMDOB (eqs. 13, 26, 32).
 
-Discretisation: explicit Euler at the control rate, the paper's equations as written
-(``scheme="euler"``).  Every step uses the states held from the previous step, so
-there is no algebraic loop (docs/paper.md section 3).  The arithmetic is in
-:mod:`controller.kernels`; these classes hold the state and check shapes.
+Discretisation (``scheme``, docs/paper.md section 7): ``euler``, explicit Euler at the
+control rate, the paper's equations as written: every step uses the states held from
+the previous step, so there is no algebraic loop (docs/paper.md section 3);
+``substeps``, ``n`` explicit Euler steps a period on the held sample; ``implicit``,
+backward Euler with the set-valued ``sign`` solved exactly (:mod:`controller.schemes`).
+The arithmetic is in :mod:`controller.kernels`; these classes hold the state and check
+shapes.
 """
 
 from __future__ import annotations
@@ -16,12 +19,23 @@ from .shapes import as_input, check_shape
 from .state import Stateful
 
 
-def observer_params(eso: EsoParams | None, smdob: SmdobParams | None, h: float, sign: str) -> kernels.ObserverParams:
-    """The kernels' record ``ObserverParams(rho, lam1, th1, lam2, th2, c1, c2, h, flip)``."""
+def observer_params(
+    eso: EsoParams | None, smdob: SmdobParams | None, h: float, sign: str, scheme: str = "euler", substeps: int = 1
+) -> kernels.ObserverParams:
+    """The kernels' record ``ObserverParams(rho, lam1, th1, lam2, th2, c1, c2, h, flip, scheme, substeps)``."""
+    check_choice("scheme", scheme, SCHEMES)
+    if scheme == "implicit" and sign != "corrected":
+        raise ValueError(
+            "scheme 'implicit' needs eso_sign 'corrected': eq. (24) as printed is positive feedback, "
+            "and its backward Euler equation has no unique root"
+        )
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise ValueError(f"observer_substeps: expected an integer >= 1, got {substeps!r}")
     rho, exps = (eso.rho, eso.exponents) if eso is not None else (0.0, (0.0, 0.0, 0.0, 0.0))
     c1, c2 = (smdob.c1, smdob.c2) if smdob is not None else (0.0, 0.0)
     flip = 1.0 if sign == "corrected" else -1.0
-    return kernels.ObserverParams(*(float(x) for x in (rho, *exps, c1, c2, h, flip)))
+    floats = (float(x) for x in (rho, *exps, c1, c2, h, flip))
+    return kernels.ObserverParams(*floats, kernels.SCHEME_CODES[scheme], int(substeps))
 
 
 class FiniteTimeESO(Stateful):
@@ -34,13 +48,21 @@ class FiniteTimeESO(Stateful):
 
     _arrays = ("s_hat", "a_hat")
 
-    def __init__(self, params: EsoParams, rate_hz: float, shape, scheme: str = "euler", sign: str = "corrected"):
+    def __init__(
+        self,
+        params: EsoParams,
+        rate_hz: float,
+        shape,
+        scheme: str = "euler",
+        sign: str = "corrected",
+        substeps: int = 1,
+    ):
         self.params = params
         self.h = 1.0 / check_number("rate_hz", rate_hz, positive=True)
         self.scheme = check_choice("scheme", scheme, SCHEMES)
         self.sign = check_choice("eso_sign", sign, ESO_SIGNS)
         self.shape = check_shape(shape)
-        self._p = observer_params(params, None, self.h, sign)
+        self._p = observer_params(params, None, self.h, sign, scheme, substeps)
         self._kernel = kernels.Bound(kernels.eso_step)
         self.s_hat = np.zeros(self.shape)  # updated in place only (the kernels' records hold them)
         self.a_hat = np.zeros(self.shape)
@@ -64,12 +86,12 @@ class SlidingModeDO(Stateful):
 
     _arrays = ("integral",)
 
-    def __init__(self, params: SmdobParams, rate_hz: float, shape, scheme: str = "euler"):
+    def __init__(self, params: SmdobParams, rate_hz: float, shape, scheme: str = "euler", substeps: int = 1):
         self.params = params
         self.h = 1.0 / check_number("rate_hz", rate_hz, positive=True)
         self.scheme = check_choice("scheme", scheme, SCHEMES)
         self.shape = check_shape(shape)
-        self._p = observer_params(None, params, self.h, "corrected")
+        self._p = observer_params(None, params, self.h, "corrected", scheme, substeps)
         self._kernel = kernels.Bound(kernels.smdob_step)
         self.integral = np.zeros(self.shape)  # updated in place only (the kernels' records hold it)
 
@@ -101,11 +123,12 @@ class Smeso(Stateful):
         shape,
         scheme: str = "euler",
         eso_sign: str = "corrected",
+        substeps: int = 1,
     ):
-        self.eso = FiniteTimeESO(eso, rate_hz, shape, scheme, eso_sign)
-        self.smdob = SlidingModeDO(smdob, rate_hz, shape, scheme)
+        self.eso = FiniteTimeESO(eso, rate_hz, shape, scheme, eso_sign, substeps)
+        self.smdob = SlidingModeDO(smdob, rate_hz, shape, scheme, substeps)
         self.shape = self.eso.shape
-        self.kernel_params = observer_params(eso, smdob, self.eso.h, eso_sign)
+        self.kernel_params = observer_params(eso, smdob, self.eso.h, eso_sign, scheme, substeps)
         self.kernel_state = kernels.ObserverState(self.eso.s_hat, self.eso.a_hat, self.smdob.integral)
         self._kernel = kernels.Bound(kernels.smeso_step)
 

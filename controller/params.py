@@ -13,7 +13,7 @@ import math
 import warnings
 from dataclasses import dataclass
 
-SCHEMES = ("euler",)
+SCHEMES = ("euler", "substeps", "implicit")
 INIT_MODES = ("measured", "zeros")
 LEADER_VELOCITY_MODES = ("estimated", "broadcast")
 ESO_SIGNS = ("corrected", "paper")
@@ -154,6 +154,7 @@ class ProtocolParams:
     init: str = "measured"
     scheme: str = "euler"
     eso_sign: str = "corrected"
+    observer_substeps: int = 10
 
     def __post_init__(self):
         check_choice("controller.protocol", self.protocol, PROTOCOLS)
@@ -163,6 +164,14 @@ class ProtocolParams:
         check_choice("controller.init", self.init, INIT_MODES)
         check_choice("controller.scheme", self.scheme, SCHEMES)
         check_choice("controller.eso_sign", self.eso_sign, ESO_SIGNS)
+        n = self.observer_substeps
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"controller.observer_substeps: expected an integer >= 1, got {n!r}")
+        if self.scheme == "implicit" and self.eso_sign != "corrected":
+            raise ValueError(
+                "controller.scheme: 'implicit' needs controller.eso_sign = 'corrected' "
+                "(eq. 24 as printed is positive feedback; its backward Euler equation has no unique root)"
+            )
 
     @property
     def h(self) -> float:

@@ -108,7 +108,7 @@ class Theorem7Protocol(Protocol):
     def __init__(self, params: ProtocolParams, model: Model, shape):
         super().__init__(params, model, shape)
         p = params
-        self.observer = Smeso(p.eso_x, p.smdob_x, p.rate_hz, self.shape, p.scheme, p.eso_sign)
+        self.observer = Smeso(p.eso_x, p.smdob_x, p.rate_hz, self.shape, p.scheme, p.eso_sign, p.observer_substeps)
         self.zv = np.zeros(self.shape)  # updated in place only (the state record holds it)
         o = self.observer
         self._state = kernels.Theorem7State(self.zv, o.kernel_state)
@@ -133,8 +133,8 @@ class Theorem11Protocol(Protocol):
     def __init__(self, params: ProtocolParams, model: Model, shape):
         super().__init__(params, model, shape)
         p = params
-        self.observer_x = Smeso(p.eso_x, p.smdob_x, p.rate_hz, self.shape, p.scheme, p.eso_sign)
-        self.observer_alpha = Smeso(p.eso_alpha, p.smdob_alpha, p.rate_hz, self.shape, p.scheme, p.eso_sign)
+        self.observer_x = Smeso(p.eso_x, p.smdob_x, p.rate_hz, self.shape, p.scheme, p.eso_sign, p.observer_substeps)
+        self.observer_alpha = Smeso(p.eso_alpha, p.smdob_alpha, p.rate_hz, self.shape, p.scheme, p.eso_sign, p.observer_substeps)
         self.zx = np.zeros(self.shape)  # zx, alpha_hat: updated in place only (the state
         self.alpha_hat = np.zeros(self.shape)  # record holds them)
         self.dh_hat = np.zeros(self.shape)

@@ -39,7 +39,11 @@ class Follower:
         shape = (1, sc.m)
         self.proto = make_protocol(sc.protocol, sc.plant.dynamics.subset([i]).drift(shape), shape)
         self.estimated = sc.estimated
-        self.lve = LeaderVelocityEstimator(sc.leader_velocity, sc.rate_hz, shape) if self.estimated else None
+        self.lve = (
+            LeaderVelocityEstimator(sc.leader_velocity, sc.rate_hz, shape, sc.protocol.scheme, sc.graph.degree[[i]])
+            if self.estimated
+            else None
+        )
         self.pinned = sc.graph.pinned(i)
         self.needs_leader = self.pinned or not self.estimated
         self.nbrs = sc.graph.in_neighbours(i)

@@ -35,6 +35,7 @@ def _controller_defaults() -> dict:
         "rho6": p.smdob_alpha.c2,
         "init": p.init,
         "scheme": p.scheme,
+        "observer_substeps": p.observer_substeps,
         "eso_sign": p.eso_sign,
         "leader_velocity": lv.mode,
         "leader_velocity_gain": lv.beta,
