@@ -134,7 +134,9 @@ class Theorem11Protocol(Protocol):
         super().__init__(params, model, shape)
         p = params
         self.observer_x = Smeso(p.eso_x, p.smdob_x, p.rate_hz, self.shape, p.scheme, p.eso_sign, p.observer_substeps)
-        self.observer_alpha = Smeso(p.eso_alpha, p.smdob_alpha, p.rate_hz, self.shape, p.scheme, p.eso_sign, p.observer_substeps)
+        self.observer_alpha = Smeso(
+            p.eso_alpha, p.smdob_alpha, p.rate_hz, self.shape, p.scheme, p.eso_sign, p.observer_substeps
+        )
         self.zx = np.zeros(self.shape)  # zx, alpha_hat: updated in place only (the state
         self.alpha_hat = np.zeros(self.shape)  # record holds them)
         self.dh_hat = np.zeros(self.shape)

@@ -20,6 +20,7 @@ in which every ESO term is continuously differentiable (``lam2`` is Remark 5's s
 exponent).  The iteration stops when the bracket or the Newton step no longer moves,
 or after ``MAX_ITER``: deterministic, and the same per element in a batch.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,6 +30,7 @@ from numba import njit
 from .laws import sgn, sig, sig_half
 
 MAX_ITER = 64
+TOLERANCE = 4.0 * 2.0**-52  # relative size of a Newton step that counts as converged
 
 
 @njit(cache=True, inline="always")
@@ -45,99 +47,119 @@ def eso_terms(u, p):
     ``(xi, f1, f2, dxi, df1, df2)`` with ``f1 = rho (sig(xi, lam1) + sig(xi, th1))`` and
     ``f2 = rho**2 (sig(xi, lam2) + sig(xi, th2))``, derivatives with respect to ``u``."""
     q = 1.0 / p.lam2
-    e1, e2, e3 = p.lam1 * q, p.th1 * q, p.th2 * q                 # every exponent >= 1 in u
+    e1, e2, e3 = p.lam1 * q, p.th1 * q, p.th2 * q  # every exponent >= 1 in u
     xi = sig(u, q)
     g1, g2, g3 = sig(u, e1), sig(u, e2), sig(u, e3)
-    f1 = p.rho * (g1 + g2)                                         # (12), first line
-    f2 = p.rho * p.rho * (u + g3)                                  # (12), second line
+    f1 = p.rho * (g1 + g2)  # (12), first line
+    f2 = p.rho * p.rho * (u + g3)  # (12), second line
     df1 = p.rho * (_dsig(u, e1, g1) + _dsig(u, e2, g2))
     df2 = p.rho * p.rho * (1.0 + _dsig(u, e3, g3))
     return xi, f1, f2, _dsig(u, q, xi), df1, df2
 
 
 @njit(cache=True)
-def _smeso_residual(u, mode, y, s, a, integral, nu, p):
-    """``mode 0``: the sliding variable ``sbar+`` at ``u``; ``mode 1``: the residual of
-    ``y+ = y + h d_hat+`` for the sign value ``nu``; ``mode 2``: the ESO alone on a new
-    sample ``y`` (``xi + h f1 + h^2 f2 - (y - s - h a)``).  Returns ``(value, derivative)``."""
+def super_twisting(b, h, c1, c2):
+    """The closed form of ``sigma + h c1 sig(sigma, 1/2) + h^2 c2 nu = b``, ``nu`` in
+    ``Sign(sigma)``: returns ``(sigma, nu, dsigma/db)``.  Within ``|b| <= h^2 c2`` the step
+    lands on the sliding surface (``sigma = 0``, ``nu = b / (h^2 c2)``); outside,
+    ``r = sqrt|sigma|`` solves ``r^2 + h c1 r = |b| - h^2 c2``.  ``sigma`` is continuous
+    and continuously differentiable in ``b``, with slope in ``[0, 1)``."""
+    edge = h * h * c2
+    if abs(b) <= edge:
+        return 0.0, b / edge, 0.0
+    excess = abs(b) - edge
+    r = 2.0 * excess / (h * c1 + math.sqrt(h * h * c1 * c1 + 4.0 * excess))  # no cancellation
+    nu = 1.0 if b > 0.0 else -1.0
+    return nu * r * r, nu, 2.0 * r / (2.0 * r + h * c1)
+
+
+@njit(cache=True)
+def _residual(u, mode, k_b, k_s, p):
+    """``(G, dG/du)`` at ``u = sig(xi, lam2)``; ``G`` is strictly increasing.
+
+    ``mode 1``, ESO + SMDOB: ``G = sbar+(xi) - Psi(b(xi))`` with
+    ``sbar+ = xi + h f1 + (h + h^2) f2 + k_s`` (``a+ = a + h f2``, ``s+ = s + h (a+ + f1)``,
+    ``sbar+ = y+ + a+ = xi + s+ + a+``), ``b = (h - h^2) f2 + k_b`` and ``Psi`` the closed
+    form of :func:`super_twisting`, which ``y+ = y + h d_hat+`` reduces to.
+    ``mode 2``, the ESO alone on a new sample: ``G = xi + h f1 + h^2 f2 + k_s``."""
     h = p.h
     xi, f1, f2, dxi, df1, df2 = eso_terms(u, p)
     if mode == 2:
-        return xi + h * f1 + h * h * f2 - (y - s - h * a), dxi + h * df1 + h * h * df2
-    # a+ = a + h f2, s+ = s + h (a+ + f1), y+ = xi + s+, sbar+ = y+ + a+       (12), (13)
-    sbar = xi + h * f1 + (h * h + h) * f2 + s + (1.0 + h) * a
-    dsbar = dxi + h * df1 + (h * h + h) * df2
-    if mode == 0:
-        return sbar, dsbar
-    # y+ - y - h d_hat+, d_hat+ = -a+ - c1 sig(sbar+, 1/2) - c2 (integral + h nu)   (13)
-    r = xi + h * f1 + 2.0 * h * h * f2 + (s - y + 2.0 * h * a + h * p.c2 * integral) + h * h * p.c2 * nu
-    r += h * p.c1 * sig_half(sbar)
-    dr = dxi + h * df1 + 2.0 * h * h * df2
-    if sbar != 0.0:
-        dr += h * p.c1 * 0.5 * dsbar / math.sqrt(abs(sbar))
-    else:
-        dr = math.inf
-    return r, dr
+        return xi + h * f1 + h * h * f2 + k_s, dxi + h * df1 + h * h * df2
+    sigma, _, slope = super_twisting((h - h * h) * f2 + k_b, h, p.c1, p.c2)
+    g = xi + h * f1 + (h + h * h) * f2 + k_s - sigma
+    dg = dxi + h * df1 + (h + h * h - slope * (h - h * h)) * df2
+    return g, dg
 
 
 @njit(cache=True)
-def _root(lo, hi, mode, y, s, a, integral, nu, p):
-    """The root in ``u`` of the increasing residual ``mode`` inside ``[lo, hi]``: Newton,
-    falling back to bisection when a step leaves the bracket or does not halve."""
-    if lo == hi:
-        return lo
-    x = 0.5 * (lo + hi)
+def _newton(x, f, df, p):
+    """The Newton step from ``u = x``: in ``xi`` where the linear ``xi`` term dominates the
+    slope (far from 0, where ``xi ~ u**(1/lam2)`` would make steps in ``u`` crawl), in ``u``
+    where the ``sig(xi, lam2)`` term does (near 0, where ``xi`` is flat in ``u``)."""
+    if x != 0.0:
+        q = 1.0 / p.lam2
+        xi = sig(x, q)
+        dxi = q * xi / x
+        if dxi > df - dxi:
+            return sig(xi - f * dxi / df, p.lam2)
+    return x - f / df
+
+
+@njit(cache=True)
+def _root(xi_start, mode, k_b, k_s, p):
+    """The root in ``u`` of the residual ``mode``, which lies between ``xi = 0`` and
+    ``xi_start`` (where the residual has the sign of ``xi_start``): Newton from
+    ``xi_start``; where a Newton step leaves the bracket or does not halve, a step of
+    false position (Illinois: an end kept twice has its value halved), and bisection if
+    that fails too.  Stops when a step is within rounding of the iterate.
+    Returns ``(u, iterations)``."""
+    x = sig(xi_start, p.lam2)
+    if x == 0.0:
+        return 0.0, 0
+    f_zero, _ = _residual(0.0, mode, k_b, k_s, p)
+    lo, hi, flo, fhi = (x, 0.0, -1.0, f_zero) if x < 0.0 else (0.0, x, f_zero, 1.0)
     step_old = hi - lo
-    for _ in range(MAX_ITER):
-        f, df = _smeso_residual(x, mode, y, s, a, integral, nu, p)
+    kept = 0  # which end stayed last time: -1 lo, +1 hi
+    for it in range(MAX_ITER):
+        f, df = _residual(x, mode, k_b, k_s, p)
         if f == 0.0:
-            return x
+            return x, it
         if f < 0.0:
-            lo = x
+            lo, flo = x, f
+            fhi, kept = (0.5 * fhi if kept == 1 else fhi), 1
         else:
-            hi = x
-        xn = x - f / df if df > 0.0 and math.isfinite(df) else lo - 1.0
+            hi, fhi = x, f
+            flo, kept = (0.5 * flo if kept == -1 else flo), -1
+        xn = _newton(x, f, df, p) if df > 0.0 and math.isfinite(df) else lo - 1.0
+        if lo <= xn <= hi and abs(xn - x) <= TOLERANCE * abs(x):
+            return xn, it + 1  # converged to rounding
         if not (lo < xn < hi) or abs(xn - x) > 0.5 * step_old:
-            xn = 0.5 * (lo + hi)
+            xn = lo - flo * (hi - lo) / (fhi - flo)  # false position
+            if not (lo < xn < hi):
+                xn = 0.5 * (lo + hi)  # bisect
         step_old = abs(xn - x)
         if xn == x or xn == lo or xn == hi:
-            return x
+            return x, it
         x = xn
-    return x
-
-
-@njit(cache=True)
-def _bracket(c, lam2):
-    """The ``u`` interval ``[lo, hi]`` that holds the root of ``xi + g(xi) + c``."""
-    u = sig(-c, lam2)
-    return (u, 0.0) if u < 0.0 else (0.0, u)
+    return x, MAX_ITER
 
 
 @njit(cache=True)
 def smeso_implicit(y, s, a, integral, p):
     """One period of ESO + SMDOB, backward Euler, on the sample ``y``; returns
     ``(d_hat, s_hat, a_hat, integral)`` at the new step (eqs. 12/24, 13/26/32)."""
-    h, c2 = p.h, p.c2
-    # 1. u0 where sbar+ = 0: sbar+ = xi + g(xi) + s + (1 + h) a
-    lo, hi = _bracket(s + (1.0 + h) * a, p.lam2)
-    u0 = _root(lo, hi, 0, y, s, a, integral, 0.0, p)
-    r0, _ = _smeso_residual(u0, 1, y, s, a, integral, 0.0, p)
-    if abs(r0) <= h * h * c2:
-        u, nu = u0, -r0 / (h * h * c2)          # on the sliding surface: sign(sbar+) = nu
-    else:
-        nu = -1.0 if r0 > 0.0 else 1.0          # sbar+ < 0 (nu = -1) or > 0 (nu = +1)
-        c = s - y + 2.0 * h * a + h * c2 * integral + h * h * c2 * nu
-        blo, bhi = _bracket(c, p.lam2)
-        lo, hi = (min(blo, u0), u0) if nu < 0.0 else (u0, max(bhi, u0))
-        u = _root(lo, hi, 1, y, s, a, integral, nu, p)
+    h = p.h
+    k_b = y + (1.0 - h) * a - h * p.c2 * integral
+    k_s = s + (1.0 + h) * a
+    # the root lies between xi = 0 and where the linear part alone puts it (docs/paper.md 7)
+    u, _ = _root(super_twisting(k_b, h, p.c1, p.c2)[0] - k_s, 1, k_b, k_s, p)
     xi, f1, f2, _, _, _ = eso_terms(u, p)
-    a_new = a + h * f2                                             # (12), backward Euler
-    s_new = s + h * (a_new + f1)                                   # (12), backward Euler
-    sbar = xi + s_new + a_new                                      # (13): sbar+ = y+ + a+
-    if abs(r0) <= h * h * c2:
-        sbar = 0.0
-    i_new = integral + h * nu                                      # integral of sign(sbar+), (13)
-    d_hat = -a_new - p.c1 * sig_half(sbar) - c2 * i_new            # (13) / (26) / (32)
+    a_new = a + h * f2  # (12), backward Euler
+    s_new = s + h * (a_new + f1)  # (12), backward Euler
+    sbar, nu, _ = super_twisting((h - h * h) * f2 + k_b, h, p.c1, p.c2)  # (13) at the new step
+    i_new = integral + h * nu  # integral of sign(sbar+), (13)
+    d_hat = -a_new - p.c1 * sig_half(sbar) - p.c2 * i_new  # (13) / (26) / (32)
     return d_hat, s_new, a_new, i_new
 
 
@@ -145,10 +167,10 @@ def smeso_implicit(y, s, a, integral, p):
 def eso_implicit(y, s, a, p):
     """The ESO alone on a new sample ``y``, backward Euler: ``xi + h f1 + h^2 f2 = y - s - h a``
     (eq. 12); returns ``(s_hat, a_hat)`` at the new step."""
-    lo, hi = _bracket(s + p.h * a - y, p.lam2)
-    u = _root(lo, hi, 2, y, s, a, 0.0, 0.0, p)
+    k_s = s + p.h * a - y
+    u, _ = _root(-k_s, 2, 0.0, k_s, p)
     xi, f1, f2, _, _, _ = eso_terms(u, p)
-    return y - xi, a + p.h * f2                                    # (12), backward Euler
+    return y - xi, a + p.h * f2  # (12), backward Euler
 
 
 @njit(cache=True)
@@ -156,16 +178,10 @@ def smdob_implicit(y, a_hat, integral, p):
     """The SMDOB alone, backward Euler, given ``a_hat``: with ``y+ = y + h d_hat+`` and
     ``sbar+ = y+ + a_hat``, ``sbar+ + h c1 sig(sbar+, 1/2) + h^2 c2 nu = b`` in closed
     form; returns ``(d_hat, integral)`` at the new step (eqs. 13/26/32)."""
-    h, c1, c2 = p.h, p.c1, p.c2
-    b = y + a_hat - h * a_hat - h * c2 * integral
-    if abs(b) <= h * h * c2:
-        nu, sbar = b / (h * h * c2), 0.0
-    else:
-        nu = sgn(b)
-        r = 0.5 * (-h * c1 + math.sqrt(h * h * c1 * c1 + 4.0 * (abs(b) - h * h * c2)))
-        sbar = nu * r * r
-    i_new = integral + h * nu
-    return -a_hat - c1 * sig_half(sbar) - c2 * i_new, i_new       # (13)
+    h = p.h
+    sbar, nu, _ = super_twisting(y + (1.0 - h) * a_hat - h * p.c2 * integral, h, p.c1, p.c2)
+    i_new = integral + h * nu  # integral of sign(sbar+), (13)
+    return -a_hat - p.c1 * sig_half(sbar) - p.c2 * i_new, i_new  # (13)
 
 
 @njit(cache=True)
@@ -175,11 +191,11 @@ def smeso_substeps(y, s, a, integral, p, n):
     hs = p.h / n
     acc = 0.0
     for _ in range(n):
-        sbar = y + a                                               # (13)
-        d_hat = -a - p.c1 * sig_half(sbar) - p.c2 * integral       # (13) / (26) / (32)
-        xi = p.flip * (y - s)                                      # (12) / (24)
-        ds = a + p.rho * (sig(xi, p.lam1) + sig(xi, p.th1))        # (12), first line
-        da = p.rho * p.rho * (sig(xi, p.lam2) + sig(xi, p.th2))    # (12), second line
+        sbar = y + a  # (13)
+        d_hat = -a - p.c1 * sig_half(sbar) - p.c2 * integral  # (13) / (26) / (32)
+        xi = p.flip * (y - s)  # (12) / (24)
+        ds = a + p.rho * (sig(xi, p.lam1) + sig(xi, p.th1))  # (12), first line
+        da = p.rho * p.rho * (sig(xi, p.lam2) + sig(xi, p.th2))  # (12), second line
         s, a, integral = s + hs * ds, a + hs * da, integral + hs * sgn(sbar)
         y += hs * d_hat
         acc += d_hat

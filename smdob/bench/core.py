@@ -7,18 +7,22 @@
    baseline implements.
 2. Controller step time per agent, Theorem 11, for 1 agent and for 1000 agents in
    one batch, median over blocks of steps.
+3. The same step for each observer scheme (``euler``, ``substeps``, ``implicit``), on
+   inputs recorded from the scenario (an iterating solve's cost depends on them).
 
 Medians, not means: this machine stalls now and then.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import statistics
 import time
 
 import numpy as np
 
 from controller import Theorem11Protocol
+from controller.params import SCHEMES
 from plant_sim.dynamics import VanDerPol
 
 from ..scenario import load
@@ -47,6 +51,37 @@ def step_time(params, agents: int, m: int = 1, steps: int = 2000, blocks: int = 
         for s in range(steps):
             proto.step(*inputs[s & 15])
         per_step.append((time.perf_counter() - t0) / steps)
+    return statistics.median(per_step)
+
+
+def recorded_inputs(sc, ticks: int = 2000, start_s: float = 10.0) -> list[tuple[np.ndarray, ...]]:
+    """``ticks`` of a protocol's inputs ``(x, v, ex, evc, v_ff)`` recorded from the scenario
+    run in process, from ``start_s`` on: the signals an observer meets in a run (its cost
+    depends on them when it iterates), not random numbers."""
+    tr = simulate(sc)
+    g, k0 = sc.graph, int(start_s * sc.rate_hz)
+    out = []
+    for k in range(k0, k0 + ticks):
+        x, v = tr.x[k], tr.v[k]
+        v_ff = tr.w[k] if tr.w is not None else np.broadcast_to(tr.v0[k], x.shape)
+        out.append((x, v, g.disagreement(x, tr.x0[k]), g.disagreement(v, tr.v0[k]), np.array(v_ff)))
+    return out
+
+
+def scheme_step_time(params, inputs, agents: int, blocks: int = 5) -> float:
+    """Median seconds per ``Theorem11Protocol.step`` of a batch of ``agents`` fed ``inputs``
+    (from :func:`recorded_inputs`, tiled across the batch)."""
+    n = inputs[0][0].shape[0]
+    reps = -(-agents // n)
+    tiled = [tuple(np.ascontiguousarray(np.tile(a, (reps, 1))[:agents]) for a in step) for step in inputs]
+    per_step = []
+    for _ in range(blocks):
+        proto = Theorem11Protocol(params, VanDerPol().f, (agents, tiled[0][0].shape[1]))
+        proto.step(*tiled[0])  # first call: kernel load, and the measured initialisation
+        t0 = time.perf_counter()
+        for step in tiled[1:]:
+            proto.step(*step)
+        per_step.append((time.perf_counter() - t0) / (len(tiled) - 1))
     return statistics.median(per_step)
 
 
@@ -85,4 +120,21 @@ def run_bench(paper_path, repeat: int = 5, quick: bool = False) -> int:
             f"{t / agents * 1e9:9.1f} ns per agent-step, {agents / t:14,.0f} agent-steps/s"
         )
     print("  target: >= 2,000,000 agent-steps/s for the 1000-agent batch")
+    _schemes(sc, quick)
     return 0
+
+
+def _schemes(sc, quick: bool) -> None:
+    """3. The observers' schemes: a Theorem 11 step on recorded inputs, each beside euler."""
+    inputs = recorded_inputs(sc, 300 if quick else 2000, start_s=1.0 if quick else 10.0)
+    print(f"\n3. Theorem 11 step by observer scheme, on {len(inputs)} ticks of inputs recorded from the scenario")
+    for agents in (1, 1000):
+        base = None
+        for scheme in SCHEMES:
+            t = scheme_step_time(dataclasses.replace(sc.protocol, scheme=scheme), inputs, agents)
+            base = t if base is None else base
+            print(
+                f"  {agents:5d} agent(s), {scheme:9s} {t * 1e6:9.2f} us per step, "
+                f"{t / agents * 1e9:9.1f} ns per agent-step, {t / base:5.2f} x euler"
+            )
+    print(f"  substeps: {sc.protocol.observer_substeps} a period; target: implicit <= 2 x euler")

@@ -37,7 +37,11 @@ def _simulate(sc: Scenario) -> Trajectories:
     plant = build_plant(sc)
     proto = make_protocol(sc.protocol, plant.dynamics.f, (n, m))
     estimated = sc.estimated
-    lve = LeaderVelocityEstimator(sc.leader_velocity, sc.rate_hz, (n, m), sc.protocol.scheme, graph.degree) if estimated else None
+    lve = (
+        LeaderVelocityEstimator(sc.leader_velocity, sc.rate_hz, (n, m), sc.protocol.scheme, graph.degree)
+        if estimated
+        else None
+    )
     pinned = graph.pinning[:, None] > 0
     theorem11 = sc.protocol.protocol == "theorem11"
 
