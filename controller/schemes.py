@@ -33,28 +33,27 @@ MAX_ITER = 64
 TOLERANCE = 4.0 * 2.0**-52  # relative size of a Newton step that counts as converged
 
 
-@njit(cache=True, inline="always")
-def _dsig(u, e, value):
-    """d/du sig(u, e) = e |u|^(e - 1), given ``value = sig(u, e)``; for e >= 1 only."""
-    if u == 0.0:
-        return 1.0 if e == 1.0 else 0.0
-    return e * value / u
-
-
 @njit(cache=True)
 def eso_terms(u, p):
     """``xi`` and the ESO rates' correction terms at ``u = sig(xi, lam2)``, eq. (12):
     ``(xi, f1, f2, dxi, df1, df2)`` with ``f1 = rho (sig(xi, lam1) + sig(xi, th1))`` and
-    ``f2 = rho**2 (sig(xi, lam2) + sig(xi, th2))``, derivatives with respect to ``u``."""
+    ``f2 = rho**2 (sig(xi, lam2) + sig(xi, th2))``, derivatives with respect to ``u``.
+    The powers of ``|u|`` share one logarithm (``exp(e log|u|)``: half the cost of
+    ``pow`` here, within a few ulps of it)."""
+    r2 = p.rho * p.rho
+    if u == 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, r2     # every exponent in u is > 1 but lam2's, = 1
     q = 1.0 / p.lam2
     e1, e2, e3 = p.lam1 * q, p.th1 * q, p.th2 * q  # every exponent >= 1 in u
-    xi = sig(u, q)
-    g1, g2, g3 = sig(u, e1), sig(u, e2), sig(u, e3)
+    lg = math.log(abs(u))
+    sg = 1.0 if u > 0.0 else -1.0
+    xi = sg * math.exp(q * lg)
+    g1, g2, g3 = sg * math.exp(e1 * lg), sg * math.exp(e2 * lg), sg * math.exp(e3 * lg)
     f1 = p.rho * (g1 + g2)  # (12), first line
-    f2 = p.rho * p.rho * (u + g3)  # (12), second line
-    df1 = p.rho * (_dsig(u, e1, g1) + _dsig(u, e2, g2))
-    df2 = p.rho * p.rho * (1.0 + _dsig(u, e3, g3))
-    return xi, f1, f2, _dsig(u, q, xi), df1, df2
+    f2 = r2 * (u + g3)  # (12), second line
+    df1 = p.rho * (e1 * g1 + e2 * g2) / u
+    df2 = r2 * (1.0 + e3 * g3 / u)
+    return xi, f1, f2, q * xi / u, df1, df2
 
 
 @njit(cache=True)
@@ -75,7 +74,7 @@ def super_twisting(b, h, c1, c2):
 
 @njit(cache=True)
 def _residual(u, mode, k_b, k_s, p):
-    """``(G, dG/du)`` at ``u = sig(xi, lam2)``; ``G`` is strictly increasing.
+    """``(G, dG/du, xi, dxi/du, f1, f2)`` at ``u = sig(xi, lam2)``; ``G`` is strictly increasing.
 
     ``mode 1``, ESO + SMDOB: ``G = sbar+(xi) - Psi(b(xi))`` with
     ``sbar+ = xi + h f1 + (h + h^2) f2 + k_s`` (``a+ = a + h f2``, ``s+ = s + h (a+ + f1)``,
@@ -85,24 +84,20 @@ def _residual(u, mode, k_b, k_s, p):
     h = p.h
     xi, f1, f2, dxi, df1, df2 = eso_terms(u, p)
     if mode == 2:
-        return xi + h * f1 + h * h * f2 + k_s, dxi + h * df1 + h * h * df2
+        return xi + h * f1 + h * h * f2 + k_s, dxi + h * df1 + h * h * df2, xi, dxi, f1, f2
     sigma, _, slope = super_twisting((h - h * h) * f2 + k_b, h, p.c1, p.c2)
     g = xi + h * f1 + (h + h * h) * f2 + k_s - sigma
     dg = dxi + h * df1 + (h + h * h - slope * (h - h * h)) * df2
-    return g, dg
+    return g, dg, xi, dxi, f1, f2
 
 
 @njit(cache=True)
-def _newton(x, f, df, p):
+def _newton(x, f, df, xi, dxi, p):
     """The Newton step from ``u = x``: in ``xi`` where the linear ``xi`` term dominates the
     slope (far from 0, where ``xi ~ u**(1/lam2)`` would make steps in ``u`` crawl), in ``u``
     where the ``sig(xi, lam2)`` term does (near 0, where ``xi`` is flat in ``u``)."""
-    if x != 0.0:
-        q = 1.0 / p.lam2
-        xi = sig(x, q)
-        dxi = q * xi / x
-        if dxi > df - dxi:
-            return sig(xi - f * dxi / df, p.lam2)
+    if dxi > df - dxi:
+        return sig(xi - f * dxi / df, p.lam2)
     return x - f / df
 
 
@@ -113,36 +108,38 @@ def _root(xi_start, mode, k_b, k_s, p):
     ``xi_start``; where a Newton step leaves the bracket or does not halve, a step of
     false position (Illinois: an end kept twice has its value halved), and bisection if
     that fails too.  Stops when a step is within rounding of the iterate.
-    Returns ``(u, iterations)``."""
+    Returns ``(u, iterations, xi, f1, f2)``, the last three of :func:`eso_terms` at ``u``
+    (the last point evaluated, within rounding of the root)."""
     x = sig(xi_start, p.lam2)
     if x == 0.0:
-        return 0.0, 0
-    f_zero, _ = _residual(0.0, mode, k_b, k_s, p)
+        return 0.0, 0, 0.0, 0.0, 0.0
+    f_zero = _residual(0.0, mode, k_b, k_s, p)[0]
     lo, hi, flo, fhi = (x, 0.0, -1.0, f_zero) if x < 0.0 else (0.0, x, f_zero, 1.0)
     step_old = hi - lo
     kept = 0  # which end stayed last time: -1 lo, +1 hi
     for it in range(MAX_ITER):
-        f, df = _residual(x, mode, k_b, k_s, p)
+        f, df, xi, dxi, f1, f2 = _residual(x, mode, k_b, k_s, p)
         if f == 0.0:
-            return x, it
+            return x, it, xi, f1, f2
         if f < 0.0:
             lo, flo = x, f
             fhi, kept = (0.5 * fhi if kept == 1 else fhi), 1
         else:
             hi, fhi = x, f
             flo, kept = (0.5 * flo if kept == -1 else flo), -1
-        xn = _newton(x, f, df, p) if df > 0.0 and math.isfinite(df) else lo - 1.0
+        xn = _newton(x, f, df, xi, dxi, p) if df > 0.0 and math.isfinite(df) else lo - 1.0
         if lo <= xn <= hi and abs(xn - x) <= TOLERANCE * abs(x):
-            return xn, it + 1  # converged to rounding
+            return x, it + 1, xi, f1, f2  # converged to rounding
         if not (lo < xn < hi) or abs(xn - x) > 0.5 * step_old:
             xn = lo - flo * (hi - lo) / (fhi - flo)  # false position
             if not (lo < xn < hi):
                 xn = 0.5 * (lo + hi)  # bisect
         step_old = abs(xn - x)
         if xn == x or xn == lo or xn == hi:
-            return x, it
+            return x, it, xi, f1, f2
         x = xn
-    return x, MAX_ITER
+    f, df, xi, dxi, f1, f2 = _residual(x, mode, k_b, k_s, p)
+    return x, MAX_ITER, xi, f1, f2
 
 
 @njit(cache=True)
@@ -153,8 +150,7 @@ def smeso_implicit(y, s, a, integral, p):
     k_b = y + (1.0 - h) * a - h * p.c2 * integral
     k_s = s + (1.0 + h) * a
     # the root lies between xi = 0 and where the linear part alone puts it (docs/paper.md 7)
-    u, _ = _root(super_twisting(k_b, h, p.c1, p.c2)[0] - k_s, 1, k_b, k_s, p)
-    xi, f1, f2, _, _, _ = eso_terms(u, p)
+    _, _, xi, f1, f2 = _root(super_twisting(k_b, h, p.c1, p.c2)[0] - k_s, 1, k_b, k_s, p)
     a_new = a + h * f2  # (12), backward Euler
     s_new = s + h * (a_new + f1)  # (12), backward Euler
     sbar, nu, _ = super_twisting((h - h * h) * f2 + k_b, h, p.c1, p.c2)  # (13) at the new step
@@ -168,8 +164,7 @@ def eso_implicit(y, s, a, p):
     """The ESO alone on a new sample ``y``, backward Euler: ``xi + h f1 + h^2 f2 = y - s - h a``
     (eq. 12); returns ``(s_hat, a_hat)`` at the new step."""
     k_s = s + p.h * a - y
-    u, _ = _root(-k_s, 2, 0.0, k_s, p)
-    xi, f1, f2, _, _, _ = eso_terms(u, p)
+    _, _, xi, f1, f2 = _root(-k_s, 2, 0.0, k_s, p)
     return y - xi, a + p.h * f2  # (12), backward Euler
 
 
