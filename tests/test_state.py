@@ -43,28 +43,31 @@ FAST = settings(max_examples=25, deadline=None)
 
 
 # ------------------------------------------------------------------ the objects under test
-def make(kind: str, shape):
+def make(kind: str, shape, scheme: str = "euler"):
     """A fresh step object; the same call twice gives two objects of the same construction."""
+    p11 = ProtocolParams(scheme=scheme)
     if kind == "eso":
-        return FiniteTimeESO(P11.eso_x, RATE, shape)
+        return FiniteTimeESO(P11.eso_x, RATE, shape, scheme)
     if kind == "smdob":
-        return SlidingModeDO(P11.smdob_x, RATE, shape)
+        return SlidingModeDO(P11.smdob_x, RATE, shape, scheme)
     if kind == "smeso":
-        return Smeso(P11.eso_x, P11.smdob_x, RATE, shape)
+        return Smeso(P11.eso_x, P11.smdob_x, RATE, shape, scheme)
     if kind == "theorem7":
-        return Theorem7Protocol(ProtocolParams(protocol="theorem7"), MODEL, shape)
+        return Theorem7Protocol(ProtocolParams(protocol="theorem7", scheme=scheme), MODEL, shape)
     if kind == "theorem11":
-        return Theorem11Protocol(P11, MODEL, shape)
+        return Theorem11Protocol(p11, MODEL, shape)
     if kind == "theorem11_zeros":
-        return Theorem11Protocol(ProtocolParams(init="zeros"), MODEL, shape)
+        return Theorem11Protocol(ProtocolParams(init="zeros", scheme=scheme), MODEL, shape)
     if kind == "none":
-        return NoObserverProtocol(ProtocolParams(protocol="none"), MODEL, shape)
+        return NoObserverProtocol(ProtocolParams(protocol="none", scheme=scheme), MODEL, shape)
     if kind == "lve":
-        return LeaderVelocityEstimator(LeaderVelocityParams(), RATE, shape)
+        degree = np.linspace(0.3, 0.8, shape[0])  # any positive row totals
+        return LeaderVelocityEstimator(LeaderVelocityParams(), RATE, shape, scheme, degree)
     raise AssertionError(kind)
 
 
 KINDS = ("eso", "smdob", "smeso", "theorem7", "theorem11", "theorem11_zeros", "none", "lve")
+SCHEMES = ("euler", "substeps", "implicit")
 INPUT_NAMES = ("x", "v", "ex", "evc", "v_ff", "y", "a_hat", "w0", "d")
 
 
@@ -123,11 +126,12 @@ seeds = st.integers(0, 2**32 - 1)
 
 
 # ------------------------------------------------------------------ determinism
+@pytest.mark.parametrize("scheme", SCHEMES)
 @pytest.mark.parametrize("kind", KINDS)
 @FAST
 @given(shape=shapes, steps=st.integers(1, 40), seed=seeds)
-def test_two_fresh_objects_fed_the_same_sequence_agree_bit_for_bit(kind, shape, steps, seed):
-    a, b = make(kind, shape), make(kind, shape)
+def test_two_fresh_objects_fed_the_same_sequence_agree_bit_for_bit(kind, scheme, shape, steps, seed):
+    a, b = make(kind, shape, scheme), make(kind, shape, scheme)
     for u in inputs(seed, steps, shape):
         # interleaved, so state shared between instances would show
         out_a, out_b = feed(kind, a, u), feed(kind, b, u)
@@ -135,12 +139,13 @@ def test_two_fresh_objects_fed_the_same_sequence_agree_bit_for_bit(kind, shape, 
 
 
 # ------------------------------------------------------------------ round trips
+@pytest.mark.parametrize("scheme", SCHEMES)
 @pytest.mark.parametrize("kind", KINDS)
 @FAST
 @given(shape=shapes, k=st.integers(0, 30), j=st.integers(1, 30), seed=seeds)
-def test_snapshot_restore_round_trip(kind, shape, k, j, seed):
+def test_snapshot_restore_round_trip(kind, scheme, shape, k, j, seed):
     seq = inputs(seed, k + j, shape)
-    obj = make(kind, shape)
+    obj = make(kind, shape, scheme)
     for u in seq[:k]:
         feed(kind, obj, u)
     snap = obj.snapshot()
@@ -158,7 +163,7 @@ def test_snapshot_restore_round_trip(kind, shape, k, j, seed):
     assert_outputs_equal([feed(kind, obj, u) for u in seq[k:]], recorded)
     assert_snap_equal(snap, frozen)  # restore copied in, did not alias
 
-    fresh = make(kind, shape)  # same construction, never stepped
+    fresh = make(kind, shape, scheme)  # same construction, never stepped
     fresh.restore(snap)
     assert_outputs_equal([feed(kind, fresh, u) for u in seq[k:]], recorded)
 
@@ -252,9 +257,10 @@ def test_restore_rejects_non_numeric_array_content_with_state_error(junk):
     steps=st.integers(1, 40),
     seed=seeds,
     init=st.sampled_from(["measured", "zeros"]),
+    scheme=st.sampled_from(SCHEMES),
 )
-def test_theorem11_batch_equals_each_agent_alone(n, m, steps, seed, init):
-    params = ProtocolParams(init=init)
+def test_theorem11_batch_equals_each_agent_alone(n, m, steps, seed, init, scheme):
+    params = ProtocolParams(init=init, scheme=scheme)
     batch = Theorem11Protocol(params, MODEL, (n, m))
     alone = [Theorem11Protocol(params, MODEL, (1, m)) for _ in range(n)]
     names = ("x", "v", "ex", "evc", "v_ff")

@@ -1,0 +1,246 @@
+"""The observers' implicit scheme (docs/paper.md section 7): the equations it solves, and
+the bounds those give, as properties over gains, step sizes and disturbances.
+
+The loop the observer pair closes is the one of eqs. (22)-(26) or (32): the measured
+``y`` moves as ``y' = d_hat - d`` (the auxiliary state integrates the held ``d_hat``, the
+plant subtracts ``d``), so one period takes ``y+ = y + h (d_hat - mean of d over the
+period)``.  The gains are drawn within Lemma 2's rule ``c1 >= 1.5 sqrt(C)``, ``c2 >= 1.1 C``
+(here ``c1 >= 1.5 sqrt(c2 / 1.1)``, the rule for the largest ``C`` that ``c2`` covers):
+outside it the continuous observer itself need not converge (with ``c1 = 0.5, c2 = 10``
+neither the implicit step nor 40 explicit substeps a period do).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from controller import (
+    EsoParams,
+    FiniteTimeESO,
+    LeaderVelocityEstimator,
+    LeaderVelocityParams,
+    SmdobParams,
+    Smeso,
+    kernels,
+    schemes,
+)
+from controller.observers import observer_params
+
+rhos = st.floats(1.05, 5.0)
+lams = st.floats(0.51, 0.99)
+c2s = st.floats(0.5, 10.0)
+margins = st.floats(1.0, 3.0)  # c1 = margin * 1.5 sqrt(c2 / 1.1)
+
+
+def gains(rho, lam, c2, margin):
+    return EsoParams(rho, lam), SmdobParams(margin * 1.5 * math.sqrt(c2 / 1.1), c2)
+
+
+def observer_loop(scheme, eso, smdob, h, seconds, mean_over, at):
+    """The pair's loop for ``seconds``: returns ``d_hat`` at each tick, ``d`` at each tick
+    and the mean of ``d`` over the period before each tick (0 before the first)."""
+    obs = Smeso(eso, smdob, 1.0 / h, (1, 1), scheme)
+    n = round(seconds / h)
+    y = np.zeros((1, 1))
+    d_hat, d_now, d_before = np.empty(n), np.empty(n), np.zeros(n)
+    for k in range(n):
+        t = k * h
+        d_hat[k] = obs.step(y)[0, 0]
+        d_now[k] = at(t)
+        mean = mean_over(t, h)
+        if k + 1 < n:
+            d_before[k + 1] = mean
+        y[0, 0] += h * (d_hat[k] - mean)
+    return d_hat, d_now, d_before
+
+
+def constant_error(scheme, eso, smdob, h, value, seconds=150.0):
+    """Largest ``|d_hat - d|`` over the second half of a run on the constant ``value``,
+    and the largest change of ``d_hat`` from one tick to the next there."""
+    d_hat, d, _ = observer_loop(scheme, eso, smdob, h, seconds, lambda t, h: value, lambda t: value)
+    tail = d_hat[len(d_hat) // 2 :]
+    return float(np.max(np.abs(tail - value))), float(np.max(np.abs(np.diff(tail))))
+
+
+# ------------------------------------------------------------------ the equations solved
+def invert(phi, target: float) -> float:
+    """The ``xi`` with ``phi(xi) = target`` for an increasing odd ``phi``, by bisection:
+    the checks below compare ``xi``, where the fractional powers' slopes do not amplify
+    the rounding of a reconstructed argument (``sig(xi, 0.06)`` has slope 1e8 at 1e-10)."""
+    lo, hi = -1.0, 1.0
+    while phi(lo) > target:
+        lo *= 2.0
+    while phi(hi) < target:
+        hi *= 2.0
+    for _ in range(2000):
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            break
+        lo, hi = (mid, hi) if phi(mid) < target else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    rhos,
+    lams,
+    c2s,
+    margins,
+    st.floats(-3.0, 0.0).map(lambda e: 10.0**e),
+    st.tuples(*[st.floats(-3.0, 3.0)] * 4),
+)
+def test_the_implicit_pair_solves_backward_euler_with_the_sign_set_valued(rho, lam, c2, margin, h, state):
+    """The returned new step satisfies eqs. (12) and (13) with every term at the new step,
+    ``y+ = y + h d_hat+``, and ``(I+ - I) / h`` in ``Sign(sbar+)``."""
+    eso, smdob = gains(rho, lam, c2, margin)
+    p = observer_params(eso, smdob, h, "corrected", "implicit")
+    y, s, a, integral = state
+    d_new, s_new, a_new, i_new = schemes.smeso_implicit(y, s, a, integral, p)
+    sig = schemes.sig.py_func
+    y_new = y + h * d_new
+    xi = y_new - s_new
+    scale = 1.0 + max(abs(v) for v in (y, s, a, integral, d_new, s_new, a_new, i_new))
+    tol = 1e-11 * scale / min(h, 1.0)
+
+    def phi1(e):
+        return p.rho * (sig(e, p.lam1) + sig(e, p.th1))
+
+    def phi2(e):
+        return p.rho**2 * (sig(e, p.lam2) + sig(e, p.th2))
+
+    assert abs(invert(phi2, (a_new - a) / h) - xi) <= tol  # (12), second line, at the new step
+    assert abs(invert(phi1, (s_new - s) / h - a_new) - xi) <= tol  # (12), first line, at the new step
+    sbar = y_new + a_new  # (13)
+    nu = (i_new - integral) / h
+    assert abs(nu) <= 1.0 + 1e-9
+    if abs(sbar) > 1e-9 * scale:
+        assert nu == pytest.approx(math.copysign(1.0, sbar), abs=1e-9)
+    # sig(sbar, 1/2) has an unbounded slope at 0: a rounding of sbar costs sqrt of it
+    d_tol = tol + p.c1 * math.sqrt(8.0 * 2.0**-52 * scale)
+    assert abs(d_new - (-a_new - p.c1 * schemes.sig_half.py_func(sbar) - p.c2 * i_new)) <= d_tol  # (13)
+
+
+@settings(max_examples=100, deadline=None)
+@given(rhos, lams, st.floats(-3.0, 0.0).map(lambda e: 10.0**e), st.tuples(*[st.floats(-3.0, 3.0)] * 3))
+def test_the_implicit_eso_alone_solves_backward_euler_on_its_new_sample(rho, lam, h, state):
+    p = observer_params(EsoParams(rho, lam), None, h, "corrected", "implicit")
+    y, s, a = state
+    s_new, a_new = schemes.eso_implicit(y, s, a, p)
+    sig, xi = schemes.sig.py_func, y - s_new
+    tol = 1e-11 * (1.0 + max(abs(v) for v in (y, s, a, s_new, a_new))) / min(h, 1.0)
+    xi2 = invert(lambda e: p.rho**2 * (sig(e, p.lam2) + sig(e, p.th2)), (a_new - a) / h)
+    xi1 = invert(lambda e: p.rho * (sig(e, p.lam1) + sig(e, p.th1)), (s_new - s) / h - a_new)
+    assert abs(xi2 - xi) <= tol and abs(xi1 - xi) <= tol  # (12), both lines at the new step
+
+
+# ------------------------------------------------------------------ the bounds they give
+@settings(max_examples=25, deadline=None)
+@given(rhos, lams, c2s, margins, st.floats(-2.0, 0.0).map(lambda e: 10.0**e), st.floats(-5.0, 5.0))
+def test_a_constant_disturbance_is_reached_to_1e_9_and_held_with_no_limit_cycle_at_any_step(
+    rho, lam, c2, margin, h, value
+):
+    eso, smdob = gains(rho, lam, c2, margin)
+    error, wobble = constant_error("implicit", eso, smdob, h, value)
+    assert error <= 1e-9, f"|d_hat - d| = {error:.3g} over the second half"
+    assert wobble <= 1e-9, f"d_hat still moves by {wobble:.3g} a tick: a limit cycle"
+
+
+def test_the_constant_disturbance_property_fails_with_the_explicit_update():
+    """The property above, with the explicit update in place of the implicit solve, at the
+    paper's gains and 100 Hz: the limit cycle stays, six orders above the bound."""
+    eso, smdob = EsoParams(2.0, 0.6), SmdobParams(5.0, 5.0)
+    error, wobble = constant_error("euler", eso, smdob, 0.01, 1.3)
+    assert error > 1e-3 and wobble > 1e-3
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    rhos,
+    lams,
+    c2s,
+    margins,
+    st.floats(0.1, 3.0),  # omega
+    st.floats(0.1, 0.9),  # share of Lemma 2's largest C taken by the disturbance's rate
+    st.floats(0.0, 2 * math.pi),
+    st.floats(-2.0, -1.3).map(lambda e: 10.0**e),
+)
+def test_a_smooth_disturbance_is_estimated_to_first_order_in_h(rho, lam, c2, margin, omega, share, phase, h):
+    """``d = A sin(omega t + phase)`` with ``C = A omega`` within Lemma 2: once converged the
+    estimate is the mean of ``d`` over the period before the tick, to 1e-9, so that
+    ``|d_hat - d| <= C h / 2 + L h^2 / 6`` (Taylor, ``L = A omega^2``): order 1 in ``h``,
+    measured at ``h`` and ``h / 4``."""
+    eso, smdob = gains(rho, lam, c2, margin)
+    rate_bound = share * min(smdob.c2 / 1.1, (smdob.c1 / 1.5) ** 2)  # Lemma 2's C
+    amp = rate_bound / omega
+
+    def at(t):
+        return amp * math.sin(omega * t + phase)
+
+    def mean_over(t, h):
+        return amp * (math.cos(omega * t + phase) - math.cos(omega * (t + h) + phase)) / (omega * h)
+
+    worst = []
+    for step in (h, h / 4):
+        d_hat, d, d_before = observer_loop("implicit", eso, smdob, step, 60.0, mean_over, at)
+        tail = slice(round(40.0 / step), None)
+        lag = np.max(np.abs(d_hat[tail] - d_before[tail]))
+        assert lag <= 1e-9 * (1.0 + amp), f"h = {step:.4g}: d_hat is {lag:.3g} from the last period's mean"
+        err = float(np.max(np.abs(d_hat[tail] - d[tail])))
+        assert err <= rate_bound * step / 2 + amp * omega**2 * step**2 / 6 + 1e-9
+        worst.append(err)
+    assert math.log(worst[0] / worst[1]) / math.log(4.0) >= 0.95  # order in h
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.floats(2.0, 5.0), lams, c2s, margins, st.floats(0.5, 1.0), st.floats(0.5, 5.0), st.sampled_from([-1, 1]))
+def test_the_implicit_step_converges_where_explicit_euler_diverges(rho, lam, c2, margin, h, size, sign):
+    """At ``h >= 0.5`` and ``rho >= 2`` explicit Euler's ESO gain ``h rho**2`` is past its
+    stability limit; the implicit step reaches the disturbance as it does at any step."""
+    value = sign * size  # zero would be the trivial fixed point, which nothing leaves
+    eso, smdob = gains(rho, lam, c2, margin)
+    with np.errstate(all="ignore"):
+        explicit, _ = constant_error("euler", eso, smdob, h, value, seconds=60.0)
+    assert not explicit < 1e3, f"explicit Euler did not diverge at h = {h:.3g} ({explicit:.3g})"
+    implicit, _ = constant_error("implicit", eso, smdob, h, value)
+    assert implicit <= 1e-9
+
+
+# ------------------------------------------------------------------ the rest of the scheme
+@settings(max_examples=20, deadline=None)
+@given(rhos, lams, st.floats(-2.0, 0.0).map(lambda e: 10.0**e), st.floats(-5.0, 5.0))
+def test_the_implicit_eso_alone_lands_on_a_constant_signal(rho, lam, h, value):
+    eso = FiniteTimeESO(EsoParams(rho, lam), 1.0 / h, (1, 1), "implicit")
+    y = np.full((1, 1), value)
+    for _ in range(round(60.0 / h)):
+        s_hat, a_hat = eso.step(y)
+    assert abs(s_hat[0, 0] - value) <= 1e-9 and abs(a_hat[0, 0]) <= 1e-9
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(0.1, 2.0), st.floats(0.5, 5.0), st.floats(-3.0, 0.0).map(lambda e: 10.0**e), st.floats(-3, 3))
+def test_the_implicit_leader_velocity_step_lands_on_v0_and_stays(degree, beta, h, gap):
+    """A pinned follower alone (``d = degree (w - v0)``): within ``degree h beta`` of v0 the
+    implicit step lands on it exactly; explicit Euler steps across it every period."""
+    lve = LeaderVelocityEstimator(LeaderVelocityParams(beta=beta), 1.0 / h, (1, 1), "implicit", [degree])
+    v0 = 0.7
+    lve.start(np.full((1, 1), v0 + gap))
+    steps = math.ceil(abs(gap) / (h * beta)) + 2
+    for _ in range(steps):
+        w = lve.step(degree * (lve.w - v0)).copy()
+    assert abs(w[0, 0] - v0) <= 1e-12 * (1 + abs(gap))
+    assert abs(lve.step(degree * (lve.w - v0))[0, 0] - v0) <= 1e-12 * (1 + abs(gap))
+
+
+def test_the_schemes_are_one_kernel_each_and_named_by_their_codes():
+    assert kernels.SCHEME_CODES == {"euler": kernels.EULER, "substeps": kernels.SUBSTEPS, "implicit": kernels.IMPLICIT}
+    with pytest.raises(ValueError, match="eso_sign 'corrected'"):
+        Smeso(EsoParams(2.0, 0.6), SmdobParams(5.0, 5.0), 100.0, (1, 1), "implicit", "paper")
+    with pytest.raises(ValueError, match="observer_substeps"):
+        Smeso(EsoParams(2.0, 0.6), SmdobParams(5.0, 5.0), 100.0, (1, 1), "substeps", "corrected", 0)
+    with pytest.raises(ValueError, match="degree"):
+        LeaderVelocityEstimator(LeaderVelocityParams(), 100.0, (2, 1), "implicit")
