@@ -138,3 +138,41 @@ def test_bad_arguments_are_one_line_and_status_2(argv, needle, tmp_path, capsys)
     )
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and needle in err[0] and "Traceback" not in err[0], err
+
+
+# ------------------------------------------------------------------ --rates / --schemes
+def test_the_rates_sweep_writes_one_row_per_scheme_and_rate_and_implicit_estimates_better(tmp_path, capsys):
+    rc = main(
+        ["sweep", str(PAPER), "--set", "duration_s=6", "--set", "metrics.tail_s=2", "--rates", "200,100",
+         "--schemes", "euler,implicit", "--jobs", "2", "--out", str(tmp_path)]
+    )  # fmt: skip
+    assert rc == 0
+    rows = list(csv.DictReader(open(tmp_path / "rates.csv", encoding="utf-8")))
+    assert [(r["scheme"], float(r["rate_hz"])) for r in rows] == [
+        ("euler", 100.0), ("euler", 200.0), ("implicit", 100.0), ("implicit", 200.0)
+    ]  # fmt: skip
+    by = {(r["scheme"], float(r["rate_hz"])): r for r in rows}
+    for rate in (100.0, 200.0):
+        assert float(by[("implicit", rate)]["dh_estimation_rms"]) < 0.2 * float(
+            by[("euler", rate)]["dh_estimation_rms"]
+        )
+        assert float(by[("implicit", rate)]["step_us"]) > 0
+    assert (tmp_path / "error_vs_rate.png").stat().st_size > 10_000
+    assert "| implicit | 100 Hz |" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--rates", "100,fast"], "--rates"),
+        (["--rates", "0"], "--rates"),
+        (["--schemes", "euler,rk4"], "--schemes"),
+        (["--schemes", "implicit", "--set", "controller.eso_sign=paper"], "controller.scheme"),
+    ],
+)
+def test_bad_rates_arguments_are_one_line_and_status_2(argv, needle, tmp_path, capsys):
+    rc = main(
+        ["sweep", str(PAPER), "--set", "duration_s=1", "--jobs", "1", "--no-figures", "--out", str(tmp_path), *argv]
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and needle in err[0] and "Traceback" not in err[0], err

@@ -28,6 +28,7 @@ from plant_sim.dynamics import VanDerPol
 from ..scenario import load
 from ..sim.baseline import run_baseline
 from ..sim.runner import simulate
+from ..sim.step_cost import recorded_inputs, scheme_step_time
 
 
 def _median_wall(fn, repeat: int) -> tuple[float, list[float]]:
@@ -51,37 +52,6 @@ def step_time(params, agents: int, m: int = 1, steps: int = 2000, blocks: int = 
         for s in range(steps):
             proto.step(*inputs[s & 15])
         per_step.append((time.perf_counter() - t0) / steps)
-    return statistics.median(per_step)
-
-
-def recorded_inputs(sc, ticks: int = 2000, start_s: float = 10.0) -> list[tuple[np.ndarray, ...]]:
-    """``ticks`` of a protocol's inputs ``(x, v, ex, evc, v_ff)`` recorded from the scenario
-    run in process, from ``start_s`` on: the signals an observer meets in a run (its cost
-    depends on them when it iterates), not random numbers."""
-    tr = simulate(sc)
-    g, k0 = sc.graph, int(start_s * sc.rate_hz)
-    out = []
-    for k in range(k0, k0 + ticks):
-        x, v = tr.x[k], tr.v[k]
-        v_ff = tr.w[k] if tr.w is not None else np.broadcast_to(tr.v0[k], x.shape)
-        out.append((x, v, g.disagreement(x, tr.x0[k]), g.disagreement(v, tr.v0[k]), np.array(v_ff)))
-    return out
-
-
-def scheme_step_time(params, inputs, agents: int, blocks: int = 5) -> float:
-    """Median seconds per ``Theorem11Protocol.step`` of a batch of ``agents`` fed ``inputs``
-    (from :func:`recorded_inputs`, tiled across the batch)."""
-    n = inputs[0][0].shape[0]
-    reps = -(-agents // n)
-    tiled = [tuple(np.ascontiguousarray(np.tile(a, (reps, 1))[:agents]) for a in step) for step in inputs]
-    per_step = []
-    for _ in range(blocks):
-        proto = Theorem11Protocol(params, VanDerPol().f, (agents, tiled[0][0].shape[1]))
-        proto.step(*tiled[0])  # first call: kernel load, and the measured initialisation
-        t0 = time.perf_counter()
-        for step in tiled[1:]:
-            proto.step(*step)
-        per_step.append((time.perf_counter() - t0) / (len(tiled) - 1))
     return statistics.median(per_step)
 
 
@@ -131,7 +101,7 @@ def _schemes(sc, quick: bool) -> None:
     for agents in (1, 1000):
         base = None
         for scheme in SCHEMES:
-            t = scheme_step_time(dataclasses.replace(sc.protocol, scheme=scheme), inputs, agents)
+            t = scheme_step_time(sc, dataclasses.replace(sc.protocol, scheme=scheme), inputs, agents)
             base = t if base is None else base
             print(
                 f"  {agents:5d} agent(s), {scheme:9s} {t * 1e6:9.2f} us per step, "

@@ -122,6 +122,12 @@ def _add_sweep(sub) -> None:
         metavar="DELAY:DROP[,...]",
         help="grid points for --transport zenoh (default: the middle of the grid)",
     )
+    sw.add_argument(
+        "--rates",
+        help="control rates, Hz (e.g. 100,200,500,1000): the observers' accuracy against rate, in process, "
+        "instead of the network grid",
+    )
+    sw.add_argument("--schemes", help="observer schemes for --rates: euler,substeps,implicit (default: the scenario's)")
     sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     sw.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
     sw.add_argument("--no-figures", action="store_true")

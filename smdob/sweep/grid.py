@@ -34,6 +34,8 @@ class SweepOptions:
     overrides: tuple[str, ...] = ()
     out: str | None = None
     no_figures: bool = False
+    rates: str | None = None  # with schemes: the accuracy-against-rate experiment (sweep/rates.py)
+    schemes: str | None = None
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,10 @@ from .zenoh import parse_points, run_zenoh_points
 
 
 def run_sweep(args: SweepOptions) -> int:
+    if args.rates or args.schemes:
+        from .rates import run_rates
+
+        return run_rates(args)
     base, grid, out = _prepare(args)
     jobs = args.jobs or os.cpu_count() or 1
     points = [
