@@ -21,6 +21,7 @@ import pytest
 from smdob.results.metrics import summarize
 from smdob.scenario import load
 from smdob.sim.runner import simulate
+from transport.session import _ephemeral_low, free_port
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
@@ -637,3 +638,17 @@ def test_across_hosts_configurations_keep_an_outsider_out(how, tmp_path):
     sc = load(PAPER, ["duration_s=4", f"controller.rate_hz={RT_HZ}"])
     ref = summarize(sc, simulate(sc))
     assert summary["stable"] and summary["tracking_rms_tail"] <= 2 * ref["tracking_rms_tail"], summary
+
+
+def test_a_free_port_is_below_the_ephemeral_range_where_no_outgoing_connection_takes_it(tmp_path):
+    import socket
+
+    ports = [free_port() for _ in range(50)]
+    assert all(10000 <= p < _ephemeral_low() for p in ports)
+    for p in ports[:5]:  # and it is free: a listener binds it
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind(("127.0.0.1", p))
+    fake = tmp_path / "range"
+    fake.write_text("40000\t60999\n")
+    assert _ephemeral_low(str(fake)) == 40000
+    assert _ephemeral_low(str(tmp_path / "missing")) == 32768

@@ -7,13 +7,37 @@ for routers, TLS or other hosts; endpoints given on the command line are then ad
 from __future__ import annotations
 
 import json
+import random
 import socket
 
 import zenoh
 
+_PICK = random.SystemRandom()  # which free port: not part of any result
+
+
+def _ephemeral_low(path: str = "/proc/sys/net/ipv4/ip_local_port_range") -> int:
+    """The lowest port the OS hands out for outgoing connections and ``bind(0)``."""
+    try:
+        with open(path, encoding="ascii") as f:
+            return int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768  # Linux's default; elsewhere the fallback below still applies
+
 
 def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on now (the OS picks it)."""
+    """A TCP port on 127.0.0.1 that nothing listens on now, chosen below the OS's ephemeral
+    range: a port the OS picks (``bind(0)``) is also one it may give to the next outgoing
+    connection, and with a run's processes connecting to each other one did, between this
+    pick and the listener's bind ("Address already in use")."""
+    low = _ephemeral_low()
+    for _ in range(200 if low > 11000 else 0):
+        port = _PICK.randrange(10000, low)
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
