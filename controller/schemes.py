@@ -42,7 +42,7 @@ def eso_terms(u, p):
     ``pow`` here, within a few ulps of it)."""
     r2 = p.rho * p.rho
     if u == 0.0:
-        return 0.0, 0.0, 0.0, 0.0, 0.0, r2     # every exponent in u is > 1 but lam2's, = 1
+        return 0.0, 0.0, 0.0, 0.0, 0.0, r2  # every exponent in u is > 1 but lam2's, = 1
     q = 1.0 / p.lam2
     e1, e2, e3 = p.lam1 * q, p.th1 * q, p.th2 * q  # every exponent >= 1 in u
     lg = math.log(abs(u))
