@@ -6,7 +6,8 @@ the previous step, so there is no algebraic loop (docs/paper.md section 3);
 ``substeps``, ``n`` explicit Euler steps a period on the held sample; ``implicit``,
 backward Euler with the set-valued ``sign`` solved exactly (:mod:`controller.schemes`).
 The arithmetic is in :mod:`controller.kernels`; these classes hold the state and check
-shapes.
+shapes.  Their constructors default to ``euler``, the building blocks as the paper writes
+them; a scenario's protocols take ``controller.scheme``, whose default is ``implicit``.
 """
 
 from __future__ import annotations

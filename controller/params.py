@@ -138,7 +138,9 @@ class LeaderVelocityParams:
 class ProtocolParams:
     """Everything a protocol needs besides the model and the graph.
 
-    The defaults are Table 1 of the paper with ``eta = 1`` (the paper gives none).
+    The defaults are Table 1 of the paper with ``eta = 1`` (the paper gives none), and the
+    observers' ``implicit`` scheme (docs/paper.md section 7.1; ``euler`` is the paper's
+    equations as written, explicit Euler).
     ``eso_sign = "paper"`` keeps eq. (24)'s literal ``xi = s_hat - sx``, which makes
     the ESO positive feedback; ``corrected`` (default) uses eq. (12)'s sign.
     """
@@ -152,7 +154,7 @@ class ProtocolParams:
     eso_alpha: EsoParams = EsoParams(2.0, 0.8, ("rho4", "lam3"))
     smdob_alpha: SmdobParams = SmdobParams(9.0, 10.0, ("rho5", "rho6"))
     init: str = "measured"
-    scheme: str = "euler"
+    scheme: str = "implicit"
     eso_sign: str = "corrected"
     observer_substeps: int = 10
 
@@ -170,7 +172,8 @@ class ProtocolParams:
         if self.scheme == "implicit" and self.eso_sign != "corrected":
             raise ValueError(
                 "controller.scheme: 'implicit' needs controller.eso_sign = 'corrected' "
-                "(eq. 24 as printed is positive feedback; its backward Euler equation has no unique root)"
+                "(eq. 24 as printed is positive feedback; its backward Euler equation has no unique root); "
+                "with eso_sign = 'paper' set controller.scheme = 'euler'"
             )
 
     @property

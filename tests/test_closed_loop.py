@@ -32,6 +32,30 @@ def test_theorem11_tracks_the_paper_scenario(theorem11):
     assert 0.0 < theorem11["saturation_fraction"] < 0.5  # the actuator limits do bind
 
 
+def test_controller_scheme_euler_reproduces_the_explicit_1khz_row():
+    """The explicit-Euler figures as issue 11 printed them before the implicit scheme existed
+    (1 kHz, 30 s, estimated v0, tail 10 s): dh estimation 0.24, tracking 0.086 without
+    saturation and 0.43 with it, 20 % of the commands clipped."""
+    sat = _summary("controller.scheme=euler")
+    free = _summary("controller.scheme=euler", "plant.saturation=false")
+    assert round(sat["unmatched_estimation_rms_tail"], 2) == 0.24
+    assert round(free["tracking_rms_tail"], 3) == 0.086
+    assert round(sat["tracking_rms_tail"], 2) == 0.43
+    assert round(100 * sat["saturation_fraction"]) == 20
+
+
+def test_the_implicit_default_meets_issue_11s_accuracy_targets(theorem11):
+    """docs/results.md: dh estimation <= 0.03 at 1 kHz and <= 0.10 at 100 Hz, tracking
+    without saturation <= 0.086 at 100 Hz, and with saturation at 1 kHz at most 8 % of the
+    commands clipped and tracking <= 0.43."""
+    assert theorem11["unmatched_estimation_rms_tail"] <= 0.03
+    assert theorem11["saturation_fraction"] <= 0.08 and theorem11["tracking_rms_tail"] <= 0.43
+    slow = _summary("controller.rate_hz=100")
+    slow_free = _summary("controller.rate_hz=100", "plant.saturation=false")
+    assert slow["unmatched_estimation_rms_tail"] <= 0.10
+    assert slow_free["tracking_rms_tail"] <= 0.086
+
+
 def test_none_baseline_does_not_survive_the_saturated_scenario(theorem11):
     """With saturation, the observer-free law diverges: Theorem 11's error is infinitely smaller."""
     none = _summary("controller.protocol=none")
@@ -58,7 +82,7 @@ def test_theorem7_beats_none_on_matched_uncertainty_alone():
 
 def test_eq24_as_printed_breaks_the_loop():
     """The sign typo of eq. (24) kept on purpose: the closed loop does not survive it."""
-    assert not _summary("controller.eso_sign=paper")["stable"]
+    assert not _summary("controller.eso_sign=paper", "controller.scheme=euler")["stable"]
 
 
 def test_broadcast_and_estimated_leader_velocity_both_track(theorem11):
@@ -86,7 +110,7 @@ def test_same_scenario_gives_bit_identical_trajectories():
 
 def test_runner_agrees_with_the_straightforward_baseline():
     """Two implementations that share no control or plant code: the runner and smdob.sim.baseline."""
-    sc = load(PAPER, ["controller.leader_velocity=broadcast", "duration_s=10", "metrics.tail_s=5"])
+    sc = load(PAPER, ["controller.leader_velocity=broadcast", "controller.scheme=euler", "duration_s=10"])
     ours = simulate(sc)
     base = run_baseline(sc)
     assert np.abs(ours.x - base["x"]).max() < 1e-9

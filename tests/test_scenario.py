@@ -278,7 +278,10 @@ def test_every_issue_key_changes_the_built_scenario():
     assert load(PAPER, ["controller.leader_velocity=broadcast"]).leader_velocity.mode == "broadcast"
     assert base.leader_velocity.mode == "estimated"
     assert load(PAPER, ["controller.init=zeros"]).protocol.init == "zeros"
-    assert load(PAPER, ["controller.eso_sign=paper"]).protocol.eso_sign == "paper"
+    assert load(PAPER, ["controller.eso_sign=paper", "controller.scheme=euler"]).protocol.eso_sign == "paper"
+    assert base.protocol.scheme == "implicit" and base.protocol.observer_substeps == 10
+    assert load(PAPER, ["controller.scheme=substeps"]).protocol.scheme == "substeps"
+    assert load(PAPER, ["controller.observer_substeps=4"]).protocol.observer_substeps == 4
     assert load(PAPER, ["plant.substeps=4"]).plant.substeps == 4
     # later overrides win
     assert load(PAPER, ["controller.k=3", "controller.k=4"]).protocol.k == 4.0
@@ -287,6 +290,15 @@ def test_every_issue_key_changes_the_built_scenario():
 def test_duration_override_alone_works_on_the_paper_scenario():
     sc = load(PAPER, ["duration_s=2"])
     assert sc.duration_s == 2.0
+
+
+def test_the_scheme_keys_are_checked_and_named():
+    with pytest.raises(ScenarioError, match=r"^controller\.scheme: expected one of"):
+        load(PAPER, ["controller.scheme=rk4"])
+    with pytest.raises(ScenarioError, match=r"^controller\.observer_substeps: expected an integer >= 1, got 0"):
+        load(PAPER, ["controller.observer_substeps=0"])
+    with pytest.raises(ScenarioError, match=r"^controller\.scheme: 'implicit' needs controller\.eso_sign"):
+        load(PAPER, ["controller.eso_sign=paper"])
 
 
 def test_override_that_makes_the_scenario_bad_is_named():

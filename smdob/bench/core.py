@@ -3,10 +3,10 @@
 1. Wall time of the 30 s paper scenario (in-process, virtual time), median of
    ``repeat`` runs after one warm-up run (which also loads the compiled kernels and
    is reported apart), against the straightforward baseline of :mod:`smdob.sim.baseline`
-   on the same scenario with the broadcast leader velocity, the variant the
-   baseline implements.
-2. Controller step time per agent, Theorem 11, for 1 agent and for 1000 agents in
-   one batch, median over blocks of steps.
+   on the same scenario with the broadcast leader velocity and explicit Euler, the
+   variant the baseline implements.
+2. Controller step time per agent, Theorem 11 with explicit Euler, for 1 agent and for
+   1000 agents in one batch, median over blocks of steps.
 3. The same step for each observer scheme (``euler``, ``substeps``, ``implicit``), on
    inputs recorded from the scenario (an iterating solve's cost depends on them).
 
@@ -58,7 +58,7 @@ def step_time(params, agents: int, m: int = 1, steps: int = 2000, blocks: int = 
 def run_bench(paper_path, repeat: int = 5, quick: bool = False) -> int:
     extra = ["duration_s=3", "metrics.tail_s=1"] if quick else []
     sc = load(paper_path, extra)
-    sc_b = load(paper_path, extra + ["controller.leader_velocity=broadcast"])
+    sc_b = load(paper_path, extra + ["controller.leader_velocity=broadcast", "controller.scheme=euler"])
     print(
         f"smdob bench: paper scenario, {sc.duration_s:g} s at {sc.rate_hz:g} Hz, "
         f"{sc.n} followers; medians of {repeat} runs"
@@ -77,14 +77,14 @@ def run_bench(paper_path, repeat: int = 5, quick: bool = False) -> int:
 
     print("\n1. paper scenario wall time")
     print(f"  smdob sim, estimated v0 (default)  {ours:8.3f} s   (first run, with kernel load: {first:.3f} s)")
-    print(f"  smdob sim, broadcast v0            {ours_b:8.3f} s")
-    print(f"  straightforward baseline           {base:8.3f} s   (broadcast v0, median of {base_runs})")
+    print(f"  smdob sim, broadcast v0, euler     {ours_b:8.3f} s")
+    print(f"  straightforward baseline           {base:8.3f} s   (broadcast v0, euler, median of {base_runs})")
     print(f"  speed-up over the baseline         {base / ours_b:8.2f} x   (target >= 3)")
     print(f"  largest |x| difference, smdob vs baseline: {agree:.2e}")
 
-    print("\n2. Theorem 11 controller step")
+    print("\n2. Theorem 11 controller step, explicit Euler (random inputs; section 3 has every scheme)")
     for agents in (1, 1000):
-        t = step_time(sc.protocol, agents, steps=2000 if agents == 1 else 300)
+        t = step_time(sc_b.protocol, agents, steps=2000 if agents == 1 else 300)
         print(
             f"  {agents:5d} agent(s) per batch: {t * 1e6:9.2f} us per step, "
             f"{t / agents * 1e9:9.1f} ns per agent-step, {agents / t:14,.0f} agent-steps/s"

@@ -25,6 +25,8 @@ def run_baseline(sc: Scenario) -> dict:
     t_start = time.perf_counter()
     if sc.protocol.protocol != "theorem11":
         raise ValueError("the baseline implements Theorem 11 only")
+    if sc.protocol.scheme != "euler":
+        raise ValueError("the baseline implements explicit Euler only (controller.scheme = euler)")
     p = sc.protocol
     h = 1.0 / p.rate_hz
     lap = sc.graph.laplacian
