@@ -27,7 +27,7 @@ import math
 
 from numba import njit
 
-from .laws import sgn, sig, sig_half
+from .laws import eso_rates, sgn, sig, sig_half, smdob_output
 
 MAX_ITER = 64
 TOLERANCE = 4.0 * 2.0**-52  # relative size of a Newton step that counts as converged
@@ -187,11 +187,9 @@ def smeso_substeps(y, s, a, integral, p, n):
     acc = 0.0
     for _ in range(n):
         sbar = y + a  # (13)
-        d_hat = -a - p.c1 * sig_half(sbar) - p.c2 * integral  # (13) / (26) / (32)
-        xi = p.flip * (y - s)  # (12) / (24)
-        ds = a + p.rho * (sig(xi, p.lam1) + sig(xi, p.th1))  # (12), first line
-        da = p.rho * p.rho * (sig(xi, p.lam2) + sig(xi, p.th2))  # (12), second line
-        s, a, integral = s + hs * ds, a + hs * da, integral + hs * sgn(sbar)
+        d_hat = smdob_output(sbar, a, integral, p.c1, p.c2)  # (13) / (26) / (32)
+        ds, da = eso_rates(p.flip * (y - s), a, p.rho, p.lam1, p.th1, p.lam2, p.th2)  # (12) / (24)
+        s, a, integral = s + hs * ds, a + hs * da, integral + hs * sgn(sbar)  # explicit Euler, h / n
         y += hs * d_hat
         acc += d_hat
     return acc / n, s, a, integral
