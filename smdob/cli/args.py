@@ -20,6 +20,7 @@ def parser() -> argparse.ArgumentParser:
     _add_sim(sub)
     _add_run(sub)
     _add_sweep(sub)
+    _add_scenario(sub)
     _add_processes(sub)
     _add_bench(sub)
     return p
@@ -131,6 +132,17 @@ def _add_sweep(sub) -> None:
     sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     sw.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
     sw.add_argument("--no-figures", action="store_true")
+
+
+def _add_scenario(sub) -> None:
+    sc = sub.add_parser(
+        "scenario", help="scenario files: expand a generated graph and drawn values to the explicit form"
+    )
+    what = sc.add_subparsers(dest="scenario_command", required=True)
+    ex = what.add_parser("expand", help="write the explicit form (edge list, one value per follower) as JSON")
+    ex.add_argument("scenario")
+    ex.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    ex.add_argument("--out", type=pathlib.Path, help="output file (default: stdout)")
 
 
 def _add_processes(sub) -> None:

@@ -37,6 +37,27 @@ def run_sim(scenario_path, overrides, out, figures=True) -> int:
     return 0
 
 
+def expand_scenario(args) -> int:
+    """``smdob scenario expand``: the explicit form of a scenario, as JSON."""
+    import json
+
+    from ..scenario.explicit import explicit_form
+
+    sc = load_quiet(args.scenario, args.overrides)
+    text = json.dumps(explicit_form(sc), indent=1) + "\n"
+    if args.out is None:
+        sys.stdout.write(text)
+    else:
+        try:
+            args.out.write_text(text, encoding="utf-8")
+        except OSError as exc:
+            raise ScenarioError(f"--out {args.out}: cannot write ({exc.strerror})") from None
+    edges = int(np.count_nonzero(sc.graph.adjacency))
+    pinned = int(np.count_nonzero(sc.graph.pinning))
+    print(f"{sc.name}: {sc.n} followers, {edges} edges, {pinned} pinned", file=sys.stderr)
+    return 0
+
+
 def make_out(out_dir: pathlib.Path) -> pathlib.Path:
     """Create the output folder before the run, so that a bad --out costs no run."""
     try:

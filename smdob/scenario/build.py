@@ -25,7 +25,9 @@ from plant_sim.plant import Plant
 from plant_sim.saturation import make_saturation
 
 from ..wiring import edge_names
-from .fields import ScenarioError, initial_state, matrix, number, string, table, vector
+from .draws import expand_draws
+from .fields import ScenarioError, initial_state, number, string, table
+from .graphs import graph_arrays
 from .network import network_part
 from .parts import CONTROLLER_DEFAULTS, STALE_POLICIES, CommandGuard, MetricsPart, PlantPart, Scenario, StalePolicy
 
@@ -38,7 +40,7 @@ class LeaderVelocityWarning(UserWarning):
 SCHEMA = {
     "": {"name", "description", "duration_s", "seed", "graph", "plant", "leader", "controller", "metrics", "network"},
     "network": {"seed", "default", "sensor", "neighbour", "command", "leader", "edge"},
-    "graph": {"adjacency", "pinning"},
+    "graph": {"adjacency", "edges", "generate", "agents", "pinning"},
     "plant": {
         "dynamics",
         "x0",
@@ -69,7 +71,7 @@ def build(raw: dict) -> Scenario:
     duration = float(number("duration_s", raw["duration_s"], positive=True))
     graph = _graph(table("graph", raw["graph"], SCHEMA["graph"]))
     n = graph.n
-    p = table("plant", raw["plant"], SCHEMA["plant"])
+    p = expand_draws(table("plant", raw["plant"], SCHEMA["plant"]), n)
     for key in ("x0", "v0"):
         if key not in p:
             raise ScenarioError(f"plant.{key}: missing")
@@ -127,14 +129,7 @@ def build(raw: dict) -> Scenario:
 
 
 def _graph(g: dict) -> Graph:
-    for key in ("adjacency", "pinning"):
-        if key not in g:
-            raise ScenarioError(f"graph.{key}: missing")
-    adjacency = matrix("graph.adjacency", g["adjacency"])
-    n = adjacency.shape[0]
-    if adjacency.shape[1] != n:
-        raise ScenarioError(f"graph.adjacency: expected a square matrix, got {n} x {adjacency.shape[1]}")
-    pinning = vector("graph.pinning", g["pinning"], n)
+    adjacency, pinning = graph_arrays(g)
     try:
         return Graph(adjacency, pinning)
     except ValueError as exc:
