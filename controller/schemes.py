@@ -1,7 +1,7 @@
 """The observers' discretisations besides explicit Euler: ``substeps`` and ``implicit``.
 
 Both solve, over one control period, the same within-period model of an observer pair
-(docs/paper.md section 7): the measured signal ``y`` (``sx`` of eq. 23, ``zeta`` of
+(docs/paper.md section 7.1): the measured signal ``y`` (``sx`` of eq. 23, ``zeta`` of
 eq. 32, ``sv`` of eq. 11) moves as ``y' = d_hat - d`` (its auxiliary state integrates
 ``d_hat``, the plant subtracts ``d``), and the disturbance ``d`` is unknown within the
 period, so the observer predicts ``y+ = y + h d_hat`` and meets ``-h d`` as the next
@@ -11,14 +11,15 @@ of ``h / n`` and returns the mean ``d_hat`` (the value held over the period);
 (backward Euler) and solves the set-valued ``sign`` exactly, so that a constant
 disturbance is reached exactly, with no limit cycle, at any step size.
 
-The solve: with ``xi`` the ESO error at the new step, every new value is an increasing
-function of ``xi``; the sliding variable ``sbar+`` is zero at one ``xi0``; if the
-residual there fits the ``sign`` set ``[-1, 1]`` the new step is on the sliding surface,
-else the root lies on one side of ``xi0`` with ``sign = -1`` or ``+1``.  Each scalar root
-is found by Newton's method guarded by a bracket, in the variable ``u = sig(xi, lam2)``,
-in which every ESO term is continuously differentiable (``lam2`` is Remark 5's smallest
-exponent).  The iteration stops when the bracket or the Newton step no longer moves,
-or after ``MAX_ITER``: deterministic, and the same per element in a batch.
+The solve (docs/paper.md section 7.1): substituting ``y+ = y + h d_hat+`` turns the SMDOB
+part into the implicit super-twisting step in closed form, ``sbar+ = Psi(b)``
+(:func:`super_twisting`), and leaves one scalar equation ``G(xi) = 0`` in the ESO error at
+the new step, strictly increasing with ``G' >= 1``: one root for every state and ``h``.
+It is found by Newton's method in ``u = sig(xi, lam2)``, where every ESO term is
+continuously differentiable (``lam2`` is Remark 5's smallest exponent), guarded by a
+bracket, with false position and bisection as fallbacks; it stops when a step is within
+rounding of the iterate, or after ``MAX_ITER`` evaluations: deterministic, and the same
+per element in a batch.
 """
 
 from __future__ import annotations
