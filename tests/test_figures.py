@@ -91,3 +91,51 @@ def test_moving_mean_is_the_centred_window_average_and_skips_nan():
     got = moving_mean(t, y, 0.01)
     assert np.isfinite(got).all()
     assert got[105] == pytest.approx(np.mean(y[104:110]), abs=1e-12)  # the window, minus the gap
+
+
+def test_bands_are_the_followers_percentiles_and_thinning_keeps_an_excursion():
+    from smdob.results.figures import bands
+
+    t = np.arange(10_000) * 1e-3
+    y = np.tile(np.arange(101.0), (t.size, 1))  # follower i holds i: p5 = 5, median 50, p95 = 95
+    tb, lo, mid, hi = bands(t, y, max_points=10_000)
+    assert np.allclose(lo, 5.0) and np.allclose(mid, 50.0) and np.allclose(hi, 95.0) and tb.size == t.size
+    y[4321] += 100.0  # every follower jumps at one sample
+    y[6789, :] -= 100.0
+    tb, lo, mid, hi = bands(t, y, max_points=500)
+    assert tb.size <= 500 and hi.max() == pytest.approx(195.0) and lo.min() == pytest.approx(-95.0)
+    assert np.all(np.diff(tb) > 0)
+
+
+def test_worst_is_the_follower_with_the_largest_rms_and_skips_nan():
+    from smdob.results.figures import worst
+
+    rng = np.random.default_rng(3)
+    y = rng.normal(size=(500, 40))
+    y[:, 17] *= 3.0
+    y[:, 5] = np.nan  # a follower with no samples is not the worst
+    assert worst(y) == 17
+
+
+def test_many_followers_are_drawn_as_bands_not_a_line_each(tmp_path, monkeypatch):
+    from smdob.results import figures
+
+    calls = []
+    real = figures._draw_bands
+    monkeypatch.setattr(figures, "_draw_bands", lambda ax, t, y: calls.append(y.shape) or real(ax, t, y))
+    raw = {
+        "duration_s": 1.0,
+        "metrics": {"tail_s": 0.5},
+        "graph": {"generate": {"kind": "ring", "agents": 30, "weight": 0.5}, "pinning": {"every": 5, "gain": 0.3}},
+        "plant": {"x0": {"uniform": [-1.0, 1.0], "seed": 1}, "v0": [0.0] * 30, "saturation": [5.0, 10.0],
+                  "unmatched": [{"amp": 1.0, "omega": 0.2}], "matched": [{"amp": 1.0, "omega": 1.0}]},
+        "leader": {"kind": "sinusoid", "amplitude": 1.0, "omega": 1.0},
+        "controller": {"rate_hz": 200.0},
+    }  # fmt: skip
+    sc = build(raw)
+    _check(write_figures(sc, simulate(sc), tmp_path), tmp_path)
+    assert len(calls) == 5 and all(shape[1] == 30 for shape in calls)
+    calls.clear()
+    small = load("scenarios/paper.toml", SHORT)
+    write_figures(small, simulate(small), tmp_path)
+    assert calls == []  # four followers: a line each, as the paper draws them

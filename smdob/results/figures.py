@@ -9,12 +9,16 @@ Tracking Control with Matched and Unmatched Uncertainties", redrawn from a run.
 
 Only the valid part of a run is drawn (``ticks_run`` ticks; the rest is NaN when a
 run diverged).  Long runs are thinned with a min/max envelope per bucket, so that
-extremes and the chattering band stay visible at any length.
+extremes and the chattering band stay visible at any length.  Past ``BAND_AGENTS``
+followers a line per agent says nothing (and its legend runs off the plot): the figure
+draws the median over the followers, the band from their 5th to 95th percentile, and
+the worst follower (the largest RMS of the signal drawn), named.
 """
 
 from __future__ import annotations
 
 import pathlib
+import warnings
 
 import matplotlib
 
@@ -26,6 +30,7 @@ from ..scenario import Scenario  # noqa: E402
 from .trajectories import Trajectories  # noqa: E402
 
 MAX_POINTS = 4000
+BAND_AGENTS = 10  # more followers than this: quantile bands, not a line each
 SMOOTH_S = 0.1  # running mean drawn over the chattering of Figures 2 and 5
 FIGSIZE = (8.0, 4.5)
 DPI = 120
@@ -67,6 +72,36 @@ def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tupl
     keep = np.stack([np.minimum(i_min, i_max), np.maximum(i_min, i_max)], axis=1).ravel()
     keep = np.unique(np.concatenate(([0], keep, [n - 1])))  # sorted, so still in time order
     return t[keep], y[keep]
+
+
+def bands(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS // 2):
+    """``(t, p5, median, p95)`` over the followers (axis 1 of ``y``, shape ``(T, n)``),
+    thinned to at most ``max_points`` buckets: each bucket's lowest 5th percentile,
+    middle median and highest 95th percentile, so that the band never hides an excursion
+    of the 5-95 % range."""
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows after a divergence
+        lo, mid, hi = np.nanpercentile(y, [5.0, 50.0, 95.0], axis=1)
+    n = t.shape[0]
+    if n <= max_points:
+        return t, lo, mid, hi
+    size = -(-n // max_points)
+    rows = n // size
+    cut = rows * size
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        lo_b = np.nanmin(lo[:cut].reshape(rows, size), axis=1)
+        hi_b = np.nanmax(hi[:cut].reshape(rows, size), axis=1)
+    centre = np.arange(rows) * size + size // 2
+    return t[centre], lo_b, mid[centre], hi_b
+
+
+def worst(y: np.ndarray) -> int:
+    """The follower (axis 1) with the largest RMS of ``y`` over the samples it has."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        rms = np.sqrt(np.nanmean(y**2, axis=0))
+    return int(np.nanargmax(np.where(np.isfinite(rms), rms, -np.inf)))
 
 
 def moving_mean(t: np.ndarray, y: np.ndarray, window_s: float) -> np.ndarray:
@@ -129,7 +164,9 @@ def _draw(
                 ax.set_xticks([])
                 ax.set_yticks([])
                 continue
-            for i in range(series.shape[1]):
+            if series.shape[1] > BAND_AGENTS:
+                _draw_bands(ax, t, series[:, :, c])
+            for i in range(series.shape[1] if series.shape[1] <= BAND_AGENTS else 0):
                 if smooth_s is None:
                     ax.plot(*envelope(t, series[:, i, c]), lw=0.8, label=f"agent {i + 1}")
                     continue
@@ -157,6 +194,15 @@ def _draw(
     finally:
         plt.close(fig)
     return path
+
+
+def _draw_bands(ax, t: np.ndarray, y: np.ndarray) -> None:
+    """The followers of one component as a band, a median and the worst follower."""
+    tb, lo, mid, hi = bands(t, y)
+    ax.fill_between(tb, lo, hi, color="tab:blue", alpha=0.25, lw=0, label=f"5-95 % of {y.shape[1]} followers")
+    ax.plot(tb, mid, color="tab:blue", lw=1.0, label="median")
+    k = worst(y)
+    ax.plot(*envelope(t, y[:, k]), color="tab:red", lw=0.6, alpha=0.8, label=f"worst: agent {k + 1}")
 
 
 def write_figures(sc: Scenario, tr: Trajectories, out_dir: pathlib.Path) -> list[pathlib.Path]:
