@@ -97,7 +97,8 @@ def test_leader_velocity_estimates_reach_v0_from_neighbours_only():
     beta, h = sc.leader_velocity.beta, 1.0 / sc.rate_hz
     tail = slice(5000, 10000)
     err = np.abs(tr.w[tail] - tr.v0[tail][:, None, :])
-    # sign-based estimator, explicit Euler: chatter of a few steps of h * beta once converged
+    # sign-based estimator: explicit Euler chatters a few steps of h * beta once converged
+    # (the implicit default lands on v0 between the leader's changes)
     assert err.max() < 4 * h * beta * sc.n
 
 
@@ -125,3 +126,20 @@ def test_summary_keys_and_tail_definition():
     assert s["tracking_max_tail"] == pytest.approx(float(np.abs(tail).max()), rel=1e-12)
     assert s["rate_hz"] == 1000.0 and s["duration_s"] == 4.0 and s["wall_s"] > 0
     assert s["saturation_fraction"] == pytest.approx(float(np.mean((tr.vr > 10.0) | (tr.vr < -5.0))), rel=1e-12)
+
+
+def test_summary_has_a_row_per_follower_that_adds_up_to_the_run():
+    sc = load(PAPER, ["duration_s=4", "metrics.tail_s=2"])
+    s = summarize(sc, simulate(sc))
+    rows = s["followers"]
+    assert [r["agent"] for r in rows] == [1, 2, 3, 4]
+    # equal sample counts per follower: the run's RMS is the RMS of the followers' RMS
+    assert np.sqrt(np.mean([r["tracking_rms_tail"] ** 2 for r in rows])) == pytest.approx(s["tracking_rms_tail"])
+    assert np.sqrt(np.mean([r["unmatched_estimation_rms_tail"] ** 2 for r in rows])) == pytest.approx(
+        s["unmatched_estimation_rms_tail"]
+    )
+    assert max(r["tracking_max_tail"] for r in rows) == s["tracking_max_tail"]
+    assert all(0.0 <= r["saturation_fraction_tail"] <= 1.0 for r in rows)
+    t7 = load(PAPER, ["duration_s=2", "metrics.tail_s=1", "controller.protocol=theorem7"])
+    none = summarize(t7, simulate(t7))
+    assert all(r["unmatched_estimation_rms_tail"] is None for r in none["followers"])

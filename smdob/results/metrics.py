@@ -70,7 +70,34 @@ def summarize(sc: Scenario, tr: Trajectories) -> dict:
     out["tracking_rms_tail"] = _finite_or_none(_rms(ex))
     out["tracking_max_tail"] = _finite_or_none(float(np.abs(ex).max()))
     out["velocity_rms_tail"] = _finite_or_none(_rms(ev))
-    if tr.dh_hat is not None:
-        est = tr.dh_hat[tail0:ticks] - tr.dh[tail0:ticks]
+    est = tr.dh_hat[tail0:ticks] - tr.dh[tail0:ticks] if tr.dh_hat is not None else None
+    if est is not None:
         out["unmatched_estimation_rms_tail"] = _finite_or_none(_rms(est))
+    out["followers"] = followers(ex, est, tr.clipped[tail0:ticks], np.isfinite(tr.vr[tail0:ticks]))
     return out
+
+
+def _per_agent_rms(a: np.ndarray) -> np.ndarray:
+    """RMS over time and components per follower (axis 1), over the finite entries."""
+    ok = np.isfinite(a)
+    count = ok.sum(axis=(0, 2))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(np.square(np.where(ok, a, 0.0)).sum(axis=(0, 2)) / count)
+
+
+def followers(ex: np.ndarray, est: np.ndarray | None, clipped: np.ndarray, known: np.ndarray) -> list[dict]:
+    """``summary.json``'s table: one row per follower over the tail (``agent`` from 1)."""
+    rms, peak = _per_agent_rms(ex), np.nanmax(np.abs(ex), axis=(0, 2))
+    dh = _per_agent_rms(est) if est is not None else None
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sat = (clipped & known).sum(axis=(0, 2)) / known.sum(axis=(0, 2))
+    return [
+        {
+            "agent": i + 1,
+            "tracking_rms_tail": _finite_or_none(float(rms[i])),
+            "tracking_max_tail": _finite_or_none(float(peak[i])),
+            "unmatched_estimation_rms_tail": None if dh is None else _finite_or_none(float(dh[i])),
+            "saturation_fraction_tail": _finite_or_none(float(sat[i])),
+        }
+        for i in range(ex.shape[1])
+    ]

@@ -67,4 +67,8 @@ def table(summary: dict) -> str:
         for key, label in TABLE_KEYS
         if key not in OPTIONAL or summary.get(key) is not None
     ]
+    ranked = [r for r in summary.get("followers") or [] if r["tracking_rms_tail"] is not None]
+    if len(ranked) > 1:
+        w = max(ranked, key=lambda r: r["tracking_rms_tail"])
+        rows.append(f"  {'worst follower':<{width}}  agent {w['agent']} (tracking RMS {w['tracking_rms_tail']:.4g})")
     return "\n".join([head, *rows])
