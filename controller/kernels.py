@@ -20,8 +20,18 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, typeof
 
-from .laws import eso_rates, sgn, smdob_output
-from .schemes import cao_ren_implicit, eso_implicit, smdob_implicit, smeso_implicit, smeso_substeps
+from .laws import sgn
+from .schemes import (
+    cao_ren_implicit,
+    eso_explicit,
+    eso_implicit,
+    smdob_explicit,
+    smdob_implicit,
+    smdob_substeps,
+    smeso_explicit,
+    smeso_implicit,
+    smeso_substeps,
+)
 
 
 class ObserverParams(NamedTuple):
@@ -157,34 +167,22 @@ def smeso_element(y, s_hat, a_hat, integral, p):
         return smeso_implicit(y, s_hat, a_hat, integral, p)           # (12), (13), backward Euler
     if p.scheme == SUBSTEPS:
         return smeso_substeps(y, s_hat, a_hat, integral, p, p.substeps)  # (12), (13), h / n
-    sbar = y + a_hat                                       # sbar = s + a_hat (13), (26)
-    d_hat = smdob_output(sbar, a_hat, integral, p.c1, p.c2)  # (13) / (26) / (32)
-    xi = p.flip * (y - s_hat)                              # (12); (24) as printed when flip = -1
-    ds, da = eso_rates(xi, a_hat, p.rho, p.lam1, p.th1, p.lam2, p.th2)  # (12) / (24)
-    # explicit Euler of (12) and of the integral of sign(sbar) in (13)
-    return d_hat, s_hat + p.h * ds, a_hat + p.h * da, integral + p.h * sgn(sbar)  # (12), (13)
+    return smeso_explicit(y, s_hat, a_hat, integral, p, p.h)           # (12), (13), explicit Euler
 
 
 @njit(cache=True)
 def eso_step(y, s_hat, a_hat, p):
-    """FiniteTimeESO: advance ``s_hat``, ``a_hat`` on ``y`` (eq. 12/24, explicit Euler)."""
+    """FiniteTimeESO: advance ``s_hat``, ``a_hat`` on ``y`` (eq. 12/24) by its scheme."""
     n, m = y.shape
+    steps = p.substeps if p.scheme == SUBSTEPS else 1
+    h = p.h / steps                                                          # h / 1 is h, exactly
     for i in range(n):
         for j in range(m):
             if p.scheme == IMPLICIT:
                 s_hat[i, j], a_hat[i, j] = eso_implicit(y[i, j], s_hat[i, j], a_hat[i, j], p)  # (12)
                 continue
-            if p.scheme == SUBSTEPS:
-                for _ in range(p.substeps):
-                    xi = p.flip * (y[i, j] - s_hat[i, j])                    # (12) / (24)
-                    ds, da = eso_rates(xi, a_hat[i, j], p.rho, p.lam1, p.th1, p.lam2, p.th2)  # (12)
-                    s_hat[i, j] += p.h / p.substeps * ds                     # (12), h / n
-                    a_hat[i, j] += p.h / p.substeps * da                     # (12), h / n
-                continue
-            xi = p.flip * (y[i, j] - s_hat[i, j])                            # (12) / (24)
-            ds, da = eso_rates(xi, a_hat[i, j], p.rho, p.lam1, p.th1, p.lam2, p.th2)  # (12)
-            s_hat[i, j] += p.h * ds                                          # (12), explicit Euler
-            a_hat[i, j] += p.h * da                                          # (12), explicit Euler
+            for _ in range(steps):                                           # the held sample
+                s_hat[i, j], a_hat[i, j] = eso_explicit(y[i, j], s_hat[i, j], a_hat[i, j], p, h)  # (12)
 
 
 @njit(cache=True)
@@ -195,20 +193,10 @@ def smdob_step(y, a_hat, integral, p, out):
         for j in range(m):
             if p.scheme == IMPLICIT:
                 out[i, j], integral[i, j] = smdob_implicit(y[i, j], a_hat[i, j], integral[i, j], p)  # (13)
-                continue
-            if p.scheme == SUBSTEPS:
-                yy, acc, hs = y[i, j], 0.0, p.h / p.substeps
-                for _ in range(p.substeps):                                  # y moving by d_hat
-                    sbar = yy + a_hat[i, j]                                  # (13)
-                    d_hat = smdob_output(sbar, a_hat[i, j], integral[i, j], p.c1, p.c2)  # (13)
-                    integral[i, j] += hs * sgn(sbar)                         # integral of (13), h / n
-                    yy += hs * d_hat
-                    acc += d_hat
-                out[i, j] = acc / p.substeps
-                continue
-            sbar = y[i, j] + a_hat[i, j]                                     # (13), (26)
-            out[i, j] = smdob_output(sbar, a_hat[i, j], integral[i, j], p.c1, p.c2)  # (13)
-            integral[i, j] += p.h * sgn(sbar)                                # integral of (13)
+            elif p.scheme == SUBSTEPS:
+                out[i, j], integral[i, j] = smdob_substeps(y[i, j], a_hat[i, j], integral[i, j], p, p.substeps)
+            else:
+                out[i, j], integral[i, j] = smdob_explicit(y[i, j], a_hat[i, j], integral[i, j], p, p.h)  # (13)
 
 
 @njit(cache=True)

@@ -180,6 +180,31 @@ def smdob_implicit(y, a_hat, integral, p):
     return -a_hat - p.c1 * sig_half(sbar) - p.c2 * i_new, i_new  # (13)
 
 
+@njit(cache=True, inline="always")
+def eso_explicit(y, s, a, p, h):
+    """One explicit Euler step of ``h`` of the ESO on ``y``: ``(s_hat, a_hat)`` next."""
+    xi = p.flip * (y - s)  # (12); (24) as printed when flip = -1
+    ds, da = eso_rates(xi, a, p.rho, p.lam1, p.th1, p.lam2, p.th2)  # (12) / (24)
+    return s + h * ds, a + h * da  # (12), explicit Euler
+
+
+@njit(cache=True, inline="always")
+def smdob_explicit(y, a, integral, p, h):
+    """``d_hat`` from the held state, and the integral of ``sign(sbar)`` one explicit Euler
+    step of ``h`` on: ``(d_hat, integral)``."""
+    sbar = y + a  # sbar = s + a_hat, (13), (26)
+    return smdob_output(sbar, a, integral, p.c1, p.c2), integral + h * sgn(sbar)  # (13) / (26) / (32)
+
+
+@njit(cache=True, inline="always")
+def smeso_explicit(y, s, a, integral, p, h):
+    """The pair, one explicit Euler step of ``h``: the paper's equations as written, every
+    term from the state held; returns ``(d_hat, s_hat, a_hat, integral)`` next."""
+    d_hat, i_new = smdob_explicit(y, a, integral, p, h)  # (13)
+    s_new, a_new = eso_explicit(y, s, a, p, h)  # (12)
+    return d_hat, s_new, a_new, i_new
+
+
 @njit(cache=True)
 def smeso_substeps(y, s, a, integral, p, n):
     """``n`` explicit Euler steps of ``h / n`` of the same within-period model (``y``
@@ -187,13 +212,23 @@ def smeso_substeps(y, s, a, integral, p, n):
     hs = p.h / n
     acc = 0.0
     for _ in range(n):
-        sbar = y + a  # (13)
-        d_hat = smdob_output(sbar, a, integral, p.c1, p.c2)  # (13) / (26) / (32)
-        ds, da = eso_rates(p.flip * (y - s), a, p.rho, p.lam1, p.th1, p.lam2, p.th2)  # (12) / (24)
-        s, a, integral = s + hs * ds, a + hs * da, integral + hs * sgn(sbar)  # explicit Euler, h / n
+        d_hat, s, a, integral = smeso_explicit(y, s, a, integral, p, hs)  # (12), (13), h / n
         y += hs * d_hat
         acc += d_hat
     return acc / n, s, a, integral
+
+
+@njit(cache=True)
+def smdob_substeps(y, a, integral, p, n):
+    """The SMDOB alone (``a_hat`` given), ``n`` explicit steps of ``h / n`` on the same
+    model; returns the mean ``d_hat`` and the integral after the period."""
+    hs = p.h / n
+    acc = 0.0
+    for _ in range(n):
+        d_hat, integral = smdob_explicit(y, a, integral, p, hs)  # (13), h / n
+        y += hs * d_hat
+        acc += d_hat
+    return acc / n, integral
 
 
 @njit(cache=True)
