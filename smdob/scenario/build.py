@@ -235,15 +235,9 @@ def _controller_params(c: dict) -> tuple[ProtocolParams, LeaderVelocityParams]:
         init=c["init"],
         scheme=c["scheme"],
         eso_sign=c["eso_sign"],
-        observer_substeps=_positive_int("controller.observer_substeps", c["observer_substeps"]),
+        observer_substeps=c["observer_substeps"],  # ProtocolParams checks it, naming the key
     )
     return protocol, LeaderVelocityParams(c["leader_velocity"], float(c["leader_velocity_gain"]))
-
-
-def _positive_int(key: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ScenarioError(f"{key}: expected an integer >= 1, got {value!r}")
-    return value
 
 
 def _eso(c: dict, rho: str, lam: str) -> EsoParams:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fields import ScenarioError, number, table
+from .fields import ScenarioError, count, number, table
 
 DISTRIBUTIONS = ("uniform", "normal")
 PER_AGENT = {"dynamics": ("a", "b", "c"), "unmatched": ("amp", "omega", "phase"), "matched": ("amp", "omega", "phase")}
@@ -43,9 +43,7 @@ def draw(key: str, spec: dict, n: int) -> list:
         raise ScenarioError(f"{key}.normal: the standard deviation must be >= 0, got {b}")
     if "seed" not in spec:
         raise ScenarioError(f"{key}.seed: missing (a draw needs its seed, so that the file says what runs)")
-    seed = number(f"{key}.seed", spec["seed"], integer=True)
-    if seed < 0:
-        raise ScenarioError(f"{key}.seed: must be >= 0, got {seed}")
+    seed = count(f"{key}.seed", spec["seed"], 0)
     m = number(f"{key}.components", spec.get("components", 1), integer=True, positive=True)
     rng = np.random.default_rng(seed)
     size = (n,) if m == 1 else (n, m)

@@ -24,6 +24,14 @@ def number(key: str, value, *, positive=False, integer=False) -> float:
     return value
 
 
+def count(key: str, value, low: int = 1) -> int:
+    """An integer ``>= low`` (a count, an index from 1, a seed)."""
+    number(key, value, integer=True)
+    if value < low:
+        raise ScenarioError(f"{key}: must be >= {low}, got {value}")
+    return int(value)
+
+
 def table(key: str, value, allowed: set[str] | None = None) -> dict:
     """``value`` as a table whose keys are all in ``allowed`` (when given)."""
     if not isinstance(value, dict):

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fields import ScenarioError, matrix, number, table, vector
+from .fields import ScenarioError, count, matrix, number, table, vector
 
 FORMS = ("adjacency", "edges", "generate")
 KINDS = {
@@ -55,24 +55,17 @@ def graph_arrays(g: dict) -> tuple[np.ndarray, np.ndarray]:
     return a, pinning(g["pinning"], a.shape[0])
 
 
-def _count(key: str, value, low: int = 1) -> int:
-    number(key, value, integer=True)
-    if value < low:
-        raise ScenarioError(f"{key}: must be >= {low}, got {value}")
-    return int(value)
-
-
 def _edges(edges, agents) -> np.ndarray:
     if not isinstance(edges, list) or not edges:
         raise ScenarioError(f"graph.edges: expected a list of [i, j, weight], got {edges!r}")
     for k, e in enumerate(edges):
         if not isinstance(e, list) or len(e) != 3:
             raise ScenarioError(f"graph.edges[{k}]: expected [i, j, weight], got {e!r}")
-        _count(f"graph.edges[{k}][0]", e[0])
-        _count(f"graph.edges[{k}][1]", e[1])
+        count(f"graph.edges[{k}][0]", e[0])
+        count(f"graph.edges[{k}][1]", e[1])
         if not number(f"graph.edges[{k}][2]", e[2]) > 0:
             raise ScenarioError(f"graph.edges[{k}][2]: a weight must be > 0, got {e[2]}")
-    n = _count("graph.agents", agents) if agents is not None else max(max(e[0], e[1]) for e in edges)
+    n = count("graph.agents", agents) if agents is not None else max(max(e[0], e[1]) for e in edges)
     a = np.zeros((n, n))
     for k, (i, j, w) in enumerate(edges):
         if i > n or j > n:
@@ -93,25 +86,25 @@ def generate(spec: dict) -> np.ndarray:
     table("graph.generate", spec, KINDS[kind])
     w = float(number("graph.generate.weight", spec.get("weight", 1.0), positive=True))
     if kind == "grid":
-        rows, cols = (_count(f"graph.generate.{k}", spec.get(k)) for k in ("rows", "cols"))
-        n = _count("graph.generate.agents", spec.get("agents", rows * cols), 2)
+        rows, cols = (count(f"graph.generate.{k}", spec.get(k)) for k in ("rows", "cols"))
+        n = count("graph.generate.agents", spec.get("agents", rows * cols), 2)
         if n != rows * cols:
             raise ScenarioError(f"graph.generate.agents: {n} is not rows x cols = {rows * cols}")
     else:
         if "agents" not in spec:
             raise ScenarioError("graph.generate.agents: missing")
-        n = _count("graph.generate.agents", spec["agents"], 2)
+        n = count("graph.generate.agents", spec["agents"], 2)
     a = np.zeros((n, n))
     idx = np.arange(n)
     if kind == "ring":
-        k = _count("graph.generate.neighbours", spec.get("neighbours", 2))
+        k = count("graph.generate.neighbours", spec.get("neighbours", 2))
         if k > n - 1:
             raise ScenarioError(f"graph.generate.neighbours: {k} is more than the other {n - 1} followers")
         for r in range(k):
             step = (r // 2 + 1) * (-1 if r % 2 == 0 else 1)  # -1, +1, -2, +2, ...
             a[idx, (idx + step) % n] = w
     elif kind == "line":
-        k = _count("graph.generate.neighbours", spec.get("neighbours", 2))
+        k = count("graph.generate.neighbours", spec.get("neighbours", 2))
         if k > 2:
             raise ScenarioError(f"graph.generate.neighbours: a line has 1 or 2, got {k}")
         a[idx[1:], idx[:-1]] = w
@@ -129,10 +122,10 @@ def generate(spec: dict) -> np.ndarray:
         a[:] = w
         np.fill_diagonal(a, 0.0)
     else:  # random
-        k = _count("graph.generate.in_degree", spec.get("in_degree", 2))
+        k = count("graph.generate.in_degree", spec.get("in_degree", 2))
         if k > n - 1:
             raise ScenarioError(f"graph.generate.in_degree: {k} is more than the other {n - 1} followers")
-        rng = np.random.default_rng(_count("graph.generate.seed", spec.get("seed", 0), 0))
+        rng = np.random.default_rng(count("graph.generate.seed", spec.get("seed", 0), 0))
         for i in range(n):
             others = np.delete(idx, i)
             a[i, rng.choice(others, size=k, replace=False)] = w
@@ -150,14 +143,14 @@ def pinning(spec, n: int) -> np.ndarray:
         raise ScenarioError(f"graph.pinning: give one of agents, every, fraction, not {' and '.join(given)}")
     if "every" in spec:
         table("graph.pinning", spec, {"every", "gain"})
-        chosen = np.arange(0, n, _count("graph.pinning.every", spec["every"]))
+        chosen = np.arange(0, n, count("graph.pinning.every", spec["every"]))
     elif "agents" in spec:
         table("graph.pinning", spec, {"agents", "gain"})
         agents = spec["agents"]
         if not isinstance(agents, list) or not agents:
             raise ScenarioError(f"graph.pinning.agents: expected a list of followers, got {agents!r}")
         for k, i in enumerate(agents):
-            _count(f"graph.pinning.agents[{k}]", i)
+            count(f"graph.pinning.agents[{k}]", i)
             if i > n:
                 raise ScenarioError(f"graph.pinning.agents[{k}]: follower {i} is beyond the {n} followers")
         chosen = np.asarray(agents, dtype=int) - 1
@@ -166,7 +159,7 @@ def pinning(spec, n: int) -> np.ndarray:
         share = float(number("graph.pinning.fraction", spec["fraction"], positive=True))
         if share > 1:
             raise ScenarioError(f"graph.pinning.fraction: must be <= 1, got {share}")
-        rng = np.random.default_rng(_count("graph.pinning.seed", spec.get("seed", 0), 0))
+        rng = np.random.default_rng(count("graph.pinning.seed", spec.get("seed", 0), 0))
         chosen = rng.choice(n, size=max(1, round(share * n)), replace=False)
     else:
         raise ScenarioError("graph.pinning: expected a list of gains or a table with agents, every or fraction")
