@@ -13,7 +13,7 @@ from typing import Protocol
 
 import numpy as np
 
-from controller import LeaderVelocityEstimator, make_protocol
+from controller import make_protocol
 from transport import keys
 
 from .scenario import Scenario
@@ -39,11 +39,7 @@ class Follower:
         shape = (1, sc.m)
         self.proto = make_protocol(sc.protocol, sc.plant.dynamics.subset([i]).drift(shape), shape)
         self.estimated = sc.estimated
-        self.lve = (
-            LeaderVelocityEstimator(sc.leader_velocity, sc.rate_hz, shape, sc.protocol.scheme, sc.graph.degree[[i]])
-            if self.estimated
-            else None
-        )
+        self.lve = sc.leader_velocity_estimator([i])
         self.pinned = sc.graph.pinned(i)
         self.needs_leader = self.pinned or not self.estimated
         self.nbrs = sc.graph.in_neighbours(i)

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller import Graph, LeaderVelocityParams, ProtocolParams
+from controller import Graph, LeaderVelocityEstimator, LeaderVelocityParams, ProtocolParams
 from transport.impairment import ChannelModel
 
 STALE_POLICIES = ("drop", "hold")
@@ -135,3 +135,12 @@ class Scenario:
     def estimated(self) -> bool:
         """Whether followers estimate v0 from their neighbours (else it is broadcast)."""
         return self.leader_velocity.mode == "estimated"
+
+    def leader_velocity_estimator(self, rows=None) -> LeaderVelocityEstimator | None:
+        """The estimator of followers ``rows`` (0-based; all when None), with the scenario's
+        scheme and their rows' degrees, or None when v0 is broadcast."""
+        if not self.estimated:
+            return None
+        degree = self.graph.degree if rows is None else self.graph.degree[list(rows)]
+        shape = (degree.shape[0], self.m)
+        return LeaderVelocityEstimator(self.leader_velocity, self.rate_hz, shape, self.protocol.scheme, degree)

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from controller import LeaderVelocityEstimator, make_protocol
+from controller import make_protocol
 
 from ..results.trajectories import Trajectories, with_exogenous
 from ..scenario import Scenario, build_plant
@@ -37,11 +37,7 @@ def _simulate(sc: Scenario) -> Trajectories:
     plant = build_plant(sc)
     proto = make_protocol(sc.protocol, plant.dynamics.f, (n, m))
     estimated = sc.estimated
-    lve = (
-        LeaderVelocityEstimator(sc.leader_velocity, sc.rate_hz, (n, m), sc.protocol.scheme, graph.degree)
-        if estimated
-        else None
-    )
+    lve = sc.leader_velocity_estimator()
     pinned = graph.pinning[:, None] > 0
     theorem11 = sc.protocol.protocol == "theorem11"
 

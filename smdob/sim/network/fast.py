@@ -14,7 +14,7 @@ import time
 import numba
 import numpy as np
 
-from controller import LeaderVelocityEstimator, make_protocol
+from controller import make_protocol
 
 from ...results.trajectories import Trajectories, with_exogenous
 from ...scenario import Scenario, build_plant
@@ -164,11 +164,7 @@ class _Loop:
         self.sched, self.ticks, self.estimated = sched, T, sc.estimated
         self.plant = build_plant(sc)
         self.proto = make_protocol(sc.protocol, sc.plant.dynamics.f, (n, m))
-        self.lve = (
-            LeaderVelocityEstimator(sc.leader_velocity, sc.rate_hz, (n, m), sc.protocol.scheme, sc.graph.degree)
-            if sc.estimated
-            else None
-        )
+        self.lve = sc.leader_velocity_estimator()
         self.theorem11 = sc.protocol.protocol == "theorem11"
         self.rec_x, self.rec_v = np.full((T + 1, n, m), np.nan), np.full((T + 1, n, m), np.nan)
         self.rec_x0, self.rec_v0 = np.full((T + 1, m), np.nan), np.full((T + 1, m), np.nan)
