@@ -21,7 +21,11 @@ from .runner import simulate
 def recorded_inputs(sc: Scenario, ticks: int = 2000, start_s: float = 10.0) -> list[tuple[np.ndarray, ...]]:
     """``ticks`` of the protocol's inputs ``(x, v, ex, evc, v_ff)`` recorded from the scenario
     run in process, from ``start_s`` on (earlier if the run is shorter)."""
-    tr = simulate(sc)
+    return inputs_of(sc, simulate(sc), ticks, start_s)
+
+
+def inputs_of(sc: Scenario, tr, ticks: int, start_s: float) -> list[tuple[np.ndarray, ...]]:
+    """The same inputs from a run ``tr`` of ``sc`` already made."""
     g = sc.graph
     k0 = max(0, min(round(start_s * sc.rate_hz), tr.ticks_run - ticks))
     out = []

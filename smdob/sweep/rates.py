@@ -7,8 +7,8 @@ Every (scheme, rate) runs the scenario twice in virtual time: as it is, and with
 - ``rates.csv`` and ``rates.json``: one row per (scheme, rate): the unmatched estimation
   RMS (the scenario as it is), the tail tracking RMS without and with saturation, the
   share of clipped commands, and what one protocol step of the scenario's followers
-  costs (us, median over blocks, on inputs recorded from that run's scenario at that
-  rate, :mod:`smdob.sim.step_cost`);
+  costs (us, median over blocks, on the inputs recorded in the run of the scenario as
+  it is, timed in this process after the pool: :mod:`smdob.sim.step_cost`);
 - ``error_vs_rate.png``: estimation and tracking error against rate, log-log, a line
   per scheme;
 - the table on stdout.
@@ -17,7 +17,6 @@ Every (scheme, rate) runs the scenario twice in virtual time: as it is, and with
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import multiprocessing
 import pathlib
@@ -31,7 +30,7 @@ from controller.params import SCHEMES
 from ..results.metrics import summarize
 from ..scenario import ScenarioError, load
 from ..sim.runner import simulate
-from ..sim.step_cost import recorded_inputs, scheme_step_time
+from ..sim.step_cost import inputs_of, scheme_step_time
 
 COLUMNS = (
     "scheme",
@@ -64,19 +63,22 @@ def parse_schemes(text: str) -> list[str]:
 
 
 def _case(path: str, overrides: list[str], scheme: str, rate: float, saturated: bool) -> dict:
-    """One run: the summary figures a row needs."""
+    """One run: the summary figures a row needs, and (the scenario as it is) the protocol's
+    inputs recorded from it, for the step's cost timed afterwards in the parent alone."""
     extra = [f"controller.scheme={scheme}", f"controller.rate_hz={rate!r}"]
     if not saturated:
         extra.append("plant.saturation=false")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         sc = load(path, [*overrides, *extra])
-    s = summarize(sc, simulate(sc))
+    tr = simulate(sc)
+    s = summarize(sc, tr)
     return {
         "dh": s["unmatched_estimation_rms_tail"],
         "tracking": s["tracking_rms_tail"],
         "clipped": s.get("saturation_fraction"),
         "stable": s["stable"],
+        "inputs": inputs_of(sc, tr, min(500, sc.ticks // 2), sc.duration_s / 3) if saturated else None,
     }
 
 
@@ -122,9 +124,8 @@ def _row(base, args, scheme: str, rate: float, results: dict) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         sc = load(args.scenario, [*args.overrides, f"controller.scheme={scheme}", f"controller.rate_hz={rate!r}"])
-    inputs = recorded_inputs(sc, ticks=min(500, sc.ticks // 2), start_s=sc.duration_s / 3)
-    cost = scheme_step_time(sc, dataclasses.replace(sc.protocol, scheme=scheme), inputs, sc.n)
     sat, free = results[(scheme, rate, True)], results[(scheme, rate, False)]
+    cost = scheme_step_time(sc, sc.protocol, sat["inputs"], sc.n)
     return {
         "scheme": scheme,
         "rate_hz": rate,
