@@ -27,6 +27,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..scenario import Scenario  # noqa: E402
+from .metrics import per_agent_rms  # noqa: E402
 from .trajectories import Trajectories  # noqa: E402
 
 MAX_POINTS = 4000
@@ -98,10 +99,8 @@ def bands(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS // 2):
 
 def worst(y: np.ndarray) -> int:
     """The follower (axis 1) with the largest RMS of ``y`` over the samples it has."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        rms = np.sqrt(np.nanmean(y**2, axis=0))
-    return int(np.nanargmax(np.where(np.isfinite(rms), rms, -np.inf)))
+    rms = per_agent_rms(y[:, :, None])
+    return int(np.argmax(np.where(np.isfinite(rms), rms, -np.inf)))
 
 
 def moving_mean(t: np.ndarray, y: np.ndarray, window_s: float) -> np.ndarray:

@@ -77,7 +77,7 @@ def summarize(sc: Scenario, tr: Trajectories) -> dict:
     return out
 
 
-def _per_agent_rms(a: np.ndarray) -> np.ndarray:
+def per_agent_rms(a: np.ndarray) -> np.ndarray:
     """RMS over time and components per follower (axis 1), over the finite entries."""
     ok = np.isfinite(a)
     count = ok.sum(axis=(0, 2))
@@ -87,8 +87,8 @@ def _per_agent_rms(a: np.ndarray) -> np.ndarray:
 
 def followers(ex: np.ndarray, est: np.ndarray | None, clipped: np.ndarray, known: np.ndarray) -> list[dict]:
     """``summary.json``'s table: one row per follower over the tail (``agent`` from 1)."""
-    rms, peak = _per_agent_rms(ex), np.nanmax(np.abs(ex), axis=(0, 2))
-    dh = _per_agent_rms(est) if est is not None else None
+    rms, peak = per_agent_rms(ex), np.nanmax(np.abs(ex), axis=(0, 2))
+    dh = per_agent_rms(est) if est is not None else None
     with np.errstate(invalid="ignore", divide="ignore"):
         sat = (clipped & known).sum(axis=(0, 2)) / known.sum(axis=(0, 2))
     return [
