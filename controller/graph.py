@@ -34,50 +34,74 @@ class Graph:
             a = np.array(adjacency, dtype=float)
         except (TypeError, ValueError):
             raise GraphError("adjacency: expected an n x n matrix of numbers") from None
+        if a.ndim != 2 or a.shape[0] != a.shape[1] or a.shape[0] < 1:
+            raise GraphError(f"adjacency: expected a square n x n matrix, got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise GraphError("adjacency: every weight must be a finite number")
+        if np.any(a < 0):
+            i, j = np.argwhere(a < 0)[0]
+            raise GraphError(f"adjacency[{i}][{j}] = {a[i, j]}: weights must be >= 0")
+        if np.any(np.diag(a) != 0):
+            i = int(np.argmax(np.diag(a) != 0))
+            raise GraphError(f"adjacency[{i}][{i}] = {a[i, i]}: the graph is simple, no self-loops")
+        rows, cols = np.nonzero(a)  # row-major: ascending j within each row
+        self._setup(a.shape[0], rows, cols, a[rows, cols], pinning)
+
+    @classmethod
+    def from_edges(cls, n: int, rows, cols, weights, pinning) -> Graph:
+        """The graph of ``a_ij = w`` for each ``(i, j, w)`` of ``zip(rows, cols, weights)``
+        (followers from 0), without an n x n matrix: the form for large graphs."""
+        rows, cols = np.asarray(rows, dtype=np.int64).reshape(-1), np.asarray(cols, dtype=np.int64).reshape(-1)
+        w = np.asarray(weights, dtype=float).reshape(-1)
+        if not rows.shape == cols.shape == w.shape:
+            raise GraphError(f"edges: {rows.size} rows, {cols.size} columns and {w.size} weights")
+        if n < 1 or np.any((rows < 0) | (rows >= n) | (cols < 0) | (cols >= n)):
+            raise GraphError(f"edges: every follower must be in 0..{n - 1}")
+        if not np.all(np.isfinite(w) & (w > 0)):
+            raise GraphError("edges: every weight must be a finite number > 0")
+        if np.any(rows == cols):
+            i = int(rows[np.argmax(rows == cols)])
+            raise GraphError(f"edge {i} -> {i}: the graph is simple, no self-loops")
+        order = np.lexsort((cols, rows))
+        rows, cols, w = rows[order], cols[order], w[order]
+        twice = (rows[1:] == rows[:-1]) & (cols[1:] == cols[:-1])
+        if np.any(twice):
+            k = int(np.argmax(twice))
+            raise GraphError(f"edge {rows[k]} <- {cols[k]} given twice")
+        graph = cls.__new__(cls)
+        graph._setup(int(n), rows, cols, w, pinning)
+        return graph
+
+    def _setup(self, n: int, rows: np.ndarray, cols: np.ndarray, w: np.ndarray, pinning) -> None:
+        """Store the graph as CSR arrays (rows sorted, ascending j within a row) and check
+        its pinning and reachability."""
         try:
             b = np.array(pinning, dtype=float).reshape(-1)
         except (TypeError, ValueError):
             raise GraphError("pinning: expected n numbers") from None
-        if a.ndim != 2 or a.shape[0] != a.shape[1] or a.shape[0] < 1:
-            raise GraphError(f"adjacency: expected a square n x n matrix, got shape {a.shape}")
-        n = a.shape[0]
         if b.shape != (n,):
             raise GraphError(f"pinning: expected {n} gains (one per follower), got {b.size}")
-        if not np.all(np.isfinite(a)):
-            raise GraphError("adjacency: every weight must be a finite number")
         if not np.all(np.isfinite(b)):
             raise GraphError("pinning: every gain must be a finite number")
-        if np.any(a < 0):
-            i, j = np.argwhere(a < 0)[0]
-            raise GraphError(f"adjacency[{i}][{j}] = {a[i, j]}: weights must be >= 0")
         if np.any(b < 0):
             i = int(np.argmax(b < 0))
             raise GraphError(f"pinning[{i}] = {b[i]}: gains must be >= 0")
-        if np.any(np.diag(a) != 0):
-            i = int(np.argmax(np.diag(a) != 0))
-            raise GraphError(f"adjacency[{i}][{i}] = {a[i, i]}: the graph is simple, no self-loops")
-        a.setflags(write=False)
-        b.setflags(write=False)
-        # l_ii = sum_j a_ij, l_ij = -a_ij (Section 2.1)
-        lap = np.diag(a.sum(axis=1)) - a
-        lap.setflags(write=False)
-        lb = lap + np.diag(b)
-        lb.setflags(write=False)
-        self.adjacency = a
+        self._n = n
         self.pinning = b
-        self.laplacian = lap
-        self.lb = lb  # L + B
-        self._in = tuple(tuple(int(j) for j in np.flatnonzero(a[i] > 0)) for i in range(n))
-        # Neighbour slots for the batch bracket: slot s of row i holds its s-th
-        # in-neighbour (ascending) or, past its in-degree, itself with weight 0.
-        rows = [self.in_neighbours(i) for i in range(n)]
-        width = max((len(r) for r in rows), default=0)
-        self._slot_idx = np.array(
-            [[r[s] if s < len(r) else i for i, r in enumerate(rows)] for s in range(width)], dtype=np.int64
-        ).reshape(width, n)
-        self._slot_w = np.array(
-            [[a[i, r[s]] if s < len(r) else 0.0 for i, r in enumerate(rows)] for s in range(width)], dtype=np.float64
-        ).reshape(width, n)
+        self.indptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(rows, minlength=n), out=self.indptr[1:])
+        self.indices = np.ascontiguousarray(cols, dtype=np.int64)
+        self.weights = np.ascontiguousarray(w, dtype=np.float64)
+        self._rows = np.ascontiguousarray(rows, dtype=np.int64)  # i of each stored a_ij
+        for arr in (b, self.indptr, self.indices, self.weights):
+            arr.setflags(write=False)
+        ptr = self.indptr
+        self._in = tuple(tuple(int(j) for j in self.indices[ptr[i] : ptr[i + 1]]) for i in range(n))
+        by_col = np.argsort(cols, kind="stable")  # listeners of j, ascending i
+        cptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(cols, minlength=n), out=cptr[1:])
+        self._out = tuple(tuple(int(i) for i in rows[by_col[cptr[j] : cptr[j + 1]]]) for j in range(n))
+        self._dense = None
         unreachable = self.unreachable()
         if unreachable:
             names = ", ".join(str(i + 1) for i in unreachable)
@@ -89,7 +113,40 @@ class Graph:
 
     @property
     def n(self) -> int:
-        return self.adjacency.shape[0]
+        return self._n
+
+    @property
+    def edges(self) -> int:
+        """How many ``a_ij > 0``."""
+        return int(self.indices.size)
+
+    @property
+    def adjacency(self) -> np.ndarray:
+        """``A`` as a dense n x n matrix, built on first use (O(n^2) memory: for small graphs
+        and inspection; the control law uses the CSR arrays)."""
+        if self._dense is None:
+            a = np.zeros((self.n, self.n))
+            a[self._rows, self.indices] = self.weights
+            a.setflags(write=False)
+            self._dense = a
+        return self._dense
+
+    @property
+    def laplacian(self) -> np.ndarray:
+        """``L`` (dense): l_ii = sum_j a_ij, l_ij = -a_ij (Section 2.1)."""
+        a = self.adjacency
+        return np.diag(a.sum(axis=1)) - a
+
+    @property
+    def lb(self) -> np.ndarray:
+        """``L + B`` (dense)."""
+        return self.laplacian + np.diag(self.pinning)
+
+    def weight(self, i: int, j: int) -> float:
+        """``a_ij`` (0 when j is not an in-neighbour of i)."""
+        lo, hi = self.indptr[i], self.indptr[i + 1]
+        k = lo + int(np.searchsorted(self.indices[lo:hi], j))
+        return float(self.weights[k]) if k < hi and self.indices[k] == j else 0.0
 
     def in_neighbours(self, i: int) -> tuple[int, ...]:
         """Followers j with ``a_ij > 0``: the agents whose data follower i needs."""
@@ -97,7 +154,7 @@ class Graph:
 
     def out_neighbours(self, j: int) -> tuple[int, ...]:
         """Followers i with ``a_ij > 0``: those who listen to follower j."""
-        return tuple(int(i) for i in np.flatnonzero(self.adjacency[:, j] > 0))
+        return self._out[j]
 
     def pinned(self, i: int) -> bool:
         """Whether follower i receives the leader's state (``b_i > 0``)."""
@@ -107,7 +164,7 @@ class Graph:
     def degree(self) -> np.ndarray:
         """Each follower's row total ``sum_j a_ij + b_i``: the gain of its own value in its
         brackets (the implicit leader-velocity step divides by it)."""
-        return self.adjacency.sum(axis=1) + self.pinning
+        return np.bincount(self._rows, weights=self.weights, minlength=self.n) + self.pinning
 
     def unreachable(self) -> list[int]:
         """Followers with no directed path from the leader, by breadth-first search.
@@ -142,7 +199,7 @@ class Graph:
                 f"got shapes {z.shape} and {z0.shape}"
             )
         out = np.empty_like(z)
-        disagreement_step(z, z0, self.pinning, self._slot_idx, self._slot_w, out)
+        disagreement_step(z, z0, self.pinning, self.indptr, self.indices, self.weights, out)
         return out
 
     def row_disagreement(
@@ -169,7 +226,7 @@ class Graph:
         else:
             acc = np.zeros_like(z_i)
         for j in self.in_neighbours(i):
-            a = self.adjacency[i, j] if weights is None else weights[j]
+            a = self.weight(i, j) if weights is None else weights[j]
             acc += a * (z_i - neighbours[j])
         return acc  # the batch's padded slots and zero pins add exact zeros: same values
 
@@ -191,7 +248,7 @@ class Graph:
         unscaled, exactly.
         """
         nbrs = self.in_neighbours(i)
-        a = {j: float(self.adjacency[i, j]) for j in nbrs}
+        a = {j: self.weight(i, j) for j in nbrs}
         b = float(self.pinning[i])
         if policy == "hold" or (all(fresh[j] for j in nbrs) and (leader_fresh or b == 0.0)):
             return a, b
@@ -222,7 +279,7 @@ class RowBrackets:
         d = len(self.nbrs)
         self.nx, self.nv, self.nw = np.zeros((d, m)), np.zeros((d, m)), np.zeros((d, m))
         self.x0, self.v0 = np.zeros(m), np.zeros(m)
-        self._nominal_w = np.array([graph.adjacency[i, j] for j in self.nbrs], dtype=np.float64)
+        self._nominal_w = np.array(graph.weights[graph.indptr[i] : graph.indptr[i + 1]], dtype=np.float64)
         self._nominal_pin = float(graph.pinning[i])
         self.wx, self.ww, self.pin = np.empty(d), np.empty(d), np.empty(2)
         self.set_nominal()

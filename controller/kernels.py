@@ -283,16 +283,17 @@ def cao_ren_step(w, d, step, degree, implicit):
 
 
 @njit(cache=True)
-def disagreement_step(z, z0, pin, slot_idx, slot_w, out):
-    """``out_i = b_i (z_i - z0) + sum_s w_is (z_i - z_{idx_is})`` in slot order (see Graph)."""
+def disagreement_step(z, z0, pin, indptr, indices, weights, out):
+    """``out_i = b_i (z_i - z0) + sum_j a_ij (z_i - z_j)`` over row i's stored ``a_ij``
+    (CSR: ``indices[indptr[i]:indptr[i + 1]]``, ascending j), O(edges) per call."""
     n, m = z.shape
-    slots = slot_idx.shape[0]
     for i in range(n):
+        lo, hi = indptr[i], indptr[i + 1]
         for j in range(m):
             zi = z[i, j]
             acc = pin[i] * (zi - z0[j])                                      # b_i (z_i - z0), eqs. (7), (9)
-            for s in range(slots):
-                acc += slot_w[s, i] * (zi - z[slot_idx[s, i], j])            # sum_j a_ij (z_i - z_j)
+            for e in range(lo, hi):
+                acc += weights[e] * (zi - z[indices[e], j])                  # sum_j a_ij (z_i - z_j)
             out[i, j] = acc
 
 

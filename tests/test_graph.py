@@ -179,6 +179,59 @@ def test_disagreement_matches_matrix_form_and_each_row_bit_for_bit(g, m, seed):
         assert np.array_equal(row, got[i]), (i, row, got[i])
 
 
+def dense_brackets(a, b, z, z0):
+    """The brackets by the dense path, written here: every row scans all n columns in
+    ascending order and adds ``a_ij (z_i - z_j)`` where ``a_ij > 0``, after the pin term."""
+    out = np.empty_like(z)
+    for i in range(a.shape[0]):
+        acc = b[i] * (z[i] - z0) if b[i] > 0 else np.zeros_like(z[i])
+        for j in range(a.shape[0]):
+            if a[i, j] > 0:
+                acc = acc + a[i, j] * (z[i] - z[j])
+        out[i] = acc
+    return out
+
+
+@FAST
+@given(reachable_graphs(), st.integers(1, 3), st.integers(0, 2**32 - 1))
+def test_sparse_brackets_equal_the_dense_path_bit_for_bit_and_edges_build_the_same_graph(g, m, seed):
+    """Issue 12: the CSR arithmetic (O(edges) per call) gives the dense path's values bit
+    for bit, and a graph given as an edge list (in any order) is the graph of its matrix."""
+    a, b = g
+    rng = np.random.default_rng(seed)
+    rows, cols = np.nonzero(a)
+    order = rng.permutation(rows.size)
+    dense, sparse = Graph(a, b), Graph.from_edges(a.shape[0], rows[order], cols[order], a[rows, cols][order], b)
+    for name in ("indptr", "indices", "weights", "pinning", "adjacency", "degree"):
+        assert np.array_equal(getattr(dense, name), getattr(sparse, name)), name
+    assert dense.edges == sparse.edges == rows.size
+    z = rng.uniform(-3, 3, size=(a.shape[0], m))
+    z0 = rng.uniform(-3, 3, size=m)
+    want = dense_brackets(a, b, z, z0)
+    assert np.array_equal(sparse.disagreement(z, z0), want)
+    assert np.array_equal(dense.disagreement(z, z0), want)
+    for i in range(a.shape[0]):
+        for j in range(a.shape[0]):
+            assert sparse.weight(i, j) == a[i, j]
+        assert sparse.out_neighbours(i) == tuple(int(k) for k in np.flatnonzero(a[:, i] > 0))
+
+
+@pytest.mark.parametrize(
+    "rows, cols, weights, pattern",
+    [
+        ([0, 1], [1, 1], [1.0, 1.0], r"edge 1 -> 1: the graph is simple, no self-loops"),
+        ([1, 1], [0, 0], [1.0, 0.5], r"edge 1 <- 0 given twice"),
+        ([1], [2], [1.0], r"every follower must be in 0\.\.1"),
+        ([1], [0], [0.0], r"every weight must be a finite number > 0"),
+        ([1], [0], [float("nan")], r"every weight must be a finite number > 0"),
+        ([1, 0], [0], [1.0], r"edges: 2 rows, 1 columns and 1 weights"),
+    ],
+)
+def test_bad_edge_lists_raise_graph_error_naming_the_problem(rows, cols, weights, pattern):
+    with pytest.raises(GraphError, match=pattern):
+        Graph.from_edges(2, rows, cols, weights, [1.0, 0.0])
+
+
 @FAST
 @given(reachable_graphs(), st.integers(1, 4), st.integers(0, 2**32 - 1), st.booleans())
 def test_the_compiled_row_brackets_equal_row_disagreement_bit_for_bit(g, m, seed, reweight):

@@ -52,7 +52,7 @@ def expand_scenario(args) -> int:
             args.out.write_text(text, encoding="utf-8")
         except OSError as exc:
             raise ScenarioError(f"--out {args.out}: cannot write ({exc.strerror})") from None
-    edges = int(np.count_nonzero(sc.graph.adjacency))
+    edges = sc.graph.edges
     pinned = int(np.count_nonzero(sc.graph.pinning))
     print(f"{sc.name}: {sc.n} followers, {edges} edges, {pinned} pinned", file=sys.stderr)
     return 0

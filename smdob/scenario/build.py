@@ -27,7 +27,7 @@ from plant_sim.saturation import make_saturation
 from ..wiring import edge_names
 from .draws import expand_draws
 from .fields import ScenarioError, initial_state, number, string, table
-from .graphs import graph_arrays
+from .graphs import Edges, graph_arrays
 from .network import network_part
 from .parts import CONTROLLER_DEFAULTS, STALE_POLICIES, CommandGuard, MetricsPart, PlantPart, Scenario, StalePolicy
 
@@ -129,9 +129,11 @@ def build(raw: dict) -> Scenario:
 
 
 def _graph(g: dict) -> Graph:
-    adjacency, pinning = graph_arrays(g)
+    n, arrays, pinning = graph_arrays(g)
     try:
-        return Graph(adjacency, pinning)
+        if isinstance(arrays, Edges):
+            return Graph.from_edges(n, arrays.rows, arrays.cols, arrays.weights, pinning)
+        return Graph(arrays, pinning)
     except ValueError as exc:
         raise ScenarioError(f"graph: {exc}") from None
 

@@ -15,11 +15,11 @@ from .parts import Scenario
 
 def explicit_form(sc: Scenario) -> dict:
     raw = copy.deepcopy(sc.raw)
-    a = sc.graph.adjacency
-    rows, cols = np.nonzero(a)
+    g = sc.graph
+    rows = np.repeat(np.arange(g.n), np.diff(g.indptr))
     raw["graph"] = {
         "agents": sc.n,
-        "edges": [[int(i) + 1, int(j) + 1, float(a[i, j])] for i, j in zip(rows, cols)],
+        "edges": [[int(i) + 1, int(j) + 1, float(w)] for i, j, w in zip(rows, g.indices, g.weights)],
         "pinning": [float(b) for b in sc.graph.pinning],
     }
     raw["plant"] = expand_draws(raw["plant"], sc.n)

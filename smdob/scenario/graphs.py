@@ -19,9 +19,19 @@ from the leader is checked on the result as before.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from .fields import ScenarioError, count, matrix, number, table, vector
+
+
+class Edges(NamedTuple):
+    """``a_ij = weights[k]`` for ``i, j = rows[k], cols[k]`` (followers from 0)."""
+
+    rows: np.ndarray
+    cols: np.ndarray
+    weights: np.ndarray
 
 FORMS = ("adjacency", "edges", "generate")
 KINDS = {
@@ -34,8 +44,10 @@ KINDS = {
 }
 
 
-def graph_arrays(g: dict) -> tuple[np.ndarray, np.ndarray]:
-    """``(adjacency, pinning)`` of a ``[graph]`` table; errors name the key."""
+def graph_arrays(g: dict) -> tuple[int, Edges | np.ndarray, np.ndarray]:
+    """``(n, edges or adjacency, pinning)`` of a ``[graph]`` table: the dense matrix for the
+    ``adjacency`` form, ``(rows, cols, weights)`` (followers from 0) for the others, so
+    that a large graph never becomes an n x n matrix.  Errors name the key."""
     forms = [f for f in FORMS if f in g]
     if len(forms) != 1:
         got = ", ".join(forms) if forms else "none"
@@ -48,11 +60,12 @@ def graph_arrays(g: dict) -> tuple[np.ndarray, np.ndarray]:
         a = matrix("graph.adjacency", g["adjacency"])
         if a.shape[1] != a.shape[0]:
             raise ScenarioError(f"graph.adjacency: expected a square matrix, got {a.shape[0]} x {a.shape[1]}")
+        n = a.shape[0]
     elif forms[0] == "edges":
-        a = _edges(g["edges"], g.get("agents"))
+        n, a = _edges(g["edges"], g.get("agents"))
     else:
-        a = generate(table("graph.generate", g["generate"]))
-    return a, pinning(g["pinning"], a.shape[0])
+        n, a = generate(table("graph.generate", g["generate"]))
+    return n, a, pinning(g["pinning"], n)
 
 
 def _edges(edges, agents) -> np.ndarray:
@@ -66,61 +79,67 @@ def _edges(edges, agents) -> np.ndarray:
         if not number(f"graph.edges[{k}][2]", e[2]) > 0:
             raise ScenarioError(f"graph.edges[{k}][2]: a weight must be > 0, got {e[2]}")
     n = count("graph.agents", agents) if agents is not None else max(max(e[0], e[1]) for e in edges)
-    a = np.zeros((n, n))
-    for k, (i, j, w) in enumerate(edges):
+    seen = set()
+    for k, (i, j, _) in enumerate(edges):
         if i > n or j > n:
             raise ScenarioError(f"graph.edges[{k}]: follower {max(i, j)} is beyond graph.agents = {n}")
         if i == j:
             raise ScenarioError(f"graph.edges[{k}]: follower {i} hears itself")
-        if a[i - 1, j - 1]:
+        if (i, j) in seen:
             raise ScenarioError(f"graph.edges[{k}]: {i} hears {j} twice")
-        a[i - 1, j - 1] = w
-    return a
+        seen.add((i, j))
+    rows, cols, w = zip(*edges)
+    return n, Edges(np.array(rows) - 1, np.array(cols) - 1, np.array(w, dtype=float))
 
 
-def generate(spec: dict) -> np.ndarray:
-    """The adjacency of a generated graph (see the module's docstring)."""
+def generate(spec: dict) -> tuple[int, Edges]:
+    """``(n, edges)`` of a generated graph (see the module's docstring)."""
     kind = spec.get("kind")
     if kind not in KINDS:
         raise ScenarioError(f"graph.generate.kind: expected one of {', '.join(KINDS)}, got {kind!r}")
     table("graph.generate", spec, KINDS[kind])
     w = float(number("graph.generate.weight", spec.get("weight", 1.0), positive=True))
     if kind == "grid":
-        rows, cols = (count(f"graph.generate.{k}", spec.get(k)) for k in ("rows", "cols"))
-        n = count("graph.generate.agents", spec.get("agents", rows * cols), 2)
-        if n != rows * cols:
-            raise ScenarioError(f"graph.generate.agents: {n} is not rows x cols = {rows * cols}")
+        height, width = (count(f"graph.generate.{k}", spec.get(k)) for k in ("rows", "cols"))
+        n = count("graph.generate.agents", spec.get("agents", height * width), 2)
+        if n != height * width:
+            raise ScenarioError(f"graph.generate.agents: {n} is not rows x cols = {height * width}")
     else:
         if "agents" not in spec:
             raise ScenarioError("graph.generate.agents: missing")
         n = count("graph.generate.agents", spec["agents"], 2)
-    a = np.zeros((n, n))
     idx = np.arange(n)
+    rows, cols = [], []
+
+    def hear(i, j):  # each i in ``i`` hears the matching j
+        rows.append(np.asarray(i))
+        cols.append(np.asarray(j))
+
     if kind == "ring":
         k = count("graph.generate.neighbours", spec.get("neighbours", 2))
         if k > n - 1:
             raise ScenarioError(f"graph.generate.neighbours: {k} is more than the other {n - 1} followers")
         for r in range(k):
             step = (r // 2 + 1) * (-1 if r % 2 == 0 else 1)  # -1, +1, -2, +2, ...
-            a[idx, (idx + step) % n] = w
+            hear(idx, (idx + step) % n)
     elif kind == "line":
         k = count("graph.generate.neighbours", spec.get("neighbours", 2))
         if k > 2:
             raise ScenarioError(f"graph.generate.neighbours: a line has 1 or 2, got {k}")
-        a[idx[1:], idx[:-1]] = w
+        hear(idx[1:], idx[:-1])
         if k == 2:
-            a[idx[:-1], idx[1:]] = w
+            hear(idx[:-1], idx[1:])
     elif kind == "star":
-        a[0, 1:] = w
-        a[1:, 0] = w
+        hear(np.zeros(n - 1, dtype=int), idx[1:])
+        hear(idx[1:], np.zeros(n - 1, dtype=int))
     elif kind == "grid":
-        r, c = np.divmod(idx, cols)
+        r, c = np.divmod(idx, width)
         for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-            ok = (r + dr >= 0) & (r + dr < rows) & (c + dc >= 0) & (c + dc < cols)
-            a[idx[ok], ((r + dr) * cols + c + dc)[ok]] = w
+            ok = (r + dr >= 0) & (r + dr < height) & (c + dc >= 0) & (c + dc < width)
+            hear(idx[ok], ((r + dr) * width + c + dc)[ok])
     elif kind == "complete":
-        a[:] = w
-        np.fill_diagonal(a, 0.0)
+        i, j = np.divmod(np.arange(n * n), n)
+        hear(i[i != j], j[i != j])
     else:  # random
         k = count("graph.generate.in_degree", spec.get("in_degree", 2))
         if k > n - 1:
@@ -128,8 +147,10 @@ def generate(spec: dict) -> np.ndarray:
         rng = np.random.default_rng(count("graph.generate.seed", spec.get("seed", 0), 0))
         for i in range(n):
             others = np.delete(idx, i)
-            a[i, rng.choice(others, size=k, replace=False)] = w
-    return a
+            hear(np.full(k, i), rng.choice(others, size=k, replace=False))
+    # Duplicates (a ring whose offsets wrap onto the same follower) count once, as in a matrix.
+    key = np.unique(np.concatenate(rows) * n + np.concatenate(cols))
+    return n, Edges(key // n, key % n, np.full(key.size, w))
 
 
 def pinning(spec, n: int) -> np.ndarray:

@@ -246,7 +246,7 @@ class StaleWeights:
         for e, lk in enumerate(ln.estimate):
             any_stale[:, lk.receiver] |= stale_w[:, e]
         self.any_stale = any_stale
-        self.nominal_ws = np.array([g.adjacency[lk.receiver, lk.sender] for lk in ln.neighbour], dtype=float)
+        self.nominal_ws = np.array([g.weight(lk.receiver, lk.sender) for lk in ln.neighbour], dtype=float)
         self.nominal_ps = g.pinning.astype(float).copy()
         self.nominal = (self.nominal_ws, self.nominal_ps, self.nominal_ws, self.nominal_ps)
         self.cache: dict = {}
