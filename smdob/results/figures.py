@@ -80,9 +80,13 @@ def bands(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS // 2):
     thinned to at most ``max_points`` buckets: each bucket's lowest 5th percentile,
     middle median and highest 95th percentile, so that the band never hides an excursion
     of the 5-95 % range."""
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows after a divergence
-        lo, mid, hi = np.nanpercentile(y, [5.0, 50.0, 95.0], axis=1)
+    lo, mid, hi = np.full((3, y.shape[0]), np.nan)
+    whole = np.isfinite(y).all(axis=1)  # the usual row: one vectorised partition for all
+    if whole.any():
+        lo[whole], mid[whole], hi[whole] = np.percentile(y[whole], [5.0, 50.0, 95.0], axis=1)
+    partial = ~whole & np.isfinite(y).any(axis=1)  # rows with gaps (a networked run, a divergence)
+    if partial.any():
+        lo[partial], mid[partial], hi[partial] = np.nanpercentile(y[partial], [5.0, 50.0, 95.0], axis=1)
     n = t.shape[0]
     if n <= max_points:
         return t, lo, mid, hi
