@@ -50,7 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         if args.command == "sim":
-            return run_sim(args.scenario, args.overrides, args.out, figures=not args.no_figures)
+            figures = not args.no_figures
+            return run_sim(args.scenario, args.overrides, args.out, figures=figures, every=args.record_every)
         if args.command == "demo":
             if args.in_process:
                 return run_sim(PAPER, [], args.out)

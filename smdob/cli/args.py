@@ -39,6 +39,13 @@ def _add_sim(sub) -> None:
     )
     sim.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
     sim.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    sim.add_argument(
+        "--record-every",
+        default="auto",
+        metavar="TICKS|auto",
+        help="record trajectories every so many ticks (1: full rate; auto, the default: full rate unless "
+        "an array would pass 2 M samples); the summary's figures are full rate either way",
+    )
     demo = sub.add_parser("demo", help="run the paper's Section 4 scenario over zenoh and draw Figures 2-6")
     demo.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
     demo.add_argument(

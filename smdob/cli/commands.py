@@ -12,15 +12,25 @@ import numpy as np
 from ..scenario import ScenarioError, load
 
 
-def run_sim(scenario_path, overrides, out, figures=True) -> int:
+def run_sim(scenario_path, overrides, out, figures=True, every="auto") -> int:
     from ..results.metrics import summarize
     from ..results.output import default_out_dir, table, write_run
+    from ..results.trajectories import record_stride
     from ..sim.runner import simulate
 
     sc = load_quiet(scenario_path, overrides)
+    if every != "auto":
+        try:
+            every = int(every)
+        except ValueError:
+            raise ScenarioError(f"--record-every {every}: expected a number of ticks or auto") from None
+    try:
+        stride = record_stride(sc, every)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
     out_dir = make_out(out or default_out_dir(sc))
     if sc.network is None:
-        tr = simulate(sc)
+        tr = simulate(sc, stride)
         summary = summarize(sc, tr)
     else:  # [network]: the virtual network, impaired
         from ..sim.network import event_table, report, simulate_network

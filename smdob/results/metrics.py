@@ -30,6 +30,8 @@ def summarize(sc: Scenario, tr: Trajectories) -> dict:
     finished = tr.ticks_run == ticks
     xs = tr.x[: tr.ticks_run + 1] if finished else tr.x[: tr.ticks_run]
     vs = tr.v[: len(xs)]
+    if tr.stats is not None:  # recorded at a stride: every tick's state, from the running peak
+        xs = vs = np.array([tr.stats.peak if finished else np.nan])
     stable = bool(
         finished
         and np.all(np.isfinite(xs))
@@ -57,6 +59,16 @@ def summarize(sc: Scenario, tr: Trajectories) -> dict:
         "tail_s": sc.tail_s,
         "wall_s": tr.wall_s,
     }
+    stats = tr.stats
+    if stats is not None:  # recorded at a stride: the full-rate running sums
+        out["saturation_fraction"] = stats.saturation_fraction()
+        if finished:
+            tail, rows = stats.tail(sc.m, tr.dh_hat is not None)
+            out.update((k, None if v is None else _finite_or_none(v)) for k, v in tail.items())
+            out["followers"] = [
+                {k: _finite_or_none(v) if isinstance(v, float) else v for k, v in r.items()} for r in rows
+            ]
+        return out
     k_run = tr.ticks_run
     if k_run > 0:
         known = np.isfinite(tr.vr[:k_run])

@@ -36,7 +36,7 @@ def write_run(
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     (out_dir / "scenario.json").write_text(json.dumps(sc.raw, indent=2) + "\n", encoding="utf-8")
-    np.savez_compressed(out_dir / "trajectories.npz", **tr.arrays())
+    np.savez(out_dir / "trajectories.npz", **tr.arrays())  # uncompressed: zlib took 6.7 s of a 1000-follower run
     written = [out_dir / "summary.json", out_dir / "scenario.json", out_dir / "trajectories.npz"]
     if figures:
         from .figures import write_figures  # matplotlib only when figures are wanted

@@ -27,20 +27,47 @@ class Trajectories:
     w: np.ndarray | None  # (T, n, m) leader-velocity estimates used, estimated mode only
     ticks_run: int  # < ticks when the run diverged and stopped
     wall_s: float
+    record_every: int = 1  # rows are ticks 0, s, 2s, ...: states T/s + 1 rows, per-tick T/s
+    stats: object | None = None  # RunningStats, full rate, when record_every > 1
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: getattr(self, k) for k in ("t", "x", "v", "x0", "v0", "dh", "vr", "u", "clipped", "sliding")}
         for k in ("dh_hat", "w"):
             if getattr(self, k) is not None:
                 out[k] = getattr(self, k)
+        out["record_every"] = np.array(self.record_every)
         return out
 
 
-def with_exogenous(sc, x, v, vr, u, sliding, dh_hat, w, ticks_run: int, wall0: float) -> Trajectories:
+# Past this many samples per recorded array (n x m x rows), ``smdob sim`` records at a stride.
+RECORD_BUDGET = 2_000_000
+
+
+def record_stride(sc, every: int | str = "auto") -> int:
+    """The recording stride in ticks: ``every`` itself (it must divide the run's ticks),
+    or for ``"auto"`` the smallest divisor of the ticks that keeps each state array within
+    :data:`RECORD_BUDGET` samples (1, full rate, for the paper's scenario)."""
+    ticks, per_row = sc.ticks, sc.n * sc.m
+    if every == "auto":
+        for s in range(1, ticks + 1):
+            if ticks % s == 0 and per_row * (ticks // s + 1) <= RECORD_BUDGET:
+                return s
+        return ticks
+    if not isinstance(every, int) or every < 1 or ticks % every:
+        raise ValueError(
+            f"--record-every {every}: expected a whole number of ticks >= 1 that divides the run's {ticks}"
+        )
+    return every
+
+
+def with_exogenous(
+    sc, x, v, vr, u, sliding, dh_hat, w, ticks_run: int, wall0: float, every: int = 1, stats=None
+) -> Trajectories:
     """A run's recorded arrays with the exogenous signals (leader, unmatched disturbance) and
     the actuator's clipping computed after the loop (a NaN command, none that tick, is not
-    clipped); ``wall0`` is the run's ``time.perf_counter()`` at its start."""
-    t = np.arange(sc.ticks + 1) / sc.rate_hz
+    clipped); ``wall0`` is the run's ``time.perf_counter()`` at its start; ``every`` the
+    recording stride in ticks."""
+    t = np.arange(0, sc.ticks + 1, every) / sc.rate_hz
     return Trajectories(
         t=t,
         x=x,
@@ -56,4 +83,6 @@ def with_exogenous(sc, x, v, vr, u, sliding, dh_hat, w, ticks_run: int, wall0: f
         w=w,
         ticks_run=ticks_run,
         wall_s=time.perf_counter() - wall0,
+        record_every=every,
+        stats=stats,
     )

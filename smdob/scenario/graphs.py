@@ -33,6 +33,7 @@ class Edges(NamedTuple):
     cols: np.ndarray
     weights: np.ndarray
 
+
 FORMS = ("adjacency", "edges", "generate")
 KINDS = {
     "ring": {"kind", "agents", "weight", "neighbours"},

@@ -15,22 +15,26 @@ import numpy as np
 
 from controller import make_protocol
 
+from ..results.running import RunningStats
 from ..results.trajectories import Trajectories, with_exogenous
 from ..scenario import Scenario, build_plant
 
 
-def simulate(sc: Scenario) -> Trajectories:
-    """Run the scenario's closed loop in virtual time and record it.
+def simulate(sc: Scenario, record_every: int = 1) -> Trajectories:
+    """Run the scenario's closed loop in virtual time and record it, every tick or (a
+    divisor of the ticks) every ``record_every``-th: then the summary's figures come from
+    full-rate running sums (:class:`smdob.results.running.RunningStats`), and memory is
+    bounded by the recording, not by n x ticks.
 
     A run that leaves ``metrics.divergence_bound`` (or turns non-finite) stops within
     64 ticks; ``ticks_run`` says where.  numpy's overflow warnings on the way there
     are silenced: the divergence is reported, not warned about.
     """
     with np.errstate(over="ignore", invalid="ignore"):
-        return _simulate(sc)
+        return _simulate(sc, record_every)
 
 
-def _simulate(sc: Scenario) -> Trajectories:
+def _simulate(sc: Scenario, every: int) -> Trajectories:
     wall0 = time.perf_counter()
     n, m, ticks = sc.n, sc.m, sc.ticks
     graph = sc.graph
@@ -41,13 +45,17 @@ def _simulate(sc: Scenario) -> Trajectories:
     pinned = graph.pinning[:, None] > 0
     theorem11 = sc.protocol.protocol == "theorem11"
 
-    rec_x = np.full((ticks + 1, n, m), np.nan)
-    rec_v = np.full((ticks + 1, n, m), np.nan)
-    rec_vr = np.full((ticks, n, m), np.nan)
-    rec_u = np.full((ticks, n, m), np.nan)
-    rec_s = np.full((ticks, n, m), np.nan)
-    rec_dhh = np.full((ticks, n, m), np.nan) if theorem11 else None
-    rec_w = np.full((ticks, n, m), np.nan) if estimated else None
+    if ticks % every:
+        raise ValueError(f"record_every = {every} does not divide the run's {ticks} ticks")
+    rows = ticks // every
+    rec_x = np.full((rows + 1, n, m), np.nan)
+    rec_v = np.full((rows + 1, n, m), np.nan)
+    rec_vr = np.full((rows, n, m), np.nan)
+    rec_u = np.full((rows, n, m), np.nan)
+    rec_s = np.full((rows, n, m), np.nan)
+    rec_dhh = np.full((rows, n, m), np.nan) if theorem11 else None
+    rec_w = np.full((rows, n, m), np.nan) if estimated else None
+    stats = RunningStats(sc, n) if every > 1 else None
     bound = sc.divergence_bound
 
     if estimated:
@@ -56,26 +64,37 @@ def _simulate(sc: Scenario) -> Trajectories:
     for k in range(ticks):
         x, v = plant.x, plant.v
         x0, v0 = plant.leader_state()
-        rec_x[k], rec_v[k] = x, v
+        r, kept = divmod(k, every)
+        kept = kept == 0
+        if kept:
+            rec_x[r], rec_v[r] = x, v
+        if stats is not None:
+            stats.state(k, x, v, x0, v0)
         if estimated:
             v_ff = lve.w.copy()
-            rec_w[k] = v_ff
+            if kept:
+                rec_w[r] = v_ff
             lve.step(graph.disagreement(v_ff, v0))
         else:
             v_ff = v0
         ex = graph.disagreement(x, x0)  # bracket of (7)/(29)
         evc = graph.disagreement(v, v0)  # bracket of (9)/(31)
         vr = proto.step(x, v, ex, evc, v_ff)
+        if stats is not None:
+            stats.tick(k, vr, proto.dh_hat if theorem11 else None, plant.unmatched_now())
         plant.step(vr)
-        rec_vr[k], rec_u[k], rec_s[k] = vr, plant.u, proto.sliding
-        if theorem11:
-            rec_dhh[k] = proto.dh_hat
+        if kept:
+            rec_vr[r], rec_u[r], rec_s[r] = vr, plant.u, proto.sliding
+            if theorem11:
+                rec_dhh[r] = proto.dh_hat
         if k % 64 == 63 and not (np.abs(plant.x).max() <= bound and np.abs(plant.v).max() <= bound):
             k += 1
             break  # diverged (NaN fails the comparison too)
     else:
         k = ticks
     if k == ticks:
-        rec_x[k], rec_v[k] = plant.x, plant.v
+        rec_x[rows], rec_v[rows] = plant.x, plant.v
+        if stats is not None:
+            stats.state(k, plant.x, plant.v, *plant.leader_state())
     # the exogenous signals and the actuator's clipping, vectorised after the loop
-    return with_exogenous(sc, rec_x, rec_v, rec_vr, rec_u, rec_s, rec_dhh, rec_w, k, wall0)
+    return with_exogenous(sc, rec_x, rec_v, rec_vr, rec_u, rec_s, rec_dhh, rec_w, k, wall0, every, stats)
