@@ -18,6 +18,12 @@ from .integrator import rk4_period
 from .saturation import NoSaturation, Saturation
 
 
+# The exogenous tables (both disturbances at every RK4 stage time of a chunk of ticks) hold
+# at most this many values: 2048 ticks for the paper's four followers, 25 for 10 000 (whose
+# 2048-tick tables took 2.6 GB).
+TABLE_BUDGET = 4_000_000
+
+
 class Plant(Stateful):
     """Followers ``x' = v + dh(t)``, ``v' = f(x, v) + sat(vr) + dd(t)`` (eq. 19) and an analytic leader.
 
@@ -39,7 +45,7 @@ class Plant(Stateful):
         v0,
         rate_hz: float,
         substeps: int = 1,
-        chunk_ticks: int = 2048,
+        chunk_ticks: int | None = None,
     ):
         x0 = np.array(x0, dtype=float)
         v0 = np.array(v0, dtype=float)
@@ -67,6 +73,8 @@ class Plant(Stateful):
         self.y = np.stack((x0, v0))  # (x, v) stacked, (2, n, m)
         self.tick = 0
         self.u = np.zeros((n, m))
+        if chunk_ticks is None:  # 2048 ticks, or fewer so that a table holds TABLE_BUDGET values
+            chunk_ticks = max(1, min(2048, TABLE_BUDGET // (4 * substeps * n * m)))
         self._chunk = int(chunk_ticks)
         self._table_tick = None
 
