@@ -17,7 +17,6 @@ from .disturbance import SumOfSinusoids
 from .integrator import rk4_period
 from .saturation import NoSaturation, Saturation
 
-
 # The exogenous tables (both disturbances at every RK4 stage time of a chunk of ticks) hold
 # at most this many values: 2048 ticks for the paper's four followers, 25 for 10 000 (whose
 # 2048-tick tables took 2.6 GB).

@@ -113,6 +113,8 @@ def test_the_bisected_delay_threshold_separates_good_from_bad(small_sweep):
         (["--seeds", "0"], "--seeds"),
         (["--zenoh-points", "10-0.2", "--transport", "zenoh"], "--zenoh-points"),
         (["--set", "controller.stale_policy=forget"], "controller.stale_policy"),
+        (["--scheduler", "tcp://127.0.0.1:1"], "--scheduler: only with --executor dask"),
+        (["--executor", "dask", "--scheduler", "tcp://127.0.0.1:1"], "--scheduler tcp://127.0.0.1:1: cannot connect"),
     ],
 )
 def test_bad_arguments_are_one_line_and_status_2(argv, needle, tmp_path, capsys):
@@ -176,3 +178,24 @@ def test_bad_rates_arguments_are_one_line_and_status_2(argv, needle, tmp_path, c
     )
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and needle in err[0] and "Traceback" not in err[0], err
+
+
+def _rows_without_wall_time(out):
+    with (out / "results.csv").open() as fh:
+        return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(fh)]
+
+
+def test_the_dask_executor_gives_the_local_pools_results_csv(tmp_path):
+    """Issue 12: the same grid on a dask.distributed cluster (a LocalCluster here, attached to
+    by its address as a remote scheduler would be) gives the local pool's results.csv, row
+    for row, wall time aside."""
+    distributed = pytest.importorskip("distributed")
+    grid = [*FAST, "--delay-ms", "0,40", "--drop", "0,0.3", "--seeds", "2", "--no-thresholds", "--no-figures"]
+    assert main(["sweep", str(PAPER), *grid, "--jobs", "2", "--out", str(tmp_path / "local")]) == 0
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40
+    ) as cluster:
+        argv = ["sweep", str(PAPER), *grid, "--executor", "dask", "--scheduler", cluster.scheduler_address]
+        assert main([*argv, "--out", str(tmp_path / "dask")]) == 0
+    local, remote = _rows_without_wall_time(tmp_path / "local"), _rows_without_wall_time(tmp_path / "dask")
+    assert len(local) == 8 and remote == local

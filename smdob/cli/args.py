@@ -107,6 +107,17 @@ def _add_sweep(sub) -> None:
     sw.add_argument("--protocols", help="comma-separated: theorem11,theorem7,none (default: the scenario's)")
     sw.add_argument("--channels", help="channels the impairment applies to (default: all four)")
     sw.add_argument("--jobs", type=int, help="worker processes (default: one per core)")
+    sw.add_argument(
+        "--executor",
+        choices=("local", "dask"),
+        default=D.executor,
+        help="where the runs go: local, a pool of processes here (default); dask, a dask.distributed cluster",
+    )
+    sw.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="with --executor dask: a running scheduler (tcp://host:8786); default: a LocalCluster of --jobs workers",
+    )
     sw.add_argument("--threshold", type=float, help="tail tracking RMS that counts as failure")
     sw.add_argument(
         "--threshold-factor",

@@ -1,6 +1,6 @@
 """Scenario files: TOML in, typed and validated parts out; errors name the dotted key."""
 
-from .build import LeaderVelocityWarning, apply_set, build, build_plant, load, parse_value
+from .build import LeaderVelocityWarning, apply_set, build, build_plant, load, load_text, parse_value
 from .fields import ScenarioError
 from .parts import (
     CHANNELS,
@@ -30,5 +30,6 @@ __all__ = [
     "build",
     "build_plant",
     "load",
+    "load_text",
     "parse_value",
 ]

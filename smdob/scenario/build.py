@@ -288,15 +288,22 @@ def load(path: str | Path, overrides: list[str] = ()) -> Scenario:
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
-        raw = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
     except FileNotFoundError:
         raise ScenarioError(f"{path}: no such scenario file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    return load_text(text, path.suffix, overrides, str(path))
+
+
+def load_text(text: str, suffix: str, overrides: list[str] = (), name: str = "scenario") -> Scenario:
+    """A scenario from a file's text (``suffix`` ``.json`` or TOML otherwise): what a sweep
+    sends a worker on another machine, which need not have the file."""
+    try:
+        raw = json.loads(text) if suffix == ".json" else tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+        raise ScenarioError(f"{name}: not valid TOML: {exc}") from None
     except json.JSONDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid JSON: {exc}") from None
+        raise ScenarioError(f"{name}: not valid JSON: {exc}") from None
     for assignment in overrides:
         apply_set(raw, assignment)
     return build(raw)

@@ -36,6 +36,8 @@ class SweepOptions:
     no_figures: bool = False
     rates: str | None = None  # with schemes: the accuracy-against-rate experiment (sweep/rates.py)
     schemes: str | None = None
+    executor: str = "local"  # or dask: the points on a dask.distributed cluster (sweep/cluster.py)
+    scheduler: str | None = None  # with dask: a running scheduler's address; none: a LocalCluster here
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,11 @@ def run_point(p: Point, channels: tuple[str, ...]) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         sc = load(_WORKER["path"], [*_WORKER["overrides"], *point_overrides(p, channel_prefixes(channels))])
+    return point_row(sc, p)
+
+
+def point_row(sc, p: Point) -> dict:
+    """The row of results.csv of grid point p, whose scenario is ``sc``."""
     tr, record = simulate_network(sc)
     s = summarize(sc, tr)
     net = report(sc, record)
@@ -97,13 +102,13 @@ class Runner:
             for p in points:
                 rows.append(run_point(p, self.channels))
                 if progress:
-                    progress.step(_label(p))
+                    progress.step(label(p))
             return rows
         futures = {self.pool.submit(run_point, p, self.channels): p for p in points}
         for fut in as_completed(futures):
             rows.append(fut.result())
             if progress:
-                progress.step(_label(futures[fut]))
+                progress.step(label(futures[fut]))
         order = {p: i for i, p in enumerate(points)}
         return sorted(rows, key=lambda r: order[_point_of(r)])
 
@@ -112,7 +117,7 @@ class Runner:
             self.pool.shutdown()
 
 
-def _label(p: Point) -> str:
+def label(p: Point) -> str:
     return f"{p.protocol} delay {p.delay_ms:g} ms drop {p.drop:g} seed {p.seed}"
 
 

@@ -40,7 +40,11 @@ from .zenoh import parse_points, run_zenoh_points
 
 
 def run_sweep(args: SweepOptions) -> int:
+    if args.scheduler is not None and args.executor != "dask":
+        raise ScenarioError("--scheduler: only with --executor dask")
     if args.rates or args.schemes:
+        if args.executor != "local":
+            raise ScenarioError("--executor dask: the network grid only, not --rates")
         from .rates import run_rates
 
         return run_rates(args)
@@ -54,11 +58,19 @@ def run_sweep(args: SweepOptions) -> int:
         for q in grid["drops"]
         for s in grid["seeds"]
     ]
+    if args.executor == "dask":
+        from .cluster import DaskRunner
+
+        runner = DaskRunner(str(args.scenario), list(args.overrides), jobs, grid["channels"], args.scheduler)
+    else:
+        runner = Runner(str(args.scenario), list(args.overrides), jobs, grid["channels"])
     print(
-        f"smdob sweep: {len(points)} runs of {base.duration_s:g} s ({base.name}) on {jobs} processes", file=sys.stderr
+        f"smdob sweep: {len(points)} runs of {base.duration_s:g} s ({base.name}) on "
+        + (f"the dask scheduler at {args.scheduler}" if args.scheduler else f"{jobs} processes")
+        + (" (dask)" if args.executor == "dask" else ""),
+        file=sys.stderr,
     )
     wall0 = time.perf_counter()
-    runner = Runner(str(args.scenario), list(args.overrides), jobs, grid["channels"])
     try:
         rows = runner.run(points, Progress(len(points)))
         grid_wall = time.perf_counter() - wall0
