@@ -102,6 +102,7 @@ class Graph:
         np.cumsum(np.bincount(cols, minlength=n), out=cptr[1:])
         self._out = tuple(tuple(int(i) for i in rows[by_col[cptr[j] : cptr[j + 1]]]) for j in range(n))
         self._dense = None
+        self._row_w: dict[int, dict[int, float]] = {}
         unreachable = self.unreachable()
         if unreachable:
             names = ", ".join(str(i + 1) for i in unreachable)
@@ -144,9 +145,16 @@ class Graph:
 
     def weight(self, i: int, j: int) -> float:
         """``a_ij`` (0 when j is not an in-neighbour of i)."""
-        lo, hi = self.indptr[i], self.indptr[i + 1]
-        k = lo + int(np.searchsorted(self.indices[lo:hi], j))
-        return float(self.weights[k]) if k < hi and self.indices[k] == j else 0.0
+        return self.row(i).get(j, 0.0)
+
+    def row(self, i: int) -> dict[int, float]:
+        """Row i's weights ``{j: a_ij}``, built on first use and kept (the stale policy asks
+        for them every tick while an input is stale)."""
+        got = self._row_w.get(i)
+        if got is None:
+            lo, hi = self.indptr[i], self.indptr[i + 1]
+            got = self._row_w[i] = dict(zip(self._in[i], self.weights[lo:hi].tolist()))
+        return got
 
     def in_neighbours(self, i: int) -> tuple[int, ...]:
         """Followers j with ``a_ij > 0``: the agents whose data follower i needs."""
@@ -248,16 +256,16 @@ class Graph:
         unscaled, exactly.
         """
         nbrs = self.in_neighbours(i)
-        a = {j: self.weight(i, j) for j in nbrs}
+        a = self.row(i)
         b = float(self.pinning[i])
         if policy == "hold" or (all(fresh[j] for j in nbrs) and (leader_fresh or b == 0.0)):
-            return a, b
+            return dict(a), b
         if policy != "drop":
             raise ValueError(f"stale policy: expected 'drop' or 'hold', got {policy!r}")
         total = sum(a.values()) + b
         kept = sum(a[j] for j in nbrs if fresh[j]) + (b if leader_fresh else 0.0)
         if kept == 0.0:
-            return a, b
+            return dict(a), b
         scale = total / kept
         return ({j: a[j] * scale if fresh[j] else 0.0 for j in nbrs}, b * scale if leader_fresh else 0.0)
 

@@ -110,3 +110,15 @@ def flows(graph, estimated: bool, run: str, procs: dict) -> dict[str, dict[str, 
 def telemetry_batch(rate_hz: float) -> int:
     """Ticks per telemetry message: about 100 messages a second."""
     return max(1, int(round(rate_hz / 100.0)))
+
+
+def group_name(agents: list[int]) -> str:
+    """A controller process's name from its followers (numbered from 1): ``controller-1-2-3``
+    for up to four, ``controller-1-to-25`` for a longer run of consecutive ones, and
+    ``controller-7-and-12-more`` otherwise (a name that lists 100 followers is too long for
+    a file name)."""
+    if len(agents) <= 4:
+        return "controller-" + "-".join(map(str, agents))
+    if agents == list(range(agents[0], agents[0] + len(agents))):
+        return f"controller-{agents[0]}-to-{agents[-1]}"
+    return f"controller-{agents[0]}-and-{len(agents) - 1}-more"

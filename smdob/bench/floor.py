@@ -47,6 +47,8 @@ from transport import keys
 from transport.loop import FixedRateLoop
 from transport.session import free_port, open_session
 
+from ..wiring import group_name
+
 RECORDER_HZ = 50.0  # the real recorder drains its FIFOs every 20 ms
 RECORDER_FIFO = 1 << 17  # samples, as the real recorder's
 READY_TIMEOUT_S = 60.0  # a process whose peers do not all come up gives up after this
@@ -113,7 +115,7 @@ def plan(sc, rate_hz: float, seconds: float, per_process: int = 1, run: str | No
             tick.append(put(keys.cmd(run, a)))
         batch = [put(keys.telemetry(run, a)) for a in agents]
         spec = {"role": "controller", "agents": agents, "tick": tick, "batch": batch, "subs": subs}
-        procs["controller-" + "-".join(map(str, agents))] = spec
+        procs[group_name(agents)] = spec
     procs["recorder"] = {"role": "recorder", "tick": [], "batch": [], "subs": keys.all_telemetry(run)}
     for spec in procs.values():
         spec["listen"] = [f"tcp/127.0.0.1:{free_port()}"]

@@ -25,7 +25,7 @@ from transport.security import generate
 from transport.session import free_port
 
 from ..scenario import Scenario
-from ..wiring import flows, subscriptions
+from ..wiring import flows, group_name, subscriptions
 
 STOP_GRACE_S = 1.5
 FAULT_ACTIONS = ("kill", "term", "restart")
@@ -52,7 +52,7 @@ def plan(sc: Scenario, run: str, groups: list[list[int]], lockstep: bool, config
     ``tls``: TLS endpoints (``tls/localhost:PORT``, the name the certificates carry)."""
     procs = {"plant": {"role": "plant"}}
     for g in groups:
-        procs["controller-" + "-".join(str(i + 1) for i in g)] = {"role": "controller", "agents": [i + 1 for i in g]}
+        procs[group_name([i + 1 for i in g])] = {"role": "controller", "agents": [i + 1 for i in g]}
     procs["recorder"] = {"role": "recorder"}
     for spec in procs.values():
         spec["listen"] = [f"tls/localhost:{free_port()}" if tls else f"tcp/127.0.0.1:{free_port()}"]
