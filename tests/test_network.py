@@ -663,3 +663,35 @@ def test_a_free_port_is_below_the_ephemeral_range_where_no_outgoing_connection_t
     fake.write_text("40000\t60999\n")
     assert _ephemeral_low(str(fake)) == 40000
     assert _ephemeral_low(str(tmp_path / "missing")) == 32768
+
+
+def test_twelve_followers_packed_one_process_per_core_track_as_in_process(tmp_path):
+    """Issue 12: ``--agents-per-process auto`` packs consecutive followers, one controller
+    process per core; each hosted follower still subscribes to its graph row only, and the
+    run tracks within 1.5x of smdob sim (measured here at 50 Hz: 0.494 against 0.468)."""
+    ring = ROOT / "scenarios" / "ring1000.toml"
+    setting = ["graph.generate.agents=12", "controller.rate_hz=50", "metrics.tail_s=4"]
+    r = _smdob(
+        "run", str(ring), *[a for s in setting for a in ("--set", s)], "--duration", "8",
+        "--agents-per-process", "auto", "--out", str(tmp_path), "--no-figures", timeout=240,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    info = json.loads((tmp_path / "run.json").read_text())
+    controllers = {k: v for k, v in info["processes"].items() if v["role"] == "controller"}
+    k = -(-12 // (os.cpu_count() or 1))
+    assert [v["agents"] for v in controllers.values()] == [list(range(s, min(s + k, 13))) for s in range(1, 13, k)]
+    sc = load(ring, [*setting, "duration_s=8"])
+    for spec in controllers.values():
+        for a in spec["agents"]:
+            row = {f"{info['prefix']}/agent/{j + 1}/state" for j in sc.graph.in_neighbours(a - 1)}
+            assert row <= set(spec["subscribed"][str(a)]), (a, spec["subscribed"][str(a)])
+            states = {key for key in spec["subscribed"][str(a)] if "/agent/" in key and key.endswith("/state")}
+            assert states == row | {f"{info['prefix']}/agent/{a}/state"}
+            leader = f"{info['prefix']}/leader/state" in spec["subscribed"][str(a)]
+            assert leader == sc.graph.pinned(a - 1)  # estimated v0: only the pinned hear the leader
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    ref = summarize(sc, simulate(sc))
+    assert summary["stable"], summary
+    if not summary.get("real_time_ok", True):
+        pytest.skip(f"real time did not hold on this host: {r.stderr.strip().splitlines()[-1]}")
+    assert summary["tracking_rms_tail"] <= 1.5 * ref["tracking_rms_tail"], (summary["tracking_rms_tail"], ref)

@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from smdob.cli import main
+from smdob.cli.commands import agents_per_process
 from smdob.scenario import ScenarioError, build, load
 from smdob.scenario.explicit import explicit_form
 
@@ -203,3 +204,26 @@ def test_a_bad_draw_is_one_error_naming_its_key(x0, needle, tmp_path, capsys):
     assert main(["scenario", "expand", str(path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0] and "Traceback" not in err[0]
+
+
+@pytest.mark.parametrize(
+    "value, n, cores, want",
+    [
+        ("auto", 100, 2, 50),
+        ("auto", 101, 2, 51),
+        ("auto", 4, 2, 2),
+        ("auto", 1, 8, 1),
+        ("auto", 5, 1, 5),
+        ("3", 4, 2, 3),
+    ],
+)
+def test_agents_per_process_auto_is_one_controller_process_per_core(value, n, cores, want):
+    k = agents_per_process(value, n, cores)
+    assert k == want
+    assert -(-n // k) <= cores or value != "auto"  # never more controller processes than cores
+
+
+@pytest.mark.parametrize("value", ["0", "-2", "two", ""])
+def test_bad_agents_per_process_is_a_one_line_error(value):
+    with pytest.raises(ScenarioError, match=rf"--agents-per-process {value}: expected a number >= 1 or auto"):
+        agents_per_process(value, 4, 2)

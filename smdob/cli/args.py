@@ -67,10 +67,10 @@ def _add_run(sub) -> None:
     run.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
     run.add_argument(
         "--agents-per-process",
-        type=int,
-        default=1,
-        metavar="K",
-        help="followers hosted by each controller process (default 1)",
+        default="1",
+        metavar="K|auto",
+        help="followers hosted by each controller process (default 1; auto: one controller process per core, "
+        "the followers split evenly, consecutive ones together)",
     )
     run.add_argument("--zenoh-config", help="a zenoh json5 configuration for every process")
     run.add_argument(

@@ -106,6 +106,22 @@ def agents_of(text: str, n: int) -> list[int]:
     return [a - 1 for a in agents]
 
 
+def agents_per_process(value, n: int, cores: int) -> int:
+    """``--agents-per-process``: a number >= 1, or ``auto``: as many controller processes as
+    cores (measured with 100 followers at 20 Hz on 2 cores: two processes of 50 held real
+    time and tracked within 1.1x of smdob sim, one of 100 held it but lost the loop, four
+    of 25 missed most deadlines), so ``ceil(n / cores)`` followers each."""
+    if value == "auto":
+        return max(1, -(-n // max(1, cores)))
+    try:
+        k = int(value)
+    except (TypeError, ValueError):
+        k = 0
+    if k < 1:
+        raise ScenarioError(f"--agents-per-process {value}: expected a number >= 1 or auto")
+    return k
+
+
 def run_process(args) -> int:
     import zenoh
 
@@ -184,8 +200,7 @@ def run_networked(args) -> int:
     from ..results.replay import trajectories_from_recording
 
     sc = load_quiet(args.scenario, with_duration(args))
-    if args.agents_per_process < 1:
-        raise ScenarioError("--agents-per-process: must be >= 1")
+    args.agents_per_process = agents_per_process(args.agents_per_process, sc.n, os.cpu_count() or 1)
     if sc.network is not None and args.lockstep:
         raise ScenarioError(
             "--lockstep: a [network] table needs real time (lockstep waits for every message); "
