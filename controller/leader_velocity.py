@@ -54,6 +54,12 @@ class LeaderVelocityEstimator(Stateful):
             self.w[...] = w0
             self.started = True
 
+    def kernel_args(self) -> tuple:
+        """``(w, h beta, degree, implicit)``: what the Cao-Ren kernel takes besides the
+        disagreement, for a compiled loop that steps ``w`` in place."""
+        self.started = True
+        return self.w, self.h * self._beta, self._degree, self._implicit
+
     def step(self, disagreement: np.ndarray) -> np.ndarray:
         """Advance on ``sum_j a_ij (w_i - w_j) + b_i (w_i - v0)``; return the new ``w``."""
         self.started = True

@@ -82,6 +82,15 @@ class Protocol(Stateful):
     def step(self, x, v, ex, evc, v_ff) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def kernel_records(self) -> tuple:
+        """``(state, params)``: the records the step kernel updates and reads (a compiled
+        loop over ticks calls the kernel on them); ``(None, scalars)`` for ``none``."""
+        return getattr(self, "_state", None), getattr(self, "_params", self._protocol_scalars)
+
+    def mark_started(self) -> None:
+        """A compiled loop stepped this object: the next step is not a first step."""
+        self._started = True
+
 
 class NoObserverProtocol(Protocol):
     """Consensus tracking with no observer: ``vr = -H - k ev`` (the baseline)."""

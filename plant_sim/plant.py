@@ -104,6 +104,19 @@ class Plant(Stateful):
             self._table_tick = start = tick
         return tick - start
 
+    def exogenous(self, tick: int) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The tables that hold ``tick``: ``(offset, end, e, x0, v0, dh)``, ``offset`` its row
+        and ``end`` the first tick past them; ``e`` the disturbances on RK4's stage grid
+        (row ``2 substeps (tick - start)`` is the tick's), ``x0``, ``v0`` the leader and
+        ``dh`` the unmatched disturbance at each tick.  For a compiled loop over ticks."""
+        off = self._table(tick)
+        return off, tick - off + self._chunk, self._e, self._x0, self._v0, self._dh_tick
+
+    def advance_to(self, tick: int, u: np.ndarray) -> None:
+        """A compiled loop stepped :attr:`y` up to ``tick`` in place, the last input applied
+        being ``u``: take over its tick and input."""
+        self.tick, self.u = int(tick), np.array(u, dtype=float)
+
     def leader_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Leader position and velocity ``(x0, v0)`` at the current tick, each (m,)."""
         off = self._table(self.tick)

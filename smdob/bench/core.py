@@ -69,17 +69,20 @@ def run_bench(paper_path, repeat: int = 5, quick: bool = False) -> int:
     first = time.perf_counter() - t0
     ours, _ = _median_wall(lambda: simulate(sc), repeat)
     ours_b, _ = _median_wall(lambda: simulate(sc_b), repeat)
+    py_b, _ = _median_wall(lambda: simulate(sc_b, engine="python"), max(1, min(repeat, 3)))
     base_runs = max(1, min(repeat, 3))
     holder = {}
     base, _ = _median_wall(lambda: holder.setdefault("x", run_baseline(sc_b)), base_runs)
     agree = float(np.abs(holder["x"]["x"] - simulate(sc_b).x).max())
     del tr_first
 
-    print("\n1. paper scenario wall time")
+    print("\n1. paper scenario wall time (the loop, compiled over ticks unless said)")
     print(f"  smdob sim, estimated v0 (default)  {ours:8.3f} s   (first run, with kernel load: {first:.3f} s)")
     print(f"  smdob sim, broadcast v0, euler     {ours_b:8.3f} s")
+    print(f"  the same, engine=python            {py_b:8.3f} s   (the step objects from Python, tick by tick)")
     print(f"  straightforward baseline           {base:8.3f} s   (broadcast v0, euler, median of {base_runs})")
-    print(f"  speed-up over the baseline         {base / ours_b:8.2f} x   (target >= 3)")
+    print(f"  compiled / baseline                {ours_b / base:8.3f}     (target <= 0.05)")
+    print(f"  engine=python / baseline           {py_b / base:8.3f}")
     print(f"  largest |x| difference, smdob vs baseline: {agree:.2e}")
 
     print("\n2. Theorem 11 controller step, explicit Euler (random inputs; section 3 has every scheme)")
@@ -91,7 +94,26 @@ def run_bench(paper_path, repeat: int = 5, quick: bool = False) -> int:
         )
     print("  target: >= 2,000,000 agent-steps/s for the 1000-agent batch")
     _schemes(sc, quick)
+    _many(paper_path.parent / "ring1000.toml", quick)
     return 0
+
+
+def _many(ring_path, quick: bool) -> None:
+    """4. The loop at scale: the 1000-follower ring, a few seconds, agent-steps per second."""
+    seconds = 1.0 if quick else 2.0
+    print(f"\n4. {ring_path.name}: 1000 followers, {seconds:g} s at 1 kHz, recorded every 10th tick, loop only")
+    for scheme in ("euler", "implicit"):
+        sc = load(ring_path, [f"duration_s={seconds}", f"controller.scheme={scheme}"])
+        simulate(load(ring_path, ["duration_s=0.01", f"controller.scheme={scheme}"]), 10)  # kernels loaded
+        wall = {}
+        for engine in ("compiled", "python"):
+            wall[engine], _ = _median_wall(lambda e=engine, s=sc: simulate(s, 10, engine=e), 1 if quick else 3)
+        steps = sc.n * sc.ticks
+        print(
+            f"  {scheme:9s} compiled {wall['compiled']:6.2f} s ({steps / wall['compiled']:11,.0f} agent-steps/s), "
+            f"python {wall['python']:6.2f} s ({steps / wall['python']:11,.0f})"
+        )
+    print("  target: >= 5,000,000 agent-steps/s")
 
 
 def _schemes(sc, quick: bool) -> None:

@@ -34,6 +34,11 @@ class RunningStats:
             self._hi = np.ascontiguousarray(np.broadcast_to(np.asarray(sat["u_max"], dtype=float), shape))
         self._none = np.zeros(shape)
 
+    def kernel_args(self) -> tuple:
+        """The sums as :func:`state_sums` and :func:`tick_sums` take them, for a compiled loop."""
+        return (True, self.tail0, self.ex2, self.ex_n, self.ex_max, self.ev2, self.est2, self.est_n,
+                self.clip_tail, self.known_tail, self.totals, self._none)  # fmt: skip
+
     @property
     def peak(self) -> float:
         """The largest |x| or |v| at any tick (NaN once anything was not finite)."""

@@ -18,23 +18,32 @@ from controller import make_protocol
 from ..results.running import RunningStats
 from ..results.trajectories import Trajectories, with_exogenous
 from ..scenario import Scenario, build_plant
+from .compiled import CompiledLoop
+
+ENGINES = ("compiled", "python")
 
 
-def simulate(sc: Scenario, record_every: int = 1) -> Trajectories:
+def simulate(sc: Scenario, record_every: int = 1, engine: str = "compiled") -> Trajectories:
     """Run the scenario's closed loop in virtual time and record it, every tick or (a
     divisor of the ticks) every ``record_every``-th: then the summary's figures come from
     full-rate running sums (:class:`smdob.results.running.RunningStats`), and memory is
     bounded by the recording, not by n x ticks.
 
+    ``engine``: ``compiled`` runs the ticks in one compiled loop a table chunk at a time
+    (:mod:`smdob.sim.compiled`); ``python`` steps the objects from Python, tick by tick
+    (the reference: the two agree bit for bit).
+
     A run that leaves ``metrics.divergence_bound`` (or turns non-finite) stops within
     64 ticks; ``ticks_run`` says where.  numpy's overflow warnings on the way there
     are silenced: the divergence is reported, not warned about.
     """
+    if engine not in ENGINES:
+        raise ValueError(f"engine: expected one of {', '.join(ENGINES)}, got {engine!r}")
     with np.errstate(over="ignore", invalid="ignore"):
-        return _simulate(sc, record_every)
+        return _simulate(sc, record_every, engine)
 
 
-def _simulate(sc: Scenario, every: int) -> Trajectories:
+def _simulate(sc: Scenario, every: int, engine: str) -> Trajectories:
     wall0 = time.perf_counter()
     n, m, ticks = sc.n, sc.m, sc.ticks
     graph = sc.graph
@@ -60,6 +69,13 @@ def _simulate(sc: Scenario, every: int) -> Trajectories:
 
     if estimated:
         lve.start(np.where(pinned, plant.leader_state()[1], sc.v0))  # own velocity, or v0 if pinned
+    recs = (rec_x, rec_v, rec_vr, rec_u, rec_s, rec_dhh, rec_w)
+    if engine == "compiled":
+        start = sc.protocol.init == "measured" and not proto.started
+        k = CompiledLoop(sc, plant, proto, lve if estimated else None, graph, recs, stats, every, start).run(
+            ticks, bound
+        )
+        return _finish(sc, plant, recs, stats, k, rows, wall0, every)
     k = 0
     for k in range(ticks):
         x, v = plant.x, plant.v
@@ -92,9 +108,15 @@ def _simulate(sc: Scenario, every: int) -> Trajectories:
             break  # diverged (NaN fails the comparison too)
     else:
         k = ticks
-    if k == ticks:
+    return _finish(sc, plant, recs, stats, k, rows, wall0, every)
+
+
+def _finish(sc, plant, recs, stats, k: int, rows: int, wall0: float, every: int) -> Trajectories:
+    """The last state (a run that finished), then the exogenous signals and the actuator's
+    clipping, vectorised after the loop."""
+    rec_x, rec_v = recs[0], recs[1]
+    if k == sc.ticks:
         rec_x[rows], rec_v[rows] = plant.x, plant.v
         if stats is not None:
             stats.state(k, plant.x, plant.v, *plant.leader_state())
-    # the exogenous signals and the actuator's clipping, vectorised after the loop
-    return with_exogenous(sc, rec_x, rec_v, rec_vr, rec_u, rec_s, rec_dhh, rec_w, k, wall0, every, stats)
+    return with_exogenous(sc, *recs, k, wall0, every, stats)

@@ -1,0 +1,195 @@
+"""The in-process closed loop compiled over ticks (``smdob sim``'s default engine).
+
+:func:`smdob.sim.runner.simulate` with ``engine="python"`` steps the objects tick by tick
+from Python; here one compiled call runs a whole table chunk of ticks (up to 2048): the
+leader-velocity estimator, the brackets, the protocol, eq. (20)'s saturation, the plant's
+RK4 and the recording, calling the same compiled per-element kernels in the same order
+on the same records.  So the two engines agree bit for bit (tested), and so does lockstep
+over zenoh, which runs the step objects.  Python runs once a chunk: the exogenous tables.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from numba import njit
+
+from controller import kernels, make_protocol
+from plant_sim.dynamics import VanDerPol
+from plant_sim.integrator import rk4_period as kernels_rk4
+
+from ..results.running import state_sums, tick_sums
+
+NONE, THEOREM7, THEOREM11 = 0, 1, 2
+KINDS = {"none": NONE, "theorem7": THEOREM7, "theorem11": THEOREM11}
+
+
+@njit(cache=True, inline="always")
+def drift_into(inp, coeffs, drift):
+    """``fx = f(x, v)`` of eq. (38), ``(b - b c x x) v - a x`` (0 for the double integrator)."""
+    a, b, bc = coeffs
+    n, m = inp.x.shape
+    for i in range(n):
+        for j in range(m):
+            x, v = inp.x[i, j], inp.v[i, j]
+            inp.fx[i, j] = (b[i, j] - bc[i, j] * x * x) * v - a[i, j] * x if drift else 0.0
+
+
+@njit(cache=True, inline="always")
+def protocol_step(kind, inp, first, outs, records):
+    """The protocol's kernel on ``inp``; returns ``(vr, sliding)``."""
+    st7, par7, st11, par11, scalars = records
+    out2, out3 = outs
+    if kind == THEOREM11:
+        kernels.theorem11_step(inp, st11, par11, first, out3)  # (22)-(33)
+        return out3.command, out3.sliding
+    if kind == THEOREM7:
+        kernels.theorem7_step(inp, st7, par7, first, out2)  # (7)-(16)
+    else:
+        kernels.none_step(inp, scalars, out2)  # the baseline
+    return out2.command, out2.sliding
+
+
+@njit(cache=True, inline="always")
+def saturate(vr, clip, lo, hi, u):
+    """``u = clip(vr, lo, hi)``, eq. (20), as ``np.maximum`` then ``np.minimum`` (NaN stays)."""
+    n, m = vr.shape
+    for i in range(n):
+        for j in range(m):
+            c = vr[i, j]
+            if clip:
+                c = c if not c < lo[i, j] else lo[i, j]
+                c = c if not c > hi[i, j] else hi[i, j]
+            u[i, j] = c
+
+
+@njit(cache=True, inline="always")
+def outside(y, bound):
+    """Whether some state left ``bound`` (or is not finite)."""
+    n, m = y.shape[1], y.shape[2]
+    for i in range(n):
+        for j in range(m):
+            if not (abs(y[0, i, j]) <= bound and abs(y[1, i, j]) <= bound):
+                return True
+    return False
+
+
+@njit(cache=True)
+def closed_loop(k0, k1, flags, plant, tables, graph, lve, inp, outs, recs, stats, records):
+    """Ticks ``k0 .. k1 - 1`` of the loop of :func:`smdob.sim.runner.simulate`; returns the
+    first tick not run (``k1``, or where the divergence check stopped it)."""
+    every, bound, kind, start, estimated, drift, clip = flags
+    y, e, base_stride, substeps, hs, coeffs, lo, hi, u = plant
+    off, x0s, v0s, dhs = tables
+    pin, indptr, indices, weights = graph
+    w, d_buf, lve_step, degree, implicit = lve
+    rec_x, rec_v, rec_vr, rec_u, rec_s, rec_dhh, rec_w = recs
+    use_stats, tail0, ex2, ex_n, ex_max, ev2, est2, est_n, clip_tail, known_tail, totals, zero = stats
+    a, b, bc = coeffs
+    n = inp.x.shape[0]
+    for k in range(k0, k1):
+        row, keep, r = k - k0 + off, k % every == 0, k // every
+        x0, v0 = x0s[row], v0s[row]
+        inp.x[:, :] = y[0]
+        inp.v[:, :] = y[1]
+        if keep:
+            rec_x[r], rec_v[r] = y[0], y[1]
+        if use_stats:
+            state_sums(y[0], y[1], x0, v0, k >= tail0, ex2, ex_n, ex_max, ev2, totals)
+        if estimated:  # the estimate before this step's update feeds (7)/(29)
+            inp.v_ff[:, :] = w
+            if keep:
+                rec_w[r] = w
+            kernels.disagreement_step(inp.v_ff, v0, pin, indptr, indices, weights, d_buf)
+            kernels.cao_ren_step(w, d_buf, lve_step, degree, implicit)  # Cao-Ren estimate
+        else:
+            for i in range(n):
+                inp.v_ff[i, :] = v0
+        kernels.disagreement_step(inp.x, x0, pin, indptr, indices, weights, inp.ex)  # bracket of (7)/(29)
+        kernels.disagreement_step(inp.v, v0, pin, indptr, indices, weights, inp.evc)  # bracket of (9)/(31)
+        drift_into(inp, coeffs, drift)
+        vr, sliding = protocol_step(kind, inp, start and k == 0, outs, records)
+        dh_hat = outs[1].dh_hat
+        if use_stats:
+            est = kind == THEOREM11 and k >= tail0
+            tick_sums(vr, lo, hi, dh_hat if est else zero, dhs[row], k >= tail0, est, clip_tail, known_tail,
+                      est2, est_n, totals)  # fmt: skip
+        saturate(vr, clip, lo, hi, u)
+        kernels_rk4(y, e, base_stride * row, substeps, hs, u, a, b, bc)  # eq. (19)
+        if keep:
+            rec_vr[r], rec_u[r], rec_s[r] = vr, u, sliding
+            if kind == THEOREM11:
+                rec_dhh[r] = dh_hat
+        if k % 64 == 63 and outside(y, bound):
+            return k + 1  # diverged (NaN fails the comparison too)
+    return k1
+
+
+def dummies(sc, m: int):
+    """Records of the right types for the protocols a run does not use (the compiled loop
+    takes all three kinds' records, so that one compiled version serves every run)."""
+    out = {}
+    for kind in ("theorem7", "theorem11"):
+        params = dataclasses.replace(sc.protocol, protocol=kind)
+        out[kind] = make_protocol(params, lambda x, v: np.zeros_like(x), (1, m)).kernel_records()
+    return out
+
+
+class CompiledLoop:
+    """The arguments of :func:`closed_loop` for one run, built once; :meth:`run` drives it
+    chunk by chunk."""
+
+    def __init__(self, sc, plant, proto, lve, graph, recs, stats, every: int, start: bool):
+        n, m = sc.n, sc.m
+        self.sc, self.plant, self.proto, self.every, self.start = sc, plant, proto, every, start
+        z = np.zeros((n, m))
+        self.u = z.copy()  # the applied input of the last tick run
+        self.inp = kernels.Inputs(z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), z.copy())
+        self.outs = (kernels.Outputs(z.copy(), z.copy()), kernels.Theorem11Outputs(z.copy(), z.copy(), z.copy()))
+        sat = sc.plant.saturation.describe()
+        self.clip = sat["kind"] != "none"
+        lo = -np.asarray(sat["u_min"], dtype=float) if self.clip else -np.inf
+        hi = np.asarray(sat["u_max"], dtype=float) if self.clip else np.inf
+        self.lo = np.ascontiguousarray(np.broadcast_to(lo, (n, m)))
+        self.hi = np.ascontiguousarray(np.broadcast_to(hi, (n, m)))
+        self.coeffs = plant.dynamics.coefficients(n, m)
+        self.drift = isinstance(plant.dynamics, VanDerPol)
+        self.graph = (graph.pinning, graph.indptr, graph.indices, graph.weights)
+        if lve is not None:
+            w, step, degree, implicit = lve.kernel_args()
+            self.lve = (w, z.copy(), step, degree, implicit)
+        else:
+            self.lve = (z.copy(), z.copy(), 0.0, np.ones(n), False)
+        empty = np.zeros((1, n, m))
+        self.recs = tuple(empty if r is None else r for r in recs)
+        self.stats = stats.kernel_args() if stats is not None else (False, 0, *[np.zeros(n)] * 8, np.zeros(3), z)
+        d = dummies(sc, m)
+        kind = sc.protocol.protocol
+        st, par = proto.kernel_records()
+        st7, par7 = (st, par) if kind == "theorem7" else d["theorem7"]
+        st11, par11 = (st, par) if kind == "theorem11" else d["theorem11"]
+        scalars = par if kind == "none" else par.scalars
+        self.records = (st7, par7, st11, par11, scalars)
+        self.kind = KINDS[kind]
+
+    def run(self, ticks: int, bound: float) -> int:
+        """Run every tick (or until the divergence check stops); returns the ticks run."""
+        plant, k = self.plant, 0
+        while k < ticks:
+            off, end, e, x0s, v0s, dhs = plant.exogenous(k)
+            # one layout whatever the leader's kind, so that one compiled version serves
+            x0s, v0s, dhs = (np.ascontiguousarray(a, dtype=np.float64) for a in (x0s, v0s, dhs))
+            k1 = min(end, ticks)
+            flags = (self.every, float(bound), self.kind, self.start, self.sc.estimated, self.drift, self.clip)
+            state = (plant.y, e, 2 * plant.substeps, plant.substeps, plant.hs, self.coeffs, self.lo, self.hi, self.u)
+            got = closed_loop(
+                k, k1, flags, state, (off, x0s, v0s, dhs), self.graph, self.lve, self.inp, self.outs, self.recs,
+                self.stats, self.records,
+            )  # fmt: skip
+            plant.advance_to(got, self.u)
+            self.proto.mark_started()
+            if got < k1:
+                return got
+            k = k1
+        return k

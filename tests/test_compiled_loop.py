@@ -1,0 +1,53 @@
+"""Issue 12: the in-process loop compiled over ticks (``engine="compiled"``, the default)
+against the objects stepped from Python (``engine="python"``), bit for bit: every recorded
+array, for every protocol, both leader-velocity modes, with and without saturation, the
+observer schemes, a recording stride, across table chunks and through a divergence."""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+import pytest
+
+from smdob.results.metrics import summarize
+from smdob.scenario import load
+from smdob.sim.runner import simulate
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+PAPER = ROOT / "scenarios" / "paper.toml"
+RING = ROOT / "scenarios" / "ring1000.toml"
+
+CASES = {
+    "theorem11 estimated implicit": (PAPER, ["duration_s=3.0"]),
+    "theorem11 broadcast euler": (PAPER, ["duration_s=3.0", 'controller.leader_velocity="broadcast"',
+                                          'controller.scheme="euler"']),
+    "theorem11 substeps, no saturation": (PAPER, ["duration_s=3.0", 'controller.scheme="substeps"',
+                                                  "plant.saturation=false"]),
+    "theorem7": (PAPER, ["duration_s=3.0", 'controller.protocol="theorem7"']),
+    "none, broadcast": (PAPER, ["duration_s=3.0", 'controller.protocol="none"',
+                                'controller.leader_velocity="broadcast"']),
+    "theorem11, zero start": (PAPER, ["duration_s=3.0", 'controller.init="zeros"']),
+    "ring of 60, drawn values, chunks of 2048 ticks": (RING, ["graph.generate.agents=60", "duration_s=5.0"]),
+    "diverging: eq. (24) as printed": (PAPER, ["duration_s=3.0", 'controller.eso_sign="paper"',
+                                               'controller.scheme="euler"']),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("every", [1, 5])
+def test_the_compiled_loop_equals_the_python_loop_bit_for_bit(case, every):
+    path, overrides = CASES[case]
+    sc = load(path, overrides)
+    a, b = simulate(sc, every, engine="python"), simulate(sc, every)
+    assert a.ticks_run == b.ticks_run
+    for name, arr in a.arrays().items():
+        assert np.array_equal(arr, b.arrays()[name], equal_nan=True), name
+    sa, sb = summarize(sc, a), summarize(sc, b)
+    sa.pop("wall_s"), sb.pop("wall_s")
+    assert sa == sb
+
+
+def test_an_unknown_engine_is_refused_by_name():
+    with pytest.raises(ValueError, match="engine: expected one of compiled, python, got 'numba'"):
+        simulate(load(PAPER, ["duration_s=0.1"]), engine="numba")
