@@ -20,6 +20,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, typeof
 
+from . import laws, schemes
+from .cache import drop_stale
 from .laws import sgn
 from .schemes import (
     cao_ren_implicit,
@@ -32,6 +34,8 @@ from .schemes import (
     smeso_implicit,
     smeso_substeps,
 )
+
+drop_stale(__file__, [__file__, laws.__file__, schemes.__file__])  # before any kernel loads its cache
 
 
 class ObserverParams(NamedTuple):

@@ -51,3 +51,27 @@ def test_the_compiled_loop_equals_the_python_loop_bit_for_bit(case, every):
 def test_an_unknown_engine_is_refused_by_name():
     with pytest.raises(ValueError, match="engine: expected one of compiled, python, got 'numba'"):
         simulate(load(PAPER, ["duration_s=0.1"]), engine="numba")
+
+
+def test_a_cache_index_older_than_a_source_it_depends_on_is_dropped(tmp_path):
+    """numba keys a cached function on its own file only: an index older than a callee's
+    source is removed before anything loads it (controller/cache.py)."""
+    import os
+
+    from controller.cache import drop_stale
+
+    module, callee = tmp_path / "loop.py", tmp_path / "laws.py"
+    cache = tmp_path / "__pycache__"
+    cache.mkdir()
+    for p in (module, callee):
+        p.write_text("x = 1\n")
+    fresh, other = cache / "loop.closed_loop-3.py311.nbi", cache / "laws.sig-1.py311.nbi"
+    for p in (fresh, other):
+        p.write_bytes(b"index")
+    os.utime(module, (1000, 1000))
+    os.utime(callee, (2000, 2000))
+    os.utime(fresh, (3000, 3000))
+    assert drop_stale(str(module), [str(module), str(callee)]) == 0 and fresh.exists()
+    os.utime(callee, (4000, 4000))  # the callee edited after the loop was cached
+    assert drop_stale(str(module), [str(module), str(callee)]) == 1
+    assert not fresh.exists() and other.exists()  # another module's index is not touched

@@ -15,11 +15,19 @@ import dataclasses
 import numpy as np
 from numba import njit
 
-from controller import kernels, make_protocol
+from controller import kernels, laws, make_protocol, schemes
+from controller.cache import drop_stale
+from plant_sim import integrator
 from plant_sim.dynamics import VanDerPol
 from plant_sim.integrator import rk4_period as kernels_rk4
 
+from ..results import running
 from ..results.running import state_sums, tick_sums
+
+# The loop compiles every kernel it calls into itself: its cache goes when any of them changes.
+drop_stale(
+    __file__, [__file__, kernels.__file__, laws.__file__, schemes.__file__, integrator.__file__, running.__file__]
+)
 
 NONE, THEOREM7, THEOREM11 = 0, 1, 2
 KINDS = {"none": NONE, "theorem7": THEOREM7, "theorem11": THEOREM11}
