@@ -76,15 +76,17 @@ def _sta_tail_error(h, c1, c2, amp, omega, phase, t_conv, t_tail):
     """
     obs = SlidingModeDO(SmdobParams(c1, c2), 1.0 / h, (1, 1))
     n_conv, n_tail = int(round(t_conv / h)), int(round(t_tail / h))
-    d = lambda t: float(np.sum(amp * np.sin(omega * t + phase)))  # noqa: E731
-    big_d = lambda t: float(np.sum(-amp / omega * np.cos(omega * t + phase)))  # antiderivative
+    # d and its antiderivative at every tick, evaluated at once (per tick they cost 3x the step)
+    ts = np.arange(n_conv + n_tail + 1) * h
+    wt = omega[:, None] * ts + phase[:, None]
+    d = (amp[:, None] * np.sin(wt)).sum(axis=0)
+    big_d = (-amp[:, None] / omega[:, None] * np.cos(wt)).sum(axis=0)  # antiderivative
     sx, worst = np.zeros((1, 1)), 0.0
     for k in range(n_conv + n_tail):
-        t = k * h
         d_hat = obs.step(sx)[0, 0]
         if k >= n_conv:
-            worst = max(worst, abs(d_hat - d(t)))
-        sx = sx + (h * d_hat - (big_d(t + h) - big_d(t)))
+            worst = max(worst, abs(d_hat - d[k]))
+        sx[0, 0] += h * d_hat - (big_d[k + 1] - big_d[k])
     return worst
 
 
