@@ -11,72 +11,15 @@ from __future__ import annotations
 
 import time
 
-import numba
 import numpy as np
 
 from controller import make_protocol
 
 from ...results.trajectories import Trajectories, with_exogenous
 from ...scenario import Scenario, build_plant
+from .brackets import brackets
+from .compiled import SteadyTicks
 from .schedule import Schedule, make_schedule
-
-
-# -- the fast implementation -----------------------------------------------------------
-@numba.njit(cache=True)
-def _brackets(
-    rec_x,
-    rec_v,
-    rec_x0,
-    rec_v0,
-    estimate_by_seq,
-    w_own,
-    own_sample,
-    leader_sample,
-    pinned,
-    nbr_sample,
-    nbr_row,
-    nbr_agent,
-    nbr_w,
-    pin_w,
-    est_sample,
-    nbr_w_est,
-    pin_w_est,
-    estimated,
-    own_x,
-    own_v,
-    lead_v,
-    ex,
-    evc,
-    ew,
-):  # pragma: no cover - compiled
-    """Every follower's brackets of eqs. (7)/(29) and (9)/(31), and of the Cao-Ren
-    estimator, from the samples it holds: ``rec_x[own_sample[i], i]`` its own state,
-    ``rec_x[nbr_sample[e], nbr_agent[e]]`` the neighbour state of link e (row
-    ``nbr_row[e]``), ``rec_x0[leader_sample[i]]`` the leader's,
-    ``estimate_by_seq[est_sample[e], nbr_agent[e]]`` a neighbour's estimate, ``w_own``
-    the follower's own estimate; weights ``nbr_w``/``pin_w`` (state) and
-    ``nbr_w_est``/``pin_w_est`` (estimate).  Writes ``own_x``, ``own_v``, ``lead_v`` (the
-    samples used) and the brackets ``ex``, ``evc``, ``ew``.  The arithmetic, in order, of
-    :meth:`controller.Graph.row_disagreement`, so the two agree bit for bit."""
-    n, m = own_x.shape
-    for i in range(n):
-        for j in range(m):
-            xi, vi = rec_x[own_sample[i], i, j], rec_v[own_sample[i], i, j]
-            own_x[i, j], own_v[i, j] = xi, vi
-            lead_v[i, j] = rec_v0[leader_sample[i], j] if leader_sample[i] >= 0 else 0.0
-            if pinned[i]:
-                ex[i, j] = pin_w[i] * (xi - rec_x0[leader_sample[i], j])
-                evc[i, j] = pin_w[i] * (vi - rec_v0[leader_sample[i], j])
-                ew[i, j] = pin_w_est[i] * (w_own[i, j] - rec_v0[leader_sample[i], j]) if estimated else 0.0
-            else:
-                ex[i, j], evc[i, j], ew[i, j] = 0.0, 0.0, 0.0
-    for e in range(nbr_sample.shape[0]):
-        i, a = nbr_row[e], nbr_agent[e]
-        for j in range(m):
-            ex[i, j] += nbr_w[e] * (own_x[i, j] - rec_x[nbr_sample[e], a, j])
-            evc[i, j] += nbr_w[e] * (own_v[i, j] - rec_v[nbr_sample[e], a, j])
-            if estimated:
-                ew[i, j] += nbr_w_est[e] * (w_own[i, j] - estimate_by_seq[est_sample[e], a, j])
 
 
 def _step_rows(proto, x, v, ex, evc, v_ff, first, active):
@@ -181,6 +124,8 @@ class _Loop:
         self.first_step = int(s.min())
         self.last_start = int(r[r < T].max()) if (r < T).any() else -1
         self.last_start_step = int(s[s < T].max()) if (s < T).any() else T
+        self.sc = sc
+        self.compiled = SteadyTicks(self)
 
     def _start_estimates(self, k: int) -> None:
         """The measured start of the estimate of every follower ready at tick k."""
@@ -204,69 +149,88 @@ class _Loop:
             self.rec_w[k] = np.where(act[:, None], v_ff, np.nan)
 
     def run(self) -> int:
-        """Run every tick (stopping early when the plant diverges); the ticks run."""
+        """Run every tick (stopping early when the plant diverges); the ticks run.  Runs of
+        steady ticks (every follower active, none starting, nominal weights) within one
+        plant table chunk go to the compiled :func:`.compiled.steady_ticks`, the rest
+        tick by tick (:meth:`tick`)."""
+        T, plant = self.ticks, self.plant
+        steady = self.steady_mask()
+        k = 0
+        while k < T:
+            if steady[k]:
+                off, end, e, x0s, v0s, _ = plant.exogenous(k)
+                stop = min(end, T)
+                k1 = k + 1
+                while k1 < stop and steady[k1]:
+                    k1 += 1
+                got = self.compiled.run(k, k1, off, e, x0s, v0s)
+                if got < k1:
+                    return got
+                k = k1
+                continue
+            if self.tick(k):
+                return k + 1
+            k += 1
+        self.rec_x[k], self.rec_v[k] = plant.x, plant.v
+        return k
+
+    def steady_mask(self) -> np.ndarray:
+        """The ticks :func:`.compiled.steady_ticks` may run."""
+        sched, T = self.sched, self.ticks
+        k = np.arange(T)
+        return (
+            sched.active.all(axis=1)
+            & ~sched.weights.any_stale.any(axis=1)
+            & (k > self.last_start_step)
+            & (k > self.last_start)
+            & (k >= self.first_step)
+        )
+
+    def tick(self, k: int) -> bool:
+        """Tick k from Python; returns whether the divergence check stopped the run."""
         sched, plant, proto, lve = self.sched, self.plant, self.proto, self.lve
-        T, estimated, theorem11 = self.ticks, self.estimated, self.theorem11
-        cols, safe, bound = self.cols, self.safe, self.bound
+        estimated, theorem11, cols = self.estimated, self.theorem11, self.cols
         rec_x, rec_v, rec_x0, rec_v0 = self.rec_x, self.rec_v, self.rec_x0, self.rec_v0
-        rec_vr, rec_u, rec_sliding = self.rec_vr, self.rec_u, self.rec_sliding
-        rec_dh_hat, rec_w = self.rec_dh_hat, self.rec_w
         own_x, own_v, lead_v, ex, evc, ew = self.own_x, self.own_v, self.lead_v, self.ex, self.evc, self.ew
         estimate_by_seq, w_seq = self.estimate_by_seq, sched.estimate_seq
-        own_sample, leader_sample = sched.own_sample, sched.leader_sample
-        nbr_sample, nbr_est_sample = sched.neighbour_sample, sched.neighbour_estimate_sample
-        nbr_row, nbr_agent, pinned = sched.neighbour_row, sched.neighbour_agent, sched.pinned
-        active, cmd_tick, fallback = sched.active, sched.command_tick, sched.fallback
-        weights, nominal = sched.weights.weights, sched.weights.nominal
-        first_step, last_start, last_start_step = self.first_step, self.last_start, self.last_start_step
-        all_active = active.all(axis=1)
-        row_stale = sched.weights.any_stale.any(axis=1)
-        any_fallback = fallback.any(axis=1)
-        k = 0
-        for k in range(T):
-            rec_x[k], rec_v[k] = plant.x, plant.v
-            rec_x0[k], rec_v0[k] = plant.leader_state()
-            if estimated and k <= last_start:
-                self._start_estimates(k)
-            if k >= first_step:
-                full = all_active[k]
-                act = active[k]
-                ws, ps, ww, pw = weights(k) if row_stale[k] else nominal
-                # fmt: off
-                _brackets(rec_x, rec_v, rec_x0, rec_v0, estimate_by_seq, lve.w if estimated else own_v,
-                          own_sample[k], leader_sample[k], pinned, nbr_sample[k], nbr_row, nbr_agent, ws, ps,
-                          nbr_est_sample[k], ww, pw, estimated, own_x, own_v, lead_v, ex, evc, ew)
-                # fmt: on
+        rec_x[k], rec_v[k] = plant.x, plant.v
+        rec_x0[k], rec_v0[k] = plant.leader_state()
+        if estimated and k <= self.last_start:
+            self._start_estimates(k)
+        if k >= self.first_step:
+            act = sched.active[k]
+            full = bool(act.all())
+            ws, ps, ww, pw = sched.weights.weights(k) if sched.weights.any_stale[k].any() else sched.weights.nominal
+            # fmt: off
+            brackets(rec_x, rec_v, rec_x0, rec_v0, estimate_by_seq, lve.w if estimated else own_v,
+                     sched.own_sample[k], sched.leader_sample[k], sched.pinned, sched.neighbour_sample[k],
+                     sched.neighbour_row, sched.neighbour_agent, ws, ps, sched.neighbour_estimate_sample[k], ww, pw,
+                     estimated, own_x, own_v, lead_v, ex, evc, ew)
+            # fmt: on
+            if estimated:
+                v_ff = lve.w.copy()
+                lve.step(ew)
+                if full:
+                    estimate_by_seq[w_seq[k], cols] = lve.w  # the estimates sent at tick k
+                else:
+                    lve.w[~act] = v_ff[~act]
+                    estimate_by_seq[w_seq[k][act], cols[act]] = lve.w[act]
+            else:
+                v_ff = lead_v.copy()
+            if full and k > self.last_start_step:
+                proto.set_started(True)
+                self.rec_vr[k] = proto.step(own_x, own_v, ex, evc, v_ff)
+                self.rec_sliding[k] = proto.sliding
+                if theorem11:
+                    self.rec_dh_hat[k] = proto.dh_hat
                 if estimated:
-                    v_ff = lve.w.copy()
-                    lve.step(ew)
-                    if full:
-                        estimate_by_seq[w_seq[k], cols] = lve.w  # the estimates sent at tick k
-                    else:
-                        lve.w[~act] = v_ff[~act]
-                        estimate_by_seq[w_seq[k][act], cols[act]] = lve.w[act]
-                else:
-                    v_ff = lead_v.copy()
-                if full and k > last_start_step:
-                    proto.set_started(True)
-                    vr, sliding, dh_hat = proto.step(own_x, own_v, ex, evc, v_ff), proto.sliding, proto.dh_hat
-                    rec_vr[k], rec_sliding[k] = vr, sliding
-                    if theorem11:
-                        rec_dh_hat[k] = dh_hat
-                    if estimated:
-                        rec_w[k] = v_ff
-                else:
-                    self._step_some(k, act, v_ff)
-            held = rec_vr[cmd_tick[k], cols]
-            if any_fallback[k]:
-                held = np.where(fallback[k][:, None], safe, rec_vr[np.maximum(cmd_tick[k], 0), cols])
-            plant.step(held)
-            rec_u[k] = plant.u
-            if k % 64 == 63 and not (np.abs(plant.x).max() <= bound and np.abs(plant.v).max() <= bound):
-                k += 1
-                break
-        else:
-            k = T
-        if k == T:
-            rec_x[k], rec_v[k] = plant.x, plant.v
-        return k
+                    self.rec_w[k] = v_ff
+            else:
+                self._step_some(k, act, v_ff)
+        cmd_tick, fallback = sched.command_tick[k], sched.fallback[k]
+        held = self.rec_vr[cmd_tick, cols]
+        if fallback.any():
+            held = np.where(fallback[:, None], self.safe, self.rec_vr[np.maximum(cmd_tick, 0), cols])
+        plant.step(held)
+        self.rec_u[k] = plant.u
+        return k % 64 == 63 and not (np.abs(plant.x).max() <= self.bound and np.abs(plant.v).max() <= self.bound)
