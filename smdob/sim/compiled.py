@@ -144,6 +144,28 @@ def dummies(sc, m: int):
     return out
 
 
+def protocol_records(sc, proto) -> tuple:
+    """``(st7, par7, st11, par11, scalars)`` for :func:`protocol_step`: the run's protocol's
+    own records, and dummies of the right types for the others."""
+    d = dummies(sc, sc.m)
+    kind = sc.protocol.protocol
+    st, par = proto.kernel_records()
+    st7, par7 = (st, par) if kind == "theorem7" else d["theorem7"]
+    st11, par11 = (st, par) if kind == "theorem11" else d["theorem11"]
+    return st7, par7, st11, par11, par if kind == "none" else par.scalars
+
+
+def saturation_bounds(sc) -> tuple[bool, np.ndarray, np.ndarray]:
+    """``(clip, lo, hi)`` of eq. (20) as full (n, m) arrays (+-inf without saturation)."""
+    n, m = sc.n, sc.m
+    sat = sc.plant.saturation.describe()
+    clip = sat["kind"] != "none"
+    lo = -np.asarray(sat["u_min"], dtype=float) if clip else -np.inf
+    hi = np.asarray(sat["u_max"], dtype=float) if clip else np.inf
+    full = (np.ascontiguousarray(np.broadcast_to(b, (n, m))) for b in (lo, hi))
+    return (clip, *full)
+
+
 class CompiledLoop:
     """The arguments of :func:`closed_loop` for one run, built once; :meth:`run` drives it
     chunk by chunk."""
@@ -155,12 +177,7 @@ class CompiledLoop:
         self.u = z.copy()  # the applied input of the last tick run
         self.inp = kernels.Inputs(z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), z.copy())
         self.outs = (kernels.Outputs(z.copy(), z.copy()), kernels.Theorem11Outputs(z.copy(), z.copy(), z.copy()))
-        sat = sc.plant.saturation.describe()
-        self.clip = sat["kind"] != "none"
-        lo = -np.asarray(sat["u_min"], dtype=float) if self.clip else -np.inf
-        hi = np.asarray(sat["u_max"], dtype=float) if self.clip else np.inf
-        self.lo = np.ascontiguousarray(np.broadcast_to(lo, (n, m)))
-        self.hi = np.ascontiguousarray(np.broadcast_to(hi, (n, m)))
+        self.clip, self.lo, self.hi = saturation_bounds(sc)
         self.coeffs = plant.dynamics.coefficients(n, m)
         self.drift = isinstance(plant.dynamics, VanDerPol)
         self.graph = (graph.pinning, graph.indptr, graph.indices, graph.weights)
@@ -172,14 +189,8 @@ class CompiledLoop:
         empty = np.zeros((1, n, m))
         self.recs = tuple(empty if r is None else r for r in recs)
         self.stats = stats.kernel_args() if stats is not None else (False, 0, *[np.zeros(n)] * 8, np.zeros(3), z)
-        d = dummies(sc, m)
-        kind = sc.protocol.protocol
-        st, par = proto.kernel_records()
-        st7, par7 = (st, par) if kind == "theorem7" else d["theorem7"]
-        st11, par11 = (st, par) if kind == "theorem11" else d["theorem11"]
-        scalars = par if kind == "none" else par.scalars
-        self.records = (st7, par7, st11, par11, scalars)
-        self.kind = KINDS[kind]
+        self.records = protocol_records(sc, proto)
+        self.kind = KINDS[sc.protocol.protocol]
 
     def run(self, ticks: int, bound: float) -> int:
         """Run every tick (or until the divergence check stops); returns the ticks run."""

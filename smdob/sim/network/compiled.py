@@ -9,12 +9,30 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from controller import kernels
+from controller import kernels, laws, schemes
+from controller.cache import drop_stale
+from plant_sim import integrator
 from plant_sim.dynamics import VanDerPol
 from plant_sim.integrator import rk4_period
 
-from ..compiled import KINDS, THEOREM11, drift_into, dummies, outside, protocol_step, saturate
+from .. import compiled as loop_helpers
+from ..compiled import (
+    KINDS,
+    THEOREM11,
+    drift_into,
+    outside,
+    protocol_records,
+    protocol_step,
+    saturate,
+    saturation_bounds,
+)
+from . import brackets as brackets_module
 from .brackets import brackets
+
+# It compiles the kernels, the helpers and the brackets into itself: its cache goes with any of them.
+drop_stale(
+    __file__, [__file__, *(m.__file__ for m in (kernels, laws, schemes, integrator, loop_helpers, brackets_module))]
+)
 
 
 @njit(cache=True)
@@ -74,10 +92,7 @@ class SteadyTicks:
         self.inp = kernels.Inputs(loop.own_x, loop.own_v, loop.ex, loop.evc, z.copy(), z.copy())
         self.outs = (kernels.Outputs(z.copy(), z.copy()), kernels.Theorem11Outputs(z.copy(), z.copy(), z.copy()))
         self.u = z.copy()
-        sat = sc.plant.saturation.describe()
-        clip = sat["kind"] != "none"
-        lo = np.ascontiguousarray(np.broadcast_to(-np.asarray(sat["u_min"], dtype=float) if clip else -np.inf, (n, m)))
-        hi = np.ascontiguousarray(np.broadcast_to(np.asarray(sat["u_max"], dtype=float) if clip else np.inf, (n, m)))
+        clip, lo, hi = saturation_bounds(sc)
         self.flags = (float(sc.divergence_bound), KINDS[sc.protocol.protocol], sc.estimated,
                       isinstance(plant.dynamics, VanDerPol), clip)  # fmt: skip
         self.fixed = (plant.dynamics.coefficients(n, m), lo, hi, self.u, np.ascontiguousarray(loop.safe, dtype=float))
@@ -98,12 +113,7 @@ class SteadyTicks:
             self.lve = (w, step, degree, implicit)
         else:
             self.lve = (z.copy(), 0.0, np.ones(n), False)
-        d = dummies(sc, m)
-        kind = sc.protocol.protocol
-        st, par = proto.kernel_records()
-        st7, par7 = (st, par) if kind == "theorem7" else d["theorem7"]
-        st11, par11 = (st, par) if kind == "theorem11" else d["theorem11"]
-        self.records = (st7, par7, st11, par11, par if kind == "none" else par.scalars)
+        self.records = protocol_records(sc, proto)
 
     def run(self, k0: int, k1: int, off: int, e, x0s, v0s) -> int:
         plant = self.plant
