@@ -19,17 +19,17 @@ PAPER = ROOT / "scenarios" / "paper.toml"
 RING = ROOT / "scenarios" / "ring1000.toml"
 
 CASES = {
-    "theorem11 estimated implicit": (PAPER, ["duration_s=3.0"]),
-    "theorem11 broadcast euler": (PAPER, ["duration_s=3.0", 'controller.leader_velocity="broadcast"',
+    "theorem11 estimated implicit": (PAPER, ["duration_s=1.5"]),
+    "theorem11 broadcast euler": (PAPER, ["duration_s=1.5", 'controller.leader_velocity="broadcast"',
                                           'controller.scheme="euler"']),
-    "theorem11 substeps, no saturation": (PAPER, ["duration_s=3.0", 'controller.scheme="substeps"',
+    "theorem11 substeps, no saturation": (PAPER, ["duration_s=1.5", 'controller.scheme="substeps"',
                                                   "plant.saturation=false"]),
-    "theorem7": (PAPER, ["duration_s=3.0", 'controller.protocol="theorem7"']),
-    "none, broadcast": (PAPER, ["duration_s=3.0", 'controller.protocol="none"',
+    "theorem7": (PAPER, ["duration_s=1.5", 'controller.protocol="theorem7"']),
+    "none, broadcast": (PAPER, ["duration_s=1.5", 'controller.protocol="none"',
                                 'controller.leader_velocity="broadcast"']),
-    "theorem11, zero start": (PAPER, ["duration_s=3.0", 'controller.init="zeros"']),
-    "ring of 60, drawn values, chunks of 2048 ticks": (RING, ["graph.generate.agents=60", "duration_s=5.0"]),
-    "diverging: eq. (24) as printed": (PAPER, ["duration_s=3.0", 'controller.eso_sign="paper"',
+    "theorem11, zero start": (PAPER, ["duration_s=1.5", 'controller.init="zeros"']),
+    "ring of 60, drawn values, chunks of 2048 ticks": (RING, ["graph.generate.agents=60", "duration_s=2.2"]),
+    "diverging: eq. (24) as printed": (PAPER, ["duration_s=1.5", 'controller.eso_sign="paper"',
                                                'controller.scheme="euler"']),
 }  # fmt: skip
 

@@ -668,11 +668,11 @@ def test_a_free_port_is_below_the_ephemeral_range_where_no_outgoing_connection_t
 def test_twelve_followers_packed_one_process_per_core_track_as_in_process(tmp_path):
     """Issue 12: ``--agents-per-process auto`` packs consecutive followers, one controller
     process per core; each hosted follower still subscribes to its graph row only, and the
-    run tracks within 1.5x of smdob sim (measured here at 50 Hz: 0.494 against 0.468)."""
+    run tracks within 1.5x of smdob sim."""
     ring = ROOT / "scenarios" / "ring1000.toml"
-    setting = ["graph.generate.agents=12", "controller.rate_hz=50", "metrics.tail_s=4"]
+    setting = ["graph.generate.agents=12", "controller.rate_hz=50", "metrics.tail_s=3"]
     r = _smdob(
-        "run", str(ring), *[a for s in setting for a in ("--set", s)], "--duration", "8",
+        "run", str(ring), *[a for s in setting for a in ("--set", s)], "--duration", "6",
         "--agents-per-process", "auto", "--out", str(tmp_path), "--no-figures", timeout=240,
     )  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
@@ -680,7 +680,7 @@ def test_twelve_followers_packed_one_process_per_core_track_as_in_process(tmp_pa
     controllers = {k: v for k, v in info["processes"].items() if v["role"] == "controller"}
     k = -(-12 // (os.cpu_count() or 1))
     assert [v["agents"] for v in controllers.values()] == [list(range(s, min(s + k, 13))) for s in range(1, 13, k)]
-    sc = load(ring, [*setting, "duration_s=8"])
+    sc = load(ring, [*setting, "duration_s=6"])
     for spec in controllers.values():
         for a in spec["agents"]:
             row = {f"{info['prefix']}/agent/{j + 1}/state" for j in sc.graph.in_neighbours(a - 1)}

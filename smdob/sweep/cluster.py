@@ -46,7 +46,7 @@ class DaskRunner:
             )
             scheduler = self.cluster.scheduler_address
         try:
-            self.client = Client(scheduler, timeout=5)
+            self.client = Client(scheduler, timeout=3)
         except OSError as exc:
             self.close()
             raise ScenarioError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
