@@ -108,3 +108,14 @@ def test_smdob_sim_writes_the_stride_with_the_trajectories(tmp_path):
     d = np.load(tmp_path / "trajectories.npz")
     assert int(d["record_every"]) == 4 and d["t"][1] == pytest.approx(4 / 1000.0) and d["x"].shape[0] == 501
     assert len(json.loads((tmp_path / "summary.json").read_text())["followers"]) == 4
+
+
+def test_record_every_on_an_impaired_network_run_is_refused_in_one_line(tmp_path):
+    r = subprocess.run(
+        [sys.executable, "-m", "smdob.cli", "sim", str(PAPER), "--set", "network.default={delay_ms=5.0}"]
+        + ["--record-every", "5", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "--record-every 5: a [network] run records every tick" in r.stderr

@@ -28,6 +28,8 @@ def run_sim(scenario_path, overrides, out, figures=True, every="auto") -> int:
         stride = record_stride(sc, every)
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
+    if sc.network is not None and every not in ("auto", 1):
+        raise ScenarioError(f"--record-every {every}: a [network] run records every tick (its record needs them)")
     out_dir = make_out(out or default_out_dir(sc))
     if sc.network is None:
         tr = simulate(sc, stride)
