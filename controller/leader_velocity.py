@@ -57,7 +57,6 @@ class LeaderVelocityEstimator(Stateful):
     def kernel_args(self) -> tuple:
         """``(w, h beta, degree, implicit)``: what the Cao-Ren kernel takes besides the
         disagreement, for a compiled loop that steps ``w`` in place."""
-        self.started = True
         return self.w, self.h * self._beta, self._degree, self._implicit
 
     def step(self, disagreement: np.ndarray) -> np.ndarray:

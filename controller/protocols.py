@@ -84,12 +84,8 @@ class Protocol(Stateful):
 
     def kernel_records(self) -> tuple:
         """``(state, params)``: the records the step kernel updates and reads (a compiled
-        loop over ticks calls the kernel on them); ``(None, scalars)`` for ``none``."""
-        return getattr(self, "_state", None), getattr(self, "_params", self._protocol_scalars)
-
-    def mark_started(self) -> None:
-        """A compiled loop stepped this object: the next step is not a first step."""
-        self._started = True
+        loop over ticks calls the kernel on them)."""
+        return self._state, self._params
 
 
 class NoObserverProtocol(Protocol):
@@ -98,6 +94,10 @@ class NoObserverProtocol(Protocol):
     def __init__(self, params: ProtocolParams, model: Model, shape):
         super().__init__(params, model, shape)
         self._kernel = kernels.Bound(kernels.none_step)
+
+    def kernel_records(self) -> tuple:
+        """No state: ``(None, scalars)``."""
+        return None, self._protocol_scalars
 
     def step(self, x, v, ex, evc, v_ff):
         self._started = True

@@ -62,6 +62,12 @@ class Saturation:
         """True where eq. (20) changed the command: vr > u_max or vr < -u_min."""
         return (vr > self.u_max) | (vr < self._lo)
 
+    def bounds(self, shape) -> tuple[np.ndarray, np.ndarray]:
+        """``(-u_min, u_max)`` as full arrays of ``shape``, for compiled loops."""
+        return tuple(
+            np.ascontiguousarray(np.broadcast_to(np.asarray(b, dtype=float), shape)) for b in (self._lo, self.u_max)
+        )
+
     def subset(self, idx: Sequence[int]) -> Saturation:
         return Saturation(subset_rows(self.u_min, idx), subset_rows(self.u_max, idx))
 
@@ -84,6 +90,10 @@ class NoSaturation:
 
     def clipped(self, vr: np.ndarray) -> np.ndarray:
         return np.zeros(np.shape(vr), dtype=bool)
+
+    def bounds(self, shape) -> tuple[np.ndarray, np.ndarray]:
+        """No bounds: ``(-inf, +inf)`` as full arrays of ``shape``."""
+        return np.full(shape, -np.inf), np.full(shape, np.inf)
 
     def subset(self, idx: Sequence[int]) -> NoSaturation:
         return self

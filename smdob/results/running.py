@@ -25,13 +25,8 @@ class RunningStats:
         self.est2, self.est_n = z.copy(), z.copy()
         self.clip_tail, self.known_tail = z.copy(), z.copy()
         self.totals = np.zeros(3)  # clipped, known commands over the run; the peak |x|, |v|
-        sat = sc.plant.saturation.describe()
         shape = (n, sc.m)
-        if sat["kind"] == "none":
-            self._lo, self._hi = np.full(shape, -np.inf), np.full(shape, np.inf)
-        else:  # u in [-u_min, u_max] (eq. 20)
-            self._lo = np.ascontiguousarray(np.broadcast_to(-np.asarray(sat["u_min"], dtype=float), shape))
-            self._hi = np.ascontiguousarray(np.broadcast_to(np.asarray(sat["u_max"], dtype=float), shape))
+        self._lo, self._hi = sc.plant.saturation.bounds(shape)  # u in [-u_min, u_max] (eq. 20)
         self._none = np.zeros(shape)
 
     def kernel_args(self) -> tuple:

@@ -20,6 +20,7 @@ from controller.cache import drop_stale
 from plant_sim import integrator
 from plant_sim.dynamics import VanDerPol
 from plant_sim.integrator import rk4_period as kernels_rk4
+from plant_sim.saturation import NoSaturation
 
 from ..results import running
 from ..results.running import state_sums, tick_sums
@@ -157,13 +158,8 @@ def protocol_records(sc, proto) -> tuple:
 
 def saturation_bounds(sc) -> tuple[bool, np.ndarray, np.ndarray]:
     """``(clip, lo, hi)`` of eq. (20) as full (n, m) arrays (+-inf without saturation)."""
-    n, m = sc.n, sc.m
-    sat = sc.plant.saturation.describe()
-    clip = sat["kind"] != "none"
-    lo = -np.asarray(sat["u_min"], dtype=float) if clip else -np.inf
-    hi = np.asarray(sat["u_max"], dtype=float) if clip else np.inf
-    full = (np.ascontiguousarray(np.broadcast_to(b, (n, m))) for b in (lo, hi))
-    return (clip, *full)
+    sat = sc.plant.saturation
+    return (not isinstance(sat, NoSaturation), *sat.bounds((sc.n, sc.m)))
 
 
 class CompiledLoop:
@@ -181,7 +177,7 @@ class CompiledLoop:
         self.coeffs = plant.dynamics.coefficients(n, m)
         self.drift = isinstance(plant.dynamics, VanDerPol)
         self.graph = (graph.pinning, graph.indptr, graph.indices, graph.weights)
-        if lve is not None:
+        if lve is not None:  # estimated: lve is started, and steps w in place here
             w, step, degree, implicit = lve.kernel_args()
             self.lve = (w, z.copy(), step, degree, implicit)
         else:
@@ -207,7 +203,7 @@ class CompiledLoop:
                 self.stats, self.records,
             )  # fmt: skip
             plant.advance_to(got, self.u)
-            self.proto.mark_started()
+            self.proto.set_started(True)
             if got < k1:
                 return got
             k = k1

@@ -72,9 +72,7 @@ def _simulate(sc: Scenario, every: int, engine: str) -> Trajectories:
     recs = (rec_x, rec_v, rec_vr, rec_u, rec_s, rec_dhh, rec_w)
     if engine == "compiled":
         start = sc.protocol.init == "measured" and not proto.started
-        k = CompiledLoop(sc, plant, proto, lve if estimated else None, graph, recs, stats, every, start).run(
-            ticks, bound
-        )
+        k = CompiledLoop(sc, plant, proto, lve, graph, recs, stats, every, start).run(ticks, bound)
         return _finish(sc, plant, recs, stats, k, rows, wall0, every)
     k = 0
     for k in range(ticks):

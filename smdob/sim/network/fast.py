@@ -125,6 +125,7 @@ class _Loop:
         self.last_start = int(r[r < T].max()) if (r < T).any() else -1
         self.last_start_step = int(s[s < T].max()) if (s < T).any() else T
         self.sc = sc
+        self.row_stale = sched.weights.any_stale.any(axis=1)  # some row of tick k has a stale input
         self.compiled = SteadyTicks(self)
 
     def _start_estimates(self, k: int) -> None:
@@ -180,7 +181,7 @@ class _Loop:
         k = np.arange(T)
         return (
             sched.active.all(axis=1)
-            & ~sched.weights.any_stale.any(axis=1)
+            & ~self.row_stale
             & (k > self.last_start_step)
             & (k > self.last_start)
             & (k >= self.first_step)
@@ -200,7 +201,7 @@ class _Loop:
         if k >= self.first_step:
             act = sched.active[k]
             full = bool(act.all())
-            ws, ps, ww, pw = sched.weights.weights(k) if sched.weights.any_stale[k].any() else sched.weights.nominal
+            ws, ps, ww, pw = sched.weights.weights(k) if self.row_stale[k] else sched.weights.nominal
             # fmt: off
             brackets(rec_x, rec_v, rec_x0, rec_v0, estimate_by_seq, lve.w if estimated else own_v,
                      sched.own_sample[k], sched.leader_sample[k], sched.pinned, sched.neighbour_sample[k],
