@@ -11,19 +11,10 @@ one, a ``LocalCluster`` of ``--jobs`` single-threaded worker processes runs here
 from __future__ import annotations
 
 import pathlib
-import warnings
 
-from ..scenario import ScenarioError, load_text
-from .grid import Point, channel_prefixes, point_overrides
-from .pool import Progress, label, point_row
-
-
-def run_remote(text: str, suffix: str, overrides: list[str], p: Point, channels: tuple[str, ...]) -> dict:
-    """One grid point on a dask worker: the row of results.csv."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the parent already showed the scenario's warnings
-        sc = load_text(text, suffix, [*overrides, *point_overrides(p, channel_prefixes(channels))])
-    return point_row(sc, p)
+from ..scenario import ScenarioError
+from .grid import Point
+from .pool import Progress, label, run_text_point
 
 
 class DaskRunner:
@@ -55,7 +46,7 @@ class DaskRunner:
         from distributed import as_completed
 
         futures = [
-            self.client.submit(run_remote, self.text, self.suffix, self.overrides, p, self.channels, pure=False)
+            self.client.submit(run_text_point, self.text, self.suffix, self.overrides, p, self.channels, pure=False)
             for p in points
         ]
         index = {f.key: i for i, f in enumerate(futures)}

@@ -4,6 +4,7 @@ worker processes (or in this process), with a progress line."""
 from __future__ import annotations
 
 import multiprocessing
+import pathlib
 import sys
 import time
 import warnings
@@ -13,7 +14,7 @@ from dataclasses import asdict
 import numpy as np
 
 from ..results.metrics import summarize
-from ..scenario import load
+from ..scenario import load_text
 from ..sim.network import report, simulate_network
 from .grid import SUMMARY_KEYS, Point, channel_prefixes, point_overrides
 
@@ -22,14 +23,21 @@ _WORKER: dict = {}
 
 def _init_worker(path: str, overrides: list[str]) -> None:
     warnings.simplefilter("ignore")  # the parent already showed the scenario's warnings
-    _WORKER["path"], _WORKER["overrides"] = path, overrides
+    _WORKER["text"], _WORKER["suffix"] = pathlib.Path(path).read_text(encoding="utf-8"), pathlib.Path(path).suffix
+    _WORKER["overrides"] = overrides
 
 
 def run_point(p: Point, channels: tuple[str, ...]) -> dict:
-    """One grid point: the row of results.csv."""
+    """One grid point in a pool worker: the row of results.csv."""
+    return run_text_point(_WORKER["text"], _WORKER["suffix"], _WORKER["overrides"], p, channels)
+
+
+def run_text_point(text: str, suffix: str, overrides: list[str], p: Point, channels: tuple[str, ...]) -> dict:
+    """One grid point of the scenario whose file's text is ``text``: the row of results.csv
+    (what a pool worker and a dask worker, which need not have the file, both run)."""
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        sc = load(_WORKER["path"], [*_WORKER["overrides"], *point_overrides(p, channel_prefixes(channels))])
+        warnings.simplefilter("ignore")  # the parent already showed the scenario's warnings
+        sc = load_text(text, suffix, [*overrides, *point_overrides(p, channel_prefixes(channels))])
     return point_row(sc, p)
 
 
