@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from .dynamics import per_agent_array, short_repr
 
@@ -32,6 +33,57 @@ PAPER_UNMATCHED: list[dict] = [
 PAPER_MATCHED: list[dict] = [
     {"amp": [0.9, 1.5, 1.8, 2.1], "omega": [1.0, 2.0, 3.0, 2.0], "phase": [0.0, _HALF_PI, 0.0, _HALF_PI]}
 ]
+
+
+ANCHOR = 1024  # grid points between exact evaluations in sinusoid_grid
+
+
+@njit(cache=True)
+def sinusoid_table(ts, amp, omega, phase, out):
+    """``out[r] = sum_k amp_k sin(omega_k ts[r] + phase_k)`` (eq. 19's dh or dd at the
+    times ``ts``), ``out`` ``(T, n, m)``, possibly a strided view, written in place."""
+    terms, n, m = amp.shape
+    for r in range(ts.shape[0]):
+        t = ts[r]
+        for i in range(n):
+            for j in range(m):
+                acc = 0.0
+                for q in range(terms):
+                    acc += amp[q, i, j] * math.sin(t * omega[q, i, j] + phase[q, i, j])
+                out[r, i, j] = acc
+
+
+@njit(cache=True)
+def sinusoid_grid(q0, scale, amp, omega, phase, rot, out):
+    """:func:`sinusoid_table` on the uniform grid ``t = (q0 + r) / scale``, ``r < len(out)``,
+    by rotating each term's phasor ``(sin, cos)`` one grid step at a time (four products),
+    re-anchored with ``math.sin``/``math.cos`` at every multiple of :data:`ANCHOR` grid
+    points.  Between anchors the error grows by about an ulp a step: below 1e-12 of the
+    amplitude.  The anchors are absolute grid points, so the values do not depend on where
+    a table starts (a chunk starting between anchors rotates from the one before).
+    ``rot`` is scratch, ``(4, K, n, m)``: sin, cos, and the step's sin, cos."""
+    terms, n, m = amp.shape
+    s, c, sd, cd = rot[0], rot[1], rot[2], rot[3]
+    first = q0 - q0 % ANCHOR
+    for q in range(first, q0 + out.shape[0]):
+        anchored = q % ANCHOR == 0
+        t = q / scale
+        r = q - q0
+        for i in range(n):
+            for j in range(m):
+                acc = 0.0
+                for k in range(terms):
+                    if anchored:
+                        w, p = omega[k, i, j], phase[k, i, j]
+                        s[k, i, j], c[k, i, j] = math.sin(t * w + p), math.cos(t * w + p)
+                        if q == first:
+                            sd[k, i, j], cd[k, i, j] = math.sin(w / scale), math.cos(w / scale)
+                    acc += amp[k, i, j] * s[k, i, j]
+                    sk, ck = s[k, i, j], c[k, i, j]
+                    s[k, i, j] = sk * cd[k, i, j] + ck * sd[k, i, j]  # sin(a + d)
+                    c[k, i, j] = ck * cd[k, i, j] - sk * sd[k, i, j]  # cos(a + d)
+                if r >= 0:
+                    out[r, i, j] = acc
 
 
 def _frozen(arr: np.ndarray) -> np.ndarray:
@@ -92,9 +144,27 @@ class SumOfSinusoids:
 
     def values(self, ts: np.ndarray) -> np.ndarray:
         """d(t) for every t in the 1-D array ts, shape (len(ts), n, m)."""
-        ts = np.asarray(ts, dtype=float).reshape(-1, 1, 1, 1)
-        # (T, 1, 1, 1) * (K, n, m) -> (T, K, n, m), summed over K
-        return (self.amp * np.sin(ts * self.omega + self.phase)).sum(axis=1)
+        ts = np.asarray(ts, dtype=float).reshape(-1)
+        out = np.empty((ts.size, self.n, self.m))
+        self.values_into(ts, out)
+        return out
+
+    def values_into(self, ts: np.ndarray, out: np.ndarray) -> None:
+        """:meth:`values` written into ``out`` (``(len(ts), n, m)``, a view is fine), compiled:
+        the plant's tables at 1000 followers took 0.3 us an agent-step through numpy's
+        temporaries, this a fifth of that."""
+        if out.shape != (ts.shape[0], self.n, self.m):
+            raise ValueError(f"values_into: out has shape {out.shape}, expected {(ts.shape[0], self.n, self.m)}")
+        sinusoid_table(ts, self.amp, self.omega, self.phase, out)
+
+    def grid_into(self, q0: int, scale: float, out: np.ndarray) -> None:
+        """d(t) at ``t = (q0 + r) / scale`` for every row r of ``out`` (``(T, n, m)``), by
+        :func:`sinusoid_grid`'s rotation: the plant's tables, where one ``sin`` per value cost
+        more than the rest of a 1000-follower tick's loop."""
+        if out.shape[1:] != (self.n, self.m):
+            raise ValueError(f"grid_into: out has shape {out.shape}, expected (T, {self.n}, {self.m})")
+        rot = np.empty((4, *self.amp.shape))
+        sinusoid_grid(int(q0), float(scale), self.amp, self.omega, self.phase, rot, out)
 
     def derivative(self, t: float) -> np.ndarray:
         """d'(t) = sum_k amp_k omega_k cos(omega_k t + phase_k), shape (n, m)."""

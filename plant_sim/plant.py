@@ -76,6 +76,7 @@ class Plant(Stateful):
             chunk_ticks = max(1, min(2048, TABLE_BUDGET // (4 * substeps * n * m)))
         self._chunk = int(chunk_ticks)
         self._table_tick = None
+        self._e = None
 
     @property
     def x(self) -> np.ndarray:
@@ -96,7 +97,11 @@ class Plant(Stateful):
             two_s = 2 * self.substeps
             q = np.arange(tick * two_s, (tick + self._chunk) * two_s + 1, dtype=np.float64)
             ts = q / (two_s * self.rate_hz)  # half-substep grid: RK4 stage times
-            self._e = np.stack((self.unmatched.values(ts), self.matched.values(ts)), axis=1)
+            if self._e is None or self._e.shape[0] != ts.size:
+                self._e = np.empty((ts.size, 2, self.n, self.m))  # (dh, dd) of eq. (19), reused
+            scale = two_s * self.rate_hz  # ts = q / scale, the grid the rotation steps along
+            self.unmatched.grid_into(tick * two_s, scale, self._e[:, 0])
+            self.matched.grid_into(tick * two_s, scale, self._e[:, 1])
             tk = ts[::two_s]  # control ticks
             self._x0 = self.leader.positions(tk)
             self._v0 = self.leader.velocities(tk)

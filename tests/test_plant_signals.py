@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from plant_sim.disturbance import PAPER_MATCHED, PAPER_UNMATCHED, SumOfSinusoids, make_disturbance
+from plant_sim.disturbance import ANCHOR, PAPER_MATCHED, PAPER_UNMATCHED, SumOfSinusoids, make_disturbance
 from plant_sim.dynamics import DoubleIntegrator, VanDerPol, make_dynamics
 from plant_sim.leader import ConstantLeader, SinusoidLeader, SmoothPiecewiseLeader, make_leader
 from plant_sim.saturation import NoSaturation, Saturation, make_saturation, saturate
@@ -152,6 +152,28 @@ def test_disturbance_vectorised_equals_loop(d):
     np.testing.assert_allclose(d.values(ts), np.stack([d.value(t) for t in ts]), rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(d.derivatives(ts), np.stack([d.derivative(t) for t in ts]), rtol=1e-13, atol=1e-13)
     assert d.values(ts).shape == (len(ts), d.n, d.m)
+
+
+@FAST
+@given(d=sinusoid_terms(), q0=st.integers(0, 3 * ANCHOR), rate=st.sampled_from([100.0, 1000.0, 4000.0]))
+def test_the_plants_rotated_grid_holds_to_the_sine_and_does_not_depend_on_its_start(d, q0, rate):
+    """The plant's tables rotate phasors between exact anchors: within 1e-12 of the
+    amplitude of ``values``, and a table started anywhere is the same numbers as the
+    rows of one started earlier (the anchors are absolute)."""
+    count = 2 * ANCHOR + 7
+    grid = np.empty((count, d.n, d.m))
+    d.grid_into(q0, rate, grid)
+    exact = d.values(np.arange(q0, q0 + count) / rate)
+    np.testing.assert_allclose(grid, exact, rtol=0, atol=1e-12 * max(1.0, float(np.abs(d.amp).sum())))
+    later = np.empty((count - 5, d.n, d.m))
+    d.grid_into(q0 + 5, rate, later)
+    np.testing.assert_array_equal(later, grid[5:])
+
+
+def test_a_grid_into_the_wrong_shape_is_refused():
+    d = SumOfSinusoids(np.ones((1, 2, 1)), np.ones((1, 2, 1)), np.zeros((1, 2, 1)))
+    with pytest.raises(ValueError, match="grid_into: out has shape"):
+        d.grid_into(0, 100.0, np.empty((4, 3, 1)))
 
 
 @FAST
