@@ -54,8 +54,9 @@ def sinusoid_table(ts, amp, omega, phase, out):
 
 
 @njit(cache=True)
-def sinusoid_grid(q0, scale, amp, omega, phase, rot, out):
-    """:func:`sinusoid_table` on the uniform grid ``t = (q0 + r) / scale``, ``r < len(out)``,
+def sinusoid_grid(q0, stride, scale, amp, omega, phase, rot, out):
+    """:func:`sinusoid_table` on the uniform grid ``t = q / scale``, written for
+    ``q = q0 + r stride``, ``r < len(out)``,
     by rotating each term's phasor ``(sin, cos)`` one grid step at a time (four products),
     re-anchored with ``math.sin``/``math.cos`` at every multiple of :data:`ANCHOR` grid
     points.  Between anchors the error grows by about an ulp a step: below 1e-12 of the
@@ -65,10 +66,10 @@ def sinusoid_grid(q0, scale, amp, omega, phase, rot, out):
     terms, n, m = amp.shape
     s, c, sd, cd = rot[0], rot[1], rot[2], rot[3]
     first = q0 - q0 % ANCHOR
-    for q in range(first, q0 + out.shape[0]):
+    for q in range(first, q0 + stride * (out.shape[0] - 1) + 1):
         anchored = q % ANCHOR == 0
         t = q / scale
-        r = q - q0
+        r = (q - q0) // stride if q >= q0 and (q - q0) % stride == 0 else -1
         for i in range(n):
             for j in range(m):
                 acc = 0.0
@@ -164,7 +165,18 @@ class SumOfSinusoids:
         if out.shape[1:] != (self.n, self.m):
             raise ValueError(f"grid_into: out has shape {out.shape}, expected (T, {self.n}, {self.m})")
         rot = np.empty((4, *self.amp.shape))
-        sinusoid_grid(int(q0), float(scale), self.amp, self.omega, self.phase, rot, out)
+        sinusoid_grid(int(q0), 1, float(scale), self.amp, self.omega, self.phase, rot, out)
+
+    def at_ticks(self, count: int, every: int, rate_hz: float, substeps: int = 1) -> np.ndarray:
+        """d at the ticks ``0, every, 2 every, ...`` (``count`` of them) as the plant's tables
+        hold it (:meth:`grid_into` on RK4's stage grid of ``2 substeps`` points a period),
+        ``(count, n, m)``: what the plant integrated, bit for bit, for the records."""
+        two_s = 2 * int(substeps)
+        out = np.empty((count, self.n, self.m))
+        if count:
+            rot = np.empty((4, *self.amp.shape))
+            sinusoid_grid(0, two_s * int(every), float(two_s * rate_hz), self.amp, self.omega, self.phase, rot, out)
+        return out
 
     def derivative(self, t: float) -> np.ndarray:
         """d'(t) = sum_k amp_k omega_k cos(omega_k t + phase_k), shape (n, m)."""

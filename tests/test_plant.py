@@ -148,7 +148,10 @@ def test_leader_state_is_the_leader_at_tick_over_rate_across_table_chunks(overri
             assert x0.shape == (1,) and v0.shape == (1,)
             np.testing.assert_allclose(x0, sc.leader.position(t), rtol=0, atol=1e-15)
             np.testing.assert_allclose(v0, sc.leader.velocity(t), rtol=0, atol=1e-15)
-            np.testing.assert_allclose(plant.unmatched_now(), sc.plant.unmatched.value(t), rtol=0, atol=1e-15)
+            # the tables rotate phasors between exact anchors: within 1e-12 of the amplitude
+            np.testing.assert_allclose(plant.unmatched_now(), sc.plant.unmatched.value(t), rtol=0, atol=1e-12)
+            dh = sc.plant.unmatched.at_ticks(tick + 1, 1, sc.rate_hz, sc.plant.substeps)[tick]
+            np.testing.assert_array_equal(plant.unmatched_now(), dh)  # and the records have the same
             assert plant.t == t
         plant.step(zero)
 

@@ -70,7 +70,7 @@ def trajectories_from_recording(
                     if w is not None and "w" in msg.arrays:
                         w[tk, i] = msg.arrays["w"][row]
     t = np.arange(ticks + 1) / sc.rate_hz
-    dh = sc.plant.unmatched.values(t)
+    dh = sc.plant.unmatched.at_ticks(t.size, 1, sc.rate_hz, sc.plant.substeps)  # as the plant's tables
     done = np.flatnonzero(np.all(np.isfinite(x.reshape(ticks + 1, -1)), axis=1))
     ticks_run = int(done.max()) if done.size else 0
     clipped = sc.plant.saturation.clipped(vr)  # a NaN (no command that tick) is not clipped

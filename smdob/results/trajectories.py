@@ -74,7 +74,7 @@ def with_exogenous(
         v=v,
         x0=sc.leader.positions(t),
         v0=sc.leader.velocities(t),
-        dh=sc.plant.unmatched.values(t),
+        dh=sc.plant.unmatched.at_ticks(t.size, every, sc.rate_hz, sc.plant.substeps),  # the plant's own values
         vr=vr,
         u=u,
         clipped=sc.plant.saturation.clipped(vr),
