@@ -235,7 +235,9 @@ class SmoothPiecewiseLeader:
     def accel_bound(self) -> float:
         if self._dt.size == 0:
             return 0.0
-        return float(_SMOOTHSTEP_ACC_MAX * np.max(np.abs(self._dp) / self._dt[:, None] ** 2))
+        # |dp| times the factor, in the order accelerations() multiplies: |dp| / dt^2 first
+        # underflowed to 0 for a subnormal step (5e-324) that the accelerations still carry
+        return float(np.max(np.abs(self._dp) * (_SMOOTHSTEP_ACC_MAX / self._dt[:, None] ** 2)))
 
     def describe(self) -> dict:
         return {"kind": "piecewise", "times": self.times.tolist(), "positions": self.points.tolist()}

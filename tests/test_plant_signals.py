@@ -299,7 +299,9 @@ def waypoints(draw):
     m = draw(st.integers(1, 2))
     steps = draw(st.lists(st.floats(0.2, 5.0), min_size=k, max_size=k))
     times = np.concatenate([[draw(st.floats(-5.0, 5.0))], steps]).cumsum()
-    points = draw(hnp.arrays(float, (k + 1, m), elements=st.floats(-10.0, 10.0)))
+    # no subnormals: at 5e-324 an acceleration is a few units of the last place, and the
+    # bound's tightness (a ratio) means nothing; the bound itself holds there (accel_bound)
+    points = draw(hnp.arrays(float, (k + 1, m), elements=st.floats(-10.0, 10.0, allow_subnormal=False)))
     return times, points
 
 
