@@ -327,3 +327,41 @@ def row_brackets(x, v, w, nx, nv, nw, x0, v0, wx, ww, pin, pinned, estimated, ex
         ex[0, j] = a
         evc[0, j] = b
         ew[0, j] = c
+
+
+@njit(cache=True)
+def pack_brackets(xs, vs, ws, x0, v0, w_own, own, ptr, nbr, nbr_w, wx, ww, pin, pinned, estimated,
+                  x, v, ex, evc, ew):
+    """The brackets of several followers at once from the samples they received, each
+    sample once: row r's own state is ``xs[own[r]]``, ``vs[own[r]]``, its in-neighbours'
+    are the slots ``nbr[ptr[r]:ptr[r + 1]]`` of ``xs``/``vs`` (ascending j) and their
+    estimates the slots ``nbr_w[...]`` of ``ws``, with weights ``wx``/``ww`` per edge and
+    ``pin[r]`` = (b_i for the states, b_i for the estimate); ``w_own[r]`` is row r's own
+    estimate, and a neighbour hosted in the same batch has ``nbr_w = -1 - its row``: its
+    estimate is read from ``w_own``.  Writes ``x``, ``v`` (the own states) and ``ex``,
+    ``evc``, ``ew``: per row, the operations of :func:`row_brackets` in the same order, so
+    the two agree bit for bit."""
+    k, m = x.shape
+    for r in range(k):
+        o, lo, hi = own[r], ptr[r], ptr[r + 1]
+        for j in range(m):
+            xi, vi = xs[o, j], vs[o, j]
+            x[r, j], v[r, j] = xi, vi
+            wi = w_own[r, j]
+            if pinned[r]:
+                a = pin[r, 0] * (xi - x0[j])                                 # b_i (x_i - x0), (7), (29)
+                b = pin[r, 0] * (vi - v0[j])                                 # b_i (v_i - v0), (9), (31)
+                c = pin[r, 1] * (wi - v0[j]) if estimated else 0.0           # b_i (w_i - v0), Cao-Ren
+            else:
+                a, b, c = 0.0, 0.0, 0.0
+            for e in range(lo, hi):
+                s = nbr[e]
+                a += wx[e] * (xi - xs[s, j])                                 # sum_j a_ij (x_i - x_j)
+                b += wx[e] * (vi - vs[s, j])                                 # sum_j a_ij (v_i - v_j)
+                if estimated:
+                    q = nbr_w[e]
+                    wj = ws[q, j] if q >= 0 else w_own[-1 - q, j]
+                    c += ww[e] * (wi - wj)                                   # sum_j a_ij (w_i - w_j)
+            ex[r, j] = a
+            evc[r, j] = b
+            ew[r, j] = c

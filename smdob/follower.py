@@ -33,7 +33,7 @@ class Follower:
     :class:`transport.node.Node` (a zenoh node, or :class:`transport.virtual.VirtualNetwork`).
     """
 
-    def __init__(self, sc: Scenario, run: str, i: int):
+    def __init__(self, sc: Scenario, run: str, i: int, telemetry_every: int | None = None):
         self.sc, self.i, self.m = sc, i, sc.m
         self.run = run
         shape = (1, sc.m)
@@ -53,15 +53,15 @@ class Follower:
             keys.telemetry(run, i + 1),
         )
         self.row = sc.graph.row_brackets(i, sc.m)
-        self._nominal = True  # the row holds its nominal weights
-        self._input_keys = (
+        self.row_is_nominal = True  # the row holds its nominal weights
+        self.input_keys = (
             *self.nbr_keys.values(),
             *self.est_keys.values(),
             *([self.leader_key] if self.needs_leader else []),
         )
-        self.tel = TelemetryRows(telemetry_batch(sc.rate_hz), sc.m, self.proto.dh_hat is not None, self.estimated)
+        every = telemetry_batch(sc.rate_hz) if telemetry_every is None else telemetry_every  # ticks a message
+        self.tel = TelemetryRows(every, sc.m, self.proto.dh_hat is not None, self.estimated)
         self.last_own_seq = -1
-        self.last_k = None  # loop tick of the last step (real time)
         self.reused = 0  # steps on a measurement already used
         self.caught_up = 0  # extra steps run after a stall, to keep the observers' clock
         self.lost = 0  # periods beyond the catch-up cap, not stepped
@@ -73,7 +73,7 @@ class Follower:
     def state_keys(self) -> list[str]:
         return [self.own_key, *self.nbr_keys.values(), *([self.leader_key] if self.needs_leader else [])]
 
-    def _weights(self, ages: dict[str, float] | None) -> int:
+    def row_weights(self, ages: dict[str, float] | None) -> int:
         """Set the row's weights for the freshness of its inputs (``controller.stale_*``);
         returns how many inputs are stale.  All fresh, the usual case: the nominal weights,
         left in place from the last step when they were nominal then too."""
@@ -81,11 +81,11 @@ class Follower:
             stale_keys = ()
         else:
             timeout = self.sc.stale.timeout_s
-            stale_keys = [key for key in self._input_keys if ages.get(key, 0.0) > timeout]
+            stale_keys = [key for key in self.input_keys if ages.get(key, 0.0) > timeout]
         if not stale_keys:
-            if not self._nominal:
+            if not self.row_is_nominal:
                 self.row.set_nominal()
-                self._nominal = True
+                self.row_is_nominal = True
             return 0
         g, i, policy = self.sc.graph, self.i, self.sc.stale.policy
         leader_fresh = self.leader_key not in stale_keys
@@ -96,8 +96,24 @@ class Follower:
                 i, {j: key not in stale_keys for j, key in self.est_keys.items()}, leader_fresh, policy
             )
         self.row.set_weights(wx, bx, ww, bw)
-        self._nominal = False
+        self.row_is_nominal = False
         return len(stale_keys)
+
+    def load_row(self, own, nbr, leader, est, w, ages: dict[str, float] | None = None) -> int:
+        """The row's weights for the freshness of its inputs, the samples into its buffers
+        and its brackets (``row.ex``, ``row.evc``, ``row.ew``) on the own state and the own
+        estimate ``w`` (``None``: v0 is broadcast); returns how many inputs are stale."""
+        rb = self.row
+        stale = self.row_weights(ages)
+        for r, j in enumerate(self.nbrs):  # the samples into the row's buffers
+            arrays = nbr[j].arrays
+            rb.nx[r], rb.nv[r] = arrays["x"], arrays["v"]
+            if self.estimated:
+                rb.nw[r] = est[j].arrays["w"]
+        if leader is not None:
+            rb.x0[:], rb.v0[:] = leader.arrays["x0"], leader.arrays["v0"]
+        rb(own.arrays["x"], own.arrays["v"], w)  # brackets of (7)/(29), (9)/(31) and the estimator's
+        return stale
 
     def step(
         self, node: Publisher, k: int, own, nbr, leader, est, publish: bool = True, ages: dict[str, float] | None = None
@@ -110,41 +126,41 @@ class Follower:
         ``drop``, leaves the row (:meth:`controller.Graph.row_weights`).  An own
         measurement that old is the callers' business (:meth:`idle`): they do not step.
         """
-        i, rb = self.i, self.row
-        stale = self._weights(ages)
+        rb = self.row
         x, v = own.arrays["x"], own.arrays["v"]
-        for r, j in enumerate(self.nbrs):  # the samples into the row's buffers
-            arrays = nbr[j].arrays
-            rb.nx[r], rb.nv[r] = arrays["x"], arrays["v"]
-            if self.estimated:
-                rb.nw[r] = est[j].arrays["w"]
-        if leader is not None:
-            rb.x0[:], rb.v0[:] = leader.arrays["x0"], leader.arrays["v0"]
-        t = k / self.sc.rate_hz
         if self.estimated:
             v_ff = self.lve.w.copy()  # the estimate before this step's update feeds (7)/(29)
-            rb(x, v, v_ff[0])  # brackets of (7)/(29), (9)/(31) and the estimator's
+            stale = self.load_row(own, nbr, leader, est, v_ff[0], ages)
             self.lve.step(rb.ew)
             if publish:  # the neighbours need it for the next tick: send it before the command
-                node.publish(self.est_key, "leader_estimate", i + 1, k + 1, t, {"w": self.lve.w[0]})
+                self.publish_estimate(node, k, self.lve.w[0])
         else:
-            rb(x, v, None)
+            stale = self.load_row(own, nbr, leader, est, None, ages)
             v_ff = rb.v0[None]
         vr = self.proto.step(x[None], v[None], rb.ex, rb.evc, v_ff)
         self.stale_inputs += stale
         self.has_stepped = True
-        if not publish:
-            return
+        if publish:
+            proto = self.proto
+            dh_hat = proto.dh_hat[0] if proto.dh_hat is not None else None
+            self.publish_command(node, k, own, vr[0], proto.sliding[0], dh_hat, v_ff[0], ages, stale)
+
+    def publish_estimate(self, node: Publisher, k: int, w) -> None:
+        """The own leader-velocity estimate after tick k's step, for the neighbours' tick k + 1."""
+        node.publish(self.est_key, "leader_estimate", self.i + 1, k + 1, k / self.sc.rate_hz, {"w": w})
+
+    def publish_command(self, node: Publisher, k: int, own, vr, sliding, dh_hat, w, ages, stale: int) -> None:
+        """Tick k's command (for the measurement ``own``), and its telemetry row."""
+        t = k / self.sc.rate_hz
         node.publish(
-            self.cmd_key, "cmd", i + 1, k, t, {"vr": vr[0]}, {"state_tick": own.tick, "state_stamp_ns": own.stamp_ns}
+            self.cmd_key, "cmd", self.i + 1, k, t, {"vr": vr}, {"state_tick": own.tick, "state_stamp_ns": own.stamp_ns}
         )
-        proto = self.proto
         self.tel.add(
             own.tick,
-            vr[0],
-            proto.sliding[0],
-            proto.dh_hat[0] if proto.dh_hat is not None else None,
-            v_ff[0] if self.estimated else None,
+            vr,
+            sliding,
+            dh_hat,
+            w if self.estimated else None,
             max(ages.values(), default=0.0) if ages else 0.0,
             stale,
         )
@@ -168,11 +184,16 @@ class Follower:
         if not self.estimated or self.has_stepped:
             return
         if not self.lve.started:
-            w0 = leader.arrays["v0"] if self.pinned else own.arrays["v"]
-            self.lve.start(np.asarray(w0)[None])
-        node.publish(
-            self.est_key, "leader_estimate", self.i + 1, own.tick, own.tick / self.sc.rate_hz, {"w": self.lve.w[0]}
-        )
+            self.lve.start(self.initial_estimate(own, leader)[None])
+        self.publish_start(node, own, self.lve.w[0])
+
+    def initial_estimate(self, own, leader) -> np.ndarray:
+        """The ``measured`` first estimate: the leader's v0 when pinned, else the own velocity."""
+        return np.asarray(leader.arrays["v0"] if self.pinned else own.arrays["v"])
+
+    def publish_start(self, node: Publisher, own, w) -> None:
+        """The first estimate ``w``, stamped with the measurement's tick (sent until the first step)."""
+        node.publish(self.est_key, "leader_estimate", self.i + 1, own.tick, own.tick / self.sc.rate_hz, {"w": w})
 
     def flush(self, node: Publisher, force: bool = False) -> None:
         """Publish the telemetry rows gathered, once a batch is full (``force``: any)."""

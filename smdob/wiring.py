@@ -107,9 +107,11 @@ def flows(graph, estimated: bool, run: str, procs: dict) -> dict[str, dict[str, 
     return out
 
 
-def telemetry_batch(rate_hz: float) -> int:
-    """Ticks per telemetry message: about 100 messages a second."""
-    return max(1, int(round(rate_hz / 100.0)))
+def telemetry_batch(rate_hz: float, senders: int = 1) -> int:
+    """Ticks per telemetry message: about 100 messages a second from a process whose
+    ``senders`` followers each send their own, but at least 4 a second from each (a
+    process hosting 50 followers at 100 Hz sent 5000 a second, a third of its puts)."""
+    return max(1, min(int(round(rate_hz * senders / 100.0)), int(rate_hz // 4)))
 
 
 def group_name(agents: list[int]) -> str:

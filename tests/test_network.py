@@ -18,6 +18,7 @@ import time
 import numpy as np
 import pytest
 
+from smdob.nodes.pack import in_process
 from smdob.results.metrics import summarize
 from smdob.scenario import load
 from smdob.sim.runner import simulate
@@ -689,6 +690,13 @@ def test_twelve_followers_packed_one_process_per_core_track_as_in_process(tmp_pa
             assert states == row | {f"{info['prefix']}/agent/{a}/state"}
             leader = f"{info['prefix']}/leader/state" in spec["subscribed"][str(a)]
             assert leader == sc.graph.pinned(a - 1)  # estimated v0: only the pinned hear the leader
+    for name, spec in controllers.items():  # what each process did subscribe to: its rows,
+        hosted = [a - 1 for a in spec["agents"]]  # but a hosted neighbour's estimate in process
+        rows = {key for a in spec["agents"] for key in spec["subscribed"][str(a)]}
+        local = in_process(sc, info["run"], hosted)
+        assert local and local <= rows
+        report = json.loads((tmp_path / "reports" / f"{name}.json").read_text())
+        assert set(report["subscribed"]) == rows - local, name
     summary = json.loads((tmp_path / "summary.json").read_text())
     ref = summarize(sc, simulate(sc))
     assert summary["stable"], summary

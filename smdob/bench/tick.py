@@ -5,7 +5,8 @@ polls are the zenoh floor's: ``smdob bench --network``): decoding a state messag
 path beside the full step-by-step validation), encoding one, the three row brackets (one
 compiled call beside three ``Graph.row_disagreement``), a whole ``Follower.step`` on the
 paper scenario, and the plant's per-tick pieces (its states encoded, a command taken, the
-telemetry row, the snapshot beside ``np.savez``).  Medians over repeats of ``timeit``
+telemetry row, the snapshot beside ``np.savez``), and last a process hosting 50 followers:
+the batch's tick beside 50 ``Follower.step`` calls (:mod:`smdob.bench.pack`).  Medians over repeats of ``timeit``
 blocks, in microseconds: these machines are noisy, and a figure means something only
 beside the baseline measured in the same command.
 """
@@ -24,6 +25,7 @@ from transport.messages import Message, decode, decode_full, encode
 from ..follower import Follower, warm_up
 from ..nodes.plant import PlantProcess, snapshot_bytes
 from ..scenario import load
+from .pack import run_pack_bench
 
 FOLLOWER = 1  # follower 2 of the paper's graph: two in-neighbours, not pinned, estimated
 
@@ -107,4 +109,5 @@ def run_tick_bench(paper, repeat: int = 7, number: int = 2000) -> int:
     print(f"smdob bench --tick: one tick's pieces in process, median of {repeat} blocks of {number}, us")
     for name, fn in rows:
         print(f"  {name:<46} {_us(fn, number, repeat):8.1f}")
+    run_pack_bench(paper.parent / "ring1000.toml")
     return 0

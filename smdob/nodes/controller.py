@@ -12,16 +12,16 @@ tick k waits for the samples of tick k, so the run reproduces ``smdob sim`` exac
 from __future__ import annotations
 
 import time
-from collections import defaultdict
 
-from transport.loop import FixedRateLoop, quantiles
+from transport.loop import FixedRateLoop
 from transport.node import Node
-from transport.stats import Recent
 from transport.usage import ProcessUsage
 
 from ..follower import Follower, warm_up
 from ..scenario import Scenario
-from ..wiring import links, make_channels, subscriptions
+from ..wiring import links, make_channels, subscriptions, telemetry_batch
+from .edges import EdgeTimes
+from .pack import Pack, in_process
 
 # At most this much real time is stepped through after a stall: a step is about 30 us,
 # so the few-hundred-millisecond stalls of these machines cost a few ms to catch up.
@@ -29,41 +29,15 @@ CATCH_UP_S = 1.0
 SHAPES = ("x", "v", "x0", "v0", "w")  # every array a controller receives has shape (m,)
 
 
-def _message(key: str, item, now: int):
-    return item[0]
-
-
-class EdgeTimes:
-    """Per key, bounded records of each used sample's age, network time and waiting time."""
-
-    def __init__(self):
-        self.ages, self.nets, self.waits = defaultdict(Recent), defaultdict(Recent), defaultdict(Recent)
-
-    def note(self, key: str, item, now: int):
-        """``item`` is ``(message, arrival_ns)``; ``now`` wall-clock ns.  Returns the message."""
-        msg, arrival = item
-        self.ages[key].append((now - msg.stamp_ns) / 1e9)
-        self.nets[key].append((arrival - msg.stamp_ns) / 1e9)
-        self.waits[key].append((now - arrival) / 1e9)
-        return msg
-
-    def gather(self, f: Follower, item_of, now: int, record: bool = True):
-        """``(own, neighbours, leader, estimates)`` of follower f; ``item_of(key)`` gives its
-        item.  ``record=False``: the messages only, nothing noted."""
-        take = self.note if record else _message
-        return (
-            take(f.own_key, item_of(f.own_key), now),
-            {j: take(key, item_of(key), now) for j, key in f.nbr_keys.items()},
-            take(f.leader_key, item_of(f.leader_key), now) if f.needs_leader else None,
-            {j: take(key, item_of(key), now) for j, key in f.est_keys.items()},
-        )
-
-    def report(self, key: str) -> dict:
-        return {
-            "age_s": quantiles(self.ages[key]),
-            "network_s": quantiles(self.nets[key]),
-            "waiting_s": quantiles(self.waits[key]),
-        }
+def messages(f: Follower, item_of) -> tuple:
+    """``(own, neighbours, leader, estimates)`` of follower f, messages; ``item_of(key)`` gives
+    a key's ``(message, arrival)``."""
+    return (
+        item_of(f.own_key)[0],
+        {j: item_of(key)[0] for j, key in f.nbr_keys.items()},
+        item_of(f.leader_key)[0] if f.needs_leader else None,
+        {j: item_of(key)[0] for j, key in f.est_keys.items()},
+    )
 
 
 def _phase_locked_start(node: Node, own_key: str, period: float, timeout: float) -> float | None:
@@ -91,7 +65,8 @@ def _prepare(sc: Scenario, node: Node, agents: list[int], lockstep: bool) -> lis
     """The hosted followers, their delay lines (impaired real time), subscriptions and publishers."""
     for i in agents:
         warm_up(sc, i)
-    followers = [Follower(sc, node.run, i) for i in agents]
+    every = telemetry_batch(sc.rate_hz, len(agents))
+    followers = [Follower(sc, node.run, i, every) for i in agents]
     if sc.network is not None and not lockstep:  # the delay lines of this process's links
         run_links = links(sc.graph, sc.estimated, node.run)
         chans = make_channels(run_links, sc.network)
@@ -99,8 +74,11 @@ def _prepare(sc: Scenario, node: Node, agents: list[int], lockstep: bool) -> lis
             if lk.receiver in agents:
                 node.inbox.impair(lk.key, chans[lk.name])
     shapes = {name: (sc.m,) for name in SHAPES}
+    local = set() if lockstep or sc.network is not None else in_process(sc, node.run, agents)
     for f in followers:
         for key, kind, agent in subscriptions(sc.graph, sc.estimated, node.run, f.i):
+            if key in local:
+                continue  # a hosted neighbour's estimate: passed in process (smdob.nodes.pack)
             if key not in node.inbox.keys:  # two hosted followers may share a neighbour
                 node.inbox.subscribe(key, kind, agent, shapes)
         for key in (f.cmd_key, f.est_key, f.tel_key):
@@ -121,7 +99,7 @@ def run_controllers(
     followers = _prepare(sc, node, agents, lockstep)
     if not node.handshake(expect, ready_timeout):
         return node.handshake_failed(report_path)
-    edges = EdgeTimes()
+    edges = EdgeTimes(node.inbox.keys)
     usage = ProcessUsage()
     wall0 = time.perf_counter()
     if lockstep:
@@ -153,7 +131,7 @@ def run_controllers(
             },
             "plant_outages": plant_outages,
             "subscribed": node.inbox.keys,
-            "edges": {key: edges.report(key) for key in node.inbox.keys},
+            "edges": edges.report(),
         },
     )
     return 0
@@ -175,9 +153,9 @@ def _lockstep_loop(node: Node, followers: list[Follower], edges: EdgeTimes) -> i
             )
         if not node.wait_until(lambda k=k: all(inbox.find(key, k) for key in need_est), timeout=1e9):
             break
-        now = time.time_ns()
+        edges.note([inbox.find(key, k) for key in edges.keys], time.time_ns())
         for f in followers:
-            f.step(node, k, *edges.gather(f, lambda key, k=k: inbox.find(key, k), now))
+            f.step(node, k, *messages(f, lambda key, k=k: inbox.find(key, k)))
             f.flush(node)
         k += 1
     return k
@@ -186,10 +164,12 @@ def _lockstep_loop(node: Node, followers: list[Follower], edges: EdgeTimes) -> i
 def _real_time_loop(
     sc: Scenario, node: Node, followers: list[Follower], edges: EdgeTimes, loop: FixedRateLoop, ready_timeout: float
 ) -> int:
-    """Every period: poll the inbox and step each follower on the newest samples it has;
-    returns how often the plant's liveliness token went away."""
+    """Every period: poll the inbox and step the hosted followers, as one batch, on the
+    newest samples they have; returns how often the plant's liveliness token went away."""
     cap = max(1, int(round(CATCH_UP_S * sc.rate_hz)))
     plant_present, plant_outages = True, 0
+    pack = Pack(sc, followers, local=sc.network is None)  # impaired links stay on the network
+    pack.warm_up()
     node.defer_puts()  # the tick's estimates and commands go out together, after the last step
     loop.start(_phase_locked_start(node, followers[0].own_key, loop.period, ready_timeout))
     while not node.stop.is_set():
@@ -199,49 +179,69 @@ def _real_time_loop(
             plant_outages += 1  # noticed ~3 ms after the plant died; we hold
         plant_present = present
         node.inbox.poll()
-        now = time.time_ns()
-        for f in followers:
-            _real_time_step(node, f, k, now, edges, cap, present)
+        real_time_tick(node, pack, k, time.time_ns(), edges, cap, present)
         node.flush()
     return plant_outages
 
 
-def _real_time_step(node: Node, f: Follower, k: int, now: int, edges: EdgeTimes, cap: int, plant_present: bool) -> None:
-    """Follower f at loop tick k, on the newest samples: hold until its whole row has been
-    heard, idle while its own measurement is stale, else step (catching up after a stall).
-    The edge figures note the samples of the steps taken while the plant is there."""
-    inbox = node.inbox
-    items = {key: inbox.latest(key) for key in f.state_keys()}
-    if any(item is None for item in items.values()):
+def _heard(node: Node, pack: Pack) -> dict | None:
+    """The newest item of every key the batch uses, or None while some key has not been heard
+    (the batch holds; a row whose own states are in starts its estimate meanwhile)."""
+    latest = {key: node.inbox.latest(key) for key in pack.keys}
+    if all(item is not None for item in latest.values()):
+        for r, f in enumerate(pack.followers):
+            pack.start_estimate(node, r, latest[f.own_key][0], latest[f.leader_key][0] if f.needs_leader else None)
+        return latest
+    for r, f in enumerate(pack.followers):
+        if all(latest[key] is not None for key in f.state_keys()):
+            pack.start_estimate(node, r, latest[f.own_key][0], latest[f.leader_key][0] if f.needs_leader else None)
+    return None
+
+
+def real_time_tick(node: Node, pack: Pack, k: int, now: int, edges: EdgeTimes, cap: int, plant_present: bool) -> None:
+    """The batch at loop tick k, on the newest samples: hold until every key has been heard;
+    a row whose own measurement is stale idles; the others step (catching up after a stall).
+    The edge figures note each sample a step uses, once, while the plant is there."""
+    latest = _heard(node, pack)
+    if latest is None:
         return  # not everything heard yet: hold
-    own_item = items[f.own_key]
-    f.start_estimate(node, own_item[0], items[f.leader_key][0] if f.needs_leader else None)
-    est_items = {j: inbox.latest(key) for j, key in f.est_keys.items()}
-    if any(item is None for item in est_items.values()):
+    age_of = {key: (now - item[0].stamp_ns) / 1e9 for key, item in latest.items()}
+    timeout, fs = pack.timeout, pack.followers
+    owns, ages = [], []
+    for r, f in enumerate(fs):
+        own = latest[f.own_key][0]
+        f.reused += own.seq == f.last_own_seq
+        f.last_own_seq = own.seq
+        owns.append(own)
+        age = {key: age_of[key] for key in pack.row_keys[r]}
+        pack.active[r] = not f.idle_now(age)
+        ages.append(age)
+    pack.everyone = all(pack.active)
+    if not pack.everyone and not any(pack.active):
+        pack.last_k = None  # resume with one period, not the spell
         return
-    f.reused += own_item[0].seq == f.last_own_seq
-    f.last_own_seq = own_item[0].seq
-    items.update((f.est_keys[j], item) for j, item in est_items.items())
-    age = {key: (now - item[0].stamp_ns) / 1e9 for key, item in items.items()}
-    if f.idle_now(age):
-        f.last_k = None  # resume with one period, not the spell
-        return
-    # The edge figures describe the samples a step uses while the plant runs: noting idle
-    # ticks and the ticks after the plant's end, whose samples age until the process stops,
-    # made the last 0.3 s of every run the p99 (0.22-0.30 s on every edge, at any rate).
-    own, nbr, leader, est = edges.gather(f, items.__getitem__, now, record=plant_present)
+    pack.set_weights(ages, max(age_of.values()) > timeout)
+    pack.load(latest)
+    if plant_present:
+        # The edge figures describe the samples a step uses while the plant runs: noting idle
+        # ticks and the ticks after the plant's end, whose samples age until the process stops,
+        # made the last 0.3 s of every run the p99 (0.22-0.30 s on every edge, at any rate).
+        used = None if pack.everyone else pack.keys_used(edges.keys)
+        edges.note([latest[key] for key in edges.keys], now, used)
     # The step objects are fixed-rate: one step is one period.  After a stall the loop
     # skipped periods; stepping once would leave the observers' clock behind the plant's,
     # so the skipped periods are stepped too (on the newest samples, up to CATCH_UP_S),
     # and only the last one publishes.
-    steps = 1 if f.last_k is None else k - f.last_k
-    if steps > cap:
-        f.lost += steps - cap
-        steps = cap
-    f.caught_up += steps - 1
+    steps = 1 if pack.last_k is None else k - pack.last_k
+    lost = max(0, steps - cap)
+    steps -= lost
     for _ in range(steps - 1):
-        f.step(node, k, own, nbr, leader, est, publish=False, ages=age)
-    f.step(node, k, own, nbr, leader, est, ages=age)
-    f.stepped += steps
-    f.last_k = k
-    f.flush(node)
+        pack.step(node, k, owns, ages, publish=False)
+    pack.step(node, k, owns, ages)
+    pack.last_k = k
+    for r, f in enumerate(fs):
+        if pack.active[r]:
+            f.lost += lost
+            f.caught_up += steps - 1
+            f.stepped += steps
+        f.flush(node)

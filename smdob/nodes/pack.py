@@ -1,0 +1,198 @@
+"""A real-time controller process's hosted followers, stepped as one batch.
+
+Each hosted follower keeps its own subscriptions (exactly its graph row), stale policy,
+counters, keys and telemetry (:class:`smdob.follower.Follower`).  What the batch shares:
+
+- each sample once: a key the process subscribes to is read, aged and noted once a tick
+  however many hosted rows use it, and copied into a slot of the sample arrays;
+- one compiled call for every row's brackets (:func:`controller.kernels.pack_brackets`,
+  the operations of the one-row kernel in the same order);
+- one protocol and one leader-velocity estimator on ``(followers, m)`` arrays.
+
+The kernels treat the rows independently, so a row of the batch computes exactly, bit for
+bit, what the follower's own ``(1, m)`` objects would (the lockstep loop still runs those;
+a test holds the two equal).
+
+The batch steps once a period, when every hosted row has heard its whole row (it holds
+until then, as a single follower does; a row whose states are in starts its estimate
+meanwhile).  A row whose own measurement is stale is idle: the batch steps without it and
+puts its state back (``Stateful.restore_rows``), so it neither steps nor publishes.  After
+a stall the skipped periods are stepped for every active row (on the newest samples, up to
+the cap), and only the last one publishes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controller import make_protocol
+from controller.kernels import Bound, pack_brackets
+from transport import keys
+
+from ..follower import Follower, Publisher
+from ..scenario import Scenario
+
+
+def in_process(sc: Scenario, run: str, agents: list[int]) -> set[str]:
+    """The estimate keys a batch of ``agents`` (0-based) passes between its own rows instead
+    of over the network: those of in-neighbours hosted in the same batch."""
+    if not sc.estimated:
+        return set()
+    inside = set(agents)
+    return {keys.leader_estimate(run, j + 1) for i in agents for j in sc.graph.in_neighbours(i) if j in inside}
+
+
+def _slots(keys) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for key in keys:
+        out.setdefault(key, len(out))
+    return out
+
+
+class Pack:
+    """The followers ``followers`` of one process as one batch (see the module doc)."""
+
+    def __init__(self, sc: Scenario, followers: list[Follower], local: bool = False):
+        self.sc, self.followers, self.local = sc, followers, local
+        agents = [f.i for f in followers]
+        row_of = {i: r for r, i in enumerate(agents)} if local else {}  # in-process neighbours
+        k, m = len(agents), sc.m
+        shape = (k, m)
+        self.proto = make_protocol(sc.protocol, sc.plant.dynamics.subset(agents).drift(shape), shape)
+        self.lve = sc.leader_velocity_estimator(agents)
+        self.estimated = est = sc.estimated
+        self.timeout = sc.stale.timeout_s
+        # the samples by slot: states (own and neighbours'), estimates, the leader's
+        self.state_slot = _slots(key for f in followers for key in (f.own_key, *f.nbr_keys.values()))
+        self.est_slot = _slots(f.est_keys[j] for f in followers for j in f.est_keys if j not in row_of)
+        self.leader_key = followers[0].leader_key if any(f.needs_leader for f in followers) else None
+        self.keys = [*self.state_slot, *self.est_slot, *([self.leader_key] if self.leader_key else [])]
+        self.xs, self.vs = np.zeros((len(self.state_slot), m)), np.zeros((len(self.state_slot), m))
+        self.ws = np.zeros((max(1, len(self.est_slot)), m))
+        self.x0, self.v0 = np.zeros(m), np.zeros(m)
+        self.own = np.array([self.state_slot[f.own_key] for f in followers], dtype=np.int64)
+        self.ptr = np.cumsum([0, *(len(f.nbrs) for f in followers)]).astype(np.int64)
+        self.nbr = np.array([self.state_slot[f.nbr_keys[j]] for f in followers for j in f.nbrs], dtype=np.int64)
+        slot_w = self.est_slot.get
+        self.nbr_w = np.array(
+            [(-1 - row_of[j] if j in row_of else slot_w(f.est_keys.get(j), 0)) for f in followers for j in f.nbrs],
+            dtype=np.int64,
+        )  # an estimate's slot, or -1 - its row for a hosted neighbour (0: not estimated)
+        # per row, the keys its step reads (own state first), and whether anyone outside the
+        # batch listens to its estimate
+        self.row_keys = [
+            (f.own_key, *f.nbr_keys.values(), *([f.leader_key] if f.needs_leader else []),
+             *(key for j, key in f.est_keys.items() if j not in row_of))
+            for f in followers
+        ]  # fmt: skip
+        outside = [any(j not in row_of for j in sc.graph.out_neighbours(i)) for i in agents]
+        self.sends_estimate = [est and (not local or out) for out in outside]
+        self.wx = np.concatenate([f.row.wx for f in followers]) if len(self.nbr) else np.zeros(0)
+        self.ww = self.wx.copy()
+        self.pin = np.array([f.row.pin for f in followers], dtype=np.float64).reshape(k, 2)
+        self.pinned = np.array([f.pinned for f in followers], dtype=np.bool_)
+        self.nominal = [True] * k  # row r holds its nominal weights
+        self.x, self.v, self.ex, self.evc, self.ew, self.v_ff = (np.zeros(shape) for _ in range(6))
+        self.w = self.lve.w if est else np.zeros(shape)
+        self.active = [True] * k  # rows stepping this tick (numpy's any/all cost 4 us a call here)
+        self.everyone = True  # all(self.active)
+        self.stale = [0] * k
+        self.row_started = [False] * k
+        self.has_stepped = False
+        self.last_k: int | None = None
+        self._kernel = Bound(pack_brackets)
+
+    def warm_up(self) -> None:
+        """One step of a scratch batch of the same shape: the kernels bound before the first sample."""
+        scratch = Pack(self.sc, self.followers, self.local)
+        scratch.brackets()
+        if scratch.estimated:
+            scratch.lve.step(scratch.ew)
+        scratch.proto.step(scratch.x, scratch.v, scratch.ex, scratch.evc, scratch.v_ff)
+
+    def brackets(self) -> None:
+        """Every row's own state and brackets from the samples in the slots (one call)."""
+        self._kernel(
+            self.xs, self.vs, self.ws, self.x0, self.v0, self.w, self.own, self.ptr, self.nbr, self.nbr_w,
+            self.wx, self.ww, self.pin, self.pinned, self.estimated, self.x, self.v, self.ex, self.evc, self.ew,
+        )  # fmt: skip
+
+    def keys_used(self, keys: list[str]) -> np.ndarray:
+        """Per key of ``keys``, whether an active row uses it."""
+        used: set[str] = set()
+        for row, on in zip(self.row_keys, self.active):
+            if on:
+                used.update(row)
+        return np.array([key in used for key in keys], dtype=np.bool_)
+
+    def load(self, latest: dict) -> None:
+        """The newest samples (``latest[key] = (message, arrival)``) into the slots."""
+        xs, vs, ws = self.xs, self.vs, self.ws
+        for key, s in self.state_slot.items():
+            arrays = latest[key][0].arrays
+            xs[s], vs[s] = arrays["x"], arrays["v"]
+        for key, s in self.est_slot.items():
+            ws[s] = latest[key][0].arrays["w"]
+        if self.leader_key is not None:
+            arrays = latest[self.leader_key][0].arrays
+            self.x0[:], self.v0[:] = arrays["x0"], arrays["v0"]
+
+    def set_weights(self, ages: list[dict], any_stale: bool) -> None:
+        """Each row's weights for the freshness of its inputs (:meth:`Follower.row_weights`);
+        all fresh and nominal, the usual case, costs nothing."""
+        if not any_stale and all(self.nominal):
+            self.stale = [0] * len(self.followers)
+            return
+        for r, f in enumerate(self.followers):
+            self.stale[r] = f.row_weights(ages[r])
+            if f.row_is_nominal and self.nominal[r]:
+                continue
+            lo, hi = self.ptr[r], self.ptr[r + 1]
+            self.wx[lo:hi], self.ww[lo:hi], self.pin[r] = f.row.wx, f.row.ww, f.row.pin
+            self.nominal[r] = f.row_is_nominal
+
+    def start_estimate(self, node: Publisher, r: int, own, leader) -> None:
+        """Row r's ``measured`` first estimate, published every call until the batch's first
+        step (:meth:`Follower.start_estimate`, for a row of the batch)."""
+        if not self.estimated or self.has_stepped:
+            return
+        f = self.followers[r]
+        if not self.row_started[r]:
+            self.lve.w[r] = f.initial_estimate(own, leader)
+            self.row_started[r] = True
+        if self.sends_estimate[r]:
+            f.publish_start(node, own, self.lve.w[r])
+
+    def step(self, node: Publisher, k: int, owns: list, ages: list, publish: bool = True) -> None:
+        """One period for the active rows from the samples loaded; publishes their
+        estimates, then their commands and telemetry rows (``owns[r]``: row r's measurement)."""
+        fs, active, estimated = self.followers, self.active, self.estimated
+        self.brackets()  # the own estimate feeds the estimator's bracket: again every step
+        self.v_ff[:] = self.w if estimated else self.v0  # the estimate before this step's update, (7)/(29)
+        held = None if self.everyone else (self.proto.snapshot(), self.lve.snapshot() if estimated else None)
+        if estimated:
+            self.lve.step(self.ew)  # Cao-Ren estimate
+        vr = self.proto.step(self.x, self.v, self.ex, self.evc, self.v_ff)  # the protocol, every row
+        if held is not None:  # the idle rows did not step
+            idle = ~np.array(active, dtype=np.bool_)
+            self.proto.restore_rows(held[0], idle)
+            if estimated:
+                self.lve.restore_rows(held[1], idle)
+        self.has_stepped = True
+        for r, f in enumerate(fs):
+            if active[r]:
+                f.stale_inputs += self.stale[r]
+                f.has_stepped = True
+        if not publish:
+            return
+        if estimated:  # the neighbours need them for the next tick: sent before the commands
+            for r, f in enumerate(fs):
+                if active[r] and self.sends_estimate[r]:
+                    f.publish_estimate(node, k, self.w[r])
+        proto, dh = self.proto, self.proto.dh_hat
+        for r, f in enumerate(fs):
+            if active[r]:
+                f.publish_command(
+                    node, k, owns[r], vr[r], proto.sliding[r], None if dh is None else dh[r], self.v_ff[r], ages[r],
+                    self.stale[r],
+                )  # fmt: skip

@@ -1,0 +1,166 @@
+"""Issue 12: a real-time controller process steps its hosted followers as one batch
+(:mod:`smdob.nodes.pack`).  The batch must compute, bit for bit, what each follower's own
+objects compute from the same messages (the path lockstep runs), pass hosted neighbours'
+estimates in process with the values the network would have carried, and leave an idle
+row exactly as it was.  No zenoh here: a fake node holds the newest message per key and
+records what is published; time is the messages' stamps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from smdob.follower import Follower
+from smdob.nodes.controller import messages, real_time_tick
+from smdob.nodes.edges import EdgeTimes
+from smdob.nodes.pack import Pack, in_process
+from smdob.scenario import load
+from transport import keys
+from transport.messages import Message
+
+RING = "scenarios/ring1000.toml"
+NOW = 10**18  # wall-clock ns of every tick: samples are stamped with it (fresh)
+
+
+class FakeNode:
+    """The newest item per key, as ``Inbox.latest`` gives it, and the published messages."""
+
+    def __init__(self):
+        self.items: dict[str, tuple] = {}
+        self.sent: list[Message] = []
+
+    class _Inbox:
+        def __init__(self, node):
+            self.node = node
+
+        def latest(self, key):
+            return self.node.items.get(key)
+
+    @property
+    def inbox(self):
+        return FakeNode._Inbox(self)
+
+    def publish(self, key, kind, agent, tick, t, arrays, scalars=None):
+        self.sent.append((key, Message(kind, agent, 0, tick, t, NOW, {k: np.array(v) for k, v in arrays.items()})))
+        return NOW
+
+
+def scenario(n: int, extra=()):
+    return load(RING, [f"graph.generate.agents={n}", "controller.rate_hz=100", *extra])
+
+
+def put_states(node, run, n, m, rng, k, stamp=NOW):
+    for i in range(n):
+        arrays = {"x": rng.normal(size=m), "v": rng.normal(size=m)}
+        node.items[keys.state(run, i + 1)] = (Message("state", 0, k, k, 0.0, stamp, arrays), stamp)
+    lead = {"x0": rng.normal(size=m), "v0": rng.normal(size=m)}
+    node.items[keys.leader(run)] = (Message("leader", 0, k, k, 0.0, NOW, lead), NOW)
+
+
+def commands(sent) -> dict[int, np.ndarray]:
+    return {msg.agent: msg.arrays["vr"] for key, msg in sent if msg.kind == "cmd"}
+
+
+def estimates(sent) -> dict[str, Message]:
+    return {key: msg for key, msg in sent if msg.kind == "leader_estimate"}
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [(), ("controller.leader_velocity=broadcast",), ("controller.protocol=theorem7",), ("controller.scheme=euler",)],
+)
+@pytest.mark.parametrize("local", [True, False])
+def test_the_batch_computes_what_each_follower_computes_bit_for_bit(extra, local):
+    """Ten followers on a ring, all hosted by one batch, 30 ticks of random samples: every
+    command equals the one the follower's own objects compute from the same messages, with
+    the neighbours' estimates passed in process (``local``) or read from the messages the
+    followers published a tick before."""
+    n, run, rng = 10, "r", np.random.default_rng(3)
+    sc = scenario(n, extra)
+    ref_node, node = FakeNode(), FakeNode()
+    singles = [Follower(sc, run, i) for i in range(n)]
+    pack = Pack(sc, [Follower(sc, run, i) for i in range(n)], local=local)
+    hosted = in_process(sc, run, list(range(n)))  # every neighbour is hosted: all estimates
+    assert len(hosted) == (n if sc.estimated else 0)
+    assert (hosted & set(pack.keys)) == (set() if local else hosted)  # in process, or over the network
+    edges = EdgeTimes(pack.keys)
+    sent_before: dict = {}  # the estimates the followers published a tick before
+    for k in range(30):
+        put_states(ref_node, run, n, sc.m, rng, k)
+        ref_node.sent.clear()
+        for f in singles:  # the reference: each follower alone, on the messages of tick k
+            own, lead = ref_node.items[f.own_key][0], ref_node.items[keys.leader(run)][0]
+            f.start_estimate(ref_node, own, lead if f.needs_leader else None)
+        sent_before.update(estimates(ref_node.sent))  # tick 0: the first estimates
+        ref_node.items.update((key, (msg, NOW)) for key, msg in sent_before.items())
+        ref_node.sent.clear()
+        for f in singles:
+            f.step(ref_node, k, *messages(f, ref_node.items.__getitem__), ages={})
+        want = commands(ref_node.sent)
+        node.items = {key: item for key, item in ref_node.items.items() if key in pack.keys}
+        node.sent.clear()
+        real_time_tick(node, pack, k, NOW, edges, 100, True)
+        got = commands(node.sent)
+        assert sorted(got) == list(range(1, n + 1)), k
+        for a in got:
+            np.testing.assert_array_equal(got[a], want[a], err_msg=f"tick {k}, follower {a}")
+        if sc.estimated and not local:  # and it published the same estimates
+            for key, msg in estimates(ref_node.sent).items():
+                np.testing.assert_array_equal(estimates(node.sent)[key].arrays["w"], msg.arrays["w"])
+        sent_before = estimates(ref_node.sent)
+
+
+def test_an_idle_row_neither_steps_nor_publishes_and_keeps_its_state():
+    """Follower 3's own measurement goes stale for a tick: the batch steps the others, and
+    row 3's observers, integrals and estimate are exactly what they were."""
+    n, run, rng = 6, "r", np.random.default_rng(5)
+    sc = scenario(n)
+    node = FakeNode()
+    pack = Pack(sc, [Follower(sc, run, i) for i in range(n)], local=True)
+    edges = EdgeTimes(pack.keys)
+    for k in range(5):
+        put_states(node, run, n, sc.m, rng, k)
+        real_time_tick(node, pack, k, NOW, edges, 100, True)
+    before = pack.proto.snapshot(), pack.lve.snapshot()
+    put_states(node, run, n, sc.m, rng, 5)
+    old = NOW - int(2e9 * sc.stale.timeout_s) - 1
+    msg = node.items[keys.state(run, 3)][0]
+    node.items[keys.state(run, 3)] = (Message("state", 0, 5, 5, 0.0, old, msg.arrays), old)
+    node.sent.clear()
+    real_time_tick(node, pack, 5, NOW, edges, 100, True)
+    assert sorted(commands(node.sent)) == [1, 2, 4, 5, 6]
+    assert pack.followers[2].idle == 1 and pack.followers[2].stepped == 5
+    after = pack.proto.snapshot(), pack.lve.snapshot()
+    for b, a in zip(before, after):
+        _same_row(b, a, 2, True)
+        _same_row(b, a, 0, False)  # and a stepping row did move
+
+
+def _same_row(before: dict, after: dict, r: int, equal: bool) -> None:
+    rows = []
+    for name, value in before.items():
+        if isinstance(value, dict):
+            _same_row(value, after[name], r, equal) if equal else None
+            continue
+        if isinstance(value, np.ndarray):
+            rows.append(np.array_equal(value[r], after[name][r]))
+    if equal:
+        assert all(rows)
+    elif rows:
+        assert not all(rows)
+
+
+def test_edge_times_count_keys_once_leave_unused_out_and_keep_the_maximum_of_overwritten_rows():
+    class M:
+        def __init__(self, stamp):
+            self.stamp_ns = stamp
+
+    e = EdgeTimes(["a", "b"], size=4)
+    for t in range(10):  # b is unused every third tick; the ring wraps twice
+        used = None if t % 3 else np.array([True, False])
+        e.note([(M(1000 * t), 1000 * t + 10 + t), (M(1000 * t - 5), 1000 * t + 3)], 1000 * t + 50, used)
+    r = e.report()
+    assert r["a"]["network_s"]["n"] == 10 and r["b"]["network_s"]["n"] == 6
+    assert r["a"]["waiting_s"]["max"] == pytest.approx(40e-9)  # tick 0's, long overwritten
+    assert r["a"]["network_s"]["p50"] == pytest.approx(17.5e-9)  # over the kept ticks 6-9
+    assert r["b"]["age_s"]["max"] == pytest.approx(55e-9)
