@@ -77,5 +77,5 @@ def run_pack_bench(ring, n: int = 100, hosted: int = 50, ticks: int = 300) -> No
         alone.append(t2 - t1)
     b, a = statistics.median(batch[20:]) * 1e3, statistics.median(alone[20:]) * 1e3
     print(f"\n  one process hosting {hosted} of {n} ring followers (100 Hz telemetry), ms a tick:")
-    print(f"    each follower's own step, {hosted} calls       {a:8.2f}")
-    print(f"    the batch's whole tick (smdob/nodes/pack.py) {b:8.2f}   ({a / b:.1f}x less)")
+    print(f"    {f'each follower own step, {hosted} calls':<44} {a:8.2f}")
+    print(f"    {'the batch, whole tick (smdob/nodes/pack.py)':<44} {b:8.2f}   ({a / b:.1f}x less)")
