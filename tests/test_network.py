@@ -86,6 +86,45 @@ def test_lockstep_over_zenoh_reproduces_smdob_sim_exactly(lockstep_run):
         assert np.array_equal(net[name], getattr(ours, name)), name
 
 
+def test_a_run_writes_recording_mcap_with_every_key_and_the_recorded_counts(lockstep_run):
+    """Issue 13: ``recording.mcap`` read back with the mcap reader: every key of the run is a
+    channel with a JSON schema, and each holds one message per row the recorder received
+    (counted here from ``recording.msgpack``, decoded independently); ``smdob replay`` of the
+    MCAP gives the run's own trajectories."""
+    from mcap.reader import make_reader
+
+    from transport import keys as k
+    from transport.messages import decode
+    from transport.recording import read_recording
+
+    info = json.loads((lockstep_run / "run.json").read_text())
+    run, sc = info["run"], load(lockstep_run / "scenario.json")
+    rows: dict[str, int] = {}
+    for key, _arrival, payload in read_recording(lockstep_run / "recording.msgpack"):
+        kind, agent = k.parse(key)
+        msg = decode(payload, kind=kind, agent=agent)
+        n_rows = len(msg.arrays["ticks"])
+        if kind == "plant":
+            for name in [k.leader(run), k.plant_telemetry(run), *(k.state(run, a) for a in range(1, sc.n + 1))]:
+                rows[name] = rows.get(name, 0) + n_rows
+        else:
+            for name in (k.cmd(run, agent), k.telemetry(run, agent), k.leader_estimate(run, agent)):
+                rows[name] = rows.get(name, 0) + n_rows
+    with open(lockstep_run / "recording.mcap", "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    counts = summary.statistics.channel_message_counts
+    table = {ch.topic: counts.get(cid, 0) for cid, ch in summary.channels.items()}
+    assert table == rows and len(table) == 2 + 4 * sc.n
+    for ch in summary.channels.values():
+        assert ch.message_encoding == "json" and summary.schemas[ch.schema_id].encoding == "jsonschema", ch.topic
+    assert table[k.state(run, 1)] == sc.ticks + 1 and table[k.cmd(run, 3)] == sc.ticks  # lockstep: every tick once
+    r = _smdob("replay", str(lockstep_run / "recording.mcap"), "--out", str(lockstep_run / "replay"), "--no-figures")
+    assert r.returncode == 0, r.stdout + r.stderr
+    net, back = np.load(lockstep_run / "trajectories.npz"), np.load(lockstep_run / "replay" / "trajectories.npz")
+    for name in ("x", "v", "x0", "v0", "vr", "u", "sliding", "dh_hat", "w"):
+        assert np.array_equal(back[name], net[name], equal_nan=True), name
+
+
 def test_each_controller_subscribes_to_exactly_its_graph_row(lockstep_run):
     info = json.loads((lockstep_run / "run.json").read_text())
     run = info["run"]

@@ -14,7 +14,7 @@ import sys
 
 from ..scenario import ScenarioError
 from .args import parser, sweep_options
-from .commands import expand_scenario, run_networked, run_process, run_sim
+from .commands import expand_scenario, run_networked, run_process, run_replay, run_sim
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent.parent / "scenarios" / "paper.toml"
 # What smdob run's six processes need at each rate, all together (CPU seconds per second, the
@@ -51,7 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "sim":
             figures = not args.no_figures
-            return run_sim(args.scenario, args.overrides, args.out, figures=figures, every=args.record_every)
+            return run_sim(
+                args.scenario, args.overrides, args.out, figures=figures, every=args.record_every, mcap=args.mcap
+            )
         if args.command == "demo":
             if args.in_process:
                 return run_sim(PAPER, [], args.out)
@@ -73,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
             )
         if args.command == "run":
             return run_networked(args)
+        if args.command == "replay":
+            return run_replay(args)
         if args.command == "scenario":
             return expand_scenario(args)
         if args.command == "sweep":

@@ -46,6 +46,14 @@ def _add_sim(sub) -> None:
         help="record trajectories every so many ticks (1: full rate; auto, the default: full rate unless "
         "an array would pass 2 M samples); the summary's figures are full rate either way",
     )
+    sim.add_argument(
+        "--mcap", action="store_true", help="also write recording.mcap, in virtual time (PlotJuggler, Foxglove)"
+    )
+    replay = sub.add_parser("replay", help="a recorded run (recording.mcap or recording.msgpack) back to its summary")
+    replay.add_argument("recording", type=pathlib.Path, help="a recording file, or the run's folder")
+    replay.add_argument("--scenario", type=pathlib.Path, help="default: scenario.json beside the recording")
+    replay.add_argument("--out", type=pathlib.Path, help="output folder (default: replay/ beside the recording)")
+    replay.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     demo = sub.add_parser("demo", help="run the paper's Section 4 scenario over zenoh and draw Figures 2-6")
     demo.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
     demo.add_argument(

@@ -12,7 +12,7 @@ import numpy as np
 from ..scenario import ScenarioError, load
 
 
-def run_sim(scenario_path, overrides, out, figures=True, every="auto") -> int:
+def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=False) -> int:
     from ..results.metrics import summarize
     from ..results.output import default_out_dir, table, write_run
     from ..results.trajectories import record_stride
@@ -41,6 +41,11 @@ def run_sim(scenario_path, overrides, out, figures=True, every="auto") -> int:
         summary = summarize(sc, tr)
         summary["network"] = report(sc, record)
     written = write_run(sc, tr, summary, out_dir, figures=figures)
+    if mcap:
+        from ..results.mcap_io import mcap_from_trajectories
+
+        mcap_from_trajectories(sc, tr, out_dir / "recording.mcap", sim_run_id(sc))
+        written.append(out_dir / "recording.mcap")
     if sc.network is not None:  # the channels' logs and the samples each receiver used
         np.savez_compressed(out_dir / "network.npz", **event_table(record))
         written.append(out_dir / "network.npz")
@@ -234,7 +239,14 @@ def run_networked(args) -> int:
             f"smdob: no recording was made ({result['failed'] or 'interrupted'}); see {out_dir}/logs/", file=sys.stderr
         )
         return 1
-    tr, stats = trajectories_from_recording(sc, recording, sc.ticks, wall_s=result["wall_s"], run=result["run"])
+    decoded: list = []
+    tr, stats = trajectories_from_recording(
+        sc, recording, sc.ticks, wall_s=result["wall_s"], run=result["run"], keep=decoded
+    )
+    from ..results.mcap_io import mcap_from_messages
+
+    stats["mcap_messages"] = mcap_from_messages(sc, decoded, out_dir / "recording.mcap", result["run"])
+    del decoded
     summary = summarize(sc, tr)
     summary["transport"] = {
         "mode": "lockstep" if args.lockstep else "real-time",
@@ -251,7 +263,7 @@ def run_networked(args) -> int:
     summary["real_time_ok"] = summary["timing"]["real_time_ok"]
     written = write_run(sc, tr, summary, out_dir, figures=not args.no_figures)
     print(table(summary))
-    print(f"wrote {out_dir}/: run.json, recording.msgpack, " + ", ".join(p.name for p in written))
+    print(f"wrote {out_dir}/: run.json, recording.msgpack, recording.mcap, " + ", ".join(p.name for p in written))
     if summary["real_time_ok"] is False:
         t = summary["timing"]
         print(
@@ -264,3 +276,41 @@ def run_networked(args) -> int:
         print(f"smdob: {result['failed']}; see {out_dir}/logs/", file=sys.stderr)
         return 1
     return 130 if result["interrupted"] else 0
+
+
+def sim_run_id(sc) -> str:
+    """The run id of a virtual-time run's keys (``smdob sim --mcap``): the scenario's name."""
+    import re
+
+    name = re.sub(r"[^A-Za-z0-9_-]", "-", str(sc.name))[:60] or "run"
+    return f"{name}-sim"
+
+
+def run_replay(args) -> int:
+    """``smdob replay``: a recording (MCAP or the recorder's msgpack) to its summary and figures."""
+    from ..results.metrics import summarize
+    from ..results.output import table, write_run
+    from ..results.replay import trajectories_from_mcap, trajectories_from_recording
+
+    path = args.recording
+    if path.is_dir():
+        path = path / "recording.mcap" if (path / "recording.mcap").exists() else path / "recording.msgpack"
+    if not path.is_file():
+        raise ScenarioError(f"{args.recording}: no recording.mcap or recording.msgpack there")
+    scenario = args.scenario or path.parent / "scenario.json"
+    if not scenario.is_file():
+        raise ScenarioError(f"{scenario}: no scenario file (give --scenario)")
+    sc = load_quiet(scenario, [])
+    if path.suffix == ".mcap":
+        tr, stats = trajectories_from_mcap(sc, path, sc.ticks)
+    else:
+        tr, stats = trajectories_from_recording(sc, path, sc.ticks)
+    if stats["frames"] == 0:
+        raise ScenarioError(f"{path}: no message of a run in it")
+    summary = summarize(sc, tr)
+    summary["replay"] = {"recording": path.name, **stats}
+    out_dir = make_out(args.out or path.parent / "replay")
+    written = write_run(sc, tr, summary, out_dir, figures=not args.no_figures)
+    print(table(summary))
+    print(f"replayed {path.name} ({stats['frames']} messages); wrote {out_dir}/: " + ", ".join(p.name for p in written))
+    return 0
