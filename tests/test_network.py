@@ -742,3 +742,57 @@ def test_twelve_followers_packed_one_process_per_core_track_as_in_process(tmp_pa
     if not summary.get("real_time_ok", True):
         pytest.skip(f"real time did not hold on this host: {r.stderr.strip().splitlines()[-1]}")
     assert summary["tracking_rms_tail"] <= 1.5 * ref["tracking_rms_tail"], (summary["tracking_rms_tail"], ref)
+
+
+def test_an_outside_agent_replaces_controller_2_and_the_run_stays_stable(tmp_path):
+    """Issue 13: ``--external 2`` starts everything but follower 2's controller and says in
+    run.json how to join; examples/outside_agent.py (plain zenoh, msgpack and numpy, nothing of
+    the project) joins with the generated credentials, runs the none law, and the run stays
+    stable with follower 2 commanded on (almost) every tick."""
+    import ast
+
+    agent = ROOT / "examples" / "outside_agent.py"
+    imported = {
+        (n.module if isinstance(n, ast.ImportFrom) else a.name).split(".")[0]
+        for n in ast.walk(ast.parse(agent.read_text()))
+        if isinstance(n, (ast.Import, ast.ImportFrom))
+        for a in (n.names if isinstance(n, ast.Import) else [n])
+    }
+    assert not imported & {"smdob", "transport", "controller", "plant_sim"}, imported
+    hz, seconds = 100, 6
+    run = subprocess.Popen(
+        [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--external", "2", "--set", f"controller.rate_hz={hz}",
+         "--duration", str(seconds), "--out", str(tmp_path), "--no-figures"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        info = None
+        while info is None or "external" not in info:  # run.json is written before any process starts
+            assert time.monotonic() < deadline and run.poll() is None, run.communicate()
+            try:
+                info = json.loads((tmp_path / "run.json").read_text())
+            except (FileNotFoundError, ValueError):
+                info = None
+            time.sleep(0.05)
+        joined = info["external"]["controller-2"]
+        planned = info["processes"]["controller-2"]
+        assert joined["zid"] == planned["zid"] and "pid" not in planned  # its identity, and not started
+        outside = subprocess.run(
+            [sys.executable, str(agent), str(tmp_path / "run.json"), "--agent", "2"],
+            cwd=tmp_path, capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        out, err = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert outside.returncode == 0, outside.stdout + outside.stderr
+    assert run.returncode == 0, out + err
+    assert "controller-2 is left to an outside process" in out
+    steps = int(outside.stdout.split(" steps")[0].rsplit(" ", 1)[1])
+    assert steps >= 0.9 * hz * seconds, outside.stdout
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["stable"], summary
+    fallback = summary["timing"]["fallback_ticks"]
+    assert fallback[1] <= 0.05 * hz * seconds, fallback  # follower 2 was commanded
+    assert "controller-2" not in summary["timing"]["processes"]  # nothing of ours ran as it

@@ -82,6 +82,13 @@ def _add_run(sub) -> None:
     )
     run.add_argument("--zenoh-config", help="a zenoh json5 configuration for every process")
     run.add_argument(
+        "--external",
+        default="",
+        metavar="I[,J...]",
+        help="start no controller for these followers: an outside process joins as them, with what run.json "
+        "(external) and the output give (see examples/outside_agent.py, docs/protocol.md)",
+    )
+    run.add_argument(
         "--fault",
         action="append",
         default=[],

@@ -201,6 +201,7 @@ def run_role(args, sc, node, agents: list[int], expect: list[str]) -> int:
 
 def run_networked(args) -> int:
     from ..nodes.launcher import launch, parse_faults
+    from ..nodes.outside import parse_external
     from ..nodes.reports import REAL_TIME_MISS_LIMIT, timing_summary
     from ..results.metrics import summarize
     from ..results.output import default_out_dir, table, write_run
@@ -221,6 +222,7 @@ def run_networked(args) -> int:
     acl = None if getattr(args, "access_control", None) is None else args.access_control == "on"
     try:
         faults = parse_faults(getattr(args, "fault", []), sc, args.agents_per_process, args.lockstep)
+        external = parse_external(getattr(args, "external", ""), sc.n, args.agents_per_process, args.lockstep)
         result = launch(
             sc,
             out_dir,
@@ -230,6 +232,7 @@ def run_networked(args) -> int:
             access_control=acl,
             faults=faults,
             tls_dir=getattr(args, "tls", None),
+            external=external,
         )
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None

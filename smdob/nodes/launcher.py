@@ -26,6 +26,7 @@ from transport.session import free_port
 
 from ..scenario import Scenario
 from ..wiring import flows, group_name, subscriptions
+from .outside import join_info
 
 STOP_GRACE_S = 1.5
 FAULT_ACTIONS = ("kill", "term", "restart")
@@ -156,6 +157,7 @@ def launch(
     access_control: bool | None = None,
     faults: list[tuple[float, str, str]] = (),
     tls_dir=None,
+    external: list[int] = (),
 ) -> dict:
     """Run the networked system; return what the post-processing needs.
 
@@ -187,6 +189,17 @@ def launch(
     for sub in ("logs", "reports", "state"):  # state: the plant's snapshot and start mark
         (out_dir / sub).mkdir(parents=True, exist_ok=True)
     (out_dir / "scenario.json").write_text(json.dumps(sc.raw, indent=2) + "\n", encoding="utf-8")
+    for a in external:  # planned and secured like the others; nothing started for it
+        name = f"controller-{a}"
+        info["processes"][name]["external"] = True
+        joining = join_info(sc, info, a, configs.get(name), out_dir / "scenario.json")
+        info.setdefault("external", {})[name] = joining
+        print(
+            f"smdob: {name} is left to an outside process (run.json, external.{name}): run {run}, "
+            f"listen {joining['listen'][0]}, connect {', '.join(joining['connect'])}, zenoh id {joining['zid']}, "
+            f"configuration {joining['zenoh_config']}",
+            flush=True,
+        )
     write_json(out_dir / "run.json", info)
     argvs = {
         name: _argv(
@@ -222,6 +235,8 @@ class Supervisor:
         failed = None
         try:
             for name, spec in self.info["processes"].items():
+                if spec.get("external"):
+                    continue  # an outside process joins as it
                 self.spawn(name, self.argvs[name])
                 spec["pid"] = self.procs[name].pid
             write_json(self.out_dir / "run.json", self.info)
