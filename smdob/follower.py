@@ -69,6 +69,7 @@ class Follower:
         self.stale_inputs = 0  # stale inputs summed over steps (neighbours, estimates, leader)
         self.has_stepped = False
         self.stepped = 0  # periods the step objects advanced (real time)
+        self.loop = None  # the real-time loop (its ``missed``), when a process runs one
 
     def state_keys(self) -> list[str]:
         return [self.own_key, *self.nbr_keys.values(), *([self.leader_key] if self.needs_leader else [])]
@@ -200,7 +201,9 @@ class Follower:
         if self.tel.rows and (force or self.tel.full()):
             arrays = self.tel.take()
             tick0 = int(arrays["ticks"][0])
-            node.publish(self.tel_key, "telemetry", self.i + 1, tick0, tick0 / self.sc.rate_hz, arrays)
+            loop = self.loop  # real time: the process's deadline misses so far, for a live view
+            scalars = None if loop is None else {"missed": loop.missed}
+            node.publish(self.tel_key, "telemetry", self.i + 1, tick0, tick0 / self.sc.rate_hz, arrays, scalars)
 
 
 class TelemetryRows:

@@ -104,6 +104,11 @@ def flows(graph, estimated: bool, run: str, procs: dict) -> dict[str, dict[str, 
         send(ctrl, "plant", keys.cmd(run, i + 1))
         send(ctrl, "recorder", keys.telemetry(run, i + 1))
     send("plant", "recorder", keys.plant_telemetry(run))
+    if "monitor" in procs:  # read-only: telemetry and states in, nothing out
+        send("plant", "monitor", keys.plant_telemetry(run))
+        for i in range(graph.n):
+            send("plant", "monitor", keys.state(run, i + 1))
+            send(host[i], "monitor", keys.telemetry(run, i + 1))
     return out
 
 

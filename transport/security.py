@@ -52,6 +52,9 @@ LOG_FILTER = (
 )
 
 
+WILDCARD = ("recorder", "monitor")  # they subscribe to every follower's telemetry with one wildcard
+
+
 def acl(run: str, name: str, peers: dict[str, dict[str, set]], zids: dict[str, str]) -> dict:
     """The ``access_control`` table of process ``name``, whose flows to and from each peer are
     ``peers[peer]["out"]`` and ``peers[peer]["in"]`` (key expressions)."""
@@ -73,7 +76,7 @@ def acl(run: str, name: str, peers: dict[str, dict[str, set]], zids: dict[str, s
             # the peer's subscriptions on what it may receive from us; the recorder
             # subscribes with a wildcard, which must be allowed as written
             wanted = sorted(f["out"]) + (
-                [f"{prefix}/agent/*/telemetry", keys.plant_telemetry(run)] if peer == "recorder" else []
+                [f"{prefix}/agent/*/telemetry", keys.plant_telemetry(run)] if peer in WILDCARD else []
             )
             rules.append(
                 {
@@ -87,7 +90,7 @@ def acl(run: str, name: str, peers: dict[str, dict[str, set]], zids: dict[str, s
             ids += [f"put-to-{peer}", f"sub-by-{peer}"]
         if f["in"]:
             mine = sorted(f["in"]) + (
-                [f"{prefix}/agent/*/telemetry", keys.plant_telemetry(run)] if name == "recorder" else []
+                [f"{prefix}/agent/*/telemetry", keys.plant_telemetry(run)] if name in WILDCARD else []
             )
             rules.append(
                 {

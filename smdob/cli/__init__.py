@@ -14,7 +14,7 @@ import sys
 
 from ..scenario import ScenarioError
 from .args import parser, sweep_options
-from .commands import expand_scenario, run_networked, run_process, run_replay, run_sim
+from .commands import expand_scenario, run_monitor_command, run_networked, run_process, run_replay, run_sim
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent.parent / "scenarios" / "paper.toml"
 # What smdob run's six processes need at each rate, all together (CPU seconds per second, the
@@ -77,6 +77,8 @@ def main(argv: list[str] | None = None) -> int:
             return run_networked(args)
         if args.command == "replay":
             return run_replay(args)
+        if args.command == "monitor":
+            return run_monitor_command(args)
         if args.command == "scenario":
             return expand_scenario(args)
         if args.command == "sweep":

@@ -49,6 +49,12 @@ def _add_sim(sub) -> None:
     sim.add_argument(
         "--mcap", action="store_true", help="also write recording.mcap, in virtual time (PlotJuggler, Foxglove)"
     )
+    mon = sub.add_parser("monitor", help="a live, read-only view of a running run (from its run.json)")
+    mon.add_argument("run_json", type=pathlib.Path, help="the run's run.json, or its folder")
+    mon.add_argument("--once", action="store_true", help="print one frame as plain text and exit")
+    mon.add_argument("--plain", action="store_true", help="print a plain-text frame every --every seconds")
+    mon.add_argument("--every", type=float, default=0.25, help="seconds between --plain frames (default 0.25)")
+    mon.add_argument("--timeout", type=float, default=10.0, help="--once: seconds to wait for every follower")
     replay = sub.add_parser("replay", help="a recorded run (recording.mcap or recording.msgpack) back to its summary")
     replay.add_argument("recording", type=pathlib.Path, help="a recording file, or the run's folder")
     replay.add_argument("--scenario", type=pathlib.Path, help="default: scenario.json beside the recording")

@@ -254,7 +254,7 @@ def run_networked(args) -> int:
     summary["transport"] = {
         "mode": "lockstep" if args.lockstep else "real-time",
         "run": result["run"],
-        "processes": len(result["info"]["processes"]),
+        "processes": sum("pid" in spec for spec in result["info"]["processes"].values()),  # those started
         "interrupted": result["interrupted"],
         "failed": result["failed"],
         "exit_codes": result["exit_codes"],
@@ -317,3 +317,13 @@ def run_replay(args) -> int:
     print(table(summary))
     print(f"replayed {path.name} ({stats['frames']} messages); wrote {out_dir}/: " + ", ".join(p.name for p in written))
     return 0
+
+
+def run_monitor_command(args) -> int:
+    """``smdob monitor RUN_JSON``: see :mod:`smdob.nodes.monitor`."""
+    from ..nodes.monitor import run_monitor
+
+    path = args.run_json / "run.json" if args.run_json.is_dir() else args.run_json
+    if not path.is_file():
+        raise ScenarioError(f"{args.run_json}: no run.json (give the run's folder or its run.json)")
+    return run_monitor(path, once=args.once, plain_every=args.every if args.plain else None, timeout=args.timeout)

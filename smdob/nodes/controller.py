@@ -169,6 +169,8 @@ def _real_time_loop(
     cap = max(1, int(round(CATCH_UP_S * sc.rate_hz)))
     plant_present, plant_outages = True, 0
     pack = Pack(sc, followers, local=sc.network is None)  # impaired links stay on the network
+    for f in followers:
+        f.loop = loop  # its misses go out with the telemetry
     pack.warm_up()
     node.defer_puts()  # the tick's estimates and commands go out together, after the last step
     loop.start(_phase_locked_start(node, followers[0].own_key, loop.period, ready_timeout))

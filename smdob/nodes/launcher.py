@@ -167,6 +167,12 @@ def launch(
     run = f"{''.join(c if c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(3)}"
     groups = [list(range(s, min(s + per_process, sc.n))) for s in range(0, sc.n, per_process)]
     info = plan(sc, run, groups, lockstep, config_file, tls=tls_dir is not None)
+    # the monitor's place (smdob monitor): credentials and read-only rights, connecting to
+    # every process; nobody connects to it, expects it or starts it
+    info["processes"]["monitor"] = {
+        "role": "monitor", "listen": [], "expect": [],
+        "connect": [ep for spec in info["processes"].values() for ep in spec["listen"]],
+    }  # fmt: skip
     if access_control is None:
         access_control = config_file is None
     info["access_control"] = bool(access_control)
@@ -200,6 +206,12 @@ def launch(
             f"configuration {joining['zenoh_config']}",
             flush=True,
         )
+    mon_config = configs.get("monitor", config_file)
+    info["monitor"] = {
+        "connect": info["processes"]["monitor"]["connect"],
+        "zenoh_config": str(mon_config) if mon_config else None,
+        "scenario": str(out_dir / "scenario.json"),
+    }
     write_json(out_dir / "run.json", info)
     argvs = {
         name: _argv(
@@ -212,6 +224,7 @@ def launch(
             str(configs.get(name, config_file)) if (config_file or name in configs) else None,
         )
         for name, spec in info["processes"].items()
+        if spec["role"] != "monitor" and not spec.get("external")
     }
     return Supervisor(out_dir, info, argvs, lockstep, faults).run()
 
@@ -235,8 +248,8 @@ class Supervisor:
         failed = None
         try:
             for name, spec in self.info["processes"].items():
-                if spec.get("external"):
-                    continue  # an outside process joins as it
+                if spec.get("external") or spec["role"] == "monitor":
+                    continue  # an outside process joins as it; smdob monitor as the monitor
                 self.spawn(name, self.argvs[name])
                 spec["pid"] = self.procs[name].pid
             write_json(self.out_dir / "run.json", self.info)

@@ -128,6 +128,7 @@ class PlantProcess:
         self.refused = [0] * n
         self.latency, self.cmd_net = Recent(), Recent()  # bounded: a run may last hours
         self.batch = telemetry_batch(sc.rate_hz)
+        self.missed = None  # the real-time loop's deadline misses so far, sent with the telemetry
         self.tel = {name: [] for name in TELEMETRY}
 
     def prepare(self, lockstep: bool) -> None:
@@ -196,6 +197,7 @@ class PlantProcess:
                 tick0,
                 tick0 / self.sc.rate_hz,
                 {name: np.array(vals, dtype=float) for name, vals in tel.items()},
+                None if self.missed is None else {"missed": self.missed},
             )
             for vals in tel.values():
                 vals.clear()
@@ -312,6 +314,7 @@ def _real_time_ticks(proc: PlantProcess, loop: FixedRateLoop, ticks: int, writer
     next_snapshot = (plant.tick // every + 1) * every
     while plant.tick < ticks and not node.stop.is_set():
         k = min(loop.wait() + k0, ticks)
+        proc.missed = loop.missed
         while plant.tick < k:  # a stall: the hardware kept moving
             proc.record(held_fb)
             plant.step(proc.held)

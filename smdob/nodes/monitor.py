@@ -1,0 +1,181 @@
+"""``smdob monitor RUN_JSON``: a live, read-only view of a running run, in the terminal.
+
+It joins the run as its ``monitor`` (generated credentials and zenoh id; the access control
+lets it receive telemetry and states and put nothing), subscribes to every follower's
+telemetry and the plant's, and watches the processes' liveliness tokens.  Per follower:
+the tracking error ``max |x - x0|``, the applied command and whether it is clipped, the
+plant's fallbacks, the controller's deadline misses and stale inputs, and its status
+(``STALE`` as soon as its controller's liveliness token goes, or when it has sent nothing
+for 1 s; ``fallback`` while the plant applies its safe command).  For the run: the plant's
+tick, the time left, the plant's misses.  ``--once`` prints one frame as plain text (after
+the first telemetry of every follower, or ``--timeout``); ``--plain`` prints a frame every
+``--every`` seconds as plain text, for logs.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from transport import keys
+from transport.messages import DecodeError, decode
+from transport.session import make_config
+
+from ..scenario import load
+
+SILENT_S = 1.0  # a follower whose controller sent nothing for this long is stale
+
+
+class View:
+    """What the monitor knows, updated from zenoh's callbacks, read by :meth:`rows`."""
+
+    def __init__(self, sc, run: str):
+        self.sc, self.run, self.n = sc, run, sc.n
+        self.lock = threading.Lock()
+        self.tick, self.plant_missed, self.plant_seen = None, None, 0.0
+        self.err, self.u, self.fallback = [np.nan] * self.n, [np.nan] * self.n, [False] * self.n
+        self.fallbacks = [0] * self.n
+        self.vr, self.clipped = [np.nan] * self.n, [False] * self.n
+        self.missed, self.stale, self.heard = [None] * self.n, [0] * self.n, [0.0] * self.n
+        self.alive: set[str] = set()
+        self.rejected = 0
+
+    def on_sample(self, sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            kind, agent = keys.parse(key)
+            msg = decode(sample.payload.to_bytes(), kind=kind, agent=agent)
+        except (ValueError, DecodeError):
+            with self.lock:
+                self.rejected += 1
+            return
+        a, now = msg.arrays, time.monotonic()
+        with self.lock:
+            if kind == "plant":
+                self.tick, self.plant_seen = int(a["ticks"][-1]), now
+                self.plant_missed = msg.scalars.get("missed", self.plant_missed)
+                err = np.abs(a["x"][-1] - a["x0"][-1][None, :]).max(axis=1)
+                for i in range(self.n):
+                    self.err[i], self.u[i] = float(err[i]), float(a["u"][-1][i][0])
+                    self.fallback[i] = bool(a["fallback"][-1][i] > 0)
+                    self.fallbacks[i] += int((a["fallback"][:, i] > 0).sum())
+            elif kind == "telemetry" and 1 <= agent <= self.n:
+                i = agent - 1
+                vr = a["vr"][-1]
+                self.vr[i], self.heard[i] = float(vr[0]), now
+                self.clipped[i] = bool(self.sc.plant.saturation.clipped(vr[None, None, :]).any())
+                self.stale[i] = int(a["stale"][-1]) if "stale" in a else 0
+                self.missed[i] = msg.scalars.get("missed", self.missed[i])
+
+    def on_token(self, sample) -> None:
+        who = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self.lock:
+            (self.alive.add if sample.kind == zenoh.SampleKind.PUT else self.alive.discard)(who)
+
+    def complete(self) -> bool:
+        with self.lock:
+            return self.tick is not None and all(h > 0 for h in self.heard)
+
+    def rows(self) -> tuple[str, list[list[str]]]:
+        """The run's line and one row per follower (strings), at this moment."""
+        now, sc = time.monotonic(), self.sc
+        with self.lock:
+            if self.tick is None:
+                head = f"run {self.run}: waiting for the plant"
+            else:
+                left = max(0.0, sc.duration_s - self.tick / sc.rate_hz)
+                head = (f"run {self.run}: tick {self.tick} (t = {self.tick / sc.rate_hz:.2f} s), {left:.1f} s left, "
+                        f"plant misses {self.plant_missed if self.plant_missed is not None else '-'}")  # fmt: skip
+            out = []
+            for i in range(self.n):
+                name = f"controller-{i + 1}"
+                if self.heard[i] == 0.0 and name in self.alive:
+                    status = "waiting"  # started, not heard yet
+                elif name not in self.alive or now - self.heard[i] > SILENT_S:
+                    status = "STALE"
+                elif self.fallback[i]:
+                    status = "fallback"
+                else:
+                    status = "ok"
+                out.append([
+                    str(i + 1), status, f"{self.err[i]:.3f}", f"{self.vr[i]:+.3f}", f"{self.u[i]:+.3f}",
+                    "yes" if self.clipped[i] else "no", str(self.fallbacks[i]),
+                    "-" if self.missed[i] is None else str(int(self.missed[i])), str(self.stale[i]),
+                ])  # fmt: skip
+        return head, out
+
+
+HEADER = ["follower", "status", "|x - x0|", "vr", "u", "clipped", "fallbacks", "misses", "stale inputs"]
+
+
+def plain(head: str, rows: list[list[str]]) -> str:
+    widths = [max(len(h), *(len(r[c]) for r in rows)) if rows else len(h) for c, h in enumerate(HEADER)]
+    lines = [head, "  ".join(h.rjust(w) for h, w in zip(HEADER, widths))]
+    lines += ["  ".join(v.rjust(w) for v, w in zip(r, widths)) for r in rows]
+    return "\n".join(lines)
+
+
+def run_monitor(run_json, once: bool = False, plain_every: float | None = None, timeout: float = 10.0) -> int:
+    info = json.loads(open(run_json, encoding="utf-8").read())
+    mon = info.get("monitor", {})
+    sc = load(mon.get("scenario") or str(run_json).rsplit("/", 1)[0] + "/scenario.json")
+    run = info["run"]
+    config = mon.get("zenoh_config") or info.get("zenoh_config")
+    session = zenoh.open(make_config([], mon.get("connect", []), config))
+    view = View(sc, run)
+    subs = [session.declare_subscriber(key, view.on_sample) for key in keys.all_telemetry(run)]
+    subs.append(session.liveliness().declare_subscriber(f"{keys.prefix(run)}/alive/*", view.on_token, history=True))
+    try:
+        if once:
+            deadline = time.monotonic() + timeout
+            while not view.complete() and time.monotonic() < deadline:
+                time.sleep(0.05)
+            print(plain(*view.rows()), flush=True)
+            return 0 if view.complete() else 1
+        if plain_every is not None:
+            return _plain_loop(view, plain_every)
+        return _live(view)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        for s in subs:
+            s.undeclare()
+        session.close()
+
+
+def _plain_loop(view: View, every: float) -> int:
+    seen_plant = False
+    while True:
+        head, rows = view.rows()
+        print(f"--- {time.time():.3f}\n{plain(head, rows)}", flush=True)
+        seen_plant = seen_plant or view.tick is not None
+        if seen_plant and "plant" not in view.alive:
+            return 0  # the run is over
+        time.sleep(every)
+
+
+def _live(view: View) -> int:
+    from rich.live import Live
+    from rich.table import Table
+
+    def table() -> Table:
+        head, rows = view.rows()
+        t = Table(title=head)
+        for h in HEADER:
+            t.add_column(h, justify="right")
+        for r in rows:
+            t.add_row(*r, style="bold red" if r[1] == "STALE" else ("yellow" if r[1] == "fallback" else None))
+        return t
+
+    seen_plant = False
+    with Live(table(), refresh_per_second=4) as live:
+        while True:
+            time.sleep(0.25)
+            live.update(table())
+            seen_plant = seen_plant or view.tick is not None
+            if seen_plant and "plant" not in view.alive:
+                return 0
