@@ -27,6 +27,7 @@ from transport.session import free_port
 from ..scenario import Scenario
 from ..wiring import flows, group_name, subscriptions
 from .outside import join_info
+from .progress import RunProgress
 
 STOP_GRACE_S = 1.5
 FAULT_ACTIONS = ("kill", "term", "restart")
@@ -226,14 +227,17 @@ def launch(
         for name, spec in info["processes"].items()
         if spec["role"] != "monitor" and not spec.get("external")
     }
-    return Supervisor(out_dir, info, argvs, lockstep, faults).run()
+    return Supervisor(out_dir, info, argvs, lockstep, faults, duration_s=sc.duration_s).run()
 
 
 class Supervisor:
     """Starts the processes of a run, injects its faults, watches it end, and stops it."""
 
-    def __init__(self, out_dir: pathlib.Path, info: dict, argvs: dict[str, list[str]], lockstep: bool, faults):
+    def __init__(
+        self, out_dir: pathlib.Path, info: dict, argvs: dict[str, list[str]], lockstep: bool, faults, duration_s=None
+    ):
         self.out_dir, self.info, self.argvs, self.lockstep = out_dir, info, argvs, lockstep
+        self.progress = RunProgress.on_terminal(duration_s)
         self.procs: dict[str, subprocess.Popen] = {}
         self.pending = list(faults)
         self.faulted: set[str] = set()  # processes a fault stopped: their exit is no failure
@@ -257,6 +261,8 @@ class Supervisor:
             if not self.asked and failed is None:
                 time.sleep(0.3)  # let the last telemetry reach the recorder
         finally:
+            if self.progress is not None:
+                self.progress.stop()
             stopped = stop_all(self.procs)
             for s, h in old.items():
                 signal.signal(s, h)
@@ -312,6 +318,13 @@ class Supervisor:
                     t_start = json.loads(started_file.read_text())["wall_time"]
                 except (ValueError, KeyError):
                     pass  # being written
+            if t_start is None and self.progress is not None and started_file.exists():
+                try:
+                    t_start = json.loads(started_file.read_text())["wall_time"]
+                except (ValueError, KeyError):
+                    pass
+            if self.progress is not None and t_start is not None:
+                self.progress.at(time.time() - t_start)
             while self.pending and t_start is not None and time.time() >= t_start + self.pending[0][0]:
                 _, action, name = self.pending.pop(0)
                 self.inject(action, name)

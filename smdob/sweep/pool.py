@@ -67,7 +67,8 @@ def point_row(sc, p: Point) -> dict:
 
 
 class Progress:
-    """A one-line progress bar on a terminal; elsewhere a line at every tenth."""
+    """The sweep's progress: rich's bar on a terminal (runs done, elapsed, time left, the last
+    run's label); elsewhere, for logs, a plain line at every tenth."""
 
     def __init__(self, total: int, stream=None):
         self.total, self.done = total, 0
@@ -75,21 +76,32 @@ class Progress:
         self.t0 = time.perf_counter()
         self.tty = self.stream.isatty()
         self._last_tenth = -1
+        self._bar = None
+        if self.tty:
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+            from rich.progress import Progress as Bar
+
+            self._bar = Bar(
+                TextColumn("sweep"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
+                TextColumn("{task.description}"), console=Console(file=self.stream),
+            )  # fmt: skip
+            self._task = self._bar.add_task("", total=total)
+            self._bar.start()
 
     def step(self, label: str = "") -> None:
         self.done += 1
-        el = time.perf_counter() - self.t0
-        eta = el / self.done * (self.total - self.done)
-        bar = "#" * int(30 * self.done / self.total)
-        line = f"[{bar:<30}] {self.done}/{self.total} runs  {el:5.1f} s  eta {eta:5.1f} s  {label}"
-        if self.tty:
-            self.stream.write("\r" + line[:120].ljust(120))
+        if self._bar is not None:
+            self._bar.update(self._task, advance=1, description=label)
             if self.done == self.total:
-                self.stream.write("\n")
-        elif self.done * 10 // self.total != self._last_tenth or self.done == self.total:
+                self._bar.stop()
+            return
+        if self.done * 10 // self.total != self._last_tenth or self.done == self.total:
             self._last_tenth = self.done * 10 // self.total
-            self.stream.write(line + "\n")
-        self.stream.flush()
+            el = time.perf_counter() - self.t0
+            eta = el / self.done * (self.total - self.done)
+            self.stream.write(f"{self.done}/{self.total} runs  {el:5.1f} s  eta {eta:5.1f} s  {label}\n")
+            self.stream.flush()
 
 
 class Runner:
