@@ -165,7 +165,8 @@ def launch(
     ``access_control`` (default: on unless a ``config_file`` is given) generates each
     process's credentials and access-control table from the graph
     (:mod:`transport.security`, with the flows of :func:`smdob.wiring.flows`)."""
-    run = f"{''.join(c if c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(3)}"
+    # ASCII only: keys.check_run refuses other letters ("cafe" yes, the accented one not)
+    run = f"{''.join(c if c.isascii() and c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(3)}"
     groups = [list(range(s, min(s + per_process, sc.n))) for s in range(0, sc.n, per_process)]
     info = plan(sc, run, groups, lockstep, config_file, tls=tls_dir is not None)
     # the monitor's place (smdob monitor): credentials and read-only rights, connecting to
