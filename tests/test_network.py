@@ -802,10 +802,10 @@ def test_the_monitor_shows_a_killed_controller_stale_within_a_second_and_may_put
     """Issue 13: ``smdob monitor`` joins a running run read-only (its own credentials; its
     access-control table allows no put at all) and shows follower 2 as STALE within 1 s of
     its controller being killed."""
-    hz = 100
+    hz, plain = 100, None
     run = subprocess.Popen(
-        [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--set", f"controller.rate_hz={hz}", "--duration", "6",
-         "--fault", "kill:controller-2@2", "--out", str(tmp_path), "--no-figures"],
+        [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--set", f"controller.rate_hz={hz}", "--duration", "8",
+         "--fault", "kill:controller-2@5", "--out", str(tmp_path), "--no-figures"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
     )  # fmt: skip
     try:
@@ -813,19 +813,26 @@ def test_the_monitor_shows_a_killed_controller_stale_within_a_second_and_may_put
         while not (tmp_path / "run.json").exists():
             assert time.monotonic() < deadline and run.poll() is None, run.communicate()
             time.sleep(0.05)
+        # one monitor at a time (the run's monitor identity is one zenoh id): first one frame,
+        # then frames until the plant is gone; the kill comes 5 s into the run, after both start
         once = _smdob("monitor", str(tmp_path), "--once", "--timeout", "30", timeout=60)
-        frames = _smdob("monitor", str(tmp_path), "--plain", "--every", "0.1", timeout=90)
+        plain = subprocess.Popen(
+            [sys.executable, "-m", "smdob.cli", "monitor", str(tmp_path), "--plain", "--every", "0.1"],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+        )  # fmt: skip
+        frames_out, _ = plain.communicate(timeout=120)
         out, err = run.communicate(timeout=120)
     finally:
-        if run.poll() is None:
-            run.kill()
+        for p in (run, plain):
+            if p is not None and p.poll() is None:
+                p.kill()
     assert once.returncode == 0, once.stdout + once.stderr
     lines = once.stdout.splitlines()
     assert "tick" in lines[0] and [r.split()[0] for r in lines[2:]] == ["1", "2", "3", "4"], once.stdout
     info = json.loads((tmp_path / "run.json").read_text())
     kill = next(f["wall_time"] for f in info["faults"] if f["action"] == "kill")
     shown, before = None, None
-    for frame in frames.stdout.split("--- ")[1:]:
+    for frame in frames_out.split("--- ")[1:]:
         wall, *rows = frame.splitlines()
         status = {r.split()[0]: r.split()[1] for r in rows[2:] if r.strip()}
         if float(wall) > kill and status.get("2") == "STALE":
@@ -833,7 +840,7 @@ def test_the_monitor_shows_a_killed_controller_stale_within_a_second_and_may_put
             break
         if float(wall) < kill - 0.1:
             before = status.get("2")
-    assert before == "ok", frames.stdout[:1500]  # it was fine until the kill
-    assert shown is not None and shown - kill <= 1.0, (shown, kill, frames.stdout[-800:])
+    assert before == "ok", frames_out[:1500]  # it was fine until the kill
+    assert shown is not None and shown - kill <= 1.0, (shown, kill, frames_out[-800:])
     monitor_acl = json.loads((tmp_path / "security" / "monitor.json5").read_text())["access_control"]
     assert not [r for r in monitor_acl["rules"] if "egress" in r["flows"] and "put" in r["messages"]], monitor_acl

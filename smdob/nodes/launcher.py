@@ -26,7 +26,7 @@ from transport.session import free_port
 
 from ..scenario import Scenario
 from ..wiring import flows, group_name, subscriptions
-from .outside import join_info
+from .outside import join_info, monitor_view
 from .progress import RunProgress
 
 STOP_GRACE_S = 1.5
@@ -170,11 +170,9 @@ def launch(
     groups = [list(range(s, min(s + per_process, sc.n))) for s in range(0, sc.n, per_process)]
     info = plan(sc, run, groups, lockstep, config_file, tls=tls_dir is not None)
     # the monitor's place (smdob monitor): credentials and read-only rights, connecting to
-    # every process; nobody connects to it, expects it or starts it
-    info["processes"]["monitor"] = {
-        "role": "monitor", "listen": [], "expect": [],
-        "connect": [ep for spec in info["processes"].values() for ep in spec["listen"]],
-    }  # fmt: skip
+    # every process; not one of the run's processes (nobody starts it, expects it or waits)
+    everyone = [ep for p in info["processes"].values() for ep in p["listen"]]
+    monitor = {"role": "monitor", "listen": [], "connect": everyone}
     if access_control is None:
         access_control = config_file is None
     info["access_control"] = bool(access_control)
@@ -186,34 +184,15 @@ def launch(
                 "--zenoh-config excludes the generated access control and --tls: pass "
                 "--access-control off, or put them in your configuration"
             )
+        secured = {**info["processes"], "monitor": monitor}  # generate() gives each its zid
         configs = generate(
-            run,
-            info["processes"],
-            flows(sc.graph, sc.estimated, run, info["processes"]),
-            out_dir,
-            access_control=access_control,
+            run, secured, flows(sc.graph, sc.estimated, run, secured), out_dir, access_control=access_control,
             tls_dir=tls_dir,
-        )
+        )  # fmt: skip
     for sub in ("logs", "reports", "state"):  # state: the plant's snapshot and start mark
         (out_dir / sub).mkdir(parents=True, exist_ok=True)
     (out_dir / "scenario.json").write_text(json.dumps(sc.raw, indent=2) + "\n", encoding="utf-8")
-    for a in external:  # planned and secured like the others; nothing started for it
-        name = f"controller-{a}"
-        info["processes"][name]["external"] = True
-        joining = join_info(sc, info, a, configs.get(name), out_dir / "scenario.json")
-        info.setdefault("external", {})[name] = joining
-        print(
-            f"smdob: {name} is left to an outside process (run.json, external.{name}): run {run}, "
-            f"listen {joining['listen'][0]}, connect {', '.join(joining['connect'])}, zenoh id {joining['zid']}, "
-            f"configuration {joining['zenoh_config']}",
-            flush=True,
-        )
-    mon_config = configs.get("monitor", config_file)
-    info["monitor"] = {
-        "connect": info["processes"]["monitor"]["connect"],
-        "zenoh_config": str(mon_config) if mon_config else None,
-        "scenario": str(out_dir / "scenario.json"),
-    }
+    _mark_outside(sc, info, external, monitor, configs, config_file, out_dir)
     write_json(out_dir / "run.json", info)
     argvs = {
         name: _argv(
@@ -226,9 +205,33 @@ def launch(
             str(configs.get(name, config_file)) if (config_file or name in configs) else None,
         )
         for name, spec in info["processes"].items()
-        if spec["role"] != "monitor" and not spec.get("external")
+        if not spec.get("external")
     }
     return Supervisor(out_dir, info, argvs, lockstep, faults, duration_s=sc.duration_s).run()
+
+
+def _mark_outside(sc, info, external, monitor, configs, config_file, out_dir) -> None:
+    """run.json's ``external`` (what joining as each outside controller needs, also printed)
+    and ``monitor`` (what ``smdob monitor`` needs)."""
+    for a in external:  # planned and secured like the others; nothing started for it
+        name = f"controller-{a}"
+        info["processes"][name]["external"] = True
+        joining = join_info(sc, info, a, configs.get(name), out_dir / "scenario.json")
+        info.setdefault("external", {})[name] = joining
+        print(
+            f"smdob: {name} is left to an outside process (run.json, external.{name}): run {info['run']}, "
+            f"listen {joining['listen'][0]}, connect {', '.join(joining['connect'])}, zenoh id {joining['zid']}, "
+            f"configuration {joining['zenoh_config']}",
+            flush=True,
+        )
+    mon_config = configs.get("monitor", config_file)
+    info["monitor"] = {
+        "connect": monitor["connect"],
+        "zid": monitor.get("zid"),
+        "zenoh_config": str(mon_config) if mon_config else None,
+        "scenario": str(out_dir / "scenario.json"),
+        "view": monitor_view(sc),
+    }
 
 
 class Supervisor:
@@ -253,8 +256,8 @@ class Supervisor:
         failed = None
         try:
             for name, spec in self.info["processes"].items():
-                if spec.get("external") or spec["role"] == "monitor":
-                    continue  # an outside process joins as it; smdob monitor as the monitor
+                if spec.get("external"):
+                    continue  # an outside process joins as it
                 self.spawn(name, self.argvs[name])
                 spec["pid"] = self.procs[name].pid
             write_json(self.out_dir / "run.json", self.info)

@@ -25,16 +25,16 @@ from transport import keys
 from transport.messages import DecodeError, decode
 from transport.session import make_config
 
-from ..scenario import load
-
 SILENT_S = 1.0  # a follower whose controller sent nothing for this long is stale
 
 
 class View:
     """What the monitor knows, updated from zenoh's callbacks, read by :meth:`rows`."""
 
-    def __init__(self, sc, run: str):
-        self.sc, self.run, self.n = sc, run, sc.n
+    def __init__(self, view: dict, run: str):
+        self.view, self.run, self.n = view, run, int(view["n"])
+        sat = view.get("saturation")
+        self.lo, self.hi = (np.asarray(sat[0]), np.asarray(sat[1])) if sat else (None, None)
         self.lock = threading.Lock()
         self.tick, self.plant_missed, self.plant_seen = None, None, 0.0
         self.err, self.u, self.fallback = [np.nan] * self.n, [np.nan] * self.n, [False] * self.n
@@ -67,7 +67,7 @@ class View:
                 i = agent - 1
                 vr = a["vr"][-1]
                 self.vr[i], self.heard[i] = float(vr[0]), now
-                self.clipped[i] = bool(self.sc.plant.saturation.clipped(vr[None, None, :]).any())
+                self.clipped[i] = self.lo is not None and bool(((vr < self.lo[i]) | (vr > self.hi[i])).any())
                 self.stale[i] = int(a["stale"][-1]) if "stale" in a else 0
                 self.missed[i] = msg.scalars.get("missed", self.missed[i])
 
@@ -82,13 +82,13 @@ class View:
 
     def rows(self) -> tuple[str, list[list[str]]]:
         """The run's line and one row per follower (strings), at this moment."""
-        now, sc = time.monotonic(), self.sc
+        now, rate, duration = time.monotonic(), float(self.view["rate_hz"]), float(self.view["duration_s"])
         with self.lock:
             if self.tick is None:
                 head = f"run {self.run}: waiting for the plant"
             else:
-                left = max(0.0, sc.duration_s - self.tick / sc.rate_hz)
-                head = (f"run {self.run}: tick {self.tick} (t = {self.tick / sc.rate_hz:.2f} s), {left:.1f} s left, "
+                left = max(0.0, duration - self.tick / rate)
+                head = (f"run {self.run}: tick {self.tick} (t = {self.tick / rate:.2f} s), {left:.1f} s left, "
                         f"plant misses {self.plant_missed if self.plant_missed is not None else '-'}")  # fmt: skip
             out = []
             for i in range(self.n):
@@ -121,12 +121,11 @@ def plain(head: str, rows: list[list[str]]) -> str:
 
 def run_monitor(run_json, once: bool = False, plain_every: float | None = None, timeout: float = 10.0) -> int:
     info = json.loads(open(run_json, encoding="utf-8").read())
-    mon = info.get("monitor", {})
-    sc = load(mon.get("scenario") or str(run_json).rsplit("/", 1)[0] + "/scenario.json")
+    mon = info["monitor"]
     run = info["run"]
     config = mon.get("zenoh_config") or info.get("zenoh_config")
     session = zenoh.open(make_config([], mon.get("connect", []), config))
-    view = View(sc, run)
+    view = View(mon["view"], run)
     subs = [session.declare_subscriber(key, view.on_sample) for key in keys.all_telemetry(run)]
     subs.append(session.liveliness().declare_subscriber(f"{keys.prefix(run)}/alive/*", view.on_token, history=True))
     try:

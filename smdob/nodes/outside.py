@@ -12,6 +12,8 @@ drift coefficients), for an agent that knows nothing else of the project
 
 from __future__ import annotations
 
+import numpy as np
+
 from transport import keys
 
 from ..scenario import Scenario, ScenarioError
@@ -68,4 +70,15 @@ def join_info(sc: Scenario, info: dict, agent: int, config_path, scenario_path) 
             "leader_velocity": sc.leader_velocity.mode,
             "beta": sc.leader_velocity.beta,
         },
+    }  # fmt: skip
+
+
+def monitor_view(sc: Scenario) -> dict:
+    """What ``smdob monitor`` needs of the scenario, so that it attaches without loading one
+    (the scenario pulls in the compiled kernels: 1.4 s of imports here)."""
+    lo, hi = sc.plant.saturation.bounds((sc.n, sc.m))
+    bounded = bool(np.isfinite(lo).all() and np.isfinite(hi).all())
+    return {
+        "n": sc.n, "m": sc.m, "rate_hz": sc.rate_hz, "duration_s": sc.duration_s,
+        "saturation": [lo.tolist(), hi.tolist()] if bounded else None,  # eq. (20) per follower, or none
     }  # fmt: skip
