@@ -97,6 +97,12 @@ def run_controllers(
     ready_timeout: float = 60.0,
 ) -> int:
     followers = _prepare(sc, node, agents, lockstep)
+    pack = None
+    if not lockstep:  # built and its kernels loaded (or compiled, on a cold cache) before the
+        # handshake: done after it, a cold cache's compile held every follower on the plant's
+        # safe command for 4 s of a fresh CI clone's first run
+        pack = Pack(sc, followers, local=sc.network is None)  # impaired links stay on the network
+        pack.warm_up()
     if not node.handshake(expect, ready_timeout):
         return node.handshake_failed(report_path)
     edges = EdgeTimes(node.inbox.keys)
@@ -106,7 +112,7 @@ def run_controllers(
         timing, plant_outages = {"ticks_run": _lockstep_loop(node, followers, edges), "lockstep": True}, 0
     else:
         loop = FixedRateLoop(sc.rate_hz)
-        plant_outages = _real_time_loop(sc, node, followers, edges, loop, ready_timeout)
+        plant_outages = _real_time_loop(sc, node, pack, edges, loop, ready_timeout)
         timing = loop.report()
     for f in followers:
         f.flush(node, force=True)
@@ -162,16 +168,15 @@ def _lockstep_loop(node: Node, followers: list[Follower], edges: EdgeTimes) -> i
 
 
 def _real_time_loop(
-    sc: Scenario, node: Node, followers: list[Follower], edges: EdgeTimes, loop: FixedRateLoop, ready_timeout: float
+    sc: Scenario, node: Node, pack: Pack, edges: EdgeTimes, loop: FixedRateLoop, ready_timeout: float
 ) -> int:
     """Every period: poll the inbox and step the hosted followers, as one batch, on the
     newest samples they have; returns how often the plant's liveliness token went away."""
     cap = max(1, int(round(CATCH_UP_S * sc.rate_hz)))
     plant_present, plant_outages = True, 0
-    pack = Pack(sc, followers, local=sc.network is None)  # impaired links stay on the network
+    followers = pack.followers
     for f in followers:
         f.loop = loop  # its misses go out with the telemetry
-    pack.warm_up()
     node.defer_puts()  # the tick's estimates and commands go out together, after the last step
     loop.start(_phase_locked_start(node, followers[0].own_key, loop.period, ready_timeout))
     while not node.stop.is_set():
