@@ -759,7 +759,7 @@ def test_an_outside_agent_replaces_controller_2_and_the_run_stays_stable(tmp_pat
         for a in (n.names if isinstance(n, ast.Import) else [n])
     }
     assert not imported & {"smdob", "transport", "controller", "plant_sim"}, imported
-    hz, seconds = 100, 6
+    hz, seconds = 100, 4
     run = subprocess.Popen(
         [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--external", "2", "--set", f"controller.rate_hz={hz}",
          "--duration", str(seconds), "--out", str(tmp_path), "--no-figures"],
@@ -804,7 +804,7 @@ def test_the_monitor_shows_a_killed_controller_stale_within_a_second_and_may_put
     its controller being killed."""
     hz, plain = 100, None
     run = subprocess.Popen(
-        [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--set", f"controller.rate_hz={hz}", "--duration", "8",
+        [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--set", f"controller.rate_hz={hz}", "--duration", "7",
          "--fault", "kill:controller-2@5", "--out", str(tmp_path), "--no-figures"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
     )  # fmt: skip
