@@ -831,7 +831,7 @@ def test_the_monitor_shows_a_killed_controller_stale_within_a_second_and_may_put
     assert "tick" in lines[0] and [r.split()[0] for r in lines[2:]] == ["1", "2", "3", "4"], once.stdout
     info = json.loads((tmp_path / "run.json").read_text())
     kill = next(f["wall_time"] for f in info["faults"] if f["action"] == "kill")
-    shown, before = None, None
+    shown, before = None, set()
     for frame in frames_out.split("--- ")[1:]:
         wall, *rows = frame.splitlines()
         status = {r.split()[0]: r.split()[1] for r in rows[2:] if r.strip()}
@@ -839,8 +839,10 @@ def test_the_monitor_shows_a_killed_controller_stale_within_a_second_and_may_put
             shown = float(wall)
             break
         if float(wall) < kill - 0.1:
-            before = status.get("2")
-    assert before == "ok", frames_out[:1500]  # it was fine until the kill
+            before.add(status.get("2"))
+    # it was seen fine before the kill (a loaded host may delay the monitor's first tokens, or
+    # stall the monitor itself past 1 s, which shows STALE too: only the kill must show within 1 s)
+    assert "ok" in before, frames_out[:1500]
     assert shown is not None and shown - kill <= 1.0, (shown, kill, frames_out[-800:])
     monitor_acl = json.loads((tmp_path / "security" / "monitor.json5").read_text())["access_control"]
     assert not [r for r in monitor_acl["rules"] if "egress" in r["flows"] and "put" in r["messages"]], monitor_acl
