@@ -195,14 +195,11 @@ def _heard(node: Node, pack: Pack) -> dict | None:
     """The newest item of every key the batch uses, or None while some key has not been heard
     (the batch holds; a row whose own states are in starts its estimate meanwhile)."""
     latest = {key: node.inbox.latest(key) for key in pack.keys}
-    if all(item is not None for item in latest.values()):
+    if pack.estimated and not pack.has_stepped:  # start_estimate does nothing after the first step
         for r, f in enumerate(pack.followers):
-            pack.start_estimate(node, r, latest[f.own_key][0], latest[f.leader_key][0] if f.needs_leader else None)
-        return latest
-    for r, f in enumerate(pack.followers):
-        if all(latest[key] is not None for key in f.state_keys()):
-            pack.start_estimate(node, r, latest[f.own_key][0], latest[f.leader_key][0] if f.needs_leader else None)
-    return None
+            if all(latest[key] is not None for key in f.state_keys()):
+                pack.start_estimate(node, r, latest[f.own_key][0], latest[f.leader_key][0] if f.needs_leader else None)
+    return latest if all(item is not None for item in latest.values()) else None
 
 
 def real_time_tick(node: Node, pack: Pack, k: int, now: int, edges: EdgeTimes, cap: int, plant_present: bool) -> None:

@@ -36,7 +36,7 @@ class View:
         sat = view.get("saturation")
         self.lo, self.hi = (np.asarray(sat[0]), np.asarray(sat[1])) if sat else (None, None)
         self.lock = threading.Lock()
-        self.tick, self.plant_missed, self.plant_seen = None, None, 0.0
+        self.tick, self.plant_missed = None, None
         self.err, self.u, self.fallback = [np.nan] * self.n, [np.nan] * self.n, [False] * self.n
         self.fallbacks = [0] * self.n
         self.vr, self.clipped = [np.nan] * self.n, [False] * self.n
@@ -56,7 +56,7 @@ class View:
         a, now = msg.arrays, time.monotonic()
         with self.lock:
             if kind == "plant":
-                self.tick, self.plant_seen = int(a["ticks"][-1]), now
+                self.tick = int(a["ticks"][-1])
                 self.plant_missed = msg.scalars.get("missed", self.plant_missed)
                 err = np.abs(a["x"][-1] - a["x0"][-1][None, :]).max(axis=1)
                 for i in range(self.n):
@@ -89,7 +89,8 @@ class View:
             else:
                 left = max(0.0, duration - self.tick / rate)
                 head = (f"run {self.run}: tick {self.tick} (t = {self.tick / rate:.2f} s), {left:.1f} s left, "
-                        f"plant misses {self.plant_missed if self.plant_missed is not None else '-'}")  # fmt: skip
+                        f"plant misses {self.plant_missed if self.plant_missed is not None else '-'}, "
+                        f"malformed messages dropped {self.rejected}")  # fmt: skip
             out = []
             for i in range(self.n):
                 name = f"controller-{i + 1}"

@@ -147,9 +147,8 @@ def mcap_from_messages(sc, frames, path, run: str) -> dict[str, int]:
                     continue
                 out.add(keys.cmd(run, agent), "cmd", tk, {"vr": _row(a["vr"][row])}, log)
                 tel = {"sliding": _row(a["sliding"][row])}
-                for name in ("dh_hat",):
-                    if name in a:
-                        tel[name] = _row(a[name][row])
+                if "dh_hat" in a:
+                    tel["dh_hat"] = _row(a["dh_hat"][row])
                 for name in ("age_max", "stale"):
                     if name in a:
                         tel[name] = float(a[name][row])
