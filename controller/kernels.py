@@ -18,10 +18,10 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, typeof
 
 from . import laws, schemes
-from .cache import drop_stale
+from .cache import drop_stale, without_blas_probe
+from .jit import njit, typeof
 from .laws import sgn
 from .schemes import (
     cao_ren_implicit,
@@ -144,7 +144,10 @@ def entry_point(kernel, *args):
     first call (:class:`Bound`), so the compiled code is the one the dispatcher itself
     would pick for those arguments, and the disk cache serves it.
     """
-    return kernel.compile(tuple(typeof(a) for a in args))
+    if not hasattr(kernel, "compile"):  # interpreted (controller.jit): the function itself
+        return kernel
+    with without_blas_probe():
+        return kernel.compile(tuple(typeof(a) for a in args))
 
 
 class Bound:
@@ -234,8 +237,8 @@ def theorem7_step(inp, st, par, start, out):
         for j in range(m):
             ev = inp.v[i, j] - (-sc.eta * inp.ex[i, j] + inp.v_ff[i, j])    # (7), (8)
             big_f = inp.fx[i, j] + sc.eta * inp.evc[i, j]                    # (9)
-            if start:
-                st.zv[i, j] = ev                               # sv(0) = 0 (docs/paper.md section 5)
+            if start:  # sv(0) = 0 (docs/paper.md section 5); a bridged restart keeps its sv
+                st.zv[i, j] += ev                              # zv held 0, or sv (Protocol.bridge)
             sv = st.zv[i, j] - ev                                            # (11)
             df_hat, ob.s_hat[i, j], ob.a_hat[i, j], ob.integral[i, j] = smeso_element(
                 sv, ob.s_hat[i, j], ob.a_hat[i, j], ob.integral[i, j], p)   # (12), (13)
@@ -252,16 +255,16 @@ def theorem11_step(inp, st, par, start, out):
     n, m = inp.x.shape
     for i in range(n):
         for j in range(m):
-            if start:
-                st.zx[i, j] = inp.x[i, j]                      # sx(0) = 0 (docs/paper.md section 5)
+            if start:  # sx(0) = 0 (docs/paper.md section 5); a bridged restart keeps its sx
+                st.zx[i, j] += inp.x[i, j]                     # zx held 0, or sx (Protocol.bridge)
             sx = st.zx[i, j] - inp.x[i, j]                                   # (23)
             dh_hat, o1.s_hat[i, j], o1.a_hat[i, j], o1.integral[i, j] = smeso_element(
                 sx, o1.s_hat[i, j], o1.a_hat[i, j], o1.integral[i, j], p1)  # (24), (26)
             ev = inp.v[i, j] - (-sc.eta * inp.ex[i, j] + inp.v_ff[i, j])    # (29), ev of (30)
             alpha = ev + dh_hat                                              # (30)
             big_h = inp.fx[i, j] + sc.eta * inp.evc[i, j]                    # (31)
-            if start:
-                st.alpha_hat[i, j] = alpha                     # zeta(0) = 0 (docs/paper.md section 5)
+            if start:  # zeta(0) = 0 (docs/paper.md section 5); a bridged restart keeps its zeta
+                st.alpha_hat[i, j] += alpha                    # alpha_hat held 0, or zeta (bridge)
             zeta = st.alpha_hat[i, j] - alpha                                # (32)
             dbig_h, o2.s_hat[i, j], o2.a_hat[i, j], o2.integral[i, j] = smeso_element(
                 zeta, o2.s_hat[i, j], o2.a_hat[i, j], o2.integral[i, j], p2)  # second ESO, (32)

@@ -46,6 +46,7 @@ class Protocol(Stateful):
         self._k = float(params.k)
         self._protocol_scalars = kernels.ProtocolScalars(self._eta, self._k, float(self.h))
         self._started = False
+        self._anchor = False  # the next step re-anchors the auxiliary states (bridge)
         self.command = np.zeros(self.shape)
         self.sliding = np.zeros(self.shape)
         self.dh_hat = None
@@ -74,10 +75,29 @@ class Protocol(Stateful):
         self._started = bool(started)
 
     def _start(self) -> bool:
-        """True on the first step when the ``measured`` initialisation applies."""
+        """True on the first step when the ``measured`` initialisation applies, and on the
+        first step after :meth:`bridge`."""
         first = not self._started
         self._started = True
-        return first and self.params.init == "measured"
+        anchor, self._anchor = self._anchor, False
+        return (first and self.params.init == "measured") or anchor
+
+    def bridge(self, x_last, sliding_last) -> None:
+        """Carry the state restored from a snapshot across a gap in the measurements (a
+        restarted controller; not in the paper, docs/paper.md section 7).
+
+        The observers (ESO and SMDOB states, the SMDOB integrals) and the leader-velocity
+        estimate are kept as the snapshot has them.  The auxiliary integrators (``zx`` and
+        ``alpha_hat`` of eqs. 22 and 32, ``zv`` of eq. 10) track the measured state and
+        would see the whole jump of the measurement over the gap as an error: the next
+        step re-anchors them on the new measurement as the ``measured`` start does at
+        t = 0, but at the auxiliary errors the snapshot held (``sx = zx - x``,
+        ``zeta = alpha_hat - alpha``; ``sv``) instead of 0.  So the observers' inputs, and
+        the disturbance estimates they give, carry across the gap unchanged.
+        ``x_last`` and ``sliding_last`` are the snapshot's last measurement and sliding
+        variable.  The kernels' start adds the new measurement to what this leaves in
+        the auxiliary states (0 for a fresh object)."""
+        self._anchor = True
 
     def step(self, x, v, ex, evc, v_ff) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -124,6 +144,10 @@ class Theorem7Protocol(Protocol):
         self._params = kernels.Theorem7Params(self._protocol_scalars, o.kernel_params)
         self._kernel = kernels.Bound(kernels.theorem7_step)
 
+    def bridge(self, x_last, sliding_last) -> None:
+        super().bridge(x_last, sliding_last)
+        self.zv -= sliding_last  # sv = zv - ev, eq. (11): the start adds the new ev
+
     def step(self, x, v, ex, evc, v_ff):
         start = self._start()
         inp = self._inputs(x, v, ex, evc, v_ff)
@@ -153,6 +177,11 @@ class Theorem11Protocol(Protocol):
         self._state = kernels.Theorem11State(self.zx, self.alpha_hat, ox.kernel_state, oa.kernel_state)
         self._params = kernels.Theorem11Params(self._protocol_scalars, ox.kernel_params, oa.kernel_params)
         self._kernel = kernels.Bound(kernels.theorem11_step)
+
+    def bridge(self, x_last, sliding_last) -> None:
+        super().bridge(x_last, sliding_last)
+        self.zx -= x_last  # sx = zx - x, eq. (23): the start adds the new x
+        self.alpha_hat -= sliding_last  # zeta = alpha_hat - alpha, eq. (32): and the new alpha
 
     def step(self, x, v, ex, evc, v_ff):
         start = self._start()

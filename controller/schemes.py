@@ -26,8 +26,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
-
+from .jit import njit
 from .laws import eso_rates, sgn, sig, sig_half, smdob_output
 
 MAX_ITER = 64

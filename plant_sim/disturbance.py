@@ -18,7 +18,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+
+from controller.jit import njit
 
 from .dynamics import per_agent_array, short_repr
 

@@ -13,7 +13,7 @@ whole period's substeps in registers.
 
 from __future__ import annotations
 
-from numba import njit
+from controller.jit import njit
 
 
 @njit(cache=True, inline="always")

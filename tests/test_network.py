@@ -448,28 +448,25 @@ def _follower_error(out, i):
     return d["t"], np.abs(d["x"][:, i, 0] - d["x0"][:, 0])
 
 
-def test_a_killed_controller_restarted_brings_its_follower_back(tmp_path):
-    """Issue 5: controller-2 gets SIGKILL 2 s into the run and is restarted 0.2 s later.
-    The plant holds follower 2 on the safe command meanwhile (until the new process's
-    first command, 4 s at RT_HZ on this host), counting it; the new controller starts
-    from the current measurements.  Without saturation (with it, a start from a 2-unit error can leave
-    the basin: see README), 20 s after the fault follower 2's error is within 1.5x its
-    pre-fault band.  Measured at 16 s and 1 kHz: 0.22x and 1.29x, the spread coming from how
-    long the new process takes to start (1.7 s and 2.1 s on the safe command; the peak error
-    then was 2.1 and 4.6); the error still falls by about a third every 2 s then.  Now at
-    RT_HZ (see there)."""
+def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(tmp_path):
+    """Issues 5 and 14: controller-2 gets SIGKILL 2 s into the run (saturation on) and is
+    restarted 0.1 s later.  The plant holds follower 2 on the safe command until the new
+    process's first command, counting it.  The new process resumes from its last snapshot
+    (at most 0.1 s of run old), with interpreted kernels (no numba), and bridges it: its
+    leader-velocity estimate goes on from where it was, and its unmatched estimate is not
+    the zero of a fresh start.  How far the follower is knocked out depends on how long
+    the new process takes to start (1.0-1.8 s at RT_HZ beside five busy processes here):
+    ``smdob bench --restart`` measures it; here the run must stay stable."""
     r = _smdob(
         "run",
         str(PAPER),
         "--duration",
-        "24",
+        "8",
         *RT,
-        "--set",
-        "plant.saturation=false",
         "--fault",
         "kill:controller-2@2",
         "--fault",
-        "restart:controller-2@2.2",
+        "restart:controller-2@2.1",
         "--out",
         str(tmp_path),
         "--no-figures",
@@ -478,18 +475,27 @@ def test_a_killed_controller_restarted_brings_its_follower_back(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     info = json.loads((tmp_path / "run.json").read_text())
     assert [f["action"] for f in info["faults"]] == ["kill", "restart"]
+    assert info["restart_from"] == "snapshot" and info["restart_kernels"] == "interpreted"
     plant = json.loads((tmp_path / "reports" / "plant.json").read_text())
-    assert plant["fallback_ticks"][1] > RT_HZ and max(plant["fallback_ticks"][i] for i in (0, 2, 3)) < 0.2 * RT_HZ
+    assert plant["fallback_ticks"][1] > 0.1 * RT_HZ and max(plant["fallback_ticks"][i] for i in (0, 2, 3)) < 0.2 * RT_HZ
     again = json.loads((tmp_path / "reports" / "controller-2-restart1.json").read_text())
+    resumed = again["resumed_from_tick"]
+    assert resumed is not None and (2.0 - 0.25) * RT_HZ <= resumed <= 2.05 * RT_HZ, again
     # Once it runs, the new controller steps every tick: its steps and the plant's fallback
-    # ticks for follower 2 cover the 22 s after the kill.  How long its start takes is
-    # issue 14's (here 4.1 s at RT_HZ beside five busy processes, 5-6 s on CI's host).
+    # ticks for follower 2 cover the 6 s after the kill.
     covered = again["steps"]["2"]["stepped"] + plant["fallback_ticks"][1]
-    assert covered >= 0.95 * 22 * RT_HZ, (again["steps"]["2"], plant["fallback_ticks"])
-    t, e = _follower_error(tmp_path, 1)
-    band = np.nanmax(e[(t >= 1) & (t < 2)])
-    assert np.nanmax(e[(t >= 2.2) & (t < 5)]) > band  # the fault did knock it out
-    assert np.nanmax(e[t >= 22]) <= 1.5 * band, (np.nanmax(e[t >= 22]), band)
+    assert covered >= 0.95 * 6 * RT_HZ, (again["steps"]["2"], plant["fallback_ticks"])
+    d = np.load(tmp_path / "trajectories.npz")
+    t, w, dh_hat = d["t"][:-1], d["w"][:, 1, 0], d["dh_hat"][:, 1, 0]
+    before = np.flatnonzero(~np.isnan(w) & (t < 2.0))[-1]
+    after = np.flatnonzero(~np.isnan(w) & (t > 2.1))[0]
+    beta = load(PAPER, []).leader_velocity.beta
+    # Cao-Ren moves w by beta per second of steps: from the last row recorded before the
+    # kill to the snapshot, and one step after the restart
+    assert abs(w[after] - w[before]) <= beta * (abs(resumed / RT_HZ - t[before]) + 2.0 / RT_HZ) + 1e-9
+    assert dh_hat[after] != 0.0  # a fresh start's first unmatched estimate is exactly 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["stable"], summary
 
 
 def test_a_restarted_plant_is_noticed_and_nothing_winds_up(tmp_path):
@@ -528,7 +534,16 @@ def test_a_restarted_plant_is_noticed_and_nothing_winds_up(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     sc = load(PAPER, ["duration_s=8", f"controller.rate_hz={RT_HZ}"])
     ref = summarize(sc, simulate(sc))
-    assert summary["stable"] and summary["tracking_rms_tail"] <= 2 * ref["tracking_rms_tail"], summary
+    restarted = json.loads((tmp_path / "reports" / "plant-restart1.json").read_text())
+    why = {  # what a failure needs to be understood (one CI run failed here, 1 in about 10)
+        "tail_rms": [f["tracking_rms_tail"] for f in summary["followers"]],
+        "fallback_ticks": restarted["fallback_ticks"],
+        "plant_timing": {k: restarted["timing"].get(k) for k in ("missed", "deadline_miss_fraction", "wall_s")},
+        "plant_resumed_from": restarted["resumed_from_tick"],
+        "controllers": {i: json.loads((tmp_path / "reports" / f"controller-{i}.json").read_text())["steps"][str(i)]
+                        for i in range(1, 5)},
+    }  # fmt: skip
+    assert summary["stable"] and summary["tracking_rms_tail"] <= 2 * ref["tracking_rms_tail"], why
 
 
 def test_a_silent_neighbour_is_dropped_and_the_others_keep_tracking(tmp_path):

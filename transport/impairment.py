@@ -23,7 +23,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 JITTER_KINDS = ("uniform", "normal")
@@ -106,14 +105,26 @@ class Event:
 _BLOCK = 4096  # decisions drawn per block
 
 
-@numba.njit(cache=True)
-def _gilbert_elliott(u_move, u_loss, p, r, loss_good, loss_bad, bad):  # pragma: no cover - compiled
+def _gilbert_elliott_loop(u_move, u_loss, p, r, loss_good, loss_bad, bad):  # pragma: no cover - compiled
     """Step the two-state chain once per message; returns the losses and the last state."""
     lost = np.empty(u_move.size, dtype=np.bool_)
     for i in range(u_move.size):
         bad = (u_move[i] >= r) if bad else (u_move[i] < p)
         lost[i] = u_loss[i] < (loss_bad if bad else loss_good)
     return lost, bad
+
+
+_compiled = []
+
+
+def _gilbert_elliott(*args):
+    """:func:`_gilbert_elliott_loop` compiled at its first call: numba is imported only by a
+    process that draws Gilbert-Elliott losses (a controller's start does without it)."""
+    if not _compiled:
+        import numba
+
+        _compiled.append(numba.njit(cache=True)(_gilbert_elliott_loop))
+    return _compiled[0](*args)
 
 
 class Channel:

@@ -43,6 +43,12 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+# zenoh retries a refused connection after 1 s, then 2 and 4 (its defaults).  A restarted
+# process whose peers still hold its old session is refused until they notice it gone
+# (a few ms after a kill), so the first retry cost it most of a second of its start.
+CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}
+
+
 def make_config(listen: list[str] = (), connect: list[str] = (), config_file: str | None = None) -> zenoh.Config:
     if config_file:
         try:
@@ -53,6 +59,8 @@ def make_config(listen: list[str] = (), connect: list[str] = (), config_file: st
         conf = zenoh.Config()
         conf.insert_json5("mode", '"peer"')
         conf.insert_json5("scouting/multicast/enabled", "false")
+    if conf.get_json("connect/retry") == "null":  # unset: a quick re-join (a restarted process)
+        conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
     for key, extra in (("listen/endpoints", listen), ("connect/endpoints", connect)):
         if extra:
             have = _endpoints(conf, key) if config_file else []  # the defaults are replaced

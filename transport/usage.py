@@ -3,6 +3,7 @@ every thread of the process, zenoh's included) per second of run, and resident m
 
 from __future__ import annotations
 
+import os
 import resource
 import time
 
@@ -40,3 +41,31 @@ class ProcessUsage:
             "peak_rss_mib": ru.ru_maxrss / 1024.0,  # KiB on Linux
             "rss_mib": _rss_mib(),
         }
+
+
+def process_age_s() -> float | None:
+    """Seconds since this process was exec'd (``/proc/self/stat`` against ``/proc/uptime``,
+    Linux, to the kernel's 10 ms clock tick), or None where there is no ``/proc``."""
+    try:
+        with open("/proc/self/stat", encoding="ascii") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        with open("/proc/uptime", encoding="ascii") as fh:
+            uptime = float(fh.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+    start_ticks = int(fields[19])  # field 22 of stat(5); fields[0] is field 3
+    return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
+
+
+class StartClock:
+    """When a process's start-up phases ended, in seconds since its exec (``marks``);
+    ``mark`` costs a clock read, so the first command's mark can sit on the hot path."""
+
+    def __init__(self):
+        age = process_age_s()
+        self.exec_wall = time.time() - (age if age is not None else 0.0)
+        self.marks: dict[str, float] = {}
+
+    def mark(self, phase: str) -> None:
+        if phase not in self.marks:
+            self.marks[phase] = round(time.time() - self.exec_wall, 4)

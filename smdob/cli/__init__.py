@@ -96,6 +96,11 @@ def main(argv: list[str] | None = None) -> int:
                 from ..bench.sweep import run_sweep_bench
 
                 return run_sweep_bench(PAPER, repeat=args.repeat if args.repeat != 5 else 3, quick=args.quick)
+            if args.restart:
+                from ..bench.restart import run_restart_bench
+
+                rate = args.rate if args.rate is not None else 1000.0
+                return run_restart_bench(PAPER, rate=rate, runs=args.runs, figure=args.figure)
             if args.tick:
                 from ..bench.tick import run_tick_bench
 

@@ -103,6 +103,20 @@ def _add_run(sub) -> None:
         "(SIGTERM) or restart, e.g. kill:controller-2@2 restart:controller-2@2.5 (repeatable)",
     )
     run.add_argument(
+        "--restart-from",
+        choices=("snapshot", "scratch"),
+        default="snapshot",
+        help="a restarted controller resumes its step objects from its last snapshot, bridged to the new "
+        "measurement (default), or starts from scratch as at t = 0",
+    )
+    run.add_argument(
+        "--restart-kernels",
+        choices=("interpreted", "compiled"),
+        default="interpreted",
+        help="a restarted controller runs the kernels in the interpreter, without numba's 1 s start "
+        "(default), or compiled, as the others do",
+    )
+    run.add_argument(
         "--tls",
         metavar="DIR",
         help="mutual TLS between the processes, with DIR/ca.pem, "
@@ -217,6 +231,10 @@ def _add_processes(sub) -> None:
             q.add_argument("--started", help="write this file at the first tick (wall time, tick)")
         if role == "controller":
             q.add_argument("--agent", required=True, help="follower number(s), from 1: 1 or 1,2")
+            q.add_argument("--snapshot", help="save the step objects to this file every 0.1 s of run")
+            q.add_argument(
+                "--resume", help="resume from this snapshot (if it exists): same run, followers and scenario only"
+            )
         if role == "recorder":
             q.add_argument("--output", required=True, help="recording file to append to")
 
@@ -238,6 +256,14 @@ def _add_bench(sub) -> None:
         action="store_true",
         help="the pieces of one real-time tick in process (decode, step, plant), each beside its baseline",
     )
+    bench.add_argument(
+        "--restart",
+        action="store_true",
+        help="controller-2 killed at 3 s, restarted at 3.1 s: --runs real runs; the gap and the basin in virtual time",
+    )
+    bench.add_argument("--runs", type=int, default=10, help="real runs of --restart (0: virtual time only)")
+    bench.add_argument("--rate", type=float, help="--restart's control rate in Hz (default 1000)")
+    bench.add_argument("--figure", type=pathlib.Path, help="--restart: draw the basin to this PNG")
     bench.add_argument(
         "--soak",
         action="store_true",

@@ -130,6 +130,10 @@ def agents_per_process(value, n: int, cores: int) -> int:
 
 
 def run_process(args) -> int:
+    from transport.usage import StartClock
+
+    clock = StartClock()  # its first mark: the interpreter and the imports so far
+    clock.mark("imports")
     import zenoh
 
     from transport.node import Node
@@ -137,6 +141,7 @@ def run_process(args) -> int:
 
     zenoh.init_log_from_env_or(LOG_FILTER)  # to this process's log: refused peers, warnings
     sc = load_quiet(args.scenario, with_duration(args))
+    clock.mark("scenario")
     controllers = [f"controller-{i + 1}" for i in range(sc.n)]
     if args.command == "plant":
         names = ["plant"]
@@ -145,6 +150,9 @@ def run_process(args) -> int:
         names = [f"controller-{i + 1}" for i in agents]
     else:
         names = ["recorder"]
+    resumed = None
+    if args.command == "controller" and args.resume and pathlib.Path(args.resume).exists():
+        resumed = checked_snapshot(args, sc, agents)
     if args.expect is not None:
         expect = [e for e in args.expect.split(",") if e]
     else:  # by hand: the plant and every controller
@@ -155,9 +163,10 @@ def run_process(args) -> int:
         node = Node(names, args.run, args.listen, args.connect, args.zenoh_config, mode=mode)
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
+    clock.mark("session")
     with node:
         node.install_signal_handlers()
-        rc = run_role(args, sc, node, agents if args.command == "controller" else [], expect)
+        rc = run_role(args, sc, node, agents if args.command == "controller" else [], expect, clock, resumed)
     # Everything is written and the session closed; zenoh's native teardown at interpreter
     # exit takes most of a second more, which a run stopping in 2 s cannot spare.
     sys.stdout.flush()
@@ -165,7 +174,18 @@ def run_process(args) -> int:
     os._exit(rc)
 
 
-def run_role(args, sc, node, agents: list[int], expect: list[str]) -> int:
+def checked_snapshot(args, sc, agents: list[int]) -> dict:
+    """The controller snapshot ``--resume`` names, refused in one line (status 2) unless
+    this run's, these followers' and this scenario's."""
+    from ..nodes.snapshots import SnapshotError, load_controller_snapshot, scenario_digest
+
+    try:
+        return load_controller_snapshot(args.resume, args.run, [a + 1 for a in agents], scenario_digest(sc.raw))
+    except SnapshotError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
+def run_role(args, sc, node, agents: list[int], expect: list[str], clock=None, resumed=None) -> int:
     """The process's own loop, until its run ends or it is stopped; its exit status."""
     if args.command == "plant":
         from ..nodes.plant import run_plant
@@ -193,15 +213,41 @@ def run_role(args, sc, node, agents: list[int], expect: list[str]) -> int:
             expect=expect,
             report_path=args.report,
             ready_timeout=args.ready_timeout,
+            clock=clock,
+            snapshot=args.snapshot,
+            resumed=resumed,
         )
     from ..nodes.recorder import run_recorder
 
     return run_recorder(node, args.output, expect=expect, report_path=args.report, ready_timeout=args.ready_timeout)
 
 
-def run_networked(args) -> int:
+def _launch(args, sc, out_dir) -> dict:
+    """The run's processes, started, faulted and stopped as ``args`` say (smdob.nodes.launcher)."""
     from ..nodes.launcher import launch, parse_faults
     from ..nodes.outside import parse_external
+
+    acl = None if getattr(args, "access_control", None) is None else args.access_control == "on"
+    try:
+        faults = parse_faults(getattr(args, "fault", []), sc, args.agents_per_process, args.lockstep)
+        external = parse_external(getattr(args, "external", ""), sc.n, args.agents_per_process, args.lockstep)
+        return launch(
+            sc,
+            out_dir,
+            lockstep=args.lockstep,
+            per_process=args.agents_per_process,
+            config_file=args.zenoh_config,
+            access_control=acl,
+            faults=faults,
+            tls_dir=getattr(args, "tls", None),
+            external=external,
+            **{k: getattr(args, k) for k in ("restart_from", "restart_kernels") if hasattr(args, k)},
+        )
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
+def run_networked(args) -> int:
     from ..nodes.reports import REAL_TIME_MISS_LIMIT, timing_summary
     from ..results.metrics import summarize
     from ..results.output import default_out_dir, table, write_run
@@ -219,30 +265,14 @@ def run_networked(args) -> int:
             "--agents-per-process: a [network] table needs one follower per process (each link has its own delay line)"
         )
     out_dir = make_out(args.out or default_out_dir(sc))
-    acl = None if getattr(args, "access_control", None) is None else args.access_control == "on"
-    try:
-        faults = parse_faults(getattr(args, "fault", []), sc, args.agents_per_process, args.lockstep)
-        external = parse_external(getattr(args, "external", ""), sc.n, args.agents_per_process, args.lockstep)
-        result = launch(
-            sc,
-            out_dir,
-            lockstep=args.lockstep,
-            per_process=args.agents_per_process,
-            config_file=args.zenoh_config,
-            access_control=acl,
-            faults=faults,
-            tls_dir=getattr(args, "tls", None),
-            external=external,
-        )
-    except ValueError as exc:
-        raise ScenarioError(str(exc)) from None
+    result = _launch(args, sc, out_dir)
     recording = out_dir / "recording.msgpack"
     if not recording.exists():
         print(
             f"smdob: no recording was made ({result['failed'] or 'interrupted'}); see {out_dir}/logs/", file=sys.stderr
         )
         return 1
-    decoded: list = []
+    decoded: list = []  # kept for the MCAP writer
     tr, stats = trajectories_from_recording(
         sc, recording, sc.ticks, wall_s=result["wall_s"], run=result["run"], keep=decoded
     )

@@ -15,13 +15,14 @@ import time
 
 from transport.loop import FixedRateLoop
 from transport.node import Node
-from transport.usage import ProcessUsage
+from transport.usage import ProcessUsage, StartClock
 
 from ..follower import Follower, warm_up
 from ..scenario import Scenario
 from ..wiring import links, make_channels, subscriptions, telemetry_batch
 from .edges import EdgeTimes
 from .pack import Pack, in_process
+from .snapshots import SnapshotWriter, controller_snapshot, scenario_digest
 
 # At most this much real time is stepped through after a stall: a step is about 30 us,
 # so the few-hundred-millisecond stalls of these machines cost a few ms to catch up.
@@ -63,8 +64,9 @@ def _phase_locked_start(node: Node, own_key: str, period: float, timeout: float)
 
 def _prepare(sc: Scenario, node: Node, agents: list[int], lockstep: bool) -> list[Follower]:
     """The hosted followers, their delay lines (impaired real time), subscriptions and publishers."""
-    for i in agents:
-        warm_up(sc, i)
+    if lockstep:  # real time steps the batch, whose own warm-up loads what it calls
+        for i in agents:
+            warm_up(sc, i)
     every = telemetry_batch(sc.rate_hz, len(agents))
     followers = [Follower(sc, node.run, i, every) for i in agents]
     if sc.network is not None and not lockstep:  # the delay lines of this process's links
@@ -95,7 +97,14 @@ def run_controllers(
     expect: list[str],
     report_path=None,
     ready_timeout: float = 60.0,
+    clock: StartClock | None = None,
+    snapshot=None,
+    resumed: dict | None = None,
 ) -> int:
+    """``snapshot``: a file to save the step objects to every 0.1 s of run (real time);
+    ``resumed``: a checked snapshot (:func:`~smdob.nodes.snapshots.load_controller_snapshot`)
+    to resume from, bridged to the first new measurement."""
+    clock = clock or StartClock()
     followers = _prepare(sc, node, agents, lockstep)
     pack = None
     if not lockstep:  # built and its kernels loaded (or compiled, on a cold cache) before the
@@ -103,8 +112,12 @@ def run_controllers(
         # safe command for 4 s of a fresh CI clone's first run
         pack = Pack(sc, followers, local=sc.network is None)  # impaired links stay on the network
         pack.warm_up()
+        if resumed is not None:
+            pack.resume(resumed["state"])
+    clock.mark("prepared")
     if not node.handshake(expect, ready_timeout):
         return node.handshake_failed(report_path)
+    clock.mark("handshake")
     edges = EdgeTimes(node.inbox.keys)
     usage = ProcessUsage()
     wall0 = time.perf_counter()
@@ -112,7 +125,12 @@ def run_controllers(
         timing, plant_outages = {"ticks_run": _lockstep_loop(node, followers, edges), "lockstep": True}, 0
     else:
         loop = FixedRateLoop(sc.rate_hz)
-        plant_outages = _real_time_loop(sc, node, pack, edges, loop, ready_timeout)
+        writer = SnapshotWriter(snapshot) if snapshot is not None else None
+        try:
+            plant_outages = _real_time_loop(sc, node, pack, edges, loop, ready_timeout, clock, writer)
+        finally:
+            if writer is not None:
+                writer.close()
         timing = loop.report()
     for f in followers:
         f.flush(node, force=True)
@@ -136,6 +154,8 @@ def run_controllers(
                 for f in followers
             },
             "plant_outages": plant_outages,
+            "start_s": clock.marks,  # seconds from exec to the end of each start-up phase
+            "resumed_from_tick": None if resumed is None else resumed["tick"],
             "subscribed": node.inbox.keys,
             "edges": edges.report(),
         },
@@ -168,7 +188,14 @@ def _lockstep_loop(node: Node, followers: list[Follower], edges: EdgeTimes) -> i
 
 
 def _real_time_loop(
-    sc: Scenario, node: Node, pack: Pack, edges: EdgeTimes, loop: FixedRateLoop, ready_timeout: float
+    sc: Scenario,
+    node: Node,
+    pack: Pack,
+    edges: EdgeTimes,
+    loop: FixedRateLoop,
+    ready_timeout: float,
+    clock: StartClock,
+    writer: SnapshotWriter | None = None,
 ) -> int:
     """Every period: poll the inbox and step the hosted followers, as one batch, on the
     newest samples they have; returns how often the plant's liveliness token went away."""
@@ -179,6 +206,10 @@ def _real_time_loop(
         f.loop = loop  # its misses go out with the telemetry
     node.defer_puts()  # the tick's estimates and commands go out together, after the last step
     loop.start(_phase_locked_start(node, followers[0].own_key, loop.period, ready_timeout))
+    clock.mark("first_sample")
+    starting = True
+    every = max(1, int(round(sc.rate_hz / 10)))  # snapshot ticks
+    agents, digest, next_snapshot = [f.i + 1 for f in followers], scenario_digest(sc.raw), 0
     while not node.stop.is_set():
         k = loop.wait()
         present = node.peer_alive("plant")
@@ -188,6 +219,12 @@ def _real_time_loop(
         node.inbox.poll()
         real_time_tick(node, pack, k, time.time_ns(), edges, cap, present)
         node.flush()
+        if starting and pack.tick >= 0:  # the first commands are out (a resumed batch has "stepped")
+            clock.mark("first_command")
+            starting = False
+        if writer is not None and k >= next_snapshot and pack.last_k == k:  # stepped this tick
+            writer.put(controller_snapshot(node.run, agents, digest, pack.tick, pack.state()))
+            next_snapshot = (k // every + 1) * every
     return plant_outages
 
 

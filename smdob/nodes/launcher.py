@@ -40,13 +40,15 @@ def _die_with_parent():  # Linux: a child gets SIGTERM when the launcher dies
         pass
 
 
-def spawn_logged(argv: list[str], log_path) -> subprocess.Popen:
+def spawn_logged(argv: list[str], log_path, env: dict | None = None) -> subprocess.Popen:
     """A fresh interpreter (never a fork: zenoh sessions are not fork-safe) writing to
-    ``log_path``, unbuffered and without colour codes, that gets SIGTERM if we die."""
+    ``log_path``, unbuffered and without colour codes, that gets SIGTERM if we die
+    (``env``: more environment variables)."""
     with open(log_path, "w") as log:
         return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 preexec_fn=_die_with_parent,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1"})  # fmt: skip
+                                env={**os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1", **(env or {})},
+                                )  # fmt: skip
 
 
 def plan(sc: Scenario, run: str, groups: list[list[int]], lockstep: bool, config_file=None, tls: bool = False) -> dict:
@@ -135,6 +137,8 @@ def _argv(
         argv.append("--lockstep")
     if spec["role"] == "controller":
         argv += ["--agent", ",".join(map(str, spec["agents"]))]
+        if not lockstep:  # what a restarted controller resumes from (Supervisor.inject)
+            argv += ["--snapshot", str(out_dir / "state" / f"{name}-snapshot.bin")]
     if spec["role"] == "recorder":
         argv += ["--output", str(out_dir / "recording.msgpack")]
     if spec["role"] == "plant" and not lockstep:
@@ -159,6 +163,8 @@ def launch(
     faults: list[tuple[float, str, str]] = (),
     tls_dir=None,
     external: list[int] = (),
+    restart_from: str = "snapshot",
+    restart_kernels: str = "interpreted",
 ) -> dict:
     """Run the networked system; return what the post-processing needs.
 
@@ -176,6 +182,8 @@ def launch(
     if access_control is None:
         access_control = config_file is None
     info["access_control"] = bool(access_control)
+    info["restart_from"] = restart_from  # a restarted controller: its snapshot, or scratch,
+    info["restart_kernels"] = restart_kernels  # and its kernels interpreted (a fast start) or compiled
     info["tls"] = tls_dir is not None
     configs = {}
     if access_control or tls_dir is not None:
@@ -285,8 +293,8 @@ class Supervisor:
     def _on_signal(self, signum, frame):
         self.asked = True
 
-    def spawn(self, name: str, argv: list[str], suffix: str = "") -> None:
-        self.procs[name] = spawn_logged(argv, self.out_dir / "logs" / f"{name}{suffix}.log")
+    def spawn(self, name: str, argv: list[str], suffix: str = "", env: dict | None = None) -> None:
+        self.procs[name] = spawn_logged(argv, self.out_dir / "logs" / f"{name}{suffix}.log", env)
 
     def inject(self, action: str, name: str) -> None:
         p = self.procs[name]
@@ -305,7 +313,12 @@ class Supervisor:
             argv[at] = str(self.out_dir / "reports" / f"{name}{suffix}.json")
             if name == "plant":
                 argv += ["--resume", str(self.out_dir / "state" / "plant-snapshot.bin")]
-            self.spawn(name, argv, suffix)
+            env = None
+            if name != "plant" and name != "recorder":  # a controller: bridged or from scratch,
+                if self.info.get("restart_from") == "snapshot":  # with its kernels compiled or not
+                    argv += ["--resume", argv[argv.index("--snapshot") + 1]]
+                env = {"SMDOB_KERNELS": self.info.get("restart_kernels", "compiled")}
+            self.spawn(name, argv, suffix, env)
             self.faulted.discard(name)
             self.info["processes"][name].setdefault("restarts", []).append(self.procs[name].pid)
         self.fault_log.append({"action": action, "process": name, "wall_time": time.time()})

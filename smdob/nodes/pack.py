@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller import make_protocol
+from controller import StateError, make_protocol
 from controller.kernels import Bound, pack_brackets
 from transport import keys
 
@@ -100,7 +100,42 @@ class Pack:
         self.row_started = [False] * k
         self.has_stepped = False
         self.last_k: int | None = None
+        self.tick = -1  # the plant tick of the last measurement stepped on (snapshots)
         self._kernel = Bound(pack_brackets)
+
+    def state(self) -> dict:
+        """What a snapshot holds of the batch: the step objects, the last measurement and
+        the last sliding variable (for :meth:`resume`'s bridge)."""
+        return {
+            "proto": self.proto.snapshot(),
+            "lve": self.lve.snapshot() if self.estimated else None,
+            "x": self.x.copy(),
+            "sliding": self.proto.sliding.copy(),
+        }
+
+    def resume(self, state: dict) -> None:
+        """Start from a snapshot's :meth:`state` instead of from scratch: the step objects
+        restored, then bridged to the next measurement (:meth:`controller.Protocol.bridge`);
+        no start estimate is sent (the restored one is the estimate).  Raises
+        ``StateError`` and changes nothing when the state does not fit this batch."""
+        for name in ("x", "sliding"):
+            value = np.asarray(state.get(name), dtype=float)
+            if value.shape != self.x.shape:
+                raise StateError(f"snapshot {name}: shape {value.shape}, expected {self.x.shape}")
+        held = self.lve.snapshot() if self.estimated else None
+        if held is not None:
+            self.lve.restore(state["lve"])
+        try:
+            self.proto.restore(state["proto"])
+        except StateError:
+            if held is not None:
+                self.lve.restore(held)  # nothing changed
+            raise
+        self.proto.bridge(np.asarray(state["x"], dtype=float), np.asarray(state["sliding"], dtype=float))
+        self.has_stepped = True
+        self.row_started = [True] * len(self.followers)
+        for f in self.followers:
+            f.has_stepped = True
 
     def warm_up(self) -> None:
         """One step of a scratch batch of the same shape: the kernels bound before the first sample."""
@@ -167,6 +202,7 @@ class Pack:
         """One period for the active rows from the samples loaded; publishes their
         estimates, then their commands and telemetry rows (``owns[r]``: row r's measurement)."""
         fs, active, estimated = self.followers, self.active, self.estimated
+        self.tick = owns[0].tick
         self.brackets()  # the own estimate feeds the estimator's bracket: again every step
         self.v_ff[:] = self.w if estimated else self.v0  # the estimate before this step's update, (7)/(29)
         held = None if self.everyone else (self.proto.snapshot(), self.lve.snapshot() if estimated else None)

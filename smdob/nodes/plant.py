@@ -17,10 +17,8 @@ computed from it, so the run computes exactly what ``smdob sim`` computes.
 from __future__ import annotations
 
 import json
-import os
 import pathlib
 import struct
-import threading
 import time
 
 import numpy as np
@@ -33,6 +31,7 @@ from transport.usage import ProcessUsage
 
 from ..scenario import Scenario, build_plant
 from ..wiring import links, make_channels, telemetry_batch
+from .snapshots import SnapshotWriter
 
 TELEMETRY = ("ticks", "x", "v", "x0", "v0", "u", "fallback")
 
@@ -46,52 +45,6 @@ def snapshot_bytes(plant, held) -> bytes:
     small header (``np.savez``'s zip archive cost 1 ms here)."""
     y, held = np.ascontiguousarray(plant.y, dtype=np.float64), np.ascontiguousarray(held, dtype=np.float64)
     return _SNAPSHOT.pack(_MAGIC, int(plant.tick), y.size, held.size) + y.tobytes() + held.tobytes()
-
-
-def _write_atomically(path: pathlib.Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
-
-
-class SnapshotWriter:
-    """Writes the newest snapshot in a thread of its own: the file write and rename cost
-    about 0.45 ms on these disks, ten times a second, which in the loop was a late tick
-    each time at 1 kHz.  The loop only packs the bytes (a few us); a snapshot not yet
-    written when the next comes is replaced by it.  :meth:`close` writes what is pending."""
-
-    def __init__(self, path):
-        self.path = pathlib.Path(path)
-        self._pending: bytes | None = None
-        self._cond = threading.Condition()
-        self._closed = False
-        self._thread = threading.Thread(target=self._run, name="snapshot-writer", daemon=True)
-        self._thread.start()
-
-    def save(self, plant, held) -> None:
-        data = snapshot_bytes(plant, held)
-        with self._cond:
-            self._pending = data
-            self._cond.notify()
-
-    def _run(self) -> None:
-        while True:
-            with self._cond:
-                while self._pending is None and not self._closed:
-                    self._cond.wait()
-                data, self._pending = self._pending, None
-                closed = self._closed
-            if data is not None:
-                _write_atomically(self.path, data)
-            if closed and data is None:
-                return
-
-    def close(self) -> None:
-        with self._cond:
-            self._closed = True
-            self._cond.notify()
-        self._thread.join()
 
 
 def load_snapshot(path, y_shape, held_shape) -> tuple[np.ndarray, int, np.ndarray]:
@@ -340,5 +293,5 @@ def _real_time_ticks(proc: PlantProcess, loop: FixedRateLoop, ticks: int, writer
             # (a NaN row in the run, seen as tick 1999 of an 8 s restart test)
             proc.flush(force=True)
             node.flush()
-            writer.save(plant, proc.held)
+            writer.put(snapshot_bytes(plant, proc.held))
             next_snapshot = (plant.tick // every + 1) * every

@@ -1,0 +1,30 @@
+"""The kernels' compiler: numba, or none (``SMDOB_KERNELS=interpreted``).
+
+numba costs a process about 1 s of CPU before its first compiled call on these machines
+(its import 0.5 s, its typing registries at the first cache load 0.5 s; cProfile), which
+is most of a restarted controller's start.  With ``SMDOB_KERNELS=interpreted`` in the
+environment, :func:`njit` returns each function as written and numba is never imported:
+the very same kernels run in the interpreter (about 4x slower per step: 88 against 23 us
+for one follower's Theorem 11 tick here), with the same arithmetic in the same order.
+A restarted controller process runs so (``smdob run --restart-kernels``).
+"""
+
+from __future__ import annotations
+
+import os
+
+INTERPRETED = os.environ.get("SMDOB_KERNELS", "compiled") == "interpreted"
+
+if INTERPRETED:
+
+    def njit(*args, **kwargs):
+        """``numba.njit`` in its two spellings, doing nothing."""
+        if len(args) == 1 and callable(args[0]) and not kwargs:
+            return args[0]
+        return lambda f: f
+
+    def typeof(value):  # pragma: no cover - never called: interpreted kernels are not typed
+        raise RuntimeError("interpreted kernels are not typed")
+
+else:
+    from numba import njit, typeof  # noqa: F401

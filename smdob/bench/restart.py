@@ -1,0 +1,178 @@
+"""``smdob bench --restart``: a killed controller restarted, measured three ways.
+
+1. **Real processes** (``--runs``, default 10): ``smdob run`` of the paper scenario with
+   saturation on, controller-2 killed at 3 s and restarted at 3.1 s, resumed from its
+   snapshot.  Per run: the plant's fallback ticks for follower 2, its peak error after
+   the kill against its pre-fault maximum (the run before the kill), the time from the
+   restart until its error stays within its pre-fault band (the largest error in the
+   second before the kill), and the new process's exec to first command.  The same
+   run without the fault comes first, as the baseline of this sitting.
+2. **Virtual time, against the gap** (:func:`smdob.sim.restart.simulate_restart`): the
+   same restart with the controller down for 0.1 to 2.1 s, resumed from its snapshot or
+   from scratch.  What a faster start buys is read off this table.
+3. **The saturated basin**: restarted 0.1 s after the kill, displaced by an error at the
+   restart from 0 to 4; whether it recovers, from snapshot and from scratch
+   (``--figure PATH`` draws it).
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import statistics
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+from ..scenario import load
+from ..sim.restart import recovery, simulate_restart
+
+KILL_S, BACK_S, AGENT = 3.0, 3.1, 2
+GAPS = (0.1, 0.15, 0.3, 0.6, 1.1, 2.1)
+DISPLACEMENTS = (0.0, 1.0, 2.0, 2.25, 2.5, 3.0, 4.0)
+BASIN_S = 25.0  # long enough for a saturated recovery from a few units
+TARGET_FALLBACK, TARGET_PEAK, TARGET_BACK_S = 600, 1.5, 3.0  # issue 14, at 1 kHz
+
+
+def _virtual(sc, back_s: float, mode: str, displace: float = 0.0) -> dict:
+    r = simulate_restart(sc, AGENT, KILL_S, back_s, mode, displace=displace)
+    if mode == "none":
+        r["kill_s"] = r["back_s"] = KILL_S  # the same windows as a fault's
+    t, e = r["t"], r["error"]
+    out = recovery(r)
+    out["pre_max"] = float(np.nanmax(e[t < KILL_S]))
+    out["tail_max"] = float(np.nanmax(e[t >= t[-1] - 2.0]))
+    return out
+
+
+def virtual_gaps(sc) -> list[dict]:
+    rows = []
+    for gap in GAPS:
+        for mode in ("snapshot", "scratch"):
+            rows.append({"gap_s": gap, "from": mode, **_virtual(sc, KILL_S + gap, mode)})
+    return rows
+
+
+def basin(sc) -> list[dict]:
+    """Per displacement and restart policy: ``recovered`` when the largest error of the last
+    2 s of a ``BASIN_S`` run is within 1.5x that of the same run without the fault (the
+    leader's later manoeuvres make the error of a long run larger than the band before 3 s)."""
+    ref = _virtual(sc, KILL_S, "none")["tail_max"]
+    rows = [
+        {"displace": float(d), "from": mode, **_virtual(sc, BACK_S, mode, float(d))}
+        for d in DISPLACEMENTS
+        for mode in ("snapshot", "scratch")
+    ]
+    for r in rows:
+        r["reference"] = ref
+        r["recovered"] = r["tail_max"] <= 1.5 * ref
+    return rows
+
+
+def draw_basin(rows: list[dict], path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    for mode, style in (("snapshot", "o-"), ("scratch", "s--")):
+        sel = [r for r in rows if r["from"] == mode]
+        ax.semilogy([r["displace"] for r in sel], [r["tail_max"] for r in sel], style, label=f"from {mode}")
+    ax.axhline(rows[0]["reference"], color="grey", lw=0.8, label="the same run without the fault")
+    ax.set_xlabel("error at the restart (follower 2 displaced, 0.1 s after the kill)")
+    ax.set_ylabel(f"largest error, last 2 s of {BASIN_S:g} s")
+    ax.set_title("Theorem 11 under saturation: recovery against the error at restart")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _run(scenario, rate: float, seconds: float, out: pathlib.Path, faults: list[str]) -> dict:
+    argv = [sys.executable, "-m", "smdob.cli", "run", str(scenario), "--duration", str(seconds),
+            "--set", f"controller.rate_hz={rate:g}", "--out", str(out), "--no-figures"]  # fmt: skip
+    for f in faults:
+        argv += ["--fault", f]
+    subprocess.run(argv, capture_output=True, text=True, timeout=600)
+    npz = np.load(out / "trajectories.npz")
+    t, x, x0 = npz["t"], npz["x"], npz["x0"]
+    e = np.abs(x[:, AGENT - 1] - x0).max(axis=-1)
+    plant = json.loads((out / "reports" / "plant.json").read_text())
+    row = {"fallback": plant["fallback_ticks"][AGENT - 1], "pre_max": float(np.nanmax(e[t < KILL_S])),
+           "band": float(np.nanmax(e[(t >= KILL_S - 1) & (t < KILL_S)])), "t": t, "e": e}  # fmt: skip
+    again = out / "reports" / f"controller-{AGENT}-restart1.json"
+    if again.exists():
+        rep = json.loads(again.read_text())
+        row["first_command_s"] = rep["start_s"].get("first_command")
+        row["resumed_from_tick"] = rep.get("resumed_from_tick")
+    return row
+
+
+def real_runs(scenario, rate: float, runs: int, seconds: float, restart_from: str = "snapshot") -> list[dict]:
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(runs):
+            faults = [f"kill:controller-{AGENT}@{KILL_S:g}", f"restart:controller-{AGENT}@{BACK_S:g}"]
+            row = _run(scenario, rate, seconds, pathlib.Path(tmp) / f"r{r}", faults)
+            t, e = row.pop("t"), row.pop("e")
+            row["peak"] = float(np.nanmax(e[t >= KILL_S]))
+            outside = np.flatnonzero((e > row["band"]) & (t >= BACK_S))
+            row["back_in_band_s"] = (
+                0.0 if outside.size == 0 else None if outside[-1] == len(t) - 1 else float(t[outside[-1] + 1] - BACK_S)
+            )
+            row["ok"] = bool(
+                row["fallback"] <= TARGET_FALLBACK * rate / 1000.0
+                and row["peak"] <= TARGET_PEAK * row["pre_max"]
+                and row["back_in_band_s"] is not None
+                and row["back_in_band_s"] <= TARGET_BACK_S
+            )
+            rows.append(row)
+            print(_real_line(r, row), flush=True)
+    return rows
+
+
+def _real_line(r: int, row: dict) -> str:
+    back = row["back_in_band_s"]
+    return (
+        f"  run {r + 1:2d}: fallback {row['fallback']:5d} ticks, peak {row['peak']:.3f} = "
+        f"{row['peak'] / row['pre_max']:.2f}x pre-fault max {row['pre_max']:.3f}, back in band "
+        f"{'never' if back is None else f'{back:.2f} s'}, exec to first command "
+        f"{row.get('first_command_s', float('nan')):.2f} s{'  ok' if row['ok'] else ''}"
+    )
+
+
+def run_restart_bench(scenario, rate: float = 1000.0, runs: int = 10, seconds: float = 10.0, figure=None) -> int:
+    sc = load(scenario, ["duration_s=10", f"controller.rate_hz={rate:g}"])
+    print(f"smdob bench --restart: paper scenario, saturation on, controller-{AGENT} killed at {KILL_S:g} s")
+    print("\nvirtual time, controller down for the gap (peak against the pre-fault maximum):")
+    for row in virtual_gaps(sc):
+        back = row["back_in_band_s"]
+        print(
+            f"  gap {row['gap_s']:4.2f} s from {row['from']:8s}: peak {row['peak'] / row['pre_max']:5.2f}x, back in "
+            f"band {'never' if back is None else f'{back:5.2f} s'}, largest error of the last 2 s {row['tail_max']:.3f}"
+        )
+    print(f"\nthe saturated basin: restarted 0.1 s after the kill, displaced at the restart, {BASIN_S:g} s runs")
+    rows = basin(load(scenario, [f"duration_s={BASIN_S:g}", f"controller.rate_hz={rate:g}"]))
+    for r in rows:
+        back = r["back_in_band_s"]
+        print(f"  displaced {r['displace']:3.1f} from {r['from']:8s}: largest error of the last 2 s {r['tail_max']:.3f}"
+              f" (without the fault {r['reference']:.3f}), back in band {'never' if back is None else f'{back:.2f} s'}"
+              f"{'' if r['recovered'] else '  NOT RECOVERED'}")  # fmt: skip
+    if figure:
+        draw_basin(rows, figure)
+        print(f"  drawn: {figure}")
+    if runs <= 0:
+        return 0
+    print(f"\nreal processes at {rate:g} Hz, restarted at {BACK_S:g} s from its snapshot, {runs} runs:")
+    real = real_runs(scenario, rate, runs, seconds)
+    starts = [r["first_command_s"] for r in real if r.get("first_command_s") is not None]
+    ok = sum(r["ok"] for r in real)
+    print(f"  targets met (fallback <= {TARGET_FALLBACK * rate / 1000:g}, peak <= {TARGET_PEAK}x, back within "
+          f"{TARGET_BACK_S:g} s): {ok} of {len(real)} (target: 9 of 10)")  # fmt: skip
+    if starts:
+        print(f"  exec to first command: median {statistics.median(starts):.2f} s of {len(starts)} "
+              f"(min {min(starts):.2f}, max {max(starts):.2f}; target 0.5 s)")  # fmt: skip
+    return 0

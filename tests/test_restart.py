@@ -1,0 +1,198 @@
+"""Issue 14: a restarted controller resumes its step objects (bridged across the gap),
+refuses snapshots that are not its own, and can run its kernels without numba."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controller import StateError, make_protocol
+from smdob.follower import Follower
+from smdob.nodes.pack import Pack
+from smdob.nodes.snapshots import (
+    SnapshotError,
+    controller_snapshot,
+    load_controller_snapshot,
+    scenario_digest,
+)
+from smdob.scenario import load
+from smdob.sim.restart import recovery, simulate_restart
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = ROOT / "scenarios" / "paper.toml"
+
+
+def _stepped_protocol(sc, steps: int, seed: int):
+    """A one-follower Theorem 11 protocol stepped on a smooth random trajectory; returns it
+    and the last measurement it stepped on."""
+    rng = np.random.default_rng(seed)
+    shape = (1, sc.m)
+    proto = make_protocol(sc.protocol, lambda x, v: np.zeros(shape), shape)
+    a, w = rng.uniform(0.5, 2.0), rng.uniform(0.5, 3.0)
+    x = np.zeros(shape)
+    for k in range(steps):
+        t = k / sc.rate_hz
+        x = np.full(shape, a * np.sin(w * t))
+        v = np.full(shape, a * w * np.cos(w * t))
+        proto.step(x, v, 0.3 * x, 0.3 * v, np.zeros(shape))
+    return proto, x, v
+
+
+@pytest.mark.parametrize("scheme", ["euler", "implicit"])
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_bridge_carries_the_unmatched_estimate_across_a_jump_in_the_measurement(scheme, seed):
+    """Restored and bridged, the first step on a measurement 0.7 away gives the unmatched
+    estimate (eq. 26) the snapshot would have given on its own last sample: the observers'
+    input sx is carried, not the jump.  Restored without the bridge, or started from
+    scratch, it is not."""
+    sc = load(PAPER, [f"controller.scheme={scheme}"])
+    proto, x, v = _stepped_protocol(sc, 400, seed)
+    snap, sliding = proto.snapshot(), proto.sliding.copy()
+    shape = x.shape
+
+    def fresh():
+        return make_protocol(sc.protocol, lambda x, v: np.zeros(shape), shape)
+
+    stale = fresh()  # what the snapshot gives on its own last sample again
+    stale.restore(snap)
+    stale.step(x, v, 0.3 * x, 0.3 * v, np.zeros(shape))
+    bridged, plain, scratch = fresh(), fresh(), fresh()
+    bridged.restore(snap)
+    bridged.bridge(x, sliding)
+    plain.restore(snap)
+    jump = x + 0.7
+    for p in (bridged, plain, scratch):
+        p.step(jump, v, 0.3 * jump, 0.3 * v, np.zeros(shape))
+    np.testing.assert_allclose(bridged.dh_hat, stale.dh_hat, rtol=0, atol=1e-12)
+    assert abs(plain.dh_hat - stale.dh_hat).max() > 0.05
+    assert abs(scratch.dh_hat).max() == 0.0 and abs(stale.dh_hat).max() > 1e-3
+
+
+def test_a_bridged_restart_knocks_its_follower_out_less_than_one_from_scratch():
+    """Virtual time, saturation on, 1 kHz: controller 2 down for 0.1 s.  Measured: peak
+    0.121 against 0.237, back in its band at once against after 0.98 s."""
+    sc = load(PAPER, ["duration_s=6", "controller.rate_hz=1000"])
+    bridged = recovery(simulate_restart(sc, 2, 3.0, 3.1, "snapshot"))
+    scratch = recovery(simulate_restart(sc, 2, 3.0, 3.1, "scratch"))
+    assert bridged["peak"] <= 0.75 * scratch["peak"], (bridged, scratch)
+    assert bridged["recovered"]
+    assert scratch["back_in_band_s"] is None or bridged["back_in_band_s"] < scratch["back_in_band_s"]
+
+
+def test_without_a_fault_the_restart_simulator_is_the_in_process_run():
+    """restart_from="none" steps every follower every tick: its error is smdob sim's (the
+    straightforward engine, to the rounding of a batch split in two)."""
+    from smdob.sim.runner import simulate
+
+    sc = load(PAPER, ["duration_s=2", "controller.rate_hz=200"])
+    r = simulate_restart(sc, 2, 1.0, 1.0, "none")
+    tr = simulate(sc, engine="python")
+    want = np.abs(tr.x[:-1, 1] - tr.x0[:-1]).max(axis=-1)
+    np.testing.assert_allclose(r["error"], want, rtol=0, atol=1e-9)
+
+
+def _pack(sc, run="r-1", agents=(1,)):
+    return Pack(sc, [Follower(sc, run, i, 10) for i in agents], local=True)
+
+
+def test_a_pack_resumed_from_another_packs_state_has_its_observers_bridged():
+    sc = load(PAPER, [])
+    a = _pack(sc)
+    a.x[:] = 0.4
+    a.proto.zx[:] = 0.5
+    a.proto.observer_x.eso.s_hat[:] = 0.05
+    a.proto.observer_x.eso.a_hat[:] = -0.3
+    state = a.state()
+    b = _pack(sc)
+    b.resume(state)
+    assert b.has_stepped and all(f.has_stepped for f in b.followers)
+    for name in ("s_hat", "a_hat"):
+        np.testing.assert_array_equal(getattr(b.proto.observer_x.eso, name), getattr(a.proto.observer_x.eso, name))
+    np.testing.assert_allclose(b.proto.zx, 0.5 - 0.4)  # sx, to which the next step adds the new x
+    np.testing.assert_array_equal(b.lve.w, a.lve.w)
+
+
+def test_a_pack_refuses_a_state_of_another_shape_and_stays_as_it_was():
+    sc = load(PAPER, [])
+    two = _pack(sc, agents=(0, 1)).state()
+    one = _pack(sc)
+    before = one.state()
+    with pytest.raises(StateError):
+        one.resume(two)
+    assert not one.has_stepped
+    for name in ("x", "sliding"):
+        np.testing.assert_array_equal(one.state()[name], before[name])
+    np.testing.assert_array_equal(one.lve.w, before["lve"]["w"])
+
+
+@pytest.mark.parametrize(
+    ("run", "agents", "digest", "says"),
+    [
+        ("other-run", [2], None, "run 'other-run'"),
+        ("r-1", [3], None, "followers [3]"),
+        ("r-1", [2], "0123456789abcdef", "scenario '0123456789abcdef'"),
+    ],
+)
+def test_a_snapshot_of_another_run_follower_or_scenario_is_refused_in_one_line(tmp_path, run, agents, digest, says):
+    sc = load(PAPER, [])
+    mine = scenario_digest(sc.raw)
+    path = tmp_path / "snap.bin"
+    path.write_bytes(controller_snapshot(run, agents, digest or mine, 10, _pack(sc, agents=(1,)).state()))
+    with pytest.raises(SnapshotError) as exc:
+        load_controller_snapshot(path, "r-1", [2], mine)
+    assert says in str(exc.value) and "\n" not in str(exc.value)
+    assert load_controller_snapshot(path, run, agents, digest or mine)["tick"] == 10
+
+
+@pytest.mark.parametrize("data", [b"", b"\x00garbage", b"\x81\xa6format\xa3abc"])
+def test_something_else_is_not_a_controller_snapshot(tmp_path, data):
+    path = tmp_path / "snap.bin"
+    path.write_bytes(data)
+    with pytest.raises(SnapshotError, match="not a controller snapshot"):
+        load_controller_snapshot(path, "r-1", [2], "x")
+
+
+def test_a_controller_given_a_foreign_snapshot_exits_2_with_one_line_before_joining(tmp_path):
+    sc = load(PAPER, [])
+    path = tmp_path / "snap.bin"
+    path.write_bytes(controller_snapshot("another-run", [2], scenario_digest(sc.raw), 10, _pack(sc).state()))
+    r = subprocess.run(
+        [sys.executable, "-m", "smdob.cli", "controller", str(PAPER), "--agent", "2", "--run", "this-run",
+         "--resume", str(path), "--expect", "plant", "--ready-timeout", "30"],
+        capture_output=True, text=True, timeout=60, cwd=ROOT,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "refused" in lines[0] and "another-run" in lines[0], r.stderr
+
+
+def test_interpreted_kernels_compute_what_the_compiled_ones_do_without_importing_numba(tmp_path):
+    """SMDOB_KERNELS=interpreted: the same kernels, run by the interpreter, 200 ticks of the
+    paper's Theorem 11 follower (both schemes) equal the compiled ones bit for bit."""
+    code = (
+        "import sys, numpy as np\n"
+        "sys.path.insert(0, sys.argv[1])\n"
+        "from tests.test_restart import _stepped_protocol\n"
+        "from smdob.scenario import load\n"
+        "out = []\n"
+        "for scheme in ('euler', 'implicit'):\n"
+        "    sc = load(sys.argv[2], [f'controller.scheme={scheme}'])\n"
+        "    p, _, _ = _stepped_protocol(sc, 200, 7)\n"
+        "    out += [p.command, p.dh_hat, p.observer_x.eso.s_hat, p.observer_alpha.smdob.integral]\n"
+        "np.save(sys.argv[3], np.concatenate([np.ravel(a) for a in out]))\n"
+        "print('numba' in sys.modules)\n"
+    )
+    got = {}
+    for mode in ("interpreted", "compiled"):
+        env = {**os.environ, "SMDOB_KERNELS": mode}
+        r = subprocess.run([sys.executable, "-c", code, str(ROOT), str(PAPER), str(tmp_path / mode)],
+                           capture_output=True, text=True, timeout=120, env=env)  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        got[mode] = (np.load(tmp_path / f"{mode}.npy"), r.stdout.strip())
+    assert got["interpreted"][1] == "False" and got["compiled"][1] == "True"
+    np.testing.assert_array_equal(got["interpreted"][0], got["compiled"][0])
