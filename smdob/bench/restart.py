@@ -158,7 +158,7 @@ def run_restart_bench(scenario, rate: float = 1000.0, runs: int = 10, seconds: f
     rows = basin(load(scenario, [f"duration_s={BASIN_S:g}", f"controller.rate_hz={rate:g}"]))
     for r in rows:
         back = r["back_in_band_s"]
-        print(f"  displaced {r['displace']:3.1f} from {r['from']:8s}: largest error of the last 2 s {r['tail_max']:.3f}"
+        print(f"  displaced {r['displace']:4.2f} from {r['from']:8s}: largest error of the last 2 s {r['tail_max']:.3f}"
               f" (without the fault {r['reference']:.3f}), back in band {'never' if back is None else f'{back:.2f} s'}"
               f"{'' if r['recovered'] else '  NOT RECOVERED'}")  # fmt: skip
     if figure:

@@ -266,7 +266,9 @@ class Supervisor:
             for name, spec in self.info["processes"].items():
                 if spec.get("external"):
                     continue  # an outside process joins as it
-                self.spawn(name, self.argvs[name])
+                # the recorder runs no control law: without numba its start costs 0.5 s less CPU
+                env = {"SMDOB_KERNELS": "interpreted"} if spec["role"] == "recorder" else None
+                self.spawn(name, self.argvs[name], env=env)
                 spec["pid"] = self.procs[name].pid
             write_json(self.out_dir / "run.json", self.info)
             failed = self.watch()
