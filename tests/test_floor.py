@@ -11,11 +11,15 @@ import base64
 import math
 import pathlib
 
+import pytest
+
 from smdob.bench.floor import payloads, plan, run_floor
 from smdob.scenario import load
 from smdob.wiring import subscriptions, telemetry_batch
 from transport import keys
 from transport.messages import decode
+
+pytestmark = pytest.mark.realtime  # run alone (pyproject.toml markers)
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 

@@ -20,6 +20,7 @@ from transport import keys
 from transport.node import Node
 from transport.session import free_port
 
+pytestmark = pytest.mark.realtime  # run alone (pyproject.toml markers)
 RUN = "lockstep-speed"
 SHAPES = {"x": (1,), "v": (1,)}
 

@@ -24,6 +24,8 @@ from smdob.scenario import load
 from smdob.sim.runner import simulate
 from transport.session import _ephemeral_low, free_port
 
+pytestmark = pytest.mark.realtime  # run alone (pyproject.toml markers)
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
 # The real-process tests whose subject is not the rate run at RT_HZ.  On a 2-core host the
