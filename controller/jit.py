@@ -6,7 +6,9 @@ is most of a restarted controller's start.  With ``SMDOB_KERNELS=interpreted`` i
 environment, :func:`njit` returns each function as written and numba is never imported:
 the very same kernels run in the interpreter (about 4x slower per step: 88 against 23 us
 for one follower's Theorem 11 tick here), with the same arithmetic in the same order.
-A restarted controller process runs so (``smdob run --restart-kernels``).
+A restarted controller process runs so (``smdob run --restart-kernels``): one follower's
+tick then costs about 65 us more, which a process of one follower affords up to 1 kHz; a
+process hosting k followers pays k times that (``--restart-kernels compiled`` for those).
 """
 
 from __future__ import annotations

@@ -54,7 +54,7 @@ def _why(out) -> dict:
     the plant held and missed, and each controller's steps, misses and start (from exec)."""
     out = pathlib.Path(out)
     summary = json.loads((out / "summary.json").read_text())
-    why = {"tail_rms": [round(f["tracking_rms_tail"], 3) for f in summary["followers"]]}
+    why = {"tail_rms": [f["tracking_rms_tail"] for f in summary["followers"]]}  # None: diverged
     for rep in sorted((out / "reports").glob("*.json")):
         r = json.loads(rep.read_text())
         t = r.get("timing", {})

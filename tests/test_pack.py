@@ -164,3 +164,34 @@ def test_edge_times_count_keys_once_leave_unused_out_and_keep_the_maximum_of_ove
     assert r["a"]["waiting_s"]["max"] == pytest.approx(40e-9)  # tick 0's, long overwritten
     assert r["a"]["network_s"]["p50"] == pytest.approx(17.5e-9)  # over the kept ticks 6-9
     assert r["b"]["age_s"]["max"] == pytest.approx(55e-9)
+
+
+def test_a_resumed_batch_waits_for_every_row_and_then_bridges_each():
+    """Resumed from a snapshot, the batch's first step re-anchors every row at once: while
+    one row's own measurement is stale it does not step at all (stepping the others would
+    leave that row's auxiliary states un-anchored for good), and when all are fresh each
+    row's ``sx = zx - x`` is the one the snapshot held, not the jump of its measurement."""
+    n, run, rng = 4, "r", np.random.default_rng(8)
+    sc = scenario(n)
+    node = FakeNode()
+    pack = Pack(sc, [Follower(sc, run, i) for i in range(n)], local=True)
+    edges = EdgeTimes(pack.keys)
+    for k in range(20):
+        put_states(node, run, n, sc.m, rng, k)
+        real_time_tick(node, pack, k, NOW, edges, 100, True)
+    state = pack.state()
+    held_sx = state["proto"]["zx"] - state["x"]
+    again = Pack(sc, [Follower(sc, run, i) for i in range(n)], local=True)
+    again.resume(state)
+    put_states(node, run, n, sc.m, rng, 40)  # 20 ticks later, the measurements jumped
+    old = NOW - int(2e9 * sc.stale.timeout_s) - 1
+    msg = node.items[keys.state(run, 2)][0]
+    node.items[keys.state(run, 2)] = (Message("state", 0, 40, 40, 0.0, old, msg.arrays), old)
+    node.sent.clear()
+    real_time_tick(node, again, 40, NOW, edges, 100, True)
+    assert again.tick == -1 and again.bridging and commands(node.sent) == {}
+    put_states(node, run, n, sc.m, rng, 41)
+    real_time_tick(node, again, 41, NOW, edges, 100, True)
+    assert sorted(commands(node.sent)) == [1, 2, 3, 4] and not again.bridging
+    sx_before_the_step = again.proto.zx - again.x - sc.protocol.h * (again.v + again.proto.dh_hat)
+    np.testing.assert_allclose(sx_before_the_step, held_sx, rtol=0, atol=1e-12)

@@ -21,6 +21,7 @@ decision is logged as an :class:`Event`, and one seed makes a channel repeatable
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,9 +122,12 @@ def _gilbert_elliott(*args):
     """:func:`_gilbert_elliott_loop` compiled at its first call: numba is imported only by a
     process that draws Gilbert-Elliott losses (a controller's start does without it)."""
     if not _compiled:
-        import numba
+        if os.environ.get("SMDOB_KERNELS") == "interpreted":  # as controller.jit: no numba
+            _compiled.append(_gilbert_elliott_loop)
+        else:
+            import numba
 
-        _compiled.append(numba.njit(cache=True)(_gilbert_elliott_loop))
+            _compiled.append(numba.njit(cache=True)(_gilbert_elliott_loop))
     return _compiled[0](*args)
 
 

@@ -5,8 +5,7 @@
    snapshot.  Per run: the plant's fallback ticks for follower 2, its peak error after
    the kill against its pre-fault maximum (the run before the kill), the time from the
    restart until its error stays within its pre-fault band (the largest error in the
-   second before the kill), and the new process's exec to first command.  The same
-   run without the fault comes first, as the baseline of this sitting.
+   second before the kill), and the new process's exec to first command.
 2. **Virtual time, against the gap** (:func:`smdob.sim.restart.simulate_restart`): the
    same restart with the controller down for 0.1 to 2.1 s, resumed from its snapshot or
    from scratch.  What a faster start buys is read off this table.
@@ -38,8 +37,6 @@ TARGET_FALLBACK, TARGET_PEAK, TARGET_BACK_S = 600, 1.5, 3.0  # issue 14, at 1 kH
 
 def _virtual(sc, back_s: float, mode: str, displace: float = 0.0) -> dict:
     r = simulate_restart(sc, AGENT, KILL_S, back_s, mode, displace=displace)
-    if mode == "none":
-        r["kill_s"] = r["back_s"] = KILL_S  # the same windows as a fault's
     t, e = r["t"], r["error"]
     out = recovery(r)
     out["pre_max"] = float(np.nanmax(e[t < KILL_S]))
@@ -96,7 +93,9 @@ def _run(scenario, rate: float, seconds: float, out: pathlib.Path, faults: list[
             "--set", f"controller.rate_hz={rate:g}", "--out", str(out), "--no-figures"]  # fmt: skip
     for f in faults:
         argv += ["--fault", f]
-    subprocess.run(argv, capture_output=True, text=True, timeout=600)
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=600)
+    if not (out / "trajectories.npz").exists():
+        raise RuntimeError(f"smdob run failed (status {r.returncode}): {(r.stderr.strip().splitlines() or [''])[-1]}")
     npz = np.load(out / "trajectories.npz")
     t, x, x0 = npz["t"], npz["x"], npz["x0"]
     e = np.abs(x[:, AGENT - 1] - x0).max(axis=-1)
@@ -111,7 +110,7 @@ def _run(scenario, rate: float, seconds: float, out: pathlib.Path, faults: list[
     return row
 
 
-def real_runs(scenario, rate: float, runs: int, seconds: float, restart_from: str = "snapshot") -> list[dict]:
+def real_runs(scenario, rate: float, runs: int, seconds: float) -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(runs):
@@ -135,17 +134,17 @@ def real_runs(scenario, rate: float, runs: int, seconds: float, restart_from: st
 
 
 def _real_line(r: int, row: dict) -> str:
-    back = row["back_in_band_s"]
+    back, start = row["back_in_band_s"], row.get("first_command_s")
     return (
         f"  run {r + 1:2d}: fallback {row['fallback']:5d} ticks, peak {row['peak']:.3f} = "
         f"{row['peak'] / row['pre_max']:.2f}x pre-fault max {row['pre_max']:.3f}, back in band "
         f"{'never' if back is None else f'{back:.2f} s'}, exec to first command "
-        f"{row.get('first_command_s', float('nan')):.2f} s{'  ok' if row['ok'] else ''}"
+        f"{'none' if start is None else f'{start:.2f} s'}{'  ok' if row['ok'] else ''}"
     )
 
 
 def run_restart_bench(scenario, rate: float = 1000.0, runs: int = 10, seconds: float = 10.0, figure=None) -> int:
-    sc = load(scenario, ["duration_s=10", f"controller.rate_hz={rate:g}"])
+    sc = load(scenario, [f"duration_s={seconds:g}", f"controller.rate_hz={rate:g}"])
     print(f"smdob bench --restart: paper scenario, saturation on, controller-{AGENT} killed at {KILL_S:g} s")
     print("\nvirtual time, controller down for the gap (peak against the pre-fault maximum):")
     for row in virtual_gaps(sc):

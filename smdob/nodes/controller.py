@@ -11,8 +11,10 @@ tick k waits for the samples of tick k, so the run reproduces ``smdob sim`` exac
 
 from __future__ import annotations
 
+import sys
 import time
 
+from controller import StateError
 from transport.loop import FixedRateLoop
 from transport.node import Node
 from transport.usage import ProcessUsage, StartClock
@@ -113,7 +115,11 @@ def run_controllers(
         pack = Pack(sc, followers, local=sc.network is None)  # impaired links stay on the network
         pack.warm_up()
         if resumed is not None:
-            pack.resume(resumed["state"])
+            try:
+                pack.resume(resumed["state"])
+            except StateError as exc:  # the digest matched but the state does not fit
+                print(f"smdob controller: --resume: {exc}", file=sys.stderr)
+                return 2
     clock.mark("prepared")
     if not node.handshake(expect, ready_timeout):
         return node.handshake_failed(report_path)
@@ -258,7 +264,8 @@ def real_time_tick(node: Node, pack: Pack, k: int, now: int, edges: EdgeTimes, c
         pack.active[r] = not f.idle_now(age)
         ages.append(age)
     pack.everyone = all(pack.active)
-    if not pack.everyone and not any(pack.active):
+    if not pack.everyone and (pack.bridging or not any(pack.active)):
+        # (a resumed batch's first step re-anchors every row at once: it waits for all of them)
         pack.last_k = None  # resume with one period, not the spell
         return
     pack.set_weights(ages, max(age_of.values()) > timeout)

@@ -197,8 +197,10 @@ def launch(
             run, secured, flows(sc.graph, sc.estimated, run, secured), out_dir, access_control=access_control,
             tls_dir=tls_dir,
         )  # fmt: skip
-    for sub in ("logs", "reports", "state"):  # state: the plant's snapshot and start mark
+    for sub in ("logs", "reports", "state"):  # state: the snapshots and the plant's start mark
         (out_dir / sub).mkdir(parents=True, exist_ok=True)
+    for old in (out_dir / "state").glob("*-snapshot.bin"):  # an earlier run's, in a reused --out
+        old.unlink()
     (out_dir / "scenario.json").write_text(json.dumps(sc.raw, indent=2) + "\n", encoding="utf-8")
     _mark_outside(sc, info, external, monitor, configs, config_file, out_dir)
     write_json(out_dir / "run.json", info)

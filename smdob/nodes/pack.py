@@ -101,6 +101,7 @@ class Pack:
         self.has_stepped = False
         self.last_k: int | None = None
         self.tick = -1  # the plant tick of the last measurement stepped on (snapshots)
+        self.bridging = False  # resumed, the bridge not yet applied: step only with every row
         self._kernel = Bound(pack_brackets)
 
     def state(self) -> dict:
@@ -132,6 +133,7 @@ class Pack:
                 self.lve.restore(held)  # nothing changed
             raise
         self.proto.bridge(np.asarray(state["x"], dtype=float), np.asarray(state["sliding"], dtype=float))
+        self.bridging = True  # the protocol's next step re-anchors every row: none may be idle then
         self.has_stepped = True
         self.row_started = [True] * len(self.followers)
         for f in self.followers:
@@ -215,6 +217,7 @@ class Pack:
             if estimated:
                 self.lve.restore_rows(held[1], idle)
         self.has_stepped = True
+        self.bridging = False
         for r, f in enumerate(fs):
             if active[r]:
                 f.stale_inputs += self.stale[r]

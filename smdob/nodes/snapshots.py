@@ -17,6 +17,7 @@ import hashlib
 import json
 import os
 import pathlib
+import sys
 import threading
 
 import msgpack
@@ -49,6 +50,7 @@ class SnapshotWriter:
         self._pending: bytes | None = None
         self._cond = threading.Condition()
         self._closed = False
+        self.failed = False
         self._thread = threading.Thread(target=self._run, name="snapshot-writer", daemon=True)
         self._thread.start()
 
@@ -65,7 +67,12 @@ class SnapshotWriter:
                 data, self._pending = self._pending, None
                 closed = self._closed
             if data is not None:
-                write_atomically(self.path, data)
+                try:
+                    write_atomically(self.path, data)
+                except OSError as exc:  # said once, in one line; the run goes on without snapshots
+                    if not self.failed:
+                        print(f"smdob: snapshot {self.path}: {exc}; no more snapshots", file=sys.stderr, flush=True)
+                    self.failed = True
             if closed and data is None:
                 return
 
@@ -110,7 +117,15 @@ def load_controller_snapshot(path, run: str, agents: list[int], digest: str) -> 
     scenario's; :class:`SnapshotError` (one line) otherwise."""
     try:
         snap = msgpack.unpackb(pathlib.Path(path).read_bytes(), object_hook=_decode, raw=False)
-    except (OSError, ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError) as exc:
+    except (
+        OSError,
+        ValueError,
+        TypeError,
+        KeyError,
+        msgpack.ExtraData,
+        msgpack.FormatError,
+        msgpack.StackError,
+    ) as exc:
         raise SnapshotError(f"--resume {path}: not a controller snapshot ({exc})") from None
     if not isinstance(snap, dict) or snap.get("format") != FORMAT or "state" not in snap:
         raise SnapshotError(f"--resume {path}: not a controller snapshot")

@@ -35,13 +35,13 @@ RESTART_FROM = ("snapshot", "scratch", "none")
 class _Row:
     """One follower's step objects (its own, restartable) or a batch's."""
 
-    def __init__(self, sc: Scenario, rows: list[int], plant, pinned, x_of, leader_v):
+    def __init__(self, sc: Scenario, rows: list[int], plant, pinned, v_own, leader_v):
         m = sc.m
         self.rows = rows
         self.proto = make_protocol(sc.protocol, plant.dynamics.subset(rows).drift((len(rows), m)), (len(rows), m))
         self.lve = sc.leader_velocity_estimator(rows) if sc.estimated else None
         if self.lve is not None:  # the measured start: v0 when pinned, else the own velocity
-            self.lve.start(np.where(pinned[rows, None], leader_v, x_of[rows]))
+            self.lve.start(np.where(pinned[rows, None], leader_v, v_own[rows]))
 
 
 def simulate_restart(
@@ -68,8 +68,8 @@ def simulate_restart(
     others = [j for j in range(n) if j != i]
     own, rest = _Row(sc, [i], plant, pinned, plant.v, v0), _Row(sc, others, plant, pinned, plant.v, v0)
     kill_k, back_k = int(round(kill_s * rate)), int(round(back_s * rate))
-    if restart_from == "none":
-        kill_k = back_k = ticks + 1
+    if restart_from == "none":  # no fault: recovery() reads the windows of a fault at kill_s
+        kill_k, back_k = ticks + 1, ticks + 1
     every = max(1, int(round(snapshot_every_s * rate)))
     snap = None
     error = np.full(ticks, np.nan)
@@ -103,6 +103,8 @@ def simulate_restart(
                     own.proto.sliding.copy())  # fmt: skip
         command[k] = vr[i]
         plant.step(vr)
+    if restart_from == "none":
+        kill_k = back_k = int(round(kill_s * rate))
     return {"t": np.arange(ticks) / rate, "error": error, "command": command, "kill_s": kill_k / rate,
             "back_s": back_k / rate, "restart_from": restart_from}  # fmt: skip
 
@@ -113,7 +115,7 @@ def _restarted(sc: Scenario, own: _Row, snap, restart_from: str, plant, pinned, 
     if displace:
         plant.y[0, i] += displace  # the error it drifted into while down
     x0, v0 = plant.leader_state()
-    if restart_from == "scratch" or snap is None:
+    if restart_from == "scratch" or snap is None:  # (no snapshot yet: a kill before the first)
         return _Row(sc, [i], plant, pinned, plant.v, v0)
     proto, lve, x_last, sliding = snap
     own.proto.restore(proto)
