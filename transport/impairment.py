@@ -148,6 +148,9 @@ class Channel:
         self.name, self.model = name, model
         self._rng = np.random.default_rng(seed)
         self._bad = False
+        if model.burst is not None:  # the chain's loop loaded now, not at the first message
+            b, none = model.burst, np.zeros(0)  # (inside a real-time loop, that was a stall)
+            _gilbert_elliott(none, none, b.p, b.r, b.loss_good, b.loss_bad, False)
         self._last_arrival = -math.inf
         self._drawn = 0  # decisions drawn so far
         self._offset = 0  # the message the kept decisions start at
