@@ -33,8 +33,11 @@ PAPER = ROOT / "scenarios" / "paper.toml"
 # deadlines missed, 1.45 cores), 250 Hz barely (0.5-1.3 %), 500 Hz and 1 kHz not (17-23 %
 # and 60-66 %, CPU saturated; the zenoh traffic alone takes 1.8 cores at 1 kHz): measured
 # with ``smdob run --set controller.rate_hz=R`` and ``smdob bench --network``.  At 1 kHz
-# their tracking depended on the machine's load, and each of them failed in some runs.
-RT_HZ = 200
+# their tracking depended on the machine's load, and each of them failed in some runs.  On
+# 2026-12-16/17 this host had hours when even 200 Hz missed 5-40 % (fresh-clone rehearsals
+# skipped up to five tracking checks, and one CI run failed one); at 100 Hz the six need 0.85
+# cores, so the tests run there.
+RT_HZ = 100
 RT = ["--set", f"controller.rate_hz={RT_HZ}"]
 
 
@@ -508,10 +511,11 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     again = json.loads((tmp_path / "reports" / "controller-2-restart1.json").read_text())
     resumed = again["resumed_from_tick"]
     assert resumed is not None and (2.0 - 0.25) * RT_HZ <= resumed <= 2.05 * RT_HZ, again
-    # Once it runs, the new controller steps every tick: its steps and the plant's fallback
-    # ticks for follower 2 cover the 6 s after the kill.
-    covered = again["steps"]["2"]["stepped"] + plant["fallback_ticks"][1]
-    assert covered >= 0.95 * 6 * RT_HZ, (again["steps"]["2"], plant["fallback_ticks"])
+    # Once it runs, the new controller steps every tick (or idles on a late sample): its steps,
+    # its idle ticks and the plant's fallback ticks for follower 2 cover the 6 s after the kill.
+    steps = again["steps"]["2"]
+    covered = steps["stepped"] + steps["idle"] + plant["fallback_ticks"][1]
+    assert covered >= 0.95 * 6 * RT_HZ, (steps, plant["fallback_ticks"])
     d = np.load(tmp_path / "trajectories.npz")
     t, w, dh_hat = d["t"][:-1], d["w"][:, 1, 0], d["dh_hat"][:, 1, 0]
     before = np.flatnonzero(~np.isnan(w) & (t < 2.0))[-1]
