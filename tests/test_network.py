@@ -266,7 +266,7 @@ def _start(out, *args):
 
 
 def test_killed_controller_makes_the_plant_fall_back_and_count_it(tmp_path):
-    proc, spec = _start(tmp_path, "--duration", "6", *RT)
+    proc, spec = _start(tmp_path, "--duration", "4", *RT)
     os.kill(spec["processes"]["controller-2"]["pid"], signal.SIGKILL)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 1 and "controller-2 exited early" in err
@@ -838,8 +838,8 @@ def test_the_monitor_shows_a_killed_controller_stale_within_a_second_and_may_put
     its controller being killed."""
     hz, plain = 100, None
     run = subprocess.Popen(
-        [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--set", f"controller.rate_hz={hz}", "--duration", "7",
-         "--fault", "kill:controller-2@5", "--out", str(tmp_path), "--no-figures"],
+        [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--set", f"controller.rate_hz={hz}", "--duration", "9",
+         "--fault", "kill:controller-2@7", "--out", str(tmp_path), "--no-figures"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
     )  # fmt: skip
     try:
@@ -848,7 +848,8 @@ def test_the_monitor_shows_a_killed_controller_stale_within_a_second_and_may_put
             assert time.monotonic() < deadline and run.poll() is None, run.communicate()
             time.sleep(0.05)
         # one monitor at a time (the run's monitor identity is one zenoh id): first one frame,
-        # then frames until the plant is gone; the kill comes 5 s into the run, after both start
+        # then frames until the plant is gone; the kill comes 7 s into the run, after both start
+        # (on a slow hour the two monitors took more than 5 s to start, one after the other)
         once = _smdob("monitor", str(tmp_path), "--once", "--timeout", "30", timeout=60)
         plain = subprocess.Popen(
             [sys.executable, "-m", "smdob.cli", "monitor", str(tmp_path), "--plain", "--every", "0.1"],
