@@ -57,6 +57,27 @@ def put_states(node, run, n, m, rng, k, stamp=NOW):
     node.items[keys.leader(run)] = (Message("leader", 0, k, k, 0.0, NOW, lead), NOW)
 
 
+def stepped_batch(n: int, seed: int, ticks: int, run: str = "r"):
+    """A batch of n followers of the ring (all hosted, estimates in process) stepped ``ticks``
+    ticks on random fresh states; returns ``(sc, node, pack, edges, rng)``."""
+    rng = np.random.default_rng(seed)
+    sc = scenario(n)
+    node = FakeNode()
+    pack = Pack(sc, [Follower(sc, run, i) for i in range(n)], local=True)
+    edges = EdgeTimes(pack.keys)
+    for k in range(ticks):
+        put_states(node, run, n, sc.m, rng, k)
+        real_time_tick(node, pack, k, NOW, edges, 100, True)
+    return sc, node, pack, edges, rng
+
+
+def make_stale(node, sc, run: str, agent: int, k: int) -> None:
+    """Follower ``agent``'s (from 1) state of tick k, aged past the stale timeout."""
+    old = NOW - int(2e9 * sc.stale.timeout_s) - 1
+    msg = node.items[keys.state(run, agent)][0]
+    node.items[keys.state(run, agent)] = (Message("state", 0, k, k, 0.0, old, msg.arrays), old)
+
+
 def commands(sent) -> dict[int, np.ndarray]:
     return {msg.agent: msg.arrays["vr"] for key, msg in sent if msg.kind == "cmd"}
 
@@ -113,19 +134,11 @@ def test_the_batch_computes_what_each_follower_computes_bit_for_bit(extra, local
 def test_an_idle_row_neither_steps_nor_publishes_and_keeps_its_state():
     """Follower 3's own measurement goes stale for a tick: the batch steps the others, and
     row 3's observers, integrals and estimate are exactly what they were."""
-    n, run, rng = 6, "r", np.random.default_rng(5)
-    sc = scenario(n)
-    node = FakeNode()
-    pack = Pack(sc, [Follower(sc, run, i) for i in range(n)], local=True)
-    edges = EdgeTimes(pack.keys)
-    for k in range(5):
-        put_states(node, run, n, sc.m, rng, k)
-        real_time_tick(node, pack, k, NOW, edges, 100, True)
+    n, run = 6, "r"
+    sc, node, pack, edges, rng = stepped_batch(n, 5, 5, run)
     before = pack.proto.snapshot(), pack.lve.snapshot()
     put_states(node, run, n, sc.m, rng, 5)
-    old = NOW - int(2e9 * sc.stale.timeout_s) - 1
-    msg = node.items[keys.state(run, 3)][0]
-    node.items[keys.state(run, 3)] = (Message("state", 0, 5, 5, 0.0, old, msg.arrays), old)
+    make_stale(node, sc, run, 3, 5)
     node.sent.clear()
     real_time_tick(node, pack, 5, NOW, edges, 100, True)
     assert sorted(commands(node.sent)) == [1, 2, 4, 5, 6]
@@ -171,22 +184,14 @@ def test_a_resumed_batch_waits_for_every_row_and_then_bridges_each():
     one row's own measurement is stale it does not step at all (stepping the others would
     leave that row's auxiliary states un-anchored for good), and when all are fresh each
     row's ``sx = zx - x`` is the one the snapshot held, not the jump of its measurement."""
-    n, run, rng = 4, "r", np.random.default_rng(8)
-    sc = scenario(n)
-    node = FakeNode()
-    pack = Pack(sc, [Follower(sc, run, i) for i in range(n)], local=True)
-    edges = EdgeTimes(pack.keys)
-    for k in range(20):
-        put_states(node, run, n, sc.m, rng, k)
-        real_time_tick(node, pack, k, NOW, edges, 100, True)
+    n, run = 4, "r"
+    sc, node, pack, edges, rng = stepped_batch(n, 8, 20, run)
     state = pack.state()
     held_sx = state["proto"]["zx"] - state["x"]
     again = Pack(sc, [Follower(sc, run, i) for i in range(n)], local=True)
     again.resume(state)
     put_states(node, run, n, sc.m, rng, 40)  # 20 ticks later, the measurements jumped
-    old = NOW - int(2e9 * sc.stale.timeout_s) - 1
-    msg = node.items[keys.state(run, 2)][0]
-    node.items[keys.state(run, 2)] = (Message("state", 0, 40, 40, 0.0, old, msg.arrays), old)
+    make_stale(node, sc, run, 2, 40)
     node.sent.clear()
     real_time_tick(node, again, 40, NOW, edges, 100, True)
     assert again.tick == -1 and again.bridging and commands(node.sent) == {}
