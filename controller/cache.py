@@ -7,7 +7,8 @@ the implicit step look ten times slower than it was.  :func:`drop_stale` removes
 index of every function of a module that is older than any source it depends on, before
 anything is loaded, so numba compiles again and writes a fresh one.
 
-:func:`without_blas_probe` keeps numba's first load in a process from importing scipy.
+:func:`without_blas_probe` keeps numba's first load in a process from importing scipy
+(:mod:`controller.jit` runs numba's registry loading inside it).
 """
 
 from __future__ import annotations

@@ -30,3 +30,17 @@ if INTERPRETED:
 
 else:
     from numba import njit, typeof  # noqa: F401
+    from numba.core import cpu
+
+    from .cache import without_blas_probe
+
+    _load_registries = cpu.CPUContext.load_additional_registries
+
+    def _load_registries_without_blas_probe(self):
+        """numba's first compile or cache load in a process, without its scipy import
+        (:func:`controller.cache.without_blas_probe`): every kernel's, the plant's and the
+        compiled loops' alike."""
+        with without_blas_probe():
+            return _load_registries(self)
+
+    cpu.CPUContext.load_additional_registries = _load_registries_without_blas_probe

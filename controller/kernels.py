@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import laws, schemes
-from .cache import drop_stale, without_blas_probe
+from .cache import drop_stale
 from .jit import njit, typeof
 from .laws import sgn
 from .schemes import (
@@ -146,8 +146,7 @@ def entry_point(kernel, *args):
     """
     if not hasattr(kernel, "compile"):  # interpreted (controller.jit): the function itself
         return kernel
-    with without_blas_probe():
-        return kernel.compile(tuple(typeof(a) for a in args))
+    return kernel.compile(tuple(typeof(a) for a in args))
 
 
 class Bound:

@@ -196,3 +196,22 @@ def test_interpreted_kernels_compute_what_the_compiled_ones_do_without_importing
         got[mode] = (np.load(tmp_path / f"{mode}.npy"), r.stdout.strip())
     assert got["interpreted"][1] == "False" and got["compiled"][1] == "True"
     np.testing.assert_array_equal(got["interpreted"][0], got["compiled"][0])
+
+
+def test_numbas_first_load_anywhere_leaves_scipy_linalg_unimported_and_importable():
+    """The plant's kernels are called straight through numba's dispatchers, not through the
+    step objects' entry points: its first load too skips the BLAS probe's scipy import
+    (controller.jit), and scipy.linalg still imports and works afterwards."""
+    code = (
+        "import sys, numpy as np\n"
+        "from smdob.scenario import load, build_plant\n"
+        "sc = load(sys.argv[1], [])\n"
+        "build_plant(sc).step(np.zeros((sc.n, sc.m)))\n"
+        "print('scipy.linalg' in sys.modules, 'numba.np.arraymath' in sys.modules)\n"
+        "import scipy.linalg\n"
+        "print(scipy.linalg.solve([[2.0]], [1.0])[0])\n"
+    )
+    pytest.importorskip("scipy.linalg")
+    r = subprocess.run([sys.executable, "-c", code, str(PAPER)], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["False", "True", "0.5"], r.stdout
