@@ -26,7 +26,7 @@ import tempfile
 import numpy as np
 
 from ..scenario import load
-from ..sim.restart import recovery, simulate_restart
+from ..sim.restart import recovery, recovery_of, simulate_restart
 
 KILL_S, BACK_S, AGENT = 3.0, 3.1, 2
 GAPS = (0.1, 0.15, 0.3, 0.6, 1.1, 2.1)
@@ -39,7 +39,6 @@ def _virtual(sc, back_s: float, mode: str, displace: float = 0.0) -> dict:
     r = simulate_restart(sc, AGENT, KILL_S, back_s, mode, displace=displace)
     t, e = r["t"], r["error"]
     out = recovery(r)
-    out["pre_max"] = float(np.nanmax(e[t < KILL_S]))
     out["tail_max"] = float(np.nanmax(e[t >= t[-1] - 2.0]))
     return out
 
@@ -100,8 +99,7 @@ def _run(scenario, rate: float, seconds: float, out: pathlib.Path, faults: list[
     t, x, x0 = npz["t"], npz["x"], npz["x0"]
     e = np.abs(x[:, AGENT - 1] - x0).max(axis=-1)
     plant = json.loads((out / "reports" / "plant.json").read_text())
-    row = {"fallback": plant["fallback_ticks"][AGENT - 1], "pre_max": float(np.nanmax(e[t < KILL_S])),
-           "band": float(np.nanmax(e[(t >= KILL_S - 1) & (t < KILL_S)])), "t": t, "e": e}  # fmt: skip
+    row = {"fallback": plant["fallback_ticks"][AGENT - 1], **recovery_of(t, e, KILL_S, BACK_S, within_s=TARGET_BACK_S)}
     again = out / "reports" / f"controller-{AGENT}-restart1.json"
     if again.exists():
         rep = json.loads(again.read_text())
@@ -116,17 +114,10 @@ def real_runs(scenario, rate: float, runs: int, seconds: float) -> list[dict]:
         for r in range(runs):
             faults = [f"kill:controller-{AGENT}@{KILL_S:g}", f"restart:controller-{AGENT}@{BACK_S:g}"]
             row = _run(scenario, rate, seconds, pathlib.Path(tmp) / f"r{r}", faults)
-            t, e = row.pop("t"), row.pop("e")
-            row["peak"] = float(np.nanmax(e[t >= KILL_S]))
-            outside = np.flatnonzero((e > row["band"]) & (t >= BACK_S))
-            row["back_in_band_s"] = (
-                0.0 if outside.size == 0 else None if outside[-1] == len(t) - 1 else float(t[outside[-1] + 1] - BACK_S)
-            )
             row["ok"] = bool(
                 row["fallback"] <= TARGET_FALLBACK * rate / 1000.0
                 and row["peak"] <= TARGET_PEAK * row["pre_max"]
-                and row["back_in_band_s"] is not None
-                and row["back_in_band_s"] <= TARGET_BACK_S
+                and row["recovered"]
             )
             rows.append(row)
             print(_real_line(r, row), flush=True)

@@ -126,15 +126,20 @@ def _restarted(sc: Scenario, own: _Row, snap, restart_from: str, plant, pinned, 
 
 
 def recovery(result: dict, band_window_s: float = 1.0, within_s: float = 3.0) -> dict:
-    """Figures of one restart: ``band`` (the largest error in the ``band_window_s`` before
-    the kill), ``peak`` (the largest after it), ``back_in_band_s`` (from the restart until
-    the error stays within the band to the end; None if it does not) and ``recovered``
-    (back within ``within_s``)."""
-    t, e = result["t"], result["error"]
-    kill, back = result["kill_s"], result["back_s"]
+    """Figures of one restart (a :func:`simulate_restart` result): :func:`recovery_of` its
+    follower's error."""
+    return recovery_of(result["t"], result["error"], result["kill_s"], result["back_s"], band_window_s, within_s)
+
+
+def recovery_of(t, e, kill: float, back: float, band_window_s: float = 1.0, within_s: float = 3.0) -> dict:
+    """Figures of a follower's error ``e`` at times ``t``, killed at ``kill`` and back at
+    ``back`` (seconds): ``pre_max`` (the largest error before the kill), ``band`` (the
+    largest in the ``band_window_s`` before it), ``peak`` (the largest after it),
+    ``back_in_band_s`` (from the restart until the error stays within the band to the end;
+    None if it does not) and ``recovered`` (back within ``within_s``).  The virtual restart
+    and the real processes' runs of ``smdob bench --restart`` are measured alike."""
     band = float(np.nanmax(e[(t >= kill - band_window_s) & (t < kill)]))
-    after = t >= kill
-    peak = float(np.nanmax(e[after]))
+    peak = float(np.nanmax(e[t >= kill]))
     outside = np.flatnonzero((e > band) & (t >= back))
     if outside.size == 0:
         back_in = 0.0
@@ -142,5 +147,5 @@ def recovery(result: dict, band_window_s: float = 1.0, within_s: float = 3.0) ->
         back_in = None
     else:
         back_in = float(t[outside[-1] + 1] - back)
-    return {"band": band, "peak": peak, "back_in_band_s": back_in,
+    return {"pre_max": float(np.nanmax(e[t < kill])), "band": band, "peak": peak, "back_in_band_s": back_in,
             "recovered": back_in is not None and back_in <= within_s}  # fmt: skip
