@@ -34,10 +34,11 @@ PAPER = ROOT / "scenarios" / "paper.toml"
 # and 60-66 %, CPU saturated; the zenoh traffic alone takes 1.8 cores at 1 kHz): measured
 # with ``smdob run --set controller.rate_hz=R`` and ``smdob bench --network``.  At 1 kHz
 # their tracking depended on the machine's load, and each of them failed in some runs.  On
-# 2026-12-16/17 this host had hours when even 200 Hz missed 5-40 % (fresh-clone rehearsals
-# skipped up to five tracking checks, and one CI run failed one); at 100 Hz the six need 0.85
-# cores, so the tests run there.
-RT_HZ = 100
+# 2026-12-16/17 this host had hours when even 200 Hz missed 5-40 % (the tracking checks then
+# skip, naming the misses).  100 Hz needs 0.85 cores, but in a rehearsal there the run under
+# malformed messages (a refused 1e9 command holds the safe command for a whole period) left
+# the saturated basin with real time held: the tests stay at 200 Hz.
+RT_HZ = 200
 RT = ["--set", f"controller.rate_hz={RT_HZ}"]
 
 
