@@ -156,6 +156,11 @@ class Follower:
         node.publish(
             self.cmd_key, "cmd", self.i + 1, k, t, {"vr": vr}, {"state_tick": own.tick, "state_stamp_ns": own.stamp_ns}
         )
+        self.note_command(own, vr, sliding, dh_hat, w, ages, stale)
+
+    def note_command(self, own, vr, sliding, dh_hat, w, ages, stale: int) -> None:
+        """The telemetry row of a command for the measurement ``own`` (sent in a block, or by
+        :meth:`publish_command`)."""
         self.tel.add(
             own.tick,
             vr,

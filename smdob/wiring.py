@@ -9,7 +9,10 @@ leader velocity its in-neighbours' estimates.  From that one rule come
 - :func:`links`: every receiving edge of a run, each of which is one impairment channel
   in the virtual network and in the zenoh delay lines (:func:`make_channels`);
 - :func:`flows`: which process sends which key to which, for the generated access control
-  (:mod:`transport.security`).
+  (:mod:`transport.security`);
+- :func:`block_layout`: the block wire, for processes hosting many followers: one message a
+  tick from the plant to each process with exactly the states its rows hear, one back with
+  its commands, and one to each neighbouring process with the estimates its rows hear.
 
 It knows the graph and the key layout, nothing of scenario files or processes' code.
 """
@@ -84,11 +87,14 @@ def make_channels(all_links: list[Link], network) -> dict[str, Channel]:
     return {lk.name: Channel(lk.name, network.model(lk.channel, lk.edge), seed) for lk, seed in zip(all_links, seeds)}
 
 
-def flows(graph, estimated: bool, run: str, procs: dict) -> dict[str, dict[str, dict[str, set]]]:
+def flows(
+    graph, estimated: bool, run: str, procs: dict, blocks: dict | None = None
+) -> dict[str, dict[str, dict[str, set]]]:
     """``{process: {peer: {"out": keys it publishes to peer, "in": keys it receives from peer}}}``
     for the processes ``procs`` of ``smdob run`` (``plant``, ``recorder`` and controllers
     with their ``agents``, from 1): each controller's subscriptions, its command to the
-    plant and its telemetry to the recorder, and the plant's telemetry to the recorder."""
+    plant and its telemetry to the recorder, and the plant's telemetry to the recorder.
+    ``blocks`` (:func:`block_layout`): the block wire's keys instead of the per-follower ones."""
     host = {a - 1: name for name, spec in procs.items() for a in spec.get("agents", [])}
     out = {name: {peer: {"out": set(), "in": set()} for peer in procs if peer != name} for name in procs}
 
@@ -97,6 +103,20 @@ def flows(graph, estimated: bool, run: str, procs: dict) -> dict[str, dict[str, 
             out[src][dst]["out"].add(key)
             out[dst][src]["in"].add(key)
 
+    if blocks is not None:
+        for name, b in blocks.items():
+            send("plant", name, keys.group_states(run, name))
+            send(name, "plant", keys.group_cmds(run, name))
+            for dst in b.est_out:
+                send(name, dst, keys.group_estimates(run, name, dst))
+            for i in b.agents:
+                send(name, "recorder", keys.telemetry(run, i + 1))
+                if "monitor" in procs:
+                    send(name, "monitor", keys.telemetry(run, i + 1))
+        send("plant", "recorder", keys.plant_telemetry(run))
+        if "monitor" in procs:
+            send("plant", "monitor", keys.plant_telemetry(run))
+        return out
     for i in range(graph.n):
         ctrl = host[i]
         for key, kind, agent in subscriptions(graph, estimated, run, i):
@@ -129,3 +149,51 @@ def group_name(agents: list[int]) -> str:
     if agents == list(range(agents[0], agents[0] + len(agents))):
         return f"controller-{agents[0]}-to-{agents[-1]}"
     return f"controller-{agents[0]}-and-{len(agents) - 1}-more"
+
+
+def groups_of(n: int, per_process: int) -> list[list[int]]:
+    """The followers (0-based) of each controller process: consecutive runs of ``per_process``."""
+    return [list(range(s, min(s + per_process, n))) for s in range(0, n, per_process)]
+
+
+@dataclass(frozen=True)
+class Block:
+    """What one controller process hears and sends on the block wire (followers 0-based).
+
+    Its rows' subscriptions (:func:`subscriptions`) are the whole of it: ``states`` is the
+    union of its rows' own and in-neighbours' states, ``leader`` whether a row hears the
+    leader, ``est_in[p]`` the followers of process ``p`` whose estimates a row here hears;
+    nothing outside the rows reaches the process.  ``est_out[p]``: the followers here whose
+    estimates a row of ``p`` hears."""
+
+    name: str
+    agents: tuple[int, ...]
+    states: tuple[int, ...]
+    leader: bool
+    est_in: dict
+    est_out: dict
+
+
+def block_layout(graph, estimated: bool, groups: list[list[int]]) -> dict[str, Block]:
+    """``{process name: Block}`` for controller processes hosting ``groups`` (0-based followers)."""
+    name_of = {i: group_name([a + 1 for a in g]) for g in groups for i in g}
+    hears: dict[str, dict[str, set]] = {name_of[g[0]]: {} for g in groups}  # receiver -> sender -> followers
+    for g in groups:
+        me = name_of[g[0]]
+        for i in g:
+            for j in graph.in_neighbours(i) if estimated else ():
+                if name_of[j] != me:
+                    hears[me].setdefault(name_of[j], set()).add(j)
+    out = {}
+    for g in groups:
+        me = name_of[g[0]]
+        states = sorted({*g, *(j for i in g for j in graph.in_neighbours(i))})
+        out[me] = Block(
+            me,
+            tuple(g),
+            tuple(states),
+            any(graph.pinned(i) or not estimated for i in g),
+            {src: tuple(sorted(js)) for src, js in sorted(hears[me].items())},
+            {dst: tuple(sorted(h[me])) for dst, h in sorted(hears.items()) if me in h},
+        )
+    return out

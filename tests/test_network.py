@@ -743,18 +743,21 @@ def test_a_free_port_is_below_the_ephemeral_range_where_no_outgoing_connection_t
     assert _ephemeral_low(str(tmp_path / "missing")) == 32768
 
 
-def test_twelve_followers_packed_one_process_per_core_track_as_in_process(tmp_path):
+@pytest.mark.parametrize("wire", ["agents", "blocks"])
+def test_twelve_followers_packed_one_process_per_core_track_as_in_process(wire, tmp_path):
     """Issue 12: ``--agents-per-process auto`` packs consecutive followers, one controller
-    process per core; each hosted follower still subscribes to its graph row only, and the
-    run tracks within 1.5x of smdob sim."""
+    process per core; each hosted follower still subscribes to its graph row only (on the
+    block wire: its process's blocks carry exactly the rows' samples), and the run tracks
+    within 1.5x of smdob sim."""
     ring = ROOT / "scenarios" / "ring1000.toml"
     setting = ["graph.generate.agents=12", "controller.rate_hz=50", "metrics.tail_s=3"]
     r = _smdob(
         "run", str(ring), *[a for s in setting for a in ("--set", s)], "--duration", "6",
-        "--agents-per-process", "auto", "--out", str(tmp_path), "--no-figures", timeout=240,
+        "--agents-per-process", "auto", "--wire", wire, "--out", str(tmp_path), "--no-figures", timeout=240,
     )  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
     info = json.loads((tmp_path / "run.json").read_text())
+    assert info["wire"] == wire
     controllers = {k: v for k, v in info["processes"].items() if v["role"] == "controller"}
     k = -(-12 // (os.cpu_count() or 1))
     assert [v["agents"] for v in controllers.values()] == [list(range(s, min(s + k, 13))) for s in range(1, 13, k)]
@@ -773,7 +776,16 @@ def test_twelve_followers_packed_one_process_per_core_track_as_in_process(tmp_pa
         local = in_process(sc, info["run"], hosted)
         assert local and local <= rows
         report = json.loads((tmp_path / "reports" / f"{name}.json").read_text())
-        assert set(report["subscribed"]) == rows - local, name
+        if wire == "agents":
+            assert set(report["subscribed"]) == rows - local, name
+            continue
+        blocks = spec["blocks"]  # the blocks subscribed to, and what they carry: the rows' samples
+        assert set(report["subscribed"]) == set(blocks["subscribed"]), name
+        carried = {f"{info['prefix']}/agent/{a}/{'state' if key.endswith('/states') else 'leader_estimate'}"
+                   for key, agents in blocks["subscribed"].items() for a in agents}  # fmt: skip
+        if blocks["leader"]:
+            carried.add(f"{info['prefix']}/leader/state")
+        assert carried == rows - local, name
     summary = json.loads((tmp_path / "summary.json").read_text())
     ref = summarize(sc, simulate(sc))
     _tracks(summary, 1.5 * ref["tracking_rms_tail"], tmp_path)

@@ -31,11 +31,14 @@ import transport.inbox
 import transport.messages
 import transport.node
 from smdob.follower import Follower
+from smdob.nodes.blocks import PackWire, PlantWire
+from smdob.nodes.pack import Pack
 from smdob.nodes.plant import TELEMETRY, PlantProcess
 from smdob.scenario import load
 from smdob.scenario.parts import CONTROLLER_DEFAULTS, CommandGuard, StalePolicy
+from smdob.wiring import block_layout, groups_of
 from transport import keys
-from transport.messages import BATCHED, SCHEMAS, DecodeError, Message, decode, encode
+from transport.messages import BATCHED, BLOCKS, SCHEMAS, DecodeError, Message, decode, encode
 from transport.node import Node
 from transport.security import LIVELINESS, acl
 
@@ -111,6 +114,8 @@ def pattern(key: str) -> str:
     """A concrete key with the run, the follower and the liveliness name as the document's placeholders."""
     key = key.replace(f"smdob/{RUN}/", "smdob/<run>/")
     key = re.sub(r"/agent/\d+/", "/agent/<i>/", key)
+    key = re.sub(r"/group/[^/]+/", "/group/<process>/", key)
+    key = re.sub(r"/estimates/[^/]+$", "/estimates/<receiver>", key)
     return re.sub(r"/(alive|ready)/[^/*]+$", r"/\1/<name>", key)
 
 
@@ -191,6 +196,7 @@ def _plant_traffic() -> Node:
         run=RUN,
         plant=_FakePlant(),
         cmd_keys=[keys.cmd(RUN, i + 1) for i in range(n)],
+        wire=None,  # a key per follower (the block wire's traffic: _block_traffic)
         tel={name: [] for name in TELEMETRY},
         batch=PLANT_ROWS,
         missed=3,  # as in real time: the loop's deadline misses so far
@@ -203,6 +209,39 @@ def _plant_traffic() -> Node:
     PlantProcess.flush(proc, force=True)
     node.handshake([], timeout=0.0)
     return node
+
+
+def _block_traffic(sc) -> list[tuple[str, Message]]:
+    """One tick of the block wire through real Nodes on their own fake session: the plant's
+    states blocks, and a batch's start estimates, estimates and commands (ten ring followers
+    in processes of four)."""
+    session = FakeSession()
+    layout = block_layout(sc.graph, sc.estimated, groups_of(sc.n, 4))
+    name = next(iter(layout))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(transport.node, "open_session", lambda *args: session)
+        plant = Node("plant", RUN)
+        wire = PlantWire(RUN, layout, sc.n, sc.m)
+        wire.prepare(plant)
+        x = np.arange(sc.n * sc.m, dtype=float).reshape(sc.n, sc.m)
+        wire.publish_state(plant, 5, 5 / sc.rate_hz, x, -x, np.ones(sc.m), np.zeros(sc.m))
+        b = layout[name]
+        node = Node([f"controller-{a + 1}" for a in b.agents], RUN)
+        pack = Pack(sc, [Follower(sc, RUN, i) for i in b.agents], wire=PackWire(RUN, b, layout, sc.m))
+        pack.wire.subscribe(node.inbox)
+        pack.wire.publishers(node)
+        states = _fake_states(sc, b, plant, session)
+        for r in range(len(b.agents)):
+            pack.start_estimate(node, r, states, states)
+        pack.step(node, 5, [states] * len(b.agents), [{}] * len(b.agents))
+    return _sent(session)
+
+
+def _fake_states(sc, b, plant, session) -> Message:
+    """The states block the plant put for process ``b``, decoded."""
+    key = keys.group_states(RUN, b.name)
+    payload = next(p for k, p, _ in session.puts if k == key)
+    return decode(payload, kind="states", agents=tuple(j + 1 for j in b.states))
 
 
 def _controller_traffic(sc) -> tuple[Node, Follower]:
@@ -244,8 +283,8 @@ def _sent(session: FakeSession) -> list[tuple[str, Message]]:
     """Every put, decoded as a receiver on its key would."""
     out = []
     for key, payload, _ in session.puts:
-        kind, agent = keys.parse(key)
-        out.append((key, decode(payload, kind=kind, agent=agent)))
+        kind, agent = keys.parse(key)  # a block's sender is in the message, not the key
+        out.append((key, decode(payload, kind=kind, agent=None if kind in BLOCKS else agent)))
     return out
 
 
@@ -299,7 +338,10 @@ def _code_keys() -> dict[str, str]:
     for make in (keys.state, keys.cmd, keys.leader_estimate, keys.telemetry):
         key = make(RUN, 3)
         out[pattern(key)] = keys.parse(key)[0]
-    for key in (keys.leader(RUN), keys.plant_telemetry(RUN)):
+    for key in (
+        keys.leader(RUN), keys.plant_telemetry(RUN), keys.group_states(RUN, "controller-1-to-5"),
+        keys.group_cmds(RUN, "controller-1-to-5"), keys.group_estimates(RUN, "controller-1-to-5", "controller-6"),
+    ):  # fmt: skip
         out[pattern(key)] = keys.parse(key)[0]
     for phase in ("alive", "ready"):
         out[f"smdob/<run>/{phase}/<name>"] = "liveliness token"
@@ -389,10 +431,17 @@ def writer_problems(doc: str, sent: list[tuple[str, Message]], n: int, m: int) -
             problems.append(f"{key}: kind {msg.kind} is not the key table's")
             continue
         agent_cell = key_rows[p][1]
-        if str(msg.agent) != agent_cell and not (agent_cell == "i" and f"/agent/{msg.agent}/" in key):
+        first = re.search(r"/group/controller-(\d+)", key)  # a block's sender: its process's first follower
+        if (
+            str(msg.agent) != agent_cell
+            and not (agent_cell == "i" and f"/agent/{msg.agent}/" in key)
+            and not (agent_cell == "the process's first follower" and first and int(first[1]) == msg.agent)
+        ):
             problems.append(f"{key}: agent {msg.agent}, the key table says {agent_cell}")
         rows = table(section(doc, f"Kind `{msg.kind}`"))
         sizes = {"m": m, "n": n, "rows": len(msg.arrays["ticks"]) if msg.kind in BATCHED else 0}
+        if msg.kind in BLOCKS:  # S, K and E: the followers a block carries
+            sizes.update(dict.fromkeys("SKE", len(msg.arrays["agents"])))
         for name, arr in msg.arrays.items():
             if name not in rows or rows[name][0] != "array":
                 problems.append(f"{msg.kind}: writes array {name}, not in its table")
@@ -434,11 +483,18 @@ def test_the_settings_defaults_are_the_scenarios():
     assert setting_problems(DOC) == []
 
 
+def test_what_the_block_wire_publishes_is_in_the_document():
+    sc = load(ROOT / "scenarios" / "ring1000.toml", ["graph.generate.agents=10"])
+    sent = _block_traffic(sc)
+    assert {msg.kind for _, msg in sent} == set(BLOCKS)
+    assert writer_problems(DOC, sent, sc.n, sc.m) == []
+
+
 def test_what_the_plant_and_a_controller_publish_is_in_the_document(wire, scenario):
     session, *_ = wire
     sent = _sent(session)
     kinds = {msg.kind for _, msg in sent}
-    assert kinds == set(SCHEMAS), f"the fake traffic misses kinds {set(SCHEMAS) - kinds}"
+    assert kinds == set(SCHEMAS) - BLOCKS, f"the fake traffic misses kinds {set(SCHEMAS) - BLOCKS - kinds}"
     plant = [(k, msg) for k, msg in sent if msg.agent == 0 or k.endswith("/state")]
     controller = [(k, msg) for k, msg in sent if (k, msg) not in plant]
     assert writer_problems(DOC, plant, PLANT_N, PLANT_M) == []
@@ -569,8 +625,8 @@ def test_the_documents_python_codec_speaks_the_protocol(wire):
     codec = {}
     exec(compile(_agent_blocks()[0], "docs/protocol.md", "exec"), codec)  # the block imports msgpack and numpy only
     assert {k: tuple(map(set, v)) for k, v in codec["SCHEMAS"].items()} == {
-        k: (set(a), set(b), set(c)) for k, (a, b, c) in SCHEMAS.items()
-    }
+        k: (set(a), set(b), set(c)) for k, (a, b, c) in SCHEMAS.items() if k not in BLOCKS
+    }  # an outside agent speaks per follower: the block wire's kinds are not the minimal codec's
     assert set(codec["BATCHED"]) == BATCHED
     assert codec["TOP"] == tuple(msgpack.unpackb(_examples()[0][0], raw=False))
     assert [codec[name] for name in _LIMITS] == [getattr(transport.messages, name) for name in _LIMITS]
@@ -625,7 +681,11 @@ def _without(doc: str, line_start: str) -> str:
 @pytest.mark.parametrize(
     "mutate, check, expect",
     [
-        (lambda d: _without(d, "| `state_stamp_ns` |"), kind_problems, "cmd: required scalar state_stamp_ns"),
+        (
+            lambda d: _without(d, "| `state_stamp_ns` | scalar | required | int | that `state`"),
+            kind_problems,
+            "cmd: required scalar state_stamp_ns",
+        ),
         (lambda d: _without(d, "| `dh_hat` |"), kind_problems, "telemetry: optional array dh_hat"),
         (
             lambda d: d.replace(

@@ -8,7 +8,7 @@ import pathlib
 
 import pytest
 
-from smdob.nodes.launcher import plan
+from smdob.nodes.plan import plan
 from smdob.scenario import load
 from smdob.wiring import flows
 from transport.session import make_config

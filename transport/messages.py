@@ -29,9 +29,15 @@ _SCHEMAS = {
     # telemetry and plant telemetry come in batches of ticks: first axis = tick in batch
     "telemetry": (("ticks", "vr", "sliding"), ("dh_hat", "w", "age_max", "stale", "idle"), ()),
     "plant": (("ticks", "x", "v", "x0", "v0", "u", "fallback"), (), ()),
+    # blocks (many followers a process): first axis = the followers listed in "agents"
+    "states": (("agents", "x", "v"), ("x0", "v0"), ()),
+    "cmds": (("agents", "vr", "active"), (), ("state_tick", "state_stamp_ns")),
+    "estimates": (("agents", "w"), (), ()),
 }
 SCHEMAS = {k: (frozenset(a), frozenset(b), c) for k, (a, b, c) in _SCHEMAS.items()}
 BATCHED = frozenset({"telemetry", "plant"})
+BLOCKS = frozenset({"states", "cmds", "estimates"})
+_PER_AGENT_ROW = frozenset({"x", "v", "vr", "active", "w"})  # a block's arrays with a row per follower
 MAX_INT = 1 << 53
 _TOP = ("version", "kind", "agent", "origin", "seq", "tick", "t", "stamp_ns", "arrays", "scalars")
 _TOP_SET = frozenset(_TOP)
@@ -140,11 +146,14 @@ def decode(
     kind: str | None = None,
     agent: int | None = None,
     shapes: dict[str, tuple[int, ...]] | None = None,
+    agents: tuple[int, ...] | None = None,
 ) -> Message:
     """Parse and validate ``payload``.
 
     ``kind`` and ``agent`` are what the key it arrived on says it must be;
-    ``shapes`` the array shapes the receiver expects.  Raises DecodeError.
+    ``shapes`` the array shapes the receiver expects; ``agents`` the followers a block
+    must list, in order (a block laid out for another process is refused, ``layout``).
+    Raises DecodeError.
 
     A message of a per-tick kind (state, leader, leader estimate, command) takes a fast
     path first, :func:`_decode_hot`: the same checks written for the common case, which
@@ -154,7 +163,17 @@ def decode(
     equal on fuzzed input).
     """
     raw = _parse(payload)
+    if agents is not None:
+        return _layout(_validate(raw, kind, agent, shapes), agents)
     return _decode_hot(raw, kind, agent, shapes) or _validate(raw, kind, agent, shapes)
+
+
+def _layout(msg: Message, agents: tuple[int, ...]) -> Message:
+    have = msg.arrays.get("agents")
+    if have is None or have.shape != (len(agents),) or have.tolist() != list(agents):
+        listed = "none" if have is None else have.astype(int).tolist()[:8]
+        raise DecodeError("layout", f"{msg.kind} block lists followers {listed}, expected {list(agents)[:8]}")
+    return msg
 
 
 def _parse(payload):
@@ -174,7 +193,7 @@ def _parse(payload):
 
 
 # per-tick kinds: their arrays (no optional ones) and required scalars, for _decode_hot
-_HOT = {k: (frozenset(a), c) for k, (a, b, c) in _SCHEMAS.items() if k not in BATCHED}
+_HOT = {k: (frozenset(a), c) for k, (a, b, c) in _SCHEMAS.items() if k not in BATCHED | BLOCKS}
 _isfinite = math.isfinite
 _UNPACK: dict = {}  # size -> struct unpack of that many little-endian float64
 
@@ -248,9 +267,11 @@ def decode_full(
     kind: str | None = None,
     agent: int | None = None,
     shapes: dict[str, tuple[int, ...]] | None = None,
+    agents: tuple[int, ...] | None = None,
 ) -> Message:
     """:func:`decode` without its fast path: every payload checked step by step."""
-    return _validate(_parse(payload), kind, agent, shapes)
+    msg = _validate(_parse(payload), kind, agent, shapes)
+    return msg if agents is None else _layout(msg, agents)
 
 
 def _validate(raw, kind, agent, shapes) -> Message:
@@ -299,6 +320,8 @@ def _validate(raw, kind, agent, shapes) -> Message:
     missing = [s for s in scalars_needed if s not in scalars]
     if missing:
         raise DecodeError("field", f"{k} lacks scalars {missing}")
+    if k in BLOCKS:
+        _check_block(k, arrays)
     if k in BATCHED:  # one row per tick: every array has as many rows as "ticks"
         rows = arrays["ticks"].shape
         if len(rows) != 1 or any(a.ndim < 1 or a.shape[0] != rows[0] for a in arrays.values()):
@@ -309,3 +332,16 @@ def _validate(raw, kind, agent, shapes) -> Message:
                     "shape", f"{k} array {name} rows of shape {arrays[name].shape[1:]}, expected {tuple(row)}"
                 )
     return Message(k, sender, seq, tick, t, stamp, arrays, scalars, origin)
+
+
+def _check_block(k: str, arrays: dict) -> None:
+    """A block's ``agents`` are follower numbers (integers >= 1, ascending, each once) and
+    every per-follower array has a row for each."""
+    agents = arrays["agents"]
+    if agents.ndim != 1 or not len(agents):
+        raise DecodeError("shape", f"{k} block: agents must be a non-empty list")
+    if not (agents >= 1).all() or not (agents == np.round(agents)).all() or not (np.diff(agents) > 0).all():
+        raise DecodeError("range", f"{k} block: agents must be ascending follower numbers from 1")
+    for name, arr in arrays.items():
+        if name in _PER_AGENT_ROW and (arr.ndim < 1 or arr.shape[0] != len(agents)):
+            raise DecodeError("shape", f"{k} block: {name} has {arr.shape[:1]} rows for {len(agents)} followers")

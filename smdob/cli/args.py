@@ -86,6 +86,14 @@ def _add_run(sub) -> None:
         help="followers hosted by each controller process (default 1; auto: one controller process per core, "
         "the followers split evenly, consecutive ones together)",
     )
+    run.add_argument(
+        "--wire",
+        choices=("auto", "agents", "blocks"),
+        default="auto",
+        help="agents: a key per follower for each state, estimate and command; blocks: one message a tick "
+        "between the plant and each controller process (docs/protocol.md); auto (default): blocks in real "
+        "time when a process hosts several followers",
+    )
     run.add_argument("--zenoh-config", help="a zenoh json5 configuration for every process")
     run.add_argument(
         "--external",
@@ -224,6 +232,12 @@ def _add_processes(sub) -> None:
         q.add_argument("--report", help="write this process's timing report (JSON) here at exit")
         if role != "recorder":
             q.add_argument("--lockstep", action="store_true")
+            q.add_argument(
+                "--blocks",
+                type=int,
+                metavar="K",
+                help="the block wire: one message a tick between the plant and each process of K followers",
+            )
         if role == "plant":
             q.add_argument("--duration", type=float, help="seconds (default: the scenario's duration_s)")
             q.add_argument("--snapshot", help="save the plant's state to this file every 0.1 s of run")

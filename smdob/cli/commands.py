@@ -150,6 +150,7 @@ def run_process(args) -> int:
         names = [f"controller-{i + 1}" for i in agents]
     else:
         names = ["recorder"]
+    blocks = block_wire(args, sc, agents if args.command == "controller" else None)
     resumed = None
     if args.command == "controller" and args.resume and pathlib.Path(args.resume).exists():
         resumed = checked_snapshot(args, sc, agents)
@@ -166,12 +167,33 @@ def run_process(args) -> int:
     clock.mark("session")
     with node:
         node.install_signal_handlers()
-        rc = run_role(args, sc, node, agents if args.command == "controller" else [], expect, clock, resumed)
+        rc = run_role(args, sc, node, agents if args.command == "controller" else [], expect, clock, resumed, blocks)
     # Everything is written and the session closed; zenoh's native teardown at interpreter
     # exit takes most of a second more, which a run stopping in 2 s cannot spare.
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(rc)
+
+
+def block_wire(args, sc, agents: list[int] | None) -> dict | None:
+    """``--blocks K``: the run's block wire (:func:`smdob.wiring.block_layout`, processes of K
+    consecutive followers), checked in one line (status 2); None without the option."""
+    per = getattr(args, "blocks", None)
+    if per is None:
+        return None
+    from ..wiring import block_layout, groups_of
+
+    if per < 1:
+        raise ScenarioError(f"--blocks {per}: expected a number of followers a process, >= 1")
+    if getattr(args, "lockstep", False):
+        raise ScenarioError("--blocks: the block wire is for real time (lockstep waits for each follower's key)")
+    groups = groups_of(sc.n, per)
+    if agents is not None and sorted(agents) not in groups:
+        raise ScenarioError(
+            f"--blocks {per}: followers {','.join(str(a + 1) for a in agents)} are not one process's "
+            f"(processes host {per} consecutive followers: 1-{min(per, sc.n)}, ...)"
+        )
+    return block_layout(sc.graph, sc.estimated, groups)
 
 
 def checked_snapshot(args, sc, agents: list[int]) -> dict:
@@ -185,7 +207,7 @@ def checked_snapshot(args, sc, agents: list[int]) -> dict:
         raise ScenarioError(str(exc)) from None
 
 
-def run_role(args, sc, node, agents: list[int], expect: list[str], clock=None, resumed=None) -> int:
+def run_role(args, sc, node, agents: list[int], expect: list[str], clock=None, resumed=None, blocks=None) -> int:
     """The process's own loop, until its run ends or it is stopped; its exit status."""
     if args.command == "plant":
         from ..nodes.plant import run_plant
@@ -201,6 +223,7 @@ def run_role(args, sc, node, agents: list[int], expect: list[str], clock=None, r
             snapshot=args.snapshot,
             resume=args.resume,
             started=args.started,
+            blocks=blocks,
         )
     if args.command == "controller":
         from ..nodes.controller import run_controllers
@@ -216,16 +239,29 @@ def run_role(args, sc, node, agents: list[int], expect: list[str], clock=None, r
             clock=clock,
             snapshot=args.snapshot,
             resumed=resumed,
+            blocks=blocks,
         )
     from ..nodes.recorder import run_recorder
 
     return run_recorder(node, args.output, expect=expect, report_path=args.report, ready_timeout=args.ready_timeout)
 
 
+def wire_of(args) -> str:
+    """``smdob run --wire``: auto is the block wire in real time when a process hosts several
+    followers (a key per follower costs each such process a message per neighbour a tick)."""
+    wire = getattr(args, "wire", "auto")
+    if wire == "auto":
+        return "blocks" if not args.lockstep and args.agents_per_process > 1 else "agents"
+    if wire == "blocks" and args.lockstep:
+        raise ScenarioError("--wire blocks: the block wire is for real time (lockstep waits for each follower's key)")
+    return wire
+
+
 def _launch(args, sc, out_dir) -> dict:
     """The run's processes, started, faulted and stopped as ``args`` say (smdob.nodes.launcher)."""
-    from ..nodes.launcher import launch, parse_faults
+    from ..nodes.launcher import launch
     from ..nodes.outside import parse_external
+    from ..nodes.plan import parse_faults
 
     acl = None if getattr(args, "access_control", None) is None else args.access_control == "on"
     try:
@@ -241,6 +277,7 @@ def _launch(args, sc, out_dir) -> dict:
             faults=faults,
             tls_dir=getattr(args, "tls", None),
             external=external,
+            wire=wire_of(args),
             **{k: getattr(args, k) for k in ("restart_from", "restart_kernels") if hasattr(args, k)},
         )
     except ValueError as exc:
@@ -260,6 +297,8 @@ def run_networked(args) -> int:
             "--lockstep: a [network] table needs real time (lockstep waits for every message); "
             "use smdob sim for the impaired network in virtual time"
         )
+    if sc.network is not None and getattr(args, "wire", "auto") == "blocks":
+        raise ScenarioError("--wire blocks: a [network] table needs a key per link (each has its own delay line)")
     if sc.network is not None and args.agents_per_process > 1:
         raise ScenarioError(
             "--agents-per-process: a [network] table needs one follower per process (each link has its own delay line)"

@@ -21,7 +21,8 @@ from transport.usage import ProcessUsage, StartClock
 
 from ..follower import Follower, warm_up
 from ..scenario import Scenario
-from ..wiring import links, make_channels, subscriptions, telemetry_batch
+from ..wiring import group_name, links, make_channels, subscriptions, telemetry_batch
+from .blocks import PackWire
 from .edges import EdgeTimes
 from .pack import Pack, in_process
 from .snapshots import SnapshotWriter, controller_snapshot, scenario_digest
@@ -64,13 +65,23 @@ def _phase_locked_start(node: Node, own_key: str, period: float, timeout: float)
     return None
 
 
-def _prepare(sc: Scenario, node: Node, agents: list[int], lockstep: bool) -> list[Follower]:
-    """The hosted followers, their delay lines (impaired real time), subscriptions and publishers."""
+def _prepare(
+    sc: Scenario, node: Node, agents: list[int], lockstep: bool, blocks: dict | None
+) -> tuple[list[Follower], PackWire | None]:
+    """The hosted followers, their delay lines (impaired real time), subscriptions and
+    publishers; on the block wire (``blocks``), the process's side of it."""
     if lockstep:  # real time steps the batch, whose own warm-up loads what it calls
         for i in agents:
             warm_up(sc, i)
     every = telemetry_batch(sc.rate_hz, len(agents))
     followers = [Follower(sc, node.run, i, every) for i in agents]
+    if blocks is not None:
+        wire = PackWire(node.run, blocks[group_name([i + 1 for i in agents])], blocks, sc.m)
+        wire.subscribe(node.inbox)
+        wire.publishers(node)
+        for f in followers:
+            node.publisher(f.tel_key)
+        return followers, wire
     if sc.network is not None and not lockstep:  # the delay lines of this process's links
         run_links = links(sc.graph, sc.estimated, node.run)
         chans = make_channels(run_links, sc.network)
@@ -87,7 +98,7 @@ def _prepare(sc: Scenario, node: Node, agents: list[int], lockstep: bool) -> lis
                 node.inbox.subscribe(key, kind, agent, shapes)
         for key in (f.cmd_key, f.est_key, f.tel_key):
             node.publisher(key)
-    return followers
+    return followers, None
 
 
 def run_controllers(
@@ -102,17 +113,19 @@ def run_controllers(
     clock: StartClock | None = None,
     snapshot=None,
     resumed: dict | None = None,
+    blocks: dict | None = None,
 ) -> int:
     """``snapshot``: a file to save the step objects to every 0.1 s of run (real time);
     ``resumed``: a checked snapshot (:func:`~smdob.nodes.snapshots.load_controller_snapshot`)
-    to resume from, bridged to the first new measurement."""
+    to resume from, bridged to the first new measurement; ``blocks``: the run's block wire
+    (:func:`smdob.wiring.block_layout`; real time), None for a key per follower."""
     clock = clock or StartClock()
-    followers = _prepare(sc, node, agents, lockstep)
+    followers, wire = _prepare(sc, node, agents, lockstep, blocks)
     pack = None
     if not lockstep:  # built and its kernels loaded (or compiled, on a cold cache) before the
         # handshake: done after it, a cold cache's compile held every follower on the plant's
         # safe command for 4 s of a fresh CI clone's first run
-        pack = Pack(sc, followers, local=sc.network is None)  # impaired links stay on the network
+        pack = Pack(sc, followers, local=sc.network is None, wire=wire)  # impaired links stay on the network
         pack.warm_up()
         if resumed is not None:
             try:
@@ -211,7 +224,8 @@ def _real_time_loop(
     for f in followers:
         f.loop = loop  # its misses go out with the telemetry
     node.defer_puts()  # the tick's estimates and commands go out together, after the last step
-    loop.start(_phase_locked_start(node, followers[0].own_key, loop.period, ready_timeout))
+    own_key = followers[0].own_key if pack.wire is None else pack.wire.states_key
+    loop.start(_phase_locked_start(node, own_key, loop.period, ready_timeout))
     clock.mark("first_sample")
     starting = True
     every = max(1, int(round(sc.rate_hz / 10)))  # snapshot ticks
@@ -238,6 +252,12 @@ def _heard(node: Node, pack: Pack) -> dict | None:
     """The newest item of every key the batch uses, or None while some key has not been heard
     (the batch holds; a row whose own states are in starts its estimate meanwhile)."""
     latest = {key: node.inbox.latest(key) for key in pack.keys}
+    if pack.wire is not None:  # the block wire: every row's states come in one block
+        states = latest[pack.wire.states_key]
+        if pack.estimated and not pack.has_stepped and states is not None:
+            for r in range(len(pack.followers)):
+                pack.start_estimate(node, r, states[0], states[0])
+        return pack.wire.expand(latest)
     if pack.estimated and not pack.has_stepped:  # start_estimate does nothing after the first step
         for r, f in enumerate(pack.followers):
             if all(latest[key] is not None for key in f.state_keys()):

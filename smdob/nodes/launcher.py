@@ -17,20 +17,17 @@ import pathlib
 import secrets
 import signal
 import subprocess
-import sys
 import time
 
-from transport import keys
 from transport.security import generate
-from transport.session import free_port
 
 from ..scenario import Scenario
-from ..wiring import flows, group_name, subscriptions
+from ..wiring import block_layout, flows, groups_of
 from .outside import join_info, monitor_view
+from .plan import command_line, plan
 from .progress import RunProgress
 
 STOP_GRACE_S = 1.5
-FAULT_ACTIONS = ("kill", "term", "restart")
 
 
 def _die_with_parent():  # Linux: a child gets SIGTERM when the launcher dies
@@ -51,106 +48,6 @@ def spawn_logged(argv: list[str], log_path, env: dict | None = None) -> subproce
                                 )  # fmt: skip
 
 
-def plan(sc: Scenario, run: str, groups: list[list[int]], lockstep: bool, config_file=None, tls: bool = False) -> dict:
-    """Who runs, where it listens, what it connects to and subscribes to: the content of run.json.
-    ``tls``: TLS endpoints (``tls/localhost:PORT``, the name the certificates carry)."""
-    procs = {"plant": {"role": "plant"}}
-    for g in groups:
-        procs[group_name([i + 1 for i in g])] = {"role": "controller", "agents": [i + 1 for i in g]}
-    procs["recorder"] = {"role": "recorder"}
-    for spec in procs.values():
-        spec["listen"] = [f"tls/localhost:{free_port()}" if tls else f"tcp/127.0.0.1:{free_port()}"]
-    for name, spec in procs.items():
-        spec["connect"] = [ep for other, o in procs.items() if other != name for ep in o["listen"]]
-    controller_names = [f"controller-{i + 1}" for i in range(sc.n)]
-    for name, spec in procs.items():
-        if spec["role"] == "controller":
-            own = {f"controller-{a}" for a in spec["agents"]}
-            spec["expect"] = ["plant", "recorder", *[c for c in controller_names if c not in own]]
-            spec["subscribed"] = {
-                str(a): [k for k, _, _ in subscriptions(sc.graph, sc.estimated, run, a - 1)] for a in spec["agents"]
-            }
-        else:
-            spec["expect"] = [
-                *(["plant"] if name != "plant" else []),
-                *controller_names,
-                *(["recorder"] if name == "plant" else []),
-            ]
-    return {
-        "run": run,
-        "prefix": keys.prefix(run),
-        "lockstep": lockstep,
-        "scenario": sc.name,
-        "zenoh_config": str(config_file) if config_file else None,
-        "processes": procs,
-    }
-
-
-def parse_faults(specs: list[str], sc: Scenario, per_process: int, lockstep: bool) -> list[tuple[float, str, str]]:
-    """``ACTION:PROCESS@SECONDS`` -> ``(seconds, action, process)``, sorted; ValueError names the bad one."""
-    names = {"plant", "recorder"} | ({f"controller-{i + 1}" for i in range(sc.n)} if per_process == 1 else set())
-    out = []
-    for spec in specs:
-        action, _, rest = spec.partition(":")
-        name, _, when = rest.partition("@")
-        try:
-            at = float(when)
-        except ValueError:
-            at = -1.0
-        if action not in FAULT_ACTIONS or name not in names or not at >= 0:
-            raise ValueError(
-                f"--fault {spec!r}: expected ACTION:PROCESS@SECONDS with ACTION one of "
-                f"{', '.join(FAULT_ACTIONS)} and PROCESS one of {', '.join(sorted(names))}"
-            )
-        out.append((at, action, name))
-    if out and lockstep:
-        raise ValueError("--fault: faults need real time (lockstep waits for every process)")
-    return sorted(out)
-
-
-def _argv(
-    name: str, spec: dict, run: str, out_dir: pathlib.Path, lockstep: bool, ready_timeout: float, config: str | None
-) -> list[str]:
-    """The command line of one process of the run."""
-    argv = [
-        sys.executable,
-        "-m",
-        "smdob.cli",
-        spec["role"],
-        str(out_dir / "scenario.json"),
-        "--run",
-        run,
-        "--report",
-        str(out_dir / "reports" / f"{name}.json"),
-        "--expect",
-        ",".join(spec["expect"]),
-        "--ready-timeout",
-        str(ready_timeout),
-    ]
-    for ep in spec["listen"]:
-        argv += ["--listen", ep]
-    for ep in spec["connect"]:
-        argv += ["--connect", ep]
-    if config:
-        argv += ["--zenoh-config", config]
-    if lockstep and spec["role"] != "recorder":
-        argv.append("--lockstep")
-    if spec["role"] == "controller":
-        argv += ["--agent", ",".join(map(str, spec["agents"]))]
-        if not lockstep:  # what a restarted controller resumes from (Supervisor.inject)
-            argv += ["--snapshot", str(out_dir / "state" / f"{name}-snapshot.bin")]
-    if spec["role"] == "recorder":
-        argv += ["--output", str(out_dir / "recording.msgpack")]
-    if spec["role"] == "plant" and not lockstep:
-        argv += [
-            "--snapshot",
-            str(out_dir / "state" / "plant-snapshot.bin"),
-            "--started",
-            str(out_dir / "state" / "plant-started.json"),
-        ]
-    return argv
-
-
 def launch(
     sc: Scenario,
     out_dir: pathlib.Path,
@@ -165,6 +62,7 @@ def launch(
     external: list[int] = (),
     restart_from: str = "snapshot",
     restart_kernels: str = "interpreted",
+    wire: str = "agents",
 ) -> dict:
     """Run the networked system; return what the post-processing needs.
 
@@ -173,8 +71,12 @@ def launch(
     (:mod:`transport.security`, with the flows of :func:`smdob.wiring.flows`)."""
     # ASCII only: keys.check_run refuses other letters ("cafe" yes, the accented one not)
     run = f"{''.join(c if c.isascii() and c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(3)}"
-    groups = [list(range(s, min(s + per_process, sc.n))) for s in range(0, sc.n, per_process)]
-    info = plan(sc, run, groups, lockstep, config_file, tls=tls_dir is not None)
+    groups = groups_of(sc.n, per_process)
+    if wire == "blocks" and (lockstep or external):
+        raise ValueError("--wire blocks: needs real time and no --external (an outside agent speaks per follower)")
+    blocks = block_layout(sc.graph, sc.estimated, groups) if wire == "blocks" else None
+    info = plan(sc, run, groups, lockstep, config_file, tls=tls_dir is not None, blocks=blocks)
+    info["per_process"] = per_process
     # the monitor's place (smdob monitor): credentials and read-only rights, connecting to
     # every process; not one of the run's processes (nobody starts it, expects it or waits)
     everyone = [ep for p in info["processes"].values() for ep in p["listen"]]
@@ -194,7 +96,7 @@ def launch(
             )
         secured = {**info["processes"], "monitor": monitor}  # generate() gives each its zid
         configs = generate(
-            run, secured, flows(sc.graph, sc.estimated, run, secured), out_dir, access_control=access_control,
+            run, secured, flows(sc.graph, sc.estimated, run, secured, blocks), out_dir, access_control=access_control,
             tls_dir=tls_dir,
         )  # fmt: skip
     for sub in ("logs", "reports", "state"):  # state: the snapshots and the plant's start mark
@@ -205,7 +107,7 @@ def launch(
     _mark_outside(sc, info, external, monitor, configs, config_file, out_dir)
     write_json(out_dir / "run.json", info)
     argvs = {
-        name: _argv(
+        name: command_line(
             name,
             spec,
             run,
@@ -213,6 +115,7 @@ def launch(
             lockstep,
             ready_timeout,
             str(configs.get(name, config_file)) if (config_file or name in configs) else None,
+            per_process if blocks is not None else None,
         )
         for name, spec in info["processes"].items()
         if not spec.get("external")

@@ -31,6 +31,7 @@ from transport import keys
 
 from ..follower import Follower, Publisher
 from ..scenario import Scenario
+from .blocks import PackWire
 
 
 def in_process(sc: Scenario, run: str, agents: list[int]) -> set[str]:
@@ -52,8 +53,11 @@ def _slots(keys) -> dict[str, int]:
 class Pack:
     """The followers ``followers`` of one process as one batch (see the module doc)."""
 
-    def __init__(self, sc: Scenario, followers: list[Follower], local: bool = False):
-        self.sc, self.followers, self.local = sc, followers, local
+    def __init__(self, sc: Scenario, followers: list[Follower], local: bool = False, wire: PackWire | None = None):
+        """``wire``: the block wire's inputs and outputs (:mod:`smdob.nodes.blocks`; local),
+        or None for a key per follower."""
+        self.sc, self.followers, self.local, self.wire = sc, followers, local or wire is not None, wire
+        local = self.local
         agents = [f.i for f in followers]
         row_of = {i: r for r, i in enumerate(agents)} if local else {}  # in-process neighbours
         k, m = len(agents), sc.m
@@ -67,6 +71,9 @@ class Pack:
         self.est_slot = _slots(f.est_keys[j] for f in followers for j in f.est_keys if j not in row_of)
         self.leader_key = followers[0].leader_key if any(f.needs_leader for f in followers) else None
         self.keys = [*self.state_slot, *self.est_slot, *([self.leader_key] if self.leader_key else [])]
+        if wire is not None:  # the slots in the blocks' order; the batch reads the blocks' keys
+            self.state_slot, self.est_slot = _slots(wire.state_keys), _slots(wire.est_keys)
+            self.keys = list(wire.keys)
         self.xs, self.vs = np.zeros((len(self.state_slot), m)), np.zeros((len(self.state_slot), m))
         self.ws = np.zeros((max(1, len(self.est_slot)), m))
         self.x0, self.v0 = np.zeros(m), np.zeros(m)
@@ -85,6 +92,8 @@ class Pack:
              *(key for j, key in f.est_keys.items() if j not in row_of))
             for f in followers
         ]  # fmt: skip
+        if wire is not None:  # and the blocks they come in
+            self.row_keys = [(*row, *dict.fromkeys(wire.via[key] for key in row)) for row in self.row_keys]
         outside = [any(j not in row_of for j in sc.graph.out_neighbours(i)) for i in agents]
         self.sends_estimate = [est and (not local or out) for out in outside]
         self.wx = np.concatenate([f.row.wx for f in followers]) if len(self.nbr) else np.zeros(0)
@@ -141,7 +150,7 @@ class Pack:
 
     def warm_up(self) -> None:
         """One step of a scratch batch of the same shape: the kernels bound before the first sample."""
-        scratch = Pack(self.sc, self.followers, self.local)
+        scratch = Pack(self.sc, self.followers, self.local, self.wire)
         scratch.brackets()
         if scratch.estimated:
             scratch.lve.step(scratch.ew)
@@ -165,6 +174,9 @@ class Pack:
     def load(self, latest: dict) -> None:
         """The newest samples (``latest[key] = (message, arrival)``) into the slots."""
         xs, vs, ws = self.xs, self.vs, self.ws
+        if self.wire is not None:
+            self.wire.load(latest, xs, vs, ws, self.x0, self.v0)
+            return
         for key, s in self.state_slot.items():
             arrays = latest[key][0].arrays
             xs[s], vs[s] = arrays["x"], arrays["v"]
@@ -194,6 +206,13 @@ class Pack:
         if not self.estimated or self.has_stepped:
             return
         f = self.followers[r]
+        if self.wire is not None:  # own and leader are the states block
+            if not self.row_started[r]:
+                self.lve.w[r] = leader.arrays["v0"] if f.pinned else self.wire.own_velocity(own, r)
+                self.row_started[r] = True
+            if r == len(self.followers) - 1 and all(self.row_started):  # the whole block has started
+                self.wire.publish_estimates(node, own.tick, own.tick / self.sc.rate_hz, self.lve.w)
+            return
         if not self.row_started[r]:
             self.lve.w[r] = f.initial_estimate(own, leader)
             self.row_started[r] = True
@@ -224,6 +243,9 @@ class Pack:
                 f.has_stepped = True
         if not publish:
             return
+        if self.wire is not None:
+            self._publish_blocks(node, k, owns[0], vr, ages)
+            return
         if estimated:  # the neighbours need them for the next tick: sent before the commands
             for r, f in enumerate(fs):
                 if active[r] and self.sends_estimate[r]:
@@ -235,3 +257,17 @@ class Pack:
                     node, k, owns[r], vr[r], proto.sliding[r], None if dh is None else dh[r], self.v_ff[r], ages[r],
                     self.stale[r],
                 )  # fmt: skip
+
+    def _publish_blocks(self, node: Publisher, k: int, own, vr, ages: list) -> None:
+        """The block wire's step out: the estimates blocks, the commands block, and each active
+        row's telemetry row (``own``: the states block stepped on)."""
+        t, wire, proto, active = k / self.sc.rate_hz, self.wire, self.proto, self.active
+        if self.estimated:
+            wire.publish_estimates(node, k + 1, t, self.w)  # for the neighbours' tick k + 1
+        wire.publish_commands(node, k, t, own, vr, active)
+        dh = proto.dh_hat
+        for r, f in enumerate(self.followers):
+            if active[r]:
+                f.note_command(
+                    own, vr[r], proto.sliding[r], None if dh is None else dh[r], self.v_ff[r], ages[r], self.stale[r]
+                )

@@ -31,6 +31,7 @@ from transport.usage import ProcessUsage
 
 from ..scenario import Scenario, build_plant
 from ..wiring import links, make_channels, telemetry_batch
+from .blocks import PlantWire
 from .snapshots import SnapshotWriter
 
 TELEMETRY = ("ticks", "x", "v", "x0", "v0", "u", "fallback")
@@ -63,8 +64,11 @@ def load_snapshot(path, y_shape, held_shape) -> tuple[np.ndarray, int, np.ndarra
 class PlantProcess:
     """The plant, the commands it holds, and what it counts and reports."""
 
-    def __init__(self, sc: Scenario, node: Node, resume=None):
+    def __init__(self, sc: Scenario, node: Node, resume=None, blocks: dict | None = None):
+        """``blocks``: the run's block wire (:func:`smdob.wiring.block_layout`), None for a key
+        per follower."""
         self.sc, self.node, self.run, n, m = sc, node, node.run, sc.n, sc.m
+        self.wire = None if blocks is None else PlantWire(node.run, blocks, n, m)
         build_plant(sc).step(np.zeros((n, m)))  # load the compiled RK4 before the first tick
         self.plant = build_plant(sc)
         self.safe = np.full((n, m), sc.guard.safe_command)
@@ -93,6 +97,10 @@ class PlantProcess:
             for lk in run_links:
                 if lk.receiver < 0:
                     node.inbox.impair(lk.key, chans[lk.name])
+        if self.wire is not None:
+            self.wire.prepare(node)
+            node.publisher(keys.plant_telemetry(run))
+            return
         for i in range(sc.n):
             node.inbox.subscribe(self.cmd_keys[i], "cmd", i + 1, {"vr": (sc.m,)})
             node.publisher(keys.state(run, i + 1))
@@ -103,6 +111,9 @@ class PlantProcess:
         t = k / self.sc.rate_hz
         plant, node, run = self.plant, self.node, self.run
         x0, v0 = plant.leader_state()
+        if self.wire is not None:
+            self.wire.publish_state(node, k, t, plant.x, plant.v, x0, v0)
+            return
         node.publish(keys.leader(run), "leader", 0, k, t, {"x0": x0, "v0": v0})
         for i in range(self.sc.n):
             node.publish(keys.state(run, i + 1), "state", i + 1, k, t, {"x": plant.x[i], "v": plant.v[i]})
@@ -196,11 +207,12 @@ def run_plant(
     snapshot=None,
     resume=None,
     started=None,
+    blocks: dict | None = None,
 ) -> int:
     """``snapshot``: a file the plant saves its state to every 0.1 s of run; ``resume``: a
     snapshot to start from instead of the initial conditions (a restarted simulator: the
     agents' physical state is kept); ``started``: a file written at the first tick."""
-    proc = PlantProcess(sc, node, resume)
+    proc = PlantProcess(sc, node, resume, blocks)
     proc.prepare(lockstep)
     if not node.handshake(expect, ready_timeout) or not node.wait_seen("ready", expect, ready_timeout):
         return node.handshake_failed(report_path)
@@ -277,13 +289,16 @@ def _real_time_ticks(proc: PlantProcess, loop: FixedRateLoop, ticks: int, writer
         node.flush()
         node.inbox.poll()
         now = time.time_ns()
-        fallback = np.zeros(n, dtype=bool)
-        for i in range(n):
-            item = node.inbox.latest(proc.cmd_keys[i])
-            if item is None or now - item[1] > timeout_ns:
-                proc.held[i], fallback[i] = proc.safe[i], True  # watchdog: no fresh command
-            else:
-                proc.held[i], fallback[i] = proc.take(i, item)
+        if proc.wire is not None:
+            fallback = proc.wire.take(node, proc, now, timeout_ns)
+        else:
+            fallback = np.zeros(n, dtype=bool)
+            for i in range(n):
+                item = node.inbox.latest(proc.cmd_keys[i])
+                if item is None or now - item[1] > timeout_ns:
+                    proc.held[i], fallback[i] = proc.safe[i], True  # watchdog: no fresh command
+                else:
+                    proc.held[i], fallback[i] = proc.take(i, item)
         held_fb = fallback  # what the held commands are, for catch-up rows
         proc.advance(fallback)
         node.flush()
