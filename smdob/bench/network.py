@@ -51,7 +51,7 @@ def bare_loop(rate_hz: float, seconds: float, out_path: str, stop: dict | None =
     np.savez(out_path, wall=np.array(walls), missed=np.array(missed), period=loop.period)
 
 
-def _bare_during(path: str, start: float | None, seconds: float) -> dict:
+def bare_during(path: str, start: float | None, seconds: float) -> dict:
     """The bare loop's misses over the same wall-clock window as the measured process."""
     z = np.load(path)
     wall, missed = z["wall"], z["missed"]
@@ -62,7 +62,7 @@ def _bare_during(path: str, start: float | None, seconds: float) -> dict:
     return {"deadline_miss_fraction": float(missed.sum()) / due if due else float("nan"), "ticks": int(due)}
 
 
-def _run(paper, out: pathlib.Path, *args) -> dict:
+def run_summary(paper, out: pathlib.Path, *args) -> dict:
     t0 = time.perf_counter()
     r = subprocess.run(
         [sys.executable, "-m", "smdob.cli", "run", str(paper), "--out", str(out), "--no-figures", *args],
@@ -82,7 +82,7 @@ def _num(x, fmt: str) -> str:
     return "n/a" if x is None else format(x, fmt)
 
 
-def _process_line(p: dict, bare_miss: float) -> str:
+def process_line(p: dict, bare_miss: float) -> str:
     """One process's misses (beside the bare loop's), jitter, work per tick, CPU and memory."""
     out = ""
     if p.get("deadline_miss_fraction") is not None:
@@ -143,7 +143,7 @@ def run_network_bench(paper, seconds: float = 10.0, repeat: int = 3) -> int:
             out.mkdir()
             for rate, per_process in CONFIGS:
                 rounds[(rate, per_process)].append(_configuration(paper, sc, out, rate, per_process, seconds, half))
-            s = _run(paper, out / "lockstep", "--lockstep", "--duration", "3")
+            s = run_summary(paper, out / "lockstep", "--lockstep", "--duration", "3")
             ticks, plant_wall = s["ticks_run"], s["timing"]["processes"]["plant"]["wall_s"]
             lockstep.append(ticks / plant_wall)
             print(
@@ -188,21 +188,21 @@ def _configuration(paper, sc, tmp: pathlib.Path, rate: float, per_process: int, 
         [sys.executable, "-m", "smdob.bench.network", "bare", str(rate), str(seconds + 20), bare_path],
         stdin=subprocess.DEVNULL,
     )
-    s = _run(paper, tmp / f"rt{int(rate)}-{per_process}", "--duration", str(seconds),
+    s = run_summary(paper, tmp / f"rt{int(rate)}-{per_process}", "--duration", str(seconds),
              "--set", f"controller.rate_hz={rate}", "--agents-per-process", str(per_process))  # fmt: skip
     bare_proc.terminate()
     bare_proc.wait()
     t = s["timing"]
     try:
-        bare = _bare_during(bare_path, t["processes"]["plant"].get("started_wall"), seconds)
+        bare = bare_during(bare_path, t["processes"]["plant"].get("started_wall"), seconds)
     except (OSError, ValueError):  # terminated before it saved: run it alone
         bare_loop(rate, seconds, bare_path)
-        bare = _bare_during(bare_path, None, seconds)
+        bare = bare_during(bare_path, None, seconds)
     print(f"\n{rate:g} Hz, {per_process} follower(s) per controller process: stable {s['stable']}, "
           f"tracking RMS {s['tracking_rms_tail']}")  # fmt: skip
     print(f"  bare Python loop (no zenoh, run beside it): misses {bare['deadline_miss_fraction'] * 100:6.2f} %")
     for name, p in t["processes"].items():
-        print(f"  {name:18s} " + _process_line(p, bare["deadline_miss_fraction"]))
+        print(f"  {name:18s} " + process_line(p, bare["deadline_miss_fraction"]))
         if name in floor:
             f = floor[name]
             print(f"  {'  its floor':18s} misses {f['deadline_miss_fraction'] * 100:6.2f} %, "

@@ -17,6 +17,7 @@ from .args import parser, sweep_options
 from .commands import expand_scenario, run_monitor_command, run_networked, run_process, run_replay, run_sim
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent.parent / "scenarios" / "paper.toml"
+RING = PAPER.parent / "ring1000.toml"
 # What smdob run's six processes need at each rate, all together (CPU seconds per second, the
 # paper scenario, after issue 10's cuts).  200 and 100 Hz measured on 2 cores (`smdob run
 # --set controller.rate_hz=R`, `smdob bench --network`): 1.45 and 0.8-0.9.  500 Hz and 1 kHz
@@ -105,6 +106,12 @@ def main(argv: list[str] | None = None) -> int:
                 from ..bench.tick import run_tick_bench
 
                 return run_tick_bench(PAPER)
+            if args.swarm:
+                from ..bench.swarm import run_swarm_bench
+
+                return run_swarm_bench(
+                    RING, seconds=args.seconds, repeat=args.repeat if args.repeat != 5 else 3, followers=args.followers
+                )
             if args.network:
                 from ..bench.network import run_network_bench
 

@@ -264,7 +264,13 @@ def _add_bench(sub) -> None:
         action="store_true",
         help="the real-time runs over zenoh at 1 kHz and 100 Hz beside their baselines",
     )
-    bench.add_argument("--seconds", type=float, default=10.0, help="duration of each --network run")
+    bench.add_argument("--seconds", type=float, default=10.0, help="duration of each --network or --swarm run")
+    bench.add_argument(
+        "--swarm",
+        action="store_true",
+        help="--followers ring followers over zenoh at 100 Hz: the block wire beside a key per follower",
+    )
+    bench.add_argument("--followers", type=int, default=100, help="followers of --swarm's ring (default 100)")
     bench.add_argument(
         "--tick",
         action="store_true",
