@@ -7,6 +7,9 @@ subscription (the decoder's full validation, layout included)."""
 
 from __future__ import annotations
 
+import pathlib
+import subprocess
+import sys
 from types import SimpleNamespace
 
 import numpy as np
@@ -26,6 +29,7 @@ from transport import keys
 from transport.messages import DecodeError, Message, decode, decode_full, encode
 from transport.stats import Recent
 
+ROOT = pathlib.Path(__file__).resolve().parent.parent
 RING = "scenarios/ring1000.toml"
 NOW = 10**18
 RUN = "r"
@@ -302,3 +306,31 @@ def test_the_access_control_flows_of_the_block_wire_are_its_blocks_only():
         }
     everything = {k for p in fl.values() for q in p.values() for k in q["in"] | q["out"]}
     assert not {k for k in everything if k.endswith(("/state", "/cmd", "/leader_estimate"))}
+
+
+@pytest.mark.parametrize(
+    "argv, says",
+    [
+        (
+            ["run", "scenarios/paper.toml", "--lockstep", "--wire", "blocks"],
+            "--wire blocks: the block wire is for real time",
+        ),
+        (
+            ["run", "scenarios/paper.toml", "--set", "network.seed=3", "--wire", "blocks"],
+            "--wire blocks: a [network] table needs a key per link",
+        ),
+        (
+            ["controller", "scenarios/paper.toml", "--agent", "2,3", "--blocks", "2"],
+            "--blocks 2: followers 2,3 are not",
+        ),
+        (["plant", "scenarios/paper.toml", "--blocks", "0"], "--blocks 0: expected a number"),
+    ],
+)
+def test_a_block_wire_that_cannot_be_is_one_line_and_status_2(argv, says, tmp_path):
+    """Refused before any process or session starts."""
+    r = subprocess.run(
+        [sys.executable, "-m", "smdob.cli", *argv, *(["--out", str(tmp_path)] if argv[0] == "run" else [])],
+        capture_output=True, text=True, cwd=ROOT, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    assert says in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
