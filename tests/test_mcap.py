@@ -73,3 +73,67 @@ def test_replay_of_a_folder_without_a_recording_is_a_one_line_error(tmp_path):
         [sys.executable, "-m", "smdob.cli", "replay", str(tmp_path)], cwd=ROOT, capture_output=True, text=True
     )
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "no recording.mcap or recording.msgpack" in r.stderr
+
+
+def _frames(n: int, m: int, rows: int, rng) -> list:
+    """Decoded-like telemetry of a run: a plant batch and each follower's, with awkward floats
+    (negative zero, subnormals, huge and whole numbers) among random ones."""
+    from transport.messages import Message
+
+    def awkward(shape):
+        a = rng.normal(size=shape) * 10.0 ** rng.integers(-300, 300, size=shape)
+        a.flat[: min(4, a.size)] = [-0.0, 5e-324, 1.0, 1e300][: min(4, a.size)]
+        return a
+
+    ticks = np.arange(rows, dtype=float) + 7
+    plant = {name: awkward((rows, n, m)) for name in ("x", "v", "u")}
+    plant.update(
+        ticks=ticks, x0=awkward((rows, m)), v0=awkward((rows, m)), fallback=(rng.random((rows, n)) < 0.3) * 1.0
+    )
+    frames = [("smdob/r/plant/telemetry", Message("plant", 0, 0, 7, 0.07, 10**18, plant))]
+    for a in range(1, n + 1):
+        tel = {name: awkward((rows, m)) for name in ("vr", "sliding", "dh_hat", "w")}
+        tel.update(ticks=ticks, age_max=rng.random(rows), stale=rng.integers(0, 3, rows) * 1.0)
+        frames.append((f"smdob/r/agent/{a}/telemetry", Message("telemetry", a, 0, 7, 0.07, 10**18 + a, tel)))
+    return frames
+
+
+def test_a_run_s_mcap_is_what_json_dumps_of_each_message_gives(tmp_path):
+    """``mcap_from_messages`` writes its JSON itself: every message, its topic, times and
+    sequence, equal to the dict of the module's doc through ``json.dumps`` (written here)."""
+    from types import SimpleNamespace
+
+    from smdob.results.mcap_io import mcap_from_messages
+
+    n, m, rows, rate = 3, 2, 5, 100.0
+    frames = _frames(n, m, rows, np.random.default_rng(4))
+    mcap_from_messages(SimpleNamespace(n=n, rate_hz=rate), frames, tmp_path / "r.mcap", "r")
+    want = []
+    for _, msg in frames:
+        a, last = msg.arrays, int(msg.arrays["ticks"][-1])
+        for row, tk in enumerate(a["ticks"].astype(int).tolist()):
+            log, head = msg.stamp_ns - (last - tk) * 10_000_000, {"tick": tk, "t": tk / rate}
+            if msg.kind == "plant":
+                want.append(
+                    ("smdob/r/leader/state", log, {**head, "x0": a["x0"][row].tolist(), "v0": a["v0"][row].tolist()})
+                )
+                for i in range(n):
+                    xv = {"x": a["x"][row, i].tolist(), "v": a["v"][row, i].tolist()}
+                    want.append((f"smdob/r/agent/{i + 1}/state", log, {**head, **xv}))
+                fb = [bool(f > 0) for f in a["fallback"][row]]
+                want.append(("smdob/r/plant/telemetry", log, {**head, "u": a["u"][row].tolist(), "fallback": fb}))
+                continue
+            k = f"smdob/r/agent/{msg.agent}/"
+            want.append((k + "cmd", log, {**head, "vr": a["vr"][row].tolist()}))
+            tel = {**head, "sliding": a["sliding"][row].tolist(), "dh_hat": a["dh_hat"][row].tolist(),
+                   "age_max": float(a["age_max"][row]), "stale": float(a["stale"][row])}  # fmt: skip
+            want.append((k + "telemetry", log, tel))
+            want.append((k + "leader_estimate", log, {**head, "w": a["w"][row].tolist()}))
+    with open(tmp_path / "r.mcap", "rb") as fh:
+        messages = make_reader(fh).iter_messages(log_time_order=False)  # in the order written
+        got = [(ch.topic, msg.log_time, msg.publish_time, msg.data) for _, ch, msg in messages]
+    assert len(got) == len(want) == rows * (2 + 4 * n)
+    assert [(t, log) for t, log, _, _ in got] == [(t, log) for t, log, _ in want]
+    for (topic, _, publish, data), (_, _, fields) in zip(got, want):
+        assert data == json.dumps(fields, allow_nan=True).encode(), topic
+        assert publish == round(fields["tick"] * 1e9 / rate)

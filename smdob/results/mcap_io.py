@@ -76,14 +76,18 @@ class McapRun:
 
     def add(self, topic: str, kind: str, tick: int, fields: dict, log_ns: int | None = None) -> None:
         """One tick's message on ``topic``; ``log_ns`` None: virtual time (log = publish)."""
+        data = json.dumps({"tick": int(tick), "t": tick / self.rate_hz, **fields}, allow_nan=True).encode()
+        self.add_json(topic, kind, int(tick), data, log_ns)
+
+    def add_json(self, topic: str, kind: str, tick: int, data: bytes, log_ns: int | None = None) -> None:
+        """:meth:`add` with the message's JSON already written."""
         ch = self._channels.get(topic)
         if ch is None:
             ch = self._channels[topic] = self._w.register_channel(topic, "json", self._schemas[kind])
             self.counts[topic] = 0
         publish = int(round(tick * 1e9 / self.rate_hz))
-        data = json.dumps({"tick": int(tick), "t": tick / self.rate_hz, **fields}, allow_nan=True).encode()
         seq = self.counts[topic]
-        self._w.add_message(ch, publish if log_ns is None else int(log_ns), data, publish, seq)
+        self._w.add_message(ch, publish if log_ns is None else log_ns, data, publish, seq)
         self.counts[topic] = seq + 1
 
     def close(self) -> None:
@@ -124,37 +128,67 @@ def mcap_from_trajectories(sc, tr, path, run: str) -> dict[str, int]:
     return out.counts
 
 
+def _floats(values: list) -> str:
+    """A list of finite floats as ``json.dumps`` writes it (it writes ``float.__repr__``)."""
+    return "[" + ", ".join(map(repr, values)) + "]"
+
+
 def mcap_from_messages(sc, frames, path, run: str) -> dict[str, int]:
     """``smdob run``: the decoded telemetry messages ``frames`` (``(key, message)`` in the order
-    the recorder heard them) as MCAP, one message per tick row; returns the counts per topic."""
+    the recorder heard them) as MCAP, one message per tick row; returns the counts per topic.
+
+    The JSON is written here rather than by ``json.dumps`` of a dict, byte for byte the same
+    (the decoder let no NaN or infinity through, and every name is the module's own): a run
+    of 100 followers writes 400 000 messages, and the dicts and ``json.dumps`` took 40 of the
+    55 us each here (``tests/test_mcap.py`` holds the two writers' files equal)."""
     out = McapRun(path, sc.rate_hz)
-    period = out.period_ns
+    period, n = out.period_ns, sc.n
+    state = [keys.state(run, i + 1) for i in range(n)]
+    leader, plant = keys.leader(run), keys.plant_telemetry(run)
+    per_agent = {}  # agent -> its cmd, telemetry and leader-estimate topics
+    add = out.add_json
     try:
         for key, msg in frames:
             kind, agent = keys.parse(key)
             a = msg.arrays
-            ticks = a["ticks"].astype(int)
-            last = int(ticks[-1]) if ticks.size else 0
+            ticks = a["ticks"].astype(int).tolist()
+            last = ticks[-1] if ticks else 0
+            rows = {name: arr.tolist() for name, arr in a.items() if name != "ticks"}
+            if kind == "plant":
+                for row, tk in enumerate(ticks):
+                    log = msg.stamp_ns - (last - tk) * period  # the sender had tick tk's data then
+                    head = f'{{"tick": {tk}, "t": {tk / out.rate_hz!r}, '
+                    x0, v0 = _floats(rows["x0"][row]), _floats(rows["v0"][row])
+                    add(leader, "leader", tk, f'{head}"x0": {x0}, "v0": {v0}}}'.encode(), log)
+                    xs, vs = rows["x"][row], rows["v"][row]
+                    for i in range(n):
+                        add(
+                            state[i], "state", tk, f'{head}"x": {_floats(xs[i])}, "v": {_floats(vs[i])}}}'.encode(), log
+                        )
+                    u = "[" + ", ".join(map(_floats, rows["u"][row])) + "]"
+                    fb = "[" + ", ".join("true" if f > 0 else "false" for f in rows["fallback"][row]) + "]"
+                    add(plant, "plant", tk, f'{head}"u": {u}, "fallback": {fb}}}'.encode(), log)
+                continue
+            topics = per_agent.get(agent)
+            if topics is None:
+                topics = per_agent[agent] = (
+                    keys.cmd(run, agent),
+                    keys.telemetry(run, agent),
+                    keys.leader_estimate(run, agent),
+                )
             for row, tk in enumerate(ticks):
-                log = msg.stamp_ns - (last - int(tk)) * period  # the sender had tick tk's data then
-                if kind == "plant":
-                    out.add(keys.leader(run), "leader", tk, {"x0": _row(a["x0"][row]), "v0": _row(a["v0"][row])}, log)
-                    for i in range(sc.n):
-                        xv = {"x": _row(a["x"][row, i]), "v": _row(a["v"][row, i])}
-                        out.add(keys.state(run, i + 1), "state", tk, xv, log)
-                    fb = [bool(f > 0) for f in a["fallback"][row]]
-                    out.add(keys.plant_telemetry(run), "plant", tk, {"u": _row(a["u"][row]), "fallback": fb}, log)
-                    continue
-                out.add(keys.cmd(run, agent), "cmd", tk, {"vr": _row(a["vr"][row])}, log)
-                tel = {"sliding": _row(a["sliding"][row])}
-                if "dh_hat" in a:
-                    tel["dh_hat"] = _row(a["dh_hat"][row])
+                log = msg.stamp_ns - (last - tk) * period
+                head = f'{{"tick": {tk}, "t": {tk / out.rate_hz!r}, '
+                add(topics[0], "cmd", tk, f'{head}"vr": {_floats(rows["vr"][row])}}}'.encode(), log)
+                tel = f'{head}"sliding": {_floats(rows["sliding"][row])}'
+                if "dh_hat" in rows:
+                    tel += f', "dh_hat": {_floats(rows["dh_hat"][row])}'
                 for name in ("age_max", "stale"):
-                    if name in a:
-                        tel[name] = float(a[name][row])
-                out.add(keys.telemetry(run, agent), "telemetry", tk, tel, log)
-                if "w" in a:
-                    out.add(keys.leader_estimate(run, agent), "leader_estimate", tk, {"w": _row(a["w"][row])}, log)
+                    if name in rows:
+                        tel += f', "{name}": {float(rows[name][row])!r}'
+                add(topics[1], "telemetry", tk, (tel + "}").encode(), log)
+                if "w" in rows:
+                    add(topics[2], "leader_estimate", tk, f'{head}"w": {_floats(rows["w"][row])}}}'.encode(), log)
     finally:
         out.close()
     return out.counts
