@@ -170,8 +170,8 @@ def outputs(sent):
 def test_a_batch_fed_by_blocks_computes_what_it_computes_fed_by_a_key_per_follower(extra):
     """Twelve ring followers in two processes of six: the first process's batch on the block
     wire and on a key per follower, 25 ticks of the same random samples (the other process's
-    estimates aged past the stale timeout on ticks 10-12): the same commands and the same
-    estimates sent out, bit for bit."""
+    estimates aged past the stale timeout on ticks 10-12): the same commands, estimates sent
+    out and telemetry rows, bit for bit, and the same counters."""
     sc = scenario(12, extra)
     groups = groups_of(sc.n, 6)
     layout = block_layout(sc.graph, sc.estimated, groups)
@@ -189,21 +189,36 @@ def test_a_batch_fed_by_blocks_computes_what_it_computes_fed_by_a_key_per_follow
     stale = NOW - int(2e9 * sc.stale.timeout_s)
     for k in range(25):
         now = NOW + k * 10_000_000
-        feed(nodes, sc, rng, k, groups, hosted, now, stale if 10 <= k <= 12 else now)
+        idle = k in (18, 19)  # the states themselves stale: every row idles
+        feed(nodes, sc, rng, k, groups, hosted, stale if idle else now, stale if 10 <= k <= 12 else now)
+        for node in nodes.values():
+            node.now = now
         got = {}
         for name, pack in packs.items():
             nodes[name].sent.clear()
             real_time_tick(nodes[name], pack, k, now, edges[name], 100, True)
             got[name] = outputs(nodes[name].sent)
         (cmd_a, est_a), (cmd_b, est_b) = got["agents"], got["blocks"]
-        assert sorted(cmd_a) == sorted(cmd_b) == [i + 1 for i in groups[0]], k
+        assert sorted(cmd_a) == sorted(cmd_b) == ([] if idle else [i + 1 for i in groups[0]]), k
         for a in cmd_a:
             np.testing.assert_array_equal(cmd_b[a], cmd_a[a], err_msg=f"tick {k}, follower {a}")
         outside = {j + 1 for js in wire.block.est_out.values() for j in js}
-        assert set(est_b) == (outside if sc.estimated else set())
+        assert set(est_b) == (outside if sc.estimated and not idle else set())
         for a in est_b:
             np.testing.assert_array_equal(est_b[a], est_a[a], err_msg=f"tick {k}, estimate of {a}")
+        tel = {name: {m.agent: m.arrays for _, m in nodes[name].sent if m.kind == "telemetry"} for name in nodes}
+        assert sorted(tel["blocks"]) == sorted(tel["agents"]) == ([] if idle else [i + 1 for i in groups[0]]), k
+        for a, arrays in tel["agents"].items():  # the telemetry rows too, age and stale counts included
+            assert sorted(tel["blocks"][a]) == sorted(arrays), (k, a)
+            for name, want in arrays.items():
+                np.testing.assert_array_equal(tel["blocks"][a][name], want, err_msg=f"tick {k}, {a} {name}")
     assert not nodes["blocks"].rejected
+    packs["blocks"].rows.settle(packs["blocks"].followers)  # the block's counters, as each follower's
+    for name in ("stepped", "idle", "reused", "caught_up", "lost"):
+        assert [getattr(f, name) for f in packs["blocks"].followers] == [
+            getattr(f, name) for f in packs["agents"].followers
+        ], name
+    assert packs["blocks"].followers[0].idle == 2
     if sc.estimated:  # the stale spell reached the stale policy on both wires alike
         assert [f.stale_inputs for f in packs["blocks"].followers] == [
             f.stale_inputs for f in packs["agents"].followers

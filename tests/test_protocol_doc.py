@@ -233,7 +233,7 @@ def _block_traffic(sc) -> list[tuple[str, Message]]:
         states = _fake_states(sc, b, plant, session)
         for r in range(len(b.agents)):
             pack.start_estimate(node, r, states, states)
-        pack.step(node, 5, [states] * len(b.agents), [{}] * len(b.agents))
+        pack.step(node, 5, [states], np.zeros(len(b.agents)))  # on the block wire: each row's oldest input
     return _sent(session)
 
 

@@ -23,6 +23,7 @@ from ..follower import Follower, warm_up
 from ..scenario import Scenario
 from ..wiring import group_name, links, make_channels, subscriptions, telemetry_batch
 from .blocks import PackWire
+from .blocktick import block_tick
 from .edges import EdgeTimes
 from .pack import Pack, in_process
 from .snapshots import SnapshotWriter, controller_snapshot, scenario_digest
@@ -151,8 +152,7 @@ def run_controllers(
             if writer is not None:
                 writer.close()
         timing = loop.report()
-    for f in followers:
-        f.flush(node, force=True)
+    _last_telemetry(node, followers, pack)
     timing["wall_s"] = time.perf_counter() - wall0
     timing.update(usage.report())
     node.write_report(
@@ -180,6 +180,16 @@ def run_controllers(
         },
     )
     return 0
+
+
+def _last_telemetry(node: Node, followers: list[Follower], pack: Pack | None) -> None:
+    """Every telemetry row not sent yet; on the block wire the block's counters become each
+    follower's (for the report)."""
+    for f in followers:
+        f.flush(node, force=True)
+    if pack is not None and pack.rows is not None:
+        pack.rows.flush(node, followers, force=True)
+        pack.rows.settle(followers)
 
 
 def _lockstep_loop(node: Node, followers: list[Follower], edges: EdgeTimes) -> int:
@@ -252,12 +262,6 @@ def _heard(node: Node, pack: Pack) -> dict | None:
     """The newest item of every key the batch uses, or None while some key has not been heard
     (the batch holds; a row whose own states are in starts its estimate meanwhile)."""
     latest = {key: node.inbox.latest(key) for key in pack.keys}
-    if pack.wire is not None:  # the block wire: every row's states come in one block
-        states = latest[pack.wire.states_key]
-        if pack.estimated and not pack.has_stepped and states is not None:
-            for r in range(len(pack.followers)):
-                pack.start_estimate(node, r, states[0], states[0])
-        return pack.wire.expand(latest)
     if pack.estimated and not pack.has_stepped:  # start_estimate does nothing after the first step
         for r, f in enumerate(pack.followers):
             if all(latest[key] is not None for key in f.state_keys()):
@@ -268,7 +272,11 @@ def _heard(node: Node, pack: Pack) -> dict | None:
 def real_time_tick(node: Node, pack: Pack, k: int, now: int, edges: EdgeTimes, cap: int, plant_present: bool) -> None:
     """The batch at loop tick k, on the newest samples: hold until every key has been heard;
     a row whose own measurement is stale idles; the others step (catching up after a stall).
-    The edge figures note each sample a step uses, once, while the plant is there."""
+    The edge figures note each sample a step uses, once, while the plant is there.  On the
+    block wire, :func:`~smdob.nodes.blocktick.block_tick` (the same, once for all rows)."""
+    if pack.rows is not None:
+        block_tick(node, pack, k, now, edges, cap, plant_present)
+        return
     latest = _heard(node, pack)
     if latest is None:
         return  # not everything heard yet: hold

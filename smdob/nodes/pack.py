@@ -32,6 +32,7 @@ from transport import keys
 from ..follower import Follower, Publisher
 from ..scenario import Scenario
 from .blocks import PackWire
+from .blocktick import BlockRows
 
 
 def in_process(sc: Scenario, run: str, agents: list[int]) -> set[str]:
@@ -112,6 +113,8 @@ class Pack:
         self.tick = -1  # the plant tick of the last measurement stepped on (snapshots)
         self.bridging = False  # resumed, the bridge not yet applied: step only with every row
         self._kernel = Bound(pack_brackets)
+        # the block wire: every row's bookkeeping at once (smdob.nodes.blocktick)
+        self.rows = None if wire is None else BlockRows(self, list(wire.est_in), followers[0].tel.batch)
 
     def state(self) -> dict:
         """What a snapshot holds of the batch: the step objects, the last measurement and
@@ -235,12 +238,17 @@ class Pack:
             self.proto.restore_rows(held[0], idle)
             if estimated:
                 self.lve.restore_rows(held[1], idle)
-        self.has_stepped = True
+        first, self.has_stepped = not self.has_stepped, True
         self.bridging = False
-        for r, f in enumerate(fs):
-            if active[r]:
-                f.stale_inputs += self.stale[r]
+        if self.rows is not None:  # the block wire: every row steps
+            self.rows.stale += self.stale
+            for f in fs if first else ():
                 f.has_stepped = True
+        else:
+            for r, f in enumerate(fs):
+                if active[r]:
+                    f.stale_inputs += self.stale[r]
+                    f.has_stepped = True
         if not publish:
             return
         if self.wire is not None:
@@ -258,16 +266,11 @@ class Pack:
                     self.stale[r],
                 )  # fmt: skip
 
-    def _publish_blocks(self, node: Publisher, k: int, own, vr, ages: list) -> None:
-        """The block wire's step out: the estimates blocks, the commands block, and each active
-        row's telemetry row (``own``: the states block stepped on)."""
-        t, wire, proto, active = k / self.sc.rate_hz, self.wire, self.proto, self.active
+    def _publish_blocks(self, node: Publisher, k: int, own, vr, ages) -> None:
+        """The block wire's step out: the estimates blocks, the commands block, and the rows'
+        telemetry (``own``: the states block stepped on; ``ages``: each row's oldest input)."""
+        t, wire, proto = k / self.sc.rate_hz, self.wire, self.proto
         if self.estimated:
             wire.publish_estimates(node, k + 1, t, self.w)  # for the neighbours' tick k + 1
-        wire.publish_commands(node, k, t, own, vr, active)
-        dh = proto.dh_hat
-        for r, f in enumerate(self.followers):
-            if active[r]:
-                f.note_command(
-                    own, vr[r], proto.sliding[r], None if dh is None else dh[r], self.v_ff[r], ages[r], self.stale[r]
-                )
+        wire.publish_commands(node, k, t, own, vr, self.active)
+        self.rows.add(own.tick, vr, proto.sliding, proto.dh_hat, self.v_ff, ages, self.stale)
