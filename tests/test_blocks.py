@@ -51,8 +51,8 @@ class FakeNode:
         self.inbox = self
         self.sent: list[tuple[str, Message]] = []
 
-    def subscribe(self, key, kind, agent, shapes=None, agents=None):
-        self.specs[key] = (kind, agent, shapes, agents)
+    def subscribe(self, key, kind, agent, shapes=None, agents=None, needs=()):
+        self.specs[key] = (kind, agent, shapes, agents, needs)
 
     def publisher(self, key):
         pass
@@ -68,9 +68,9 @@ class FakeNode:
         if key not in self.bus.payloads:
             return None
         payload, arrival = self.bus.payloads[key]
-        kind, agent, shapes, agents = self.specs.get(key, (None, None, None, None))
+        kind, agent, shapes, agents, needs = self.specs.get(key, (None, None, None, None, ()))
         try:
-            return decode(payload, kind=kind, agent=agent, shapes=shapes, agents=agents), arrival
+            return decode(payload, kind=kind, agent=agent, shapes=shapes, agents=agents, needs=needs), arrival
         except DecodeError as exc:
             self.rejected.append(exc.reason)
             return None
@@ -295,6 +295,17 @@ def test_a_block_for_another_process_or_with_rows_that_do_not_fit_is_refused_wit
     with pytest.raises(DecodeError) as exc:  # no layout asked: the rows are still checked
         decode(block(agents=(2.5, 3, 5)))
     assert exc.value.reason == "range"
+    with pytest.raises(DecodeError) as exc:  # half the leader's state
+        decode(block(x0=np.zeros(1)))
+    assert exc.value.reason == "field"
+    with pytest.raises(DecodeError) as exc:  # a process whose rows hear the leader needs it
+        decode(block(), kind="states", agents=want, needs=("x0", "v0"))
+    assert exc.value.reason == "field"
+    assert decode(block(x0=np.zeros(1), v0=np.ones(1)), agents=want, needs=("x0", "v0")).arrays["v0"][0] == 1.0
+    cmds = {"agents": np.array([1.0, 2.0]), "vr": np.zeros((2, 1)), "active": np.array([1.0, 0.5])}
+    with pytest.raises(DecodeError) as exc:
+        decode(encode(Message("cmds", 1, 1, 1, 0.0, NOW, cmds, {"state_tick": 1, "state_stamp_ns": NOW}, 1)))
+    assert exc.value.reason == "range"
     flat = encode(
         Message("states", 0, 1, 1, 0.0, NOW, {"agents": np.array([1.0]), "x": np.ones(1), "v": np.ones(1)}, {}, 1)
     )
@@ -339,6 +350,11 @@ def test_the_access_control_flows_of_the_block_wire_are_its_blocks_only():
             "--blocks 2: followers 2,3 are not",
         ),
         (["plant", "scenarios/paper.toml", "--blocks", "0"], "--blocks 0: expected a number"),
+        (
+            ["controller", "scenarios/paper.toml", "--agent", "2,1", "--blocks", "2"],
+            "--blocks 2: followers 2,1 are not",
+        ),
+        (["plant", "scenarios/paper.toml", "--set", "network.seed=3", "--blocks", "2"], "--blocks: a [network] table"),
     ],
 )
 def test_a_block_wire_that_cannot_be_is_one_line_and_status_2(argv, says, tmp_path):

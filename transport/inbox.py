@@ -104,13 +104,20 @@ class Inbox:
         return list(self._slots)
 
     def subscribe(
-        self, key: str, kind: str, agent: int, shapes: dict | None = None, agents: tuple[int, ...] | None = None
+        self,
+        key: str,
+        kind: str,
+        agent: int,
+        shapes: dict | None = None,
+        agents: tuple[int, ...] | None = None,
+        needs: tuple[str, ...] = (),
     ) -> None:
-        """``agents``: the followers a block on ``key`` must list (:func:`transport.messages.decode`)."""
+        """``agents``: the followers a block on ``key`` must list; ``needs``: the optional
+        arrays its messages must hold (:func:`transport.messages.decode`)."""
         if key in self._slots:
             raise ValueError(f"already subscribed to {key}")
         self._slots[key] = deque(maxlen=self._keep)
-        self._specs[key] = (kind, agent, shapes, agents)
+        self._specs[key] = (kind, agent, shapes, agents, needs)
         if self.mode == "poll" and key in self._impair:
             self._subs[key] = self._session.declare_subscriber(key, zenoh.handlers.FifoChannel(4096))
         elif self.mode == "poll":
@@ -119,9 +126,9 @@ class Inbox:
             self._subs[key] = self._session.declare_subscriber(key, zenoh.handlers.RingChannel(RING))
 
     def _decode(self, key: str, payload: bytes):
-        kind, agent, shapes, agents = self._specs[key]
+        kind, agent, shapes, agents, needs = self._specs[key]
         try:
-            return decode(payload, kind=kind, agent=agent, shapes=shapes, agents=agents)
+            return decode(payload, kind=kind, agent=agent, shapes=shapes, agents=agents, needs=needs)
         except DecodeError as exc:
             with self.cond:
                 self.rejected[exc.reason] += 1

@@ -147,12 +147,14 @@ def decode(
     agent: int | None = None,
     shapes: dict[str, tuple[int, ...]] | None = None,
     agents: tuple[int, ...] | None = None,
+    needs: tuple[str, ...] = (),
 ) -> Message:
     """Parse and validate ``payload``.
 
     ``kind`` and ``agent`` are what the key it arrived on says it must be;
     ``shapes`` the array shapes the receiver expects; ``agents`` the followers a block
-    must list, in order (a block laid out for another process is refused, ``layout``).
+    must list, in order (a block laid out for another process is refused, ``layout``);
+    ``needs`` optional arrays the receiver cannot do without (``field``).
     Raises DecodeError.
 
     A message of a per-tick kind (state, leader, leader estimate, command) takes a fast
@@ -163,16 +165,20 @@ def decode(
     equal on fuzzed input).
     """
     raw = _parse(payload)
-    if agents is not None:
-        return _layout(_validate(raw, kind, agent, shapes), agents)
+    if agents is not None or needs:
+        return _fits(_validate(raw, kind, agent, shapes), agents, needs)
     return _decode_hot(raw, kind, agent, shapes) or _validate(raw, kind, agent, shapes)
 
 
-def _layout(msg: Message, agents: tuple[int, ...]) -> Message:
+def _fits(msg: Message, agents: tuple[int, ...] | None, needs: tuple[str, ...]) -> Message:
+    """``msg`` when it lists the followers ``agents`` and holds the arrays ``needs``."""
     have = msg.arrays.get("agents")
-    if have is None or have.shape != (len(agents),) or have.tolist() != list(agents):
+    if agents is not None and (have is None or have.shape != (len(agents),) or have.tolist() != list(agents)):
         listed = "none" if have is None else have.astype(int).tolist()[:8]
         raise DecodeError("layout", f"{msg.kind} block lists followers {listed}, expected {list(agents)[:8]}")
+    missing = [name for name in needs if name not in msg.arrays]
+    if missing:
+        raise DecodeError("field", f"{msg.kind} lacks {missing}, which this receiver needs")
     return msg
 
 
@@ -268,10 +274,11 @@ def decode_full(
     agent: int | None = None,
     shapes: dict[str, tuple[int, ...]] | None = None,
     agents: tuple[int, ...] | None = None,
+    needs: tuple[str, ...] = (),
 ) -> Message:
     """:func:`decode` without its fast path: every payload checked step by step."""
     msg = _validate(_parse(payload), kind, agent, shapes)
-    return msg if agents is None else _layout(msg, agents)
+    return msg if agents is None and not needs else _fits(msg, agents, needs)
 
 
 def _validate(raw, kind, agent, shapes) -> Message:
@@ -335,8 +342,9 @@ def _validate(raw, kind, agent, shapes) -> Message:
 
 
 def _check_block(k: str, arrays: dict) -> None:
-    """A block's ``agents`` are follower numbers (integers >= 1, ascending, each once) and
-    every per-follower array has a row for each."""
+    """A block's ``agents`` are follower numbers (integers >= 1, ascending, each once), every
+    per-follower array has a row for each, the leader's state is whole or absent and a
+    commands block's ``active`` is 0 or 1."""
     agents = arrays["agents"]
     if agents.ndim != 1 or not len(agents):
         raise DecodeError("shape", f"{k} block: agents must be a non-empty list")
@@ -345,3 +353,7 @@ def _check_block(k: str, arrays: dict) -> None:
     for name, arr in arrays.items():
         if name in _PER_AGENT_ROW and (arr.ndim < 1 or arr.shape[0] != len(agents)):
             raise DecodeError("shape", f"{k} block: {name} has {arr.shape[:1]} rows for {len(agents)} followers")
+    if ("x0" in arrays) != ("v0" in arrays):
+        raise DecodeError("field", f"{k} block: the leader's x0 and v0 come together")
+    if k == "cmds" and not np.isin(arrays["active"], (0.0, 1.0)).all():
+        raise DecodeError("range", "cmds block: active must be 0 or 1")

@@ -187,8 +187,10 @@ def block_wire(args, sc, agents: list[int] | None) -> dict | None:
         raise ScenarioError(f"--blocks {per}: expected a number of followers a process, >= 1")
     if getattr(args, "lockstep", False):
         raise ScenarioError("--blocks: the block wire is for real time (lockstep waits for each follower's key)")
+    if sc.network is not None:
+        raise ScenarioError("--blocks: a [network] table needs a key per link (each has its own delay line)")
     groups = groups_of(sc.n, per)
-    if agents is not None and sorted(agents) not in groups:
+    if agents is not None and agents not in groups:
         raise ScenarioError(
             f"--blocks {per}: followers {','.join(str(a + 1) for a in agents)} are not one process's "
             f"(processes host {per} consecutive followers: 1-{min(per, sc.n)}, ...)"

@@ -70,7 +70,7 @@ class PackWire:
         b, m = self.block, self.m
         s = len(b.states)
         shapes = {"agents": (s,), "x": (s, self.m), "v": (s, m), "x0": (m,), "v0": (m,)}
-        inbox.subscribe(self.states_key, "states", 0, shapes, numbers(b.states))
+        inbox.subscribe(self.states_key, "states", 0, shapes, numbers(b.states), ("x0", "v0") if b.leader else ())
         for key, (src, js) in self.est_in.items():
             inbox.subscribe(key, "estimates", self.first[src], {"agents": (len(js),), "w": (len(js), m)}, numbers(js))
 
