@@ -248,6 +248,21 @@ def run_role(args, sc, node, agents: list[int], expect: list[str], clock=None, r
     return run_recorder(node, args.output, expect=expect, report_path=args.report, ready_timeout=args.ready_timeout)
 
 
+def watchdog_warning(sc) -> str | None:
+    """A real-time run whose plant watchdog (``plant.command_timeout_s``) is shorter than two
+    control periods falls back to the safe command whenever a command comes a little late (at
+    20 Hz the default 0.05 s is one period: 1000 followers fell back every few ticks): the
+    warning that says so, or None."""
+    periods = sc.guard.command_timeout_s * sc.rate_hz
+    if periods >= 2.0:
+        return None
+    return (
+        f"plant.command_timeout_s = {sc.guard.command_timeout_s:g} s is {periods:.2g} control period(s) at "
+        f"{sc.rate_hz:g} Hz: the plant falls back to its safe command whenever a command is a little late "
+        f"(give it 2 periods or more, e.g. --set plant.command_timeout_s={2.5 / sc.rate_hz:.3g})"
+    )
+
+
 def wire_of(args) -> str:
     """``smdob run --wire``: auto is the block wire in real time when a process hosts several
     followers (a key per follower costs each such process a message per neighbour a tick)."""
@@ -305,6 +320,8 @@ def run_networked(args) -> int:
         raise ScenarioError(
             "--agents-per-process: a [network] table needs one follower per process (each link has its own delay line)"
         )
+    if not args.lockstep and (warning := watchdog_warning(sc)) is not None:
+        print(f"smdob: warning: {warning}", file=sys.stderr)
     out_dir = make_out(args.out or default_out_dir(sc))
     result = _launch(args, sc, out_dir)
     recording = out_dir / "recording.msgpack"
