@@ -372,7 +372,7 @@ def test_leader_velocity_gain_below_the_leader_acceleration_is_flagged():
 def test_a_real_time_watchdog_shorter_than_two_periods_is_flagged():
     """At 20 Hz the default watchdog (0.05 s) is one period: ``smdob run`` warns, with the
     numbers and a setting that would do; at 200 Hz (10 periods) it says nothing."""
-    from smdob.cli.commands import watchdog_warning
+    from smdob.cli.checks import watchdog_warning
 
     low = watchdog_warning(load(PAPER, ["controller.rate_hz=20"]))
     assert low is not None and "0.05 s is 1 control period(s) at 20 Hz" in low and "command_timeout_s=0.125" in low

@@ -10,6 +10,7 @@ import warnings
 import numpy as np
 
 from ..scenario import ScenarioError, load
+from .checks import block_wire, watchdog_warning, wire_of
 
 
 def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=False) -> int:
@@ -175,29 +176,6 @@ def run_process(args) -> int:
     os._exit(rc)
 
 
-def block_wire(args, sc, agents: list[int] | None) -> dict | None:
-    """``--blocks K``: the run's block wire (:func:`smdob.wiring.block_layout`, processes of K
-    consecutive followers), checked in one line (status 2); None without the option."""
-    per = getattr(args, "blocks", None)
-    if per is None:
-        return None
-    from ..wiring import block_layout, groups_of
-
-    if per < 1:
-        raise ScenarioError(f"--blocks {per}: expected a number of followers a process, >= 1")
-    if getattr(args, "lockstep", False):
-        raise ScenarioError("--blocks: the block wire is for real time (lockstep waits for each follower's key)")
-    if sc.network is not None:
-        raise ScenarioError("--blocks: a [network] table needs a key per link (each has its own delay line)")
-    groups = groups_of(sc.n, per)
-    if agents is not None and agents not in groups:
-        raise ScenarioError(
-            f"--blocks {per}: followers {','.join(str(a + 1) for a in agents)} are not one process's "
-            f"(processes host {per} consecutive followers: 1-{min(per, sc.n)}, ...)"
-        )
-    return block_layout(sc.graph, sc.estimated, groups)
-
-
 def checked_snapshot(args, sc, agents: list[int]) -> dict:
     """The controller snapshot ``--resume`` names, refused in one line (status 2) unless
     this run's, these followers' and this scenario's."""
@@ -246,32 +224,6 @@ def run_role(args, sc, node, agents: list[int], expect: list[str], clock=None, r
     from ..nodes.recorder import run_recorder
 
     return run_recorder(node, args.output, expect=expect, report_path=args.report, ready_timeout=args.ready_timeout)
-
-
-def watchdog_warning(sc) -> str | None:
-    """A real-time run whose plant watchdog (``plant.command_timeout_s``) is shorter than two
-    control periods falls back to the safe command whenever a command comes a little late (at
-    20 Hz the default 0.05 s is one period: 1000 followers fell back every few ticks): the
-    warning that says so, or None."""
-    periods = sc.guard.command_timeout_s * sc.rate_hz
-    if periods >= 2.0:
-        return None
-    return (
-        f"plant.command_timeout_s = {sc.guard.command_timeout_s:g} s is {periods:.2g} control period(s) at "
-        f"{sc.rate_hz:g} Hz: the plant falls back to its safe command whenever a command is a little late "
-        f"(give it 2 periods or more, e.g. --set plant.command_timeout_s={2.5 / sc.rate_hz:.3g})"
-    )
-
-
-def wire_of(args) -> str:
-    """``smdob run --wire``: auto is the block wire in real time when a process hosts several
-    followers (a key per follower costs each such process a message per neighbour a tick)."""
-    wire = getattr(args, "wire", "auto")
-    if wire == "auto":
-        return "blocks" if not args.lockstep and args.agents_per_process > 1 else "agents"
-    if wire == "blocks" and args.lockstep:
-        raise ScenarioError("--wire blocks: the block wire is for real time (lockstep waits for each follower's key)")
-    return wire
 
 
 def _launch(args, sc, out_dir) -> dict:
