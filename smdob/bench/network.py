@@ -78,6 +78,29 @@ def run_summary(paper, out: pathlib.Path, *args) -> dict:
     return summary
 
 
+def run_beside_bare(
+    scenario, out: pathlib.Path, rate: float, seconds: float, bare_path: str, *args
+) -> tuple[dict, dict]:
+    """:func:`run_summary` of ``smdob run scenario --duration seconds *args`` with a bare loop
+    at ``rate`` in a process of its own beside it; returns the summary and the bare loop's
+    misses over the run's window (over a run of its own when it was stopped before saving)."""
+    bare_proc = subprocess.Popen(
+        [sys.executable, "-m", "smdob.bench.network", "bare", str(rate), str(seconds + 30), bare_path],
+        stdin=subprocess.DEVNULL,
+    )
+    try:
+        s = run_summary(scenario, out, "--duration", str(seconds), *args)
+    finally:
+        bare_proc.terminate()
+        bare_proc.wait()
+    try:
+        bare = bare_during(bare_path, s["timing"]["processes"]["plant"].get("started_wall"), seconds)
+    except (OSError, ValueError):  # terminated before it saved: run it alone
+        bare_loop(rate, seconds, bare_path)
+        bare = bare_during(bare_path, None, seconds)
+    return s, bare
+
+
 def _num(x, fmt: str) -> str:
     return "n/a" if x is None else format(x, fmt)
 
@@ -183,21 +206,10 @@ def _configuration(paper, sc, tmp: pathlib.Path, rate: float, per_process: int, 
     """One configuration: the zenoh floor with the same packing, then the real run with a
     bare loop beside it; every process's figures beside the floor's and the bare loop's."""
     floor = run_floor(sc, rate, seconds, per_process)
-    bare_path = str(tmp / f"bare{int(rate)}-{per_process}.npz")
-    bare_proc = subprocess.Popen(
-        [sys.executable, "-m", "smdob.bench.network", "bare", str(rate), str(seconds + 20), bare_path],
-        stdin=subprocess.DEVNULL,
-    )
-    s = run_summary(paper, tmp / f"rt{int(rate)}-{per_process}", "--duration", str(seconds),
-             "--set", f"controller.rate_hz={rate}", "--agents-per-process", str(per_process))  # fmt: skip
-    bare_proc.terminate()
-    bare_proc.wait()
+    s, bare = run_beside_bare(paper, tmp / f"rt{int(rate)}-{per_process}", rate, seconds,
+                              str(tmp / f"bare{int(rate)}-{per_process}.npz"), "--set", f"controller.rate_hz={rate}",
+                              "--agents-per-process", str(per_process))  # fmt: skip
     t = s["timing"]
-    try:
-        bare = bare_during(bare_path, t["processes"]["plant"].get("started_wall"), seconds)
-    except (OSError, ValueError):  # terminated before it saved: run it alone
-        bare_loop(rate, seconds, bare_path)
-        bare = bare_during(bare_path, None, seconds)
     print(f"\n{rate:g} Hz, {per_process} follower(s) per controller process: stable {s['stable']}, "
           f"tracking RMS {s['tracking_rms_tail']}")  # fmt: skip
     print(f"  bare Python loop (no zenoh, run beside it): misses {bare['deadline_miss_fraction'] * 100:6.2f} %")

@@ -14,36 +14,21 @@ from __future__ import annotations
 
 import pathlib
 import statistics
-import subprocess
-import sys
 import tempfile
 
 from ..results.metrics import summarize
 from ..scenario import load
 from ..sim.runner import simulate
-from .network import bare_during, bare_loop, process_line, run_summary
+from .network import process_line, run_beside_bare
 
 WIRES = ("blocks", "agents")
 
 
 def _one(ring, tmp: pathlib.Path, wire: str, settings: list[str], seconds: float, rate: float, r: int) -> dict:
-    bare_path = str(tmp / f"bare-{wire}-{r}.npz")
-    bare = subprocess.Popen(
-        [sys.executable, "-m", "smdob.bench.network", "bare", str(rate), str(seconds + 30), bare_path],
-        stdin=subprocess.DEVNULL,
-    )
-    try:
-        s = run_summary(ring, tmp / f"{wire}-{r}", "--duration", str(seconds), "--agents-per-process", "auto",
-                        "--wire", wire, *[a for x in settings for a in ("--set", x)])  # fmt: skip
-    finally:
-        bare.terminate()
-        bare.wait()
+    s, floor = run_beside_bare(ring, tmp / f"{wire}-{r}", rate, seconds, str(tmp / f"bare-{wire}-{r}.npz"),
+                               "--agents-per-process", "auto", "--wire", wire,
+                               *[a for x in settings for a in ("--set", x)])  # fmt: skip
     t = s["timing"]
-    try:
-        floor = bare_during(bare_path, t["processes"]["plant"].get("started_wall"), seconds)
-    except (OSError, ValueError):  # terminated before it saved: run it alone
-        bare_loop(rate, seconds, bare_path)
-        floor = bare_during(bare_path, None, seconds)
     misses = {
         n: p["deadline_miss_fraction"] for n, p in t["processes"].items() if p.get("deadline_miss_fraction") is not None
     }
