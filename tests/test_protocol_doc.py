@@ -231,8 +231,7 @@ def _block_traffic(sc) -> list[tuple[str, Message]]:
         pack.wire.subscribe(node.inbox)
         pack.wire.publishers(node)
         states = _fake_states(sc, b, plant, session)
-        for r in range(len(b.agents)):
-            pack.start_estimate(node, r, states, states)
+        pack.start_block_estimates(node, states)
         pack.step(node, 5, [states], np.zeros(len(b.agents)))  # on the block wire: each row's oldest input
     return _sent(session)
 

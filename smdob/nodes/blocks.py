@@ -39,37 +39,33 @@ class PackWire:
         self.block, self.m = block, m
         self.states_key = keys.group_states(run, block.name)
         self.cmds_key = keys.group_cmds(run, block.name)
-        self.est_in = {keys.group_estimates(run, src, block.name): (src, js) for src, js in block.est_in.items()}
         self.est_out = [
-            (keys.group_estimates(run, block.name, dst), numbers(js), np.array([block.agents.index(j) for j in js]))
+            (keys.group_estimates(run, block.name, dst), np.array(numbers(js), dtype=float),
+             np.array([block.agents.index(j) for j in js]))
             for dst, js in block.est_out.items()
-        ]
+        ]  # fmt: skip
         self.first = {name: b.agents[0] + 1 for name, b in blocks.items()}  # a block's sender (its header's agent)
-        self.keys = [self.states_key, *self.est_in]
-        # where each follower's state and outside estimate sit in the slot arrays
-        self.state_keys = [keys.state(run, j + 1) for j in block.states]
-        self.est_agents = [j for js in block.est_in.values() for j in js]
-        self.est_keys = [keys.leader_estimate(run, j + 1) for j in self.est_agents]
-        self.est_at = {key: slice(lo, lo + len(js)) for key, (lo, js) in zip(self.est_in, self._offsets())}
         self.cmd_agents = np.array(numbers(block.agents), dtype=float)
         self.active = np.zeros(len(block.agents))
         self.vr = np.zeros((len(block.agents), m))
-        # per-follower key -> the block key it comes in (a row's ages are its blocks')
-        self.via = {key: self.states_key for key in self.state_keys}
-        self.via[keys.leader(run)] = self.states_key
-        for key, j in zip(self.est_keys, self.est_agents):
-            self.via[key] = next(k for k, (_, js) in self.est_in.items() if j in js)
-
-    def _offsets(self):
-        lo = 0
-        for _, js in self.est_in.values():
-            yield lo, js
-            lo += len(js)
+        # where each follower's state and outside estimate sit in the slot arrays, and the
+        # block key each per-follower key comes in (a row's ages are its blocks')
+        self.state_keys = [keys.state(run, j + 1) for j in block.states]
+        self.via = dict.fromkeys([*self.state_keys, keys.leader(run)], self.states_key)
+        self.est_in, self.est_at, self.est_keys = {}, {}, []
+        for src, js in block.est_in.items():
+            key = keys.group_estimates(run, src, block.name)
+            self.est_in[key] = (src, js)
+            self.est_at[key] = slice(len(self.est_keys), len(self.est_keys) + len(js))
+            for j in js:
+                self.est_keys.append(keys.leader_estimate(run, j + 1))
+                self.via[self.est_keys[-1]] = key
+        self.keys = [self.states_key, *self.est_in]
 
     def subscribe(self, inbox) -> None:
         b, m = self.block, self.m
         s = len(b.states)
-        shapes = {"agents": (s,), "x": (s, self.m), "v": (s, m), "x0": (m,), "v0": (m,)}
+        shapes = {"agents": (s,), "x": (s, m), "v": (s, m), "x0": (m,), "v0": (m,)}
         inbox.subscribe(self.states_key, "states", 0, shapes, numbers(b.states), ("x0", "v0") if b.leader else ())
         for key, (src, js) in self.est_in.items():
             inbox.subscribe(key, "estimates", self.first[src], {"agents": (len(js),), "w": (len(js), m)}, numbers(js))
@@ -104,14 +100,7 @@ class PackWire:
     def publish_estimates(self, node, tick: int, t: float, w) -> None:
         """The rows' estimates each neighbouring process hears, one block to each."""
         for key, agents, rows in self.est_out:
-            node.publish(
-                key,
-                "estimates",
-                self.block.agents[0] + 1,
-                tick,
-                t,
-                {"agents": np.array(agents, dtype=float), "w": w[rows]},
-            )
+            node.publish(key, "estimates", self.block.agents[0] + 1, tick, t, {"agents": agents, "w": w[rows]})
 
     def publish_commands(self, node, k: int, t: float, own, vr, active: list) -> None:
         """Tick k's commands, a row per follower (an idle row's ``active`` is 0)."""

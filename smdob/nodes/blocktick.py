@@ -25,7 +25,6 @@ class BlockRows:
         self.last_seq = -1
         # per row, the estimates blocks it reads (its inputs' ages are these and the states')
         self.row_est = np.array([[block in row for block in est_keys] for row in pack.row_keys], dtype=bool)
-        self.row_est = self.row_est.reshape(k, len(est_keys))
         self.batch, self.rows = every, 0
         self.ticks, self.age, self.stale_rows = np.zeros(every), np.zeros((every, k)), np.zeros((every, k))
         self.vr, self.sliding = np.zeros((every, k, m)), np.zeros((every, k, m))
@@ -90,9 +89,8 @@ def block_tick(node, pack, k: int, now: int, edges, cap: int, plant_present: boo
     wire, rows = pack.wire, pack.rows
     latest = {key: node.inbox.latest(key) for key in pack.keys}
     states = latest[wire.states_key]
-    if pack.estimated and not pack.has_stepped and states is not None:
-        for r in range(len(pack.followers)):
-            pack.start_estimate(node, r, states[0], states[0])
+    if states is not None:
+        pack.start_block_estimates(node, states[0])
     if any(item is None for item in latest.values()):
         return  # not everything heard yet: hold
     own = states[0]

@@ -76,7 +76,6 @@ def launch(
         raise ValueError("--wire blocks: needs real time and no --external (an outside agent speaks per follower)")
     blocks = block_layout(sc.graph, sc.estimated, groups) if wire == "blocks" else None
     info = plan(sc, run, groups, lockstep, config_file, tls=tls_dir is not None, blocks=blocks)
-    info["per_process"] = per_process
     # the monitor's place (smdob monitor): credentials and read-only rights, connecting to
     # every process; not one of the run's processes (nobody starts it, expects it or waits)
     everyone = [ep for p in info["processes"].values() for ep in p["listen"]]

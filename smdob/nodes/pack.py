@@ -209,18 +209,23 @@ class Pack:
         if not self.estimated or self.has_stepped:
             return
         f = self.followers[r]
-        if self.wire is not None:  # own and leader are the states block
-            if not self.row_started[r]:
-                self.lve.w[r] = leader.arrays["v0"] if f.pinned else self.wire.own_velocity(own, r)
-                self.row_started[r] = True
-            if r == len(self.followers) - 1 and all(self.row_started):  # the whole block has started
-                self.wire.publish_estimates(node, own.tick, own.tick / self.sc.rate_hz, self.lve.w)
-            return
         if not self.row_started[r]:
             self.lve.w[r] = f.initial_estimate(own, leader)
             self.row_started[r] = True
         if self.sends_estimate[r]:
             f.publish_start(node, own, self.lve.w[r])
+
+    def start_block_estimates(self, node: Publisher, states) -> None:
+        """The block wire's ``measured`` first estimates, every row's from the states block
+        ``states`` (which carries the leader when a row is pinned), published in the
+        estimates blocks every call until the batch's first step."""
+        if not self.estimated or self.has_stepped:
+            return
+        for r, f in enumerate(self.followers):
+            if not self.row_started[r]:
+                self.lve.w[r] = states.arrays["v0"] if f.pinned else self.wire.own_velocity(states, r)
+                self.row_started[r] = True
+        self.wire.publish_estimates(node, states.tick, states.tick / self.sc.rate_hz, self.lve.w)
 
     def step(self, node: Publisher, k: int, owns: list, ages: list, publish: bool = True) -> None:
         """One period for the active rows from the samples loaded; publishes their
