@@ -43,14 +43,27 @@ def sig_half(e: float) -> float:
 
 
 @njit(cache=True, inline="always")
-def eso_rates(xi, a_hat, rho, lam1, th1, lam2, th2):
+def eso_rates(xi, a_hat, rho, lam1, th1):
     """Right-hand side of the finite-time ESO, eq. (12)/(24): ``(s_hat', a_hat')``.
 
     ``s_hat' = a_hat + rho (sig(xi, lam1) + sig(xi, th1))``
     ``a_hat' = rho**2 (sig(xi, lam2) + sig(xi, th2))``
+
+    with Remark 5's ``lam2 = 2 lam1 - 1`` and ``th2 = th1 + lam1 - 1``, so that
+    ``|xi|**lam2 = |xi|**lam1 r`` and ``|xi|**th2 = |xi|**th1 r`` with ``r = |xi|**(lam1 - 1)``:
+    two exponentials of one shared logarithm and a division, in place of four ``x ** p``
+    (about 54 ns each here, an exponential 24).  The terms agree with :func:`sig`'s within
+    a few ulps; ``tests/test_observers.py`` holds them together.
     """
-    ds = a_hat + rho * (sig(xi, lam1) + sig(xi, th1))          # (12), first line
-    da = rho * rho * (sig(xi, lam2) + sig(xi, th2))            # (12), second line
+    if xi == 0.0:                                              # 0 (either sign); NaN goes below
+        return a_hat + rho * (xi + xi), rho * rho * (xi + xi)  # sig(0, p) = 0, as sig gives it
+    ax = abs(xi)
+    lg = math.log(ax)
+    sg = 1.0 if xi > 0.0 else -1.0                             # NaN: lg is NaN, so is every term
+    g1, gt = sg * math.exp(lam1 * lg), sg * math.exp(th1 * lg)  # sig(xi, lam1), sig(xi, th1)
+    r = g1 / xi                                                # |xi|**(lam1 - 1), Remark 5
+    ds = a_hat + rho * (g1 + gt)                               # (12), first line
+    da = rho * rho * (g1 * r + gt * r)                         # (12), second line
     return ds, da
 
 

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 
 from .jit import njit
-from .laws import eso_rates, sgn, sig, sig_half, smdob_output
+from .laws import eso_rates, sgn, sig_half, smdob_output
 
 MAX_ITER = 64
 TOLERANCE = 4.0 * 2.0**-52  # relative size of a Newton step that counts as converged
@@ -38,8 +38,12 @@ def eso_terms(u, p):
     """``xi`` and the ESO rates' correction terms at ``u = sig(xi, lam2)``, eq. (12):
     ``(xi, f1, f2, dxi, df1, df2)`` with ``f1 = rho (sig(xi, lam1) + sig(xi, th1))`` and
     ``f2 = rho**2 (sig(xi, lam2) + sig(xi, th2))``, derivatives with respect to ``u``.
-    The powers of ``|u|`` share one logarithm (``exp(e log|u|)``: half the cost of
-    ``pow`` here, within a few ulps of it)."""
+    In ``u`` the exponents are ``e1 = lam1 / lam2``, ``e2 = th1 / lam2``, ``e3 = th2 / lam2``
+    and ``1 / lam2``; Remark 5 (``lam2 = 2 lam1 - 1``, ``th2 = th1 + lam1 - 1``) makes
+    ``1 / lam2 = 2 e1 - 1`` and ``e3 = e2 - e1 + 1``, so with ``r = |u|**(e1 - 1)``,
+    ``xi = sig(u, e1) r`` and ``sig(u, e3) = sig(u, e2) / r``: two exponentials of one
+    shared logarithm and two divisions, within a few ulps of four ``pow``
+    (``tests/test_schemes.py`` holds them to the powers)."""
     r2 = p.rho * p.rho
     if u == 0.0:
         return 0.0, 0.0, 0.0, 0.0, 0.0, r2  # every exponent in u is > 1 but lam2's, = 1
@@ -47,13 +51,26 @@ def eso_terms(u, p):
     e1, e2, e3 = p.lam1 * q, p.th1 * q, p.th2 * q  # every exponent >= 1 in u
     lg = math.log(abs(u))
     sg = 1.0 if u > 0.0 else -1.0
-    xi = sg * math.exp(q * lg)
-    g1, g2, g3 = sg * math.exp(e1 * lg), sg * math.exp(e2 * lg), sg * math.exp(e3 * lg)
+    g1, g2 = sg * math.exp(e1 * lg), sg * math.exp(e2 * lg)  # sig(u, e1), sig(u, e2)
+    r = g1 / u  # |u|**(e1 - 1), Remark 5
+    if 1e-300 < r < 1e300:
+        xi, g3 = g1 * r, g2 / r  # sig(u, 1 / lam2), sig(u, e3)
+    else:  # r under- or overflows (lam1 near 1/2 puts e1 - 1 near 25): the powers themselves
+        xi, g3 = sg * math.exp(q * lg), sg * math.exp(e3 * lg)
     f1 = p.rho * (g1 + g2)  # (12), first line
     f2 = r2 * (u + g3)  # (12), second line
     df1 = p.rho * (e1 * g1 + e2 * g2) / u
     df2 = r2 * (1.0 + e3 * g3 / u)
     return xi, f1, f2, q * xi / u, df1, df2
+
+
+@njit(cache=True, inline="always")
+def sig_exp(e, q):
+    """``sig(e, q)`` as ``sign(e) exp(q log|e|)``, for the solve's iterates: half the cost of
+    ``pow`` here, within a few ulps of it (the root is found to rounding either way)."""
+    if e == 0.0:
+        return e
+    return math.exp(q * math.log(e)) if e > 0.0 else -math.exp(q * math.log(-e))
 
 
 @njit(cache=True)
@@ -97,7 +114,7 @@ def _newton(x, f, df, xi, dxi, p):
     slope (far from 0, where ``xi ~ u**(1/lam2)`` would make steps in ``u`` crawl), in ``u``
     where the ``sig(xi, lam2)`` term does (near 0, where ``xi`` is flat in ``u``)."""
     if dxi > df - dxi:
-        return sig(xi - f * dxi / df, p.lam2)
+        return sig_exp(xi - f * dxi / df, p.lam2)
     return x - f / df
 
 
@@ -110,7 +127,7 @@ def _root(xi_start, mode, k_b, k_s, p):
     that fails too.  Stops when a step is within rounding of the iterate.
     Returns ``(u, iterations, xi, f1, f2)``, the last three of :func:`eso_terms` at ``u``
     (the last point evaluated, within rounding of the root)."""
-    x = sig(xi_start, p.lam2)
+    x = sig_exp(xi_start, p.lam2)
     if x == 0.0:
         return 0.0, 0, 0.0, 0.0, 0.0
     f_zero = _residual(0.0, mode, k_b, k_s, p)[0]
@@ -183,7 +200,7 @@ def smdob_implicit(y, a_hat, integral, p):
 def eso_explicit(y, s, a, p, h):
     """One explicit Euler step of ``h`` of the ESO on ``y``: ``(s_hat, a_hat)`` next."""
     xi = p.flip * (y - s)  # (12); (24) as printed when flip = -1
-    ds, da = eso_rates(xi, a, p.rho, p.lam1, p.th1, p.lam2, p.th2)  # (12) / (24)
+    ds, da = eso_rates(xi, a, p.rho, p.lam1, p.th1)  # (12) / (24), Remark 5's exponents
     return s + h * ds, a + h * da  # (12), explicit Euler
 
 

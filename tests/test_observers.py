@@ -37,6 +37,31 @@ def test_sig_of_zero_is_zero_and_nan_propagates():
     assert math.isnan(laws.sgn(float("nan")))
 
 
+@settings(deadline=None)
+@given(
+    st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False).filter(lambda e: abs(e) > 1e-200),
+    st.floats(min_value=0.51, max_value=0.99),
+)
+def test_eso_rates_share_a_logarithm_and_keep_sigs_value(xi, lam):
+    """eq. (12)'s rates through one logarithm and Remark 5's exponent relations, against the
+    four powers written with :func:`laws.sig`: within a few ulps of each term, at every scale."""
+    rho, a_hat = 2.0, 0.3
+    lam1, th1, lam2, th2 = EsoParams(rho, lam).exponents
+    ds, da = laws.eso_rates(xi, a_hat, rho, lam1, th1)
+    terms_s = (laws.sig(xi, lam1), laws.sig(xi, th1))
+    terms_a = (laws.sig(xi, lam2), laws.sig(xi, th2))
+    # exp(p lg) carries lg's rounding times p: relative error ~ p |log xi| eps per power, and
+    # the division adds lam1's share again: (2 lam1 + th1) < 4 of them, plus a few roundings
+    tol = (8.0 + 4.0 * abs(math.log(abs(xi)))) * 2.0**-52
+    assert abs(ds - (a_hat + rho * sum(terms_s))) <= tol * (abs(a_hat) + rho * sum(map(abs, terms_s)))
+    assert abs(da - rho * rho * sum(terms_a)) <= tol * rho * rho * sum(map(abs, terms_a))
+
+
+def test_eso_rates_at_zero_and_nan():
+    assert laws.eso_rates(0.0, 0.3, 2.0, 0.6, 1 / 0.6) == (0.3, 0.0)
+    assert all(math.isnan(r) for r in laws.eso_rates(float("nan"), 0.3, 2.0, 0.6, 1 / 0.6))
+
+
 def _eso12_numpy(y, s_hat, a_hat, rho, lam):
     """eq. (12) with Remark 5's exponents, written out with numpy, explicit Euler, h = 1e-3."""
     h = 1e-3

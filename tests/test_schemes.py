@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from controller import (
@@ -27,6 +27,7 @@ from controller import (
     SmdobParams,
     Smeso,
     kernels,
+    laws,
     schemes,
 )
 from controller.observers import observer_params
@@ -101,7 +102,7 @@ def test_the_implicit_pair_solves_backward_euler_with_the_sign_set_valued(rho, l
     p = observer_params(eso, smdob, h, "corrected", "implicit")
     y, s, a, integral = state
     d_new, s_new, a_new, i_new = schemes.smeso_implicit(y, s, a, integral, p)
-    sig = schemes.sig.py_func
+    sig = laws.sig.py_func
     y_new = y + h * d_new
     xi = y_new - s_new
     scale = 1.0 + max(abs(v) for v in (y, s, a, integral, d_new, s_new, a_new, i_new))
@@ -125,13 +126,45 @@ def test_the_implicit_pair_solves_backward_euler_with_the_sign_set_valued(rho, l
     assert abs(d_new - (-a_new - p.c1 * schemes.sig_half.py_func(sbar) - p.c2 * i_new)) <= d_tol  # (13)
 
 
+@settings(max_examples=300, deadline=None)
+@given(rhos, st.floats(0.5001, 0.99), st.floats(-120.0, 3.0), st.booleans())
+def test_eso_terms_keep_the_powers_value(rho, lam, log10_u, negative):
+    """The ESO terms in ``u`` through one logarithm and Remark 5's relations, against the
+    powers themselves, from ``u`` near 0 (where ``|u|**(e1 - 1)`` underflows for ``lam`` near
+    1/2 and the powers are taken directly) to ``u`` of 1000."""
+    p = observer_params(EsoParams(rho, lam), None, 1e-3, "corrected", "implicit")
+    q = 1.0 / p.lam2
+    e1, e2, e3 = p.lam1 * q, p.th1 * q, p.th2 * q
+    assume(max(e1, e2, e3, q) * abs(log10_u) < 300.0)  # every power a normal double
+    u = (-1.0 if negative else 1.0) * 10.0**log10_u
+    xi, f1, f2, _, _, _ = schemes.eso_terms(u, p)
+    sig = laws.sig.py_func
+    want = (sig(u, q), p.rho * (sig(u, e1) + sig(u, e2)), p.rho**2 * (u + sig(u, e3)))  # (12) in u
+    # exp(e lg) carries lg's rounding times e (the exponents in u reach ~1 / lam2 of 50)
+    tol = (8.0 + 4.0 * q * abs(math.log(abs(u)))) * 2.0**-52
+    for got, w in zip((xi, f1, f2, schemes.sig_exp(u, q)), (*want, want[0])):
+        assert abs(got - w) <= tol * abs(w) + 1e-300
+
+
+@pytest.mark.parametrize("u", [1e-13, -1e-13, 1e13])
+def test_eso_terms_where_the_shared_ratio_leaves_the_doubles(u):
+    """lam = 0.51 puts ``|u|**(e1 - 1)`` at ``|u|**24.5``: 0 or inf here.  The terms then come
+    from the powers themselves, as the four ``pow`` would give them (not 0 / 0)."""
+    p = observer_params(EsoParams(2.0, 0.51), None, 1e-3, "corrected", "implicit")
+    xi, f1, f2, _, _, _ = schemes.eso_terms(u, p)
+    if abs(u) < 1.0:  # every power of |u| beyond the first underflows to 0
+        assert (xi, f1, f2) == (0.0, 0.0, 4.0 * u)
+    else:
+        assert xi == f1 == f2 == math.inf
+
+
 @settings(max_examples=100, deadline=None)
 @given(rhos, lams, st.floats(-3.0, 0.0).map(lambda e: 10.0**e), st.tuples(*[st.floats(-3.0, 3.0)] * 3))
 def test_the_implicit_eso_alone_solves_backward_euler_on_its_new_sample(rho, lam, h, state):
     p = observer_params(EsoParams(rho, lam), None, h, "corrected", "implicit")
     y, s, a = state
     s_new, a_new = schemes.eso_implicit(y, s, a, p)
-    sig, xi = schemes.sig.py_func, y - s_new
+    sig, xi = laws.sig.py_func, y - s_new
     tol = 1e-11 * (1.0 + max(abs(v) for v in (y, s, a, s_new, a_new))) / min(h, 1.0)
     xi2 = invert(lambda e: p.rho**2 * (sig(e, p.lam2) + sig(e, p.th2)), (a_new - a) / h)
     xi1 = invert(lambda e: p.rho * (sig(e, p.lam1) + sig(e, p.th1)), (s_new - s) / h - a_new)
