@@ -25,11 +25,13 @@ if INTERPRETED:
             return args[0]
         return lambda f: f
 
+    prange = range  # a parallel loop is a loop
+
     def typeof(value):  # pragma: no cover - never called: interpreted kernels are not typed
         raise RuntimeError("interpreted kernels are not typed")
 
 else:
-    from numba import njit, typeof  # noqa: F401
+    from numba import njit, prange, typeof  # noqa: F401
     from numba.core import cpu
 
     from .cache import without_blas_probe

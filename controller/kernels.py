@@ -215,11 +215,11 @@ def smeso_step(y, obs, p, out):
                 y[i, j], obs.s_hat[i, j], obs.a_hat[i, j], obs.integral[i, j], p)  # (12), (13)
 
 
-@njit(cache=True)
-def none_step(inp, sc, out):
-    """Consensus tracking with no observer: ``vr = -H - k ev``."""
-    n, m = inp.v.shape
-    for i in range(n):
+@njit(cache=True, inline="always")
+def none_rows(inp, sc, out, lo, hi):
+    """:func:`none_step` on rows ``lo .. hi - 1`` (the others untouched)."""
+    m = inp.v.shape[1]
+    for i in range(lo, hi):
         for j in range(m):
             ev = inp.v[i, j] - (-sc.eta * inp.ex[i, j] + inp.v_ff[i, j])    # (7), (8)
             big_h = inp.fx[i, j] + sc.eta * inp.evc[i, j]                    # (31)
@@ -228,11 +228,17 @@ def none_step(inp, sc, out):
 
 
 @njit(cache=True)
-def theorem7_step(inp, st, par, start, out):
-    """Theorem 7, eqs. (7)-(16); ``start`` applies the measured initialisation."""
+def none_step(inp, sc, out):
+    """Consensus tracking with no observer: ``vr = -H - k ev``."""
+    none_rows(inp, sc, out, 0, inp.v.shape[0])
+
+
+@njit(cache=True, inline="always")
+def theorem7_rows(inp, st, par, start, out, lo, hi):
+    """:func:`theorem7_step` on rows ``lo .. hi - 1`` (the others untouched)."""
     sc, ob, p = par.scalars, st.obs, par.obs
-    n, m = inp.v.shape
-    for i in range(n):
+    m = inp.v.shape[1]
+    for i in range(lo, hi):
         for j in range(m):
             ev = inp.v[i, j] - (-sc.eta * inp.ex[i, j] + inp.v_ff[i, j])    # (7), (8)
             big_f = inp.fx[i, j] + sc.eta * inp.evc[i, j]                    # (9)
@@ -248,11 +254,17 @@ def theorem7_step(inp, st, par, start, out):
 
 
 @njit(cache=True)
-def theorem11_step(inp, st, par, start, out):
-    """Theorem 11, eqs. (22)-(33); ``start`` applies the measured initialisation."""
+def theorem7_step(inp, st, par, start, out):
+    """Theorem 7, eqs. (7)-(16); ``start`` applies the measured initialisation."""
+    theorem7_rows(inp, st, par, start, out, 0, inp.v.shape[0])
+
+
+@njit(cache=True, inline="always")
+def theorem11_rows(inp, st, par, start, out, lo, hi):
+    """:func:`theorem11_step` on rows ``lo .. hi - 1`` (the others untouched)."""
     sc, o1, p1, o2, p2 = par.scalars, st.obs_x, par.obs_x, st.obs_alpha, par.obs_alpha
-    n, m = inp.x.shape
-    for i in range(n):
+    m = inp.x.shape[1]
+    for i in range(lo, hi):
         for j in range(m):
             if start:  # sx(0) = 0 (docs/paper.md section 5); a bridged restart keeps its sx
                 st.zx[i, j] += inp.x[i, j]                     # zx held 0, or sx (Protocol.bridge)
@@ -276,11 +288,16 @@ def theorem11_step(inp, st, par, start, out):
 
 
 @njit(cache=True)
-def cao_ren_step(w, d, step, degree, implicit):
-    """Leader-velocity estimator: ``w -= h beta sign(d)`` (Cao and Ren 2012), explicit Euler,
-    or (``implicit``) with ``sign`` taken at the new step, ``degree[i] = sum_j a_ij + b_i``."""
-    n, m = w.shape
-    for i in range(n):
+def theorem11_step(inp, st, par, start, out):
+    """Theorem 11, eqs. (22)-(33); ``start`` applies the measured initialisation."""
+    theorem11_rows(inp, st, par, start, out, 0, inp.x.shape[0])
+
+
+@njit(cache=True, inline="always")
+def cao_ren_rows(w, d, step, degree, implicit, lo, hi):
+    """:func:`cao_ren_step` on rows ``lo .. hi - 1`` (the others untouched)."""
+    m = w.shape[1]
+    for i in range(lo, hi):
         for j in range(m):
             if implicit:
                 w[i, j] = cao_ren_implicit(w[i, j], d[i, j], step, degree[i])  # Cao-Ren, backward Euler
@@ -289,18 +306,31 @@ def cao_ren_step(w, d, step, degree, implicit):
 
 
 @njit(cache=True)
-def disagreement_step(z, z0, pin, indptr, indices, weights, out):
-    """``out_i = b_i (z_i - z0) + sum_j a_ij (z_i - z_j)`` over row i's stored ``a_ij``
-    (CSR: ``indices[indptr[i]:indptr[i + 1]]``, ascending j), O(edges) per call."""
-    n, m = z.shape
-    for i in range(n):
-        lo, hi = indptr[i], indptr[i + 1]
+def cao_ren_step(w, d, step, degree, implicit):
+    """Leader-velocity estimator: ``w -= h beta sign(d)`` (Cao and Ren 2012), explicit Euler,
+    or (``implicit``) with ``sign`` taken at the new step, ``degree[i] = sum_j a_ij + b_i``."""
+    cao_ren_rows(w, d, step, degree, implicit, 0, w.shape[0])
+
+
+@njit(cache=True, inline="always")
+def disagreement_rows(z, z0, pin, indptr, indices, weights, out, lo, hi):
+    """:func:`disagreement_step` on rows ``lo .. hi - 1`` (the others untouched)."""
+    m = z.shape[1]
+    for i in range(lo, hi):
+        e0, e1 = indptr[i], indptr[i + 1]
         for j in range(m):
             zi = z[i, j]
             acc = pin[i] * (zi - z0[j])                                      # b_i (z_i - z0), eqs. (7), (9)
-            for e in range(lo, hi):
+            for e in range(e0, e1):
                 acc += weights[e] * (zi - z[indices[e], j])                  # sum_j a_ij (z_i - z_j)
             out[i, j] = acc
+
+
+@njit(cache=True)
+def disagreement_step(z, z0, pin, indptr, indices, weights, out):
+    """``out_i = b_i (z_i - z0) + sum_j a_ij (z_i - z_j)`` over row i's stored ``a_ij``
+    (CSR: ``indices[indptr[i]:indptr[i + 1]]``, ascending j), O(edges) per call."""
+    disagreement_rows(z, z0, pin, indptr, indices, weights, out, 0, z.shape[0])
 
 
 @njit(cache=True)

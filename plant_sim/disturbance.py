@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller.jit import njit
+from controller.jit import njit, prange
 
 from .dynamics import per_agent_array, short_repr
 
@@ -64,19 +64,32 @@ def sinusoid_grid(q0, stride, scale, amp, omega, phase, rot, out):
     amplitude.  The anchors are absolute grid points, so the values do not depend on where
     a table starts (a chunk starting between anchors rotates from the one before).
     ``rot`` is scratch, ``(4, K, n, m)``: sin, cos, and the step's sin, cos."""
-    terms, n, m = amp.shape
+    sinusoid_grid_rows(q0, stride, scale, amp, omega, phase, rot, out, 0, amp.shape[1])
+
+
+@njit(cache=True, parallel=True)
+def sinusoid_grid_threads(q0, stride, scale, amp, omega, phase, rot, out, bounds):
+    """:func:`sinusoid_grid` with agent block ``bounds[c] .. bounds[c + 1] - 1`` on thread
+    ``c``: each agent's phasors are its own, so the values are the same, bit for bit."""
+    for c in prange(bounds.size - 1):
+        sinusoid_grid_rows(q0, stride, scale, amp, omega, phase, rot, out, bounds[c], bounds[c + 1])
+
+
+@njit(cache=True)
+def sinusoid_grid_rows(q0, stride, scale, amp, omega, phase, rot, out, i0, i1):
+    """:func:`sinusoid_grid` for agents ``i0 .. i1 - 1``, one agent's grid at a time."""
+    terms, m = amp.shape[0], amp.shape[2]
     s, c, sd, cd = rot[0], rot[1], rot[2], rot[3]
     first = q0 - q0 % ANCHOR
-    for q in range(first, q0 + stride * (out.shape[0] - 1) + 1):
-        anchored = q % ANCHOR == 0
-        t = q / scale
-        r = (q - q0) // stride if q >= q0 and (q - q0) % stride == 0 else -1
-        for i in range(n):
-            for j in range(m):
+    for i in range(i0, i1):
+        for j in range(m):
+            for q in range(first, q0 + stride * (out.shape[0] - 1) + 1):
+                anchored = q % ANCHOR == 0
+                r = (q - q0) // stride if q >= q0 and (q - q0) % stride == 0 else -1
                 acc = 0.0
                 for k in range(terms):
                     if anchored:
-                        w, p = omega[k, i, j], phase[k, i, j]
+                        w, p, t = omega[k, i, j], phase[k, i, j], q / scale
                         s[k, i, j], c[k, i, j] = math.sin(t * w + p), math.cos(t * w + p)
                         if q == first:
                             sd[k, i, j], cd[k, i, j] = math.sin(w / scale), math.cos(w / scale)
@@ -159,14 +172,18 @@ class SumOfSinusoids:
             raise ValueError(f"values_into: out has shape {out.shape}, expected {(ts.shape[0], self.n, self.m)}")
         sinusoid_table(ts, self.amp, self.omega, self.phase, out)
 
-    def grid_into(self, q0: int, scale: float, out: np.ndarray) -> None:
+    def grid_into(self, q0: int, scale: float, out: np.ndarray, blocks: np.ndarray | None = None) -> None:
         """d(t) at ``t = (q0 + r) / scale`` for every row r of ``out`` (``(T, n, m)``), by
         :func:`sinusoid_grid`'s rotation: the plant's tables, where one ``sin`` per value cost
-        more than the rest of a 1000-follower tick's loop."""
+        more than the rest of a 1000-follower tick's loop.  ``blocks`` (agent block bounds,
+        int64) splits the agents across threads, :func:`sinusoid_grid_threads`."""
         if out.shape[1:] != (self.n, self.m):
             raise ValueError(f"grid_into: out has shape {out.shape}, expected (T, {self.n}, {self.m})")
         rot = np.empty((4, *self.amp.shape))
-        sinusoid_grid(int(q0), 1, float(scale), self.amp, self.omega, self.phase, rot, out)
+        if blocks is None or blocks.size <= 2:
+            sinusoid_grid(int(q0), 1, float(scale), self.amp, self.omega, self.phase, rot, out)
+        else:
+            sinusoid_grid_threads(int(q0), 1, float(scale), self.amp, self.omega, self.phase, rot, out, blocks)
 
     def at_ticks(self, count: int, every: int, rate_hz: float, substeps: int = 1) -> np.ndarray:
         """d at the ticks ``0, every, 2 every, ...`` (``count`` of them) as the plant's tables

@@ -77,6 +77,7 @@ class Plant(Stateful):
         self._chunk = int(chunk_ticks)
         self._table_tick = None
         self._e = None
+        self.table_blocks = None  # agent blocks for the tables' threads (None: one thread)
 
     @property
     def x(self) -> np.ndarray:
@@ -100,8 +101,8 @@ class Plant(Stateful):
             if self._e is None or self._e.shape[0] != ts.size:
                 self._e = np.empty((ts.size, 2, self.n, self.m))  # (dh, dd) of eq. (19), reused
             scale = two_s * self.rate_hz  # ts = q / scale, the grid the rotation steps along
-            self.unmatched.grid_into(tick * two_s, scale, self._e[:, 0])
-            self.matched.grid_into(tick * two_s, scale, self._e[:, 1])
+            self.unmatched.grid_into(tick * two_s, scale, self._e[:, 0], self.table_blocks)
+            self.matched.grid_into(tick * two_s, scale, self._e[:, 1], self.table_blocks)
             tk = ts[::two_s]  # control ticks
             self._x0 = self.leader.positions(tk)
             self._v0 = self.leader.velocities(tk)

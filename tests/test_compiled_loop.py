@@ -6,6 +6,8 @@ observer schemes, a recording stride, across table chunks and through a divergen
 from __future__ import annotations
 
 import pathlib
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -46,6 +48,39 @@ def test_the_compiled_loop_equals_the_python_loop_bit_for_bit(case, every):
     sa, sb = summarize(sc, a), summarize(sc, b)
     sa.pop("wall_s"), sb.pop("wall_s")
     assert sa == sb
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_the_loop_on_threads_equals_the_serial_loop_bit_for_bit(case):
+    """Each tick's per-follower work split into follower blocks across threads
+    (``closed_loop_threads``, and the tables' ``sinusoid_grid_threads``): 3 blocks on 4 or 60
+    followers, uneven, against one thread."""
+    path, overrides = CASES[case]
+    sc = load(path, overrides)
+    a, b = simulate(sc, 5, threads=1), simulate(sc, 5, threads=3)
+    assert a.ticks_run == b.ticks_run
+    for name, arr in a.arrays().items():
+        assert np.array_equal(arr, b.arrays()[name], equal_nan=True), name
+    sa, sb = summarize(sc, a), summarize(sc, b)
+    sa.pop("wall_s"), sb.pop("wall_s")
+    assert sa == sb
+
+
+@pytest.mark.parametrize("threads", [0, -1, 1.5, True])
+def test_a_bad_thread_count_is_refused_by_name(threads):
+    with pytest.raises(ValueError, match="threads: expected an integer >= 1"):
+        simulate(load(PAPER, ["duration_s=0.1"]), threads=threads)
+
+
+@pytest.mark.parametrize("threads", ["0", "two"])
+def test_smdob_sim_refuses_a_bad_thread_count_in_one_line(tmp_path, threads):
+    r = subprocess.run(
+        [sys.executable, "-m", "smdob.cli", "sim", str(PAPER), "--threads", threads, "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.count("\n") == 1 and f"--threads {threads}: expected" in r.stderr, r.stderr
 
 
 def test_an_unknown_engine_is_refused_by_name():

@@ -49,6 +49,13 @@ def _add_sim(sub) -> None:
     sim.add_argument(
         "--mcap", action="store_true", help="also write recording.mcap, in virtual time (PlotJuggler, Foxglove)"
     )
+    sim.add_argument(
+        "--threads",
+        default="auto",
+        metavar="N|auto",
+        help="threads of the compiled loop (auto, the default: every core from 256 followers on, else 1); "
+        "the run is the same, bit for bit, for any number",
+    )
     mon = sub.add_parser("monitor", help="a live, read-only view of a running run (from its run.json)")
     mon.add_argument("run_json", type=pathlib.Path, help="the run's run.json, or its folder")
     mon.add_argument("--once", action="store_true", help="print one frame as plain text and exit")

@@ -13,7 +13,7 @@ from ..scenario import ScenarioError, load
 from .checks import block_wire, watchdog_warning, wire_of
 
 
-def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=False) -> int:
+def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=False, threads="auto") -> int:
     from ..results.metrics import summarize
     from ..results.output import default_out_dir, table, write_run
     from ..results.trajectories import record_stride
@@ -29,11 +29,13 @@ def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=Fals
         stride = record_stride(sc, every)
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
+    if threads != "auto" and not (str(threads).isdigit() and int(threads) >= 1):
+        raise ScenarioError(f"--threads {threads}: expected a number of threads >= 1 or auto")
     if sc.network is not None and every not in ("auto", 1):
         raise ScenarioError(f"--record-every {every}: a [network] run records every tick (its record needs them)")
     out_dir = make_out(out or default_out_dir(sc))
     if sc.network is None:
-        tr = simulate(sc, stride)
+        tr = simulate(sc, stride, threads=None if threads == "auto" else int(threads))
         summary = summarize(sc, tr)
     else:  # [network]: the virtual network, impaired
         from ..sim.network import event_table, report, simulate_network

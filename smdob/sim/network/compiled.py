@@ -63,7 +63,7 @@ def steady_ticks(k0, k1, flags, plant, tables, recs, sched, nominal, bufs, lve, 
                 estimate_by_seq[w_seq[k, i], i] = w[i]  # the estimates sent at tick k
         else:
             inp.v_ff[:, :] = lead_v
-        drift_into(inp, coeffs, drift)
+        drift_into(inp, coeffs, drift, 0, n)
         vr, sliding = protocol_step(kind, inp, False, outs, records)
         rec_vr[k], rec_s[k] = vr, sliding
         if kind == THEOREM11:
@@ -73,7 +73,7 @@ def steady_ticks(k0, k1, flags, plant, tables, recs, sched, nominal, bufs, lve, 
         for i in range(n):  # the commands the plant holds (the safe one on a fallback)
             for j in range(m):
                 held[i, j] = safe[i, j] if fallback[k, i] else rec_vr[cmd_tick[k, i], i, j]
-        saturate(held, clip, lo, hi, u)
+        saturate(held, clip, lo, hi, u, 0, n)
         rk4_period(y, e, base_stride * row, substeps, hs, u, a, b, bc)  # eq. (19)
         rec_u[k] = u
         if k % 64 == 63 and outside(y, bound):
