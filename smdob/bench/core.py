@@ -27,7 +27,7 @@ from plant_sim.dynamics import VanDerPol
 
 from ..scenario import load
 from ..sim.baseline import run_baseline
-from ..sim.runner import simulate
+from ..sim.runner import loop_threads, simulate
 from ..sim.step_cost import recorded_inputs, scheme_step_time
 
 
@@ -99,21 +99,23 @@ def run_bench(paper_path, repeat: int = 5, quick: bool = False) -> int:
 
 
 def _many(ring_path, quick: bool) -> None:
-    """4. The loop at scale: the 1000-follower ring, a few seconds, agent-steps per second."""
+    """4. The loop at scale: the 1000-follower ring, a few seconds, agent-steps per second, on
+    one thread, on every thread (the default from 256 followers), and from Python."""
     seconds = 1.0 if quick else 2.0
     print(f"\n4. {ring_path.name}: 1000 followers, {seconds:g} s at 1 kHz, recorded every 10th tick, loop only")
+    runs = {"1 thread": {"threads": 1}, f"{loop_threads(1000, None)} threads": {}, "python": {"engine": "python"}}
     for scheme in ("euler", "implicit"):
         sc = load(ring_path, [f"duration_s={seconds}", f"controller.scheme={scheme}"])
-        simulate(load(ring_path, ["duration_s=0.01", f"controller.scheme={scheme}"]), 10)  # kernels loaded
-        wall = {}
-        for engine in ("compiled", "python"):
-            wall[engine], _ = _median_wall(lambda e=engine, s=sc: simulate(s, 10, engine=e), 1 if quick else 3)
+        short = load(ring_path, ["duration_s=0.01", f"controller.scheme={scheme}"])
+        for kw in runs.values():
+            simulate(short, 10, **kw)  # kernels loaded
         steps = sc.n * sc.ticks
-        print(
-            f"  {scheme:9s} compiled {wall['compiled']:6.2f} s ({steps / wall['compiled']:11,.0f} agent-steps/s), "
-            f"python {wall['python']:6.2f} s ({steps / wall['python']:11,.0f})"
-        )
-    print("  target: >= 5,000,000 agent-steps/s")
+        cells = []
+        for name, kw in runs.items():
+            wall, _ = _median_wall(lambda s=sc, k=kw: simulate(s, 10, **k), 1 if quick else 3)
+            cells.append(f"{name} {wall:5.2f} s ({steps / wall / 1e6:4.2f} M/s)")
+        print(f"  {scheme:9s} " + ", ".join(cells))
+    print("  agent-steps per second; target: >= 5 M")
 
 
 def _schemes(sc, quick: bool) -> None:
