@@ -38,3 +38,18 @@ def test_generated_configurations_are_peers_without_multicast_scouting(tmp_path,
             conf = make_config(["tcp/127.0.0.1:7447"], [], str(path))  # zenoh reads it back as written
             assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
             assert json.loads(conf.get_json("mode")) == "peer"
+
+
+def test_open_waits_at_most_the_short_scouting_delay_unless_a_configuration_says(tmp_path):
+    """A peer gossiped about but gone (a killed controller) held ``zenoh.open`` for zenoh's
+    whole 500 ms scouting delay; the project's sessions wait 50 ms, and a configuration
+    file that sets its own delay keeps it."""
+    from transport.session import OPEN_DELAY_MS
+
+    assert json.loads(make_config(["tcp/127.0.0.1:7447"], []).get_json("scouting/delay")) == OPEN_DELAY_MS == 50
+    own = tmp_path / "zenoh.json5"
+    own.write_text('{ mode: "peer", scouting: { delay: 300, multicast: { enabled: false } } }')
+    assert json.loads(make_config([], [], str(own)).get_json("scouting/delay")) == 300
+    plain = tmp_path / "plain.json5"
+    plain.write_text('{ mode: "peer" }')
+    assert json.loads(make_config([], [], str(plain)).get_json("scouting/delay")) == 50

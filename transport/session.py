@@ -48,6 +48,13 @@ def free_port() -> int:
 # (a few ms after a kill), so the first retry cost it most of a second of its start.
 CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}
 
+# In peer mode ``zenoh.open`` returns when it has connected to every peer it knows of, or
+# after ``scouting/delay`` (500 ms by default).  A peer told of by gossip that is not
+# there (a killed process, a process not up yet) makes it wait the whole delay: 0.52 s of a
+# restarted controller's 0.8-1.4 s start in 2 of 3 runs, and most processes' first open.
+# The nodes wait for their peers themselves (the ready handshake), so open need not.
+OPEN_DELAY_MS = 50
+
 
 def make_config(listen: list[str] = (), connect: list[str] = (), config_file: str | None = None) -> zenoh.Config:
     if config_file:
@@ -61,6 +68,8 @@ def make_config(listen: list[str] = (), connect: list[str] = (), config_file: st
         conf.insert_json5("scouting/multicast/enabled", "false")
     if conf.get_json("connect/retry") == "null":  # unset: a quick re-join (a restarted process)
         conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
+    if conf.get_json("scouting/delay") == "null":  # unset: open does not wait for absent peers
+        conf.insert_json5("scouting/delay", str(OPEN_DELAY_MS))
     for key, extra in (("listen/endpoints", listen), ("connect/endpoints", connect)):
         if extra:
             have = _endpoints(conf, key) if config_file else []  # the defaults are replaced
