@@ -58,8 +58,10 @@ def eso_rates(xi, a_hat, rho, lam1, th1):
     if xi == 0.0:                                              # 0 (either sign); NaN goes below
         return a_hat + rho * (xi + xi), rho * rho * (xi + xi)  # sig(0, p) = 0, as sig gives it
     ax = abs(xi)
-    lg = math.log(ax)
     sg = 1.0 if xi > 0.0 else -1.0                             # NaN: lg is NaN, so is every term
+    if ax == math.inf:                                         # sig(+-inf, p) = +-inf (r would be NaN)
+        return a_hat + rho * (xi + xi), rho * rho * (xi + xi)
+    lg = math.log(ax)
     g1, gt = sg * math.exp(lam1 * lg), sg * math.exp(th1 * lg)  # sig(xi, lam1), sig(xi, th1)
     r = g1 / xi                                                # |xi|**(lam1 - 1), Remark 5
     ds = a_hat + rho * (g1 + gt)                               # (12), first line

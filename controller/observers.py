@@ -33,6 +33,10 @@ def observer_params(
     if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
         raise ValueError(f"observer_substeps: expected an integer >= 1, got {substeps!r}")
     rho, exps = (eso.rho, eso.exponents) if eso is not None else (0.0, (0.0, 0.0, 0.0, 0.0))
+    lam1, th1, lam2, th2 = exps
+    if eso is not None and not (abs(lam2 - (2 * lam1 - 1)) <= 1e-12 and abs(th2 - (th1 + lam1 - 1)) <= 1e-12):
+        # the kernels take lam2 and th2 from lam1 and th1 through these relations (laws.eso_rates)
+        raise ValueError(f"ESO exponents {exps}: not Remark 5's (lam2 = 2 lam1 - 1, th2 = th1 + lam1 - 1)")
     c1, c2 = (smdob.c1, smdob.c2) if smdob is not None else (0.0, 0.0)
     flip = 1.0 if sign == "corrected" else -1.0
     floats = (float(x) for x in (rho, *exps, c1, c2, h, flip))

@@ -72,7 +72,7 @@ def test_a_bad_thread_count_is_refused_by_name(threads):
         simulate(load(PAPER, ["duration_s=0.1"]), threads=threads)
 
 
-@pytest.mark.parametrize("threads", ["0", "two"])
+@pytest.mark.parametrize("threads", ["0", "two", "\u00b2"])
 def test_smdob_sim_refuses_a_bad_thread_count_in_one_line(tmp_path, threads):
     r = subprocess.run(
         [sys.executable, "-m", "smdob.cli", "sim", str(PAPER), "--threads", threads, "--out", str(tmp_path)],

@@ -57,8 +57,10 @@ def test_eso_rates_share_a_logarithm_and_keep_sigs_value(xi, lam):
     assert abs(da - rho * rho * sum(terms_a)) <= tol * rho * rho * sum(map(abs, terms_a))
 
 
-def test_eso_rates_at_zero_and_nan():
+def test_eso_rates_at_zero_infinity_and_nan():
     assert laws.eso_rates(0.0, 0.3, 2.0, 0.6, 1 / 0.6) == (0.3, 0.0)
+    assert laws.eso_rates(math.inf, 0.3, 2.0, 0.6, 1 / 0.6) == (math.inf, math.inf)  # as sig's powers give
+    assert laws.eso_rates(-math.inf, 0.3, 2.0, 0.6, 1 / 0.6) == (-math.inf, -math.inf)
     assert all(math.isnan(r) for r in laws.eso_rates(float("nan"), 0.3, 2.0, 0.6, 1 / 0.6))
 
 

@@ -130,8 +130,8 @@ def test_the_implicit_pair_solves_backward_euler_with_the_sign_set_valued(rho, l
 @given(rhos, st.floats(0.5001, 0.99), st.floats(-120.0, 3.0), st.booleans())
 def test_eso_terms_keep_the_powers_value(rho, lam, log10_u, negative):
     """The ESO terms in ``u`` through one logarithm and Remark 5's relations, against the
-    powers themselves, from ``u`` near 0 (where ``|u|**(e1 - 1)`` underflows for ``lam`` near
-    1/2 and the powers are taken directly) to ``u`` of 1000."""
+    powers themselves, from ``u`` near 0 to ``u`` of 1000, wherever every power is a normal
+    double (the next test takes the ones that are not)."""
     p = observer_params(EsoParams(rho, lam), None, 1e-3, "corrected", "implicit")
     q = 1.0 / p.lam2
     e1, e2, e3 = p.lam1 * q, p.th1 * q, p.th2 * q
@@ -277,3 +277,15 @@ def test_the_schemes_are_one_kernel_each_and_named_by_their_codes():
         Smeso(EsoParams(2.0, 0.6), SmdobParams(5.0, 5.0), 100.0, (1, 1), "substeps", "corrected", 0)
     with pytest.raises(ValueError, match="degree"):
         LeaderVelocityEstimator(LeaderVelocityParams(), 100.0, (2, 1), "implicit")
+
+
+def test_observer_params_refuse_exponents_other_than_remark_5s():
+    """The kernels take ``lam2`` and ``th2`` from ``lam1`` and ``th1`` through Remark 5's
+    relations, so a record whose exponents break them is refused where it is built."""
+
+    class Bent:
+        rho, exponents = 2.0, (0.6, 1 / 0.6, 0.3, 1 / 0.6 + 0.6 - 1)  # lam2 should be 0.2
+
+    with pytest.raises(ValueError, match="not Remark 5's"):
+        observer_params(Bent(), None, 1e-3, "corrected", "euler")
+    observer_params(EsoParams(2.0, 0.6), None, 1e-3, "corrected", "euler")  # the real ones pass

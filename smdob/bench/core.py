@@ -104,6 +104,8 @@ def _many(ring_path, quick: bool) -> None:
     seconds = 1.0 if quick else 2.0
     print(f"\n4. {ring_path.name}: 1000 followers, {seconds:g} s at 1 kHz, recorded every 10th tick, loop only")
     runs = {"1 thread": {"threads": 1}, f"{loop_threads(1000, None)} threads": {}, "python": {"engine": "python"}}
+    if loop_threads(1000, None) == 1:  # numba has one thread here: the two are the same run
+        del runs["1 threads"]
     for scheme in ("euler", "implicit"):
         sc = load(ring_path, [f"duration_s={seconds}", f"controller.scheme={scheme}"])
         short = load(ring_path, ["duration_s=0.01", f"controller.scheme={scheme}"])

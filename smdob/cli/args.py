@@ -53,8 +53,9 @@ def _add_sim(sub) -> None:
         "--threads",
         default="auto",
         metavar="N|auto",
-        help="threads of the compiled loop (auto, the default: every core from 256 followers on, else 1); "
-        "the run is the same, bit for bit, for any number",
+        help="follower blocks of the compiled loop, shared by numba's threads (NUMBA_NUM_THREADS, the cores by "
+        "default); auto, the default: one a thread from 256 followers on, else 1. The run is the same, bit for "
+        "bit, for any number; a [network] run ignores it",
     )
     mon = sub.add_parser("monitor", help="a live, read-only view of a running run (from its run.json)")
     mon.add_argument("run_json", type=pathlib.Path, help="the run's run.json, or its folder")

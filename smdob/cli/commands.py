@@ -29,7 +29,7 @@ def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=Fals
         stride = record_stride(sc, every)
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
-    if threads != "auto" and not (str(threads).isdigit() and int(threads) >= 1):
+    if threads != "auto" and not (str(threads).isascii() and str(threads).isdigit() and int(threads) >= 1):
         raise ScenarioError(f"--threads {threads}: expected a number of threads >= 1 or auto")
     if sc.network is not None and every not in ("auto", 1):
         raise ScenarioError(f"--record-every {every}: a [network] run records every tick (its record needs them)")

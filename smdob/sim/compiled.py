@@ -151,11 +151,16 @@ def closed_loop(k0, k1, flags, plant, tables, graph, lve, inp, outs, recs, stats
     return k1
 
 
+FLAT_PARAMS = 42  # 3 + 11 (Theorem 7), 3 + 11 + 11 (Theorem 11), 3 (the scalars): unflat_params' offsets
+
+
 def flat_params(records) -> np.ndarray:
     """The parameter records of :func:`protocol_records` (``par7``, ``par11``, ``scalars``:
     numbers only) as one float array, for :func:`unflat_params` in a thread."""
     _, par7, _, par11, scalars = records
     fields = (*par7.scalars, *par7.obs, *par11.scalars, *par11.obs_x, *par11.obs_alpha, *scalars)
+    if len(fields) != FLAT_PARAMS:  # a field added to a record moves unflat_params' offsets
+        raise RuntimeError(f"flat_params: {len(fields)} numbers, unflat_params reads {FLAT_PARAMS}")
     return np.array(fields, dtype=np.float64)
 
 
