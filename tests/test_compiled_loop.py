@@ -36,18 +36,22 @@ CASES = {
 }  # fmt: skip
 
 
-@pytest.mark.parametrize("case", CASES)
-@pytest.mark.parametrize("every", [1, 5])
-def test_the_compiled_loop_equals_the_python_loop_bit_for_bit(case, every):
-    path, overrides = CASES[case]
-    sc = load(path, overrides)
-    a, b = simulate(sc, every, engine="python"), simulate(sc, every)
+def assert_same_run(sc, a, b):
+    """Two runs of ``sc`` alike bit for bit: the ticks run, every recorded array, the summary."""
     assert a.ticks_run == b.ticks_run
     for name, arr in a.arrays().items():
         assert np.array_equal(arr, b.arrays()[name], equal_nan=True), name
     sa, sb = summarize(sc, a), summarize(sc, b)
     sa.pop("wall_s"), sb.pop("wall_s")
     assert sa == sb
+
+
+@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("every", [1, 5])
+def test_the_compiled_loop_equals_the_python_loop_bit_for_bit(case, every):
+    path, overrides = CASES[case]
+    sc = load(path, overrides)
+    assert_same_run(sc, simulate(sc, every, engine="python"), simulate(sc, every))
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -57,13 +61,7 @@ def test_the_loop_on_threads_equals_the_serial_loop_bit_for_bit(case):
     followers, uneven, against one thread."""
     path, overrides = CASES[case]
     sc = load(path, overrides)
-    a, b = simulate(sc, 5, threads=1), simulate(sc, 5, threads=3)
-    assert a.ticks_run == b.ticks_run
-    for name, arr in a.arrays().items():
-        assert np.array_equal(arr, b.arrays()[name], equal_nan=True), name
-    sa, sb = summarize(sc, a), summarize(sc, b)
-    sa.pop("wall_s"), sb.pop("wall_s")
-    assert sa == sb
+    assert_same_run(sc, simulate(sc, 5, threads=1), simulate(sc, 5, threads=3))
 
 
 @pytest.mark.parametrize("threads", [0, -1, 1.5, True])

@@ -101,6 +101,48 @@ def outside(y, bound):
 
 
 @njit(cache=True)
+def tick_inputs(k, every, estimated, y, w, x0, v0, x, v, v_ff, recs, stats):
+    """A tick's start, before any follower steps: the states and the estimates (or ``v0``)
+    copied into the inputs, recorded on a kept tick, the states into the running sums.
+    Not inlined: inlined into :func:`closed_loop_threads`, numba's parfor pass moved its
+    array copies across the ``prange`` over the blocks (the recorded commands came out
+    wrong), as it may with any array expression it sees whose order a call decides."""
+    rec_x, rec_v, rec_w = recs[0], recs[1], recs[6]
+    use_stats, tail0, ex2, ex_n, ex_max, ev2 = stats[0], stats[1], stats[2], stats[3], stats[4], stats[5]
+    keep, r = k % every == 0, k // every
+    x[:, :] = y[0]
+    v[:, :] = y[1]
+    if keep:
+        rec_x[r], rec_v[r] = y[0], y[1]
+    if use_stats:
+        state_sums(y[0], y[1], x0, v0, k >= tail0, ex2, ex_n, ex_max, ev2, stats[10])
+    if estimated:  # the estimate before this step's update feeds (7)/(29)
+        v_ff[:, :] = w
+        if keep:
+            rec_w[r] = w
+    else:
+        for i in range(x.shape[0]):
+            v_ff[i, :] = v0
+
+
+@njit(cache=True)
+def tick_outputs(k, every, theorem11, vr, u, sliding, dh_hat, lo, hi, dh, recs, stats):
+    """A tick's end, after every follower stepped: the command and the estimate into the
+    running sums, and the tick's outputs recorded on a kept tick."""
+    rec_vr, rec_u, rec_s, rec_dhh = recs[2], recs[3], recs[4], recs[5]
+    use_stats, tail0, est2, est_n, clip_tail, known_tail = stats[0], stats[1], stats[6], stats[7], stats[8], stats[9]
+    if use_stats:
+        est = theorem11 and k >= tail0
+        tick_sums(vr, lo, hi, dh_hat if est else stats[11], dh, k >= tail0, est, clip_tail, known_tail, est2, est_n,
+                  stats[10])  # fmt: skip
+    if k % every == 0:
+        r = k // every
+        rec_vr[r], rec_u[r], rec_s[r] = vr, u, sliding
+        if theorem11:
+            rec_dhh[r] = dh_hat
+
+
+@njit(cache=True)
 def closed_loop(k0, k1, flags, plant, tables, graph, lve, inp, outs, recs, stats, records):
     """Ticks ``k0 .. k1 - 1`` of the loop of :func:`smdob.sim.runner.simulate`; returns the
     first tick not run (``k1``, or where the divergence check stopped it)."""
@@ -109,43 +151,22 @@ def closed_loop(k0, k1, flags, plant, tables, graph, lve, inp, outs, recs, stats
     off, x0s, v0s, dhs = tables
     pin, indptr, indices, weights = graph
     w, d_buf, lve_step, degree, implicit = lve
-    rec_x, rec_v, rec_vr, rec_u, rec_s, rec_dhh, rec_w = recs
-    use_stats, tail0, ex2, ex_n, ex_max, ev2, est2, est_n, clip_tail, known_tail, totals, zero = stats
     a, b, bc = coeffs
     n = inp.x.shape[0]
     for k in range(k0, k1):
-        row, keep, r = k - k0 + off, k % every == 0, k // every
+        row = k - k0 + off
         x0, v0 = x0s[row], v0s[row]
-        inp.x[:, :] = y[0]
-        inp.v[:, :] = y[1]
-        if keep:
-            rec_x[r], rec_v[r] = y[0], y[1]
-        if use_stats:
-            state_sums(y[0], y[1], x0, v0, k >= tail0, ex2, ex_n, ex_max, ev2, totals)
-        if estimated:  # the estimate before this step's update feeds (7)/(29)
-            inp.v_ff[:, :] = w
-            if keep:
-                rec_w[r] = w
+        tick_inputs(k, every, estimated, y, w, x0, v0, inp.x, inp.v, inp.v_ff, recs, stats)
+        if estimated:
             kernels.disagreement_step(inp.v_ff, v0, pin, indptr, indices, weights, d_buf)
             kernels.cao_ren_step(w, d_buf, lve_step, degree, implicit)  # Cao-Ren estimate
-        else:
-            for i in range(n):
-                inp.v_ff[i, :] = v0
         kernels.disagreement_step(inp.x, x0, pin, indptr, indices, weights, inp.ex)  # bracket of (7)/(29)
         kernels.disagreement_step(inp.v, v0, pin, indptr, indices, weights, inp.evc)  # bracket of (9)/(31)
         drift_into(inp, coeffs, drift, 0, n)
         vr, sliding = protocol_step(kind, inp, start and k == 0, outs, records)
-        dh_hat = outs[1].dh_hat
-        if use_stats:
-            est = kind == THEOREM11 and k >= tail0
-            tick_sums(vr, lo, hi, dh_hat if est else zero, dhs[row], k >= tail0, est, clip_tail, known_tail,
-                      est2, est_n, totals)  # fmt: skip
         saturate(vr, clip, lo, hi, u, 0, n)
         kernels_rk4(y, e, base_stride * row, substeps, hs, u, a, b, bc)  # eq. (19)
-        if keep:
-            rec_vr[r], rec_u[r], rec_s[r] = vr, u, sliding
-            if kind == THEOREM11:
-                rec_dhh[r] = dh_hat
+        tick_outputs(k, every, kind == THEOREM11, vr, u, sliding, outs[1].dh_hat, lo, hi, dhs[row], recs, stats)
         if k % 64 == 63 and outside(y, bound):
             return k + 1  # diverged (NaN fails the comparison too)
     return k1
@@ -220,8 +241,6 @@ def closed_loop_threads(k0, k1, flags, plant, tables, graph, lve, inp, outs, rec
     off, x0s, v0s, dhs = tables
     pin, indptr, indices, weights = graph
     w, d_buf, lve_step, degree, implicit = lve
-    rec_x, rec_v, rec_vr, rec_u, rec_s, rec_dhh, rec_w = recs
-    use_stats, tail0, ex2, ex_n, ex_max, ev2, est2, est_n, clip_tail, known_tail, totals, zero = stats
     st7, _, st11, _, _ = records  # the parameters come flat, in params
     a, b, bc = coeffs
     x, v, ex, evc, v_ff, fx = inp
@@ -232,23 +251,10 @@ def closed_loop_threads(k0, k1, flags, plant, tables, graph, lve, inp, outs, rec
     s11, a11, i11, s12, a12, i12 = o1.s_hat, o1.a_hat, o1.integral, o2.s_hat, o2.a_hat, o2.integral
     vr = c3 if kind == THEOREM11 else c2
     sliding = s3 if kind == THEOREM11 else s2
-    n = x.shape[0]
     for k in range(k0, k1):
-        row, keep, r = k - k0 + off, k % every == 0, k // every
+        row = k - k0 + off
         x0, v0 = x0s[row], v0s[row]
-        x[:, :] = y[0]
-        v[:, :] = y[1]
-        if keep:
-            rec_x[r], rec_v[r] = y[0], y[1]
-        if use_stats:
-            state_sums(y[0], y[1], x0, v0, k >= tail0, ex2, ex_n, ex_max, ev2, totals)
-        if estimated:  # the estimate before this step's update feeds (7)/(29)
-            v_ff[:, :] = w
-            if keep:
-                rec_w[r] = w
-        else:
-            for i in range(n):
-                v_ff[i, :] = v0
+        tick_inputs(k, every, estimated, y, w, x0, v0, x, v, v_ff, recs, stats)
         first = start and k == 0
         base = base_stride * row
         for c in prange(bounds.size - 1):
@@ -258,14 +264,7 @@ def closed_loop_threads(k0, k1, flags, plant, tables, graph, lve, inp, outs, rec
                 zv, s7, a7, i7, zx, ah, s11, a11, i11, s12, a12, i12, params,
                 y, e, base, substeps, hs, a, b, bc, lo, hi, u,
             )  # fmt: skip
-        if use_stats:
-            est = kind == THEOREM11 and k >= tail0
-            tick_sums(vr, lo, hi, d3 if est else zero, dhs[row], k >= tail0, est, clip_tail, known_tail,
-                      est2, est_n, totals)  # fmt: skip
-        if keep:
-            rec_vr[r], rec_u[r], rec_s[r] = vr, u, sliding
-            if kind == THEOREM11:
-                rec_dhh[r] = d3
+        tick_outputs(k, every, kind == THEOREM11, vr, u, sliding, d3, lo, hi, dhs[row], recs, stats)
         if k % 64 == 63 and outside(y, bound):
             return k + 1  # diverged (NaN fails the comparison too)
     return k1
