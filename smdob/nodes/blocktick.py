@@ -111,14 +111,7 @@ def block_tick(node, pack, k: int, now: int, edges, cap: int, plant_present: boo
     pack.load(latest)
     if plant_present:
         edges.note([latest[key] for key in edges.keys], now)
-    steps = 1 if pack.last_k is None else k - pack.last_k
-    lost = max(0, steps - cap)
-    steps -= lost
-    owns, ages = [own], rows.ages(states_age, est_ages)
-    for _ in range(steps - 1):
-        pack.step(node, k, owns, ages, publish=False)
-    pack.step(node, k, owns, ages)
-    pack.last_k = k
+    steps, lost = pack.catch_up(node, k, [own], rows.ages(states_age, est_ages), cap)
     rows.lost += lost
     rows.caught_up += steps - 1
     rows.stepped += steps

@@ -304,17 +304,7 @@ def real_time_tick(node: Node, pack: Pack, k: int, now: int, edges: EdgeTimes, c
         # made the last 0.3 s of every run the p99 (0.22-0.30 s on every edge, at any rate).
         used = None if pack.everyone else pack.keys_used(edges.keys)
         edges.note([latest[key] for key in edges.keys], now, used)
-    # The step objects are fixed-rate: one step is one period.  After a stall the loop
-    # skipped periods; stepping once would leave the observers' clock behind the plant's,
-    # so the skipped periods are stepped too (on the newest samples, up to CATCH_UP_S),
-    # and only the last one publishes.
-    steps = 1 if pack.last_k is None else k - pack.last_k
-    lost = max(0, steps - cap)
-    steps -= lost
-    for _ in range(steps - 1):
-        pack.step(node, k, owns, ages, publish=False)
-    pack.step(node, k, owns, ages)
-    pack.last_k = k
+    steps, lost = pack.catch_up(node, k, owns, ages, cap)
     for r, f in enumerate(fs):
         if pack.active[r]:
             f.lost += lost

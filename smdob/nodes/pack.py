@@ -68,13 +68,14 @@ class Pack:
         self.estimated = est = sc.estimated
         self.timeout = sc.stale.timeout_s
         # the samples by slot: states (own and neighbours'), estimates, the leader's
-        self.state_slot = _slots(key for f in followers for key in (f.own_key, *f.nbr_keys.values()))
-        self.est_slot = _slots(f.est_keys[j] for f in followers for j in f.est_keys if j not in row_of)
         self.leader_key = followers[0].leader_key if any(f.needs_leader for f in followers) else None
-        self.keys = [*self.state_slot, *self.est_slot, *([self.leader_key] if self.leader_key else [])]
         if wire is not None:  # the slots in the blocks' order; the batch reads the blocks' keys
             self.state_slot, self.est_slot = _slots(wire.state_keys), _slots(wire.est_keys)
             self.keys = list(wire.keys)
+        else:
+            self.state_slot = _slots(key for f in followers for key in (f.own_key, *f.nbr_keys.values()))
+            self.est_slot = _slots(f.est_keys[j] for f in followers for j in f.est_keys if j not in row_of)
+            self.keys = [*self.state_slot, *self.est_slot, *([self.leader_key] if self.leader_key else [])]
         self.xs, self.vs = np.zeros((len(self.state_slot), m)), np.zeros((len(self.state_slot), m))
         self.ws = np.zeros((max(1, len(self.est_slot)), m))
         self.x0, self.v0 = np.zeros(m), np.zeros(m)
@@ -226,6 +227,22 @@ class Pack:
                 self.lve.w[r] = states.arrays["v0"] if f.pinned else self.wire.own_velocity(states, r)
                 self.row_started[r] = True
         self.wire.publish_estimates(node, states.tick, states.tick / self.sc.rate_hz, self.lve.w)
+
+    def catch_up(self, node: Publisher, k: int, owns: list, ages: list, cap: int) -> tuple[int, int]:
+        """The periods since the last step, at loop tick k; returns ``(stepped, lost)``.
+
+        The step objects are fixed-rate: one step is one period.  After a stall the loop
+        skipped periods; stepping once would leave the observers' clock behind the plant's,
+        so the skipped periods are stepped too (on the newest samples, up to ``cap`` of them,
+        the rest lost), and only the last one publishes."""
+        steps = 1 if self.last_k is None else k - self.last_k
+        lost = max(0, steps - cap)
+        steps -= lost
+        for _ in range(steps - 1):
+            self.step(node, k, owns, ages, publish=False)
+        self.step(node, k, owns, ages)
+        self.last_k = k
+        return steps, lost
 
     def step(self, node: Publisher, k: int, owns: list, ages: list, publish: bool = True) -> None:
         """One period for the active rows from the samples loaded; publishes their
