@@ -109,26 +109,19 @@ def flows(
             send(name, "plant", keys.group_cmds(run, name))
             for dst in b.est_out:
                 send(name, dst, keys.group_estimates(run, name, dst))
-            for i in b.agents:
-                send(name, "recorder", keys.telemetry(run, i + 1))
-                if "monitor" in procs:
-                    send(name, "monitor", keys.telemetry(run, i + 1))
-        send("plant", "recorder", keys.plant_telemetry(run))
-        if "monitor" in procs:
-            send("plant", "monitor", keys.plant_telemetry(run))
-        return out
-    for i in range(graph.n):
-        ctrl = host[i]
-        for key, kind, agent in subscriptions(graph, estimated, run, i):
-            send(host[agent - 1] if kind == "leader_estimate" else "plant", ctrl, key)
-        send(ctrl, "plant", keys.cmd(run, i + 1))
-        send(ctrl, "recorder", keys.telemetry(run, i + 1))
-    send("plant", "recorder", keys.plant_telemetry(run))
-    if "monitor" in procs:  # read-only: telemetry and states in, nothing out
-        send("plant", "monitor", keys.plant_telemetry(run))
+    else:
         for i in range(graph.n):
-            send("plant", "monitor", keys.state(run, i + 1))
-            send(host[i], "monitor", keys.telemetry(run, i + 1))
+            ctrl = host[i]
+            for key, kind, agent in subscriptions(graph, estimated, run, i):
+                send(host[agent - 1] if kind == "leader_estimate" else "plant", ctrl, key)
+            send(ctrl, "plant", keys.cmd(run, i + 1))
+    # the telemetry, on either wire, to the recorder and to a monitor (read-only: nothing out)
+    for reader in ("recorder", "monitor") if "monitor" in procs else ("recorder",):
+        send("plant", reader, keys.plant_telemetry(run))
+        for i in range(graph.n):
+            send(host[i], reader, keys.telemetry(run, i + 1))
+            if reader == "monitor" and blocks is None:  # the block wire has no per-follower states
+                send("plant", "monitor", keys.state(run, i + 1))
     return out
 
 
