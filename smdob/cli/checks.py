@@ -21,14 +21,22 @@ def watchdog_warning(sc) -> str | None:
     )
 
 
+def refuse_block_wire(option: str, lockstep: bool, network: bool) -> None:
+    """The two runs the block wire cannot serve, refused in one line naming ``option``."""
+    if lockstep:
+        raise ScenarioError(f"{option}: the block wire is for real time (lockstep waits for each follower's key)")
+    if network:
+        raise ScenarioError(f"{option}: a [network] table needs a key per link (each has its own delay line)")
+
+
 def wire_of(args) -> str:
     """``smdob run --wire``: auto is the block wire in real time when a process hosts several
     followers (a key per follower costs each such process a message per neighbour a tick)."""
     wire = getattr(args, "wire", "auto")
     if wire == "auto":
         return "blocks" if not args.lockstep and args.agents_per_process > 1 else "agents"
-    if wire == "blocks" and args.lockstep:
-        raise ScenarioError("--wire blocks: the block wire is for real time (lockstep waits for each follower's key)")
+    if wire == "blocks":
+        refuse_block_wire("--wire blocks", args.lockstep, False)  # [network]: run_networked, before this
     return wire
 
 
@@ -42,10 +50,7 @@ def block_wire(args, sc, agents: list[int] | None) -> dict | None:
 
     if per < 1:
         raise ScenarioError(f"--blocks {per}: expected a number of followers a process, >= 1")
-    if getattr(args, "lockstep", False):
-        raise ScenarioError("--blocks: the block wire is for real time (lockstep waits for each follower's key)")
-    if sc.network is not None:
-        raise ScenarioError("--blocks: a [network] table needs a key per link (each has its own delay line)")
+    refuse_block_wire("--blocks", getattr(args, "lockstep", False), sc.network is not None)
     groups = groups_of(sc.n, per)
     if agents is not None and agents not in groups:
         raise ScenarioError(

@@ -10,7 +10,7 @@ import warnings
 import numpy as np
 
 from ..scenario import ScenarioError, load
-from .checks import block_wire, watchdog_warning, wire_of
+from .checks import block_wire, refuse_block_wire, watchdog_warning, wire_of
 
 
 def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=False, threads="auto") -> int:
@@ -268,8 +268,8 @@ def run_networked(args) -> int:
             "--lockstep: a [network] table needs real time (lockstep waits for every message); "
             "use smdob sim for the impaired network in virtual time"
         )
-    if sc.network is not None and getattr(args, "wire", "auto") == "blocks":
-        raise ScenarioError("--wire blocks: a [network] table needs a key per link (each has its own delay line)")
+    if getattr(args, "wire", "auto") == "blocks":
+        refuse_block_wire("--wire blocks", False, sc.network is not None)  # lockstep: wire_of, at launch
     if sc.network is not None and args.agents_per_process > 1:
         raise ScenarioError(
             "--agents-per-process: a [network] table needs one follower per process (each link has its own delay line)"
