@@ -181,9 +181,11 @@ class Node:
                 return False
         return False
 
-    def handshake_failed(self, report_path) -> int:
-        """Report a start-up that timed out (or was stopped) and return the exit status 3."""
-        self.write_report(report_path, {"error": "handshake timed out", "seen": sorted(self.seen("alive"))})
+    def handshake_failed(self, report_path, extra: dict | None = None) -> int:
+        """Report a start-up that timed out (or was stopped), with ``extra`` (e.g. how far
+        the start got), and return the exit status 3."""
+        report = {"error": "handshake timed out", "seen": sorted(self.seen("alive")), **(extra or {})}
+        self.write_report(report_path, report)
         return 3
 
     def write_report(self, path, report: dict) -> None:

@@ -136,7 +136,7 @@ def run_controllers(
                 return 2
     clock.mark("prepared")
     if not node.handshake(expect, ready_timeout):
-        return node.handshake_failed(report_path)
+        return node.handshake_failed(report_path, {"start_s": clock.marks})
     clock.mark("handshake")
     edges = EdgeTimes(node.inbox.keys)
     usage = ProcessUsage()

@@ -23,6 +23,7 @@ from transport.security import generate
 
 from ..scenario import Scenario
 from ..wiring import block_layout, flows, groups_of
+from . import bytecode
 from .outside import join_info, monitor_view
 from .plan import command_line, plan
 from .progress import RunProgress
@@ -72,6 +73,7 @@ def launch(
     # ASCII only: keys.check_run refuses other letters ("cafe" yes, the accented one not)
     run = f"{''.join(c if c.isascii() and c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(3)}"
     groups = groups_of(sc.n, per_process)
+    bytecode.refresh()  # every process, and a restarted one, then reads the modules compiled
     if wire == "blocks" and (lockstep or external):
         raise ValueError("--wire blocks: needs real time and no --external (an outside agent speaks per follower)")
     blocks = block_layout(sc.graph, sc.estimated, groups) if wire == "blocks" else None

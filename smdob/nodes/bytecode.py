@@ -1,0 +1,38 @@
+"""The project's bytecode, compiled once by the launcher instead of in every process.
+
+Python compiles a module's source at each import unless a current ``.pyc`` of it is cached
+in ``__pycache__``.  An editable install (``pip install -e``) writes none, and where
+``PYTHONDONTWRITEBYTECODE`` is set (it is on these machines) the interpreter never writes
+one either: every process of a run compiled the project's modules from source, 0.10-0.15 s
+of each process's start here (a restarted controller, alone: 0.61 s from exec to its
+handshake without them, 0.46 s with them).  :func:`refresh` writes the missing and stale
+ones (``compileall``, which leaves current files alone: a few ms when nothing changed)
+before the run's processes start, which then only read them.  A read-only install (a
+wheel, whose installer compiled it already) is left as it is.
+"""
+
+from __future__ import annotations
+
+import compileall
+import importlib.util
+
+PACKAGES = ("controller", "plant_sim", "transport", "smdob")
+
+
+def package_dirs() -> list[str]:
+    """The folders of the project's packages, wherever they are installed."""
+    dirs = []
+    for name in PACKAGES:
+        spec = importlib.util.find_spec(name)
+        if spec is not None and spec.submodule_search_locations:
+            dirs.extend(spec.submodule_search_locations)
+    return dirs
+
+
+def refresh() -> bool:
+    """Compile the project's missing or stale ``.pyc`` files; False when some could not be
+    written (a read-only folder), which only costs those modules' compile at import."""
+    ok = True
+    for folder in package_dirs():
+        ok = compileall.compile_dir(folder, quiet=2) and ok
+    return ok
