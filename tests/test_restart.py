@@ -215,3 +215,15 @@ def test_numbas_first_load_anywhere_leaves_scipy_linalg_unimported_and_importabl
     r = subprocess.run([sys.executable, "-c", code, str(PAPER)], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["False", "True", "0.5"], r.stdout
+
+
+def test_the_restart_bench_gives_each_start_phase_its_own_length():
+    from smdob.bench.restart import phase_medians
+
+    marks = [
+        {"imports": 0.4, "session": 0.5, "first_command": 0.6},
+        {"imports": 0.6, "session": 0.9, "first_command": 1.0},
+        {"imports": 0.5, "session": 0.6},  # a start that stopped at its handshake
+    ]
+    said = phase_medians(marks)
+    assert said == "imports 0.500 (0.600), session 0.100 (0.300), first command 0.100 (0.100)", said

@@ -39,7 +39,9 @@ def _virtual(sc, back_s: float, mode: str, displace: float = 0.0) -> dict:
     r = simulate_restart(sc, AGENT, KILL_S, back_s, mode, displace=displace)
     t, e = r["t"], r["error"]
     out = recovery(r)
-    out["tail_max"] = float(np.nanmax(e[t >= t[-1] - 2.0]))
+    tail = e[t >= t[-1] - 2.0]
+    # a run that diverged stopped early: its tail is NaN, and its largest error unbounded
+    out["tail_max"] = float(np.nanmax(tail)) if np.isfinite(tail).any() else float("inf")
     return out
 
 
@@ -104,6 +106,7 @@ def _run(scenario, rate: float, seconds: float, out: pathlib.Path, faults: list[
     if again.exists():
         rep = json.loads(again.read_text())
         row["first_command_s"] = rep["start_s"].get("first_command")
+        row["start_s"] = rep["start_s"]
         row["resumed_from_tick"] = rep.get("resumed_from_tick")
     return row
 
@@ -165,4 +168,19 @@ def run_restart_bench(scenario, rate: float = 1000.0, runs: int = 10, seconds: f
     if starts:
         print(f"  exec to first command: median {statistics.median(starts):.2f} s of {len(starts)} "
               f"(min {min(starts):.2f}, max {max(starts):.2f}; target 0.5 s)")  # fmt: skip
+        print(f"  its phases, median (max) s: {phase_medians([r['start_s'] for r in real if r.get('start_s')])}")
     return 0
+
+
+def phase_medians(marks: list[dict]) -> str:
+    """Each start-up phase's length (from the previous phase's end; the first from exec),
+    median and largest over the runs that reached it: ``"imports 0.450 (0.510), ..."``."""
+    lengths: dict[str, list[float]] = {}
+    for m in marks:
+        last = 0.0
+        for phase, end in m.items():
+            lengths.setdefault(phase, []).append(end - last)
+            last = end
+    return ", ".join(
+        f"{phase.replace('_', ' ')} {statistics.median(v):.3f} ({max(v):.3f})" for phase, v in lengths.items()
+    )
