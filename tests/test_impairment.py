@@ -153,3 +153,79 @@ def test_changing_the_loss_rate_keeps_the_delays():
     assert np.isnan(low).sum() < np.isnan(high).sum() and both.sum() > 1000
     assert np.array_equal(low[both], high[both])
     assert np.isnan(high[np.isnan(low)]).all()  # what the low rate lost, the high one lost too
+
+
+def _every_number_drawn(model: ChannelModel, seed: int, times: np.ndarray):
+    """Arrivals as the channels' stream lays them out, every number drawn whether the model
+    uses it or not: per block of 4096 messages the four uniforms (loss, the chain's move and
+    its state's loss, copy), then the two delays (jitter noise: uniform on [-1, 1] or normal)."""
+    rng, n, bad = np.random.default_rng(seed), 4096, False
+    lost, d1, d2, dup = [], [], [], []
+    for _ in range(-(-times.size // n)):
+        u_loss, u_move, u_state, u_dup = (rng.random(n) for _ in range(4))
+        noise = [rng.uniform(-1.0, 1.0, n) if model.jitter == "uniform" else rng.standard_normal(n) for _ in "12"]
+        block = u_loss < model.loss
+        if model.burst is not None:
+            b = model.burst
+            for i in range(n):
+                bad = (u_move[i] >= b.r) if bad else (u_move[i] < b.p)
+                block[i] |= u_state[i] < (b.loss_bad if bad else b.loss_good)
+        lost.append(block)
+        dup.append(u_dup < model.duplicate)
+        d1.append(np.maximum(0.0, model.delay_s + model.jitter_s * noise[0]))
+        d2.append(np.maximum(0.0, model.delay_s + model.jitter_s * noise[1]))
+    k = times.size
+    lost, dup, d1, d2 = (np.concatenate(a)[:k] for a in (lost, dup, d1, d2))
+    a1 = np.where(lost, np.nan, times + d1)
+    a2 = np.where(lost | ~dup, np.nan, times + d2)
+    if not model.reorder:  # each arrival no earlier than any before it, first then copy
+        last = -math.inf
+        for i in range(k):
+            for a in (a1, a2):
+                if not math.isnan(a[i]):
+                    a[i] = last = max(a[i], last)
+    return a1, a2
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.sampled_from([0.0, 0.25]),
+    st.sampled_from([0.0, 0.2]),
+    st.sampled_from([0.0, 0.003]),
+    st.sampled_from(["uniform", "normal"]),
+    st.booleans(),
+    st.booleans(),
+)
+def test_numbers_a_model_does_not_use_are_skipped_without_changing_a_decision(
+    seed, loss, dup, jitter, kind, bursty, reorder
+):
+    """A channel skips (advances its generator past) the numbers its model has no use for;
+    its decisions are still those of drawing them all, over more than one block."""
+    burst = GilbertElliott(0.05, 0.4) if bursty else None
+    model = ChannelModel(
+        delay_s=0.004, jitter_s=jitter, jitter=kind, loss=loss, duplicate=dup, reorder=reorder, burst=burst
+    )
+    times = np.arange(9000) * 1e-3
+    first, copy = Channel("e", model, seed).schedule(times)
+    want_first, want_copy = _every_number_drawn(model, seed, times)
+    assert np.array_equal(first, want_first, equal_nan=True)
+    assert np.array_equal(copy, want_copy, equal_nan=True)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 300), st.booleans(), st.floats(-1.0, 1.0))
+def test_the_compiled_arrivals_are_the_interpreted_ones(seed, n, reorder, last):
+    """The virtual network's arrivals compiled, as written (interpreted) and in array
+    operations (``SMDOB_KERNELS=interpreted``) agree bit for bit."""
+    from transport.impairment import _arrivals_loop, _arrivals_numpy, _kernel
+
+    rng = np.random.default_rng(seed)
+    times = np.cumsum(rng.random(n) * 1e-3)
+    lost, dup = rng.random(n) < 0.3, rng.random(n) < 0.3
+    d1, d2 = rng.random(n) * 0.01, rng.random(n) * 0.01
+    want = _arrivals_numpy(times, lost, d1, d2, dup, last, reorder)
+    for fn in (_kernel(_arrivals_loop), _arrivals_loop):
+        got = fn(times, lost, d1, d2, dup, last, reorder)
+        assert np.array_equal(got[0], want[0], equal_nan=True) and np.array_equal(got[1], want[1], equal_nan=True)
+        assert got[2] == want[2]

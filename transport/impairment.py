@@ -115,20 +115,63 @@ def _gilbert_elliott_loop(u_move, u_loss, p, r, loss_good, loss_bad, bad):  # pr
     return lost, bad
 
 
-_compiled = []
+def _arrivals_loop(times, lost, d1, d2, dup, last, reorder):  # pragma: no cover - compiled
+    """Arrivals of messages sent at ``times`` (NaN: lost; the copy's also when none) and the
+    latest arrival.  Without ``reorder`` each is no earlier than any before it (a message
+    first, then its copy), from ``last`` on: :func:`_arrivals_numpy` in one pass."""
+    n = times.size
+    a1, a2 = np.empty(n), np.empty(n)
+    for i in range(n):
+        if lost[i]:
+            a1[i] = a2[i] = np.nan
+            continue
+        a1[i] = times[i] + d1[i]
+        a2[i] = times[i] + d2[i] if dup[i] else np.nan
+        if not reorder:
+            last = max(last, a1[i])
+            a1[i] = last
+            if dup[i]:
+                last = max(last, a2[i])
+                a2[i] = last
+    return a1, a2, last
 
 
-def _gilbert_elliott(*args):
-    """:func:`_gilbert_elliott_loop` compiled at its first call: numba is imported only by a
-    process that draws Gilbert-Elliott losses (a controller's start does without it)."""
-    if not _compiled:
-        if os.environ.get("SMDOB_KERNELS") == "interpreted":  # as controller.jit: no numba
-            _compiled.append(_gilbert_elliott_loop)
+def _arrivals_numpy(times, lost, d1, d2, dup, last, reorder):
+    """:func:`_arrivals_loop` in array operations: the interpreted kernels' version."""
+    a1 = np.where(lost, np.nan, times + d1)
+    a2 = np.where(lost | ~dup, np.nan, times + d2)
+    if not reorder:  # nothing overtakes what was sent before
+        both = np.empty(2 * times.size + 1)
+        both[0] = last
+        both[1::2], both[2::2] = a1, a2
+        run = np.fmax.accumulate(both)  # the latest arrival so far, NaN skipped
+        a1 = np.where(np.isnan(a1), np.nan, run[1::2])
+        a2 = np.where(np.isnan(a2), np.nan, run[2::2])
+        last = float(run[-1])
+    return a1, a2, last
+
+
+_compiled: dict = {}
+
+
+def _kernel(loop, interpreted=None):
+    """``loop`` compiled at its first use: numba is imported only by a process that needs it
+    (a controller's start does without it).  With ``SMDOB_KERNELS=interpreted`` (as
+    controller.jit: no numba), ``interpreted`` if given (an array version), else ``loop``."""
+    fn = _compiled.get(loop)
+    if fn is None:
+        if os.environ.get("SMDOB_KERNELS") == "interpreted":
+            fn = interpreted or loop
         else:
             import numba
 
-            _compiled.append(numba.njit(cache=True)(_gilbert_elliott_loop))
-    return _compiled[0](*args)
+            fn = numba.njit(cache=True)(loop)
+        _compiled[loop] = fn
+    return fn
+
+
+def _gilbert_elliott(*args):
+    return _kernel(_gilbert_elliott_loop)(*args)
 
 
 class Channel:
@@ -165,19 +208,47 @@ class Channel:
         self._one: list[tuple] = []  # messages sent one at a time, not yet in the log arrays
 
     # -- decisions ---------------------------------------------------------------------
-    def _jitter(self, n: int) -> np.ndarray:
+    def _uniforms(self, n: int, used: bool) -> np.ndarray | None:
+        """``n`` numbers of [0, 1), or, when the model has no use for them, None and the
+        stream moved past them: a double is one draw of the generator, so what is drawn
+        next is the same either way (and so is every decision, whatever the parameters)."""
+        if used:
+            return self._rng.random(n)
+        self._rng.bit_generator.advance(n)
+        return None
+
+    def _jitter(self, n: int, used: bool = True) -> np.ndarray | None:
+        """``n`` delays: the delay plus the jitter's noise, truncated at zero; None when not
+        ``used``.  A uniform noise is one draw a number and is skipped when unused or
+        multiplied by zero; a normal one takes a varying number of draws, so it is drawn
+        whatever its use, to keep the stream where the next numbers expect it."""
         m = self.model
-        noise = self._rng.uniform(-1.0, 1.0, n) if m.jitter == "uniform" else self._rng.standard_normal(n)
+        if m.jitter == "uniform":
+            if not used or m.jitter_s == 0:
+                self._rng.bit_generator.advance(n)
+                return np.full(n, m.delay_s) if used else None  # delay + 0 * noise, exactly
+            noise = self._rng.uniform(-1.0, 1.0, n)
+        else:
+            noise = self._rng.standard_normal(n)
+            if not used:
+                return None
         return np.maximum(0.0, m.delay_s + m.jitter_s * noise)  # truncated at zero
 
     def _draw(self, need: int) -> None:
         """Make sure decisions exist for the first ``need`` messages."""
         while self._drawn < need:
+            # six numbers a message, in blocks, in this order, drawn or skipped (_uniforms)
             n, m = _BLOCK, self.model
-            u_loss, u_move, u_state, u_dup = (self._rng.random(n) for _ in range(4))
-            d1, d2 = self._jitter(n), self._jitter(n)
-            lost = u_loss < m.loss
-            if m.burst is not None:
+            bursty, dup = m.burst is not None, m.duplicate > 0
+            u_loss = self._uniforms(n, m.loss > 0)
+            u_move, u_state = self._uniforms(n, bursty), self._uniforms(n, bursty)
+            u_dup = self._uniforms(n, dup)
+            d1 = self._jitter(n)
+            d2 = self._jitter(n, dup)
+            if d2 is None:  # no copies: a copy's delay is never read
+                d2 = d1
+            lost = u_loss < m.loss if u_loss is not None else np.zeros(n, dtype=bool)
+            if bursty:
                 b = m.burst
                 burst, self._bad = _gilbert_elliott(u_move, u_state, b.p, b.r, b.loss_good, b.loss_bad, self._bad)
                 lost |= burst
@@ -185,7 +256,7 @@ class Channel:
             self._lost = np.concatenate([self._lost[keep], lost])
             self._d1 = np.concatenate([self._d1[keep], d1])
             self._d2 = np.concatenate([self._d2[keep], d2])
-            self._dup = np.concatenate([self._dup[keep], u_dup < m.duplicate])
+            self._dup = np.concatenate([self._dup[keep], u_dup < m.duplicate if dup else np.zeros(n, dtype=bool)])
             self._offset = self._used
             self._drawn += n
 
@@ -194,18 +265,11 @@ class Channel:
         self._draw(self._used + n)
         lo = self._used - self._offset
         sel = slice(lo, lo + n)
-        a1 = np.where(self._lost[sel], np.nan, times + self._d1[sel])
-        a2 = np.where(self._lost[sel] | ~self._dup[sel], np.nan, times + self._d2[sel])
-        last = self._last_arrival
-        if not self.model.reorder:  # nothing overtakes what was sent before
-            both = np.empty(2 * n + 1)
-            both[0] = last
-            both[1::2], both[2::2] = a1, a2
-            run = np.fmax.accumulate(both)  # the latest arrival so far, NaN skipped
-            a1 = np.where(np.isnan(a1), np.nan, run[1::2])
-            a2 = np.where(np.isnan(a2), np.nan, run[2::2])
-            last = float(run[-1])
-        return a1, a2, last
+        arrivals = _kernel(_arrivals_loop, _arrivals_numpy)
+        a1, a2, last = arrivals(
+            times, self._lost[sel], self._d1[sel], self._d2[sel], self._dup[sel], self._last_arrival, self.model.reorder
+        )
+        return a1, a2, float(last)
 
     def preview(self, times) -> tuple[np.ndarray, np.ndarray]:
         """What :meth:`schedule` would return for ``times``, without sending anything."""
@@ -293,15 +357,16 @@ class Channel:
         lost = int(np.isnan(tab["arrives"]).sum())
         d = np.concatenate([tab["arrives"] - tab["sent"], tab["copy_arrives"] - tab["sent"]])
         d = d[~np.isnan(d)]
-        q = lambda p: float(np.percentile(d, p)) if d.size else None
+        # the three quantiles from one partition (the same numbers as three calls, in 2/3 the time)
+        p50, p99, top = (float(q) for q in np.percentile(d, [50, 99, 100])) if d.size else (None,) * 3
         return {
             "sent": sent,
             "lost": lost,
             "loss_rate": lost / sent if sent else None,
             "duplicated": int((~np.isnan(tab["copy_arrives"])).sum()),
-            "delay_p50_s": q(50),
-            "delay_p99_s": q(99),
-            "delay_max_s": q(100),
+            "delay_p50_s": p50,
+            "delay_p99_s": p99,
+            "delay_max_s": top,
         }
 
 
