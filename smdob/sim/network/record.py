@@ -39,11 +39,8 @@ def report(sc: Scenario, record: dict) -> dict:
         if lk.name in record["age_s"]:
             a = record["age_s"][lk.name][:k]
             a = a[record["active"][:k, lk.receiver] & ~np.isnan(a)]
-            entry["age_used_s"] = (
-                {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
-                if a.size
-                else None
-            )
+            p50, p99 = np.percentile(a, [50, 99]) if a.size else (None, None)  # one partition
+            entry["age_used_s"] = {"p50": float(p50), "p99": float(p99), "max": float(a.max())} if a.size else None
             entry["stale_fraction"] = float((a > record["timeout_s"]).mean()) if a.size else None
         out_links[lk.name] = entry
     followers = {
