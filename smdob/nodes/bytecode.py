@@ -7,7 +7,7 @@ one either: every process of a run compiled the project's modules from source, 0
 of each process's start here (a restarted controller, alone: 0.61 s from exec to its
 handshake without them, 0.46 s with them).  :func:`refresh` writes the missing and stale
 ones (``compileall``, which leaves current files alone: a few ms when nothing changed)
-before the run's processes start, which then only read them.  A read-only install (a
+before the processes of a run (and a sweep's pool workers) start, which then only read them.  A read-only install (a
 wheel, whose installer compiled it already) is left as it is.
 """
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..results.metrics import summarize
 from ..scenario import load_text
+from ..nodes import bytecode
 from ..sim.network import report, simulate_network
 from .grid import SUMMARY_KEYS, Point, channel_prefixes, point_overrides
 
@@ -111,6 +112,7 @@ class Runner:
         self.channels, self.jobs = channels, jobs
         if jobs > 1:
             ctx = multiprocessing.get_context("spawn")  # no zenoh or numba state crosses a fork
+            bytecode.refresh()  # the spawned workers then read the project's modules compiled
             self.pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker, initargs=(path, overrides))
         else:
             self.pool = None
