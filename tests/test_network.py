@@ -18,6 +18,7 @@ import time
 import numpy as np
 import pytest
 
+from smdob.nodes.launcher import RUN_NICE
 from smdob.nodes.pack import in_process
 from smdob.results.metrics import summarize
 from smdob.scenario import load
@@ -528,6 +529,9 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     assert dh_hat[after] != 0.0  # a fresh start's first unmatched estimate is exactly 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["stable"], summary
+    # it started ahead of the running processes and joined them at its first command
+    first = json.loads((tmp_path / "reports" / "controller-1.json").read_text())["niceness"]
+    assert first["at_start"] == first["now"] == again["niceness"]["now"] == again["niceness"]["at_start"] + RUN_NICE
 
 
 def test_a_restarted_plant_is_noticed_and_nothing_winds_up(tmp_path):

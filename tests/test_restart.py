@@ -3,6 +3,7 @@ refuses snapshots that are not its own, and can run its kernels without numba.""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -227,3 +228,25 @@ def test_the_restart_bench_gives_each_start_phase_its_own_length():
     ]
     said = phase_medians(marks)
     assert said == "imports 0.500 (0.600), session 0.100 (0.300), first command 0.100 (0.100)", said
+
+
+def test_a_restarted_process_steps_down_every_thread_once():
+    """A restarted controller starts ahead of the run's processes and steps down at its first
+    command (``StartClock.started``).  Linux keeps a niceness per thread: the step must reach
+    the threads started before it (zenoh's).  In a child, so that pytest keeps its priority."""
+    code = (
+        "import json, os, threading\n"
+        "from transport.usage import StartClock\n"
+        "clock = StartClock(3)\n"
+        "go = threading.Event(); t = threading.Thread(target=go.wait); t.start()\n"
+        "tids = [int(x) for x in os.listdir('/proc/self/task')]\n"
+        "nice = lambda: [os.getpriority(os.PRIO_PROCESS, x) for x in tids]\n"
+        "before = nice(); clock.started(); clock.started(); after = nice(); go.set()\n"
+        "print(json.dumps([before, after, clock.niceness()]))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.returncode == 0, r.stderr
+    before, after, said = json.loads(r.stdout)
+    assert len(before) >= 2 and len(set(before)) == 1, before  # the main thread and the one started
+    assert after == [min(19, n + 3) for n in before]
+    assert said == {"at_start": before[0], "now": after[0]}

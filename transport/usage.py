@@ -59,13 +59,48 @@ def process_age_s() -> float | None:
 
 class StartClock:
     """When a process's start-up phases ended, in seconds since its exec (``marks``);
-    ``mark`` costs a clock read, so the first command's mark can sit on the hot path."""
+    ``mark`` costs a clock read, so the first command's mark can sit on the hot path.
+    ``step_down``: what :meth:`started` adds to the process's niceness."""
 
-    def __init__(self):
+    def __init__(self, step_down: int = 0):
         age = process_age_s()
         self.exec_wall = time.time() - (age if age is not None else 0.0)
         self.marks: dict[str, float] = {}
+        self.step_down = step_down
+        self.nice_at_start = _niceness()
+
+    def niceness(self) -> dict:
+        """The main thread's niceness when the clock started and now (None: unknown)."""
+        return {"at_start": self.nice_at_start, "now": _niceness()}
+
+    def started(self) -> None:
+        """The start is over: step down by ``step_down`` (once)."""
+        if self.step_down:
+            lower_priority(self.step_down)
+            self.step_down = 0
 
     def mark(self, phase: str) -> None:
         if phase not in self.marks:
             self.marks[phase] = round(time.time() - self.exec_wall, 4)
+
+
+def _niceness() -> int | None:
+    try:
+        return os.getpriority(os.PRIO_PROCESS, 0)  # Linux: the calling thread's
+    except OSError:
+        return None
+
+
+def lower_priority(by: int) -> None:
+    """Add ``by`` to the niceness of every thread of this process.  Linux keeps a niceness
+    per thread, so ``os.nice`` would leave the threads zenoh started before; raising one's
+    own niceness needs no privilege.  Threads that end meanwhile are skipped."""
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except (OSError, ValueError):
+        tids = [0]  # no /proc: this thread only
+    for tid in tids:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + by))
+        except OSError:
+            pass

@@ -257,6 +257,14 @@ def _add_processes(sub) -> None:
             q.add_argument(
                 "--resume", help="resume from this snapshot (if it exists): same run, followers and scenario only"
             )
+            q.add_argument(
+                "--nice-after-start",
+                type=int,
+                default=0,
+                metavar="N",
+                help="add N to every thread's niceness once the first commands are out (a restarted "
+                "controller starts ahead of the running processes, then joins them)",
+            )
         if role == "recorder":
             q.add_argument("--output", required=True, help="recording file to append to")
 

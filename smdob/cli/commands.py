@@ -135,7 +135,7 @@ def agents_per_process(value, n: int, cores: int) -> int:
 def run_process(args) -> int:
     from transport.usage import StartClock
 
-    clock = StartClock()  # its first mark: the interpreter and the imports so far
+    clock = StartClock(getattr(args, "nice_after_start", 0))  # its first mark: the interpreter and the imports so far
     clock.mark("imports")
     import zenoh
 

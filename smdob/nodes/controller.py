@@ -174,6 +174,7 @@ def run_controllers(
             },
             "plant_outages": plant_outages,
             "start_s": clock.marks,  # seconds from exec to the end of each start-up phase
+            "niceness": clock.niceness(),  # a restarted controller's: the launcher's, then the run's
             "resumed_from_tick": None if resumed is None else resumed["tick"],
             "subscribed": node.inbox.keys,
             "edges": edges.report(),
@@ -251,6 +252,7 @@ def _real_time_loop(
         node.flush()
         if starting and pack.tick >= 0:  # the first commands are out (a resumed batch has "stepped")
             clock.mark("first_command")
+            clock.started()  # a restarted controller steps down to the run's priority
             starting = False
         if writer is not None and k >= next_snapshot and pack.last_k == k:  # stepped this tick
             writer.put(controller_snapshot(node.run, agents, digest, pack.tick, pack.state()))

@@ -29,6 +29,13 @@ from .plan import command_line, plan
 from .progress import RunProgress
 
 STOP_GRACE_S = 1.5
+# The run's processes run this much nicer than the launcher; a restarted controller starts at
+# the launcher's priority and steps down to theirs at its first command.  On a host whose
+# cores the running processes fill, the new process otherwise starts on what they leave: at
+# 1 kHz on 2 cores its imports took 1.1 s against 0.4 s alone, 0.64 s at +5 and 0.47 s at +10
+# (smdob bench --restart).  The price: a program started beside a run at the default
+# priority goes ahead of the run's processes (none needs privileges; a negative one would).
+RUN_NICE = 10
 
 
 def _die_with_parent():  # Linux: a child gets SIGTERM when the launcher dies
@@ -38,13 +45,19 @@ def _die_with_parent():  # Linux: a child gets SIGTERM when the launcher dies
         pass
 
 
-def spawn_logged(argv: list[str], log_path, env: dict | None = None) -> subprocess.Popen:
+def spawn_logged(argv: list[str], log_path, env: dict | None = None, nice: int = 0) -> subprocess.Popen:
     """A fresh interpreter (never a fork: zenoh sessions are not fork-safe) writing to
     ``log_path``, unbuffered and without colour codes, that gets SIGTERM if we die
-    (``env``: more environment variables)."""
+    (``env``: more environment variables; ``nice``: added to its niceness)."""
+
+    def prepare():
+        _die_with_parent()
+        if nice:
+            os.nice(nice)
+
     with open(log_path, "w") as log:
         return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                preexec_fn=_die_with_parent,
+                                preexec_fn=prepare,
                                 env={**os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1", **(env or {})},
                                 )  # fmt: skip
 
@@ -174,7 +187,7 @@ class Supervisor:
                     continue  # an outside process joins as it
                 # the recorder runs no control law: without numba its start costs 0.5 s less CPU
                 env = {"SMDOB_KERNELS": "interpreted"} if spec["role"] == "recorder" else None
-                self.spawn(name, self.argvs[name], env=env)
+                self.spawn(name, self.argvs[name], env=env, nice=RUN_NICE)
                 spec["pid"] = self.procs[name].pid
             write_json(self.out_dir / "run.json", self.info)
             failed = self.watch()
@@ -201,8 +214,8 @@ class Supervisor:
     def _on_signal(self, signum, frame):
         self.asked = True
 
-    def spawn(self, name: str, argv: list[str], suffix: str = "", env: dict | None = None) -> None:
-        self.procs[name] = spawn_logged(argv, self.out_dir / "logs" / f"{name}{suffix}.log", env)
+    def spawn(self, name: str, argv: list[str], suffix: str = "", env: dict | None = None, nice: int = 0) -> None:
+        self.procs[name] = spawn_logged(argv, self.out_dir / "logs" / f"{name}{suffix}.log", env, nice)
 
     def inject(self, action: str, name: str) -> None:
         p = self.procs[name]
@@ -221,12 +234,14 @@ class Supervisor:
             argv[at] = str(self.out_dir / "reports" / f"{name}{suffix}.json")
             if name == "plant":
                 argv += ["--resume", str(self.out_dir / "state" / "plant-snapshot.bin")]
-            env = None
+            env, nice = None, RUN_NICE
             if name != "plant" and name != "recorder":  # a controller: bridged or from scratch,
                 if self.info.get("restart_from") == "snapshot":  # with its kernels compiled or not
                     argv += ["--resume", argv[argv.index("--snapshot") + 1]]
                 env = {"SMDOB_KERNELS": self.info.get("restart_kernels", "compiled")}
-            self.spawn(name, argv, suffix, env)
+                argv += ["--nice-after-start", str(RUN_NICE)]  # ahead of the others until it commands
+                nice = 0
+            self.spawn(name, argv, suffix, env, nice)
             self.faulted.discard(name)
             self.info["processes"][name].setdefault("restarts", []).append(self.procs[name].pid)
         self.fault_log.append({"action": action, "process": name, "wall_time": time.time()})

@@ -13,9 +13,9 @@ from dataclasses import asdict
 
 import numpy as np
 
+from ..nodes import bytecode
 from ..results.metrics import summarize
 from ..scenario import load_text
-from ..nodes import bytecode
 from ..sim.network import report, simulate_network
 from .grid import SUMMARY_KEYS, Point, channel_prefixes, point_overrides
 
