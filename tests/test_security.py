@@ -46,7 +46,7 @@ def test_open_waits_at_most_the_short_scouting_delay_unless_a_configuration_says
     file that sets its own delay keeps it."""
     from transport.session import OPEN_DELAY_MS
 
-    assert json.loads(make_config(["tcp/127.0.0.1:7447"], []).get_json("scouting/delay")) == OPEN_DELAY_MS == 50
+    assert json.loads(make_config(["tcp/127.0.0.1:7447"], []).get_json("scouting/delay")) == OPEN_DELAY_MS == 10
     own = tmp_path / "zenoh.json5"
     own.write_text('{ mode: "peer", scouting: { delay: 300, multicast: { enabled: false } } }')
     assert json.loads(make_config([], [], str(own)).get_json("scouting/delay")) == 300

@@ -52,8 +52,10 @@ CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_f
 # after ``scouting/delay`` (500 ms by default).  A peer told of by gossip that is not
 # there (a killed process, a process not up yet) makes it wait the whole delay: 0.52 s of a
 # restarted controller's 0.8-1.4 s start in 2 of 3 runs, and most processes' first open.
-# The nodes wait for their peers themselves (the ready handshake), so open need not.
-OPEN_DELAY_MS = 50
+# The nodes wait for their peers themselves (the ready handshake), so open need not: at 50 ms
+# a restarted controller's session phase still took 64-72 ms (it waited the delay out), at
+# 10 ms 28 ms (median of 5, smdob bench --restart).
+OPEN_DELAY_MS = 10
 
 
 def make_config(listen: list[str] = (), connect: list[str] = (), config_file: str | None = None) -> zenoh.Config:
