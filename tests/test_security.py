@@ -52,4 +52,4 @@ def test_open_waits_at_most_the_short_scouting_delay_unless_a_configuration_says
     assert json.loads(make_config([], [], str(own)).get_json("scouting/delay")) == 300
     plain = tmp_path / "plain.json5"
     plain.write_text('{ mode: "peer" }')
-    assert json.loads(make_config([], [], str(plain)).get_json("scouting/delay")) == 50
+    assert json.loads(make_config([], [], str(plain)).get_json("scouting/delay")) == OPEN_DELAY_MS
