@@ -487,7 +487,7 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     (at most 0.1 s of run old), with interpreted kernels (no numba), and bridges it: its
     leader-velocity estimate goes on from where it was, and its unmatched estimate is not
     the zero of a fresh start.  How far the follower is knocked out depends on how long
-    the new process takes to start (1.0-1.8 s at RT_HZ beside five busy processes here):
+    the new process takes to start (0.5-0.8 s at RT_HZ beside five busy processes here):
     ``smdob bench --restart`` measures it; here the run must stay stable."""
     r = _smdob(
         "run",

@@ -6,7 +6,7 @@
    controllers' own code (median of 2), and against ``smdob sim`` without a network.
 2. The 60-run grid of the issue (delays 0, 5, 10, 20, 50 ms x drop rates 0, 0.1, 0.2,
    0.4 x 3 seeds, 30 s each) on ``jobs`` worker processes, as ``smdob sweep`` runs it:
-   wall time and runs per second (target: within 2 minutes).
+   wall time and runs per second (targets: within 2 minutes, issue 4; within 10 s, issue 12).
 """
 
 from __future__ import annotations
@@ -68,6 +68,6 @@ def run_sweep_bench(paper_path, repeat: int = 3, quick: bool = False, jobs: int 
         wall = time.perf_counter() - t0
     print(
         f"\n2. the 60-run grid on {jobs} processes: {wall:.1f} s, including the workers' start "
-        f"({60 / wall:.2f} runs/s; target: 60 runs within 120 s)"
+        f"({60 / wall:.2f} runs/s; targets: within 120 s, issue 4, and within 10 s, issue 12)"
     )
     return 0
