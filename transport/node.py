@@ -11,7 +11,7 @@ which each declared after its subscriptions.
 from __future__ import annotations
 
 import json
-import secrets
+import os
 import signal
 import threading
 import time
@@ -32,7 +32,9 @@ class Node:
 
     def __init__(self, names, run: str, listen=(), connect=(), config_file=None, mode: str = "poll"):
         self.names = [names] if isinstance(names, str) else list(names)
-        self.origin = secrets.randbits(31) + 1  # this process's lifetime, in every message
+        # this process's lifetime, in every message: 31 random bits (os.urandom, as the secrets
+        # module would, without its 9 ms import), plus one
+        self.origin = (int.from_bytes(os.urandom(4), "little") & 0x7FFFFFFF) + 1
         self.name, self.run = "+".join(self.names), keys.check_run(run)
         self.stop = threading.Event()
         self.session = open_session(listen, connect, config_file)

@@ -40,7 +40,6 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import secrets
 
 from . import keys
 
@@ -127,6 +126,8 @@ def acl(run: str, name: str, peers: dict[str, dict[str, set]], zids: dict[str, s
 
 def _zid() -> str:
     """A random zenoh id: 16 bytes in hex, no leading zero (zenoh refuses those)."""
+    import secrets  # the launcher's: a node process imports this module for LOG_FILTER only
+
     return f"{secrets.randbelow(15) + 1:x}" + secrets.token_hex(16)[1:]
 
 
@@ -170,6 +171,8 @@ def generate(
     sec = out_dir / "security"
     sec.mkdir(parents=True, exist_ok=True)
     os.chmod(sec, 0o700)
+    import secrets
+
     passwords = {name: secrets.token_hex(16) for name in procs}
     zids = {name: _zid() for name in procs}
     credentials = sec / "credentials.txt"

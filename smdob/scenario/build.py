@@ -13,7 +13,6 @@ from __future__ import annotations
 import copy
 import json
 import re
-import tomllib
 import warnings
 from pathlib import Path
 
@@ -261,6 +260,8 @@ def build_plant(sc: Scenario) -> Plant:
 
 def parse_value(text: str):
     """A ``--set`` value: TOML if it parses, else the bare text as a string."""
+    import tomllib
+
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
@@ -298,12 +299,18 @@ def load(path: str | Path, overrides: list[str] = ()) -> Scenario:
 def load_text(text: str, suffix: str, overrides: list[str] = (), name: str = "scenario") -> Scenario:
     """A scenario from a file's text (``suffix`` ``.json`` or TOML otherwise): what a sweep
     sends a worker on another machine, which need not have the file."""
-    try:
-        raw = json.loads(text) if suffix == ".json" else tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{name}: not valid TOML: {exc}") from None
-    except json.JSONDecodeError as exc:
-        raise ScenarioError(f"{name}: not valid JSON: {exc}") from None
+    if suffix == ".json":  # the run's scenario.json, which every process of a run loads
+        try:
+            raw = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ScenarioError(f"{name}: not valid JSON: {exc}") from None
+    else:
+        import tomllib  # here, not at the top: a process's start does without its 10 ms import
+
+        try:
+            raw = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioError(f"{name}: not valid TOML: {exc}") from None
     for assignment in overrides:
         apply_set(raw, assignment)
     return build(raw)
