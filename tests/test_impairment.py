@@ -187,30 +187,38 @@ def _every_number_drawn(model: ChannelModel, seed: int, times: np.ndarray):
     return a1, a2
 
 
-@settings(max_examples=40, deadline=None)
-@given(
-    st.integers(0, 2**32 - 1),
-    st.sampled_from([0.0, 0.25]),
-    st.sampled_from([0.0, 0.2]),
-    st.sampled_from([0.0, 0.003]),
-    st.sampled_from(["uniform", "normal"]),
-    st.booleans(),
-    st.booleans(),
-)
-def test_numbers_a_model_does_not_use_are_skipped_without_changing_a_decision(
-    seed, loss, dup, jitter, kind, bursty, reorder
-):
+MIXES = [
+    (loss, dup, jitter, kind, bursty, reorder)
+    for loss in (0.0, 0.25)
+    for dup in (0.0, 0.2)
+    for jitter in (0.0, 0.003)
+    for kind in ("uniform", "normal")
+    for bursty in (False, True)
+    for reorder in (False, True)
+]
+
+
+@pytest.mark.parametrize("mix", range(len(MIXES)))
+def test_numbers_a_model_does_not_use_are_skipped_without_changing_a_decision(mix):
     """A channel skips (advances its generator past) the numbers its model has no use for;
-    its decisions are still those of drawing them all, over more than one block."""
+    its decisions are still those of drawing them all, for every mix of what a model uses,
+    over more than one block, whether the messages go in schedules or one at a time."""
+    loss, dup, jitter, kind, bursty, reorder = MIXES[mix]
     burst = GilbertElliott(0.05, 0.4) if bursty else None
     model = ChannelModel(
         delay_s=0.004, jitter_s=jitter, jitter=kind, loss=loss, duplicate=dup, reorder=reorder, burst=burst
     )
     times = np.arange(9000) * 1e-3
-    first, copy = Channel("e", model, seed).schedule(times)
-    want_first, want_copy = _every_number_drawn(model, seed, times)
-    assert np.array_equal(first, want_first, equal_nan=True)
-    assert np.array_equal(copy, want_copy, equal_nan=True)
+    want_first, want_copy = _every_number_drawn(model, 1000 + mix, times)
+    ch = Channel("e", model, 1000 + mix)
+    first, copy = ch.schedule(times[:3000])
+    one = [ch.send(float(t), 3000 + k) for k, t in enumerate(times[3000:6000])]
+    rest = ch.schedule(times[6000:])
+    first, copy = np.concatenate([first, rest[0]]), np.concatenate([copy, rest[1]])
+    scheduled = np.r_[0:3000, 6000:9000]
+    assert np.array_equal(first, want_first[scheduled], equal_nan=True)
+    assert np.array_equal(copy, want_copy[scheduled], equal_nan=True)
+    assert one == [[float(a) for a in (want_first[k], want_copy[k]) if not math.isnan(a)] for k in range(3000, 6000)]
 
 
 @settings(max_examples=40, deadline=None)
@@ -224,8 +232,13 @@ def test_the_compiled_arrivals_are_the_interpreted_ones(seed, n, reorder, last):
     times = np.cumsum(rng.random(n) * 1e-3)
     lost, dup = rng.random(n) < 0.3, rng.random(n) < 0.3
     d1, d2 = rng.random(n) * 0.01, rng.random(n) * 0.01
+    if n > 3:  # the edges the valid inputs never give: a NaN delay, -inf, a tie with ``last``
+        d1[0], d2[1], times[2], d1[3] = np.nan, np.nan, -np.inf, last - times[3]
+        dup[1] = True
     want = _arrivals_numpy(times, lost, d1, d2, dup, last, reorder)
-    for fn in (_kernel(_arrivals_loop), _arrivals_loop):
+    compiled = _kernel(_arrivals_loop)
+    assert compiled is not _arrivals_numpy and compiled is not _arrivals_loop  # numba's
+    for fn in (compiled, _arrivals_loop):
         got = fn(times, lost, d1, d2, dup, last, reorder)
         assert np.array_equal(got[0], want[0], equal_nan=True) and np.array_equal(got[1], want[1], equal_nan=True)
         assert got[2] == want[2]

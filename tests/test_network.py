@@ -487,7 +487,7 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     (at most 0.1 s of run old), with interpreted kernels (no numba), and bridges it: its
     leader-velocity estimate goes on from where it was, and its unmatched estimate is not
     the zero of a fresh start.  How far the follower is knocked out depends on how long
-    the new process takes to start (0.5-0.8 s at RT_HZ beside five busy processes here):
+    the new process takes to start (0.4-0.7 s at RT_HZ beside five busy processes here):
     ``smdob bench --restart`` measures it; here the run must stay stable."""
     r = _smdob(
         "run",
@@ -531,7 +531,8 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     assert summary["stable"], summary
     # it started ahead of the running processes and joined them at its first command
     first = json.loads((tmp_path / "reports" / "controller-1.json").read_text())["niceness"]
-    assert first["at_start"] == first["now"] == again["niceness"]["now"] == again["niceness"]["at_start"] + RUN_NICE
+    run_nice = min(19, again["niceness"]["at_start"] + RUN_NICE)  # (capped, were pytest itself nice)
+    assert first["at_start"] == first["now"] == again["niceness"]["now"] == run_nice, (first, again["niceness"])
 
 
 def test_a_restarted_plant_is_noticed_and_nothing_winds_up(tmp_path):

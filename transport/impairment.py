@@ -127,10 +127,11 @@ def _arrivals_loop(times, lost, d1, d2, dup, last, reorder):  # pragma: no cover
             continue
         a1[i] = times[i] + d1[i]
         a2[i] = times[i] + d2[i] if dup[i] else np.nan
-        if not reorder:
-            last = max(last, a1[i])
-            a1[i] = last
-            if dup[i]:
+        if not reorder:  # a NaN (never, from valid inputs) stays NaN, as np.fmax skips it
+            if a1[i] == a1[i]:
+                last = max(last, a1[i])
+                a1[i] = last
+            if a2[i] == a2[i]:
                 last = max(last, a2[i])
                 a2[i] = last
     return a1, a2, last
@@ -158,15 +159,16 @@ def _kernel(loop, interpreted=None):
     """``loop`` compiled at its first use: numba is imported only by a process that needs it
     (a controller's start does without it).  With ``SMDOB_KERNELS=interpreted`` (as
     controller.jit: no numba), ``interpreted`` if given (an array version), else ``loop``."""
-    fn = _compiled.get(loop)
+    mode = os.environ.get("SMDOB_KERNELS", "compiled")
+    fn = _compiled.get((loop, mode))
     if fn is None:
-        if os.environ.get("SMDOB_KERNELS") == "interpreted":
+        if mode == "interpreted":
             fn = interpreted or loop
         else:
             import numba
 
             fn = numba.njit(cache=True)(loop)
-        _compiled[loop] = fn
+        _compiled[loop, mode] = fn
     return fn
 
 
@@ -190,6 +192,7 @@ class Channel:
     def __init__(self, name: str, model: ChannelModel, seed: int | np.random.SeedSequence):
         self.name, self.model = name, model
         self._rng = np.random.default_rng(seed)
+        assert isinstance(self._rng.bit_generator, np.random.PCG64)  # _uniforms: one draw a double
         self._bad = False
         if model.burst is not None:  # the chain's loop loaded now, not at the first message
             b, none = model.burst, np.zeros(0)  # (inside a real-time loop, that was a stall)

@@ -40,7 +40,7 @@ def _virtual(sc, back_s: float, mode: str, displace: float = 0.0) -> dict:
     t, e = r["t"], r["error"]
     out = recovery(r)
     tail = e[t >= t[-1] - 2.0]
-    # a run that diverged stopped early: its tail is NaN, and its largest error unbounded
+    # a run that diverged has no finite error in its tail: its largest error is unbounded
     out["tail_max"] = float(np.nanmax(tail)) if np.isfinite(tail).any() else float("inf")
     return out
 

@@ -238,7 +238,7 @@ def _real_time_loop(
     own_key = followers[0].own_key if pack.wire is None else pack.wire.states_key
     loop.start(_phase_locked_start(node, own_key, loop.period, ready_timeout))
     clock.mark("first_sample")
-    starting = True
+    starting, give_up = True, max(1, int(round(sc.rate_hz)))
     every = max(1, int(round(sc.rate_hz / 10)))  # snapshot ticks
     agents, digest, next_snapshot = [f.i + 1 for f in followers], scenario_digest(sc.raw), 0
     while not node.stop.is_set():
@@ -254,6 +254,8 @@ def _real_time_loop(
             clock.mark("first_command")
             clock.started()  # a restarted controller steps down to the run's priority
             starting = False
+        elif starting and loop.ticks_run == give_up:  # no command after 1 s of ticks: no head start
+            clock.started()
         if writer is not None and k >= next_snapshot and pack.last_k == k:  # stepped this tick
             writer.put(controller_snapshot(node.run, agents, digest, pack.tick, pack.state()))
             next_snapshot = (k // every + 1) * every

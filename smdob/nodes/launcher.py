@@ -53,7 +53,10 @@ def spawn_logged(argv: list[str], log_path, env: dict | None = None, nice: int =
     def prepare():
         _die_with_parent()
         if nice:
-            os.nice(nice)
+            try:
+                os.nice(nice)
+            except OSError:  # a host that refuses it: the process runs at the launcher's priority
+                pass
 
     with open(log_path, "w") as log:
         return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
