@@ -31,11 +31,11 @@ from .progress import RunProgress
 STOP_GRACE_S = 1.5
 # The run's processes run this much nicer than the launcher; a restarted controller starts at
 # the launcher's priority and steps down to theirs at its first command (or after a second of
-# ticks without one).  On a host whose
-# cores the running processes fill, the new process otherwise starts on what they leave: at
-# 1 kHz on 2 cores its imports took 1.1 s against 0.4 s alone, 0.64 s at +5 and 0.47 s at +10
-# (smdob bench --restart).  The price: a program started beside a run at the default
-# priority goes ahead of the run's processes (none needs privileges; a negative one would).
+# ticks without one).  On a host whose cores the running processes fill, the new process
+# otherwise starts on what they leave: at 1 kHz on 2 cores its imports took 1.1 s against
+# 0.4 s alone, 0.64 s at +5 and 0.47 s at +10 (smdob bench --restart).  The price: a program
+# started beside a run at the default priority goes ahead of the run's processes (none needs
+# privileges; a negative one would).
 RUN_NICE = 10
 
 
