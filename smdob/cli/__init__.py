@@ -13,7 +13,7 @@ import pathlib
 import sys
 
 from ..scenario import ScenarioError
-from .args import PROCESS_ROLES, parser, sweep_options
+from .args import parse, sweep_options
 from .commands import expand_scenario, run_monitor_command, run_networked, run_process, run_replay, run_sim
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent.parent / "scenarios" / "paper.toml"
@@ -48,8 +48,7 @@ def demo_rate(cores: int, say=True) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    given = sys.argv[1:] if argv is None else argv
-    args = parser(processes_only=bool(given) and given[0] in PROCESS_ROLES).parse_args(argv)
+    args = parse(argv)
     try:
         if args.command == "sim":
             figures = not args.no_figures

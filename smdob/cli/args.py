@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import pathlib
+import sys
 
 PROCESS_ROLES = ("plant", "controller", "recorder")
 
@@ -29,6 +30,13 @@ def parser(processes_only: bool = False) -> argparse.ArgumentParser:
     if not processes_only:
         _add_bench(sub)
     return p
+
+
+def parse(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line's arguments (``sys.argv[1:]`` when ``argv`` is None); a run's process
+    (``smdob plant``, ``controller``, ``recorder``) builds only those commands' parsers."""
+    given = sys.argv[1:] if argv is None else argv
+    return parser(processes_only=bool(given) and given[0] in PROCESS_ROLES).parse_args(argv)
 
 
 def _add_sim(sub) -> None:
