@@ -228,7 +228,7 @@ class Channel:
         m = self.model
         if m.jitter == "uniform":
             if not used or m.jitter_s == 0:
-                self._rng.bit_generator.advance(n)
+                self._uniforms(n, False)  # skipped, as a uniform of [0, 1) is
                 return np.full(n, m.delay_s) if used else None  # delay + 0 * noise, exactly
             noise = self._rng.uniform(-1.0, 1.0, n)
         else:

@@ -13,7 +13,7 @@ import pathlib
 import sys
 
 from ..scenario import ScenarioError
-from .args import parse, sweep_options
+from .args import PROCESS_ROLES, parse, sweep_options
 from .commands import expand_scenario, run_monitor_command, run_networked, run_process, run_replay, run_sim
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent.parent / "scenarios" / "paper.toml"
@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
             from ..sweep.run import run_sweep
 
             return run_sweep(sweep_options(args))
-        if args.command in ("plant", "controller", "recorder"):
+        if args.command in PROCESS_ROLES:
             return run_process(args)
         if args.command == "bench":
             if args.soak:

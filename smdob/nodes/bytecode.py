@@ -5,10 +5,11 @@ in ``__pycache__``.  An editable install (``pip install -e``) writes none, and w
 ``PYTHONDONTWRITEBYTECODE`` is set (it is on these machines) the interpreter never writes
 one either: every process of a run compiled the project's modules from source, 0.10-0.15 s
 of each process's start here (a restarted controller, alone: 0.61 s from exec to its
-handshake without them, 0.49 s with them, median of 5).  :func:`refresh` writes the missing and stale
-ones (``compileall``, which leaves current files alone: 17 ms here when nothing changed)
-before the processes of a run (and a sweep's pool workers) start, which then only read them.  A read-only install (a
-wheel, whose installer compiled it already) is left as it is.
+handshake without them, 0.49 s with them, median of 5).  :func:`refresh` writes the missing
+and stale ones (``compileall``, which leaves current files alone: 17 ms here when nothing
+changed) before the processes of a run (and a sweep's pool workers) start, which then only
+read them.  A read-only install (a wheel, whose installer compiled it already) is left as
+it is.
 """
 
 from __future__ import annotations

@@ -90,7 +90,6 @@ def launch(
     # ASCII only: keys.check_run refuses other letters ("cafe" yes, the accented one not)
     run = f"{''.join(c if c.isascii() and c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(3)}"
     groups = groups_of(sc.n, per_process)
-    bytecode.refresh()  # every process, and a restarted one, then reads the modules compiled
     if wire == "blocks" and (lockstep or external):
         raise ValueError("--wire blocks: needs real time and no --external (an outside agent speaks per follower)")
     blocks = block_layout(sc.graph, sc.estimated, groups) if wire == "blocks" else None
@@ -138,6 +137,7 @@ def launch(
         for name, spec in info["processes"].items()
         if not spec.get("external")
     }
+    bytecode.refresh()  # every process, and a restarted one, then reads the modules compiled
     return Supervisor(out_dir, info, argvs, lockstep, faults, duration_s=sc.duration_s).run()
 
 
