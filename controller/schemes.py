@@ -121,17 +121,24 @@ def _newton(x, f, df, xi, dxi, p):
 @njit(cache=True)
 def _root(xi_start, mode, k_b, k_s, p):
     """The root in ``u`` of the residual ``mode``, which lies between ``xi = 0`` and
-    ``xi_start`` (where the residual has the sign of ``xi_start``): Newton from
-    ``xi_start``; where a Newton step leaves the bracket or does not halve, a step of
-    false position (Illinois: an end kept twice has its value halved), and bisection if
-    that fails too.  Stops when a step is within rounding of the iterate.
+    ``xi_start`` (where the residual has the sign of ``xi_start``): Newton from the nearer
+    of ``xi_start`` and where the ``sig(xi, lam2)`` term alone would put the root; where a
+    Newton step leaves the bracket or does not halve, a step of false position (Illinois:
+    an end kept twice has its value halved), and bisection if that fails too.  Stops when
+    a step is within rounding of the iterate.
     Returns ``(u, iterations, xi, f1, f2)``, the last three of :func:`eso_terms` at ``u``
     (the last point evaluated, within rounding of the root)."""
-    x = sig_exp(xi_start, p.lam2)
-    if x == 0.0:
+    end = sig_exp(xi_start, p.lam2)
+    if end == 0.0:
         return 0.0, 0, 0.0, 0.0, 0.0
-    f_zero = _residual(0.0, mode, k_b, k_s, p)[0]
-    lo, hi, flo, fhi = (x, 0.0, -1.0, f_zero) if x < 0.0 else (0.0, x, f_zero, 1.0)
+    # the root is nearer 0 than xi_start (the linear term alone); where the sig(xi, lam2) term
+    # dominates, it is near where that term alone puts it: start at the nearer of the two
+    # (docs/paper.md 7.1; a sixth fewer evaluations on the paper scenario's solves)
+    h = p.h
+    c = (h + h * h if mode == 1 else h * h) * p.rho * p.rho
+    x = xi_start / c if abs(xi_start) < c * abs(end) else end
+    # the bracket's end at 0 is evaluated only if false position needs its value (NaN until then)
+    lo, hi, flo, fhi = (end, 0.0, -1.0, math.nan) if end < 0.0 else (0.0, end, math.nan, 1.0)
     step_old = hi - lo
     kept = 0  # which end stayed last time: -1 lo, +1 hi
     for it in range(MAX_ITER):
@@ -148,6 +155,9 @@ def _root(xi_start, mode, k_b, k_s, p):
         if lo <= xn <= hi and abs(xn - x) <= TOLERANCE * abs(x):
             return x, it + 1, xi, f1, f2  # converged to rounding
         if not (lo < xn < hi) or abs(xn - x) > 0.5 * step_old:
+            if math.isnan(flo) or math.isnan(fhi):  # the end at 0, still unevaluated
+                f_zero = _residual(0.0, mode, k_b, k_s, p)[0]
+                flo, fhi = (f_zero, fhi) if math.isnan(flo) else (flo, f_zero)
             xn = lo - flo * (hi - lo) / (fhi - flo)  # false position
             if not (lo < xn < hi):
                 xn = 0.5 * (lo + hi)  # bisect
