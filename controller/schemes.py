@@ -30,7 +30,8 @@ from .jit import njit
 from .laws import eso_rates, sgn, sig_half, smdob_output
 
 MAX_ITER = 64
-TOLERANCE = 4.0 * 2.0**-52  # relative size of a Newton step that counts as converged
+EPS = 2.0**-52
+TOLERANCE = 4.0 * EPS  # relative size of a Newton step that counts as converged
 
 
 @njit(cache=True)
@@ -125,7 +126,8 @@ def _root(xi_start, mode, k_b, k_s, p):
     of ``xi_start`` and where the ``sig(xi, lam2)`` term alone would put the root; where a
     Newton step leaves the bracket or does not halve, a step of false position (Illinois:
     an end kept twice has its value halved), and bisection if that fails too.  Stops when
-    a step is within rounding of the iterate.
+    a step is within rounding of the iterate, or the residual within the rounding of its
+    terms (where those are much larger than ``xi``, Newton's steps would wander in that noise).
     Returns ``(u, iterations, xi, f1, f2)``, the last three of :func:`eso_terms` at ``u``
     (the last point evaluated, within rounding of the root)."""
     end = sig_exp(xi_start, p.lam2)
@@ -137,14 +139,15 @@ def _root(xi_start, mode, k_b, k_s, p):
     h = p.h
     c = (h + h * h if mode == 1 else h * h) * p.rho * p.rho
     x = xi_start / c if abs(xi_start) < c * abs(end) else end
-    # the bracket's end at 0 is evaluated only if false position needs its value (NaN until then)
-    lo, hi, flo, fhi = (end, 0.0, -1.0, math.nan) if end < 0.0 else (0.0, end, math.nan, 1.0)
+    # the bracket's ends are evaluated only if false position needs their values (NaN until then)
+    lo, hi = (end, 0.0) if end < 0.0 else (0.0, end)
+    flo = fhi = math.nan
     step_old = hi - lo
     kept = 0  # which end stayed last time: -1 lo, +1 hi
     for it in range(MAX_ITER):
         f, df, xi, dxi, f1, f2 = _residual(x, mode, k_b, k_s, p)
-        if f == 0.0:
-            return x, it, xi, f1, f2
+        if abs(f) <= 4.0 * EPS * (abs(k_s) + abs(k_b) + abs(xi) + h * abs(f1) + (h + h * h) * abs(f2)):
+            return x, it + 1, xi, f1, f2  # G is 0 to the rounding of its terms: a root
         if f < 0.0:
             lo, flo = x, f
             fhi, kept = (0.5 * fhi if kept == 1 else fhi), 1
@@ -155,9 +158,10 @@ def _root(xi_start, mode, k_b, k_s, p):
         if lo <= xn <= hi and abs(xn - x) <= TOLERANCE * abs(x):
             return x, it + 1, xi, f1, f2  # converged to rounding
         if not (lo < xn < hi) or abs(xn - x) > 0.5 * step_old:
-            if math.isnan(flo) or math.isnan(fhi):  # the end at 0, still unevaluated
-                f_zero = _residual(0.0, mode, k_b, k_s, p)[0]
-                flo, fhi = (f_zero, fhi) if math.isnan(flo) else (flo, f_zero)
+            if math.isnan(flo):  # an end of the first bracket, not evaluated yet
+                flo = _residual(lo, mode, k_b, k_s, p)[0]
+            if math.isnan(fhi):
+                fhi = _residual(hi, mode, k_b, k_s, p)[0]
             xn = lo - flo * (hi - lo) / (fhi - flo)  # false position
             if not (lo < xn < hi):
                 xn = 0.5 * (lo + hi)  # bisect
