@@ -33,10 +33,11 @@ STOP_GRACE_S = 1.5
 # the launcher's priority and steps down to theirs at its first command (or after a second of
 # ticks without one).  On a host whose cores the running processes fill, the new process
 # otherwise starts on what they leave: at 1 kHz on 2 cores its imports took 1.1 s against
-# 0.4 s alone, 0.64 s at +5 and 0.47 s at +10 (smdob bench --restart).  The price: a program
+# 0.4 s alone, 0.64 s at +5, 0.47 s at +10 and 0.25-0.30 s at +19, the lowest (against
+# 0.32-0.38 s at +10 in the same sittings; smdob bench --restart).  The price: a program
 # started beside a run at the default priority goes ahead of the run's processes (none needs
 # privileges; a negative one would).
-RUN_NICE = 10
+RUN_NICE = 19
 
 
 def _die_with_parent():  # Linux: a child gets SIGTERM when the launcher dies
