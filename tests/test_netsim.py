@@ -89,6 +89,9 @@ def test_configured_loss_and_delay_are_what_the_edges_realise():
         assert e["delay_p50_s"] == pytest.approx(0.005, abs=1e-9), name
         assert e["configured"]["loss"] == 0.2
     assert {name.split(":")[0] for name in links} == {"sensor", "neighbour", "leader", "command"}
+    light = report(sc, record, age_quantiles=False)["links"]  # a sweep's row: all but the age quantiles
+    assert any("age_used_s" in e for e in links.values())
+    assert light == {name: {k: v for k, v in e.items() if k != "age_used_s"} for name, e in links.items()}
 
 
 def test_a_per_edge_override_changes_that_edge_only():

@@ -46,7 +46,7 @@ def point_row(sc, p: Point) -> dict:
     """The row of results.csv of grid point p, whose scenario is ``sc``."""
     tr, record = simulate_network(sc)
     s = summarize(sc, tr)
-    net = report(sc, record)
+    net = report(sc, record, age_quantiles=False)  # the row uses only the stale fractions
     links = net["links"].values()
     sent = sum(e["sent"] for e in links)
     lost = sum(e["lost"] for e in links)

@@ -29,8 +29,10 @@ def describe(model) -> dict:
     }
 
 
-def report(sc: Scenario, record: dict) -> dict:
-    """What summary.json says about the network: per link and per follower."""
+def report(sc: Scenario, record: dict, age_quantiles: bool = True) -> dict:
+    """What summary.json says about the network: per link and per follower.  Without
+    ``age_quantiles`` (a sweep's row, which does not use them) each link's ``age_used_s`` is
+    left out: they are a third of the report's time."""
     k = record["ticks_run"]
     out_links = {}
     for lk in record["links"]:
@@ -39,8 +41,9 @@ def report(sc: Scenario, record: dict) -> dict:
         if lk.name in record["age_s"]:
             a = record["age_s"][lk.name][:k]
             a = a[record["active"][:k, lk.receiver] & ~np.isnan(a)]
-            p50, p99 = np.percentile(a, [50, 99]) if a.size else (None, None)  # one partition
-            entry["age_used_s"] = {"p50": float(p50), "p99": float(p99), "max": float(a.max())} if a.size else None
+            if age_quantiles:
+                p50, p99 = np.percentile(a, [50, 99]) if a.size else (None, None)  # one partition
+                entry["age_used_s"] = {"p50": float(p50), "p99": float(p99), "max": float(a.max())} if a.size else None
             entry["stale_fraction"] = float((a > record["timeout_s"]).mean()) if a.size else None
         out_links[lk.name] = entry
     followers = {
