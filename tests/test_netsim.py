@@ -212,3 +212,30 @@ def test_row_weights_drop_and_renormalise():
 def test_bad_network_tables_name_the_key(override, needle):
     with pytest.raises(ScenarioError, match=needle.replace(".", r"\.").replace(">", ">")):
         load(PAPER, [override])
+
+
+def test_the_compiled_newest_sample_equals_the_array_version():
+    """The schedule's one-pass ``_newest_arrived`` and ``_newest`` against the array code they
+    replace (``np.maximum.at`` over the usable ticks, then a running maximum), with lost
+    messages, ties within a tick, arrivals past the run and arrivals at 0."""
+    from smdob.sim.network import schedule
+
+    def newest_ref(usable, ticks):
+        out = np.full(ticks, -1, dtype=np.int64)
+        ok = usable < ticks
+        np.maximum.at(out, usable[ok], np.flatnonzero(ok))
+        return np.maximum.accumulate(out)
+
+    rng = np.random.default_rng(5)
+    rate, ticks = 1000.0, 400
+    for _ in range(50):
+        n = int(rng.integers(0, 600))
+        arrives = np.sort(rng.uniform(0.0, 0.5, n)) if rng.random() < 0.5 else rng.uniform(0.0, 0.5, n)
+        on_tick = rng.random(n) < 0.1  # exactly at a tick: usable at that tick
+        arrives[on_tick] = np.round(arrives[on_tick] * rate) / rate
+        arrives[rng.random(n) < 0.2] = np.nan
+        arrives[: min(n, 2)] = 0.0
+        usable = schedule._usable(arrives, rate)
+        want = newest_ref(usable, ticks)
+        assert np.array_equal(schedule._newest_arrived(arrives, rate, ticks), want)
+        assert np.array_equal(schedule._newest(usable, ticks), want)

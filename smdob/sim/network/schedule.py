@@ -14,9 +14,11 @@ of every ``schedule``/``preview`` call here are part of the behaviour.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ...scenario import Scenario
 from ...wiring import Link, links, make_channels
@@ -29,12 +31,31 @@ def _usable(arrives: np.ndarray, rate: float) -> np.ndarray:
     return np.where(np.isnan(u), np.iinfo(np.int64).max // 2, u).astype(np.int64)
 
 
+@njit(cache=True)
 def _newest(usable: np.ndarray, ticks: int) -> np.ndarray:
-    """Per tick, the newest message (index) usable by then, or -1."""
+    """Per tick, the newest message (index) usable by then, or -1 (``usable`` >= 0)."""
     out = np.full(ticks, -1, dtype=np.int64)
-    ok = usable < ticks
-    np.maximum.at(out, usable[ok], np.flatnonzero(ok))
-    return np.maximum.accumulate(out)
+    for i in range(usable.size):
+        if usable[i] < ticks:
+            out[usable[i]] = i  # the indices grow: the last one at a tick is its newest
+    for k in range(1, ticks):
+        out[k] = max(out[k], out[k - 1])
+    return out
+
+
+@njit(cache=True)
+def _newest_arrived(arrives: np.ndarray, rate: float, ticks: int) -> np.ndarray:
+    """:func:`_newest` of :func:`_usable` in one pass: the same arithmetic, no temporaries."""
+    out = np.full(ticks, -1, dtype=np.int64)
+    for i in range(arrives.size):
+        x = arrives[i]
+        if x == x:  # not lost
+            u = math.ceil(x * rate - 1e-9)
+            if u < ticks:
+                out[u] = i
+    for k in range(1, ticks):
+        out[k] = max(out[k], out[k - 1])
+    return out
 
 
 def _age(now: np.ndarray, rate: float, used: np.ndarray, sent_tick: np.ndarray) -> np.ndarray:
@@ -75,7 +96,7 @@ def _state_samples(every: list[Link], chans: dict, now: np.ndarray, rate: float)
     for lk in every:
         if lk.kind in ("state", "leader"):
             a1, a2 = chans[lk.name].schedule(now)
-            src[lk.name] = _newest(_usable(np.fmin(a1, a2), rate), now.size)
+            src[lk.name] = _newest_arrived(np.fmin(a1, a2), rate, now.size)
     return src
 
 
@@ -223,7 +244,7 @@ def _commands(ln: LinkSet, chans: dict, active: np.ndarray, now: np.ndarray, rat
         sent = np.flatnonzero(active[:, i])
         a1, a2 = chans[lk.name].schedule(sent / rate)
         arr = np.fmin(a1, a2)
-        newest = _newest(_usable(arr, rate), T)
+        newest = _newest_arrived(arr, rate, T)
         cmd_used[:, i] = newest
         ok = newest >= 0
         cmd_tick[ok, i] = sent[newest[ok]]
