@@ -17,9 +17,10 @@ part into the implicit super-twisting step in closed form, ``sbar+ = Psi(b)``
 the new step, strictly increasing with ``G' >= 1``: one root for every state and ``h``.
 It is found by Newton's method in ``u = sig(xi, lam2)``, where every ESO term is
 continuously differentiable (``lam2`` is Remark 5's smallest exponent), guarded by a
-bracket, with false position and bisection as fallbacks; it stops when a step is within
-rounding of the iterate, or after ``MAX_ITER`` evaluations: deterministic, and the same
-per element in a batch.
+bracket, with false position and bisection as fallbacks; it starts at the nearer of the
+bracket's far end and where the ``sig(xi, lam2)`` term alone puts the root, and stops when a
+step is within rounding of the iterate, when ``G`` is zero to the rounding of its terms, or
+after ``MAX_ITER`` evaluations: deterministic, and the same per element in a batch.
 """
 
 from __future__ import annotations
@@ -92,7 +93,9 @@ def super_twisting(b, h, c1, c2):
 
 @njit(cache=True)
 def _residual(u, mode, k_b, k_s, p):
-    """``(G, dG/du, xi, dxi/du, f1, f2)`` at ``u = sig(xi, lam2)``; ``G`` is strictly increasing.
+    """``(G, dG/du, xi, dxi/du, f1, f2, size)`` at ``u = sig(xi, lam2)``; ``G`` is strictly
+    increasing, and ``size`` is the sum of its terms' magnitudes (its rounding is a few ulps
+    of that: ``Psi``'s term counts ``|sigma|`` and, through its slope, ``|b|``).
 
     ``mode 1``, ESO + SMDOB: ``G = sbar+(xi) - Psi(b(xi))`` with
     ``sbar+ = xi + h f1 + (h + h^2) f2 + k_s`` (``a+ = a + h f2``, ``s+ = s + h (a+ + f1)``,
@@ -102,11 +105,14 @@ def _residual(u, mode, k_b, k_s, p):
     h = p.h
     xi, f1, f2, dxi, df1, df2 = eso_terms(u, p)
     if mode == 2:
-        return xi + h * f1 + h * h * f2 + k_s, dxi + h * df1 + h * h * df2, xi, dxi, f1, f2
-    sigma, _, slope = super_twisting((h - h * h) * f2 + k_b, h, p.c1, p.c2)
+        size = abs(xi) + h * abs(f1) + h * h * abs(f2) + abs(k_s)
+        return xi + h * f1 + h * h * f2 + k_s, dxi + h * df1 + h * h * df2, xi, dxi, f1, f2, size
+    b = (h - h * h) * f2 + k_b
+    sigma, _, slope = super_twisting(b, h, p.c1, p.c2)
     g = xi + h * f1 + (h + h * h) * f2 + k_s - sigma
     dg = dxi + h * df1 + (h + h * h - slope * (h - h * h)) * df2
-    return g, dg, xi, dxi, f1, f2
+    size = abs(xi) + h * abs(f1) + (h + h * h) * abs(f2) + abs(k_s) + abs(sigma) + slope * abs(b)
+    return g, dg, xi, dxi, f1, f2, size
 
 
 @njit(cache=True)
@@ -128,8 +134,9 @@ def _root(xi_start, mode, k_b, k_s, p):
     an end kept twice has its value halved), and bisection if that fails too.  Stops when
     a step is within rounding of the iterate, or the residual within the rounding of its
     terms (where those are much larger than ``xi``, Newton's steps would wander in that noise).
-    Returns ``(u, iterations, xi, f1, f2)``, the last three of :func:`eso_terms` at ``u``
-    (the last point evaluated, within rounding of the root)."""
+    Returns ``(u, evaluations, xi, f1, f2)``: how often the residual was evaluated (the
+    first bracket's ends included), and the last three of :func:`eso_terms` at ``u`` (the
+    last point evaluated, within rounding of the root)."""
     end = sig_exp(xi_start, p.lam2)
     if end == 0.0:
         return 0.0, 0, 0.0, 0.0, 0.0
@@ -144,10 +151,11 @@ def _root(xi_start, mode, k_b, k_s, p):
     flo = fhi = math.nan
     step_old = hi - lo
     kept = 0  # which end stayed last time: -1 lo, +1 hi
+    extra = 0  # evaluations of the first bracket's ends
     for it in range(MAX_ITER):
-        f, df, xi, dxi, f1, f2 = _residual(x, mode, k_b, k_s, p)
-        if abs(f) <= 4.0 * EPS * (abs(k_s) + abs(k_b) + abs(xi) + h * abs(f1) + (h + h * h) * abs(f2)):
-            return x, it + 1, xi, f1, f2  # G is 0 to the rounding of its terms: a root
+        f, df, xi, dxi, f1, f2, size = _residual(x, mode, k_b, k_s, p)
+        if abs(f) <= 4.0 * EPS * size:  # G is 0 to the rounding of its terms (G' >= 1 in xi)
+            return x, it + 1 + extra, xi, f1, f2
         if f < 0.0:
             lo, flo = x, f
             fhi, kept = (0.5 * fhi if kept == 1 else fhi), 1
@@ -156,21 +164,21 @@ def _root(xi_start, mode, k_b, k_s, p):
             flo, kept = (0.5 * flo if kept == -1 else flo), -1
         xn = _newton(x, f, df, xi, dxi, p) if df > 0.0 and math.isfinite(df) else lo - 1.0
         if lo <= xn <= hi and abs(xn - x) <= TOLERANCE * abs(x):
-            return x, it + 1, xi, f1, f2  # converged to rounding
+            return x, it + 1 + extra, xi, f1, f2  # converged to rounding
         if not (lo < xn < hi) or abs(xn - x) > 0.5 * step_old:
             if math.isnan(flo):  # an end of the first bracket, not evaluated yet
-                flo = _residual(lo, mode, k_b, k_s, p)[0]
+                flo, extra = _residual(lo, mode, k_b, k_s, p)[0], extra + 1
             if math.isnan(fhi):
-                fhi = _residual(hi, mode, k_b, k_s, p)[0]
+                fhi, extra = _residual(hi, mode, k_b, k_s, p)[0], extra + 1
             xn = lo - flo * (hi - lo) / (fhi - flo)  # false position
             if not (lo < xn < hi):
                 xn = 0.5 * (lo + hi)  # bisect
         step_old = abs(xn - x)
         if xn == x or xn == lo or xn == hi:
-            return x, it, xi, f1, f2
+            return x, it + 1 + extra, xi, f1, f2
         x = xn
-    f, df, xi, dxi, f1, f2 = _residual(x, mode, k_b, k_s, p)
-    return x, MAX_ITER, xi, f1, f2
+    f, df, xi, dxi, f1, f2, _ = _residual(x, mode, k_b, k_s, p)
+    return x, MAX_ITER + 1 + extra, xi, f1, f2
 
 
 @njit(cache=True)

@@ -531,7 +531,9 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     assert summary["stable"], summary
     # it started ahead of the running processes and joined them at its first command
     first = json.loads((tmp_path / "reports" / "controller-1.json").read_text())["niceness"]
-    run_nice = min(19, again["niceness"]["at_start"] + RUN_NICE)  # (capped, were pytest itself nice)
+    own = os.getpriority(os.PRIO_PROCESS, 0)  # the launcher's: this process's
+    assert again["niceness"]["at_start"] == own, again["niceness"]  # not the run's
+    run_nice = min(19, own + RUN_NICE)  # (capped, were pytest itself nice)
     assert first["at_start"] == first["now"] == again["niceness"]["now"] == run_nice, (first, again["niceness"])
 
 

@@ -49,10 +49,9 @@ def _newest_arrived(arrives: np.ndarray, rate: float, ticks: int) -> np.ndarray:
     out = np.full(ticks, -1, dtype=np.int64)
     for i in range(arrives.size):
         x = arrives[i]
-        if x == x:  # not lost
-            u = math.ceil(x * rate - 1e-9)
-            if u < ticks:
-                out[u] = i
+        v = x * rate - 1e-9
+        if v < ticks:  # not lost (NaN compares false) and within the run, before any conversion
+            out[max(0, math.ceil(v))] = i
     for k in range(1, ticks):
         out[k] = max(out[k], out[k - 1])
     return out
