@@ -239,3 +239,6 @@ def test_the_compiled_newest_sample_equals_the_array_version():
         want = newest_ref(usable, ticks)
         assert np.array_equal(schedule._newest_arrived(arrives, rate, ticks), want)
         assert np.array_equal(schedule._newest(usable, ticks), want)
+    # arrivals beyond any run (or an infinite delay) are past it, not converted first
+    far = np.array([0.0011, np.inf, 0.0025, 1e16, 1e300])
+    assert schedule._newest_arrived(far, rate, 5).tolist() == [-1, -1, 0, 2, 2]
