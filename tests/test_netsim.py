@@ -237,8 +237,13 @@ def test_the_compiled_newest_sample_equals_the_array_version():
         arrives[: min(n, 2)] = 0.0
         usable = schedule._usable(arrives, rate)
         want = newest_ref(usable, ticks)
-        assert np.array_equal(schedule._newest_arrived(arrives, rate, ticks), want)
-        assert np.array_equal(schedule._newest(usable, ticks), want)
+        for fn in (schedule._newest_arrived, schedule._newest_arrived.py_func):  # py_func: bounds checked
+            assert np.array_equal(fn(arrives, rate, ticks), want)
+        for fn in (schedule._newest, schedule._newest.py_func):
+            assert np.array_equal(fn(usable, ticks), want)
     # arrivals beyond any run (or an infinite delay) are past it, not converted first
-    far = np.array([0.0011, np.inf, 0.0025, 1e16, 1e300])
-    assert schedule._newest_arrived(far, rate, 5).tolist() == [-1, -1, 0, 2, 2]
+    far = np.array([0.0011, np.inf, 0.0025, 1e16, 1e300, 0.0045, 0.0049999])
+    # 4.5 and 4.9999 ms are usable at tick 5, past the run.  numba does not check bounds (a
+    # tick past the run would be written past the array, silently): the Python function does
+    for newest in (schedule._newest_arrived, schedule._newest_arrived.py_func):
+        assert newest(far, rate, 5).tolist() == [-1, -1, 0, 2, 2]

@@ -50,7 +50,7 @@ def _newest_arrived(arrives: np.ndarray, rate: float, ticks: int) -> np.ndarray:
     for i in range(arrives.size):
         x = arrives[i]
         v = x * rate - 1e-9
-        if v < ticks:  # not lost (NaN compares false) and within the run, before any conversion
+        if v <= ticks - 1:  # not lost (NaN compares false), and ceil(v) within the run
             out[max(0, math.ceil(v))] = i
     for k in range(1, ticks):
         out[k] = max(out[k], out[k - 1])
