@@ -149,11 +149,12 @@ def run_restart_bench(scenario, rate: float = 1000.0, runs: int = 10, seconds: f
         )
     print(f"\nthe saturated basin: restarted 0.1 s after the kill, displaced at the restart, {BASIN_S:g} s runs")
     rows = basin(load(scenario, [f"duration_s={BASIN_S:g}", f"controller.rate_hz={rate:g}"]))
+    print("  (recovered: the largest error of the last 2 s within 1.5x the run's without the fault; a long run's"
+          " error outgrows the band before the kill, so that band is not the criterion here)")  # fmt: skip
     for r in rows:
-        back = r["back_in_band_s"]
+        verdict = "recovered" if r["recovered"] else "NOT RECOVERED"
         print(f"  displaced {r['displace']:4.2f} from {r['from']:8s}: largest error of the last 2 s {r['tail_max']:.3f}"
-              f" (without the fault {r['reference']:.3f}), back in band {'never' if back is None else f'{back:.2f} s'}"
-              f"{'' if r['recovered'] else '  NOT RECOVERED'}")  # fmt: skip
+              f" (without the fault {r['reference']:.3f}): {verdict}")  # fmt: skip
     if figure:
         draw_basin(rows, figure)
         print(f"  drawn: {figure}")
