@@ -31,6 +31,15 @@ def _usable(arrives: np.ndarray, rate: float) -> np.ndarray:
     return np.where(np.isnan(u), np.iinfo(np.int64).max // 2, u).astype(np.int64)
 
 
+@njit(cache=True, inline="always")
+def _held_forward(out: np.ndarray) -> np.ndarray:
+    """``out`` (per tick, the newest message first usable then, or -1), made per tick the
+    newest usable by then: a running maximum, in place."""
+    for k in range(1, out.size):
+        out[k] = max(out[k], out[k - 1])
+    return out
+
+
 @njit(cache=True)
 def _newest(usable: np.ndarray, ticks: int) -> np.ndarray:
     """Per tick, the newest message (index) usable by then, or -1 (``usable`` >= 0)."""
@@ -38,9 +47,7 @@ def _newest(usable: np.ndarray, ticks: int) -> np.ndarray:
     for i in range(usable.size):
         if usable[i] < ticks:
             out[usable[i]] = i  # the indices grow: the last one at a tick is its newest
-    for k in range(1, ticks):
-        out[k] = max(out[k], out[k - 1])
-    return out
+    return _held_forward(out)
 
 
 @njit(cache=True)
@@ -48,13 +55,10 @@ def _newest_arrived(arrives: np.ndarray, rate: float, ticks: int) -> np.ndarray:
     """:func:`_newest` of :func:`_usable` in one pass: the same arithmetic, no temporaries."""
     out = np.full(ticks, -1, dtype=np.int64)
     for i in range(arrives.size):
-        x = arrives[i]
-        v = x * rate - 1e-9
+        v = arrives[i] * rate - 1e-9
         if v <= ticks - 1:  # not lost (NaN compares false), and ceil(v) within the run
             out[max(0, math.ceil(v))] = i
-    for k in range(1, ticks):
-        out[k] = max(out[k], out[k - 1])
-    return out
+    return _held_forward(out)
 
 
 def _age(now: np.ndarray, rate: float, used: np.ndarray, sent_tick: np.ndarray) -> np.ndarray:
