@@ -480,15 +480,17 @@ def _follower_error(out, i):
     return d["t"], np.abs(d["x"][:, i, 0] - d["x0"][:, 0])
 
 
-def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(tmp_path):
+@pytest.mark.parametrize("restart_with", ["exec", "standby"])
+def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(tmp_path, restart_with):
     """Issues 5 and 14: controller-2 gets SIGKILL 2 s into the run (saturation on) and is
     restarted 0.1 s later.  The plant holds follower 2 on the safe command until the new
     process's first command, counting it.  The new process resumes from its last snapshot
     (at most 0.1 s of run old), with interpreted kernels (no numba), and bridges it: its
     leader-velocity estimate goes on from where it was, and its unmatched estimate is not
     the zero of a fresh start.  How far the follower is knocked out depends on how long
-    the new process takes to start (0.4-0.7 s at RT_HZ beside five busy processes here):
-    ``smdob bench --restart`` measures it; here the run must stay stable."""
+    the new process takes to start: ``smdob bench --restart`` measures it; here the run must
+    stay stable.  ``--restart-with standby``: the new controller is the process that was
+    started with the run and waited, its imports done."""
     r = _smdob(
         "run",
         str(PAPER),
@@ -499,6 +501,8 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
         "kill:controller-2@2",
         "--fault",
         "restart:controller-2@2.1",
+        "--restart-with",
+        restart_with,
         "--out",
         str(tmp_path),
         "--no-figures",
@@ -508,9 +512,17 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     info = json.loads((tmp_path / "run.json").read_text())
     assert [f["action"] for f in info["faults"]] == ["kill", "restart"]
     assert info["restart_from"] == "snapshot" and info["restart_kernels"] == "interpreted"
+    assert info["faults"][1]["with"] == restart_with
+    restarted = info["processes"]["controller-2"]["restarts"]
+    assert (restarted == info.get("standbys")) == (restart_with == "standby"), (restarted, info.get("standbys"))
     plant = json.loads((tmp_path / "reports" / "plant.json").read_text())
-    assert plant["fallback_ticks"][1] > 0.1 * RT_HZ and max(plant["fallback_ticks"][i] for i in (0, 2, 3)) < 0.2 * RT_HZ
+    # the watchdog falls back 0.05 s after the last command, the restart comes 0.1 s after the
+    # kill: at least 0.05 s on the safe command however fast the start, which a standby's is
+    held = 0.1 if restart_with == "exec" else 0.04
+    fell_back = plant["fallback_ticks"]
+    assert fell_back[1] > held * RT_HZ and max(fell_back[i] for i in (0, 2, 3)) < 0.2 * RT_HZ
     again = json.loads((tmp_path / "reports" / "controller-2-restart1.json").read_text())
+    assert again["started_from"] == ("taken over" if restart_with == "standby" else "exec")
     resumed = again["resumed_from_tick"]
     assert resumed is not None and (2.0 - 0.25) * RT_HZ <= resumed <= 2.05 * RT_HZ, again
     # Once it runs, the new controller steps every tick (or idles on a late sample): its steps,

@@ -250,3 +250,60 @@ def test_a_restarted_process_steps_down_every_thread_once():
     assert len(before) >= 2 and len(set(before)) == 1, before  # the main thread and the one started
     assert after == [min(19, n + 3) for n in before]
     assert said == {"at_start": before[0], "now": after[0]}
+
+
+@pytest.mark.parametrize(
+    "line, says",
+    [
+        ("{not json", "not JSON"),
+        ("[1, 2]", "not an object"),
+        ('{"argv": [], "log": "x.log"}', "argv is not a non-empty list"),
+        ('{"argv": ["controller", 3], "log": "x.log"}', "argv is not a non-empty list"),
+        ('{"argv": ["controller"]}', "log is not a path"),
+    ],
+)
+def test_a_standbys_order_it_cannot_read_is_named(line, says):
+    from smdob.cli.standby import read_order
+
+    with pytest.raises(ValueError, match=says):
+        read_order(line)
+
+
+@pytest.mark.parametrize("order, status", [("", 0), ("{not json\n", 2)])
+def test_a_standby_ends_on_an_empty_order_and_refuses_a_bad_one_in_one_line(order, status):
+    """The launcher closes an unused standby's stdin: it ends, status 0; an order it cannot
+    read: one line on stderr, status 2, not a traceback."""
+    r = subprocess.run([sys.executable, "-m", "smdob.cli.standby"], input=order, capture_output=True, text=True,
+                       cwd=ROOT, timeout=60)  # fmt: skip
+    assert r.returncode == status, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert lines == [] if status == 0 else (len(lines) == 1 and "not JSON" in lines[0]), r.stderr
+
+
+def test_a_standby_runs_its_order_into_the_orders_log(tmp_path):
+    """A controller refused its snapshot there exits 2 and says so in the order's log, not
+    on the standby's own stderr."""
+    sc = load(PAPER, [])
+    snap = tmp_path / "snap.bin"
+    snap.write_bytes(controller_snapshot("another-run", [2], scenario_digest(sc.raw), 10, _pack(sc).state()))
+    log = tmp_path / "c2.log"
+    argv = ["controller", str(PAPER), "--agent", "2", "--run", "this-run", "--resume", str(snap),
+            "--expect", "plant", "--ready-timeout", "30"]  # fmt: skip
+    order = json.dumps({"argv": argv, "log": str(log)}) + "\n"
+    r = subprocess.run([sys.executable, "-m", "smdob.cli.standby"], input=order, capture_output=True, text=True,
+                       cwd=ROOT, timeout=60)  # fmt: skip
+    assert r.returncode == 2 and r.stderr == "", r.stderr
+    said = log.read_text().strip().splitlines()
+    assert len(said) == 1 and "refused" in said[0] and "another-run" in said[0], said
+
+
+def test_a_start_clock_counts_from_the_takeover_once_one_is_marked(monkeypatch):
+    from transport import usage
+
+    monkeypatch.setattr(usage, "_STARTED_WALL", None)
+    assert usage.StartClock().origin == "exec"
+    usage.start_here()
+    clock = usage.StartClock()
+    assert clock.origin == "taken over" and clock.exec_wall == usage._STARTED_WALL
+    clock.mark("imports")
+    assert 0.0 <= clock.marks["imports"] < 60.0  # from the takeover, not from this process's exec

@@ -1,11 +1,16 @@
 """``smdob bench --restart``: a killed controller restarted, measured three ways.
 
-1. **Real processes** (``--runs``, default 10): ``smdob run`` of the paper scenario with
-   saturation on, controller-2 killed at 3 s and restarted at 3.1 s, resumed from its
-   snapshot.  Per run: the plant's fallback ticks for follower 2, its peak error after
-   the kill against its pre-fault maximum (the run before the kill), the time from the
-   restart until its error stays within its pre-fault band (the largest error in the
-   second before the kill), and the new process's exec to first command.
+1. **Real processes** (``--runs`` of each, default 10): ``smdob run`` of the paper scenario
+   with saturation on, controller-2 killed at 3 s and restarted at 3.1 s, resumed from its
+   snapshot, in a process exec'd then (as after a reboot) and, alternating with it, in a
+   standby started with the run (``--restart-with standby``).  Per run: the plant's
+   fallback ticks for follower 2, its peak error after the kill against its pre-fault
+   maximum (the run before the kill), the time from the restart until its error stays
+   within its pre-fault band (the largest error in the second before the kill), and the
+   new process's start to first command (from its exec, or from the standby's order).
+   Alternating with both, the control: the same run without the fault, measured alike
+   (its "peak" is its largest error after 3 s).  Where the control itself leaves its band,
+   the host's real time decides the recovery figure, not the restart.
 2. **Virtual time, against the gap** (:func:`smdob.sim.restart.simulate_restart`): the
    same restart with the controller down for 0.1 to 2.1 s, resumed from its snapshot or
    from scratch.  What a faster start buys is read off this table.
@@ -89,9 +94,13 @@ def draw_basin(rows: list[dict], path) -> None:
     plt.close(fig)
 
 
-def _run(scenario, rate: float, seconds: float, out: pathlib.Path, faults: list[str]) -> dict:
+MODES = ("exec", "standby", "none")  # --restart-with, and the control without the fault
+
+
+def _run(scenario, rate: float, seconds: float, out: pathlib.Path, faults: list[str], mode: str = "exec") -> dict:
     argv = [sys.executable, "-m", "smdob.cli", "run", str(scenario), "--duration", str(seconds),
-            "--set", f"controller.rate_hz={rate:g}", "--out", str(out), "--no-figures"]  # fmt: skip
+            "--set", f"controller.rate_hz={rate:g}", "--out", str(out), "--no-figures",
+            "--restart-with", "exec" if mode == "none" else mode]  # fmt: skip
     for f in faults:
         argv += ["--fault", f]
     r = subprocess.run(argv, capture_output=True, text=True, timeout=600)
@@ -101,7 +110,8 @@ def _run(scenario, rate: float, seconds: float, out: pathlib.Path, faults: list[
     t, x, x0 = npz["t"], npz["x"], npz["x0"]
     e = np.abs(x[:, AGENT - 1] - x0).max(axis=-1)
     plant = json.loads((out / "reports" / "plant.json").read_text())
-    row = {"fallback": plant["fallback_ticks"][AGENT - 1], **recovery_of(t, e, KILL_S, BACK_S, within_s=TARGET_BACK_S)}
+    row = {"with": mode, "fallback": plant["fallback_ticks"][AGENT - 1]}
+    row.update(recovery_of(t, e, KILL_S, BACK_S, within_s=TARGET_BACK_S))
     again = out / "reports" / f"controller-{AGENT}-restart1.json"
     if again.exists():
         rep = json.loads(again.read_text())
@@ -111,12 +121,15 @@ def _run(scenario, rate: float, seconds: float, out: pathlib.Path, faults: list[
     return row
 
 
-def real_runs(scenario, rate: float, runs: int, seconds: float) -> list[dict]:
+def real_runs(scenario, rate: float, runs: int, seconds: float, modes=MODES) -> list[dict]:
+    """``runs`` of each of ``modes``, alternating (this host's speed drifts within minutes)."""
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for r in range(runs):
+        for r, mode in ((r, mode) for r in range(runs) for mode in modes):
             faults = [f"kill:controller-{AGENT}@{KILL_S:g}", f"restart:controller-{AGENT}@{BACK_S:g}"]
-            row = _run(scenario, rate, seconds, pathlib.Path(tmp) / f"r{r}", faults)
+            if mode == "none":
+                faults = []
+            row = _run(scenario, rate, seconds, pathlib.Path(tmp) / f"r{r}-{mode}", faults, mode)
             row["ok"] = bool(
                 row["fallback"] <= TARGET_FALLBACK * rate / 1000.0
                 and row["peak"] <= TARGET_PEAK * row["pre_max"]
@@ -129,11 +142,12 @@ def real_runs(scenario, rate: float, runs: int, seconds: float) -> list[dict]:
 
 def _real_line(r: int, row: dict) -> str:
     back, start = row["back_in_band_s"], row.get("first_command_s")
+    started = "none" if start is None else f"{start:.2f} s"
+    started = "" if row["with"] == "none" else f", start to first command {started}"
     return (
-        f"  run {r + 1:2d}: fallback {row['fallback']:5d} ticks, peak {row['peak']:.3f} = "
+        f"  run {r + 1:2d}, {row['with']:7s}: fallback {row['fallback']:5d} ticks, peak {row['peak']:.3f} = "
         f"{row['peak'] / row['pre_max']:.2f}x pre-fault max {row['pre_max']:.3f}, back in band "
-        f"{'never' if back is None else f'{back:.2f} s'}, exec to first command "
-        f"{'none' if start is None else f'{start:.2f} s'}{'  ok' if row['ok'] else ''}"
+        f"{'never' if back is None else f'{back:.2f} s'}{started}{'  ok' if row['ok'] else ''}"
     )
 
 
@@ -160,17 +174,25 @@ def run_restart_bench(scenario, rate: float = 1000.0, runs: int = 10, seconds: f
         print(f"  drawn: {figure}")
     if runs <= 0:
         return 0
-    print(f"\nreal processes at {rate:g} Hz, restarted at {BACK_S:g} s from its snapshot, {runs} runs:")
+    print(f"\nreal processes at {rate:g} Hz, restarted at {BACK_S:g} s from its snapshot, {runs} runs of each: "
+          "exec'd at the restart, a standby started with the run, and no fault (the control), alternating")  # fmt: skip
     real = real_runs(scenario, rate, runs, seconds)
-    starts = [r["first_command_s"] for r in real if r.get("first_command_s") is not None]
-    ok = sum(r["ok"] for r in real)
-    print(f"  targets met (fallback <= {TARGET_FALLBACK * rate / 1000:g}, peak <= {TARGET_PEAK}x, back within "
-          f"{TARGET_BACK_S:g} s): {ok} of {len(real)} (target: 9 of 10)")  # fmt: skip
-    if starts:
-        print(f"  exec to first command: median {statistics.median(starts):.2f} s of {len(starts)} "
-              f"(min {min(starts):.2f}, max {max(starts):.2f}; target 0.5 s)")  # fmt: skip
-        print(f"  its phases, median (max) s: {phase_medians([r['start_s'] for r in real if r.get('start_s')])}")
+    for mode in MODES:
+        _summary(mode, [r for r in real if r["with"] == mode], rate)
     return 0
+
+
+def _summary(mode: str, rows: list[dict], rate: float) -> None:
+    starts = [r["first_command_s"] for r in rows if r.get("first_command_s") is not None]
+    ok = sum(r["ok"] for r in rows)
+    origin = "exec" if mode == "exec" else "the standby's order"
+    what = "no fault (the control)" if mode == "none" else f"restarted with {mode}"
+    print(f"  {what}: targets met (fallback <= {TARGET_FALLBACK * rate / 1000:g}, peak <= "
+          f"{TARGET_PEAK}x, back within {TARGET_BACK_S:g} s): {ok} of {len(rows)} (target: 9 of 10)")  # fmt: skip
+    if starts:
+        print(f"    {origin} to first command: median {statistics.median(starts):.2f} s of {len(starts)} "
+              f"(min {min(starts):.2f}, max {max(starts):.2f}; target 0.5 s)")  # fmt: skip
+        print(f"    its phases, median (max) s: {phase_medians([r['start_s'] for r in rows if r.get('start_s')])}")
 
 
 def phase_medians(marks: list[dict]) -> str:

@@ -146,6 +146,13 @@ def _add_run(sub) -> None:
         "(default), or compiled, as the others do",
     )
     run.add_argument(
+        "--restart-with",
+        choices=("exec", "standby"),
+        default="exec",
+        help="a restarted controller is a process exec'd at the restart, as after a reboot (default), or a "
+        "standby started with the run that has done its imports and waits (a supervisor's warm spare)",
+    )
+    run.add_argument(
         "--tls",
         metavar="DIR",
         help="mutual TLS between the processes, with DIR/ca.pem, "
@@ -310,9 +317,10 @@ def _add_bench(sub) -> None:
     bench.add_argument(
         "--restart",
         action="store_true",
-        help="controller-2 killed at 3 s, restarted at 3.1 s: --runs real runs; the gap and the basin in virtual time",
+        help="controller-2 killed at 3 s, restarted at 3.1 s: --runs real runs exec'd and as many from a standby, "
+        "alternating; the gap and the basin in virtual time",
     )
-    bench.add_argument("--runs", type=int, default=10, help="real runs of --restart (0: virtual time only)")
+    bench.add_argument("--runs", type=int, default=10, help="real runs of --restart, of each kind (0: none)")
     bench.add_argument("--rate", type=float, help="--restart's control rate in Hz (default 1000)")
     bench.add_argument("--figure", type=pathlib.Path, help="--restart: draw the basin to this PNG")
     bench.add_argument(

@@ -249,7 +249,7 @@ def _launch(args, sc, out_dir) -> dict:
             tls_dir=getattr(args, "tls", None),
             external=external,
             wire=wire_of(args),
-            **{k: getattr(args, k) for k in ("restart_from", "restart_kernels") if hasattr(args, k)},
+            **{k: getattr(args, k) for k in ("restart_from", "restart_kernels", "restart_with") if hasattr(args, k)},
         )
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None

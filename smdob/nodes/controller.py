@@ -173,7 +173,8 @@ def run_controllers(
                 for f in followers
             },
             "plant_outages": plant_outages,
-            "start_s": clock.marks,  # seconds from exec to the end of each start-up phase
+            "start_s": clock.marks,  # seconds from exec (or a standby's order) to the end of each start-up phase
+            "started_from": clock.origin,  # "exec", or "taken over" by a standby (smdob.cli.standby)
             "niceness": clock.niceness(),  # a restarted controller's: the launcher's, then the run's
             "resumed_from_tick": None if resumed is None else resumed["tick"],
             "subscribed": node.inbox.keys,

@@ -17,6 +17,7 @@ import pathlib
 import secrets
 import signal
 import subprocess
+import sys
 import time
 
 from transport.security import generate
@@ -38,6 +39,9 @@ STOP_GRACE_S = 1.5
 # started beside a run at the default priority goes ahead of the run's processes (none needs
 # privileges; a negative one would).
 RUN_NICE = 19
+# ``--restart-with standby``: at most this many standbys wait beside a run (one for each
+# controller restart its faults plan; later restarts exec).  Each holds about 100 MB resident.
+MAX_STANDBYS = 4
 
 
 def _die_with_parent():  # Linux: a child gets SIGTERM when the launcher dies
@@ -47,10 +51,13 @@ def _die_with_parent():  # Linux: a child gets SIGTERM when the launcher dies
         pass
 
 
-def spawn_logged(argv: list[str], log_path, env: dict | None = None, nice: int = 0) -> subprocess.Popen:
+def spawn_logged(
+    argv: list[str], log_path, env: dict | None = None, nice: int = 0, stdin=subprocess.DEVNULL
+) -> subprocess.Popen:
     """A fresh interpreter (never a fork: zenoh sessions are not fork-safe) writing to
     ``log_path``, unbuffered and without colour codes, that gets SIGTERM if we die
-    (``env``: more environment variables; ``nice``: added to its niceness)."""
+    (``env``: more environment variables; ``nice``: added to its niceness; ``stdin``:
+    ``subprocess.PIPE`` for a standby's order)."""
 
     def prepare():
         _die_with_parent()
@@ -61,7 +68,7 @@ def spawn_logged(argv: list[str], log_path, env: dict | None = None, nice: int =
                 pass
 
     with open(log_path, "w") as log:
-        return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+        return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=stdin,
                                 preexec_fn=prepare,
                                 env={**os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1", **(env or {})},
                                 )  # fmt: skip
@@ -81,6 +88,7 @@ def launch(
     external: list[int] = (),
     restart_from: str = "snapshot",
     restart_kernels: str = "interpreted",
+    restart_with: str = "exec",
     wire: str = "agents",
 ) -> dict:
     """Run the networked system; return what the post-processing needs.
@@ -103,7 +111,8 @@ def launch(
         access_control = config_file is None
     info["access_control"] = bool(access_control)
     info["restart_from"] = restart_from  # a restarted controller: its snapshot, or scratch,
-    info["restart_kernels"] = restart_kernels  # and its kernels interpreted (a fast start) or compiled
+    info["restart_kernels"] = restart_kernels  # and its kernels interpreted (a fast start) or compiled,
+    info["restart_with"] = restart_with  # in a process exec'd then, or in a standby started with the run
     info["tls"] = tls_dir is not None
     configs = {}
     if access_control or tls_dir is not None:
@@ -179,6 +188,7 @@ class Supervisor:
         self.faulted: set[str] = set()  # processes a fault stopped: their exit is no failure
         self.lives: dict[str, int] = {}
         self.fault_log: list[dict] = []
+        self.standbys: list[subprocess.Popen] = []  # started, waiting for an order (smdob.cli.standby)
         info["faults"] = self.fault_log
         self.asked = False  # a SIGINT or SIGTERM came
 
@@ -194,6 +204,7 @@ class Supervisor:
                 env = {"SMDOB_KERNELS": "interpreted"} if spec["role"] == "recorder" else None
                 self.spawn(name, self.argvs[name], env=env, nice=RUN_NICE)
                 spec["pid"] = self.procs[name].pid
+            self.start_standbys()
             write_json(self.out_dir / "run.json", self.info)
             failed = self.watch()
             if not self.asked and failed is None:
@@ -201,7 +212,9 @@ class Supervisor:
         finally:
             if self.progress is not None:
                 self.progress.stop()
-            stopped = stop_all(self.procs)
+            for sb in self.standbys:  # unused: an empty order ends them
+                sb.stdin.close()
+            stopped = stop_all({**self.procs, **{f"standby-{k}": sb for k, sb in enumerate(self.standbys)}})
             for s, h in old.items():
                 signal.signal(s, h)
             if self.fault_log:
@@ -221,6 +234,36 @@ class Supervisor:
 
     def spawn(self, name: str, argv: list[str], suffix: str = "", env: dict | None = None, nice: int = 0) -> None:
         self.procs[name] = spawn_logged(argv, self.out_dir / "logs" / f"{name}{suffix}.log", env, nice)
+
+    def start_standbys(self) -> None:
+        """With ``restart_with == "standby"``: one waiting process for each controller restart
+        planned, at the launcher's priority (a restarted controller starts at it; asleep,
+        it costs nothing), its kernels as a restarted controller's."""
+        if self.info.get("restart_with") != "standby":
+            return
+        planned = sum(a == "restart" and n.startswith("controller-") for _, a, n in self.pending)
+        env = {"SMDOB_KERNELS": self.info.get("restart_kernels", "compiled")}
+        for k in range(min(planned, MAX_STANDBYS)):
+            log = self.out_dir / "logs" / f"standby-{k + 1}.log"
+            argv = [sys.executable, "-m", "smdob.cli.standby"]
+            self.standbys.append(spawn_logged(argv, log, env, 0, stdin=subprocess.PIPE))
+        self.info["standbys"] = [sb.pid for sb in self.standbys]
+
+    def take_over(self, argv: list[str], log) -> subprocess.Popen | None:
+        """A waiting standby given ``argv`` (``python -m smdob.cli ...``) to run, or None when
+        none is left (or it has died)."""
+        while self.standbys:
+            sb = self.standbys.pop(0)
+            if sb.poll() is not None:
+                continue
+            order = {"argv": argv[3:], "log": str(log)}
+            try:
+                sb.stdin.write((json.dumps(order) + "\n").encode())
+                sb.stdin.close()
+            except OSError:  # it died meanwhile
+                continue
+            return sb
+        return None
 
     def inject(self, action: str, name: str) -> None:
         p = self.procs[name]
@@ -246,10 +289,18 @@ class Supervisor:
                 env = {"SMDOB_KERNELS": self.info.get("restart_kernels", "compiled")}
                 argv += ["--nice-after-start", str(RUN_NICE)]  # ahead of the others until it commands
                 nice = 0
-            self.spawn(name, argv, suffix, env, nice)
+            log = self.out_dir / "logs" / f"{name}{suffix}.log"
+            taken = self.take_over(argv, log) if name.startswith("controller-") else None
+            if taken is not None:
+                self.procs[name] = taken
+            else:
+                self.spawn(name, argv, suffix, env, nice)
             self.faulted.discard(name)
             self.info["processes"][name].setdefault("restarts", []).append(self.procs[name].pid)
-        self.fault_log.append({"action": action, "process": name, "wall_time": time.time()})
+        entry = {"action": action, "process": name, "wall_time": time.time()}
+        if action == "restart":
+            entry["with"] = "standby" if self.procs[name].pid in self.info.get("standbys", ()) else "exec"
+        self.fault_log.append(entry)
 
     def watch(self) -> str | None:
         """Until the run ends: inject the faults when due; returns why it failed, or None.
