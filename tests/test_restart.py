@@ -307,3 +307,28 @@ def test_a_start_clock_counts_from_the_takeover_once_one_is_marked(monkeypatch):
     assert clock.origin == "taken over" and clock.exec_wall == usage._STARTED_WALL
     clock.mark("imports")
     assert 0.0 <= clock.marks["imports"] < 60.0  # from the takeover, not from this process's exec
+
+
+def test_a_launcher_starts_a_standby_for_each_controller_restart_and_execs_when_none_is_left(tmp_path):
+    """One standby per planned controller restart (none for the plant's); a standby that has
+    died is passed over, and with none left the restart execs (``take_over`` gives None)."""
+    from smdob.nodes.launcher import Supervisor
+
+    (tmp_path / "logs").mkdir()
+    faults = [(1.0, "restart", "controller-2"), (2.0, "restart", "plant"), (3.0, "restart", "controller-3")]
+    sup = Supervisor(tmp_path, {"processes": {}, "restart_with": "standby"}, {}, False, faults)
+    sup.start_standbys()
+    try:
+        assert len(sup.standbys) == 2 and sup.info["standbys"] == [sb.pid for sb in sup.standbys]
+        dead = sup.standbys[0]
+        dead.kill()
+        dead.wait()
+        argv = [sys.executable, "-m", "smdob.cli", "scenario", str(tmp_path / "missing.toml")]
+        taken = sup.take_over(argv, tmp_path / "logs" / "taken.log")
+        assert taken is not None and taken.pid == sup.info["standbys"][1]
+        assert taken.wait(60) == 2  # the order ran: smdob scenario refuses the missing file
+        assert "missing.toml" in (tmp_path / "logs" / "taken.log").read_text()
+        assert sup.take_over(argv, tmp_path / "logs" / "again.log") is None and sup.standbys == []
+    finally:
+        for sb in sup.standbys:
+            sb.kill()
