@@ -96,8 +96,7 @@ class Plant(Stateful):
         start = self._table_tick
         if start is None or not (start <= tick < start + self._chunk):
             two_s = 2 * self.substeps
-            q = np.arange(tick * two_s, (tick + self._chunk) * two_s + 1, dtype=np.float64)
-            ts = q / (two_s * self.rate_hz)  # half-substep grid: RK4 stage times
+            ts = self._grid(tick)
             if self._e is None or self._e.shape[0] != ts.size:
                 self._e = np.empty((ts.size, 2, self.n, self.m))  # (dh, dd) of eq. (19), reused
             scale = two_s * self.rate_hz  # ts = q / scale, the grid the rotation steps along
@@ -109,6 +108,12 @@ class Plant(Stateful):
             self._dh_tick = self._e[::two_s, 0]
             self._table_tick = start = tick
         return tick - start
+
+    def _grid(self, tick: int) -> np.ndarray:
+        """The half-substep grid (RK4's stage times) of the tables that start at ``tick``."""
+        two_s = 2 * self.substeps
+        q = np.arange(tick * two_s, (tick + self._chunk) * two_s + 1, dtype=np.float64)
+        return q / (two_s * self.rate_hz)
 
     def exogenous(self, tick: int) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The tables that hold ``tick``: ``(offset, end, e, x0, v0, dh)``, ``offset`` its row
@@ -124,13 +129,22 @@ class Plant(Stateful):
         self.tick, self.u = int(tick), np.array(u, dtype=float)
 
     def leader_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """Leader position and velocity ``(x0, v0)`` at the current tick, each (m,)."""
-        off = self._table(self.tick)
-        return self._x0[off], self._v0[off]
+        """Leader position and velocity ``(x0, v0)`` at the current tick, each (m,).  From
+        the tables if they hold the tick; otherwise from the leader alone, on the grid the
+        tables would have (the same values), leaving the disturbances' tables to whoever
+        steps: at 1000 followers a chunk of them cost 0.05-0.1 s, and the run's first and
+        last reads of the leader each filled one that nothing else used."""
+        start = self._table_tick
+        if start is not None and start <= self.tick < start + self._chunk:
+            off = self.tick - start
+            return self._x0[off], self._v0[off]
+        tk = self._grid(self.tick)[:: 2 * self.substeps]  # the whole grid: the same call, the same values
+        return self.leader.positions(tk)[0], self.leader.velocities(tk)[0]
 
     def unmatched_now(self) -> np.ndarray:
         """The unmatched disturbance ``dh`` at the current tick, (n, m)."""
-        return self._dh_tick[self._table(self.tick)]
+        off = self._table(self.tick)  # first: it fills the tables this reads
+        return self._dh_tick[off]
 
     def step(self, vr: np.ndarray) -> None:
         """Apply the command ``vr`` for one control period (zero-order hold) and advance."""

@@ -169,6 +169,28 @@ def test_leader_state_reads_the_same_after_jumping_back_across_a_chunk():
     np.testing.assert_allclose(v0, sc.leader.velocity(0.01), rtol=0, atol=1e-15)
 
 
+@pytest.mark.parametrize("overrides", [[], ["plant.substeps=3", "leader.omega=2", "leader.phase=0.3"]])
+def test_reading_the_leader_outside_the_tables_fills_none_and_reads_what_they_will_hold(overrides):
+    """At a run's first tick and its last (a tick past the last chunk), the leader is read
+    without the disturbances' tables being filled; the value is the one the tables hold once
+    a step fills them, bit for bit."""
+    sc = load(PAPER, overrides)
+    p = sc.plant
+    plant = Plant(p.dynamics, p.unmatched, p.matched, p.saturation, sc.leader, sc.x0, sc.v0, sc.rate_hz, p.substeps,
+                  chunk_ticks=7)  # fmt: skip
+    for tick in (0, 7, 14):  # each the start of a chunk not filled yet
+        x0, v0 = plant.leader_state()
+        assert plant._table_tick == (None if tick == 0 else tick - 7)  # nothing was filled
+        plant.step(np.zeros((4, 1)))  # fills the chunk that holds the tick
+        assert plant._table_tick == tick
+        plant.restore({**plant.snapshot(), "tick": tick})
+        held = plant.leader_state()
+        np.testing.assert_array_equal(x0, held[0])
+        np.testing.assert_array_equal(v0, held[1])
+        for _ in range(7):
+            plant.step(np.zeros((4, 1)))
+
+
 @settings(max_examples=15, deadline=None)
 @given(ticks=st.integers(1, 40), chunk=st.integers(1, 9), seed=st.integers(0, 2**32 - 1))
 def test_chunk_size_does_not_change_the_trajectory(ticks, chunk, seed):
