@@ -188,15 +188,17 @@ class SumOfSinusoids:
         else:
             sinusoid_grid_threads(int(q0), 1, float(scale), self.amp, self.omega, self.phase, rot, out, blocks)
 
-    def at_ticks(self, count: int, every: int, rate_hz: float, substeps: int = 1) -> np.ndarray:
-        """d at the ticks ``0, every, 2 every, ...`` (``count`` of them) as the plant's tables
-        hold it (:meth:`grid_into` on RK4's stage grid of ``2 substeps`` points a period),
-        ``(count, n, m)``: what the plant integrated, bit for bit, for the records."""
-        two_s = 2 * int(substeps)
-        out = np.empty((count, self.n, self.m))
-        if count:
+    def at_ticks(self, count: int, every: int, rate_hz: float, substeps: int = 1, first: int = 0) -> np.ndarray:
+        """d at the ticks ``0, every, 2 every, ...`` (``count`` of them; from the ``first``-th
+        on) as the plant's tables hold it (:meth:`grid_into` on RK4's stage grid of
+        ``2 substeps`` points a period), ``(count - first, n, m)``: what the plant
+        integrated, bit for bit, for the records."""
+        two_s, every = 2 * int(substeps), int(every)
+        out = np.empty((max(0, count - first), self.n, self.m))
+        if out.shape[0]:
             rot = np.empty((4, *self.amp.shape))
-            sinusoid_grid(0, two_s * int(every), float(two_s * rate_hz), self.amp, self.omega, self.phase, rot, out)
+            q0 = int(first) * two_s * every  # rotated from the anchor before it: the same values
+            sinusoid_grid(q0, two_s * every, float(two_s * rate_hz), self.amp, self.omega, self.phase, rot, out)
         return out
 
     def derivative(self, t: float) -> np.ndarray:

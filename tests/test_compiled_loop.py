@@ -55,6 +55,24 @@ def test_the_compiled_loop_equals_the_python_loop_bit_for_bit(case, every):
 
 
 @pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("engine", ["compiled", "python"])
+def test_the_recorded_unmatched_disturbance_is_the_plants_at_every_tick_ran_or_not(case, engine):
+    """The loop records dh from the plant's tables at the ticks it runs; the last state's
+    row, and a diverged run's rows after it stopped, are computed after the run: all of them
+    what ``at_ticks`` gives the whole run, bit for bit (chunks, substeps, a divergence)."""
+    path, overrides = CASES[case]
+    sc = load(path, [*overrides, "plant.substeps=3"] if "substeps" in case else overrides)
+    tr = simulate(sc, 5, engine=engine)
+    whole = sc.plant.unmatched.at_ticks(tr.t.size, 5, sc.rate_hz, sc.plant.substeps)
+    assert np.array_equal(tr.dh, whole), case
+    assert not np.isnan(tr.dh).any()
+    rows = tr.t.size
+    np.testing.assert_array_equal(
+        sc.plant.unmatched.at_ticks(rows, 5, sc.rate_hz, sc.plant.substeps, first=rows // 3), whole[rows // 3 :]
+    )
+
+
+@pytest.mark.parametrize("case", CASES)
 def test_the_loop_on_threads_equals_the_serial_loop_bit_for_bit(case):
     """Each tick's per-follower work split into follower blocks across threads
     (``closed_loop_threads``, and the tables' ``sinusoid_grid_threads``): 3 blocks on 4 or 60

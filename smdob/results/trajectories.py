@@ -61,20 +61,28 @@ def record_stride(sc, every: int | str = "auto") -> int:
 
 
 def with_exogenous(
-    sc, x, v, vr, u, sliding, dh_hat, w, ticks_run: int, wall0: float, every: int = 1, stats=None
+    sc, x, v, vr, u, sliding, dh_hat, w, ticks_run: int, wall0: float, every: int = 1, stats=None, dh=None
 ) -> Trajectories:
     """A run's recorded arrays with the exogenous signals (leader, unmatched disturbance) and
     the actuator's clipping computed after the loop (a NaN command, none that tick, is not
     clipped); ``wall0`` is the run's ``time.perf_counter()`` at its start; ``every`` the
-    recording stride in ticks."""
+    recording stride in ticks.  ``dh``: ``(array, rows)``, the unmatched disturbance the
+    loop recorded in the first ``rows`` rows of ``array``, the rest computed here (at 1000
+    followers computing them all cost 0.05 s of a 2 s run's 0.7)."""
     t = np.arange(0, sc.ticks + 1, every) / sc.rate_hz
+    unmatched = sc.plant.unmatched
+    if dh is None:
+        dh = unmatched.at_ticks(t.size, every, sc.rate_hz, sc.plant.substeps)  # the plant's own values
+    else:
+        dh, rows = dh
+        dh[rows:] = unmatched.at_ticks(t.size, every, sc.rate_hz, sc.plant.substeps, first=rows)
     return Trajectories(
         t=t,
         x=x,
         v=v,
         x0=sc.leader.positions(t),
         v0=sc.leader.velocities(t),
-        dh=sc.plant.unmatched.at_ticks(t.size, every, sc.rate_hz, sc.plant.substeps),  # the plant's own values
+        dh=dh,
         vr=vr,
         u=u,
         clipped=sc.plant.saturation.clipped(vr),

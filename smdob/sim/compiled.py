@@ -128,8 +128,9 @@ def tick_inputs(k, every, estimated, y, w, x0, v0, x, v, v_ff, recs, stats):
 @njit(cache=True)
 def tick_outputs(k, every, theorem11, vr, u, sliding, dh_hat, lo, hi, dh, recs, stats):
     """A tick's end, after every follower stepped: the command and the estimate into the
-    running sums, and the tick's outputs recorded on a kept tick."""
-    rec_vr, rec_u, rec_s, rec_dhh = recs[2], recs[3], recs[4], recs[5]
+    running sums, and the tick's outputs recorded on a kept tick, with the unmatched
+    disturbance ``dh`` the plant's tables hold for it (not computed again after the run)."""
+    rec_vr, rec_u, rec_s, rec_dhh, rec_dh = recs[2], recs[3], recs[4], recs[5], recs[7]
     use_stats, tail0, est2, est_n, clip_tail, known_tail = stats[0], stats[1], stats[6], stats[7], stats[8], stats[9]
     if use_stats:
         est = theorem11 and k >= tail0
@@ -137,7 +138,7 @@ def tick_outputs(k, every, theorem11, vr, u, sliding, dh_hat, lo, hi, dh, recs, 
                   stats[10])  # fmt: skip
     if k % every == 0:
         r = k // every
-        rec_vr[r], rec_u[r], rec_s[r] = vr, u, sliding
+        rec_vr[r], rec_u[r], rec_s[r], rec_dh[r] = vr, u, sliding, dh
         if theorem11:
             rec_dhh[r] = dh_hat
 

@@ -79,12 +79,13 @@ def _simulate(sc: Scenario, every: int, engine: str, threads: int | None) -> Tra
     rec_s = np.full((rows, n, m), np.nan)
     rec_dhh = np.full((rows, n, m), np.nan) if theorem11 else None
     rec_w = np.full((rows, n, m), np.nan) if estimated else None
+    rec_dh = np.full((rows + 1, n, m), np.nan)  # the tables' dh at each kept tick the loop runs
     stats = RunningStats(sc, n) if every > 1 else None
     bound = sc.divergence_bound
 
     if estimated:
         lve.start(np.where(pinned, plant.leader_state()[1], sc.v0))  # own velocity, or v0 if pinned
-    recs = (rec_x, rec_v, rec_vr, rec_u, rec_s, rec_dhh, rec_w)
+    recs = (rec_x, rec_v, rec_vr, rec_u, rec_s, rec_dhh, rec_w, rec_dh)
     if engine == "compiled":
         start = sc.protocol.init == "measured" and not proto.started
         loop = CompiledLoop(sc, plant, proto, lve, graph, recs, stats, every, start, loop_threads(n, threads))
@@ -97,7 +98,7 @@ def _simulate(sc: Scenario, every: int, engine: str, threads: int | None) -> Tra
         r, kept = divmod(k, every)
         kept = kept == 0
         if kept:
-            rec_x[r], rec_v[r] = x, v
+            rec_x[r], rec_v[r], rec_dh[r] = x, v, plant.unmatched_now()
         if stats is not None:
             stats.state(k, x, v, x0, v0)
         if estimated:
@@ -133,4 +134,5 @@ def _finish(sc, plant, recs, stats, k: int, rows: int, wall0: float, every: int)
         rec_x[rows], rec_v[rows] = plant.x, plant.v
         if stats is not None:
             stats.state(k, plant.x, plant.v, *plant.leader_state())
-    return with_exogenous(sc, *recs, k, wall0, every, stats)
+    filled = -(-k // every)  # the rows of the ticks run: the rest, the last state's, from at_ticks
+    return with_exogenous(sc, *recs[:7], k, wall0, every, stats, dh=(recs[7], filled))
