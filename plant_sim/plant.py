@@ -77,6 +77,7 @@ class Plant(Stateful):
         self._chunk = int(chunk_ticks)
         self._table_tick = None
         self._e = None
+        self._lead = None  # (start, x0, v0): the leader's tables, read ahead of the disturbances'
         self.table_blocks = None  # agent blocks for the tables' threads (None: one thread)
 
     @property
@@ -102,9 +103,13 @@ class Plant(Stateful):
             scale = two_s * self.rate_hz  # ts = q / scale, the grid the rotation steps along
             self.unmatched.grid_into(tick * two_s, scale, self._e[:, 0], self.table_blocks)
             self.matched.grid_into(tick * two_s, scale, self._e[:, 1], self.table_blocks)
-            tk = ts[::two_s]  # control ticks
-            self._x0 = self.leader.positions(tk)
-            self._v0 = self.leader.velocities(tk)
+            if self._lead is not None and self._lead[0] == tick:  # leader_state read them first
+                self._x0, self._v0 = self._lead[1], self._lead[2]
+            else:
+                tk = ts[::two_s]  # control ticks
+                self._x0 = self.leader.positions(tk)
+                self._v0 = self.leader.velocities(tk)
+            self._lead = None
             self._dh_tick = self._e[::two_s, 0]
             self._table_tick = start = tick
         return tick - start
@@ -130,16 +135,20 @@ class Plant(Stateful):
 
     def leader_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Leader position and velocity ``(x0, v0)`` at the current tick, each (m,).  From
-        the tables if they hold the tick; otherwise from the leader alone, on the grid the
-        tables would have (the same values), leaving the disturbances' tables to whoever
-        steps: at 1000 followers a chunk of them cost 0.05-0.1 s, and the run's first and
-        last reads of the leader each filled one that nothing else used."""
-        start = self._table_tick
-        if start is not None and start <= self.tick < start + self._chunk:
-            off = self.tick - start
-            return self._x0[off], self._v0[off]
-        tk = self._grid(self.tick)[:: 2 * self.substeps]  # the whole grid: the same call, the same values
-        return self.leader.positions(tk)[0], self.leader.velocities(tk)[0]
+        the tables if they hold the tick; otherwise from the leader's tables alone, filled
+        on the grid the disturbances' will have and kept for them (the same call, the same
+        values), leaving those to whoever steps.  At 1000 followers a chunk of them costs
+        0.05-0.1 s: the in-process run's first read filled chunk 0 on one thread before the
+        loop splits the tables across threads, and its last read (the tick after the run)
+        filled a chunk nothing used."""
+        tick, start = self.tick, self._table_tick
+        if start is not None and start <= tick < start + self._chunk:
+            return self._x0[tick - start], self._v0[tick - start]
+        lead = self._lead
+        if lead is None or not (lead[0] <= tick < lead[0] + self._chunk):
+            tk = self._grid(tick)[:: 2 * self.substeps]
+            self._lead = lead = (tick, self.leader.positions(tk), self.leader.velocities(tk))
+        return lead[1][tick - lead[0]], lead[2][tick - lead[0]]
 
     def unmatched_now(self) -> np.ndarray:
         """The unmatched disturbance ``dh`` at the current tick, (n, m)."""

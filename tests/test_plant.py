@@ -172,8 +172,9 @@ def test_leader_state_reads_the_same_after_jumping_back_across_a_chunk():
 @pytest.mark.parametrize("overrides", [[], ["plant.substeps=3", "leader.omega=2", "leader.phase=0.3"]])
 def test_reading_the_leader_outside_the_tables_fills_none_and_reads_what_they_will_hold(overrides):
     """At a run's first tick and its last (a tick past the last chunk), the leader is read
-    without the disturbances' tables being filled; the value is the one the tables hold once
-    a step fills them, bit for bit."""
+    without the disturbances' tables being filled, and its tables are kept for the step
+    that fills those (a networked plant reads the leader twice before it steps); the value is
+    the one the tables hold once a step fills them, bit for bit."""
     sc = load(PAPER, overrides)
     p = sc.plant
     plant = Plant(p.dynamics, p.unmatched, p.matched, p.saturation, sc.leader, sc.x0, sc.v0, sc.rate_hz, p.substeps,
@@ -181,8 +182,11 @@ def test_reading_the_leader_outside_the_tables_fills_none_and_reads_what_they_wi
     for tick in (0, 7, 14):  # each the start of a chunk not filled yet
         x0, v0 = plant.leader_state()
         assert plant._table_tick == (None if tick == 0 else tick - 7)  # nothing was filled
+        lead = plant._lead
+        plant.leader_state()
+        assert plant._lead is lead  # read again from the leader's tables, not filled again
         plant.step(np.zeros((4, 1)))  # fills the chunk that holds the tick
-        assert plant._table_tick == tick
+        assert plant._table_tick == tick and plant._x0 is lead[1]  # with the leader's tables read ahead
         plant.restore({**plant.snapshot(), "tick": tick})
         held = plant.leader_state()
         np.testing.assert_array_equal(x0, held[0])

@@ -260,6 +260,7 @@ def test_a_restarted_process_steps_down_every_thread_once():
         ('{"argv": [], "log": "x.log"}', "argv is not a non-empty list"),
         ('{"argv": ["controller", 3], "log": "x.log"}', "argv is not a non-empty list"),
         ('{"argv": ["controller"]}', "log is not a path"),
+        ('{"argv": ["controller"], "log": "x.log", "sent": "now"}', "sent is not a time"),
     ],
 )
 def test_a_standbys_order_it_cannot_read_is_named(line, says):
@@ -311,24 +312,32 @@ def test_a_start_clock_counts_from_the_takeover_once_one_is_marked(monkeypatch):
 
 def test_a_launcher_starts_a_standby_for_each_controller_restart_and_execs_when_none_is_left(tmp_path):
     """One standby per planned controller restart (none for the plant's); a standby that has
-    died is passed over, and with none left the restart execs (``take_over`` gives None)."""
+    died is passed over, and with none left the restart execs (``take`` gives None); an
+    unused one, released at the run's end, ends on its closed stdin with status 0."""
     from smdob.nodes.launcher import Supervisor
 
     (tmp_path / "logs").mkdir()
-    faults = [(1.0, "restart", "controller-2"), (2.0, "restart", "plant"), (3.0, "restart", "controller-3")]
+    faults = [(1.0, "restart", "controller-2"), (2.0, "restart", "plant")]
+    faults += [(t, "restart", "controller-3") for t in (3.0, 4.0)]
     sup = Supervisor(tmp_path, {"processes": {}, "restart_with": "standby"}, {}, False, faults)
     sup.start_standbys()
+    waiting = [sb for _, sb in sup.standbys.waiting]
     try:
-        assert len(sup.standbys) == 2 and sup.info["standbys"] == [sb.pid for sb in sup.standbys]
-        dead = sup.standbys[0]
-        dead.kill()
-        dead.wait()
+        assert [n for n, _ in sup.standbys.waiting] == ["standby-1", "standby-2", "standby-3"]
+        assert sup.info["standbys"] == [sb.pid for sb in waiting]
+        waiting[0].kill()
+        waiting[0].wait()
         argv = [sys.executable, "-m", "smdob.cli", "scenario", str(tmp_path / "missing.toml")]
-        taken = sup.take_over(argv, tmp_path / "logs" / "taken.log")
-        assert taken is not None and taken.pid == sup.info["standbys"][1]
+        taken = sup.standbys.take(argv, tmp_path / "logs" / "taken.log")
+        assert taken is waiting[1] and waiting[0].stdin.closed
         assert taken.wait(60) == 2  # the order ran: smdob scenario refuses the missing file
         assert "missing.toml" in (tmp_path / "logs" / "taken.log").read_text()
-        assert sup.take_over(argv, tmp_path / "logs" / "again.log") is None and sup.standbys == []
+        with pytest.raises(ValueError, match="smdob.cli command lines"):
+            sup.standbys.take(["python", "other.py"], tmp_path / "logs" / "no.log")
+        left = sup.standbys.release()
+        assert list(left) == ["standby-3"] and left["standby-3"].wait(60) == 0
+        assert sup.standbys.take(argv, tmp_path / "logs" / "again.log") is None
     finally:
-        for sb in sup.standbys:
-            sb.kill()
+        for sb in waiting:
+            if sb.poll() is None:
+                sb.kill()

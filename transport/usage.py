@@ -62,10 +62,11 @@ def process_age_s() -> float | None:
 _STARTED_WALL: float | None = None
 
 
-def start_here() -> None:
-    """From now on a :class:`StartClock` counts from this moment instead of the exec."""
+def start_here(wall: float | None = None) -> None:
+    """From now on a :class:`StartClock` counts from this moment (or from ``wall``, a
+    ``time.time()`` when the process was told to take over) instead of the exec."""
     global _STARTED_WALL
-    _STARTED_WALL = time.time()
+    _STARTED_WALL = time.time() if wall is None else float(wall)
 
 
 class StartClock:

@@ -110,7 +110,9 @@ def _run(scenario, rate: float, seconds: float, out: pathlib.Path, faults: list[
     t, x, x0 = npz["t"], npz["x"], npz["x0"]
     e = np.abs(x[:, AGENT - 1] - x0).max(axis=-1)
     plant = json.loads((out / "reports" / "plant.json").read_text())
-    row = {"with": mode, "fallback": plant["fallback_ticks"][AGENT - 1]}
+    restarts = [f for f in json.loads((out / "run.json").read_text())["faults"] if f["action"] == "restart"]
+    # as it happened: a standby found dead is passed over, and the restart execs
+    row = {"with": restarts[-1]["with"] if restarts else "none", "fallback": plant["fallback_ticks"][AGENT - 1]}
     row.update(recovery_of(t, e, KILL_S, BACK_S, within_s=TARGET_BACK_S))
     again = out / "reports" / f"controller-{AGENT}-restart1.json"
     if again.exists():

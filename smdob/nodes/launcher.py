@@ -17,7 +17,6 @@ import pathlib
 import secrets
 import signal
 import subprocess
-import sys
 import time
 
 from transport.security import generate
@@ -28,6 +27,7 @@ from . import bytecode
 from .outside import join_info, monitor_view
 from .plan import command_line, plan
 from .progress import RunProgress
+from .standbys import Standbys
 
 STOP_GRACE_S = 1.5
 # The run's processes run this much nicer than the launcher; a restarted controller starts at
@@ -39,9 +39,6 @@ STOP_GRACE_S = 1.5
 # started beside a run at the default priority goes ahead of the run's processes (none needs
 # privileges; a negative one would).
 RUN_NICE = 19
-# ``--restart-with standby``: at most this many standbys wait beside a run (one for each
-# controller restart its faults plan; later restarts exec).  Each holds about 100 MB resident.
-MAX_STANDBYS = 4
 
 
 def _die_with_parent():  # Linux: a child gets SIGTERM when the launcher dies
@@ -188,7 +185,7 @@ class Supervisor:
         self.faulted: set[str] = set()  # processes a fault stopped: their exit is no failure
         self.lives: dict[str, int] = {}
         self.fault_log: list[dict] = []
-        self.standbys: list[subprocess.Popen] = []  # started, waiting for an order (smdob.cli.standby)
+        self.standbys = Standbys()  # --restart-with standby: started with the run, waiting for an order
         info["faults"] = self.fault_log
         self.asked = False  # a SIGINT or SIGTERM came
 
@@ -212,9 +209,7 @@ class Supervisor:
         finally:
             if self.progress is not None:
                 self.progress.stop()
-            for sb in self.standbys:  # unused: an empty order ends them
-                sb.stdin.close()
-            stopped = stop_all({**self.procs, **{f"standby-{k}": sb for k, sb in enumerate(self.standbys)}})
+            stopped = stop_all({**self.procs, **self.standbys.release()})
             for s, h in old.items():
                 signal.signal(s, h)
             if self.fault_log:
@@ -236,34 +231,20 @@ class Supervisor:
         self.procs[name] = spawn_logged(argv, self.out_dir / "logs" / f"{name}{suffix}.log", env, nice)
 
     def start_standbys(self) -> None:
-        """With ``restart_with == "standby"``: one waiting process for each controller restart
-        planned, at the launcher's priority (a restarted controller starts at it; asleep,
-        it costs nothing), its kernels as a restarted controller's."""
+        """With ``restart_with == "standby"``: a waiting process for each controller restart
+        planned (:mod:`smdob.nodes.standbys`), at the launcher's priority, as a restarted
+        controller starts, with a restarted controller's kernels."""
         if self.info.get("restart_with") != "standby":
             return
         planned = sum(a == "restart" and n.startswith("controller-") for _, a, n in self.pending)
         env = {"SMDOB_KERNELS": self.info.get("restart_kernels", "compiled")}
-        for k in range(min(planned, MAX_STANDBYS)):
-            log = self.out_dir / "logs" / f"standby-{k + 1}.log"
-            argv = [sys.executable, "-m", "smdob.cli.standby"]
-            self.standbys.append(spawn_logged(argv, log, env, 0, stdin=subprocess.PIPE))
-        self.info["standbys"] = [sb.pid for sb in self.standbys]
+        logs = self.out_dir / "logs"
 
-    def take_over(self, argv: list[str], log) -> subprocess.Popen | None:
-        """A waiting standby given ``argv`` (``python -m smdob.cli ...``) to run, or None when
-        none is left (or it has died)."""
-        while self.standbys:
-            sb = self.standbys.pop(0)
-            if sb.poll() is not None:
-                continue
-            order = {"argv": argv[3:], "log": str(log)}
-            try:
-                sb.stdin.write((json.dumps(order) + "\n").encode())
-                sb.stdin.close()
-            except OSError:  # it died meanwhile
-                continue
-            return sb
-        return None
+        def spawn(argv, name):
+            return spawn_logged(argv, logs / f"{name}.log", env, 0, subprocess.PIPE)
+
+        self.standbys.start(planned, spawn)
+        self.info["standbys"] = self.standbys.pids
 
     def inject(self, action: str, name: str) -> None:
         p = self.procs[name]
@@ -290,7 +271,7 @@ class Supervisor:
                 argv += ["--nice-after-start", str(RUN_NICE)]  # ahead of the others until it commands
                 nice = 0
             log = self.out_dir / "logs" / f"{name}{suffix}.log"
-            taken = self.take_over(argv, log) if name.startswith("controller-") else None
+            taken = self.standbys.take(argv, log) if name.startswith("controller-") else None
             if taken is not None:
                 self.procs[name] = taken
             else:
@@ -299,7 +280,7 @@ class Supervisor:
             self.info["processes"][name].setdefault("restarts", []).append(self.procs[name].pid)
         entry = {"action": action, "process": name, "wall_time": time.time()}
         if action == "restart":
-            entry["with"] = "standby" if self.procs[name].pid in self.info.get("standbys", ()) else "exec"
+            entry["with"] = "exec" if taken is None else "standby"
         self.fault_log.append(entry)
 
     def watch(self) -> str | None:
