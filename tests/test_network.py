@@ -513,6 +513,7 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     assert [f["action"] for f in info["faults"]] == ["kill", "restart"]
     assert info["restart_from"] == "snapshot" and info["restart_kernels"] == "interpreted"
     assert info["faults"][1]["with"] == restart_with
+    assert all(0.0 <= f["late_s"] < 60.0 for f in info["faults"]), info["faults"]  # after its time, said by how much
     restarted = info["processes"]["controller-2"]["restarts"]
     assert (restarted == info.get("standbys")) == (restart_with == "standby"), (restarted, info.get("standbys"))
     plant = json.loads((tmp_path / "reports" / "plant.json").read_text())

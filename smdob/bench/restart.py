@@ -110,10 +110,12 @@ def _run(scenario, rate: float, seconds: float, out: pathlib.Path, faults: list[
     t, x, x0 = npz["t"], npz["x"], npz["x0"]
     e = np.abs(x[:, AGENT - 1] - x0).max(axis=-1)
     plant = json.loads((out / "reports" / "plant.json").read_text())
-    restarts = [f for f in json.loads((out / "run.json").read_text())["faults"] if f["action"] == "restart"]
+    faults_run = json.loads((out / "run.json").read_text())["faults"]
+    restarts = [f for f in faults_run if f["action"] == "restart"]
     # as it happened: a standby found dead is passed over, and the restart execs
     row = {"with": restarts[-1]["with"] if restarts else "none", "fallback": plant["fallback_ticks"][AGENT - 1]}
     row.update(recovery_of(t, e, KILL_S, BACK_S, within_s=TARGET_BACK_S))
+    row["late_s"] = max((f.get("late_s", 0.0) for f in faults_run), default=0.0)  # the launcher's
     again = out / "reports" / f"controller-{AGENT}-restart1.json"
     if again.exists():
         rep = json.loads(again.read_text())
@@ -146,6 +148,8 @@ def _real_line(r: int, row: dict) -> str:
     back, start = row["back_in_band_s"], row.get("first_command_s")
     started = "none" if start is None else f"{start:.2f} s"
     started = "" if row["with"] == "none" else f", start to first command {started}"
+    if row.get("late_s", 0.0) > 0.05:  # the launcher saw the plant's start, or got to the fault, late
+        started += f", faults injected up to {row['late_s']:.2f} s late"
     return (
         f"  run {r + 1:2d}, {row['with']:7s}: fallback {row['fallback']:5d} ticks, peak {row['peak']:.3f} = "
         f"{row['peak'] / row['pre_max']:.2f}x pre-fault max {row['pre_max']:.3f}, back in band "

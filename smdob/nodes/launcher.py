@@ -303,8 +303,9 @@ class Supervisor:
             if self.progress is not None and t_start is not None:
                 self.progress.at(time.time() - t_start)
             while self.pending and t_start is not None and time.time() >= t_start + self.pending[0][0]:
-                _, action, name = self.pending.pop(0)
+                at, action, name = self.pending.pop(0)
                 self.inject(action, name)
+                self.fault_log[-1]["late_s"] = round(self.fault_log[-1]["wall_time"] - (t_start + at), 4)
             code = procs["plant"].poll()
             if code is not None and "plant" not in self.faulted:
                 return f"plant exited with status {code}" if code != 0 else self._dead_early()
