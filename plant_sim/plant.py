@@ -97,18 +97,13 @@ class Plant(Stateful):
         start = self._table_tick
         if start is None or not (start <= tick < start + self._chunk):
             two_s = 2 * self.substeps
-            ts = self._grid(tick)
-            if self._e is None or self._e.shape[0] != ts.size:
-                self._e = np.empty((ts.size, 2, self.n, self.m))  # (dh, dd) of eq. (19), reused
-            scale = two_s * self.rate_hz  # ts = q / scale, the grid the rotation steps along
+            size = self._chunk * two_s + 1  # the points of _grid(tick): RK4's stage times
+            if self._e is None or self._e.shape[0] != size:
+                self._e = np.empty((size, 2, self.n, self.m))  # (dh, dd) of eq. (19), reused
+            scale = two_s * self.rate_hz  # t = q / scale, the grid the rotation steps along
             self.unmatched.grid_into(tick * two_s, scale, self._e[:, 0], self.table_blocks)
             self.matched.grid_into(tick * two_s, scale, self._e[:, 1], self.table_blocks)
-            if self._lead is not None and self._lead[0] == tick:  # leader_state read them first
-                self._x0, self._v0 = self._lead[1], self._lead[2]
-            else:
-                tk = ts[::two_s]  # control ticks
-                self._x0 = self.leader.positions(tk)
-                self._v0 = self.leader.velocities(tk)
+            _, self._x0, self._v0 = self._leader_tables(tick)
             self._lead = None
             self._dh_tick = self._e[::two_s, 0]
             self._table_tick = start = tick
@@ -119,6 +114,15 @@ class Plant(Stateful):
         two_s = 2 * self.substeps
         q = np.arange(tick * two_s, (tick + self._chunk) * two_s + 1, dtype=np.float64)
         return q / (two_s * self.rate_hz)
+
+    def _leader_tables(self, tick: int) -> tuple:
+        """``(start, x0, v0)``: the leader at the control ticks of the tables that start at
+        ``tick``, kept (:attr:`_lead`) for whoever fills the rest; the ones kept already if
+        they start there."""
+        if self._lead is None or self._lead[0] != tick:
+            tk = self._grid(tick)[:: 2 * self.substeps]  # control ticks
+            self._lead = (tick, self.leader.positions(tk), self.leader.velocities(tk))
+        return self._lead
 
     def exogenous(self, tick: int) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The tables that hold ``tick``: ``(offset, end, e, x0, v0, dh)``, ``offset`` its row
@@ -146,8 +150,7 @@ class Plant(Stateful):
             return self._x0[tick - start], self._v0[tick - start]
         lead = self._lead
         if lead is None or not (lead[0] <= tick < lead[0] + self._chunk):
-            tk = self._grid(tick)[:: 2 * self.substeps]
-            self._lead = lead = (tick, self.leader.positions(tk), self.leader.velocities(tk))
+            lead = self._leader_tables(tick)
         return lead[1][tick - lead[0]], lead[2][tick - lead[0]]
 
     def unmatched_now(self) -> np.ndarray:
