@@ -130,9 +130,11 @@ def real_runs(scenario, rate: float, runs: int, seconds: float, modes=MODES) -> 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for r, mode in ((r, mode) for r in range(runs) for mode in modes):
-            faults = [f"kill:controller-{AGENT}@{KILL_S:g}", f"restart:controller-{AGENT}@{BACK_S:g}"]
-            if mode == "none":
-                faults = []
+            faults = (
+                []
+                if mode == "none"
+                else [f"kill:controller-{AGENT}@{KILL_S:g}", f"restart:controller-{AGENT}@{BACK_S:g}"]
+            )
             row = _run(scenario, rate, seconds, pathlib.Path(tmp) / f"r{r}-{mode}", faults, mode)
             row["ok"] = bool(
                 row["fallback"] <= TARGET_FALLBACK * rate / 1000.0

@@ -49,10 +49,7 @@ class Standbys:
                     return sb
                 except OSError:  # it died meanwhile
                     pass
-            try:
-                sb.stdin.close()
-            except OSError:
-                pass
+            _close(sb)
             sb.wait()
         return None
 
@@ -61,9 +58,14 @@ class Standbys:
         launcher to stop with the run's processes."""
         left = dict(self.waiting)
         for sb in left.values():
-            try:
-                sb.stdin.close()
-            except OSError:
-                pass
+            _close(sb)
         self.waiting = []
         return left
+
+
+def _close(sb: subprocess.Popen) -> None:
+    """Close a standby's stdin, whatever state its reader is in (gone: the flush fails)."""
+    try:
+        sb.stdin.close()
+    except OSError:
+        pass
