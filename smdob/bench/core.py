@@ -94,30 +94,34 @@ def run_bench(paper_path, repeat: int = 5, quick: bool = False) -> int:
         )
     print("  target: >= 2,000,000 agent-steps/s for the 1000-agent batch")
     _schemes(sc, quick)
-    _many(paper_path.parent / "ring1000.toml", quick)
+    loop_at_scale(paper_path.parent / "ring1000.toml", quick)
     return 0
 
 
-def _many(ring_path, quick: bool) -> None:
+def loop_at_scale(ring_path, quick: bool, section: str = "4") -> dict[str, dict[str, float]]:
     """4. The loop at scale: the 1000-follower ring, a few seconds, agent-steps per second, on
-    one thread, on every thread (the default from 256 followers), and from Python."""
+    one thread, on every thread (the default from 256 followers), and from Python; printed,
+    and returned as ``{scheme: {run: agent-steps per second}}``."""
     seconds = 1.0 if quick else 2.0
-    print(f"\n4. {ring_path.name}: 1000 followers, {seconds:g} s at 1 kHz, recorded every 10th tick, loop only")
+    print(f"\n{section}. {ring_path.name}: 1000 followers, {seconds:g} s at 1 kHz, recorded every 10th tick, loop only")
     runs = {"1 thread": {"threads": 1}, f"{loop_threads(1000, None)} threads": {}, "python": {"engine": "python"}}
     if loop_threads(1000, None) == 1:  # numba has one thread here: the two are the same run
         del runs["1 threads"]
+    rates: dict[str, dict[str, float]] = {}
     for scheme in ("euler", "implicit"):
         sc = load(ring_path, [f"duration_s={seconds}", f"controller.scheme={scheme}"])
         short = load(ring_path, ["duration_s=0.01", f"controller.scheme={scheme}"])
         for kw in runs.values():
             simulate(short, 10, **kw)  # kernels loaded
         steps = sc.n * sc.ticks
-        cells = []
+        cells, rates[scheme] = [], {}
         for name, kw in runs.items():
             wall, _ = _median_wall(lambda s=sc, k=kw: simulate(s, 10, **k), 1 if quick else 3)
+            rates[scheme][name] = steps / wall
             cells.append(f"{name} {wall:5.2f} s ({steps / wall / 1e6:4.2f} M/s)")
         print(f"  {scheme:9s} " + ", ".join(cells))
     print("  agent-steps per second; target: >= 5 M")
+    return rates
 
 
 def _schemes(sc, quick: bool) -> None:

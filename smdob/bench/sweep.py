@@ -51,6 +51,17 @@ def run_sweep_bench(paper_path, repeat: int = 3, quick: bool = False, jobs: int 
     print(f"  smdob sim, no network                  {base:8.3f} s   (the network costs {fast / base:.1f}x)")
 
     jobs = jobs or os.cpu_count() or 1
+    wall = grid_wall(paper_path, jobs, extra)
+    print(
+        f"\n2. the 60-run grid on {jobs} processes: {wall:.1f} s, including the workers' start "
+        f"({60 / wall:.2f} runs/s; targets: within 120 s, issue 4, and within 10 s, issue 12)"
+    )
+    return 0
+
+
+def grid_wall(paper_path, jobs: int, extra: list[str] = ()) -> float:
+    """Seconds of the issue's 60-run grid on ``jobs`` worker processes, as ``smdob sweep``
+    runs it (the workers' start included, no figures, no thresholds)."""
     with tempfile.TemporaryDirectory() as out:
         args = SweepOptions(
             str(paper_path),
@@ -65,9 +76,4 @@ def run_sweep_bench(paper_path, repeat: int = 3, quick: bool = False, jobs: int 
         )
         t0 = time.perf_counter()
         run_sweep(args)
-        wall = time.perf_counter() - t0
-    print(
-        f"\n2. the 60-run grid on {jobs} processes: {wall:.1f} s, including the workers' start "
-        f"({60 / wall:.2f} runs/s; targets: within 120 s, issue 4, and within 10 s, issue 12)"
-    )
-    return 0
+        return time.perf_counter() - t0

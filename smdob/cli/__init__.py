@@ -98,6 +98,10 @@ def main(argv: list[str] | None = None) -> int:
                 from ..bench.sweep import run_sweep_bench
 
                 return run_sweep_bench(PAPER, repeat=args.repeat if args.repeat != 5 else 3, quick=args.quick)
+            if args.scale:
+                from ..bench.scale import run_scale_bench
+
+                return run_scale_bench(PAPER, quick=args.quick)
             if args.restart:
                 from ..bench.restart import run_restart_bench
 

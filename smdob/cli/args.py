@@ -334,6 +334,11 @@ def _add_bench(sub) -> None:
         action="store_true",
         help="the impaired virtual network: one run against its baselines, and the 60-run grid",
     )
+    bench.add_argument(
+        "--scale",
+        action="store_true",
+        help="issue 12's targets in one table: the 1000- and 10 000-follower commands, the loop, the grid",
+    )
 
 
 def sweep_options(args):
