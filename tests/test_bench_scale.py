@@ -17,10 +17,15 @@ def test_a_timed_command_reports_its_own_peak_memory_and_status():
     assert got["wall_s"] > 0
 
 
-def test_a_small_command_peaks_far_below_a_large_one():
+def test_a_small_command_is_not_charged_its_parents_memory():
+    # Linux carries a parent's high-water mark into a child's ru_maxrss at the fork: a child
+    # waited for from this (now large) process would report at least its 300 MB
+    big = bytearray(300 * 2**20)
+    big[::4096] = b"\x01" * len(big[::4096])  # touched: resident
     small = timed_command([sys.executable, "-c", "pass"])
     assert small["status"] == 0
-    assert small["peak_mb"] < 150
+    assert small["peak_mb"] < 100
+    del big
 
 
 def _rows(capsys, quick: bool, **over) -> dict[str, str]:

@@ -48,18 +48,29 @@ def host_gauge(repeat: int = 3) -> float:
     return statistics.median(walls)
 
 
+# Waits for argv[1:] and prints its wall time, peak RSS (KB) and status. A child's ru_maxrss
+# starts from its parent's high-water mark at the fork (Linux carries it across exec), so the
+# command is started from this small process, not from the bench's own, which can be larger.
+_WAITER = (
+    "import os, subprocess, sys, time\n"
+    "t0 = time.perf_counter()\n"
+    "p = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL)\n"
+    "_, status, usage = os.wait4(p.pid, 0)\n"
+    "p.returncode = os.waitstatus_to_exitcode(status)\n"
+    "print(time.perf_counter() - t0, usage.ru_maxrss, p.returncode)\n"
+)
+
+
 def timed_command(argv: list[str]) -> dict:
-    """Run ``argv`` in a process of its own: ``{"wall_s", "peak_mb", "status"}``, the peak
-    resident set from ``wait4`` (that process's own, in MB), and its last line of stderr."""
+    """Run ``argv`` in a process of its own: ``{"wall_s", "peak_mb", "status", "stderr"}``:
+    its wall time, its own peak resident set (``wait4``, in MB), its exit status and its
+    last line of stderr."""
     with tempfile.TemporaryFile("w+") as err:
-        t0 = time.perf_counter()
-        proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=err)
-        _, status, usage = os.wait4(proc.pid, 0)
-        wall = time.perf_counter() - t0
-        proc.returncode = os.waitstatus_to_exitcode(status)  # reaped here, not by Popen
+        got = subprocess.run([sys.executable, "-c", _WAITER, *argv], stdout=subprocess.PIPE, stderr=err, text=True)
         err.seek(0)
         last = (err.read().strip().splitlines() or [""])[-1]
-    return {"wall_s": wall, "peak_mb": usage.ru_maxrss / 1024.0, "status": proc.returncode, "stderr": last}
+    wall, kb, status = got.stdout.split()
+    return {"wall_s": float(wall), "peak_mb": int(kb) / 1024.0, "status": int(status), "stderr": last}
 
 
 def sim_command(ring_path, out: pathlib.Path, overrides: list[str], figures: bool) -> dict:

@@ -90,40 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in PROCESS_ROLES:
             return run_process(args)
         if args.command == "bench":
-            if args.soak:
-                from ..bench.soak import run_soak
-
-                return run_soak(PAPER, minutes=args.minutes)
-            if args.sweep:
-                from ..bench.sweep import run_sweep_bench
-
-                return run_sweep_bench(PAPER, repeat=args.repeat if args.repeat != 5 else 3, quick=args.quick)
-            if args.scale:
-                from ..bench.scale import run_scale_bench
-
-                return run_scale_bench(PAPER, quick=args.quick)
-            if args.restart:
-                from ..bench.restart import run_restart_bench
-
-                rate = args.rate if args.rate is not None else 1000.0
-                return run_restart_bench(PAPER, rate=rate, runs=args.runs, figure=args.figure)
-            if args.tick:
-                from ..bench.tick import run_tick_bench
-
-                return run_tick_bench(PAPER)
-            if args.swarm:
-                from ..bench.swarm import run_swarm_bench
-
-                return run_swarm_bench(
-                    RING, seconds=args.seconds, repeat=args.repeat if args.repeat != 5 else 3, followers=args.followers
-                )
-            if args.network:
-                from ..bench.network import run_network_bench
-
-                return run_network_bench(PAPER, seconds=args.seconds, repeat=args.repeat if args.repeat != 5 else 3)
-            from ..bench.core import run_bench
-
-            return run_bench(PAPER, repeat=args.repeat, quick=args.quick)
+            return _bench(args)
     except ScenarioError as exc:
         print(f"smdob: {exc}", file=sys.stderr)
         return 2
@@ -131,3 +98,41 @@ def main(argv: list[str] | None = None) -> int:
         print("smdob: interrupted", file=sys.stderr)
         return 130
     return 2
+
+
+def _bench(args) -> int:
+    """``smdob bench``: the section its flag names, or the default one."""
+    if args.soak:
+        from ..bench.soak import run_soak
+
+        return run_soak(PAPER, minutes=args.minutes)
+    if args.sweep:
+        from ..bench.sweep import run_sweep_bench
+
+        return run_sweep_bench(PAPER, repeat=args.repeat if args.repeat != 5 else 3, quick=args.quick)
+    if args.scale:
+        from ..bench.scale import run_scale_bench
+
+        return run_scale_bench(PAPER, quick=args.quick)
+    if args.restart:
+        from ..bench.restart import run_restart_bench
+
+        rate = args.rate if args.rate is not None else 1000.0
+        return run_restart_bench(PAPER, rate=rate, runs=args.runs, figure=args.figure)
+    if args.tick:
+        from ..bench.tick import run_tick_bench
+
+        return run_tick_bench(PAPER)
+    if args.swarm:
+        from ..bench.swarm import run_swarm_bench
+
+        return run_swarm_bench(
+            RING, seconds=args.seconds, repeat=args.repeat if args.repeat != 5 else 3, followers=args.followers
+        )
+    if args.network:
+        from ..bench.network import run_network_bench
+
+        return run_network_bench(PAPER, seconds=args.seconds, repeat=args.repeat if args.repeat != 5 else 3)
+    from ..bench.core import run_bench
+
+    return run_bench(PAPER, repeat=args.repeat, quick=args.quick)
