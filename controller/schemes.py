@@ -19,8 +19,10 @@ It is found by Newton's method in ``u = sig(xi, lam2)``, where every ESO term is
 continuously differentiable (``lam2`` is Remark 5's smallest exponent), guarded by a
 bracket, with false position and bisection as fallbacks; it starts at the nearer of the
 bracket's far end and where the ``sig(xi, lam2)`` term alone puts the root, and stops when a
-step is within rounding of the iterate, when ``G`` is zero to the rounding of its terms, or
-after ``MAX_ITER`` evaluations: deterministic, and the same per element in a batch.
+step is within rounding of the iterate, when ``G`` is zero to the rounding of its terms, when
+a step is small enough that the next one would be (it is then taken, the terms at it from
+their first-order Taylor step), or after ``MAX_ITER`` evaluations: deterministic, and the
+same per element in a batch.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from .laws import eso_rates, sgn, sig_half, smdob_output
 MAX_ITER = 64
 EPS = 2.0**-52
 TOLERANCE = 4.0 * EPS  # relative size of a Newton step that counts as converged
+ACCEPT = 2.0**-26  # a Newton step this small (relative, over the largest exponent) is taken unevaluated
 
 
 @njit(cache=True)
@@ -93,9 +96,9 @@ def super_twisting(b, h, c1, c2):
 
 @njit(cache=True)
 def _residual(u, mode, k_b, k_s, p):
-    """``(G, dG/du, xi, dxi/du, f1, f2, size)`` at ``u = sig(xi, lam2)``; ``G`` is strictly
-    increasing, and ``size`` is the sum of its terms' magnitudes (its rounding is a few ulps
-    of that: ``Psi``'s term counts ``|sigma|`` and, through its slope, ``|b|``).
+    """``(G, dG/du, xi, dxi/du, f1, f2, size, df1/du, df2/du)`` at ``u = sig(xi, lam2)``; ``G``
+    is strictly increasing, and ``size`` is the sum of its terms' magnitudes (its rounding is
+    a few ulps of that: ``Psi``'s term counts ``|sigma|`` and, through its slope, ``|b|``).
 
     ``mode 1``, ESO + SMDOB: ``G = sbar+(xi) - Psi(b(xi))`` with
     ``sbar+ = xi + h f1 + (h + h^2) f2 + k_s`` (``a+ = a + h f2``, ``s+ = s + h (a+ + f1)``,
@@ -106,13 +109,13 @@ def _residual(u, mode, k_b, k_s, p):
     xi, f1, f2, dxi, df1, df2 = eso_terms(u, p)
     if mode == 2:
         size = abs(xi) + h * abs(f1) + h * h * abs(f2) + abs(k_s)
-        return xi + h * f1 + h * h * f2 + k_s, dxi + h * df1 + h * h * df2, xi, dxi, f1, f2, size
+        return xi + h * f1 + h * h * f2 + k_s, dxi + h * df1 + h * h * df2, xi, dxi, f1, f2, size, df1, df2
     b = (h - h * h) * f2 + k_b
     sigma, _, slope = super_twisting(b, h, p.c1, p.c2)
     g = xi + h * f1 + (h + h * h) * f2 + k_s - sigma
     dg = dxi + h * df1 + (h + h * h - slope * (h - h * h)) * df2
     size = abs(xi) + h * abs(f1) + (h + h * h) * abs(f2) + abs(k_s) + abs(sigma) + slope * abs(b)
-    return g, dg, xi, dxi, f1, f2, size
+    return g, dg, xi, dxi, f1, f2, size, df1, df2
 
 
 @njit(cache=True)
@@ -126,17 +129,19 @@ def _newton(x, f, df, xi, dxi, p):
 
 
 @njit(cache=True)
-def _root(xi_start, mode, k_b, k_s, p):
+def _root(xi_start, mode, k_b, k_s, p, take=True):
     """The root in ``u`` of the residual ``mode``, which lies between ``xi = 0`` and
     ``xi_start`` (where the residual has the sign of ``xi_start``): Newton from the nearer
     of ``xi_start`` and where the ``sig(xi, lam2)`` term alone would put the root; where a
     Newton step leaves the bracket or does not halve, a step of false position (Illinois:
     an end kept twice has its value halved), and bisection if that fails too.  Stops when
     a step is within rounding of the iterate, or the residual within the rounding of its
-    terms (where those are much larger than ``xi``, Newton's steps would wander in that noise).
-    Returns ``(u, evaluations, xi, f1, f2)``: how often the residual was evaluated (the
-    first bracket's ends included), and the last three of :func:`eso_terms` at ``u`` (the
-    last point evaluated, within rounding of the root)."""
+    terms (where those are much larger than ``xi``, Newton's steps would wander in that noise),
+    or, with ``take``, when a Newton step is below ``ACCEPT`` over the largest exponent in
+    ``u``: that step is taken unevaluated (the next error is of its square), the terms at it
+    from their first-order Taylor step.  Returns ``(u, evaluations, xi, f1, f2)``: how often
+    the residual was evaluated (the first bracket's ends included), and the last three of
+    :func:`eso_terms` at ``u`` (within rounding of the root)."""
     end = sig_exp(xi_start, p.lam2)
     if end == 0.0:
         return 0.0, 0, 0.0, 0.0, 0.0
@@ -150,10 +155,12 @@ def _root(xi_start, mode, k_b, k_s, p):
     lo, hi = (end, 0.0) if end < 0.0 else (0.0, end)
     flo = fhi = math.nan
     step_old = hi - lo
+    # the Taylor step's error is about (e step / x)**2 / 2 for the largest exponent e in u
+    accept = ACCEPT / (max(1.0, p.th1) / p.lam2) if take else -1.0
     kept = 0  # which end stayed last time: -1 lo, +1 hi
     extra = 0  # evaluations of the first bracket's ends
     for it in range(MAX_ITER):
-        f, df, xi, dxi, f1, f2, size = _residual(x, mode, k_b, k_s, p)
+        f, df, xi, dxi, f1, f2, size, df1, df2 = _residual(x, mode, k_b, k_s, p)
         if abs(f) <= 4.0 * EPS * size:  # G is 0 to the rounding of its terms (G' >= 1 in xi)
             return x, it + 1 + extra, xi, f1, f2
         if f < 0.0:
@@ -165,6 +172,13 @@ def _root(xi_start, mode, k_b, k_s, p):
         xn = _newton(x, f, df, xi, dxi, p) if df > 0.0 and math.isfinite(df) else lo - 1.0
         if lo <= xn <= hi and abs(xn - x) <= TOLERANCE * abs(x):
             return x, it + 1 + extra, xi, f1, f2  # converged to rounding
+        # Newton's step in u (xn, in xi where that is the variable, agrees with it to first order)
+        du = -f / df if lo <= xn <= hi else math.inf  # (xn outside: df was not a usable slope)
+        if abs(du) <= accept * abs(x):
+            # Newton's next error is of the step squared, within rounding: the root is xn, and
+            # its terms are the first-order Taylor step from x (their error is of the same order),
+            # taken along du, so that they solve the linearised G = 0 to rounding
+            return xn, it + 1 + extra, xi + dxi * du, f1 + df1 * du, f2 + df2 * du
         if not (lo < xn < hi) or abs(xn - x) > 0.5 * step_old:
             if math.isnan(flo):  # an end of the first bracket, not evaluated yet
                 flo, extra = _residual(lo, mode, k_b, k_s, p)[0], extra + 1
@@ -177,7 +191,7 @@ def _root(xi_start, mode, k_b, k_s, p):
         if xn == x or xn == lo or xn == hi:
             return x, it + 1 + extra, xi, f1, f2
         x = xn
-    f, df, xi, dxi, f1, f2, _ = _residual(x, mode, k_b, k_s, p)
+    f, df, xi, dxi, f1, f2 = _residual(x, mode, k_b, k_s, p)[:6]
     return x, MAX_ITER + 1 + extra, xi, f1, f2
 
 

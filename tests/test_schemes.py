@@ -304,3 +304,56 @@ def test_a_root_whose_terms_dwarf_xi_is_found_in_a_few_evaluations():
     residual, size = schemes._residual(u, 1, k_b, k_s, p)[::6]
     assert abs(residual) <= 4 * 2.0**-52 * size
     assert size <= 2.0 * (abs(k_s) + abs(k_b) + abs(xi_start))  # the bound is of the inputs' size
+
+
+def _terms_residual(xi, f1, f2, mode, k_b, k_s, p):
+    """``|G|`` of :func:`controller.schemes._residual` at the returned terms, over its size."""
+    h = p.h
+    if mode == 2:
+        g, size = xi + h * f1 + h * h * f2 + k_s, abs(xi) + h * abs(f1) + h * h * abs(f2) + abs(k_s)
+        return abs(g) / size if size else 0.0
+    b = (h - h * h) * f2 + k_b
+    sigma, _, slope = schemes.super_twisting.py_func(b, h, p.c1, p.c2)
+    g = xi + h * f1 + (h + h * h) * f2 + k_s - sigma
+    size = abs(xi) + h * abs(f1) + (h + h * h) * abs(f2) + abs(k_s) + abs(sigma) + slope * abs(b)
+    return abs(g) / size if size else 0.0
+
+
+@settings(max_examples=400, deadline=None)
+@given(rhos, lams, c2s, margins, st.floats(-4.0, -1.0).map(lambda e: 10.0**e), st.tuples(*[st.floats(-2.0, 2.0)] * 4))
+def test_a_newton_step_taken_without_evaluating_after_it_solves_as_well(rho, lam, c2, margin, h, state):
+    """The solve takes a Newton step smaller than 2**-26 of its iterate as the root, with its
+    terms from their first-order Taylor step: the same iterates as evaluating after it, so
+    never more evaluations, and the terms solve ``G = 0`` to the same rounding (docs/paper.md
+    section 7.1).  The inputs are those :func:`~controller.schemes.smeso_implicit` and
+    :func:`~controller.schemes.eso_implicit` build from a state."""
+    eso, smdob = gains(rho, lam, c2, margin)
+    p = observer_params(eso, smdob, h, "corrected", "implicit")
+    y, s, a, integral = state
+    k_b = y + (1.0 - h) * a - h * p.c2 * integral
+    k_s = s + (1.0 + h) * a
+    cases = [
+        (schemes.super_twisting(k_b, h, p.c1, p.c2)[0] - k_s, 1, k_b, k_s),  # the pair, smeso_implicit
+        (y - s - h * a, 2, 0.0, s + h * a - y),  # the ESO alone, eso_implicit
+    ]
+    for xi_start, mode, kb, ks in cases:
+        _, n_taken, *taken = schemes._root(xi_start, mode, kb, ks, p, True)
+        _, n_full, *full = schemes._root(xi_start, mode, kb, ks, p, False)
+        assert n_taken <= n_full
+        bound = max(16 * 2.0**-52, 2.0 * _terms_residual(*full, mode, kb, ks, p))
+        assert _terms_residual(*taken, mode, kb, ks, p) <= bound
+
+
+def test_solves_of_the_paper_scenarios_gains_take_fewer_evaluations_with_the_step_taken():
+    """With the paper scenario's gains at 1 kHz, taking the last small Newton step saves the
+    evaluation after it in most solves (the recorded solve above, and states of its size)."""
+    p = observer_params(EsoParams(2.0, 0.8), SmdobParams(9.0, 10.0), 1e-3, "corrected", "implicit")
+    rng = np.random.default_rng(5)
+    starts = [(-0.00010273478625500918, 3.856525672884506e-06, 0.00010273478625500918)]
+    for y, s, a, integral in rng.normal(scale=[0.05, 0.05, 0.5, 0.2], size=(200, 4)):
+        k_b, k_s = y + (1.0 - p.h) * a - p.h * p.c2 * integral, s + (1.0 + p.h) * a  # as smeso_implicit
+        starts.append((schemes.super_twisting(k_b, p.h, p.c1, p.c2)[0] - k_s, k_b, k_s))
+    full = np.array([schemes._root(x, 1, kb, ks, p, False)[1] for x, kb, ks in starts])
+    taken = np.array([schemes._root(x, 1, kb, ks, p, True)[1] for x, kb, ks in starts])
+    assert (taken <= full).all()
+    assert (taken < full).mean() > 0.5
