@@ -140,8 +140,9 @@ def _root(xi_start, mode, k_b, k_s, p, take=True):
     or, with ``take``, when a Newton step is below ``ACCEPT`` over the largest exponent in
     ``u``: that step is taken unevaluated (the next error is of its square), the terms at it
     from their first-order Taylor step.  Returns ``(u, evaluations, xi, f1, f2)``: how often
-    the residual was evaluated (the first bracket's ends included), and the last three of
-    :func:`eso_terms` at ``u`` (within rounding of the root)."""
+    the residual was evaluated (the first bracket's ends included), and the first three of
+    :func:`eso_terms` at the last point evaluated, or, where a step was taken, their Taylor
+    step to ``u`` (both within rounding of the root)."""
     end = sig_exp(xi_start, p.lam2)
     if end == 0.0:
         return 0.0, 0, 0.0, 0.0, 0.0
@@ -169,11 +170,12 @@ def _root(xi_start, mode, k_b, k_s, p, take=True):
         else:
             hi, fhi = x, f
             flo, kept = (0.5 * flo if kept == -1 else flo), -1
-        xn = _newton(x, f, df, xi, dxi, p) if df > 0.0 and math.isfinite(df) else lo - 1.0
+        slope = df > 0.0 and math.isfinite(df)
+        xn = _newton(x, f, df, xi, dxi, p) if slope else lo - 1.0
         if lo <= xn <= hi and abs(xn - x) <= TOLERANCE * abs(x):
             return x, it + 1 + extra, xi, f1, f2  # converged to rounding
         # Newton's step in u (xn, in xi where that is the variable, agrees with it to first order)
-        du = -f / df if lo <= xn <= hi else math.inf  # (xn outside: df was not a usable slope)
+        du = -f / df if slope and lo <= xn <= hi else math.inf
         if abs(du) <= accept * abs(x):
             # Newton's next error is of the step squared, within rounding: the root is xn, and
             # its terms are the first-order Taylor step from x (their error is of the same order),

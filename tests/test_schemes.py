@@ -337,11 +337,19 @@ def test_a_newton_step_taken_without_evaluating_after_it_solves_as_well(rho, lam
         (y - s - h * a, 2, 0.0, s + h * a - y),  # the ESO alone, eso_implicit
     ]
     for xi_start, mode, kb, ks in cases:
-        _, n_taken, *taken = schemes._root(xi_start, mode, kb, ks, p, True)
-        _, n_full, *full = schemes._root(xi_start, mode, kb, ks, p, False)
+        u_taken, n_taken, *taken = schemes._root(xi_start, mode, kb, ks, p, True)
+        u_full, n_full, *full = schemes._root(xi_start, mode, kb, ks, p, False)
         assert n_taken <= n_full
         bound = max(16 * 2.0**-52, 2.0 * _terms_residual(*full, mode, kb, ks, p))
         assert _terms_residual(*taken, mode, kb, ks, p) <= bound
+        # each term is the full solve's, moved by its slope over the two roots' distance, and
+        # within the rounding of its powers (exp of a logarithm: about |log u| ulps)
+        r = schemes._residual.py_func(u_full, mode, kb, ks, p)
+        slopes = (r[3], r[7], r[8])  # dxi/du, df1/du, df2/du
+        gap = abs(u_taken - u_full)
+        for got, want, slope in zip(taken, full, slopes):
+            rounding = 64 * 2.0**-52 * (1.0 + abs(math.log(abs(u_full)))) * abs(want) if u_full else 0.0
+            assert abs(got - want) <= 2.0 * abs(slope) * gap + rounding + 1e-300
 
 
 def test_solves_of_the_paper_scenarios_gains_take_fewer_evaluations_with_the_step_taken():
