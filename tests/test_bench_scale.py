@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import sys
 
+import pytest
+
 from smdob.bench.scale import _table, timed_command
 
 
@@ -15,6 +17,11 @@ def test_a_timed_command_reports_its_own_peak_memory_and_status():
     assert got["stderr"] == "last words"
     assert 200 <= got["peak_mb"] < 600
     assert got["wall_s"] > 0
+
+
+def test_a_command_that_cannot_start_is_one_clear_error():
+    with pytest.raises(RuntimeError, match="could not time /no/such/program"):
+        timed_command(["/no/such/program"])
 
 
 def test_a_small_command_is_not_charged_its_parents_memory():
@@ -30,8 +37,9 @@ def test_a_small_command_is_not_charged_its_parents_memory():
 
 def _rows(capsys, quick: bool, **over) -> dict[str, str]:
     ring = {"wall_s": 9.0, "peak_mb": 309.0, **over.get("ring", {})}
+    big = {"wall_s": 6.0, "stable": over.get("stable", True)}
     rates = {"euler": {"1 thread": 3.3e6, "2 threads": 5.1e6, "python": 9e6}, "implicit": {"2 threads": 1.7e6}}
-    _table(0.33, ring, rates, over.get("ratio", 0.013), over.get("grid", 9.1), quick)
+    _table((0.33, 0.35), ring, big, rates, over.get("ratio", 0.013), over.get("grid", 9.1), quick)
     lines = capsys.readouterr().out.splitlines()
     return {line[:38].strip(): line.rstrip() for line in lines if line.startswith("  ")}
 
@@ -43,7 +51,9 @@ def test_the_table_gives_each_target_its_verdict(capsys):
     assert "5.10 M/s" in rows["the loop, euler"] and rows["the loop, euler"].endswith("met")
     assert rows["the loop, implicit"].endswith("MISSED")
     assert rows["the 60-run grid"].endswith("met")
-    rows = _rows(capsys, False, ring={"wall_s": 15.5, "peak_mb": 900.0}, grid=10.5, ratio=0.06)
+    assert rows["10 000 followers at 100 Hz"].endswith("met")
+    rows = _rows(capsys, False, ring={"wall_s": 15.5, "peak_mb": 900.0}, grid=10.5, ratio=0.06, stable=False)
+    assert rows["10 000 followers at 100 Hz"].endswith("MISSED")
     assert rows["1000 followers, the whole command"].endswith("MISSED")
     assert rows["and its peak RSS"].endswith("MISSED")
     assert rows["the 60-run grid"].endswith("MISSED")

@@ -1,7 +1,8 @@
 """``smdob bench --scale``: issue 12's targets in one command, each beside its baseline.
 
-0. The host: a bare Python loop of 10 M iterations, median of 3. This host's speed has
-   moved by up to 3x between sittings, so every figure below is read beside it.
+0. The host: a bare Python loop of 10 M iterations, median of 3, at the start and again at
+   the end. This host's speed has moved by 1.5-2.5x between sittings and by up to 2x within
+   one, so every figure below is read beside it.
 1. The whole ``smdob sim scenarios/ring1000.toml`` command (1000 followers, 10 s at 1 kHz,
    figures drawn), in a process of its own: wall time and peak RSS (``wait4``), beside the
    loop's own wall (its ``summary.json``): the rest is start-up, outputs and figures.
@@ -32,7 +33,7 @@ from ..scenario import load
 from ..sim.baseline import run_baseline
 from ..sim.network import simulate_network
 from ..sim.runner import simulate
-from .core import loop_at_scale
+from .core import _median_wall, loop_at_scale
 from .sweep import grid_wall
 
 TARGETS = {"command_s": 15.0, "command_mb": 800.0, "loop": 5e6, "ratio": 0.05, "grid_s": 10.0}
@@ -70,7 +71,10 @@ def timed_command(argv: list[str]) -> dict:
         got = subprocess.run([sys.executable, "-c", _WAITER, *argv], stdout=subprocess.PIPE, stderr=err, text=True)
         err.seek(0)
         last = (err.read().strip().splitlines() or [""])[-1]
+    if got.returncode != 0:  # the waiter itself failed (it cannot start the command, or was stopped)
+        raise RuntimeError(f"could not time {argv[0]} (status {got.returncode}): {last}")
     wall, kb, status = got.stdout.split()
+    # ru_maxrss is in KB on Linux
     return {"wall_s": float(wall), "peak_mb": int(kb) / 1024.0, "status": int(status), "stderr": last}
 
 
@@ -119,8 +123,8 @@ def run_scale_bench(paper_path, quick: bool = False, jobs: int | None = None) ->
     extra = ["duration_s=3", "metrics.tail_s=1"] if quick else []
     sc_b = load(paper_path, extra + ["controller.leader_velocity=broadcast", "controller.scheme=euler"])
     simulate(sc_b)  # kernels loaded
-    ours = statistics.median(_walls(lambda: simulate(sc_b), 5))
-    base = statistics.median(_walls(lambda: run_baseline(sc_b), 1 if quick else 3))
+    ours, _ = _median_wall(lambda: simulate(sc_b), 5)
+    base, _ = _median_wall(lambda: run_baseline(sc_b), 1 if quick else 3)
     print(f"\n4. the paper scenario's loop {ours:.3f} s, the numpy loop {base:.3f} s: {ours / base:.3f}x")
 
     jobs = jobs or os.cpu_count() or 1
@@ -130,20 +134,13 @@ def run_scale_bench(paper_path, quick: bool = False, jobs: int | None = None) ->
         grid = grid_wall(paper_path, jobs, extra)
     print(f"\n5. the 60-run grid on {jobs} processes: {grid:.1f} s, the workers' start included")
 
-    _table(gauge, ring_run, rates, ours / base, grid, quick)
+    gauges = (gauge, host_gauge())  # the host's speed moves within minutes: before and after
+    _table(gauges, ring_run, big_run, rates, ours / base, grid, quick)
     return 0
 
 
-def _walls(fn, repeat: int) -> list[float]:
-    walls = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        walls.append(time.perf_counter() - t0)
-    return walls
-
-
-def _table(gauge: float, ring_run: dict, rates: dict, ratio: float, grid: float, quick: bool) -> None:
+def _table(gauges: tuple[float, float], ring_run: dict, big_run: dict, rates: dict, ratio: float, grid: float,
+           quick: bool) -> None:  # fmt: skip
     t = TARGETS
     best = {scheme: max(r for name, r in runs.items() if name != "python") for scheme, runs in rates.items()}
     rows = [
@@ -155,13 +152,14 @@ def _table(gauge: float, ring_run: dict, rates: dict, ratio: float, grid: float,
     for scheme, r in best.items():
         rows.append((f"the loop, {scheme}", f">= {t['loop'] / 1e6:g} M/s", f"{r / 1e6:.2f} M/s", r >= t["loop"]))
     rows += [
+        ("10 000 followers at 100 Hz", "runs, stable", f"{big_run['wall_s']:.1f} s", big_run["stable"]),
         ("the paper loop / the numpy loop", f"<= {t['ratio']:g}", f"{ratio:.3f}", ratio <= t["ratio"]),
         ("the 60-run grid", f"<= {t['grid_s']:g} s", f"{grid:.1f} s", grid <= t["grid_s"]),
     ]
-    print(f"\nissue 12's targets, on a host whose bare 10 M loop takes {gauge:.2f} s:")
+    print(f"\nissue 12's targets; a bare 10 M loop took {gauges[0]:.2f} s here, and {gauges[1]:.2f} s at the end:")
     if quick:
         print("  (--quick: shorter runs than the targets', so no verdicts)")
     for what, target, got, ok in rows:
         verdict = "" if quick else ("met" if ok else "MISSED")
         print(f"  {what:36s} {target:>12s} {got:>12s}  {verdict}")
-    print("  10 000 followers at 100 Hz: runs (section 2); 100 followers over zenoh: smdob bench --swarm")
+    print("  100 followers over zenoh at 100 Hz runs in real time: smdob bench --swarm")

@@ -296,7 +296,9 @@ def _add_bench(sub) -> None:
     bench.add_argument(
         "--repeat", type=int, default=5, help="timed runs per measurement, median (--network: rounds, default 3)"
     )
-    bench.add_argument("--quick", action="store_true", help="a 3 s scenario instead of 30 s, for smoke tests")
+    bench.add_argument(
+        "--quick", action="store_true", help="a 3 s scenario instead of 30 s (--scale: 1 s runs), for smoke tests"
+    )
     bench.add_argument(
         "--network",
         action="store_true",
