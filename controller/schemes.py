@@ -57,16 +57,17 @@ def eso_terms(u, p):
     lg = math.log(abs(u))
     sg = 1.0 if u > 0.0 else -1.0
     g1, g2 = sg * math.exp(e1 * lg), sg * math.exp(e2 * lg)  # sig(u, e1), sig(u, e2)
-    r = g1 / u  # |u|**(e1 - 1), Remark 5
+    inv = 1.0 / u  # one division: the slopes below multiply by it
+    r = g1 * inv  # |u|**(e1 - 1), Remark 5
     if 1e-300 < r < 1e300:
         xi, g3 = g1 * r, g2 / r  # sig(u, 1 / lam2), sig(u, e3)
     else:  # r under- or overflows (lam1 near 1/2 puts e1 - 1 near 25): the powers themselves
         xi, g3 = sg * math.exp(q * lg), sg * math.exp(e3 * lg)
     f1 = p.rho * (g1 + g2)  # (12), first line
     f2 = r2 * (u + g3)  # (12), second line
-    df1 = p.rho * (e1 * g1 + e2 * g2) / u
-    df2 = r2 * (1.0 + e3 * g3 / u)
-    return xi, f1, f2, q * xi / u, df1, df2
+    df1 = p.rho * (e1 * g1 + e2 * g2) * inv
+    df2 = r2 * (1.0 + e3 * g3 * inv)
+    return xi, f1, f2, q * xi * inv, df1, df2
 
 
 @njit(cache=True, inline="always")
@@ -119,13 +120,14 @@ def _residual(u, mode, k_b, k_s, p):
 
 
 @njit(cache=True)
-def _newton(x, f, df, xi, dxi, p):
-    """The Newton step from ``u = x``: in ``xi`` where the linear ``xi`` term dominates the
-    slope (far from 0, where ``xi ~ u**(1/lam2)`` would make steps in ``u`` crawl), in ``u``
-    where the ``sig(xi, lam2)`` term does (near 0, where ``xi`` is flat in ``u``)."""
+def _newton(x, du, df, xi, dxi, p):
+    """The Newton step from ``u = x``, given its step in ``u``, ``du = -G / G'``: in ``xi``
+    where the linear ``xi`` term dominates the slope (far from 0, where ``xi ~ u**(1/lam2)``
+    would make steps in ``u`` crawl), in ``u`` where the ``sig(xi, lam2)`` term does (near 0,
+    where ``xi`` is flat in ``u``)."""
     if dxi > df - dxi:
-        return sig_exp(xi - f * dxi / df, p.lam2)
-    return x - f / df
+        return sig_exp(xi + dxi * du, p.lam2)
+    return x + du
 
 
 @njit(cache=True)
@@ -170,13 +172,12 @@ def _root(xi_start, mode, k_b, k_s, p, take=True):
         else:
             hi, fhi = x, f
             flo, kept = (0.5 * flo if kept == -1 else flo), -1
-        slope = df > 0.0 and math.isfinite(df)
-        xn = _newton(x, f, df, xi, dxi, p) if slope else lo - 1.0
+        # Newton's step in u (xn, in xi where that is the variable, agrees with it to first order)
+        du = -f / df if df > 0.0 and math.isfinite(df) else math.inf
+        xn = _newton(x, du, df, xi, dxi, p) if du != math.inf else lo - 1.0
         if lo <= xn <= hi and abs(xn - x) <= TOLERANCE * abs(x):
             return x, it + 1 + extra, xi, f1, f2  # converged to rounding
-        # Newton's step in u (xn, in xi where that is the variable, agrees with it to first order)
-        du = -f / df if slope and lo <= xn <= hi else math.inf
-        if abs(du) <= accept * abs(x):
+        if lo <= xn <= hi and abs(du) <= accept * abs(x):
             # Newton's next error is of the step squared, within rounding: the root is xn, and
             # its terms are the first-order Taylor step from x (their error is of the same order),
             # taken along du, so that they solve the linearised G = 0 to rounding
