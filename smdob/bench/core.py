@@ -31,7 +31,8 @@ from ..sim.runner import loop_threads, simulate
 from ..sim.step_cost import recorded_inputs, scheme_step_time
 
 
-def _median_wall(fn, repeat: int) -> tuple[float, list[float]]:
+def median_wall(fn, repeat: int) -> tuple[float, list[float]]:
+    """The median wall time of ``repeat`` calls of ``fn``, and every wall."""
     walls = []
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -67,12 +68,12 @@ def run_bench(paper_path, repeat: int = 5, quick: bool = False) -> int:
     t0 = time.perf_counter()
     tr_first = simulate(sc)
     first = time.perf_counter() - t0
-    ours, _ = _median_wall(lambda: simulate(sc), repeat)
-    ours_b, _ = _median_wall(lambda: simulate(sc_b), repeat)
-    py_b, _ = _median_wall(lambda: simulate(sc_b, engine="python"), max(1, min(repeat, 3)))
+    ours, _ = median_wall(lambda: simulate(sc), repeat)
+    ours_b, _ = median_wall(lambda: simulate(sc_b), repeat)
+    py_b, _ = median_wall(lambda: simulate(sc_b, engine="python"), max(1, min(repeat, 3)))
     base_runs = max(1, min(repeat, 3))
     holder = {}
-    base, _ = _median_wall(lambda: holder.setdefault("x", run_baseline(sc_b)), base_runs)
+    base, _ = median_wall(lambda: holder.setdefault("x", run_baseline(sc_b)), base_runs)
     agree = float(np.abs(holder["x"]["x"] - simulate(sc_b).x).max())
     del tr_first
 
@@ -116,7 +117,7 @@ def loop_at_scale(ring_path, quick: bool, section: str = "4") -> dict[str, dict[
         steps = sc.n * sc.ticks
         cells, rates[scheme] = [], {}
         for name, kw in runs.items():
-            wall, _ = _median_wall(lambda s=sc, k=kw: simulate(s, 10, **k), 1 if quick else 3)
+            wall, _ = median_wall(lambda s=sc, k=kw: simulate(s, 10, **k), 1 if quick else 3)
             rates[scheme][name] = steps / wall
             cells.append(f"{name} {wall:5.2f} s ({steps / wall / 1e6:4.2f} M/s)")
         print(f"  {scheme:9s} " + ", ".join(cells))

@@ -33,7 +33,7 @@ from ..scenario import load
 from ..sim.baseline import run_baseline
 from ..sim.network import simulate_network
 from ..sim.runner import simulate
-from .core import _median_wall, loop_at_scale
+from .core import loop_at_scale, median_wall
 from .sweep import grid_wall
 
 TARGETS = {"command_s": 15.0, "command_mb": 800.0, "loop": 5e6, "ratio": 0.05, "grid_s": 10.0}
@@ -123,8 +123,8 @@ def run_scale_bench(paper_path, quick: bool = False, jobs: int | None = None) ->
     extra = ["duration_s=3", "metrics.tail_s=1"] if quick else []
     sc_b = load(paper_path, extra + ["controller.leader_velocity=broadcast", "controller.scheme=euler"])
     simulate(sc_b)  # kernels loaded
-    ours, _ = _median_wall(lambda: simulate(sc_b), 5)
-    base, _ = _median_wall(lambda: run_baseline(sc_b), 1 if quick else 3)
+    ours, _ = median_wall(lambda: simulate(sc_b), 5)
+    base, _ = median_wall(lambda: run_baseline(sc_b), 1 if quick else 3)
     print(f"\n4. the paper scenario's loop {ours:.3f} s, the numpy loop {base:.3f} s: {ours / base:.3f}x")
 
     jobs = jobs or os.cpu_count() or 1
