@@ -57,17 +57,16 @@ def eso_terms(u, p):
     lg = math.log(abs(u))
     sg = 1.0 if u > 0.0 else -1.0
     g1, g2 = sg * math.exp(e1 * lg), sg * math.exp(e2 * lg)  # sig(u, e1), sig(u, e2)
-    inv = 1.0 / u  # one division: the slopes below multiply by it
-    r = g1 * inv  # |u|**(e1 - 1), Remark 5
+    r = g1 / u  # |u|**(e1 - 1), Remark 5 (a division: 1 / u overflows for a subnormal u)
     if 1e-300 < r < 1e300:
         xi, g3 = g1 * r, g2 / r  # sig(u, 1 / lam2), sig(u, e3)
     else:  # r under- or overflows (lam1 near 1/2 puts e1 - 1 near 25): the powers themselves
         xi, g3 = sg * math.exp(q * lg), sg * math.exp(e3 * lg)
     f1 = p.rho * (g1 + g2)  # (12), first line
     f2 = r2 * (u + g3)  # (12), second line
-    df1 = p.rho * (e1 * g1 + e2 * g2) * inv
-    df2 = r2 * (1.0 + e3 * g3 * inv)
-    return xi, f1, f2, q * xi * inv, df1, df2
+    df1 = p.rho * (e1 * g1 + e2 * g2) / u
+    df2 = r2 * (1.0 + e3 * g3 / u)
+    return xi, f1, f2, q * xi / u, df1, df2
 
 
 @njit(cache=True, inline="always")
