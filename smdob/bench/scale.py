@@ -23,31 +23,28 @@ import io
 import json
 import os
 import pathlib
-import statistics
 import subprocess
 import sys
 import tempfile
-import time
 
 from ..scenario import load
 from ..sim.baseline import run_baseline
 from ..sim.network import simulate_network
 from ..sim.runner import simulate
 from .core import loop_at_scale, median_wall
-from .sweep import grid_wall
+from .sweep import IMPAIRED, grid_wall
 
 TARGETS = {"command_s": 15.0, "command_mb": 800.0, "loop": 5e6, "ratio": 0.05, "grid_s": 10.0}
 
 
+def _bare_loop() -> None:
+    for _ in range(10_000_000):
+        pass
+
+
 def host_gauge(repeat: int = 3) -> float:
     """Median seconds of a bare ``for _ in range(10_000_000): pass``."""
-    walls = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(10_000_000):
-            pass
-        walls.append(time.perf_counter() - t0)
-    return statistics.median(walls)
+    return median_wall(_bare_loop, repeat)[0]
 
 
 # Waits for argv[1:] and prints its wall time, peak RSS (KB) and status. A child's ru_maxrss
@@ -130,7 +127,7 @@ def run_scale_bench(paper_path, quick: bool = False, jobs: int | None = None) ->
     jobs = jobs or os.cpu_count() or 1
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         # compiled (or loaded) and cached here first, so that no worker compiles the network's kernels
-        simulate_network(load(paper_path, extra + ["network.default.delay_ms=20", "network.default.loss=0.2"]))
+        simulate_network(load(paper_path, extra + IMPAIRED))
         grid = grid_wall(paper_path, jobs, extra)
     print(f"\n5. the 60-run grid on {jobs} processes: {grid:.1f} s, the workers' start included")
 

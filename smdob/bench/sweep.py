@@ -12,7 +12,6 @@
 from __future__ import annotations
 
 import os
-import statistics
 import tempfile
 import time
 import warnings
@@ -22,15 +21,9 @@ from ..sim.network import simulate_network, simulate_network_reference
 from ..sim.runner import simulate
 from ..sweep.grid import SweepOptions
 from ..sweep.run import run_sweep
+from .core import median_wall
 
-
-def _median(fn, repeat):
-    walls = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        walls.append(time.perf_counter() - t0)
-    return statistics.median(walls)
+IMPAIRED = ["network.default.delay_ms=20", "network.default.loss=0.2"]  # section 1's run: every link
 
 
 def run_sweep_bench(paper_path, repeat: int = 3, quick: bool = False, jobs: int | None = None) -> int:
@@ -38,13 +31,13 @@ def run_sweep_bench(paper_path, repeat: int = 3, quick: bool = False, jobs: int 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         plain = load(paper_path, extra)
-        sc = load(paper_path, extra + ["network.default.delay_ms=20", "network.default.loss=0.2"])
+        sc = load(paper_path, extra + IMPAIRED)
     simulate(plain)
     simulate_network(sc)  # kernel loads
     print(f"smdob bench --sweep: paper scenario, {sc.duration_s:g} s at {sc.rate_hz:g} Hz")
-    fast = _median(lambda: simulate_network(sc), repeat)
-    ref = _median(lambda: simulate_network_reference(sc), min(repeat, 2))
-    base = _median(lambda: simulate(plain), repeat)
+    fast, _ = median_wall(lambda: simulate_network(sc), repeat)
+    ref, _ = median_wall(lambda: simulate_network_reference(sc), min(repeat, 2))
+    base, _ = median_wall(lambda: simulate(plain), repeat)
     print("\n1. one run, 20 ms delay and 20 % loss on every link")
     print(f"  smdob sim, impaired (fast path)        {fast:8.3f} s   (median of {repeat})")
     print(f"  reference, message by message          {ref:8.3f} s   ({ref / fast:.1f}x the fast path)")
