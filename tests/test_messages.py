@@ -200,6 +200,42 @@ def test_sequence_numbers_going_backwards_and_duplicates_are_counted(session):
     box.close()
 
 
+def test_a_wait_for_a_sample_takes_one_that_came_at_once_and_a_timeout_leaves_no_trace(session):
+    """wait_sample (a loop the samples clock): a sample that came since the last look is taken
+    without blocking; a wait that times out is ended by a wake-up sample, which is not counted
+    as a malformed message, and the next real sample is taken as usual."""
+    import threading
+
+    box = Inbox(session, "poll")
+    key = "fuzz/wait/agent/1/state"
+    box.subscribe(key, "state", 1, SHAPES)
+    session.put(key, encode(_state(3)))  # delivered in the session, into the ring, before put returns
+    assert box.wait_sample(key, 10.0) is True and box.latest(key)[0].seq == 3
+    assert box.wait_sample(key, 0.0) is False  # nothing came: the watchdog's wake-up ends it
+    stop = threading.Event()
+    stop.set()
+    assert box.wait_sample(key, 10.0, stop) is False  # a stop already set: no wait at all
+    box.poll()
+    assert sum(box.rejected.values()) == 0 and box.received[key] == 1
+    session.put(key, encode(_state(4)))
+    box.poll()
+    assert box.latest(key)[0].seq == 4 and sum(box.rejected.values()) == 0
+    box.close()
+
+
+def test_a_wait_for_a_sample_is_refused_on_an_impaired_key_and_in_callback_mode(session):
+    class Never:  # an impairment channel that is never asked
+        pass
+
+    box, lockstep = Inbox(session, "poll"), Inbox(session, "callback")
+    box.impair("fuzz/wait2/agent/1/state", Never())
+    for inbox in (box, lockstep):
+        inbox.subscribe("fuzz/wait2/agent/1/state", "state", 1, SHAPES)
+        with pytest.raises(ValueError, match="not a plain poll-mode subscription"):
+            inbox.wait_sample("fuzz/wait2/agent/1/state", 1.0)
+        inbox.close()
+
+
 def _outcome(fn, payload, **kw):
     """What a decoder makes of ``payload``: its refusal reason, or the message's fields."""
     try:

@@ -7,7 +7,8 @@ Two ways to receive, the same reads:
   without blocking and decodes it.  No Python runs in zenoh's threads, which is what
   keeps six processes at 1 kHz on two cores.  The arrival time is the RECEIVE stamp
   zenoh records on the sample (publishers ask for it), so network time and waiting
-  time stay apart.
+  time stay apart.  A loop the samples clock blocks in zenoh on one key instead
+  (:meth:`Inbox.wait_sample`), woken by its sample, and then polls the rest.
 - ``callback`` (lockstep): the loop waits for the message of a given tick
   (:meth:`Inbox.wait_for`) and the newest ``keep`` per key are kept.  Each subscription
   is a zenoh ``RingChannel``; the loop drains it without blocking whenever it looks at a
@@ -100,6 +101,11 @@ class Inbox:
         return list(self._impair.values())
 
     @property
+    def impaired_keys(self) -> set[str]:
+        """The keys read through a channel (:meth:`impair`)."""
+        return set(self._impair)
+
+    @property
     def keys(self) -> list[str]:
         return list(self._slots)
 
@@ -169,7 +175,7 @@ class Inbox:
             if channel is None:
                 sample = sub.try_recv()
                 if sample is not None:
-                    accepted += self._accept(key, sample.payload.to_bytes(), arrival_ns(sample))
+                    accepted += self._take(key, sample)  # (a wake-up sample of wait_sample is no message)
                 continue
             while (sample := sub.try_recv()) is not None:  # every sample through the channel
                 msg = self._decode(key, sample.payload.to_bytes())
@@ -226,6 +232,18 @@ class Inbox:
             finally:
                 self._waiting = None
 
+    def wait_sample(self, key: str, timeout: float, stop: threading.Event | None = None) -> bool:
+        """Poll mode: block in zenoh until a sample comes on ``key``, and take it (as
+        :meth:`poll` would); True when it was accepted.  A sample that came since the last
+        look is taken at once.  The wait ends early, False, on :meth:`interrupt` (a stop) and
+        within ``WATCH_S`` after ``timeout`` or ``stop`` (a watchdog thread wakes it with a
+        session-local sample, which on a ``RingChannel(1)`` could displace a real one that
+        came in the same instant: only at a timeout or a stop).  Not for an impaired key,
+        whose samples pass a delay line first."""
+        if self.mode != "poll" or key in self._impair:
+            raise ValueError(f"wait_sample: {key} is not a plain poll-mode subscription")
+        return self._block_on(key, time.monotonic() + timeout, stop)
+
     def _drain(self, key: str) -> int:
         """Take every sample that has come on ``key`` (callback mode); how many were accepted."""
         sub, accepted = self._subs[key], 0
@@ -261,8 +279,9 @@ class Inbox:
             self._block_on(key, deadline, stop)
         return False
 
-    def _block_on(self, key: str, deadline: float, stop) -> None:
-        """Block in zenoh until a sample comes on ``key`` (or a wake-up sample), and take it."""
+    def _block_on(self, key: str, deadline: float, stop) -> bool:
+        """Block in zenoh until a sample comes on ``key`` (or a wake-up sample), and take it;
+        whether a message was accepted."""
         if self._watchdog is None:
             self._watchdog = threading.Thread(target=self._watch, name="inbox-watchdog", daemon=True)
             self._watchdog.start()
@@ -270,11 +289,11 @@ class Inbox:
         self._blocked = blocked
         try:
             if stop is not None and stop.is_set():  # set after the caller looked: do not block
-                return
+                return False
             sample = self._subs[key].recv()
         finally:
             self._blocked = None
-        self._take(key, sample)
+        return self._take(key, sample)
 
     def interrupt(self) -> None:
         """End a wait blocked in zenoh now (a stop; safe to call from a signal handler)."""

@@ -29,6 +29,7 @@ class FixedRateLoop:
         self._clock, self._sleep = clock, sleep
         self.t0: float | None = None
         self.tick = -1
+        self._k0 = 0  # the first tick run (a sample-clocked loop starts at its sender's tick)
         self.ticks_run = 0
         self.missed = 0
         self._last: tuple[int, float] | None = None  # (tick, start) of the previous tick
@@ -75,7 +76,7 @@ class FixedRateLoop:
 
     def _miss(self, k: int, count: int) -> None:
         self.missed += count
-        w = k // self._window_ticks
+        w = (k - self._k0) // self._window_ticks
         while len(self.missed_per_window) <= w:
             self.missed_per_window.append(0)
         self.missed_per_window[w] += count
@@ -83,7 +84,7 @@ class FixedRateLoop:
     def report(self) -> dict:
         """``ticks``, ``deadline_miss_fraction`` over the ticks due, period jitter p50/p99 [s],
         and the work per tick p50/p99 [s] (from waking up to the next :meth:`wait`)."""
-        due = self.tick + 1 if self.tick >= 0 else 0
+        due = self.tick + 1 - self._k0 if self.tick >= 0 else 0
         jitter, work = self._jitter.values(), self._work.values()
         windows = self.missed_per_window + [0] * (-(-due // self._window_ticks) - len(self.missed_per_window))
         return {
@@ -100,6 +101,42 @@ class FixedRateLoop:
             "window_s": WINDOW_S,
             "missed_per_window": windows,
         }
+
+
+class SampleLoop(FixedRateLoop):
+    """The same figures for a loop the samples clock: tick k is the period of the k-th sample
+    (its sender's tick), not a deadline of its own.
+
+    :meth:`arrived` takes the place of :meth:`FixedRateLoop.wait`: it is called, without
+    sleeping, when the sample of tick k has come.  A tick that never came, or came after the
+    next one was due, is missed as the fixed-rate loop counts it; a sample of an older tick
+    (the sender restarted, from a snapshot) starts the count again from it.  The jitter is
+    between consecutive samples' arrivals, as between two fixed-rate ticks' starts, and the
+    work per tick from an arrival to the next :meth:`waiting`."""
+
+    def arrived(self, k: int) -> int:
+        now = self._clock()
+        if self.t0 is None or k <= self.tick:  # the first sample, or a sender gone back
+            self._k0 += k - (self.tick + 1)  # the ticks due go on counting from here
+            self.t0, self.tick, self._last = now - k * self.period, k - 1, None
+            self.started_wall = time.time() - (now - self.t0)
+        if k > self.tick + 1:  # the ticks in between never came
+            self._miss(self.tick + 1, k - self.tick - 1)
+        elif self._last is not None and now > self._last[1] + 2 * self.period:
+            self._miss(k, 1)  # came after the next one was due (a stall of ours or the sender's)
+        if self._last is not None and self._last[0] == k - 1:
+            self._jitter.append(abs(now - self._last[1] - self.period))
+        self._last = (k, now)
+        self._woke = now
+        self.tick = k
+        self.ticks_run += 1
+        return k
+
+    def waiting(self) -> None:
+        """The tick's work is done: the loop waits for the next sample."""
+        if self._woke is not None:
+            self._work.append(self._clock() - self._woke)
+            self._woke = None
 
 
 def quantiles(values, qs=(50, 99)) -> dict:
