@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from smdob.follower import Follower
-from smdob.nodes.controller import messages, real_time_tick
+from smdob.nodes.controller import clock_key, held_spell, measured_tick, messages, real_time_tick
 from smdob.nodes.edges import EdgeTimes
 from smdob.nodes.pack import Pack, in_process
 from smdob.scenario import load
@@ -200,3 +200,52 @@ def test_a_resumed_batch_waits_for_every_row_and_then_bridges_each():
     assert sorted(commands(node.sent)) == [1, 2, 3, 4] and not again.bridging
     sx_before_the_step = again.proto.zx - again.x - sc.protocol.h * (again.v + again.proto.dh_hat)
     np.testing.assert_allclose(sx_before_the_step, held_sx, rtol=0, atol=1e-12)
+
+
+def test_the_clock_key_is_the_state_a_batch_needs_that_the_plant_publishes_last():
+    """``controller.clock = "measurement"`` wakes on one key: the plant puts ``leader`` and
+    then ``agent/1`` ... ``agent/n`` each tick, so the last of those a batch reads means the
+    tick's other states have come too."""
+    sc, run = scenario(12), "r"
+    order = [keys.leader(run)] + [keys.state(run, i + 1) for i in range(sc.n)]
+    for hosted in ([0], [5], [11], [3, 4], [0, 11]):
+        fs = [Follower(sc, run, i) for i in hosted]
+        needed = {key for f in fs for key in (f.own_key, *f.nbr_keys.values())}
+        assert clock_key(Pack(sc, fs, local=True)) == max(needed, key=order.index)
+
+
+def test_a_measured_tick_steps_the_plant_periods_since_the_last_step_and_none_on_the_same():
+    """The steps follow the plant's ticks: a measurement already stepped on is no step, two
+    ticks on are two steps, and a plant that went back (resumed from its snapshot) is one."""
+    n, run = 4, "r"
+    rng = np.random.default_rng(3)
+    sc = scenario(n)
+    node = FakeNode()
+    pack = Pack(sc, [Follower(sc, run, i) for i in range(n)], local=True)
+    edges, key = EdgeTimes(pack.keys), clock_key(pack)
+    assert measured_tick(node.inbox, key, pack) is None  # nothing heard
+    stepped = []
+    for k in (7, 7, 9, 12, 5):
+        put_states(node, run, n, sc.m, rng, k)
+        tick = measured_tick(node.inbox, key, pack)
+        if tick is not None:
+            real_time_tick(node, pack, tick, NOW, edges, 100, True)
+        stepped.append(pack.followers[0].stepped)
+    assert stepped == [1, 1, 3, 6, 7]
+    assert pack.tick == 5 and pack.last_k == 5
+
+
+def test_a_measurement_after_a_spell_without_any_is_one_step_and_the_spell_counts_as_idle():
+    n, run = 4, "r"
+    sc, node, pack, edges, rng = stepped_batch(n, 5, 10, run)
+    before = [f.idle for f in pack.followers]
+    assert held_spell(pack, 1.0 + 0.5 * sc.stale.timeout_s, 1.0, sc) == 1.0 + 0.5 * sc.stale.timeout_s
+    assert pack.last_k == 9 and [f.idle for f in pack.followers] == before  # a short gap: caught up
+    spell = 0.5  # seconds without a measurement (the plant gone)
+    held_spell(pack, 2.0 + spell, 2.0, sc)
+    assert pack.last_k is None
+    assert [f.idle - b for f, b in zip(pack.followers, before)] == [round(spell * sc.rate_hz) - 1] * n
+    put_states(node, run, n, sc.m, rng, 200)
+    stepped = pack.followers[0].stepped
+    real_time_tick(node, pack, measured_tick(node.inbox, clock_key(pack), pack), NOW, edges, 100, True)
+    assert pack.followers[0].stepped == stepped + 1

@@ -15,7 +15,7 @@ import sys
 import time
 
 from controller import StateError
-from transport.loop import FixedRateLoop
+from transport.loop import FixedRateLoop, SampleLoop
 from transport.node import Node
 from transport.usage import ProcessUsage, StartClock
 
@@ -31,6 +31,7 @@ from .snapshots import SnapshotWriter, controller_snapshot, scenario_digest
 # At most this much real time is stepped through after a stall: a step is about 30 us,
 # so the few-hundred-millisecond stalls of these machines cost a few ms to catch up.
 CATCH_UP_S = 1.0
+WAIT_S = 0.05  # a loop the samples clock looks at the plant's presence and its stop this often without one
 SHAPES = ("x", "v", "x0", "v0", "w")  # every array a controller receives has shape (m,)
 
 
@@ -144,14 +145,12 @@ def run_controllers(
     if lockstep:
         timing, plant_outages = {"ticks_run": _lockstep_loop(node, followers, edges), "lockstep": True}, 0
     else:
-        loop = FixedRateLoop(sc.rate_hz)
         writer = SnapshotWriter(snapshot) if snapshot is not None else None
         try:
-            plant_outages = _real_time_loop(sc, node, pack, edges, loop, ready_timeout, clock, writer)
+            plant_outages, timing = _real_time_loop(sc, node, pack, edges, ready_timeout, clock, writer)
         finally:
             if writer is not None:
                 writer.close()
-        timing = loop.report()
     _last_telemetry(node, followers, pack)
     timing["wall_s"] = time.perf_counter() - wall0
     timing.update(usage.report())
@@ -218,38 +217,71 @@ def _lockstep_loop(node: Node, followers: list[Follower], edges: EdgeTimes) -> i
     return k
 
 
+def clock_key(pack: Pack) -> str:
+    """The sample that clocks a batch (``controller.clock = "measurement"``): the states
+    block on the block wire, else the state its rows need that the plant publishes last
+    (``leader``, then ``agent/1`` ... ``agent/n``; one tick's go out together), so that the
+    rest of the tick's states have come when it wakes the loop."""
+    if pack.wire is not None:
+        return pack.wire.states_key
+    needed = {i: key for f in pack.followers for i, key in ((f.i, f.own_key), *f.nbr_keys.items())}
+    return needed[max(needed)]
+
+
 def _real_time_loop(
     sc: Scenario,
     node: Node,
     pack: Pack,
     edges: EdgeTimes,
-    loop: FixedRateLoop,
     ready_timeout: float,
     clock: StartClock,
     writer: SnapshotWriter | None = None,
-) -> int:
-    """Every period: poll the inbox and step the hosted followers, as one batch, on the
-    newest samples they have; returns how often the plant's liveliness token went away."""
+) -> tuple[int, dict]:
+    """Step the hosted followers, as one batch, on the newest samples they have; returns how
+    often the plant's liveliness token went away, and the loop's timing figures.
+
+    ``controller.clock = "measurement"`` (the default): the loop blocks in zenoh until the
+    clock key's sample comes (:func:`clock_key`), then steps the plant periods since the
+    last measurement it stepped on (none when it has not moved); on an impaired clock key,
+    whose samples pass a delay line, a fixed-rate loop looks for them every period.
+    ``"timer"``: a period of the process's own fixed-rate loop, phase-locked to the
+    samples, steps once on whatever sample is newest."""
     cap = max(1, int(round(CATCH_UP_S * sc.rate_hz)))
     plant_present, plant_outages = True, 0
     followers = pack.followers
+    measured = sc.stale.clock == "measurement"
+    key = clock_key(pack)
+    woken = measured and key not in node.inbox.impaired_keys
+    loop = SampleLoop(sc.rate_hz) if woken else FixedRateLoop(sc.rate_hz)
     for f in followers:
         f.loop = loop  # its misses go out with the telemetry
     node.defer_puts()  # the tick's estimates and commands go out together, after the last step
-    own_key = followers[0].own_key if pack.wire is None else pack.wire.states_key
-    loop.start(_phase_locked_start(node, own_key, loop.period, ready_timeout))
-    clock.mark("first_sample")
+    if not woken:
+        loop.start(_phase_locked_start(node, key, loop.period, ready_timeout))
+        clock.mark("first_sample")
     starting, give_up = True, max(1, int(round(sc.rate_hz)))
     every = max(1, int(round(sc.rate_hz / 10)))  # snapshot ticks
     agents, digest, next_snapshot = [f.i + 1 for f in followers], scenario_digest(sc.raw), 0
+    inbox, stepped_s = node.inbox, None
     while not node.stop.is_set():
-        k = loop.wait()
-        present = node.peer_alive("plant")
-        if plant_present and not present:
-            plant_outages += 1  # noticed ~3 ms after the plant died; we hold
-        plant_present = present
-        node.inbox.poll()
-        real_time_tick(node, pack, k, time.time_ns(), edges, cap, present)
+        if woken:
+            loop.waiting()
+            if not inbox.wait_sample(key, WAIT_S, node.stop):
+                plant_present, plant_outages = _plant_check(node, plant_present, plant_outages)
+                continue
+            loop.arrived(inbox.latest(key)[0].tick)
+            if starting and loop.ticks_run == 1:
+                clock.mark("first_sample")
+        else:
+            k = loop.wait()
+        plant_present, plant_outages = _plant_check(node, plant_present, plant_outages)
+        inbox.poll()
+        if measured:
+            k = measured_tick(inbox, key, pack)
+            if k is None:
+                continue  # no new measurement this period
+            stepped_s = held_spell(pack, time.perf_counter(), stepped_s, sc)
+        real_time_tick(node, pack, k, time.time_ns(), edges, cap, plant_present)
         node.flush()
         if starting and pack.tick >= 0:  # the first commands are out (a resumed batch has "stepped")
             clock.mark("first_command")
@@ -260,7 +292,40 @@ def _real_time_loop(
         if writer is not None and k >= next_snapshot and pack.last_k == k:  # stepped this tick
             writer.put(controller_snapshot(node.run, agents, digest, pack.tick, pack.state()))
             next_snapshot = (k // every + 1) * every
-    return plant_outages
+    return plant_outages, loop.report()
+
+
+def _plant_check(node: Node, present: bool, outages: int) -> tuple[bool, int]:
+    now = node.peer_alive("plant")
+    return now, outages + (present and not now)  # noticed ~3 ms after the plant died; we hold
+
+
+def held_spell(pack: Pack, now_s: float, last_s: float | None, sc: Scenario) -> float:
+    """A measurement after a spell without any for longer than ``controller.stale_timeout_s``
+    (the plant gone, or restarted): the followers held, as idle, for each period of it, and
+    the batch steps one period, not the spell (as after the fixed-rate loop's idle ticks).
+    Returns the time of this tick, the next spell's start."""
+    if last_s is not None and pack.has_stepped and now_s - last_s > sc.stale.timeout_s:
+        periods = int(round((now_s - last_s) * sc.rate_hz)) - 1
+        if pack.rows is not None:  # the block wire's counters, handed to the followers at the end
+            pack.rows.idle += periods
+        for f in pack.followers if pack.rows is None else ():
+            f.idle += periods
+        pack.last_k = None
+    return now_s
+
+
+def measured_tick(inbox, key: str, pack: Pack) -> int | None:
+    """The plant tick of the newest clock sample, or None when the batch has stepped on it
+    already (or nothing has come).  A tick older than the last one stepped on is a plant
+    resumed from its snapshot: the batch re-anchors there, one period."""
+    item = inbox.latest(key)
+    if item is None:
+        return None
+    k = item[0].tick
+    if pack.last_k is not None and k < pack.last_k:
+        pack.last_k = k - 1
+    return None if k == pack.last_k else k
 
 
 def _heard(node: Node, pack: Pack) -> dict | None:

@@ -28,7 +28,17 @@ from .draws import expand_draws
 from .fields import ScenarioError, initial_state, number, string, table
 from .graphs import Edges, graph_arrays
 from .network import network_part
-from .parts import CONTROLLER_DEFAULTS, STALE_POLICIES, CommandGuard, MetricsPart, PlantPart, Scenario, StalePolicy
+from .parts import (
+    CATCH_UPS,
+    CLOCKS,
+    CONTROLLER_DEFAULTS,
+    STALE_POLICIES,
+    CommandGuard,
+    MetricsPart,
+    PlantPart,
+    Scenario,
+    StalePolicy,
+)
 
 
 class LeaderVelocityWarning(UserWarning):
@@ -52,7 +62,15 @@ SCHEMA = {
         "safe_command",
         "max_command",
     },
-    "controller": {*CONTROLLER_DEFAULTS, "rate_bound_x", "rate_bound_alpha", "stale_timeout_s", "stale_policy"},
+    "controller": {
+        *CONTROLLER_DEFAULTS,
+        "rate_bound_x",
+        "rate_bound_alpha",
+        "stale_timeout_s",
+        "stale_policy",
+        "clock",
+        "catch_up",
+    },
     "metrics": {"tail_s", "divergence_bound"},
 }
 
@@ -175,7 +193,13 @@ def _stale(c: dict) -> StalePolicy:
     policy = c.pop("stale_policy", d.policy)
     if policy not in STALE_POLICIES:
         raise ScenarioError(f"controller.stale_policy: expected one of {', '.join(STALE_POLICIES)}, got {policy!r}")
-    return StalePolicy(timeout, policy)
+    clock = c.pop("clock", d.clock)
+    if clock not in CLOCKS:
+        raise ScenarioError(f"controller.clock: expected one of {', '.join(CLOCKS)}, got {clock!r}")
+    catch_up = c.pop("catch_up", d.catch_up)
+    if catch_up not in CATCH_UPS:
+        raise ScenarioError(f"controller.catch_up: expected one of {', '.join(CATCH_UPS)}, got {catch_up!r}")
+    return StalePolicy(timeout, policy, clock, catch_up)
 
 
 def _metrics(metrics: dict, duration: float) -> MetricsPart:

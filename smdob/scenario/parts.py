@@ -14,6 +14,8 @@ from controller import Graph, LeaderVelocityEstimator, LeaderVelocityParams, Pro
 from transport.impairment import ChannelModel
 
 STALE_POLICIES = ("drop", "hold")
+CLOCKS = ("measurement", "timer")  # controller.clock: what a real-time controller steps by
+CATCH_UPS = ("interpolate", "newest")  # controller.catch_up: the samples of the periods it missed
 CHANNELS = ("sensor", "neighbour", "command", "leader")
 
 
@@ -67,10 +69,17 @@ class CommandGuard:
 
 @dataclass(frozen=True)
 class StalePolicy:
-    """``controller.stale_timeout_s`` and ``controller.stale_policy``."""
+    """``controller.stale_timeout_s``, ``controller.stale_policy``, ``controller.clock`` and
+    ``controller.catch_up``: how a real-time controller treats the time of its samples."""
 
     timeout_s: float = 0.1  # past it a sample is stale
     policy: str = "drop"  # drop (re-weight the row) or hold (use it as it is)
+    # measurement: a real-time controller steps the plant's periods, woken by its measurement;
+    # timer: a period of its own fixed-rate loop, on whatever sample is newest
+    clock: str = "measurement"
+    # the periods stepped after a stall, whose samples never came: on the samples linearly
+    # interpolated between the last step's and the newest (interpolate), or on the newest
+    catch_up: str = "interpolate"
 
 
 @dataclass(frozen=True)
