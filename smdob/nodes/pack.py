@@ -114,6 +114,11 @@ class Pack:
         self.tick = -1  # the plant tick of the last measurement stepped on (snapshots)
         self.bridging = False  # resumed, the bridge not yet applied: step only with every row
         self._kernel = Bound(pack_brackets)
+        # the samples of the last step and the newest, for the periods in between (catch_up)
+        self._prev = tuple(a.copy() for a in (self.xs, self.vs, self.ws, self.x0, self.v0))
+        self._new = tuple(a.copy() for a in self._prev)
+        self._prev_k: int | None = None
+        self.interpolate = sc.stale.catch_up == "interpolate"
         # the block wire: every row's bookkeeping at once (smdob.nodes.blocktick)
         self.rows = None if wire is None else BlockRows(self, list(wire.est_in), followers[0].tel.batch)
 
@@ -238,10 +243,26 @@ class Pack:
         steps = 1 if self.last_k is None else k - self.last_k
         lost = max(0, steps - cap)
         steps -= lost
-        for _ in range(steps - 1):
+        slots = (self.xs, self.vs, self.ws, self.x0, self.v0)
+        between = self.interpolate and steps > 1 and self._prev_k == self.last_k
+        if between:
+            np.copyto(self._new[0], self.xs), np.copyto(self._new[1], self.vs), np.copyto(self._new[2], self.ws)
+            np.copyto(self._new[3], self.x0), np.copyto(self._new[4], self.v0)
+        for j in range(1, steps):
+            if between:  # the periods whose samples never came: between the last and the newest
+                f = j / steps
+                for slot, old, new in zip(slots, self._prev, self._new):
+                    np.subtract(new, old, out=slot)
+                    slot *= f
+                    slot += old
             self.step(node, k, owns, ages, publish=False)
+        if between:
+            for slot, new in zip(slots, self._new):
+                np.copyto(slot, new)
         self.step(node, k, owns, ages)
-        self.last_k = k
+        self.last_k = self._prev_k = k
+        for prev, slot in zip(self._prev, slots):
+            np.copyto(prev, slot)
         return steps, lost
 
     def step(self, node: Publisher, k: int, owns: list, ages: list, publish: bool = True) -> None:
