@@ -249,3 +249,50 @@ def test_a_measurement_after_a_spell_without_any_is_one_step_and_the_spell_count
     stepped = pack.followers[0].stepped
     real_time_tick(node, pack, measured_tick(node.inbox, clock_key(pack), pack), NOW, edges, 100, True)
     assert pack.followers[0].stepped == stepped + 1
+
+
+def _samples(node) -> dict:
+    return {key: {name: a.copy() for name, a in item[0].arrays.items()} for key, item in node.items.items()}
+
+
+def _put(node, samples: dict, k: int) -> None:
+    for key, arrays in samples.items():
+        kind = "leader" if "x0" in arrays else "state"
+        node.items[key] = (Message(kind, 0, k, k, 0.0, NOW, arrays), NOW)
+
+
+@pytest.mark.parametrize("catch_up", ["interpolate", "newest"])
+def test_the_periods_caught_up_step_on_the_samples_between_the_last_and_the_newest(catch_up):
+    """Samples of ticks 6 and 7 never came: at tick 8 the batch steps 6 and 7 on the samples
+    linearly between tick 5's and tick 8's (``controller.catch_up = interpolate``), or on
+    tick 8's (``newest``), exactly as a batch that was given those samples at 6 and 7."""
+    n, run = 4, "r"
+    rng = np.random.default_rng(11)
+    sc = scenario(n, (f'controller.catch_up="{catch_up}"',))
+    node = FakeNode()
+    caught, given = (Pack(sc, [Follower(sc, run, i) for i in range(n)], local=True) for _ in range(2))
+    edges = EdgeTimes(caught.keys)
+    for k in range(6):
+        put_states(node, run, n, sc.m, rng, k)
+        for pack in (caught, given):
+            real_time_tick(node, pack, k, NOW, edges, 100, True)
+    last = _samples(node)
+    put_states(node, run, n, sc.m, rng, 8)
+    newest = _samples(node)
+    for k in (6, 7):
+        f = (k - 5) / 3
+        between = {key: {a: (newest[key][a] - last[key][a]) * f + last[key][a] for a in arrays}
+                   for key, arrays in last.items()}  # fmt: skip
+        _put(node, between if catch_up == "interpolate" else newest, k)
+        real_time_tick(node, given, k, NOW, edges, 100, True)
+    _put(node, newest, 8)
+    node.sent.clear()
+    real_time_tick(node, caught, 8, NOW, edges, 100, True)
+    got = commands(node.sent)
+    node.sent.clear()
+    real_time_tick(node, given, 8, NOW, edges, 100, True)
+    want = commands(node.sent)
+    assert caught.followers[0].caught_up == 2 and sorted(got) == [1, 2, 3, 4]
+    for agent in got:
+        np.testing.assert_array_equal(got[agent], want[agent])
+    np.testing.assert_array_equal(caught.proto.zx, given.proto.zx)

@@ -405,6 +405,8 @@ def _defaults() -> dict[str, object]:
         "plant.max_command": guard.max_command,
         "controller.stale_timeout_s": stale.timeout_s,
         "controller.stale_policy": stale.policy,
+        "controller.clock": stale.clock,
+        "controller.catch_up": stale.catch_up,
     }
 
 
