@@ -317,7 +317,10 @@ class Supervisor:
                 dead = [n for n, p in procs.items() if p.poll() is not None]
                 if dead:
                     return f"{dead[0]} exited early with status {procs[dead[0]].returncode}"
-            time.sleep(0.05)
+            # to the next fault when it is due sooner: a fixed 50 ms look fired them up to 0.06 s
+            # late, which moved a restart 0.1 s after its kill anywhere in 0.05-0.15 s
+            due = self.pending[0][0] + t_start - time.time() if self.pending and t_start is not None else 0.05
+            time.sleep(min(0.05, max(0.0, due)))
         return self._dead_early()
 
     def _dead_early(self) -> str | None:
