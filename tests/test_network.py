@@ -511,7 +511,7 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     assert r.returncode == 0, r.stdout + r.stderr
     info = json.loads((tmp_path / "run.json").read_text())
     assert [f["action"] for f in info["faults"]] == ["kill", "restart"]
-    assert info["restart_from"] == "snapshot" and info["restart_kernels"] == "interpreted"
+    assert info["restart_from"] == "snapshot" and info["restart_kernels"] == "auto"
     assert info["faults"][1]["with"] == restart_with
     assert all(0.0 <= f["late_s"] < 60.0 for f in info["faults"]), info["faults"]  # after its time, said by how much
     restarted = info["processes"]["controller-2"]["restarts"]

@@ -281,6 +281,29 @@ def test_a_standby_ends_on_an_empty_order_and_refuses_a_bad_one_in_one_line(orde
     assert lines == [] if status == 0 else (len(lines) == 1 and "not JSON" in lines[0]), r.stderr
 
 
+def test_a_standby_with_compiled_kernels_loads_the_runs_before_its_order():
+    """``--warm SCENARIO``: the kernels a controller of that run calls are loaded before the
+    standby waits (a fresh process has none); with interpreted kernels there is nothing to load."""
+    probe = (
+        "import sys; from smdob.cli.standby import warm; from controller import kernels; "
+        "warm(sys.argv[1]) if len(sys.argv) > 1 else None; print(len(kernels.pack_brackets.signatures))"
+    )
+    env = {**os.environ, "SMDOB_KERNELS": "compiled"}
+    counts = [subprocess.run([sys.executable, "-c", probe, *args], capture_output=True, text=True, cwd=ROOT,
+                             env=env, timeout=120).stdout.strip() for args in ([], [str(PAPER)])]  # fmt: skip
+    assert counts == ["0", "1"]
+
+
+@pytest.mark.parametrize("args, says", [(["--warm"], "expected no arguments or --warm SCENARIO"),
+                                        (["--warm", "/no/such.toml"], "--warm")])  # fmt: skip
+def test_a_standby_says_in_one_line_what_is_wrong_with_its_arguments(args, says):
+    r = subprocess.run([sys.executable, "-m", "smdob.cli.standby", *args], input="", capture_output=True, text=True,
+                       cwd=ROOT, timeout=60, env={**os.environ, "SMDOB_KERNELS": "compiled"})  # fmt: skip
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and says in lines[0], r.stderr
+    assert r.returncode == (2 if len(args) == 1 else 0)  # a scenario it cannot warm: it still waits, and ends
+
+
 def test_a_standby_runs_its_order_into_the_orders_log(tmp_path):
     """A controller refused its snapshot there exits 2 and says so in the order's log, not
     on the standby's own stderr."""

@@ -140,10 +140,11 @@ def _add_run(sub) -> None:
     )
     run.add_argument(
         "--restart-kernels",
-        choices=("interpreted", "compiled"),
-        default="interpreted",
-        help="a restarted controller runs the kernels in the interpreter, without numba's 1 s start "
-        "(default), or compiled, as the others do",
+        choices=("auto", "interpreted", "compiled"),
+        default="auto",
+        help="a restarted controller runs the kernels in the interpreter, without numba's 1 s start, or "
+        "compiled, as the others do; auto (default): interpreted when exec'd, compiled for a standby, "
+        "which loads them while it waits",
     )
     run.add_argument(
         "--restart-with",

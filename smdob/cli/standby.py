@@ -17,6 +17,9 @@ and it dies with the launcher); an order it cannot read is one line on stderr an
 While it waits it ignores SIGINT: a Ctrl-C reaches the whole process group, and the
 launcher stops the run itself.
 
+With ``--warm SCENARIO`` and compiled kernels (``smdob run --restart-kernels``, ``auto``
+for a standby) it loads the run's kernels before it waits (:func:`warm`).
+
 What it stands in for: a supervisor that keeps a warm process for a role, as a redundant
 controller does, not a computer that reboots.  A reboot has to exec, import and start, and
 a restart that does (the default, ``--restart-with exec``) takes 0.3-0.6 s here from exec to
@@ -62,8 +65,37 @@ def read_order(line: str) -> tuple[list[str], str, float | None]:
     return argv, log, sent
 
 
-def main() -> int:
+def warm(scenario_path: str) -> None:
+    """With compiled kernels (``SMDOB_KERNELS=compiled``): load the run's, as a controller's
+    start would (:meth:`smdob.nodes.pack.Pack.warm_up`, the kernels' cache: about 0.5 s of
+    CPU), before the order comes, so that the controller it becomes starts as fast as with
+    the interpreted ones and steps as fast as the others.  Any follower will do: the kernels'
+    types do not depend on which.  A scenario it cannot use is one line on stderr; the order
+    then finds what is wrong with it."""
+    from controller import jit
+
+    if jit.INTERPRETED:
+        return
+    from ..follower import Follower
+    from ..nodes.pack import Pack
+    from ..scenario import ScenarioError, load
+
+    try:
+        sc = load(scenario_path)
+    except (OSError, ScenarioError) as exc:
+        print(f"smdob standby: --warm: {exc}", file=sys.stderr)
+        return
+    Pack(sc, [Follower(sc, "warm", 0)]).warm_up()
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if argv[:1] == ["--warm"] and len(argv) == 2:
+        warm(argv[1])
+    elif argv:
+        print(f"smdob standby: expected no arguments or --warm SCENARIO, got {' '.join(argv)}", file=sys.stderr)
+        return 2
     line = sys.stdin.readline() if sys.stdin is not None else ""
     if not line.strip():
         return 0  # not needed

@@ -84,7 +84,7 @@ def launch(
     tls_dir=None,
     external: list[int] = (),
     restart_from: str = "snapshot",
-    restart_kernels: str = "interpreted",
+    restart_kernels: str = "auto",
     restart_with: str = "exec",
     wire: str = "agents",
 ) -> dict:
@@ -108,7 +108,7 @@ def launch(
         access_control = config_file is None
     info["access_control"] = bool(access_control)
     info["restart_from"] = restart_from  # a restarted controller: its snapshot, or scratch,
-    info["restart_kernels"] = restart_kernels  # and its kernels interpreted (a fast start) or compiled,
+    info["restart_kernels"] = restart_kernels  # and its kernels interpreted (a fast start), compiled, or auto,
     info["restart_with"] = restart_with  # in a process exec'd then, or in a standby started with the run
     info["tls"] = tls_dir is not None
     configs = {}
@@ -237,11 +237,11 @@ class Supervisor:
         if self.info.get("restart_with") != "standby":
             return
         planned = sum(a == "restart" and n.startswith("controller-") for _, a, n in self.pending)
-        env = {"SMDOB_KERNELS": self.info.get("restart_kernels", "compiled")}
-        logs = self.out_dir / "logs"
+        env = {"SMDOB_KERNELS": restart_kernels(self.info, standby=True)}
+        logs, scenario = self.out_dir / "logs", str(self.out_dir / "scenario.json")
 
-        def spawn(argv, name):
-            return spawn_logged(argv, logs / f"{name}.log", env, 0, subprocess.PIPE)
+        def spawn(argv, name):  # it loads the run's kernels while it waits, when they are compiled
+            return spawn_logged([*argv, "--warm", scenario], logs / f"{name}.log", env, 0, subprocess.PIPE)
 
         self.standbys.start(planned, spawn)
         self.info["standbys"] = self.standbys.pids
@@ -267,7 +267,7 @@ class Supervisor:
             if name != "plant" and name != "recorder":  # a controller: bridged or from scratch,
                 if self.info.get("restart_from") == "snapshot":  # with its kernels compiled or not
                     argv += ["--resume", argv[argv.index("--snapshot") + 1]]
-                env = {"SMDOB_KERNELS": self.info.get("restart_kernels", "compiled")}
+                env = {"SMDOB_KERNELS": restart_kernels(self.info, standby=False)}
                 argv += ["--nice-after-start", str(RUN_NICE)]  # ahead of the others until it commands
                 nice = 0
             log = self.out_dir / "logs" / f"{name}{suffix}.log"
@@ -326,6 +326,17 @@ class Supervisor:
     def _dead_early(self) -> str | None:
         dead = [n for n, p in self.procs.items() if n != "plant" and n not in self.faulted and p.poll() is not None]
         return f"{dead[0]} exited early with status {self.procs[dead[0]].returncode}" if dead else None
+
+
+def restart_kernels(info: dict, standby: bool) -> str:
+    """``SMDOB_KERNELS`` of a restarted controller (``smdob run --restart-kernels``): ``auto``
+    runs an exec'd one interpreted, without numba's 1 s start, and a standby compiled, loaded
+    while it waits (interpreted, a step cost about twice the compiled one's here, and the
+    restarted controller answered about half the plant's periods at 1 kHz)."""
+    kernels = info.get("restart_kernels", "compiled")
+    if kernels == "auto":
+        return "compiled" if standby else "interpreted"
+    return kernels
 
 
 def write_json(path: pathlib.Path, data: dict) -> None:
