@@ -216,38 +216,53 @@ def test_the_clock_key_is_the_state_a_batch_needs_that_the_plant_publishes_last(
 
 def test_a_measured_tick_steps_the_plant_periods_since_the_last_step_and_none_on_the_same():
     """The steps follow the plant's ticks: a measurement already stepped on is no step, two
-    ticks on are two steps, and a plant that went back (resumed from its snapshot) is one."""
+    ticks on are two steps, and a plant that went back (resumed from its snapshot) is one,
+    as is a plant of a new lifetime at the very tick last stepped on."""
     n, run = 4, "r"
     rng = np.random.default_rng(3)
     sc = scenario(n)
     node = FakeNode()
     pack = Pack(sc, [Follower(sc, run, i) for i in range(n)], local=True)
     edges, key = EdgeTimes(pack.keys), clock_key(pack)
-    assert measured_tick(node.inbox, key, pack) is None  # nothing heard
-    stepped = []
-    for k in (7, 7, 9, 12, 5):
+    assert measured_tick(node.inbox.latest(key), pack) is None  # nothing heard
+    stepped, seen = [], None
+    for k, origin in ((7, 1), (7, 1), (9, 1), (12, 1), (5, 1), (5, 2)):
         put_states(node, run, n, sc.m, rng, k)
-        tick = measured_tick(node.inbox, key, pack)
+        msg = node.items[key][0]
+        node.items[key] = (Message("state", 0, msg.seq, k, 0.0, NOW, msg.arrays, {}, origin), NOW)
+        tick = measured_tick(node.inbox.latest(key), pack, seen)
+        seen = (0.0, origin, msg.seq)
         if tick is not None:
             real_time_tick(node, pack, tick, NOW, edges, 100, True)
         stepped.append(pack.followers[0].stepped)
-    assert stepped == [1, 1, 3, 6, 7]
+    assert stepped == [1, 1, 3, 6, 7, 8]
     assert pack.tick == 5 and pack.last_k == 5
 
 
-def test_a_measurement_after_a_spell_without_any_is_one_step_and_the_spell_counts_as_idle():
+def _clock_msg(seq: int, origin: int = 1) -> Message:
+    return Message("state", 0, seq, seq, 0.0, NOW, {"x": np.zeros(1), "v": np.zeros(1)}, {}, origin)
+
+
+def test_a_plant_silent_past_the_stale_timeout_is_an_idle_spell_and_then_one_step():
+    """The next sample the plant sent (seq + 1) after a silence past ``stale_timeout_s``: the
+    spell's periods count as idle and the batch steps one period.  A gap as long that is the
+    controller's own (the plant's seq went on by hundreds) is caught up; so is a short one."""
     n, run = 4, "r"
     sc, node, pack, edges, rng = stepped_batch(n, 5, 10, run)
     before = [f.idle for f in pack.followers]
-    assert held_spell(pack, 1.0 + 0.5 * sc.stale.timeout_s, 1.0, sc) == 1.0 + 0.5 * sc.stale.timeout_s
-    assert pack.last_k == 9 and [f.idle for f in pack.followers] == before  # a short gap: caught up
-    spell = 0.5  # seconds without a measurement (the plant gone)
-    held_spell(pack, 2.0 + spell, 2.0, sc)
+    t = sc.stale.timeout_s
+    seen = held_spell(pack, 1.0, None, _clock_msg(100), sc)
+    seen = held_spell(pack, 1.0 + 0.5 * t, seen, _clock_msg(101), sc)  # short: nothing
+    seen = held_spell(pack, 1.0 + 3.5 * t, seen, _clock_msg(400), sc)  # ours: seq went on
+    assert pack.last_k == 9 and [f.idle for f in pack.followers] == before
+    assert seen == (1.0 + 3.5 * t, 1, 400)
+    spell = 0.5  # seconds without a sample (the plant gone)
+    held_spell(pack, seen[0] + spell, seen, _clock_msg(401), sc)
     assert pack.last_k is None
     assert [f.idle - b for f, b in zip(pack.followers, before)] == [round(spell * sc.rate_hz) - 1] * n
     put_states(node, run, n, sc.m, rng, 200)
     stepped = pack.followers[0].stepped
-    real_time_tick(node, pack, measured_tick(node.inbox, clock_key(pack), pack), NOW, edges, 100, True)
+    real_time_tick(node, pack, measured_tick(node.inbox.latest(clock_key(pack)), pack), NOW, edges, 100, True)
     assert pack.followers[0].stepped == stepped + 1
 
 

@@ -24,24 +24,27 @@ AGENT = 1  # follower 2 of the paper's graph: two in-neighbours, estimated leade
 ORIGIN = 12345
 
 
-def _plant_side(node: Node, f: Follower, k: int, rng) -> None:
-    """Tick k's samples of follower f's row, stamped now, as the plant and the neighbours send them."""
+def _plant_side(node: Node, f: Follower, k: int, seq: int, rng) -> None:
+    """Tick k's samples of follower f's row, stamped now, as they come in a run: the
+    neighbours' estimates (sent after their step k - 1), then the plant's states, the leader's
+    first (``seq``: the plant's count of its ticks sent)."""
     now, t = time.time_ns(), k / 200.0
-    for key in f.state_keys():
+    for j, key in f.est_keys.items():
+        msg = Message("leader_estimate", j + 1, seq, k, t, now, {"w": rng.normal(size=1) * 0.1}, {}, ORIGIN)
+        node.session.put(key, encode(msg))
+    for key in sorted(f.state_keys(), key=lambda key: -1 if key == f.leader_key else int(key.split("/")[-2])):
         if key == f.leader_key:
-            msg = Message("leader", 0, k, k, t, now, {"x0": rng.normal(size=1), "v0": rng.normal(size=1)}, {}, ORIGIN)
+            msg = Message("leader", 0, seq, k, t, now, {"x0": rng.normal(size=1), "v0": rng.normal(size=1)}, {}, ORIGIN)
         else:
             agent = int(key.split("/")[-2])
             arrays = {"x": rng.normal(size=1) * 0.1, "v": rng.normal(size=1) * 0.1}
-            msg = Message("state", agent, k, k, t, now, arrays, {}, ORIGIN)
-        node.session.put(key, encode(msg))
-    for j, key in f.est_keys.items():
-        msg = Message("leader_estimate", j + 1, k, k, t, now, {"w": rng.normal(size=1) * 0.1}, {}, ORIGIN)
+            msg = Message("state", agent, seq, k, t, now, arrays, {}, ORIGIN)
         node.session.put(key, encode(msg))
 
 
 def test_a_controller_the_samples_clock_answers_each_tick_that_came_and_steps_the_missed_ones(tmp_path):
-    sc = load("scenarios/paper.toml", ["controller.rate_hz=200"])
+    # a stale timeout long enough that no round trip of the test passes for the plant's silence
+    sc = load("scenarios/paper.toml", ["controller.rate_hz=200", "controller.stale_timeout_s=1.0"])
     run, report = "clocktest", tmp_path / "controller.json"
     rng = np.random.default_rng(4)
     commands: list[tuple[int, int]] = []  # (tick, state_tick) of each command, as it came
@@ -65,17 +68,17 @@ def test_a_controller_the_samples_clock_answers_each_tick_that_came_and_steps_th
         )
         loop.start()
         sent = [k for k in range(40) if k not in (7, 8, 20, 21, 22)]
-        spell = 0.3  # seconds without a sample: longer than controller.stale_timeout_s
+        spell = 1.5  # seconds without a sample: longer than controller.stale_timeout_s
         try:
             # subscribed before it says ready: from then on no sample is lost to the test
             assert node.wait_seen("ready", [f"controller-{AGENT + 1}"], 60.0)
-            for k in sent:
-                _plant_side(node, f, k, rng)
+            for seq, k in enumerate(sent):
+                _plant_side(node, f, k, seq, rng)
                 with came:
                     came_k = came.wait_for(lambda k=k: commands and commands[-1][1] == k, timeout=30.0)
                     assert came_k, f"no command for tick {k}"
             time.sleep(spell)  # the silence under test, not a wait for a race
-            _plant_side(node, f, 60, rng)
+            _plant_side(node, f, 60, len(sent), rng)  # the plant's next after its silence
             with came:
                 assert came.wait_for(lambda: commands[-1][1] == 60, timeout=30.0)
         finally:
@@ -88,7 +91,7 @@ def test_a_controller_the_samples_clock_answers_each_tick_that_came_and_steps_th
     assert all(tick == state_tick for tick, state_tick in commands)  # the plant's tick is the step's
     steps = json.loads(report.read_text())["steps"][str(AGENT + 1)]
     assert steps["stale_measurement"] == 0
-    assert steps["caught_up"] == 2 + 3  # ticks 7-8 and 20-22, stepped on the way to 9 and 23
+    assert steps["caught_up"] == 2 + 3  # ticks 7-8 and 20-22 (a plant's short stall), stepped on the way
     assert steps["stepped"] == len(sent) + 5 + 1  # then one period after the silence, not 20
     assert steps["idle"] >= int(spell * 200) - 1
     timing = json.loads(report.read_text())["timing"]

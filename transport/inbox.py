@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 import threading
 import time
 from collections import Counter, deque
@@ -232,17 +233,18 @@ class Inbox:
             finally:
                 self._waiting = None
 
-    def wait_sample(self, key: str, timeout: float, stop: threading.Event | None = None) -> bool:
+    def wait_sample(self, key: str, timeout: float | None, stop: threading.Event | None = None) -> bool:
         """Poll mode: block in zenoh until a sample comes on ``key``, and take it (as
         :meth:`poll` would); True when it was accepted.  A sample that came since the last
-        look is taken at once.  The wait ends early, False, on :meth:`interrupt` (a stop) and
-        within ``WATCH_S`` after ``timeout`` or ``stop`` (a watchdog thread wakes it with a
-        session-local sample, which on a ``RingChannel(1)`` could displace a real one that
-        came in the same instant: only at a timeout or a stop).  Not for an impaired key,
-        whose samples pass a delay line first."""
+        look is taken at once.  The wait ends, False, on :meth:`interrupt` (a stop, a peer
+        gone), and within 2 ``WATCH_S`` after ``timeout`` (None: none) or ``stop``.  Both end
+        it with a session-local wake-up sample, which on a ``RingChannel(1)`` would displace a
+        real one that came in the same microseconds: a real-time loop therefore waits with
+        no timeout, and is interrupted only when nothing more comes (a stop, the sender's
+        liveliness token gone).  Not for an impaired key, whose samples pass a delay line."""
         if self.mode != "poll" or key in self._impair:
             raise ValueError(f"wait_sample: {key} is not a plain poll-mode subscription")
-        return self._block_on(key, time.monotonic() + timeout, stop)
+        return self._block_on(key, math.inf if timeout is None else time.monotonic() + timeout, stop)
 
     def _drain(self, key: str) -> int:
         """Take every sample that has come on ``key`` (callback mode); how many were accepted."""

@@ -49,6 +49,7 @@ class Node:
         self._seen: dict[str, set] = {"alive": set(), "ready": set()}
         self._seen_cond = threading.Condition()
         self._live_subs = []
+        self.wake_on_loss: set[str] = set()  # peers whose alive token gone ends a wait in zenoh (Inbox.interrupt)
         for phase in ("alive", "ready"):
             self._live_subs.append(
                 self.session.liveliness().declare_subscriber(
@@ -65,6 +66,8 @@ class Node:
                 else:
                     self._seen[phase].discard(who)
                 self._seen_cond.notify_all()
+            if phase == "alive" and sample.kind != zenoh.SampleKind.PUT and who in self.wake_on_loss:
+                self.inbox.interrupt()  # a session-local put: nothing comes from that peer now
 
         return on_sample
 

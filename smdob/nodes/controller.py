@@ -5,8 +5,9 @@ and runs :class:`smdob.follower.Follower`: the same protocol objects as ``smdob 
 ``(1, m)`` arrays, publishing its command, its own leader-velocity estimate and batched
 telemetry.
 
-Real time: a fixed-rate loop reads the newest samples without blocking.  Lockstep:
-tick k waits for the samples of tick k, so the run reproduces ``smdob sim`` exactly.
+Real time: the plant's samples clock the loop (``controller.clock``, :func:`_real_time_loop`):
+it steps the plant's periods on the newest samples.  Lockstep: tick k waits for the samples
+of tick k, so the run reproduces ``smdob sim`` exactly.
 """
 
 from __future__ import annotations
@@ -31,7 +32,6 @@ from .snapshots import SnapshotWriter, controller_snapshot, scenario_digest
 # At most this much real time is stepped through after a stall: a step is about 30 us,
 # so the few-hundred-millisecond stalls of these machines cost a few ms to catch up.
 CATCH_UP_S = 1.0
-WAIT_S = 0.05  # a loop the samples clock looks at the plant's presence and its stop this often without one
 SHAPES = ("x", "v", "x0", "v0", "w")  # every array a controller receives has shape (m,)
 
 
@@ -242,10 +242,13 @@ def _real_time_loop(
 
     ``controller.clock = "measurement"`` (the default): the loop blocks in zenoh until the
     clock key's sample comes (:func:`clock_key`), then steps the plant periods since the
-    last measurement it stepped on (none when it has not moved); on an impaired clock key,
-    whose samples pass a delay line, a fixed-rate loop looks for them every period.
+    last measurement it stepped on (none when it has not moved).  It waits with no timeout:
+    the plant's liveliness token gone, or a stop, ends the wait (a timeout's wake-up sample
+    could displace a real one).  Under ``[network]`` impairment, where the clock key's
+    samples pass a delay line, a fixed-rate loop looks for them every period instead.
     ``"timer"``: a period of the process's own fixed-rate loop, phase-locked to the
-    samples, steps once on whatever sample is newest."""
+    samples, steps once on whatever sample is newest (with ``controller.catch_up =
+    "newest"``, the loop of earlier versions)."""
     cap = max(1, int(round(CATCH_UP_S * sc.rate_hz)))
     plant_present, plant_outages = True, 0
     followers = pack.followers
@@ -262,32 +265,37 @@ def _real_time_loop(
     starting, give_up = True, max(1, int(round(sc.rate_hz)))
     every = max(1, int(round(sc.rate_hz / 10)))  # snapshot ticks
     agents, digest, next_snapshot = [f.i + 1 for f in followers], scenario_digest(sc.raw), 0
-    inbox, stepped_s = node.inbox, None
+    inbox, seen = node.inbox, None
+    if woken:
+        node.wake_on_loss.add("plant")  # its liveliness token gone ends a wait for its samples
     while not node.stop.is_set():
         if woken:
             loop.waiting()
-            if not inbox.wait_sample(key, WAIT_S, node.stop):
+            if not inbox.wait_sample(key, None, node.stop):  # the plant gone, or a stop
                 plant_present, plant_outages = _plant_check(node, plant_present, plant_outages)
                 continue
-            loop.arrived(inbox.latest(key)[0].tick)
-            if starting and loop.ticks_run == 1:
-                clock.mark("first_sample")
         else:
             k = loop.wait()
         plant_present, plant_outages = _plant_check(node, plant_present, plant_outages)
         inbox.poll()
         if measured:
-            k = measured_tick(inbox, key, pack)
+            item = inbox.latest(key)
+            k = measured_tick(item, pack, seen)
             if k is None:
                 continue  # no new measurement this period
-            stepped_s = held_spell(pack, time.perf_counter(), stepped_s, sc)
+            seen = held_spell(pack, time.perf_counter(), seen, item[0], sc)
+            next_snapshot = min(next_snapshot, (k // every + 1) * every)  # (a plant gone back)
+            if woken:
+                loop.arrived(k)
+                if starting and loop.ticks_run == 1:
+                    clock.mark("first_sample")
         real_time_tick(node, pack, k, time.time_ns(), edges, cap, plant_present)
         node.flush()
         if starting and pack.tick >= 0:  # the first commands are out (a resumed batch has "stepped")
             clock.mark("first_command")
             clock.started()  # a restarted controller steps down to the run's priority
             starting = False
-        elif starting and loop.ticks_run == give_up:  # no command after 1 s of ticks: no head start
+        elif starting and loop.ticks_run >= give_up:  # no command after 1 s of ticks: no head start
             clock.started()
         if writer is not None and k >= next_snapshot and pack.last_k == k:  # stepped this tick
             writer.put(controller_snapshot(node.run, agents, digest, pack.tick, pack.state()))
@@ -300,30 +308,36 @@ def _plant_check(node: Node, present: bool, outages: int) -> tuple[bool, int]:
     return now, outages + (present and not now)  # noticed ~3 ms after the plant died; we hold
 
 
-def held_spell(pack: Pack, now_s: float, last_s: float | None, sc: Scenario) -> float:
-    """A measurement after a spell without any for longer than ``controller.stale_timeout_s``
-    (the plant gone, or restarted): the followers held, as idle, for each period of it, and
-    the batch steps one period, not the spell (as after the fixed-rate loop's idle ticks).
-    Returns the time of this tick, the next spell's start."""
-    if last_s is not None and pack.has_stepped and now_s - last_s > sc.stale.timeout_s:
-        periods = int(round((now_s - last_s) * sc.rate_hz)) - 1
-        if pack.rows is not None:  # the block wire's counters, handed to the followers at the end
-            pack.rows.idle += periods
-        for f in pack.followers if pack.rows is None else ():
-            f.idle += periods
-        pack.last_k = None
-    return now_s
+def held_spell(pack: Pack, now_s: float, seen: tuple | None, msg, sc: Scenario) -> tuple:
+    """The plant silent for longer than ``controller.stale_timeout_s`` (gone, stalled or
+    restarted): the followers held, as idle, for each period of it, and the batch steps one
+    period, not the spell (as after the fixed-rate loop's idle ticks).  ``seen`` is what
+    the last call returned: ``(time, origin, seq)`` of the clock sample before ``msg``.  It
+    was the plant's silence when ``msg`` is the next it sent (``seq`` + 1) or its sender is
+    a new lifetime; a gap of the controller's own (it stalled while the plant went on, its
+    samples overwritten) is caught up instead.  Returns ``msg``'s record, the next call's
+    ``seen``."""
+    if seen is not None and pack.has_stepped and now_s - seen[0] > sc.stale.timeout_s:
+        if msg.origin != seen[1] or msg.seq - seen[2] <= 1:
+            periods = int(round((now_s - seen[0]) * sc.rate_hz)) - 1
+            if pack.rows is not None:  # the block wire's counters, handed to the followers at the end
+                pack.rows.idle += periods
+            for f in pack.followers if pack.rows is None else ():
+                f.idle += periods
+            pack.last_k = None
+    return now_s, msg.origin, msg.seq
 
 
-def measured_tick(inbox, key: str, pack: Pack) -> int | None:
-    """The plant tick of the newest clock sample, or None when the batch has stepped on it
-    already (or nothing has come).  A tick older than the last one stepped on is a plant
-    resumed from its snapshot: the batch re-anchors there, one period."""
-    item = inbox.latest(key)
+def measured_tick(item, pack: Pack, seen: tuple | None = None) -> int | None:
+    """The plant tick of the clock sample ``item`` (``(message, arrival)``, the newest), or
+    None when the batch has stepped on it already (or nothing has come).  A tick older than
+    the last one stepped on, or a sender of a new lifetime (``seen``: see :func:`held_spell`),
+    is a plant resumed from its snapshot: the batch re-anchors there, one period."""
     if item is None:
         return None
-    k = item[0].tick
-    if pack.last_k is not None and k < pack.last_k:
+    msg = item[0]
+    k = msg.tick
+    if pack.last_k is not None and (k < pack.last_k or (seen is not None and msg.origin != seen[1])):
         pack.last_k = k - 1
     return None if k == pack.last_k else k
 

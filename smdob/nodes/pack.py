@@ -17,8 +17,9 @@ The batch steps once a period, when every hosted row has heard its whole row (it
 until then, as a single follower does; a row whose states are in starts its estimate
 meanwhile).  A row whose own measurement is stale is idle: the batch steps without it and
 puts its state back (``Stateful.restore_rows``), so it neither steps nor publishes.  After
-a stall the skipped periods are stepped for every active row (on the newest samples, up to
-the cap), and only the last one publishes.
+a stall the skipped periods are stepped for every active row (up to the cap), on samples
+interpolated between the last step's and the newest (``controller.catch_up``), and only
+the last one publishes.
 """
 
 from __future__ import annotations
@@ -115,7 +116,8 @@ class Pack:
         self.bridging = False  # resumed, the bridge not yet applied: step only with every row
         self._kernel = Bound(pack_brackets)
         # the samples of the last step and the newest, for the periods in between (catch_up)
-        self._prev = tuple(a.copy() for a in (self.xs, self.vs, self.ws, self.x0, self.v0))
+        self._slots = (self.xs, self.vs, self.ws, self.x0, self.v0)
+        self._prev = tuple(a.copy() for a in self._slots)
         self._new = tuple(a.copy() for a in self._prev)
         self._prev_k: int | None = None
         self.interpolate = sc.stale.catch_up == "interpolate"
@@ -238,31 +240,34 @@ class Pack:
 
         The step objects are fixed-rate: one step is one period.  After a stall the loop
         skipped periods; stepping once would leave the observers' clock behind the plant's,
-        so the skipped periods are stepped too (on the newest samples, up to ``cap`` of them,
-        the rest lost), and only the last one publishes."""
+        so the skipped periods are stepped too (up to ``cap`` of them, the rest lost), and
+        only the last one publishes.  Their samples never came: with ``controller.catch_up =
+        "interpolate"`` they are the linear interpolation between the last step's and the
+        newest, at each period's place between the two; with ``"newest"``, the newest."""
         steps = 1 if self.last_k is None else k - self.last_k
         lost = max(0, steps - cap)
         steps -= lost
-        slots = (self.xs, self.vs, self.ws, self.x0, self.v0)
         between = self.interpolate and steps > 1 and self._prev_k == self.last_k
         if between:
-            np.copyto(self._new[0], self.xs), np.copyto(self._new[1], self.vs), np.copyto(self._new[2], self.ws)
-            np.copyto(self._new[3], self.x0), np.copyto(self._new[4], self.v0)
+            for new, slot in zip(self._new, self._slots):
+                np.copyto(new, slot)
         for j in range(1, steps):
             if between:  # the periods whose samples never came: between the last and the newest
-                f = j / steps
-                for slot, old, new in zip(slots, self._prev, self._new):
+                f = (lost + j) / (lost + steps)  # (the lost periods came first)
+                for slot, old, new in zip(self._slots, self._prev, self._new):
                     np.subtract(new, old, out=slot)
                     slot *= f
                     slot += old
             self.step(node, k, owns, ages, publish=False)
         if between:
-            for slot, new in zip(slots, self._new):
+            for slot, new in zip(self._slots, self._new):
                 np.copyto(slot, new)
         self.step(node, k, owns, ages)
-        self.last_k = self._prev_k = k
-        for prev, slot in zip(self._prev, slots):
-            np.copyto(prev, slot)
+        self.last_k = k
+        if self.interpolate:  # this step's samples, the next catch-up's start
+            self._prev_k = k
+            for prev, slot in zip(self._prev, self._slots):
+                np.copyto(prev, slot)
         return steps, lost
 
     def step(self, node: Publisher, k: int, owns: list, ages: list, publish: bool = True) -> None:
