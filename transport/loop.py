@@ -64,8 +64,11 @@ class FixedRateLoop:
             now = self._clock()
         if now > self.due(k + 1):  # started after the next deadline
             self._miss(k, 1)
-        # period jitter: |interval - period| between consecutive ticks that both ran (an
-        # interval across skipped ticks is a miss, counted above, not a jitter)
+        return self._ran(k, now)
+
+    def _ran(self, k: int, now: float) -> int:
+        """Tick k started at ``now``: its jitter, |interval - period|, against the previous tick
+        when that one ran too (an interval across skipped ticks is a miss, not a jitter)."""
         if self._last is not None and self._last[0] == k - 1:
             self._jitter.append(abs(now - self._last[1] - self.period))
         self._last = (k, now)
@@ -124,13 +127,7 @@ class SampleLoop(FixedRateLoop):
             self._miss(self.tick + 1, k - self.tick - 1)
         elif self._last is not None and now > self._last[1] + 2 * self.period:
             self._miss(k, 1)  # came after the next one was due (a stall of ours or the sender's)
-        if self._last is not None and self._last[0] == k - 1:
-            self._jitter.append(abs(now - self._last[1] - self.period))
-        self._last = (k, now)
-        self._woke = now
-        self.tick = k
-        self.ticks_run += 1
-        return k
+        return self._ran(k, now)
 
     def waiting(self) -> None:
         """The tick's work is done: the loop waits for the next sample."""
