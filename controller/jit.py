@@ -6,9 +6,12 @@ is most of a restarted controller's start.  With ``SMDOB_KERNELS=interpreted`` i
 environment, :func:`njit` returns each function as written and numba is never imported:
 the very same kernels run in the interpreter (about 4x slower per step: 88 against 23 us
 for one follower's Theorem 11 tick here), with the same arithmetic in the same order.
-A restarted controller process runs so (``smdob run --restart-kernels``): one follower's
-tick then costs about 65 us more, which a process of one follower affords up to 1 kHz; a
-process hosting k followers pays k times that (``--restart-kernels compiled`` for those).
+An exec'd restarted controller process runs so (``smdob run --restart-kernels auto``):
+one follower's tick then costs about 65 us more, which a process of one follower affords up
+to 1 kHz only just (on a slow host its work per tick was 564 against 300 us, and it answered
+half the plant's periods); a process hosting k followers pays k times that
+(``--restart-kernels compiled`` for those).  A warm standby loads the compiled ones while it
+waits.
 """
 
 from __future__ import annotations

@@ -4,8 +4,9 @@ One waiting process (``python -m smdob.cli.standby``) for each controller restar
 faults plan, at most :data:`MAX_STANDBYS`; later restarts exec.  A standby is started with
 the run at the launcher's priority, as a restarted controller starts: its imports
 (0.3-0.4 s of CPU) go ahead of the run's processes while they start, and then it sleeps on
-its stdin.  About 38 MB resident with the interpreted kernels of a restart (the default),
-103 MB with the compiled ones (numba imported).
+its stdin.  With compiled kernels (``--restart-kernels auto``, the default for a standby,
+or ``compiled``) it also loads the run's kernels first (``--warm``: about 0.5 s of CPU more,
+a few seconds on a cold cache), about 103 MB resident; about 38 MB with interpreted ones.
 """
 
 from __future__ import annotations
