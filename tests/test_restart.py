@@ -75,14 +75,27 @@ def test_the_bridge_carries_the_unmatched_estimate_across_a_jump_in_the_measurem
 
 
 def test_a_bridged_restart_knocks_its_follower_out_less_than_one_from_scratch():
-    """Virtual time, saturation on, 1 kHz: controller 2 down for 0.1 s.  Measured: peak
-    0.121 against 0.237, back in its band at once against after 0.98 s."""
+    """Virtual time, saturation on, 1 kHz: controller 2 down for 0.2 s (for 0.1 s, the
+    watchdog's 50 ms hold leaves both back in their band at once).  Measured: peak 0.152
+    against 0.350, back in its band at once against after 2.46 s."""
     sc = load(PAPER, ["duration_s=6", "controller.rate_hz=1000"])
-    bridged = recovery(simulate_restart(sc, 2, 3.0, 3.1, "snapshot"))
-    scratch = recovery(simulate_restart(sc, 2, 3.0, 3.1, "scratch"))
+    bridged = recovery(simulate_restart(sc, 2, 3.0, 3.2, "snapshot"))
+    scratch = recovery(simulate_restart(sc, 2, 3.0, 3.2, "scratch"))
     assert bridged["peak"] <= 0.75 * scratch["peak"], (bridged, scratch)
     assert bridged["recovered"]
     assert scratch["back_in_band_s"] is None or bridged["back_in_band_s"] < scratch["back_in_band_s"]
+
+
+def test_the_virtual_plant_holds_a_dead_controllers_last_command_for_its_watchdog_timeout():
+    """As the plant process does: the last command for ``plant.command_timeout_s`` after
+    the kill (10 periods at 200 Hz), then the safe command until the restart."""
+    sc = load(PAPER, ["duration_s=2", "controller.rate_hz=200", "plant.safe_command=0.25"])
+    c = simulate_restart(sc, 2, 1.0, 1.5, "snapshot")["command"][:, 0]
+    kill, back = 200, 300
+    assert c[kill - 1] != 0.25
+    np.testing.assert_array_equal(c[kill : kill + 10], c[kill - 1])
+    np.testing.assert_array_equal(c[kill + 10 : back], 0.25)
+    assert c[back] != 0.25  # commanded again
 
 
 def test_without_a_fault_the_restart_simulator_is_the_in_process_run():

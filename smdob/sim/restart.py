@@ -5,8 +5,11 @@ It is the real-process fault (``smdob run --fault kill:controller-I@T --fault
 restart:...``) without the processes, so that restart policies and the saturated basin can
 be measured, seeded and repeatable, apart from how long a process takes to start:
 
-- while it is down the plant applies the safe command (``plant.safe_command``) to the
-  follower, its step objects do not move, and its neighbours keep its last leader-velocity
+- while it is down the plant's watchdog holds the follower's last command for
+  ``plant.command_timeout_s`` (its age measured from the tick it was computed on, as the
+  plant process measures it from the command's arrival) and applies the safe command
+  (``plant.safe_command``) after that; its step objects do not move, and its neighbours keep
+  its last leader-velocity
   estimate (the stale policy ``hold``; the real run's ``drop`` removes it after
   ``controller.stale_timeout_s``);
 - snapshots are taken every ``snapshot_every_s`` of run, as the controller process saves
@@ -75,6 +78,7 @@ def simulate_restart(
     error = np.full(ticks, np.nan)
     command = np.full((ticks, sc.m), np.nan)
     safe = np.full(sc.m, sc.guard.safe_command)
+    hold = sc.guard.command_timeout_s * rate  # the watchdog's hold, in periods
     w = np.zeros((n, sc.m))
     vr = np.zeros((n, sc.m))
     for k in range(ticks):
@@ -96,8 +100,8 @@ def simulate_restart(
             if row.lve is not None:
                 row.lve.step(ew[r])
             vr[r] = row.proto.step(x[r], v[r], ex[r], evc[r], v_ff[r])
-        if down:
-            vr[i] = safe
+        if down and k - kill_k + 1 > hold:  # the last command, of tick kill_k - 1, too old
+            vr[i] = safe  # (until then vr[i] holds it: its row is not stepped)
         elif k < kill_k and k % every == 0:  # the controller's snapshot after this step
             snap = (own.proto.snapshot(), own.lve.snapshot() if own.lve else None, x[[i]].copy(),
                     own.proto.sliding.copy())  # fmt: skip
