@@ -39,6 +39,13 @@ STOP_GRACE_S = 1.5
 # started beside a run at the default priority goes ahead of the run's processes (none needs
 # privileges; a negative one would).
 RUN_NICE = 19
+# numpy's OpenBLAS starts a pool of threads at import, one per core, that a node process
+# never uses (no BLAS call on any node's path): with one thread, a controller's imports took
+# 0.30 against 0.44 s of CPU (medians, alternating; docs/results.md, "Eighth pass"), which a
+# run's start on a full host pays once per process.  An exec'd restart's first command it
+# moves by less than this host's noise (0.355 against 0.360 s, medians of 6).  A value in the
+# environment wins.
+NODE_ENV = {"OPENBLAS_NUM_THREADS": "1"}
 
 
 def _die_with_parent():  # Linux: a child gets SIGTERM when the launcher dies
@@ -52,9 +59,9 @@ def spawn_logged(
     argv: list[str], log_path, env: dict | None = None, nice: int = 0, stdin=subprocess.DEVNULL
 ) -> subprocess.Popen:
     """A fresh interpreter (never a fork: zenoh sessions are not fork-safe) writing to
-    ``log_path``, unbuffered and without colour codes, that gets SIGTERM if we die
-    (``env``: more environment variables; ``nice``: added to its niceness; ``stdin``:
-    ``subprocess.PIPE`` for a standby's order)."""
+    ``log_path``, unbuffered and without colour codes, with one BLAS thread
+    (:data:`NODE_ENV`), that gets SIGTERM if we die (``env``: more environment variables;
+    ``nice``: added to its niceness; ``stdin``: ``subprocess.PIPE`` for a standby's order)."""
 
     def prepare():
         _die_with_parent()
@@ -67,7 +74,7 @@ def spawn_logged(
     with open(log_path, "w") as log:
         return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=stdin,
                                 preexec_fn=prepare,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1", **(env or {})},
+                                env={**NODE_ENV, **os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1", **(env or {})},
                                 )  # fmt: skip
 
 
