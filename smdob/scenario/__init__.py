@@ -4,7 +4,6 @@ from .build import LeaderVelocityWarning, apply_set, build, build_plant, load, l
 from .fields import ScenarioError
 from .parts import (
     CHANNELS,
-    CLOCKS,
     CONTROLLER_DEFAULTS,
     STALE_POLICIES,
     CommandGuard,
@@ -17,7 +16,6 @@ from .parts import (
 
 __all__ = [
     "CHANNELS",
-    "CLOCKS",
     "CONTROLLER_DEFAULTS",
     "STALE_POLICIES",
     "CommandGuard",

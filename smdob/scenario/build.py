@@ -25,7 +25,7 @@ from plant_sim.saturation import make_saturation
 
 from ..wiring import edge_names
 from .draws import expand_draws
-from .fields import ScenarioError, initial_state, number, string, table
+from .fields import ScenarioError, choice, initial_state, number, string, table
 from .graphs import Edges, graph_arrays
 from .network import network_part
 from .parts import (
@@ -190,15 +190,9 @@ def _stale(c: dict) -> StalePolicy:
     """Takes the stale-data keys out of the controller table ``c``."""
     d = StalePolicy()
     timeout = float(number("controller.stale_timeout_s", c.pop("stale_timeout_s", d.timeout_s), positive=True))
-    policy = c.pop("stale_policy", d.policy)
-    if policy not in STALE_POLICIES:
-        raise ScenarioError(f"controller.stale_policy: expected one of {', '.join(STALE_POLICIES)}, got {policy!r}")
-    clock = c.pop("clock", d.clock)
-    if clock not in CLOCKS:
-        raise ScenarioError(f"controller.clock: expected one of {', '.join(CLOCKS)}, got {clock!r}")
-    catch_up = c.pop("catch_up", d.catch_up)
-    if catch_up not in CATCH_UPS:
-        raise ScenarioError(f"controller.catch_up: expected one of {', '.join(CATCH_UPS)}, got {catch_up!r}")
+    policy = choice("controller.stale_policy", c.pop("stale_policy", d.policy), STALE_POLICIES)
+    clock = choice("controller.clock", c.pop("clock", d.clock), CLOCKS)
+    catch_up = choice("controller.catch_up", c.pop("catch_up", d.catch_up), CATCH_UPS)
     return StalePolicy(timeout, policy, clock, catch_up)
 
 

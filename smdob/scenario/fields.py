@@ -80,3 +80,10 @@ def string(key: str, value) -> str:
     if not isinstance(value, str):
         raise ScenarioError(f"{key}: expected a string, got {value!r}")
     return value
+
+
+def choice(key: str, value, options) -> str:
+    """``value``, one of ``options`` (strings), or a one-line error that lists them."""
+    if value not in options:
+        raise ScenarioError(f"{key}: expected one of {', '.join(options)}, got {value!r}")
+    return value
