@@ -4,7 +4,14 @@ from .graph import Graph, GraphError
 from .leader_velocity import LeaderVelocityEstimator
 from .observers import FiniteTimeESO, SlidingModeDO, Smeso
 from .params import EsoParams, LeaderVelocityParams, Lemma2Warning, ProtocolParams, SmdobParams
-from .protocols import NoObserverProtocol, Protocol, Theorem7Protocol, Theorem11Protocol, make_protocol
+from .protocols import (
+    NoObserverProtocol,
+    Protocol,
+    Theorem7Protocol,
+    Theorem11Protocol,
+    crossing,
+    make_protocol,
+)
 from .state import StateError
 
 __all__ = [
@@ -24,5 +31,6 @@ __all__ = [
     "StateError",
     "Theorem7Protocol",
     "Theorem11Protocol",
+    "crossing",
     "make_protocol",
 ]

@@ -20,6 +20,9 @@ for its neighbours and steps as ``euler``.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 import numpy as np
 
 from . import kernels
@@ -58,6 +61,15 @@ class LeaderVelocityEstimator(Stateful):
         """``(w, h beta, degree, implicit)``: what the Cao-Ren kernel takes besides the
         disagreement, for a compiled loop that steps ``w`` in place."""
         return self.w, self.h * self._beta, self._degree, self._implicit
+
+    @contextlib.contextmanager
+    def stride(self, n: int) -> Iterator[None]:
+        """Inside, each step is ``n`` periods long (:meth:`controller.Protocol.stride`)."""
+        h, self.h = self.h, self.h * n
+        try:
+            yield
+        finally:
+            self.h = h
 
     def step(self, disagreement: np.ndarray) -> np.ndarray:
         """Advance on ``sum_j a_ij (w_i - w_j) + b_i (w_i - v0)``; return the new ``w``."""

@@ -14,7 +14,8 @@ The per-element arithmetic, with its equation numbers, is in :mod:`controller.ke
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -45,6 +46,7 @@ class Protocol(Stateful):
         self._eta = float(params.eta)
         self._k = float(params.k)
         self._protocol_scalars = kernels.ProtocolScalars(self._eta, self._k, float(self.h))
+        self._params = None  # the step kernel's records, over the subclass's observers
         self._started = False
         self._anchor = False  # the next step re-anchors the auxiliary states (bridge)
         self.command = np.zeros(self.shape)
@@ -81,6 +83,23 @@ class Protocol(Stateful):
         self._started = True
         anchor, self._anchor = self._anchor, False
         return (first and self.params.init == "measured") or anchor
+
+    @contextlib.contextmanager
+    def stride(self, n: int) -> Iterator[None]:
+        """Inside, each step is ``n`` periods long: the kernels' records with ``n h`` for
+        ``h``, over the same state (a restarted controller crossing its gap in fewer steps,
+        :func:`crossing`; not in the paper).  As before on leaving."""
+        params, scalars = self._params, self._protocol_scalars
+        if n != 1:
+            self._protocol_scalars = _stretched(scalars, n)
+            if params is not None:
+                self._params = _stretched(params, n)
+        try:
+            yield
+        finally:
+            self._protocol_scalars = scalars
+            if params is not None:
+                self._params = params
 
     def bridge(self, x_last, sliding_last) -> None:
         """Carry the state restored from a snapshot across a gap in the measurements (a
@@ -190,6 +209,24 @@ class Theorem11Protocol(Protocol):
         self._kernel(inp, self._state, self._params, start, out)
         self.command, self.sliding, self.dh_hat = out
         return self.command
+
+
+def _stretched(record, n: int):
+    """A kernels' record (nested named tuples) with every field ``h`` times ``n``."""
+    if not hasattr(record, "_fields"):
+        return record
+    return type(record)(*(v * n if f == "h" else _stretched(v, n) for f, v in zip(record._fields, record)))
+
+
+def crossing(periods: int, most: int) -> tuple[int, int, int]:
+    """``(fine, stride, coarse)``: ``periods`` crossed in at most ``most`` steps (about):
+    ``fine`` steps of one period, then ``coarse`` of ``stride`` periods each, the stride the
+    smallest that takes no more than ``most`` steps of it."""
+    if periods <= 0:
+        return 0, 1, 0
+    stride = max(1, -(-periods // max(1, most)))
+    coarse = periods // stride
+    return periods - coarse * stride, stride, coarse
 
 
 def make_protocol(params: ProtocolParams, model: Model, shape) -> Protocol:
