@@ -3,6 +3,9 @@
 from .build import LeaderVelocityWarning, apply_set, build, build_plant, load, load_text, parse_value
 from .fields import ScenarioError
 from .parts import (
+    BRIDGE_STEPS,
+    BRIDGES,
+    CATCH_UP_S,
     CHANNELS,
     CONTROLLER_DEFAULTS,
     STALE_POLICIES,
@@ -15,6 +18,9 @@ from .parts import (
 )
 
 __all__ = [
+    "BRIDGE_STEPS",
+    "BRIDGES",
+    "CATCH_UP_S",
     "CHANNELS",
     "CONTROLLER_DEFAULTS",
     "STALE_POLICIES",

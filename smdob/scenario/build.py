@@ -29,6 +29,7 @@ from .fields import ScenarioError, choice, initial_state, number, string, table
 from .graphs import Edges, graph_arrays
 from .network import network_part
 from .parts import (
+    BRIDGES,
     CATCH_UPS,
     CLOCKS,
     CONTROLLER_DEFAULTS,
@@ -70,6 +71,7 @@ SCHEMA = {
         "stale_policy",
         "clock",
         "catch_up",
+        "bridge",
     },
     "metrics": {"tail_s", "divergence_bound"},
 }
@@ -193,7 +195,8 @@ def _stale(c: dict) -> StalePolicy:
     policy = choice("controller.stale_policy", c.pop("stale_policy", d.policy), STALE_POLICIES)
     clock = choice("controller.clock", c.pop("clock", d.clock), CLOCKS)
     catch_up = choice("controller.catch_up", c.pop("catch_up", d.catch_up), CATCH_UPS)
-    return StalePolicy(timeout, policy, clock, catch_up)
+    bridge = choice("controller.bridge", c.pop("bridge", d.bridge), BRIDGES)
+    return StalePolicy(timeout, policy, clock, catch_up, bridge)
 
 
 def _metrics(metrics: dict, duration: float) -> MetricsPart:

@@ -16,6 +16,12 @@ from transport.impairment import ChannelModel
 STALE_POLICIES = ("drop", "hold")
 CLOCKS = ("measurement", "timer")  # controller.clock: what a real-time controller steps by
 CATCH_UPS = ("interpolate", "newest")  # controller.catch_up: the samples of the periods it missed
+BRIDGES = ("catch_up", "anchor")  # controller.bridge: how a restarted controller crosses its gap
+# a real-time controller steps at most this much of the plant's time after a stall (a
+# compiled step is about 30 us: the few-hundred-millisecond stalls of these machines cost a
+# few ms to catch up)
+CATCH_UP_S = 1.0
+BRIDGE_STEPS = 50  # and crosses a resumed gap in about this many steps at most (Pack._resume)
 CHANNELS = ("sensor", "neighbour", "command", "leader")
 
 
@@ -69,8 +75,9 @@ class CommandGuard:
 
 @dataclass(frozen=True)
 class StalePolicy:
-    """``controller.stale_timeout_s``, ``controller.stale_policy``, ``controller.clock`` and
-    ``controller.catch_up``: how a real-time controller treats the time of its samples."""
+    """``controller.stale_timeout_s``, ``controller.stale_policy``, ``controller.clock``,
+    ``controller.catch_up`` and ``controller.bridge``: how a real-time controller treats the
+    time of its samples."""
 
     timeout_s: float = 0.1  # past it a sample is stale
     policy: str = "drop"  # drop (re-weight the row) or hold (use it as it is)
@@ -80,6 +87,10 @@ class StalePolicy:
     # the periods stepped after a stall, whose samples never came: on the samples linearly
     # interpolated between the last step's and the newest (interpolate), or on the newest
     catch_up: str = "interpolate"
+    # a controller resumed from its snapshot: the periods since the snapshot's stepped as a
+    # stall's are (catch_up, up to the 1 s cap), or its auxiliary states re-anchored on the
+    # first new measurement and one period stepped (anchor, the bridge of earlier versions)
+    bridge: str = "catch_up"
 
 
 @dataclass(frozen=True)
