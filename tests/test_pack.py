@@ -10,11 +10,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from controller import crossing
 from smdob.follower import Follower
 from smdob.nodes.controller import clock_key, held_spell, measured_tick, messages, real_time_tick
 from smdob.nodes.edges import EdgeTimes
 from smdob.nodes.pack import Pack, in_process
-from smdob.scenario import load
+from smdob.nodes.snapshots import controller_snapshot, load_controller_snapshot
+from smdob.scenario import BRIDGE_STEPS, load
 from transport import keys
 from transport.messages import Message
 
@@ -179,17 +181,19 @@ def test_edge_times_count_keys_once_leave_unused_out_and_keep_the_maximum_of_ove
     assert r["b"]["age_s"]["max"] == pytest.approx(55e-9)
 
 
-def test_a_resumed_batch_waits_for_every_row_and_then_bridges_each():
+@pytest.mark.parametrize("catch_up", [False, True])
+def test_a_resumed_batch_waits_for_every_row_and_then_bridges_each(catch_up):
     """Resumed from a snapshot, the batch's first step re-anchors every row at once: while
     one row's own measurement is stale it does not step at all (stepping the others would
     leave that row's auxiliary states un-anchored for good), and when all are fresh each
-    row's ``sx = zx - x`` is the one the snapshot held, not the jump of its measurement."""
+    row's ``sx = zx - x`` is the one the snapshot held, not the jump of its measurement.
+    A batch resumed to catch up anchors too once the wait has broken its periods' count."""
     n, run = 4, "r"
     sc, node, pack, edges, rng = stepped_batch(n, 8, 20, run)
     state = pack.state()
     held_sx = state["proto"]["zx"] - state["x"]
     again = Pack(sc, [Follower(sc, run, i) for i in range(n)], local=True)
-    again.resume(state)
+    again.resume(state, catch_up)
     put_states(node, run, n, sc.m, rng, 40)  # 20 ticks later, the measurements jumped
     make_stale(node, sc, run, 2, 40)
     node.sent.clear()
@@ -198,6 +202,96 @@ def test_a_resumed_batch_waits_for_every_row_and_then_bridges_each():
     put_states(node, run, n, sc.m, rng, 41)
     real_time_tick(node, again, 41, NOW, edges, 100, True)
     assert sorted(commands(node.sent)) == [1, 2, 3, 4] and not again.bridging
+    sx_before_the_step = again.proto.zx - again.x - sc.protocol.h * (again.v + again.proto.dh_hat)
+    np.testing.assert_allclose(sx_before_the_step, held_sx, rtol=0, atol=1e-12)
+    assert again.bridged == ("anchor", 1)
+
+
+def test_a_resumed_batch_catches_up_the_periods_since_its_snapshot_on_the_samples_between(tmp_path):
+    """``controller.bridge = "catch_up"``: resumed from the snapshot of tick 19, the batch's
+    first sample is tick 25's; it steps ticks 20-24 on the samples linearly between the
+    snapshot's and tick 25's, then 25, exactly as the batch the snapshot was taken of does
+    when it is given those samples (bit for bit), through the snapshot's bytes."""
+    n, run = 4, "r"
+    sc, node, pack, edges, rng = stepped_batch(n, 9, 20, run)
+    state = pack.state()
+    assert state["k"] == 19
+    path = tmp_path / "snap.bin"
+    path.write_bytes(controller_snapshot(run, [1, 2, 3, 4], "d", 19, state))
+    packed = load_controller_snapshot(path, run, [1, 2, 3, 4], "d")
+    again = Pack(sc, [Follower(sc, run, i) for i in range(n)], local=True)
+    again.resume(packed["state"], catch_up=True)
+    last = _samples(node)
+    put_states(node, run, n, sc.m, rng, 25)
+    newest = _samples(node)
+    for k in range(20, 25):
+        f = (k - 19) / 6
+        between = {key: {a: (newest[key][a] - last[key][a]) * f + last[key][a] for a in arrays}
+                   for key, arrays in last.items()}  # fmt: skip
+        _put(node, between, k)
+        real_time_tick(node, pack, k, NOW, edges, 100, True)
+    _put(node, newest, 25)
+    node.sent.clear()
+    real_time_tick(node, pack, 25, NOW, edges, 100, True)
+    want = commands(node.sent)
+    node.sent.clear()
+    real_time_tick(node, again, 25, NOW, edges, 100, True)
+    got = commands(node.sent)
+    assert again.bridged == ("catch_up", 6) and sorted(got) == [1, 2, 3, 4]
+    for agent in got:
+        np.testing.assert_array_equal(got[agent], want[agent])
+    np.testing.assert_array_equal(again.proto.zx, pack.proto.zx)
+    np.testing.assert_array_equal(again.lve.w, pack.lve.w)
+
+
+def test_a_long_resumed_gap_is_crossed_in_strides_of_several_periods():
+    """80 periods from the snapshot (tick 19) to the first sample (99): 79 to cross before
+    it, in at most ``BRIDGE_STEPS`` (50) steps: one of one period (tick 20), then 39 of two
+    (ticks 22, 24, ..., 98), each on the samples at its place between the snapshot's and
+    the newest; the same as the batch stepped so, one call a place, bit for bit."""
+    n, run = 4, "r"
+    sc, node, pack, edges, rng = stepped_batch(n, 12, 20, run)
+    state = pack.state()
+    again = Pack(sc, [Follower(sc, run, i) for i in range(n)], local=True)
+    again.resume(state, catch_up=True)
+    last = _samples(node)
+    put_states(node, run, n, sc.m, rng, 99)
+    newest = _samples(node)
+    assert crossing(79, BRIDGE_STEPS) == (1, 2, 39)
+    for k, stride in [(20, 1), *((k, 2) for k in range(22, 99, 2))]:
+        f = (k - 19) / 80
+        between = {key: {a: (newest[key][a] - last[key][a]) * f + last[key][a] for a in arrays}
+                   for key, arrays in last.items()}  # fmt: skip
+        _put(node, between, k)
+        pack.last_k = k - 1  # one step for the place
+        with pack.proto.stride(stride), pack.lve.stride(stride):
+            real_time_tick(node, pack, k, NOW, edges, 100, True)
+    _put(node, newest, 99)
+    pack.last_k = 98
+    node.sent.clear()
+    real_time_tick(node, pack, 99, NOW, edges, 100, True)
+    want = commands(node.sent)
+    node.sent.clear()
+    real_time_tick(node, again, 99, NOW, edges, 100, True)
+    got = commands(node.sent)
+    assert again.bridged == ("catch_up", 80) and again.followers[0].stepped == 80
+    for agent in got:
+        np.testing.assert_array_equal(got[agent], want[agent])
+    np.testing.assert_array_equal(again.proto.zx, pack.proto.zx)
+
+
+def test_a_resumed_gap_longer_than_the_catch_up_cap_is_anchored():
+    """Past the cap (100 periods here) the periods since the snapshot are not stepped: the
+    batch re-anchors on the new measurement, as ``bridge = "anchor"`` does, and steps one."""
+    n, run = 4, "r"
+    sc, node, pack, edges, rng = stepped_batch(n, 10, 20, run)
+    state = pack.state()
+    held_sx = state["proto"]["zx"] - state["x"]
+    again = Pack(sc, [Follower(sc, run, i) for i in range(n)], local=True)
+    again.resume(state, catch_up=True)
+    put_states(node, run, n, sc.m, rng, 19 + 101)
+    real_time_tick(node, again, 19 + 101, NOW, edges, 100, True)
+    assert again.bridged == ("anchor", 1) and again.followers[0].stepped == 1
     sx_before_the_step = again.proto.zx - again.x - sc.protocol.h * (again.v + again.proto.dh_hat)
     np.testing.assert_allclose(sx_before_the_step, held_sx, rtol=0, atol=1e-12)
 

@@ -21,7 +21,7 @@ from transport.node import Node
 from transport.usage import ProcessUsage, StartClock
 
 from ..follower import Follower, warm_up
-from ..scenario import Scenario
+from ..scenario import CATCH_UP_S, Scenario
 from ..wiring import group_name, links, make_channels, subscriptions, telemetry_batch
 from .blocks import PackWire
 from .blocktick import block_tick
@@ -29,9 +29,6 @@ from .edges import EdgeTimes
 from .pack import Pack, in_process
 from .snapshots import SnapshotWriter, controller_snapshot, scenario_digest
 
-# At most this much real time is stepped through after a stall: a step is about 30 us,
-# so the few-hundred-millisecond stalls of these machines cost a few ms to catch up.
-CATCH_UP_S = 1.0
 SHAPES = ("x", "v", "x0", "v0", "w")  # every array a controller receives has shape (m,)
 
 
@@ -131,7 +128,7 @@ def run_controllers(
         pack.warm_up()
         if resumed is not None:
             try:
-                pack.resume(resumed["state"])
+                pack.resume(resumed["state"], sc.stale.bridge == "catch_up" and sc.stale.clock == "measurement")
             except StateError as exc:  # the digest matched but the state does not fit
                 print(f"smdob controller: --resume: {exc}", file=sys.stderr)
                 return 2
@@ -176,6 +173,7 @@ def run_controllers(
             "started_from": clock.origin,  # "exec", or "taken over" by a standby (smdob.cli.standby)
             "niceness": clock.niceness(),  # a restarted controller's: the launcher's, then the run's
             "resumed_from_tick": None if resumed is None else resumed["tick"],
+            "bridged": None if pack is None or pack.bridged is None else dict(zip(("how", "periods"), pack.bridged)),
             "subscribed": node.inbox.keys,
             "edges": edges.report(),
         },

@@ -24,14 +24,16 @@ the last one publishes.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
-from controller import StateError, make_protocol
+from controller import StateError, crossing, make_protocol
 from controller.kernels import Bound, pack_brackets
 from transport import keys
 
 from ..follower import Follower, Publisher
-from ..scenario import Scenario
+from ..scenario import BRIDGE_STEPS, Scenario
 from .blocks import PackWire
 from .blocktick import BlockRows
 
@@ -114,6 +116,8 @@ class Pack:
         self.last_k: int | None = None
         self.tick = -1  # the plant tick of the last measurement stepped on (snapshots)
         self.bridging = False  # resumed, the bridge not yet applied: step only with every row
+        self._resuming: tuple | None = None  # resumed to catch up: the anchor's args and the tick
+        self.bridged: tuple[str, int] | None = None  # how the resumed gap was crossed, its periods
         self._kernel = Bound(pack_brackets)
         # the samples of the last step and the newest, for the periods in between (catch_up)
         self._slots = (self.xs, self.vs, self.ws, self.x0, self.v0)
@@ -126,23 +130,35 @@ class Pack:
 
     def state(self) -> dict:
         """What a snapshot holds of the batch: the step objects, the last measurement and
-        the last sliding variable (for :meth:`resume`'s bridge)."""
+        sliding variable (for :meth:`resume`'s anchor) and the samples the last step was on
+        (its catch-up's start)."""
         return {
             "proto": self.proto.snapshot(),
             "lve": self.lve.snapshot() if self.estimated else None,
             "x": self.x.copy(),
             "sliding": self.proto.sliding.copy(),
+            "samples": [a.copy() for a in self._slots],
+            "k": self.last_k,  # the loop tick of those samples (a plant tick on the measurement clock)
         }
 
-    def resume(self, state: dict) -> None:
-        """Start from a snapshot's :meth:`state` instead of from scratch: the step objects
-        restored, then bridged to the next measurement (:meth:`controller.Protocol.bridge`);
-        no start estimate is sent (the restored one is the estimate).  Raises
-        ``StateError`` and changes nothing when the state does not fit this batch."""
+    def resume(self, state: dict, catch_up: bool = False) -> None:
+        """Start from a snapshot's :meth:`state` instead of from scratch; no start estimate
+        is sent (the restored one is the estimate).  How the gap is crossed (``controller.
+        bridge``): ``catch_up`` (when the loop's ticks are the plant's: the measurement
+        clock) steps the periods since the snapshot's samples on the first new ones as after
+        a stall (:meth:`catch_up`: interpolated between the two); ``anchor``, or a gap
+        the first step cannot catch up (longer than its cap, or a plant gone back) re-anchors
+        the auxiliary states on the next measurement (:meth:`controller.Protocol.bridge`)
+        and steps one period.  Raises ``StateError`` and changes nothing when the state
+        does not fit this batch."""
         for name in ("x", "sliding"):
             value = np.asarray(state.get(name), dtype=float)
             if value.shape != self.x.shape:
                 raise StateError(f"snapshot {name}: shape {value.shape}, expected {self.x.shape}")
+        samples = state.get("samples")
+        if samples is not None and [np.shape(a) for a in samples] != [a.shape for a in self._slots]:
+            got, want = (", ".join(str(np.shape(a)) for a in arrays) for arrays in (samples, self._slots))
+            raise StateError(f"snapshot samples: shapes {got}, expected {want}")
         held = self.lve.snapshot() if self.estimated else None
         if held is not None:
             self.lve.restore(state["lve"])
@@ -152,7 +168,16 @@ class Pack:
             if held is not None:
                 self.lve.restore(held)  # nothing changed
             raise
-        self.proto.bridge(np.asarray(state["x"], dtype=float), np.asarray(state["sliding"], dtype=float))
+        anchor = (np.asarray(state["x"], dtype=float), np.asarray(state["sliding"], dtype=float))
+        tick = state.get("k")
+        if catch_up and isinstance(tick, int) and samples is not None:
+            for prev, value in zip(self._prev, samples):
+                np.copyto(prev, value)
+            self.last_k = self._prev_k = tick
+            self._resuming = (*anchor, tick)  # the first catch_up decides (see its doc)
+        else:
+            self.proto.bridge(*anchor)
+            self.bridged = ("anchor", 1)
         self.bridging = True  # the protocol's next step re-anchors every row: none may be idle then
         self.has_stepped = True
         self.row_started = [True] * len(self.followers)
@@ -243,32 +268,72 @@ class Pack:
         so the skipped periods are stepped too (up to ``cap`` of them, the rest lost), and
         only the last one publishes.  Their samples never came: with ``controller.catch_up =
         "interpolate"`` they are the linear interpolation between the last step's and the
-        newest, at each period's place between the two; with ``"newest"``, the newest."""
+        newest, at each period's place between the two; with ``"newest"``, the newest.
+        A batch resumed to catch up crosses its gap first (:meth:`_resume`)."""
+        crossed = 0 if self._resuming is None else self._resume(node, k, owns, ages, cap)
         steps = 1 if self.last_k is None else k - self.last_k
         lost = max(0, steps - cap)
         steps -= lost
         between = self.interpolate and steps > 1 and self._prev_k == self.last_k
         if between:
-            for new, slot in zip(self._new, self._slots):
-                np.copyto(new, slot)
+            self._hold_newest()
         for j in range(1, steps):
             if between:  # the periods whose samples never came: between the last and the newest
-                f = (lost + j) / (lost + steps)  # (the lost periods came first)
-                for slot, old, new in zip(self._slots, self._prev, self._new):
-                    np.subtract(new, old, out=slot)
-                    slot *= f
-                    slot += old
+                self._interpolate((lost + j) / (lost + steps))  # (the lost periods came first)
             self.step(node, k, owns, ages, publish=False)
         if between:
-            for slot, new in zip(self._slots, self._new):
-                np.copyto(slot, new)
+            self._restore_newest()
         self.step(node, k, owns, ages)
         self.last_k = k
         if self.interpolate:  # this step's samples, the next catch-up's start
             self._prev_k = k
             for prev, slot in zip(self._prev, self._slots):
                 np.copyto(prev, slot)
-        return steps, lost
+        return steps + crossed, lost
+
+    def _resume(self, node: Publisher, k: int, owns: list, ages: list, cap: int) -> int:
+        """A resumed batch's first step: the periods from the snapshot's tick to the one
+        before k crossed, as a stall's (interpolated, or on the newest), in at most about
+        ``BRIDGE_STEPS`` steps (strides of several periods past that, :func:`controller.
+        crossing`: an interpreted kernel's step costs about 0.1 ms, and the follower waits
+        on its safe command meanwhile); returns the periods crossed.  Nothing crossed when
+        ``last_k`` moved since :meth:`resume` (a wait for every row, a plant gone back) or
+        the gap is longer than ``cap``: the auxiliary states re-anchor instead."""
+        x_last, sliding, tick = self._resuming
+        self._resuming = None
+        if not (self.last_k == self._prev_k == tick and k - tick <= cap):
+            self.proto.bridge(x_last, sliding)
+            self.last_k, self.bridged = None, ("anchor", 1)
+            return 0
+        steps = k - tick
+        fine, stride, coarse = crossing(steps - 1, BRIDGE_STEPS)
+        self._hold_newest()
+        j = 0
+        for n, count in ((1, fine), (stride, coarse)):
+            with self.proto.stride(n), self.lve.stride(n) if self.estimated else contextlib.nullcontext():
+                for _ in range(count):
+                    j += n
+                    if self.interpolate:
+                        self._interpolate(j / steps)
+                    self.step(node, k, owns, ages, publish=False)
+        self._restore_newest()
+        self.last_k, self._prev_k, self.bridged = k - 1, None, ("catch_up", steps)
+        return steps - 1
+
+    def _hold_newest(self) -> None:
+        for new, slot in zip(self._new, self._slots):
+            np.copyto(new, slot)
+
+    def _restore_newest(self) -> None:
+        for slot, new in zip(self._slots, self._new):
+            np.copyto(slot, new)
+
+    def _interpolate(self, f: float) -> None:
+        """The slots at ``f`` of the way from the last step's samples to the newest."""
+        for slot, old, new in zip(self._slots, self._prev, self._new):
+            np.subtract(new, old, out=slot)
+            slot *= f
+            slot += old
 
     def step(self, node: Publisher, k: int, owns: list, ages: list, publish: bool = True) -> None:
         """One period for the active rows from the samples loaded; publishes their
