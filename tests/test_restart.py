@@ -79,11 +79,26 @@ def test_a_bridged_restart_knocks_its_follower_out_less_than_one_from_scratch():
     watchdog's 50 ms hold leaves both back in their band at once).  Measured: peak 0.152
     against 0.350, back in its band at once against after 2.46 s."""
     sc = load(PAPER, ["duration_s=6", "controller.rate_hz=1000"])
-    bridged = recovery(simulate_restart(sc, 2, 3.0, 3.2, "snapshot"))
+    bridged = recovery(simulate_restart(sc, 2, 3.0, 3.2, "snapshot", bridge="anchor"))
     scratch = recovery(simulate_restart(sc, 2, 3.0, 3.2, "scratch"))
     assert bridged["peak"] <= 0.75 * scratch["peak"], (bridged, scratch)
     assert bridged["recovered"]
     assert scratch["back_in_band_s"] is None or bridged["back_in_band_s"] < scratch["back_in_band_s"]
+
+
+def test_a_restart_that_catches_up_its_gap_recovers_sooner_than_one_that_anchors():
+    """Virtual time, saturation on, 1 kHz: controller 2 down for 0.4 s from 3.05 s (about
+    an exec'd restart's gap), resumed from the snapshot of 3.0 s.  Stepping the periods since
+    the snapshot on the samples between (``controller.bridge = "catch_up"``) turns the
+    follower round sooner than re-anchoring (``"anchor"``).  Measured: peak 0.397 against
+    0.572, back in its band after 1.99 s against 3.76 s."""
+    sc = load(PAPER, ["duration_s=8", "controller.rate_hz=1000"])
+    caught = recovery(simulate_restart(sc, 2, 3.05, 3.45, "snapshot", bridge="catch_up"))
+    anchored = recovery(simulate_restart(sc, 2, 3.05, 3.45, "snapshot", bridge="anchor"))
+    assert caught["peak"] <= 0.8 * anchored["peak"], (caught, anchored)
+    assert caught["recovered"] and not anchored["recovered"], (caught, anchored)
+    default = recovery(simulate_restart(sc, 2, 3.05, 3.45, "snapshot"))  # the scenario's: catch_up
+    assert default == caught
 
 
 def test_the_virtual_plant_holds_a_dead_controllers_last_command_for_its_watchdog_timeout():

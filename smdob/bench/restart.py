@@ -12,8 +12,9 @@
    (its "peak" is its largest error after 3 s).  Where the control itself leaves its band,
    the host's real time decides the recovery figure, not the restart.
 2. **Virtual time, against the gap** (:func:`smdob.sim.restart.simulate_restart`): the
-   same restart with the controller down for 0.1 to 2.1 s, resumed from its snapshot or
-   from scratch.  What a faster start buys is read off this table.
+   same restart with the controller down for 0.1 to 2.1 s, resumed from its snapshot (the
+   gap caught up, ``controller.bridge = "catch_up"``, or re-anchored, ``"anchor"``) or from
+   scratch.  What a faster start buys is read off this table.
 3. **The saturated basin**: restarted 0.1 s after the kill, displaced by an error at the
    restart from 0 to 4; whether it recovers, from snapshot and from scratch
    (``--figure PATH`` draws it).
@@ -40,8 +41,8 @@ BASIN_S = 25.0  # long enough for a saturated recovery from a few units
 TARGET_FALLBACK, TARGET_PEAK, TARGET_BACK_S = 600, 1.5, 3.0  # issue 14, at 1 kHz
 
 
-def _virtual(sc, back_s: float, mode: str, displace: float = 0.0) -> dict:
-    r = simulate_restart(sc, AGENT, KILL_S, back_s, mode, displace=displace)
+def _virtual(sc, back_s: float, mode: str, displace: float = 0.0, bridge: str | None = None) -> dict:
+    r = simulate_restart(sc, AGENT, KILL_S, back_s, mode, displace=displace, bridge=bridge)
     t, e = r["t"], r["error"]
     out = recovery(r)
     tail = e[t >= t[-1] - 2.0]
@@ -50,11 +51,17 @@ def _virtual(sc, back_s: float, mode: str, displace: float = 0.0) -> dict:
     return out
 
 
+GAP_POLICIES = (("snapshot", "catch_up"), ("snapshot", "anchor"), ("scratch", None))  # from, bridge
+
+
 def virtual_gaps(sc) -> list[dict]:
+    """Per gap: resumed from the snapshot and caught up across the gap, resumed and
+    re-anchored, and from scratch (``from`` names them: ``snapshot``, ``anchored``, ``scratch``)."""
     rows = []
     for gap in GAPS:
-        for mode in ("snapshot", "scratch"):
-            rows.append({"gap_s": gap, "from": mode, **_virtual(sc, KILL_S + gap, mode)})
+        for mode, bridge in GAP_POLICIES:
+            name = "anchored" if bridge == "anchor" else mode
+            rows.append({"gap_s": gap, "from": name, **_virtual(sc, KILL_S + gap, mode, bridge=bridge)})
     return rows
 
 

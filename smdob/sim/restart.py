@@ -14,8 +14,12 @@ be measured, seeded and repeatable, apart from how long a process takes to start
   ``controller.stale_timeout_s``);
 - snapshots are taken every ``snapshot_every_s`` of run, as the controller process saves
   them; the restart uses the last one before the kill;
-- ``restart_from="snapshot"`` restores it and bridges it to the new measurement
-  (:meth:`controller.Protocol.bridge`); ``"scratch"`` starts new step objects with the
+- ``restart_from="snapshot"`` restores it and crosses the gap as ``bridge`` (default the
+  scenario's ``controller.bridge``) says: ``"catch_up"`` steps the periods since the
+  snapshot on samples interpolated between the snapshot's and the first new ones, as the
+  controller process does (for a gap up to its 1 s cap; a longer one is anchored);
+  ``"anchor"`` re-anchors the auxiliary states on the new measurement
+  (:meth:`controller.Protocol.bridge`) and steps one period; ``"scratch"`` starts new step objects with the
   ``measured`` initialisation, as at t = 0; ``"none"`` injects no fault (the reference);
 - ``displace`` moves the follower by that much along every axis at the restart, an error
   it would have drifted into while down: the saturated basin's abscissa.
@@ -26,11 +30,13 @@ follower's own ``(1, m)`` step objects beside a batch for the others.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
-from controller import make_protocol
+from controller import crossing, make_protocol
 
-from ..scenario import Scenario, build_plant
+from ..scenario import BRIDGE_STEPS, BRIDGES, CATCH_UP_S, Scenario, build_plant
 
 RESTART_FROM = ("snapshot", "scratch", "none")
 
@@ -55,6 +61,7 @@ def simulate_restart(
     restart_from: str = "snapshot",
     snapshot_every_s: float = 0.1,
     displace: float = 0.0,
+    bridge: str | None = None,
 ) -> dict:
     """Follower ``agent`` (numbered from 1) restarted; returns ``t``, its tracking error
     ``error`` (the largest over its axes, per tick), the commands it got and the plant's
@@ -63,6 +70,9 @@ def simulate_restart(
         raise ValueError(f"restart_from {restart_from!r}: expected one of {', '.join(RESTART_FROM)}")
     n, rate, ticks = sc.n, sc.rate_hz, sc.ticks
     i = agent - 1
+    bridge = bridge or sc.stale.bridge
+    if bridge not in BRIDGES:
+        raise ValueError(f"bridge {bridge!r}: expected one of {', '.join(BRIDGES)}")
     if not 0 <= i < n or not 0 <= kill_s <= back_s:
         raise ValueError(f"agent {agent}, kill {kill_s} s, back {back_s} s: no such restart")
     graph, plant = sc.graph, build_plant(sc)
@@ -84,14 +94,20 @@ def simulate_restart(
     for k in range(ticks):
         x, v = plant.x, plant.v
         x0, v0 = plant.leader_state()
+        catch_up = False
         if k == back_k:
-            own = _restarted(sc, own, snap, restart_from, plant, pinned, displace)
+            catch_up = bridge == "catch_up" and snap is not None and k - snap[4] <= CATCH_UP_S * rate
+            own = _restarted(sc, own, snap, restart_from, plant, pinned, displace, catch_up)
             x = plant.x
         error[k] = np.abs(x[i] - x0).max()
         down = kill_k <= k < back_k
         for row in (own, rest):
             if row.lve is not None:
                 w[row.rows] = row.lve.w
+        if catch_up and restart_from == "snapshot":
+            _catch_up(sc, own, snap, k, (x, v, x0, v0, w))
+            if own.lve is not None:
+                w[own.rows] = own.lve.w
         v_ff = w.copy() if sc.estimated else np.broadcast_to(v0, (n, sc.m))
         ex, evc = graph.disagreement(x, x0), graph.disagreement(v, v0)  # brackets of (7)/(29), (9)/(31)
         ew = graph.disagreement(v_ff, v0) if sc.estimated else None  # Cao-Ren's
@@ -103,8 +119,9 @@ def simulate_restart(
         if down and k - kill_k + 1 > hold:  # the last command, of tick kill_k - 1, too old
             vr[i] = safe  # (until then vr[i] holds it: its row is not stepped)
         elif k < kill_k and k % every == 0:  # the controller's snapshot after this step
+            samples = tuple(np.array(a, dtype=float) for a in (x, v, x0, v0, w))  # (catch_up's start)
             snap = (own.proto.snapshot(), own.lve.snapshot() if own.lve else None, x[[i]].copy(),
-                    own.proto.sliding.copy())  # fmt: skip
+                    own.proto.sliding.copy(), k, samples)  # fmt: skip
         command[k] = vr[i]
         plant.step(vr)
     if restart_from == "none":
@@ -113,20 +130,44 @@ def simulate_restart(
             "back_s": back_k / rate, "restart_from": restart_from}  # fmt: skip
 
 
-def _restarted(sc: Scenario, own: _Row, snap, restart_from: str, plant, pinned, displace: float) -> _Row:
-    """The follower's step objects as the restarted controller has them (and the drift)."""
+def _restarted(sc: Scenario, own: _Row, snap, restart_from: str, plant, pinned, displace: float, catch_up: bool):
+    """The follower's step objects as the restarted controller has them (and the drift):
+    restored from the snapshot, and re-anchored unless they are to ``catch_up``."""
     i = own.rows[0]
     if displace:
         plant.y[0, i] += displace  # the error it drifted into while down
     x0, v0 = plant.leader_state()
     if restart_from == "scratch" or snap is None:  # (no snapshot yet: a kill before the first)
         return _Row(sc, [i], plant, pinned, plant.v, v0)
-    proto, lve, x_last, sliding = snap
+    proto, lve, x_last, sliding = snap[:4]
     own.proto.restore(proto)
     if own.lve is not None:
         own.lve.restore(lve)
-    own.proto.bridge(x_last, sliding)
+    if not catch_up:
+        own.proto.bridge(x_last, sliding)
     return own
+
+
+def _catch_up(sc: Scenario, own: _Row, snap, k: int, now) -> None:
+    """The periods between the snapshot's tick and ``k``, stepped for the restarted row on
+    samples interpolated between the snapshot's and ``now`` (``x, v, x0, v0, w``), in
+    the strides the controller process takes (``controller.bridge = "catch_up"``,
+    ``Pack._resume``)."""
+    snap_k, then = snap[4], snap[5]
+    graph, r, steps = sc.graph, own.rows, k - snap_k
+    fine, stride, coarse = crossing(steps - 1, BRIDGE_STEPS)
+    j = 0
+    for n, count in ((1, fine), (stride, coarse)):
+        with own.proto.stride(n), own.lve.stride(n) if own.lve is not None else contextlib.nullcontext():
+            for _ in range(count):
+                j += n
+                f = j / steps
+                x, v, x0, v0, w = (a + f * (b - a) for a, b in zip(then, now))
+                ex, evc = graph.disagreement(x, x0), graph.disagreement(v, v0)
+                v_ff = w.copy() if sc.estimated else np.broadcast_to(v0, x.shape)
+                if own.lve is not None:
+                    own.lve.step(graph.disagreement(v_ff, v0)[r])
+                own.proto.step(x[r], v[r], ex[r], evc[r], v_ff[r])
 
 
 def recovery(result: dict, band_window_s: float = 1.0, within_s: float = 3.0) -> dict:
