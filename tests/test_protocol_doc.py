@@ -407,6 +407,7 @@ def _defaults() -> dict[str, object]:
         "controller.stale_policy": stale.policy,
         "controller.clock": stale.clock,
         "controller.catch_up": stale.catch_up,
+        "controller.bridge": stale.bridge,
     }
 
 
