@@ -485,12 +485,13 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     """Issues 5 and 14: controller-2 gets SIGKILL 2 s into the run (saturation on) and is
     restarted 0.1 s later.  The plant holds follower 2 on the safe command until the new
     process's first command, counting it.  The new process resumes from its last snapshot
-    (at most 0.1 s of run old), with interpreted kernels (no numba), and bridges it: its
-    leader-velocity estimate goes on from where it was, and its unmatched estimate is not
-    the zero of a fresh start.  How far the follower is knocked out depends on how long
-    the new process takes to start: ``smdob bench --restart`` measures it; here the run must
-    stay stable.  ``--restart-with standby``: the new controller is the process that was
-    started with the run and waited, its imports done."""
+    (at most 0.1 s of run old), with interpreted kernels (no numba), and steps the periods
+    from it to its first sample: its leader-velocity estimate goes on from where it was,
+    and its unmatched estimate is not the zero of a fresh start.  How far the follower is
+    knocked out depends on how long the new process takes to start: ``smdob bench
+    --restart`` measures it; here the run must stay stable.  ``--restart-with standby``: the
+    new controller is the process that was started with the run and waited, its imports
+    done."""
     r = _smdob(
         "run",
         str(PAPER),
@@ -536,9 +537,13 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     before = np.flatnonzero(~np.isnan(w) & (t < 2.0))[-1]
     after = np.flatnonzero(~np.isnan(w) & (t > 2.1))[0]
     beta = load(PAPER, []).leader_velocity.beta
+    # it crossed the gap from the snapshot to its first sample (controller.bridge = catch_up):
+    # the periods between, which it stepped
+    bridged = again["bridged"]
+    assert bridged["how"] == "catch_up" and resumed + bridged["periods"] == round(t[after] * RT_HZ), (bridged, t[after])
     # Cao-Ren moves w by beta per second of steps: from the last row recorded before the
-    # kill to the snapshot, and one step after the restart
-    assert abs(w[after] - w[before]) <= beta * (abs(resumed / RT_HZ - t[before]) + 2.0 / RT_HZ) + 1e-9
+    # kill to the snapshot, then across the gap to the first step after the restart
+    assert abs(w[after] - w[before]) <= beta * (abs(resumed / RT_HZ - t[before]) + bridged["periods"] / RT_HZ) + 1e-9
     assert dh_hat[after] != 0.0  # a fresh start's first unmatched estimate is exactly 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["stable"], summary
