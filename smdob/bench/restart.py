@@ -16,8 +16,10 @@
    gap caught up, ``controller.bridge = "catch_up"``, or re-anchored, ``"anchor"``) or from
    scratch.  What a faster start buys is read off this table.
 3. **The saturated basin**: restarted 0.1 s after the kill, displaced by an error at the
-   restart from 0 to 4; whether it recovers, from snapshot and from scratch
-   (``--figure PATH`` draws it).
+   restart from 0 to 4; whether it recovers, from snapshot (caught up or anchored) and from
+   scratch (``--figure PATH`` draws it).  The displacement is a jump of the position alone,
+   which the follower's velocities do not explain: caught up, the observers read it as an
+   unmatched disturbance.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from ..sim.restart import recovery, recovery_of, simulate_restart
 
 KILL_S, BACK_S, AGENT = 3.0, 3.1, 2
 GAPS = (0.1, 0.15, 0.3, 0.6, 1.1, 2.1)
-DISPLACEMENTS = (0.0, 1.0, 2.0, 2.25, 2.5, 3.0, 4.0)
+DISPLACEMENTS = (0.0, 1.0, 1.5, 1.75, 2.0, 2.25, 2.5, 3.0, 4.0)
 BASIN_S = 25.0  # long enough for a saturated recovery from a few units
 TARGET_FALLBACK, TARGET_PEAK, TARGET_BACK_S = 600, 1.5, 3.0  # issue 14, at 1 kHz
 
@@ -60,9 +62,12 @@ def virtual_gaps(sc) -> list[dict]:
     rows = []
     for gap in GAPS:
         for mode, bridge in GAP_POLICIES:
-            name = "anchored" if bridge == "anchor" else mode
-            rows.append({"gap_s": gap, "from": name, **_virtual(sc, KILL_S + gap, mode, bridge=bridge)})
+            rows.append({"gap_s": gap, "from": _name(mode, bridge), **_virtual(sc, KILL_S + gap, mode, bridge=bridge)})
     return rows
+
+
+def _name(mode: str, bridge: str | None) -> str:
+    return "anchored" if bridge == "anchor" else mode
 
 
 def basin(sc) -> list[dict]:
@@ -71,9 +76,9 @@ def basin(sc) -> list[dict]:
     leader's later manoeuvres make the error of a long run larger than the band before 3 s)."""
     ref = _virtual(sc, KILL_S, "none")["tail_max"]
     rows = [
-        {"displace": float(d), "from": mode, **_virtual(sc, BACK_S, mode, float(d))}
+        {"displace": float(d), "from": _name(mode, bridge), **_virtual(sc, BACK_S, mode, float(d), bridge)}
         for d in DISPLACEMENTS
-        for mode in ("snapshot", "scratch")
+        for mode, bridge in GAP_POLICIES
     ]
     for r in rows:
         r["reference"] = ref
@@ -88,9 +93,11 @@ def draw_basin(rows: list[dict], path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
-    for mode, style in (("snapshot", "o-"), ("scratch", "s--")):
+    curves = (("snapshot", "o-", "from snapshot, caught up"), ("anchored", "^:", "from snapshot, anchored"),
+              ("scratch", "s--", "from scratch"))  # fmt: skip
+    for mode, style, label in curves:
         sel = [r for r in rows if r["from"] == mode]
-        ax.semilogy([r["displace"] for r in sel], [r["tail_max"] for r in sel], style, label=f"from {mode}")
+        ax.semilogy([r["displace"] for r in sel], [r["tail_max"] for r in sel], style, label=label)
     ax.axhline(rows[0]["reference"], color="grey", lw=0.8, label="the same run without the fault")
     ax.set_xlabel("error at the restart (follower 2 displaced, 0.1 s after the kill)")
     ax.set_ylabel(f"largest error, last 2 s of {BASIN_S:g} s")
