@@ -218,15 +218,17 @@ def _stretched(record, n: int):
     return type(record)(*(v * n if f == "h" else _stretched(v, n) for f, v in zip(record._fields, record)))
 
 
-def crossing(periods: int, most: int) -> tuple[int, int, int]:
-    """``(fine, stride, coarse)``: ``periods`` crossed in at most ``most`` steps (about):
-    ``fine`` steps of one period, then ``coarse`` of ``stride`` periods each, the stride the
-    smallest that takes no more than ``most`` steps of it."""
+def crossing(periods: int, most: int) -> tuple[tuple[int, int], ...]:
+    """``periods`` crossed in at most ``most`` steps: ``(stride, count)`` pairs, ``count``
+    steps of ``stride`` periods each, in order.  One period a step while they fit; past
+    that, exactly ``most`` steps of two neighbouring strides (``q + 1`` periods, then ``q``)."""
+    most = max(1, most)
     if periods <= 0:
-        return 0, 1, 0
-    stride = max(1, -(-periods // max(1, most)))
-    coarse = periods // stride
-    return periods - coarse * stride, stride, coarse
+        return ()
+    if periods <= most:
+        return ((1, periods),)
+    q, r = divmod(periods, most)
+    return tuple((stride, count) for stride, count in ((q + 1, r), (q, most - r)) if count)
 
 
 def make_protocol(params: ProtocolParams, model: Model, shape) -> Protocol:

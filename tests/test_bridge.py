@@ -86,11 +86,13 @@ def test_a_strided_leader_velocity_step_is_the_step_at_the_lower_rate():
     assert fine.h == 1.0 / sc.rate_hz
 
 
-@settings(max_examples=200, deadline=None)
-@given(periods=st.integers(0, 5000), most=st.integers(1, 200))
-def test_a_crossing_covers_the_periods_exactly_in_about_the_most_steps(periods, most):
-    fine, stride, coarse = crossing(periods, most)
-    assert fine + stride * coarse == periods
-    assert 0 <= fine < stride or (stride == 1 and fine == 0)
-    assert coarse <= most
-    assert stride == 1 or (stride - 1) * most < periods  # the smallest stride that fits
+@settings(max_examples=300, deadline=None)
+@given(periods=st.integers(0, 6000), most=st.integers(1, 200))
+def test_a_crossing_covers_the_periods_exactly_in_at_most_the_most_steps(periods, most):
+    parts = crossing(periods, most)
+    assert sum(stride * count for stride, count in parts) == periods
+    assert sum(count for _, count in parts) == min(periods, most)
+    strides = [stride for stride, _ in parts]
+    assert all(count > 0 for _, count in parts) and strides == sorted(strides, reverse=True)
+    assert not strides or strides[0] - strides[-1] <= 1  # as even as the periods allow
+    assert periods > most or strides in ([], [1])
