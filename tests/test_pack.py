@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller import crossing
+from controller import StateError, crossing
 from smdob.follower import Follower
 from smdob.nodes.controller import clock_key, held_spell, measured_tick, messages, real_time_tick
 from smdob.nodes.edges import EdgeTimes
@@ -226,17 +226,11 @@ def test_a_resumed_batch_catches_up_the_periods_since_its_snapshot_on_the_sample
     newest = _samples(node)
     for k in range(20, 25):
         f = (k - 19) / 6
-        between = {key: {a: (newest[key][a] - last[key][a]) * f + last[key][a] for a in arrays}
-                   for key, arrays in last.items()}  # fmt: skip
+        between = _between(last, newest, f)
         _put(node, between, k)
         real_time_tick(node, pack, k, NOW, edges, 100, True)
     _put(node, newest, 25)
-    node.sent.clear()
-    real_time_tick(node, pack, 25, NOW, edges, 100, True)
-    want = commands(node.sent)
-    node.sent.clear()
-    real_time_tick(node, again, 25, NOW, edges, 100, True)
-    got = commands(node.sent)
+    want, got = _tick_commands(node, pack, 25, edges), _tick_commands(node, again, 25, edges)
     assert again.bridged == ("catch_up", 6) and sorted(got) == [1, 2, 3, 4]
     for agent in got:
         np.testing.assert_array_equal(got[agent], want[agent])
@@ -246,9 +240,9 @@ def test_a_resumed_batch_catches_up_the_periods_since_its_snapshot_on_the_sample
 
 def test_a_long_resumed_gap_is_crossed_in_strides_of_several_periods():
     """80 periods from the snapshot (tick 19) to the first sample (99): 79 to cross before
-    it, in at most ``BRIDGE_STEPS`` (50) steps: one of one period (tick 20), then 39 of two
-    (ticks 22, 24, ..., 98), each on the samples at its place between the snapshot's and
-    the newest; the same as the batch stepped so, one call a place, bit for bit."""
+    it, in ``BRIDGE_STEPS`` (50) steps: 29 of two periods (ticks 21, 23, ..., 77), then 21
+    of one (78-98), each on the samples at its end's place between the snapshot's and the
+    newest; the same as the batch stepped so, one call a place, bit for bit."""
     n, run = 4, "r"
     sc, node, pack, edges, rng = stepped_batch(n, 12, 20, run)
     state = pack.state()
@@ -257,27 +251,53 @@ def test_a_long_resumed_gap_is_crossed_in_strides_of_several_periods():
     last = _samples(node)
     put_states(node, run, n, sc.m, rng, 99)
     newest = _samples(node)
-    assert crossing(79, BRIDGE_STEPS) == (1, 2, 39)
-    for k, stride in [(20, 1), *((k, 2) for k in range(22, 99, 2))]:
-        f = (k - 19) / 80
-        between = {key: {a: (newest[key][a] - last[key][a]) * f + last[key][a] for a in arrays}
-                   for key, arrays in last.items()}  # fmt: skip
-        _put(node, between, k)
+    assert crossing(79, BRIDGE_STEPS) == ((2, 29), (1, 21))
+    for k, stride in [*((k, 2) for k in range(21, 78, 2)), *((k, 1) for k in range(78, 99))]:
+        _put(node, _between(last, newest, (k - 19) / 80), k)
         pack.last_k = k - 1  # one step for the place
         with pack.proto.stride(stride), pack.lve.stride(stride):
             real_time_tick(node, pack, k, NOW, edges, 100, True)
     _put(node, newest, 99)
     pack.last_k = 98
-    node.sent.clear()
-    real_time_tick(node, pack, 99, NOW, edges, 100, True)
-    want = commands(node.sent)
-    node.sent.clear()
-    real_time_tick(node, again, 99, NOW, edges, 100, True)
-    got = commands(node.sent)
+    want, got = _tick_commands(node, pack, 99, edges), _tick_commands(node, again, 99, edges)
     assert again.bridged == ("catch_up", 80) and again.followers[0].stepped == 80
     for agent in got:
         np.testing.assert_array_equal(got[agent], want[agent])
     np.testing.assert_array_equal(again.proto.zx, pack.proto.zx)
+
+
+@pytest.mark.parametrize("catch_up", ["interpolate", "newest"])
+def test_a_resumed_batch_crosses_on_the_samples_between_whatever_its_stall_catch_up(catch_up):
+    """The snapshot's samples are known: the crossing interpolates under ``controller.
+    catch_up = "newest"`` too (on the newest alone, its first step would see the whole jump
+    of the measurement across the gap as one period's)."""
+    n, run = 4, "r"
+    sc, node, pack, edges, rng = stepped_batch(n, 13, 20, run)
+    state = pack.state()
+    resumed = []
+    for mode in ("interpolate", catch_up):
+        sc_mode = scenario(n, (f'controller.catch_up="{mode}"',))
+        again = Pack(sc_mode, [Follower(sc_mode, run, i) for i in range(n)], local=True)
+        again.resume(state, catch_up=True)
+        resumed.append(again)
+    put_states(node, run, n, sc.m, rng, 30)
+    first, second = (_tick_commands(node, p, 30, edges) for p in resumed)
+    assert sorted(first) == [1, 2, 3, 4]
+    for agent in first:
+        np.testing.assert_array_equal(first[agent], second[agent])
+
+
+def test_a_snapshot_whose_samples_do_not_fit_the_batch_is_refused_and_changes_nothing():
+    sc, node, pack, edges, rng = stepped_batch(4, 14, 5)
+    state = pack.state()
+    state["samples"] = [a[:1] for a in state["samples"]]
+    again = Pack(sc, [Follower(sc, "r", i) for i in range(4)], local=True)
+    before = again.state()
+    with pytest.raises(StateError, match="snapshot samples: shapes"):
+        again.resume(state, catch_up=True)
+    after = again.state()
+    np.testing.assert_array_equal(after["proto"]["zx"], before["proto"]["zx"])
+    assert not again.has_stepped and again.bridged is None
 
 
 def test_a_resumed_gap_longer_than_the_catch_up_cap_is_anchored():
@@ -370,6 +390,18 @@ def _put(node, samples: dict, k: int) -> None:
         node.items[key] = (Message(kind, 0, k, k, 0.0, NOW, arrays), NOW)
 
 
+def _between(last: dict, newest: dict, f: float) -> dict:
+    """The samples ``f`` of the way from ``last`` to ``newest``, as the catch-up computes them."""
+    return {key: {a: (newest[key][a] - v) * f + v for a, v in arrays.items()} for key, arrays in last.items()}
+
+
+def _tick_commands(node, pack, k: int, edges) -> dict[int, np.ndarray]:
+    """The commands the batch publishes at tick k."""
+    node.sent.clear()
+    real_time_tick(node, pack, k, NOW, edges, 100, True)
+    return commands(node.sent)
+
+
 @pytest.mark.parametrize("catch_up", ["interpolate", "newest"])
 def test_the_periods_caught_up_step_on_the_samples_between_the_last_and_the_newest(catch_up):
     """Samples of ticks 6 and 7 never came: at tick 8 the batch steps 6 and 7 on the samples
@@ -390,17 +422,11 @@ def test_the_periods_caught_up_step_on_the_samples_between_the_last_and_the_newe
     newest = _samples(node)
     for k in (6, 7):
         f = (k - 5) / 3
-        between = {key: {a: (newest[key][a] - last[key][a]) * f + last[key][a] for a in arrays}
-                   for key, arrays in last.items()}  # fmt: skip
+        between = _between(last, newest, f)
         _put(node, between if catch_up == "interpolate" else newest, k)
         real_time_tick(node, given, k, NOW, edges, 100, True)
     _put(node, newest, 8)
-    node.sent.clear()
-    real_time_tick(node, caught, 8, NOW, edges, 100, True)
-    got = commands(node.sent)
-    node.sent.clear()
-    real_time_tick(node, given, 8, NOW, edges, 100, True)
-    want = commands(node.sent)
+    got, want = _tick_commands(node, caught, 8, edges), _tick_commands(node, given, 8, edges)
     assert caught.followers[0].caught_up == 2 and sorted(got) == [1, 2, 3, 4]
     for agent in got:
         np.testing.assert_array_equal(got[agent], want[agent])

@@ -293,10 +293,12 @@ class Pack:
 
     def _resume(self, node: Publisher, k: int, owns: list, ages: list, cap: int) -> int:
         """A resumed batch's first step: the periods from the snapshot's tick to the one
-        before k crossed, as a stall's (interpolated, or on the newest), in at most about
-        ``BRIDGE_STEPS`` steps (strides of several periods past that, :func:`controller.
-        crossing`: an interpreted kernel's step costs about 0.1 ms, and the follower waits
-        on its safe command meanwhile); returns the periods crossed.  Nothing crossed when
+        before k crossed on samples interpolated between the snapshot's and the newest (as a
+        stall's with ``controller.catch_up = "interpolate"``, whatever that says: these
+        samples are known), in at most ``BRIDGE_STEPS`` steps (strides of several periods
+        past that, :func:`controller.crossing`: an interpreted kernel's step costs about
+        0.1 ms a follower, and the follower waits on its safe command meanwhile); returns
+        the periods crossed.  Nothing crossed when
         ``last_k`` moved since :meth:`resume` (a wait for every row, a plant gone back) or
         the gap is longer than ``cap``: the auxiliary states re-anchor instead."""
         x_last, sliding, tick = self._resuming
@@ -306,17 +308,17 @@ class Pack:
             self.last_k, self.bridged = None, ("anchor", 1)
             return 0
         steps = k - tick
-        fine, stride, coarse = crossing(steps - 1, BRIDGE_STEPS)
         self._hold_newest()
         j = 0
-        for n, count in ((1, fine), (stride, coarse)):
-            with self.proto.stride(n), self.lve.stride(n) if self.estimated else contextlib.nullcontext():
-                for _ in range(count):
-                    j += n
-                    if self.interpolate:
-                        self._interpolate(j / steps)
-                    self.step(node, k, owns, ages, publish=False)
-        self._restore_newest()
+        try:
+            for n, count in crossing(steps - 1, BRIDGE_STEPS):
+                with self.proto.stride(n), self.lve.stride(n) if self.estimated else contextlib.nullcontext():
+                    for _ in range(count):
+                        j += n  # (a step's sample is at its end: the implicit observers' point)
+                        self._interpolate(j / steps)  # (the snapshot's samples are real: always between)
+                        self.step(node, k, owns, ages, publish=False)
+        finally:
+            self._restore_newest()
         self.last_k, self._prev_k, self.bridged = k - 1, None, ("catch_up", steps)
         return steps - 1
 
