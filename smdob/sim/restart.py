@@ -1,5 +1,6 @@
 """A controller restart in virtual time: follower ``agent``'s controller dies at ``kill_s``
-and is back at ``back_s``, resumed from its last snapshot (bridged) or from scratch.
+and is back at ``back_s``, resumed from its last snapshot (its gap caught up, or anchored)
+or from scratch.
 
 It is the real-process fault (``smdob run --fault kill:controller-I@T --fault
 restart:...``) without the processes, so that restart policies and the saturated basin can
@@ -16,11 +17,12 @@ be measured, seeded and repeatable, apart from how long a process takes to start
   them; the restart uses the last one before the kill;
 - ``restart_from="snapshot"`` restores it and crosses the gap as ``bridge`` (default the
   scenario's ``controller.bridge``) says: ``"catch_up"`` steps the periods since the
-  snapshot on samples interpolated between the snapshot's and the first new ones, as the
-  controller process does (for a gap up to its 1 s cap; a longer one is anchored);
-  ``"anchor"`` re-anchors the auxiliary states on the new measurement
-  (:meth:`controller.Protocol.bridge`) and steps one period; ``"scratch"`` starts new step objects with the
-  ``measured`` initialisation, as at t = 0; ``"none"`` injects no fault (the reference);
+  snapshot on samples interpolated between the snapshot's and the first new ones (the
+  follower's own leader-velocity estimate the one it steps), in the controller process's
+  strides (for a gap up to its 1 s cap; a longer one is anchored); ``"anchor"`` re-anchors
+  the auxiliary states on the new measurement (:meth:`controller.Protocol.bridge`) and
+  steps one period; ``"scratch"`` starts new step objects with the ``measured``
+  initialisation, as at t = 0; ``"none"`` injects no fault (the reference);
 - ``displace`` moves the follower by that much along every axis at the restart, an error
   it would have drifted into while down: the saturated basin's abscissa.
 
@@ -155,14 +157,15 @@ def _catch_up(sc: Scenario, own: _Row, snap, k: int, now) -> None:
     ``Pack._resume``)."""
     snap_k, then = snap[4], snap[5]
     graph, r, steps = sc.graph, own.rows, k - snap_k
-    fine, stride, coarse = crossing(steps - 1, BRIDGE_STEPS)
     j = 0
-    for n, count in ((1, fine), (stride, coarse)):
+    for n, count in crossing(steps - 1, BRIDGE_STEPS):
         with own.proto.stride(n), own.lve.stride(n) if own.lve is not None else contextlib.nullcontext():
             for _ in range(count):
                 j += n
                 f = j / steps
                 x, v, x0, v0, w = (a + f * (b - a) for a, b in zip(then, now))
+                if own.lve is not None:  # its own estimate is the one it steps, not interpolated
+                    w[r] = own.lve.w
                 ex, evc = graph.disagreement(x, x0), graph.disagreement(v, v0)
                 v_ff = w.copy() if sc.estimated else np.broadcast_to(v0, x.shape)
                 if own.lve is not None:
