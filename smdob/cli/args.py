@@ -135,8 +135,8 @@ def _add_run(sub) -> None:
         "--restart-from",
         choices=("snapshot", "scratch"),
         default="snapshot",
-        help="a restarted controller resumes its step objects from its last snapshot, bridged to the new "
-        "measurement (default), or starts from scratch as at t = 0",
+        help="a restarted controller resumes its step objects from its last snapshot and crosses the gap "
+        "to the new measurement as controller.bridge says (default), or starts from scratch as at t = 0",
     )
     run.add_argument(
         "--restart-kernels",

@@ -116,7 +116,8 @@ def run_controllers(
 ) -> int:
     """``snapshot``: a file to save the step objects to every 0.1 s of run (real time);
     ``resumed``: a checked snapshot (:func:`~smdob.nodes.snapshots.load_controller_snapshot`)
-    to resume from, bridged to the first new measurement; ``blocks``: the run's block wire
+    to resume from, its gap to the first new measurement crossed as ``controller.bridge``
+    says (:meth:`Pack.resume`); ``blocks``: the run's block wire
     (:func:`smdob.wiring.block_layout`; real time), None for a key per follower."""
     clock = clock or StartClock()
     followers, wire = _prepare(sc, node, agents, lockstep, blocks)
