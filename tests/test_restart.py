@@ -91,7 +91,7 @@ def test_a_restart_that_catches_up_its_gap_recovers_sooner_than_one_that_anchors
     an exec'd restart's gap), resumed from the snapshot of 3.0 s.  Stepping the periods since
     the snapshot on the samples between (``controller.bridge = "catch_up"``) turns the
     follower round sooner than re-anchoring (``"anchor"``).  Measured: peak 0.397 against
-    0.572, back in its band after 2.91 s against 3.76 s."""
+    0.572, back in its band after 2.92 s against 3.76 s."""
     sc = load(PAPER, ["duration_s=8", "controller.rate_hz=1000"])
     caught = recovery(simulate_restart(sc, 2, 3.05, 3.45, "snapshot", bridge="catch_up"))
     anchored = recovery(simulate_restart(sc, 2, 3.05, 3.45, "snapshot", bridge="anchor"))

@@ -33,7 +33,7 @@ import tempfile
 
 import numpy as np
 
-from ..scenario import load
+from ..scenario import CATCH_UP_S, load
 from ..sim.restart import recovery, recovery_of, simulate_restart
 
 KILL_S, BACK_S, AGENT = 3.0, 3.1, 2
@@ -176,7 +176,8 @@ def _real_line(r: int, row: dict) -> str:
 def run_restart_bench(scenario, rate: float = 1000.0, runs: int = 10, seconds: float = 10.0, figure=None) -> int:
     sc = load(scenario, [f"duration_s={seconds:g}", f"controller.rate_hz={rate:g}"])
     print(f"smdob bench --restart: paper scenario, saturation on, controller-{AGENT} killed at {KILL_S:g} s")
-    print("\nvirtual time, controller down for the gap (peak against the pre-fault maximum):")
+    print("\nvirtual time, controller down for the gap (peak against the pre-fault maximum; from snapshot, a gap"
+          f" past the {CATCH_UP_S:g} s catch-up cap from the snapshot's tick is anchored):")  # fmt: skip
     for row in virtual_gaps(sc):
         back = row["back_in_band_s"]
         print(
