@@ -1,6 +1,8 @@
 """Issue 14: a resumed controller crosses its gap in strides (``Protocol.stride``,
 ``controller.crossing``): a step inside ``stride(n)`` is, bit for bit, the step of the
-same objects built at an ``n`` times lower rate, and leaving it restores the rate."""
+same objects built at an ``n`` times lower rate (for the strides tested here, where
+``n h`` rounds as ``1 / (rate / n)`` does; others differ by an ulp of ``h``), and leaving
+it restores the rate."""
 
 from __future__ import annotations
 

@@ -21,7 +21,7 @@ import pytest
 from smdob.nodes.launcher import RUN_NICE
 from smdob.nodes.pack import in_process
 from smdob.results.metrics import summarize
-from smdob.scenario import load
+from smdob.scenario import CATCH_UP_S, load
 from smdob.sim.runner import simulate
 from transport.session import _ephemeral_low, free_port
 
@@ -527,23 +527,27 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     assert again["started_from"] == ("taken over" if restart_with == "standby" else "exec")
     resumed = again["resumed_from_tick"]
     assert resumed is not None and (2.0 - 0.25) * RT_HZ <= resumed <= 2.05 * RT_HZ, again
-    # Once it runs, the new controller steps every tick (or idles on a late sample): its steps,
-    # its idle ticks and the plant's fallback ticks for follower 2 cover the 6 s after the kill.
-    steps = again["steps"]["2"]
-    covered = steps["stepped"] + steps["idle"] + plant["fallback_ticks"][1]
-    assert covered >= 0.95 * 6 * RT_HZ, (steps, plant["fallback_ticks"])
     d = np.load(tmp_path / "trajectories.npz")
     t, w, dh_hat = d["t"][:-1], d["w"][:, 1, 0], d["dh_hat"][:, 1, 0]
     before = np.flatnonzero(~np.isnan(w) & (t < 2.0))[-1]
     after = np.flatnonzero(~np.isnan(w) & (t > 2.1))[0]
+    # it crossed the gap from the snapshot to its first sample (controller.bridge = catch_up),
+    # stepping the periods between; a start slower than the catch-up cap (a loaded host) anchors
+    gap, bridged = round(t[after] * RT_HZ) - resumed, again["bridged"]
+    caught = gap <= CATCH_UP_S * RT_HZ
+    assert bridged == ({"how": "catch_up", "periods": gap} if caught else {"how": "anchor", "periods": 1}), (
+        bridged, gap)  # fmt: skip
+    crossed = bridged["periods"] - 1  # stepped, while the plant held follower 2 on the safe command
+    # Once it runs, the new controller steps every tick (or idles on a late sample): its steps
+    # after the crossing, its idle ticks and the plant's fallback ticks for follower 2 cover
+    # the 6 s after the kill.
+    steps = again["steps"]["2"]
+    covered = steps["stepped"] - crossed + steps["idle"] + plant["fallback_ticks"][1]
+    assert covered >= 0.95 * 6 * RT_HZ, (steps, crossed, plant["fallback_ticks"])
     beta = load(PAPER, []).leader_velocity.beta
-    # it crossed the gap from the snapshot to its first sample (controller.bridge = catch_up):
-    # the periods between, which it stepped
-    bridged = again["bridged"]
-    assert bridged["how"] == "catch_up" and resumed + bridged["periods"] == round(t[after] * RT_HZ), (bridged, t[after])
     # Cao-Ren moves w by beta per second of steps: from the last row recorded before the
-    # kill to the snapshot, then across the gap to the first step after the restart
-    assert abs(w[after] - w[before]) <= beta * (abs(resumed / RT_HZ - t[before]) + bridged["periods"] / RT_HZ) + 1e-9
+    # kill to the snapshot, then across the gap, then one step
+    assert abs(w[after] - w[before]) <= beta * (abs(resumed / RT_HZ - t[before]) + (crossed + 2) / RT_HZ) + 1e-9
     assert dh_hat[after] != 0.0  # a fresh start's first unmatched estimate is exactly 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["stable"], summary
