@@ -21,7 +21,7 @@ BRIDGES = ("catch_up", "anchor")  # controller.bridge: how a restarted controlle
 # compiled step is about 30 us: the few-hundred-millisecond stalls of these machines cost a
 # few ms to catch up)
 CATCH_UP_S = 1.0
-BRIDGE_STEPS = 50  # and crosses a resumed gap in about this many steps at most (Pack._resume)
+BRIDGE_STEPS = 50  # and crosses a resumed gap in at most this many steps (Pack._resume)
 CHANNELS = ("sensor", "neighbour", "command", "leader")
 
 
