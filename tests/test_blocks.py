@@ -365,3 +365,47 @@ def test_a_block_wire_that_cannot_be_is_one_line_and_status_2(argv, says, tmp_pa
     )  # fmt: skip
     assert r.returncode == 2, r.stderr
     assert says in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_batch_on_the_block_wire_resumed_from_its_snapshot_crosses_its_gap_as_on_a_key_per_follower():
+    """Issue 14 on the block wire: the two batches of the test above stepped 10 ticks, each
+    resumed from its own snapshot by a new batch (``controller.bridge = "catch_up"``), whose
+    first samples are tick 20's: both cross the 10 periods on samples interpolated between
+    their snapshot's and tick 20's, and command the same, bit for bit."""
+    sc = scenario(12, ())
+    groups = groups_of(sc.n, 6)
+    layout = block_layout(sc.graph, sc.estimated, groups)
+    hosted = set(groups[0])
+    bus = Bus()
+    nodes = {"agents": FakeNode(bus), "blocks": FakeNode(bus)}
+    wire = PackWire(RUN, layout[group_name([a + 1 for a in groups[0]])], layout, sc.m)
+    wire.subscribe(nodes["blocks"])
+
+    def batch(name):
+        followers = [Follower(sc, RUN, i) for i in groups[0]]
+        return Pack(sc, followers, local=True) if name == "agents" else Pack(sc, followers, wire=wire)
+
+    packs = {name: batch(name) for name in nodes}
+    edges = {name: EdgeTimes(p.keys) for name, p in packs.items()}
+    rng = np.random.default_rng(8)
+    states: dict = {}  # each process's snapshot of tick 9
+    for k in [*range(10), 20]:
+        now = NOW + k * 10_000_000
+        feed(nodes, sc, rng, k, groups, hosted, now, now)
+        for node in nodes.values():
+            node.now = now
+        if k == 20:  # the processes restarted: new batches from the snapshots of tick 9
+            packs = {name: batch(name) for name in nodes}
+            for name, pack in packs.items():
+                pack.resume(states[name], catch_up=True)
+        got = {}
+        for name, pack in packs.items():
+            nodes[name].sent.clear()
+            real_time_tick(nodes[name], pack, k, now, edges[name], 100, True)
+            got[name] = outputs(nodes[name].sent)[0]
+        if k == 9:  # after its step
+            states = {name: pack.state() for name, pack in packs.items()}
+    assert [p.bridged for p in packs.values()] == [("catch_up", 11)] * 2
+    assert sorted(got["agents"]) == sorted(got["blocks"]) == [i + 1 for i in groups[0]]
+    for a in got["agents"]:
+        np.testing.assert_array_equal(got["blocks"][a], got["agents"][a], err_msg=f"follower {a}")
