@@ -148,6 +148,19 @@ def feed(bus_nodes, sc, rng, k, groups, hosted, now, est_stamp):
         node.now = now
 
 
+def two_wires(sc):
+    """Two processes of six followers each: the first one's ``(groups, hosted, nodes,
+    wire)``, ``nodes`` the fake sessions of its two wires (``agents``, ``blocks``), ``wire``
+    its block wire, subscribed."""
+    groups = groups_of(sc.n, 6)
+    layout = block_layout(sc.graph, sc.estimated, groups)
+    bus = Bus()
+    nodes = {"agents": FakeNode(bus), "blocks": FakeNode(bus)}
+    wire = PackWire(RUN, layout[group_name([a + 1 for a in groups[0]])], layout, sc.m)
+    wire.subscribe(nodes["blocks"])
+    return groups, set(groups[0]), nodes, wire
+
+
 def outputs(sent):
     """``({follower: command}, {follower: estimate sent out})`` of one tick's messages."""
     cmds, ests = {}, {}
@@ -173,13 +186,7 @@ def test_a_batch_fed_by_blocks_computes_what_it_computes_fed_by_a_key_per_follow
     estimates aged past the stale timeout on ticks 10-12): the same commands, estimates sent
     out and telemetry rows, bit for bit, and the same counters."""
     sc = scenario(12, extra)
-    groups = groups_of(sc.n, 6)
-    layout = block_layout(sc.graph, sc.estimated, groups)
-    hosted = set(groups[0])
-    bus = Bus()
-    nodes = {"agents": FakeNode(bus), "blocks": FakeNode(bus)}
-    wire = PackWire(RUN, layout[group_name([a + 1 for a in groups[0]])], layout, sc.m)
-    wire.subscribe(nodes["blocks"])
+    groups, hosted, nodes, wire = two_wires(sc)
     packs = {
         "agents": Pack(sc, [Follower(sc, RUN, i) for i in groups[0]], local=True),
         "blocks": Pack(sc, [Follower(sc, RUN, i) for i in groups[0]], wire=wire),
@@ -373,13 +380,7 @@ def test_a_batch_on_the_block_wire_resumed_from_its_snapshot_crosses_its_gap_as_
     first samples are tick 20's: both cross the 10 periods on samples interpolated between
     their snapshot's and tick 20's, and command the same, bit for bit."""
     sc = scenario(12, ())
-    groups = groups_of(sc.n, 6)
-    layout = block_layout(sc.graph, sc.estimated, groups)
-    hosted = set(groups[0])
-    bus = Bus()
-    nodes = {"agents": FakeNode(bus), "blocks": FakeNode(bus)}
-    wire = PackWire(RUN, layout[group_name([a + 1 for a in groups[0]])], layout, sc.m)
-    wire.subscribe(nodes["blocks"])
+    groups, hosted, nodes, wire = two_wires(sc)
 
     def batch(name):
         followers = [Follower(sc, RUN, i) for i in groups[0]]
