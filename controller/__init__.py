@@ -9,6 +9,7 @@ from .protocols import (
     Protocol,
     Theorem7Protocol,
     Theorem11Protocol,
+    crossed,
     crossing,
     make_protocol,
 )
@@ -31,6 +32,7 @@ __all__ = [
     "StateError",
     "Theorem7Protocol",
     "Theorem11Protocol",
+    "crossed",
     "crossing",
     "make_protocol",
 ]

@@ -90,16 +90,11 @@ class Protocol(Stateful):
         ``h``, over the same state (a restarted controller crossing its gap in fewer steps,
         :func:`crossing`; not in the paper).  As before on leaving."""
         params, scalars = self._params, self._protocol_scalars
-        if n != 1:
-            self._protocol_scalars = _stretched(scalars, n)
-            if params is not None:
-                self._params = _stretched(params, n)
+        self._params, self._protocol_scalars = _stretched(params, n), _stretched(scalars, n)
         try:
             yield
         finally:
-            self._protocol_scalars = scalars
-            if params is not None:
-                self._params = params
+            self._params, self._protocol_scalars = params, scalars
 
     def bridge(self, x_last, sliding_last) -> None:
         """Carry the state restored from a snapshot across a gap in the measurements (a
@@ -212,7 +207,8 @@ class Theorem11Protocol(Protocol):
 
 
 def _stretched(record, n: int):
-    """A kernels' record (nested named tuples) with every field ``h`` times ``n``."""
+    """A kernels' record (nested named tuples) with every field ``h`` times ``n`` (anything
+    else, ``None`` included, as it is)."""
     if not hasattr(record, "_fields"):
         return record
     return type(record)(*(v * n if f == "h" else _stretched(v, n) for f, v in zip(record._fields, record)))
@@ -229,6 +225,20 @@ def crossing(periods: int, most: int) -> tuple[tuple[int, int], ...]:
         return ((1, periods),)
     q, r = divmod(periods, most)
     return tuple((stride, count) for stride, count in ((q + 1, r), (q, most - r)) if count)
+
+
+def crossed(periods: int, most: int, *objects) -> Iterator[int]:
+    """The steps of a :func:`crossing` of ``periods``: before each, the step objects
+    ``objects`` (their ``stride``) are put in its stride, and it yields the periods crossed
+    at the step's end, from the first step's stride to ``periods``."""
+    j = 0
+    for stride, count in crossing(periods, most):
+        with contextlib.ExitStack() as strides:
+            for obj in objects:
+                strides.enter_context(obj.stride(stride))
+            for _ in range(count):
+                j += stride
+                yield j
 
 
 def make_protocol(params: ProtocolParams, model: Model, shape) -> Protocol:

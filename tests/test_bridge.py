@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller import crossing, make_protocol
+from controller import crossed, crossing, make_protocol
 from smdob.scenario import load
 
 PAPER = "scenarios/paper.toml"
@@ -98,3 +98,6 @@ def test_a_crossing_covers_the_periods_exactly_in_at_most_the_most_steps(periods
     assert all(count > 0 for _, count in parts) and strides == sorted(strides, reverse=True)
     assert not strides or strides[0] - strides[-1] <= 1  # as even as the periods allow
     assert periods > most or strides in ([], [1])
+    ends = list(crossed(periods, most))  # each step's end, in periods crossed
+    assert len(ends) == min(periods, most) and ends == sorted(set(ends)) and ends[-1:] in ([], [periods])
+    assert [b - a for a, b in zip([0, *ends], ends)] == [stride for stride, count in parts for _ in range(count)]

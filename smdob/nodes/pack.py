@@ -24,11 +24,9 @@ the last one publishes.
 
 from __future__ import annotations
 
-import contextlib
-
 import numpy as np
 
-from controller import StateError, crossing, make_protocol
+from controller import StateError, crossed, make_protocol
 from controller.kernels import Bound, pack_brackets
 from transport import keys
 
@@ -309,14 +307,12 @@ class Pack:
             return 0
         steps = k - tick
         self._hold_newest()
-        j = 0
         try:
-            for n, count in crossing(steps - 1, BRIDGE_STEPS):
-                with self.proto.stride(n), self.lve.stride(n) if self.estimated else contextlib.nullcontext():
-                    for _ in range(count):
-                        j += n  # (a step's sample is at its end: the implicit observers' point)
-                        self._interpolate(j / steps)  # (the snapshot's samples are real: always between)
-                        self.step(node, k, owns, ages, publish=False)
+            # a step's sample is at its end (the implicit observers' point); the snapshot's
+            # samples are real, so always between them and the newest
+            for j in crossed(steps - 1, BRIDGE_STEPS, self.proto, *([self.lve] if self.estimated else [])):
+                self._interpolate(j / steps)
+                self.step(node, k, owns, ages, publish=False)
         finally:
             self._restore_newest()
         self.last_k, self._prev_k, self.bridged = k - 1, None, ("catch_up", steps)
