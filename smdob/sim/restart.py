@@ -32,11 +32,11 @@ follower's own ``(1, m)`` step objects beside a batch for the others.
 
 from __future__ import annotations
 
-import contextlib
+from typing import NamedTuple
 
 import numpy as np
 
-from controller import crossing, make_protocol
+from controller import crossed, make_protocol
 
 from ..scenario import BRIDGE_STEPS, BRIDGES, CATCH_UP_S, Scenario, build_plant
 
@@ -97,16 +97,17 @@ def simulate_restart(
         x, v = plant.x, plant.v
         x0, v0 = plant.leader_state()
         catch_up = False
-        if k == back_k:
-            catch_up = bridge == "catch_up" and snap is not None and k - snap[4] <= CATCH_UP_S * rate
-            own = _restarted(sc, own, snap, restart_from, plant, pinned, displace, catch_up)
+        if k == back_k:  # (a kill before the first snapshot restarts from scratch)
+            resume = restart_from == "snapshot" and snap is not None
+            catch_up = resume and bridge == "catch_up" and k - snap.k <= CATCH_UP_S * rate
+            own = _restarted(sc, own, snap if resume else None, plant, pinned, displace, catch_up)
             x = plant.x
         error[k] = np.abs(x[i] - x0).max()
         down = kill_k <= k < back_k
         for row in (own, rest):
             if row.lve is not None:
                 w[row.rows] = row.lve.w
-        if catch_up and restart_from == "snapshot":
+        if catch_up:
             _catch_up(sc, own, snap, k, (x, v, x0, v0, w))
             if own.lve is not None:
                 w[own.rows] = own.lve.w
@@ -121,9 +122,9 @@ def simulate_restart(
         if down and k - kill_k + 1 > hold:  # the last command, of tick kill_k - 1, too old
             vr[i] = safe  # (until then vr[i] holds it: its row is not stepped)
         elif k < kill_k and k % every == 0:  # the controller's snapshot after this step
-            samples = tuple(np.array(a, dtype=float) for a in (x, v, x0, v0, w))  # (catch_up's start)
-            snap = (own.proto.snapshot(), own.lve.snapshot() if own.lve else None, x[[i]].copy(),
-                    own.proto.sliding.copy(), k, samples)  # fmt: skip
+            samples = tuple(np.array(a, dtype=float) for a in (x, v, x0, v0, w))
+            snap = _Snapshot(own.proto.snapshot(), own.lve.snapshot() if own.lve else None, x[[i]].copy(),
+                             own.proto.sliding.copy(), k, samples)  # fmt: skip
         command[k] = vr[i]
         plant.step(vr)
     if restart_from == "none":
@@ -132,45 +133,51 @@ def simulate_restart(
             "back_s": back_k / rate, "restart_from": restart_from}  # fmt: skip
 
 
-def _restarted(sc: Scenario, own: _Row, snap, restart_from: str, plant, pinned, displace: float, catch_up: bool):
+class _Snapshot(NamedTuple):
+    """What the controller process's snapshot holds (``Pack.state``), of tick ``k``."""
+
+    proto: dict
+    lve: dict | None
+    x: np.ndarray  # the follower's measurement, and its sliding variable (the anchor's)
+    sliding: np.ndarray
+    k: int
+    samples: tuple  # x, v, x0, v0, w of every follower: the catch-up's start
+
+
+def _restarted(sc: Scenario, own: _Row, snap: _Snapshot | None, plant, pinned, displace: float, catch_up: bool):
     """The follower's step objects as the restarted controller has them (and the drift):
-    restored from the snapshot, and re-anchored unless they are to ``catch_up``."""
+    restored from ``snap`` and re-anchored unless they are to ``catch_up``; from scratch
+    when there is no ``snap``."""
     i = own.rows[0]
     if displace:
         plant.y[0, i] += displace  # the error it drifted into while down
     x0, v0 = plant.leader_state()
-    if restart_from == "scratch" or snap is None:  # (no snapshot yet: a kill before the first)
+    if snap is None:
         return _Row(sc, [i], plant, pinned, plant.v, v0)
-    proto, lve, x_last, sliding = snap[:4]
-    own.proto.restore(proto)
+    own.proto.restore(snap.proto)
     if own.lve is not None:
-        own.lve.restore(lve)
+        own.lve.restore(snap.lve)
     if not catch_up:
-        own.proto.bridge(x_last, sliding)
+        own.proto.bridge(snap.x, snap.sliding)
     return own
 
 
-def _catch_up(sc: Scenario, own: _Row, snap, k: int, now) -> None:
+def _catch_up(sc: Scenario, own: _Row, snap: _Snapshot, k: int, now) -> None:
     """The periods between the snapshot's tick and ``k``, stepped for the restarted row on
     samples interpolated between the snapshot's and ``now`` (``x, v, x0, v0, w``), in
     the strides the controller process takes (``controller.bridge = "catch_up"``,
     ``Pack._resume``)."""
-    snap_k, then = snap[4], snap[5]
-    graph, r, steps = sc.graph, own.rows, k - snap_k
-    j = 0
-    for n, count in crossing(steps - 1, BRIDGE_STEPS):
-        with own.proto.stride(n), own.lve.stride(n) if own.lve is not None else contextlib.nullcontext():
-            for _ in range(count):
-                j += n
-                f = j / steps
-                x, v, x0, v0, w = (a + f * (b - a) for a, b in zip(then, now))
-                if own.lve is not None:  # its own estimate is the one it steps, not interpolated
-                    w[r] = own.lve.w
-                ex, evc = graph.disagreement(x, x0), graph.disagreement(v, v0)
-                v_ff = w.copy() if sc.estimated else np.broadcast_to(v0, x.shape)
-                if own.lve is not None:
-                    own.lve.step(graph.disagreement(v_ff, v0)[r])
-                own.proto.step(x[r], v[r], ex[r], evc[r], v_ff[r])
+    graph, r, steps = sc.graph, own.rows, k - snap.k
+    for j in crossed(steps - 1, BRIDGE_STEPS, own.proto, *([own.lve] if own.lve is not None else [])):
+        f = j / steps
+        x, v, x0, v0, w = (a + f * (b - a) for a, b in zip(snap.samples, now))
+        if own.lve is not None:  # its own estimate is the one it steps, not interpolated
+            w[r] = own.lve.w
+        ex, evc = graph.disagreement(x, x0), graph.disagreement(v, v0)
+        v_ff = w.copy() if sc.estimated else np.broadcast_to(v0, x.shape)
+        if own.lve is not None:
+            own.lve.step(graph.disagreement(v_ff, v0)[r])
+        own.proto.step(x[r], v[r], ex[r], evc[r], v_ff[r])
 
 
 def recovery(result: dict, band_window_s: float = 1.0, within_s: float = 3.0) -> dict:
