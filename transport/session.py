@@ -6,9 +6,11 @@ for routers, TLS or other hosts; endpoints given on the command line are then ad
 
 from __future__ import annotations
 
+import atexit
 import json
 import random
 import socket
+import threading
 
 import zenoh
 
@@ -90,8 +92,51 @@ def _endpoints(conf: zenoh.Config, key: str) -> list[str]:
     return [e for e in value if isinstance(e, str)] if isinstance(value, list) else []
 
 
+# A process may start opening its session before its imports (:func:`open_early`): zenoh
+# opens in its own threads, without the GIL, while the interpreter imports numpy and the
+# rest; the session the process then asks for is that one.  Measured with a restarted
+# controller's imports on an idle host: its session took 13 ms opened after them and
+# nothing opened beside them (the imports 0.12-0.19 s either way).
+_early: dict = {}
+
+
+def open_early(listen=(), connect=(), config_file=None) -> None:
+    """Start opening the session that :func:`open_session` with the same arguments returns.
+    It opens in a thread; a failure is left for that call to meet again (and report)."""
+    key, box = (tuple(listen), tuple(connect), config_file), {}
+
+    def opening():
+        try:
+            box["session"] = zenoh.open(make_config(listen, connect, config_file))
+        except Exception:  # open_session opens again, and raises it there
+            pass
+
+    thread = threading.Thread(target=opening, name="zenoh-open", daemon=True)
+    thread.start()
+    _early[key] = (thread, box)
+
+
+def _claim(key) -> zenoh.Session | None:
+    """The early session for ``key``, once open; any other early one closed (it may
+    hold the endpoints the new one listens on)."""
+    found = None
+    for other in list(_early):
+        thread, box = _early.pop(other)
+        thread.join()
+        session = box.get("session")
+        if other == key:
+            found = session
+        elif session is not None:
+            session.close()
+    return found
+
+
+atexit.register(_claim, None)  # a process that never asked for its early session closes it
+
+
 def open_session(listen=(), connect=(), config_file=None) -> zenoh.Session:
-    return zenoh.open(make_config(listen, connect, config_file))
+    early = _claim((tuple(listen), tuple(connect), config_file)) if _early else None
+    return early if early is not None else zenoh.open(make_config(listen, connect, config_file))
 
 
 def _has(conf: zenoh.Config, key: str) -> bool:

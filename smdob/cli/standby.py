@@ -43,7 +43,7 @@ from transport import usage
 
 from ..nodes import controller, snapshots  # noqa: F401
 from . import commands  # noqa: F401
-from . import main as cli_main
+from .entry import main as cli_main
 
 
 def read_order(line: str) -> tuple[list[str], str, float | None]:
