@@ -17,6 +17,7 @@ import pathlib
 import secrets
 import signal
 import subprocess
+import sys
 import time
 
 from transport.security import generate
@@ -48,6 +49,17 @@ RUN_NICE = 19
 NODE_ENV = {"OPENBLAS_NUM_THREADS": "1"}
 
 
+def node_path() -> str:
+    """``PYTHONPATH`` of a node process, which starts without ``site`` (``python -S``):
+    the launcher's own ``sys.path`` (its site-packages and what their ``.pth`` files
+    added), after the directory that holds the project's packages (an editable install
+    finds them by a hook that ``site`` installs).  ``site`` took 38 ms of a restarted
+    controller's start here: 17 ms setuptools' editable-install hook (pathlib,
+    importlib.resources) and 13 ms a ``.pth`` file's certifi; a node needs neither."""
+    root = str(pathlib.Path(__file__).resolve().parents[2])  # above smdob/, beside controller/ and the rest
+    return os.pathsep.join([root, *(p for p in sys.path if p and p != root)])
+
+
 def _die_with_parent():  # Linux: a child gets SIGTERM when the launcher dies
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
@@ -61,7 +73,10 @@ def spawn_logged(
     """A fresh interpreter (never a fork: zenoh sessions are not fork-safe) writing to
     ``log_path``, unbuffered and without colour codes, with one BLAS thread
     (:data:`NODE_ENV`), that gets SIGTERM if we die (``env``: more environment variables;
-    ``nice``: added to its niceness; ``stdin``: ``subprocess.PIPE`` for a standby's order)."""
+    ``nice``: added to its niceness; ``stdin``: ``subprocess.PIPE`` for a standby's order).
+    A Python ``argv`` (``sys.executable ...``) runs without ``site``, on :func:`node_path`."""
+    if argv and argv[0] == sys.executable:
+        argv, env = [argv[0], "-S", *argv[1:]], {"PYTHONPATH": node_path(), **(env or {})}
 
     def prepare():
         _die_with_parent()
