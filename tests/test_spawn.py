@@ -1,10 +1,13 @@
-"""The run's processes start with one BLAS thread, unless the environment says otherwise."""
+"""The run's processes start with one BLAS thread, unless the environment says otherwise, and
+without ``site``."""
 
+import os
+import pathlib
 import sys
 
 import pytest
 
-from smdob.nodes.launcher import spawn_logged
+from smdob.nodes.launcher import node_path, spawn_logged
 
 SHOW = "import os; print(os.environ.get('OPENBLAS_NUM_THREADS'), os.environ.get('PYTHONUNBUFFERED'))"
 
@@ -29,3 +32,35 @@ def test_a_blas_thread_count_given_wins(tmp_path, monkeypatch, where):
         assert _spawned_env(tmp_path) == "2 1"
     else:
         assert _spawned_env(tmp_path, {"OPENBLAS_NUM_THREADS": "3"}) == "3 1"
+
+
+NEEDS = (
+    "import sys, numpy, zenoh, msgpack, controller, plant_sim, transport, smdob.cli.entry; "
+    "print(sys.flags.no_site, 'site' in sys.modules)"
+)
+
+
+def test_a_node_process_starts_without_site_and_imports_what_a_node_needs(tmp_path):
+    """``python -S`` (no site: its editable-install hook and .pth files cost a restarted
+    controller 30 ms here) on the launcher's paths: numpy, zenoh, msgpack and the project's
+    packages import, and ``site`` was never run."""
+    log = tmp_path / "child.log"
+    proc = spawn_logged([sys.executable, "-c", NEEDS], log)
+    assert proc.wait(timeout=60) == 0, log.read_text()
+    assert log.read_text().split()[-2:] == ["1", "False"]
+
+
+def test_a_command_that_is_not_python_runs_as_given(tmp_path, monkeypatch):
+    monkeypatch.delenv("PYTHONPATH", raising=False)
+    log = tmp_path / "child.log"
+    proc = spawn_logged(["/bin/sh", "-c", 'echo "[$PYTHONPATH]"'], log)
+    assert proc.wait(timeout=30) == 0
+    assert log.read_text().strip() == "[]"
+
+
+def test_the_node_path_puts_the_project_first():
+    import smdob
+
+    path = node_path().split(os.pathsep)
+    assert path[0] == str(pathlib.Path(smdob.__file__).resolve().parents[1])
+    assert path.count(path[0]) == 1 and all(path)
