@@ -125,6 +125,40 @@ def test_without_a_fault_the_restart_simulator_is_the_in_process_run():
     np.testing.assert_allclose(r["error"], want, rtol=0, atol=1e-9)
 
 
+def test_an_outage_loses_only_the_commands():
+    """restart_from="outage": the controller kept running and only its commands were lost.
+    Empty, it is the run without a fault, to the bit; while it lasts the plant holds the last
+    command and then applies the safe one, as for a kill; after it the commands are a
+    running controller's, not those of one resumed from its snapshot."""
+    sc = load(PAPER, ["duration_s=2", "controller.rate_hz=200", "plant.safe_command=0.25"])
+    none = simulate_restart(sc, 2, 1.0, 1.0, "none")
+    empty = simulate_restart(sc, 2, 1.0, 1.0, "outage")
+    np.testing.assert_array_equal(empty["error"], none["error"])
+    c = simulate_restart(sc, 2, 1.0, 1.5, "outage")["command"][:, 0]
+    resumed = simulate_restart(sc, 2, 1.0, 1.5, "snapshot")["command"][:, 0]
+    np.testing.assert_array_equal(c[200:210], c[199])
+    np.testing.assert_array_equal(c[210:300], 0.25)
+    np.testing.assert_array_equal(c[:300], resumed[:300])  # the same plant until the commands resume
+    assert c[300] != resumed[300]
+    with pytest.raises(ValueError, match="displace"):
+        simulate_restart(sc, 2, 1.0, 1.5, "outage", displace=1.0)
+
+
+def test_a_caught_up_restart_recovers_as_a_controller_that_never_stopped():
+    """Virtual time, saturation on, 1 kHz: killed at 3.0 s, commanded again at 3.35 s (an
+    exec'd restart's gap).  The catch-up recovers as the controller that kept running while
+    only its commands were lost does, what a bridge across the gap aims at (measured: back
+    in the band 2.09 s after the commands resume, against 2.24 s; peaks 0.60x both); the
+    re-anchoring does not (3.14 s, 0.87x)."""
+    sc = load(PAPER, ["duration_s=10", "controller.rate_hz=1000"])
+    aim = recovery(simulate_restart(sc, 2, 3.0, 3.35, "outage"))
+    caught = recovery(simulate_restart(sc, 2, 3.0, 3.35, "snapshot", bridge="catch_up"))
+    anchored = recovery(simulate_restart(sc, 2, 3.0, 3.35, "snapshot", bridge="anchor"))
+    assert abs(caught["back_in_band_s"] - aim["back_in_band_s"]) <= 0.2, (caught, aim)
+    assert abs(caught["peak"] - aim["peak"]) <= 0.02 * aim["peak"], (caught, aim)
+    assert anchored["back_in_band_s"] > aim["back_in_band_s"] + 0.5, (anchored, aim)
+
+
 def _pack(sc, run="r-1", agents=(1,)):
     return Pack(sc, [Follower(sc, run, i, 10) for i in agents], local=True)
 

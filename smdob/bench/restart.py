@@ -14,7 +14,9 @@
 2. **Virtual time, against the gap** (:func:`smdob.sim.restart.simulate_restart`): the
    same restart with the controller down for 0.1 to 2.1 s, resumed from its snapshot (the
    gap caught up, ``controller.bridge = "catch_up"``, or re-anchored, ``"anchor"``) or from
-   scratch.  What a faster start buys is read off this table.
+   scratch; beside them the controller that kept running while only its commands were lost
+   (``outage``), what a bridge across the gap aims at.  What a faster start buys is read off
+   this table.
 3. **The saturated basin**: restarted 0.1 s after the kill, displaced by an error at the
    restart from 0 to 4; whether it recovers, from snapshot (caught up or anchored) and from
    scratch (``--figure PATH`` draws it).  The displacement is a jump of the position alone,
@@ -53,12 +55,15 @@ def _virtual(sc, back_s: float, mode: str, displace: float = 0.0, bridge: str | 
     return out
 
 
-GAP_POLICIES = (("snapshot", "catch_up"), ("snapshot", "anchor"), ("scratch", None))  # from, bridge
+# from, bridge; "outage": the controller kept running and only its commands were lost, what
+# a bridge across the gap aims at
+GAP_POLICIES = (("snapshot", "catch_up"), ("snapshot", "anchor"), ("scratch", None), ("outage", None))
 
 
 def virtual_gaps(sc) -> list[dict]:
     """Per gap: resumed from the snapshot and caught up across the gap, resumed and
-    re-anchored, and from scratch (``from`` names them: ``snapshot``, ``anchored``, ``scratch``)."""
+    re-anchored, from scratch, and the controller that never stopped, its commands lost
+    (``from`` names them: ``snapshot``, ``anchored``, ``scratch``, ``outage``)."""
     rows = []
     for gap in GAPS:
         for mode, bridge in GAP_POLICIES:
@@ -177,7 +182,8 @@ def run_restart_bench(scenario, rate: float = 1000.0, runs: int = 10, seconds: f
     sc = load(scenario, [f"duration_s={seconds:g}", f"controller.rate_hz={rate:g}"])
     print(f"smdob bench --restart: paper scenario, saturation on, controller-{AGENT} killed at {KILL_S:g} s")
     print("\nvirtual time, controller down for the gap (peak against the pre-fault maximum; from snapshot, a gap"
-          f" past the {CATCH_UP_S:g} s catch-up cap from the snapshot's tick is anchored):")  # fmt: skip
+          f" past the {CATCH_UP_S:g} s catch-up cap from the snapshot's tick is anchored; outage: the controller"
+          " kept running and only its commands were lost, what a bridge aims at):")  # fmt: skip
     for row in virtual_gaps(sc):
         back = row["back_in_band_s"]
         print(

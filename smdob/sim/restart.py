@@ -23,6 +23,9 @@ be measured, seeded and repeatable, apart from how long a process takes to start
   the auxiliary states on the new measurement (:meth:`controller.Protocol.bridge`) and
   steps one period; ``"scratch"`` starts new step objects with the ``measured``
   initialisation, as at t = 0; ``"none"`` injects no fault (the reference);
+  ``"outage"`` keeps the controller running while only its commands are lost (its step
+  objects on the true samples, its estimates reaching its neighbours, the plant's watchdog
+  as above): no restart, what a bridge across the gap aims at;
 - ``displace`` moves the follower by that much along every axis at the restart, an error
   it would have drifted into while down: the saturated basin's abscissa.
 
@@ -40,7 +43,7 @@ from controller import crossed, make_protocol
 
 from ..scenario import BRIDGE_STEPS, BRIDGES, CATCH_UP_S, Scenario, build_plant
 
-RESTART_FROM = ("snapshot", "scratch", "none")
+RESTART_FROM = ("snapshot", "scratch", "none", "outage")
 
 
 class _Row:
@@ -75,6 +78,8 @@ def simulate_restart(
     bridge = bridge or sc.stale.bridge
     if bridge not in BRIDGES:
         raise ValueError(f"bridge {bridge!r}: expected one of {', '.join(BRIDGES)}")
+    if restart_from == "outage" and displace:
+        raise ValueError("displace: a restart's, and an outage has none")
     if not 0 <= i < n or not 0 <= kill_s <= back_s:
         raise ValueError(f"agent {agent}, kill {kill_s} s, back {back_s} s: no such restart")
     graph, plant = sc.graph, build_plant(sc)
@@ -97,7 +102,7 @@ def simulate_restart(
         x, v = plant.x, plant.v
         x0, v0 = plant.leader_state()
         catch_up = False
-        if k == back_k:  # (a kill before the first snapshot restarts from scratch)
+        if k == back_k and restart_from != "outage":  # (a kill before the first snapshot restarts from scratch)
             resume = restart_from == "snapshot" and snap is not None
             catch_up = resume and bridge == "catch_up" and k - snap.k <= CATCH_UP_S * rate
             own = _restarted(sc, own, snap if resume else None, plant, pinned, displace, catch_up)
@@ -114,13 +119,15 @@ def simulate_restart(
         v_ff = w.copy() if sc.estimated else np.broadcast_to(v0, (n, sc.m))
         ex, evc = graph.disagreement(x, x0), graph.disagreement(v, v0)  # brackets of (7)/(29), (9)/(31)
         ew = graph.disagreement(v_ff, v0) if sc.estimated else None  # Cao-Ren's
-        for row in (own, rest) if not down else (rest,):
+        for row in (own, rest) if not down or restart_from == "outage" else (rest,):
             r = row.rows
             if row.lve is not None:
                 row.lve.step(ew[r])
-            vr[r] = row.proto.step(x[r], v[r], ex[r], evc[r], v_ff[r])
+            command_r = row.proto.step(x[r], v[r], ex[r], evc[r], v_ff[r])
+            if not down or row is rest:  # an outage's commands are lost
+                vr[r] = command_r
         if down and k - kill_k + 1 > hold:  # the last command, of tick kill_k - 1, too old
-            vr[i] = safe  # (until then vr[i] holds it: its row is not stepped)
+            vr[i] = safe  # (until then vr[i] holds it: its row's commands are not applied)
         elif k < kill_k and k % every == 0:  # the controller's snapshot after this step
             samples = tuple(np.array(a, dtype=float) for a in (x, v, x0, v0, w))
             snap = _Snapshot(own.proto.snapshot(), own.lve.snapshot() if own.lve else None, x[[i]].copy(),
