@@ -292,6 +292,20 @@ def test_the_restart_bench_gives_each_start_phase_its_own_length():
     assert said == "imports 0.500 (0.600), session 0.100 (0.300), first command 0.100 (0.100)", said
 
 
+def test_the_restart_bench_prints_its_virtual_tables_without_real_runs(capsys):
+    """``smdob bench --restart --runs 0`` at 100 Hz: the gap table with each policy, the
+    outage among them, and the basin with the three restarts (an outage has no restart to
+    displace the follower at)."""
+    from smdob.bench.restart import BASIN_POLICIES, DISPLACEMENTS, GAP_POLICIES, GAPS, run_restart_bench
+
+    assert run_restart_bench(PAPER, rate=100.0, runs=0, seconds=5.0) == 0
+    out = capsys.readouterr().out
+    assert out.count(" s from outage  : peak") == len(GAPS)
+    assert sum(out.count(f" s from {name:8s}: peak") for name in ("snapshot", "anchored", "scratch")) == 3 * len(GAPS)
+    assert out.count("  displaced ") == len(DISPLACEMENTS) * len(BASIN_POLICIES)
+    assert len(GAP_POLICIES) == len(BASIN_POLICIES) + 1 and "real processes" not in out
+
+
 def test_a_restarted_process_steps_down_every_thread_once():
     """A restarted controller starts ahead of the run's processes and steps down at its first
     command (``StartClock.started``).  Linux keeps a niceness per thread: the step must reach

@@ -58,6 +58,7 @@ def _virtual(sc, back_s: float, mode: str, displace: float = 0.0, bridge: str | 
 # from, bridge; "outage": the controller kept running and only its commands were lost, what
 # a bridge across the gap aims at
 GAP_POLICIES = (("snapshot", "catch_up"), ("snapshot", "anchor"), ("scratch", None), ("outage", None))
+BASIN_POLICIES = GAP_POLICIES[:3]  # the restarts: an outage has no restart to displace the follower at
 
 
 def virtual_gaps(sc) -> list[dict]:
@@ -83,7 +84,7 @@ def basin(sc) -> list[dict]:
     rows = [
         {"displace": float(d), "from": _name(mode, bridge), **_virtual(sc, BACK_S, mode, float(d), bridge)}
         for d in DISPLACEMENTS
-        for mode, bridge in GAP_POLICIES
+        for mode, bridge in BASIN_POLICIES
     ]
     for r in rows:
         r["reference"] = ref

@@ -22,8 +22,8 @@ for a standby) it loads the run's kernels before it waits (:func:`warm`).
 
 What it stands in for: a supervisor that keeps a warm process for a role, as a redundant
 controller does, not a computer that reboots.  A reboot has to exec, import and start, and
-a restart that does (the default, ``--restart-with exec``) takes 0.3-0.6 s here from exec to
-its first command, most of it the interpreter and numpy (docs/results.md, "Restarts").
+a restart that does (the default, ``--restart-with exec``) takes about 0.21 s here from exec
+to its first command, most of it the interpreter and numpy (docs/results.md, "Restarts").
 """
 
 from __future__ import annotations
