@@ -36,7 +36,10 @@ def _port_free(endpoint: str) -> bool:
     return True
 
 
-def test_the_session_asked_for_is_the_early_one(monkeypatch):
+@pytest.mark.parametrize("config", [False, True])
+def test_the_session_asked_for_is_the_early_one(monkeypatch, tmp_path, config):
+    """With a configuration file too: given as a path early and as the parser's string later,
+    it is the same session."""
     opened = []
     real_open = sessions.zenoh.open
 
@@ -46,8 +49,12 @@ def test_the_session_asked_for_is_the_early_one(monkeypatch):
 
     monkeypatch.setattr(sessions.zenoh, "open", counting_open)
     ep = _endpoint()
-    open_early([ep])
-    s = open_session([ep])
+    path = None
+    if config:
+        path = tmp_path / "zenoh.json5"
+        path.write_text('{ mode: "peer", scouting: { multicast: { enabled: false } } }')
+    open_early([ep], [], path)
+    s = open_session([ep], [], str(path) if path else None)
     try:
         assert opened == ["zenoh-open"]  # opened once, in the early thread, not again here
         assert not _port_free(ep)  # and it listens where it was told to
@@ -69,17 +76,31 @@ def test_another_session_asked_for_closes_the_early_one_first():
     assert _port_free(ep)
 
 
-def test_an_early_failure_is_reported_where_the_session_is_asked_for(tmp_path):
+def test_an_early_failure_is_reported_where_the_session_is_asked_for(tmp_path, monkeypatch):
+    tried = []
+    real_make_config = sessions.make_config
+
+    def counting_make_config(*args):
+        tried.append(threading.current_thread().name)
+        return real_make_config(*args)
+
+    monkeypatch.setattr(sessions, "make_config", counting_make_config)
     bad = tmp_path / "broken.json5"
     bad.write_text("{ not json5 ")
-    open_early([], [], str(bad))
+    open_early([], [], bad)
     with pytest.raises(ValueError, match="broken.json5"):
         open_session([], [], str(bad))
+    assert tried == ["zenoh-open", "MainThread"]  # tried early, then again where it is asked for
 
 
 def test_a_process_role_opens_early_from_its_arguments(monkeypatch):
+    import zenoh
+
+    import transport.session
+
     asked = []
-    monkeypatch.setattr(early, "open_early", lambda *a: asked.append(a))
+    monkeypatch.setattr(transport.session, "open_early", lambda *a: asked.append(a))
+    monkeypatch.setattr(zenoh, "init_log_from_env_or", lambda _filter: None)  # not this worker's logging
     early.start_session(["controller", "s.json", "--listen", "tcp/a:1", "--connect", "tcp/b:2", "--run", "r",
                          "--connect", "tcp/c:3", "--zenoh-config", "z.json5"])  # fmt: skip
     early.start_session(["recorder", "s.json"])
@@ -89,11 +110,18 @@ def test_a_process_role_opens_early_from_its_arguments(monkeypatch):
 
 
 def test_the_command_line_package_imports_nothing_heavy_until_used():
-    """What lets ``python -m smdob.cli`` start the session before numpy is imported."""
+    """What lets ``python -m smdob.cli`` start the session before numpy is imported: the
+    package and its early module import neither numpy nor (for a command that is not a
+    process) zenoh; a name of the command line imports it on first use, and a name it
+    does not lend is refused without importing anything."""
     code = (
-        "import sys, smdob.cli; assert 'numpy' not in sys.modules and 'smdob.cli.entry' not in sys.modules; "
-        "from smdob.cli import demo_rate, main; assert 'numpy' in sys.modules; "
-        "import smdob.cli as c\ntry:\n c.no_such_name\nexcept AttributeError as e:\n print(e)"
+        "import sys, smdob.cli, smdob.cli.early\n"
+        "smdob.cli.early.start_session(['sim', 'x.toml'])\n"
+        "assert not {'numpy', 'zenoh', 'smdob.cli.entry'} & set(sys.modules), sys.modules.keys()\n"
+        "try:\n smdob.cli.no_such_name\nexcept AttributeError as e:\n print(e)\n"
+        "assert 'numpy' not in sys.modules\n"
+        "from smdob.cli import demo_rate, main\n"
+        "assert 'numpy' in sys.modules and callable(demo_rate) and 'demo_rate' in dir(smdob.cli)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr

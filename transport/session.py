@@ -8,13 +8,9 @@ from __future__ import annotations
 
 import atexit
 import json
-import random
-import socket
 import threading
 
 import zenoh
-
-_PICK = random.SystemRandom()  # which free port: not part of any result
 
 
 def _ephemeral_low(path: str = "/proc/sys/net/ipv4/ip_local_port_range") -> int:
@@ -31,9 +27,13 @@ def free_port() -> int:
     range: a port the OS picks (``bind(0)``) is also one it may give to the next outgoing
     connection, and with a run's processes connecting to each other one did, between this
     pick and the listener's bind ("Address already in use")."""
+    import random  # the launcher's: a node needs neither (3 ms of its imports, under -X importtime)
+    import socket
+
+    pick = random.SystemRandom()  # which free port: not part of any result
     low = _ephemeral_low()
     for _ in range(200 if low > 11000 else 0):
-        port = _PICK.randrange(10000, low)
+        port = pick.randrange(10000, low)
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
             try:
                 s.bind(("127.0.0.1", port))
@@ -96,14 +96,22 @@ def _endpoints(conf: zenoh.Config, key: str) -> list[str]:
 # opens in its own threads, without the GIL, while the interpreter imports numpy and the
 # rest; the session the process then asks for is that one.  Measured with a restarted
 # controller's imports on an idle host: its session took 13 ms opened after them and
-# nothing opened beside them (the imports 0.12-0.19 s either way).
+# nothing opened beside them (the imports 0.12-0.19 s either way); in the restart bench the
+# session phase went from 22 to 5-6 ms (median).
 _early: dict = {}
+EXIT_WAIT_S = 1.0  # at exit, how long an open still under way is waited for (then left)
+
+
+def _key(listen, connect, config_file) -> tuple:
+    return tuple(map(str, listen)), tuple(map(str, connect)), str(config_file) if config_file else None
 
 
 def open_early(listen=(), connect=(), config_file=None) -> None:
-    """Start opening the session that :func:`open_session` with the same arguments returns.
-    It opens in a thread; a failure is left for that call to meet again (and report)."""
-    key, box = (tuple(listen), tuple(connect), config_file), {}
+    """Start opening the session that :func:`open_session` with the same arguments returns
+    (any early one before it closed).  It opens in a thread; a failure is left for that
+    call to meet again (and report)."""
+    _claim(None)
+    box: dict = {}
 
     def opening():
         try:
@@ -113,16 +121,17 @@ def open_early(listen=(), connect=(), config_file=None) -> None:
 
     thread = threading.Thread(target=opening, name="zenoh-open", daemon=True)
     thread.start()
-    _early[key] = (thread, box)
+    _early[_key(listen, connect, config_file)] = (thread, box)
 
 
-def _claim(key) -> zenoh.Session | None:
+def _claim(key, wait_s: float | None = None) -> zenoh.Session | None:
     """The early session for ``key``, once open; any other early one closed (it may
-    hold the endpoints the new one listens on)."""
+    hold the endpoints the new one listens on).  ``wait_s``: at most this long for an
+    open under way (an open that outlasts it is left to its daemon thread)."""
     found = None
     for other in list(_early):
         thread, box = _early.pop(other)
-        thread.join()
+        thread.join(wait_s)
         session = box.get("session")
         if other == key:
             found = session
@@ -131,11 +140,13 @@ def _claim(key) -> zenoh.Session | None:
     return found
 
 
-atexit.register(_claim, None)  # a process that never asked for its early session closes it
+# a process that never asked for its early session (a bad scenario: status 2) closes it,
+# and does not hang on an open that a configuration lets block (a client with no router)
+atexit.register(_claim, None, EXIT_WAIT_S)
 
 
 def open_session(listen=(), connect=(), config_file=None) -> zenoh.Session:
-    early = _claim((tuple(listen), tuple(connect), config_file)) if _early else None
+    early = _claim(_key(listen, connect, config_file)) if _early else None
     return early if early is not None else zenoh.open(make_config(listen, connect, config_file))
 
 

@@ -13,6 +13,11 @@ from __future__ import annotations
 
 import importlib
 
+# what smdob.cli.entry lends this package on first use; anything else (a submodule asked for
+# by "from smdob.cli import early", a dunder a tool probes) is not looked for there, so that
+# it imports nothing heavy
+LENT = ("PAPER", "RING", "CPU_NEEDED", "USABLE_SHARE", "DEMO_RATES", "demo_rate")
+
 
 def main(argv: list[str] | None = None) -> int:
     from .entry import main as run
@@ -20,9 +25,11 @@ def main(argv: list[str] | None = None) -> int:
     return run(argv)
 
 
-def __getattr__(name: str):  # the rest of the command line's names (demo_rate, PAPER, ...), on first use
-    entry = importlib.import_module(f"{__name__}.entry")  # not "from . import": that asks this hook again
-    try:
-        return getattr(entry, name)
-    except AttributeError:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+def __getattr__(name: str):
+    if name not in LENT:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.entry"), name)  # not "from . import": that asks this hook
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *LENT})
