@@ -40,14 +40,16 @@ NEEDS = (
 )
 
 
-def test_a_node_process_starts_without_site_and_imports_what_a_node_needs(tmp_path):
-    """``python -S`` (no site: its editable-install hook and .pth files cost a restarted
-    controller 30 ms here) on the launcher's paths: numpy, zenoh, msgpack and the project's
-    packages import, and ``site`` was never run."""
-    log = tmp_path / "child.log"
-    proc = spawn_logged([sys.executable, "-c", NEEDS], log)
-    assert proc.wait(timeout=60) == 0, log.read_text()
-    assert log.read_text().split()[-2:] == ["1", "False"]
+def test_a_node_process_starts_without_site_and_imports_what_a_node_needs(tmp_path, monkeypatch):
+    """``python -S`` (no site: 15 ms of a restarted controller's start here) on the
+    launcher's paths: numpy, zenoh, msgpack and the project's packages import, and ``site``
+    was never run; ``SMDOB_NODE_SITE=1`` runs it after all."""
+    for value, flags in (("", ["1", "False"]), ("1", ["0", "True"])):
+        monkeypatch.setenv("SMDOB_NODE_SITE", value)
+        log = tmp_path / f"child{value}.log"
+        proc = spawn_logged([sys.executable, "-c", NEEDS], log)
+        assert proc.wait(timeout=60) == 0, log.read_text()
+        assert log.read_text().split()[-2:] == flags
 
 
 def test_a_command_that_is_not_python_runs_as_given(tmp_path, monkeypatch):
@@ -58,9 +60,14 @@ def test_a_command_that_is_not_python_runs_as_given(tmp_path, monkeypatch):
     assert log.read_text().strip() == "[]"
 
 
-def test_the_node_path_puts_the_project_first():
+def test_the_node_path_keeps_the_launchers_order_and_has_the_project(monkeypatch):
+    """The standard library stays ahead of the site-packages (nothing installed shadows it),
+    the user's PYTHONPATH ahead of both, and the project's folder is on it once."""
     import smdob
 
-    path = node_path().split(os.pathsep)
-    assert path[0] == str(pathlib.Path(smdob.__file__).resolve().parents[1])
-    assert path.count(path[0]) == 1 and all(path)
+    root = str(pathlib.Path(smdob.__file__).resolve().parents[1])
+    have = [p for p in sys.path if p and p != root]
+    monkeypatch.setattr(sys, "path", ["", *have])
+    assert node_path().split(os.pathsep) == [*have, root]
+    monkeypatch.setattr(sys, "path", [root, *have])
+    assert node_path().split(os.pathsep) == [root, *have]

@@ -51,13 +51,16 @@ NODE_ENV = {"OPENBLAS_NUM_THREADS": "1"}
 
 def node_path() -> str:
     """``PYTHONPATH`` of a node process, which starts without ``site`` (``python -S``):
-    the launcher's own ``sys.path`` (its site-packages and what their ``.pth`` files
-    added), after the directory that holds the project's packages (an editable install
-    finds them by a hook that ``site`` installs).  ``site`` took 38 ms of a restarted
-    controller's start here: 17 ms setuptools' editable-install hook (pathlib,
-    importlib.resources) and 13 ms a ``.pth`` file's certifi; a node needs neither."""
+    the launcher's own ``sys.path`` in its order (the user's ``PYTHONPATH``, the standard
+    library, then the site-packages and what their ``.pth`` files added), and the folder that
+    holds the project's packages if it is not on it (an editable install finds them by a hook
+    that ``site`` installs).  ``site`` is 38 ms of a restarted controller's imports under
+    ``python -X importtime`` here (setuptools' editable-install hook 17 ms, a ``.pth`` file's
+    certifi 13 ms), which a node needs neither of; measured whole, idle, the start to the
+    step objects ready took 0.204 against 0.219 s (docs/results.md, "Tenth pass")."""
     root = str(pathlib.Path(__file__).resolve().parents[2])  # above smdob/, beside controller/ and the rest
-    return os.pathsep.join([root, *(p for p in sys.path if p and p != root)])
+    path = [p for p in sys.path if p]
+    return os.pathsep.join([*path, root] if root not in path else path)
 
 
 def _die_with_parent():  # Linux: a child gets SIGTERM when the launcher dies
@@ -74,8 +77,10 @@ def spawn_logged(
     ``log_path``, unbuffered and without colour codes, with one BLAS thread
     (:data:`NODE_ENV`), that gets SIGTERM if we die (``env``: more environment variables;
     ``nice``: added to its niceness; ``stdin``: ``subprocess.PIPE`` for a standby's order).
-    A Python ``argv`` (``sys.executable ...``) runs without ``site``, on :func:`node_path`."""
-    if argv and argv[0] == sys.executable:
+    A Python ``argv`` (``sys.executable ...``) runs without ``site``, on :func:`node_path`;
+    ``SMDOB_NODE_SITE=1`` runs it with ``site``, for what only that sets up (code in ``.pth``
+    files, ``sitecustomize``: coverage of subprocesses, a debugger's or a tracer's hooks)."""
+    if argv and argv[0] == sys.executable and os.environ.get("SMDOB_NODE_SITE") != "1":
         argv, env = [argv[0], "-S", *argv[1:]], {"PYTHONPATH": node_path(), **(env or {})}
 
     def prepare():
