@@ -128,18 +128,25 @@ def test_without_a_fault_the_restart_simulator_is_the_in_process_run():
 def test_an_outage_loses_only_the_commands():
     """restart_from="outage": the controller kept running and only its commands were lost.
     Empty, it is the run without a fault, to the bit; while it lasts the plant holds the last
-    command and then applies the safe one, as for a kill; after it the commands are a
-    running controller's, not those of one resumed from its snapshot."""
+    command and then applies the safe one, as for a kill, so follower 2 moves as it does
+    under a kill; nothing is restored after it (no snapshot matters), and the commands that
+    resume are a running controller's, not those of one resumed from its snapshot."""
     sc = load(PAPER, ["duration_s=2", "controller.rate_hz=200", "plant.safe_command=0.25"])
     none = simulate_restart(sc, 2, 1.0, 1.0, "none")
     empty = simulate_restart(sc, 2, 1.0, 1.0, "outage")
     np.testing.assert_array_equal(empty["error"], none["error"])
-    c = simulate_restart(sc, 2, 1.0, 1.5, "outage")["command"][:, 0]
-    resumed = simulate_restart(sc, 2, 1.0, 1.5, "snapshot")["command"][:, 0]
+    out = simulate_restart(sc, 2, 1.0, 1.5, "outage")
+    resumed = simulate_restart(sc, 2, 1.0, 1.5, "snapshot")
+    c = out["command"][:, 0]
     np.testing.assert_array_equal(c[200:210], c[199])
     np.testing.assert_array_equal(c[210:300], 0.25)
-    np.testing.assert_array_equal(c[:300], resumed[:300])  # the same plant until the commands resume
-    assert c[300] != resumed[300]
+    np.testing.assert_array_equal(c[:300], resumed["command"][:300, 0])  # follower 2's commands,
+    np.testing.assert_array_equal(out["error"][:301], resumed["error"][:301])  # so its motion, alike
+    assert c[300] != resumed["command"][300, 0]
+    other = simulate_restart(sc, 2, 1.0, 1.5, "outage", snapshot_every_s=0.37)
+    np.testing.assert_array_equal(other["error"], out["error"])
+    assert not np.array_equal(simulate_restart(sc, 2, 1.0, 1.5, "snapshot", snapshot_every_s=0.37)["error"],
+                              resumed["error"])  # fmt: skip
     with pytest.raises(ValueError, match="displace"):
         simulate_restart(sc, 2, 1.0, 1.5, "outage", displace=1.0)
 
