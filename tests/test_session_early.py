@@ -61,7 +61,7 @@ def test_the_session_asked_for_is_the_early_one(monkeypatch, tmp_path, config):
         s.declare_publisher("smdob/test/early").put(b"x")
     finally:
         s.close()
-    assert sessions._early == {}
+    assert sessions._pending is None
 
 
 def test_another_session_asked_for_closes_the_early_one_first():

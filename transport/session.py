@@ -98,7 +98,7 @@ def _endpoints(conf: zenoh.Config, key: str) -> list[str]:
 # controller's imports on an idle host: its session took 13 ms opened after them and
 # nothing opened beside them (the imports 0.12-0.19 s either way); in the restart bench the
 # session phase went from 22 to 5-6 ms (median).
-_early: dict = {}
+_pending: tuple | None = None  # (key, thread, box) of the session open_early started
 EXIT_WAIT_S = 1.0  # at exit, how long an open still under way is waited for (then left)
 
 
@@ -110,6 +110,7 @@ def open_early(listen=(), connect=(), config_file=None) -> None:
     """Start opening the session that :func:`open_session` with the same arguments returns
     (any early one before it closed).  It opens in a thread; a failure is left for that
     call to meet again (and report)."""
+    global _pending
     _claim(None)
     box: dict = {}
 
@@ -121,23 +122,24 @@ def open_early(listen=(), connect=(), config_file=None) -> None:
 
     thread = threading.Thread(target=opening, name="zenoh-open", daemon=True)
     thread.start()
-    _early[_key(listen, connect, config_file)] = (thread, box)
+    _pending = (_key(listen, connect, config_file), thread, box)
 
 
 def _claim(key, wait_s: float | None = None) -> zenoh.Session | None:
-    """The early session for ``key``, once open; any other early one closed (it may
-    hold the endpoints the new one listens on).  ``wait_s``: at most this long for an
+    """The early session if it is the one for ``key``, once open; closed if it is not (it
+    may hold the endpoints the new one listens on).  ``wait_s``: at most this long for an
     open under way (an open that outlasts it is left to its daemon thread)."""
-    found = None
-    for other in list(_early):
-        thread, box = _early.pop(other)
-        thread.join(wait_s)
-        session = box.get("session")
-        if other == key:
-            found = session
-        elif session is not None:
-            session.close()
-    return found
+    global _pending
+    if _pending is None:
+        return None
+    (early, thread, box), _pending = _pending, None
+    thread.join(wait_s)
+    session = box.get("session")
+    if early == key:
+        return session
+    if session is not None:
+        session.close()
+    return None
 
 
 # a process that never asked for its early session (a bad scenario: status 2) closes it,
@@ -146,7 +148,7 @@ atexit.register(_claim, None, EXIT_WAIT_S)
 
 
 def open_session(listen=(), connect=(), config_file=None) -> zenoh.Session:
-    early = _claim(_key(listen, connect, config_file)) if _early else None
+    early = _claim(_key(listen, connect, config_file))
     return early if early is not None else zenoh.open(make_config(listen, connect, config_file))
 
 
