@@ -20,11 +20,14 @@ It knows the graph and the key layout, nothing of scenario files or processes' c
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from transport import keys
-from transport.impairment import Channel
+
+if TYPE_CHECKING:  # imported where a run has [network] (3 ms of every process's start otherwise)
+    from transport.impairment import Channel
 
 RUN = "sim"  # the run id of the virtual paths (its keys are never on a network)
 
@@ -83,6 +86,8 @@ def edge_names(graph, estimated: bool) -> list[str]:
 def make_channels(all_links: list[Link], network) -> dict[str, Channel]:
     """One seeded channel per link: ``network.model(channel, edge)`` (its edge's override,
     else its channel's), seeds spawned from ``network.seed`` in link order."""
+    from transport.impairment import Channel
+
     seeds = np.random.SeedSequence(network.seed).spawn(len(all_links))
     return {lk.name: Channel(lk.name, network.model(lk.channel, lk.edge), seed) for lk, seed in zip(all_links, seeds)}
 

@@ -219,6 +219,17 @@ def test_a_snapshot_of_another_run_follower_or_scenario_is_refused_in_one_line(t
     assert load_controller_snapshot(path, run, agents, digest or mine)["tick"] == 10
 
 
+def test_the_scenario_digest_is_sha256_of_its_sorted_compact_table():
+    """The digest a snapshot carries, as ``hashlib`` computes it: the interpreter's own sha256
+    that ``scenario_digest`` takes (without OpenSSL) gives what snapshots written before got."""
+    import hashlib
+
+    raw = {"name": "p", "graph": {"pinning": [0.3, 0.0]}, "duration_s": 2}
+    text = b'{"duration_s":2,"graph":{"pinning":[0.3,0.0]},"name":"p"}'
+    assert scenario_digest(raw) == hashlib.sha256(text).hexdigest()[:16]
+    assert scenario_digest(load(PAPER, []).raw) != scenario_digest(load(PAPER, ["duration_s=2"]).raw)
+
+
 @pytest.mark.parametrize("data", [b"", b"\x00garbage", b"\x81\xa6format\xa3abc"])
 def test_something_else_is_not_a_controller_snapshot(tmp_path, data):
     path = tmp_path / "snap.bin"

@@ -52,6 +52,34 @@ def test_a_node_process_starts_without_site_and_imports_what_a_node_needs(tmp_pa
         assert log.read_text().split()[-2:] == flags
 
 
+LEAN = (
+    "import sys\n"
+    "from smdob.cli.args import parse\n"
+    "from smdob.nodes.controller import run_controllers\n"
+    "from smdob.nodes.snapshots import scenario_digest\n"
+    "from smdob.scenario import load\n"
+    "args = parse(['controller', {paper!r}, '--agent', '2'])\n"
+    "digest = scenario_digest(load(args.scenario, args.overrides).raw)\n"
+    "print(sorted({{'shutil', '_hashlib', 'hashlib', 'transport.impairment'}} & set(sys.modules)))\n"
+    "load({paper!r}, ['network.default.loss=0.1'])\n"
+    "print('transport.impairment' in sys.modules)\n"
+)
+
+
+def test_a_controller_process_leaves_out_what_only_other_runs_need(tmp_path):
+    """An exec'd restarted controller's start (``smdob bench --restart``) reads its command line,
+    loads its scenario and checks its snapshot's digest without the modules that cost it
+    most for nothing: ``shutil`` (with bz2 and lzma) for argparse's terminal width, OpenSSL
+    (``_hashlib``) for the digest, and the channel models of a scenario without
+    ``[network]``, which a scenario with one still gets."""
+    root = pathlib.Path(__file__).resolve().parents[1] / "scenarios"
+    code = LEAN.format(paper=str(root / "paper.toml"))
+    log = tmp_path / "child.log"
+    proc = spawn_logged([sys.executable, "-c", code], log, {"SMDOB_KERNELS": "interpreted"})  # as exec'd
+    assert proc.wait(timeout=60) == 0, log.read_text()
+    assert log.read_text().split("\n")[-3:-1] == ["[]", "True"]
+
+
 def test_a_command_that_is_not_python_runs_as_given(tmp_path, monkeypatch):
     monkeypatch.delenv("PYTHONPATH", raising=False)
     log = tmp_path / "child.log"

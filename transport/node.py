@@ -20,7 +20,6 @@ import numpy as np
 import zenoh
 
 from . import keys
-from .impairment import log_table
 from .inbox import Inbox
 from .messages import Message, encode
 from .session import open_session
@@ -209,6 +208,8 @@ class Node:
                     "injected": dict(self.inbox.injected),
                     "links": {ch.name: ch.realised() for ch in channels},
                 }
+                from .impairment import log_table  # only a run with [network] has delay lines
+
                 np.savez_compressed(str(path).removesuffix(".json") + "-network.npz", **log_table(channels))
             with open(path, "w", encoding="utf-8") as fh:
                 json.dump(report, fh, indent=2)

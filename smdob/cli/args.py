@@ -15,18 +15,32 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"smdob: {message}\n")
 
 
+class _NodeHelp(argparse.HelpFormatter):
+    """A node process's help at a fixed 100 columns: argparse's own formatter asks ``shutil``
+    for the terminal's width, and its import (with bz2, lzma and zlib) was 2-3 ms of a
+    restarted controller's start.  Each ``add_argument`` builds one, to check the option."""
+
+    def __init__(self, prog):
+        super().__init__(prog, width=100)
+
+
 def parser(processes_only: bool = False) -> argparse.ArgumentParser:
     """Every command's parser; with ``processes_only``, the run's processes' commands only
     (``plant``, ``controller``, ``recorder``): a node process's start does without the rest,
     11 ms to build and the sweep options' import besides."""
-    p = _Parser(prog="smdob", description="Multi-agent tracking with sliding-mode disturbance observers")
+    help_class = _NodeHelp if processes_only else argparse.HelpFormatter
+    p = _Parser(
+        prog="smdob",
+        description="Multi-agent tracking with sliding-mode disturbance observers",
+        formatter_class=help_class,
+    )
     sub = p.add_subparsers(dest="command", required=True)
     if not processes_only:
         _add_sim(sub)
         _add_run(sub)
         _add_sweep(sub)
         _add_scenario(sub)
-    _add_processes(sub)
+    _add_processes(sub, help_class)
     if not processes_only:
         _add_bench(sub)
     return p
@@ -237,13 +251,13 @@ def _add_scenario(sub) -> None:
     ex.add_argument("--out", type=pathlib.Path, help="output file (default: stdout)")
 
 
-def _add_processes(sub) -> None:
+def _add_processes(sub, help_class) -> None:
     for role, text in (
         ("plant", "the plant simulator process"),
         ("controller", "a follower's controller process"),
         ("recorder", "the recorder process"),
     ):
-        q = sub.add_parser(role, help=text)
+        q = sub.add_parser(role, help=text, formatter_class=help_class)
         q.add_argument("scenario")
         q.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
         q.add_argument("--run", default="local", help="run id: the keys are smdob/<run>/... (default: local)")

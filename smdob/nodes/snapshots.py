@@ -13,7 +13,6 @@ text) it was taken from; :func:`load_controller_snapshot` refuses any other in o
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import pathlib
@@ -83,11 +82,20 @@ class SnapshotWriter:
         self._thread.join()
 
 
+try:  # the interpreter's own sha256, as random takes its sha512: hashlib loads OpenSSL on import,
+    from _sha256 import sha256  # 2.5 ms of a restarted controller's start (python -X importtime)
+except ImportError:  # pragma: no cover - Python 3.12 names it _sha2; any other build: hashlib's
+    try:
+        from _sha2 import sha256
+    except ImportError:
+        from hashlib import sha256
+
+
 def scenario_digest(raw: dict) -> str:
     """A short digest of a scenario's text (its ``raw`` table, keys sorted): two processes
     run the same scenario exactly when their digests agree."""
     text = json.dumps(raw, sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+    return sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
 def _encode(obj):

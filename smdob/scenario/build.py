@@ -27,7 +27,6 @@ from ..wiring import edge_names
 from .draws import expand_draws
 from .fields import ScenarioError, choice, initial_state, number, string, table
 from .graphs import Edges, graph_arrays
-from .network import network_part
 from .parts import (
     BRIDGES,
     CATCH_UPS,
@@ -122,11 +121,11 @@ def build(raw: dict) -> Scenario:
         )
     metrics = _metrics(table("metrics", raw.get("metrics", {}), SCHEMA["metrics"]), duration)
     estimated = leader_velocity.mode == "estimated"
-    network = (
-        network_part(table("network", raw["network"], SCHEMA["network"]), edge_names(graph, estimated))
-        if "network" in raw
-        else None
-    )
+    network = None
+    if "network" in raw:  # the channel models' module (3 ms of a node's start) only for [network]
+        from .network import network_part
+
+        network = network_part(table("network", raw["network"], SCHEMA["network"]), edge_names(graph, estimated))
     return Scenario(
         raw=raw,
         name=name,

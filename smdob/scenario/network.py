@@ -4,7 +4,7 @@ overrides of those (``[network.edge."neighbour:2->1"]``), each a
 
 from __future__ import annotations
 
-from transport.impairment import ChannelModel, GilbertElliott
+from transport.impairment import ChannelModel, GilbertElliott  # the build imports this module only for [network]
 
 from .fields import ScenarioError, number
 from .parts import CHANNELS, NetworkPart

@@ -7,11 +7,14 @@ the controller table's defaults below are read off it, so they cannot drift apar
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from controller import Graph, LeaderVelocityEstimator, LeaderVelocityParams, ProtocolParams
-from transport.impairment import ChannelModel
+
+if TYPE_CHECKING:  # built by .network, for a scenario with [network] only
+    from transport.impairment import ChannelModel
 
 STALE_POLICIES = ("drop", "hold")
 CLOCKS = ("measurement", "timer")  # controller.clock: what a real-time controller steps by
