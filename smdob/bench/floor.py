@@ -267,7 +267,7 @@ def tick_loop(loop, ticks: int, subs, pubs, spec, every: int, role: str, stop) -
     return got, worked, worked * len(each_tick) + batches * len(each_batch)
 
 
-def _die_with_parent():  # Linux: a child gets SIGTERM when the parent dies (launcher.spawn_logged's twin:
+def _die_with_parent():  # Linux: a child gets SIGTERM when the parent dies (as smdob.nodes.spawn sets it;
     # the floor's module imports nothing above transport, so that its children stay light)
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG

@@ -10,14 +10,12 @@ is still turned into outputs.
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import pathlib
 import secrets
 import signal
 import subprocess
-import sys
 import time
 
 from transport.security import generate
@@ -28,6 +26,7 @@ from . import bytecode
 from .outside import join_info, monitor_view
 from .plan import command_line, plan
 from .progress import RunProgress
+from .spawn import spawn_logged
 from .standbys import Standbys
 
 STOP_GRACE_S = 1.5
@@ -40,62 +39,6 @@ STOP_GRACE_S = 1.5
 # started beside a run at the default priority goes ahead of the run's processes (none needs
 # privileges; a negative one would).
 RUN_NICE = 19
-# numpy's OpenBLAS starts a pool of threads at import, one per core, that a node process
-# never uses (no BLAS call on any node's path): with one thread, a controller's imports took
-# 0.30 against 0.44 s of CPU (medians, alternating; docs/results.md, "Eighth pass"), which a
-# run's start on a full host pays once per process.  An exec'd restart's first command it
-# moves by less than this host's noise (0.355 against 0.360 s, medians of 6).  A value in the
-# environment wins.
-NODE_ENV = {"OPENBLAS_NUM_THREADS": "1"}
-
-
-def node_path() -> str:
-    """``PYTHONPATH`` of a node process, which starts without ``site`` (``python -S``):
-    the launcher's own ``sys.path`` in its order (the user's ``PYTHONPATH``, the standard
-    library, then the site-packages and what their ``.pth`` files added), and the folder that
-    holds the project's packages if it is not on it (an editable install finds them by a hook
-    that ``site`` installs).  ``site`` is 38 ms of a restarted controller's imports under
-    ``python -X importtime`` here (setuptools' editable-install hook 17 ms, a ``.pth`` file's
-    certifi 13 ms), which a node needs neither of; measured whole, idle, the start to the
-    step objects ready took 0.204 against 0.219 s (docs/results.md, "Tenth pass")."""
-    root = str(pathlib.Path(__file__).resolve().parents[2])  # above smdob/, beside controller/ and the rest
-    path = [p for p in sys.path if p]
-    return os.pathsep.join([*path, root] if root not in path else path)
-
-
-def _die_with_parent():  # Linux: a child gets SIGTERM when the launcher dies
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-
-
-def spawn_logged(
-    argv: list[str], log_path, env: dict | None = None, nice: int = 0, stdin=subprocess.DEVNULL
-) -> subprocess.Popen:
-    """A fresh interpreter (never a fork: zenoh sessions are not fork-safe) writing to
-    ``log_path``, unbuffered and without colour codes, with one BLAS thread
-    (:data:`NODE_ENV`), that gets SIGTERM if we die (``env``: more environment variables;
-    ``nice``: added to its niceness; ``stdin``: ``subprocess.PIPE`` for a standby's order).
-    A Python ``argv`` (``sys.executable ...``) runs without ``site``, on :func:`node_path`;
-    ``SMDOB_NODE_SITE=1`` runs it with ``site``, for what only that sets up (code in ``.pth``
-    files, ``sitecustomize``: coverage of subprocesses, a debugger's or a tracer's hooks)."""
-    if argv and argv[0] == sys.executable and os.environ.get("SMDOB_NODE_SITE") != "1":
-        argv, env = [argv[0], "-S", *argv[1:]], {"PYTHONPATH": node_path(), **(env or {})}
-
-    def prepare():
-        _die_with_parent()
-        if nice:
-            try:
-                os.nice(nice)
-            except OSError:  # a host that refuses it: the process runs at the launcher's priority
-                pass
-
-    with open(log_path, "w") as log:
-        return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=stdin,
-                                preexec_fn=prepare,
-                                env={**NODE_ENV, **os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1", **(env or {})},
-                                )  # fmt: skip
 
 
 def launch(

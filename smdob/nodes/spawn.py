@@ -1,0 +1,115 @@
+"""Starting a node process, and what the node does first: both sides of the launcher's spawn.
+
+The launcher (:func:`spawn_logged`) starts each process of a run as a fresh interpreter that
+gets SIGTERM when the launcher dies and runs at a niceness the launcher chooses.  Setting
+both between ``fork`` and ``exec`` (a ``preexec_fn``) makes ``subprocess`` fork the whole
+launcher, 100 MB resident during a run, instead of ``vfork``: 2.3 against 0.2 ms a spawn
+here, which a restarted controller's follower waits through on its safe command.  So a node
+started as ``python -m smdob.cli ...`` (the launcher's command line for every process of the
+run) is told both in its environment, and sets them itself before anything else
+(:func:`adopt_launcher`, the first thing ``smdob.cli``'s ``__main__`` does, before its zenoh
+session's threads start, so that they inherit the niceness).  Any other command keeps the
+``preexec_fn``.
+
+This module imports nothing heavy at its top: a node imports it for :func:`adopt_launcher`
+before it imports numpy.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import signal
+import sys
+
+# numpy's OpenBLAS starts a pool of threads at import, one per core, that a node process
+# never uses (no BLAS call on any node's path): with one thread, a controller's imports took
+# 0.30 against 0.44 s of CPU (medians, alternating; docs/results.md, "Eighth pass"), which a
+# run's start on a full host pays once per process.  An exec'd restart's first command it
+# moves by less than this host's noise (0.355 against 0.360 s, medians of 6).  A value in the
+# environment wins.
+NODE_ENV = {"OPENBLAS_NUM_THREADS": "1"}
+PARENT_ENV, NICE_ENV = "SMDOB_LAUNCHER_PID", "SMDOB_NICE"  # what a node adopts (adopt_launcher)
+NODE_COMMAND = ["-m", "smdob.cli"]  # the launcher's command line of a node: it adopts them itself
+PR_SET_PDEATHSIG = 1
+
+
+def node_path() -> str:
+    """``PYTHONPATH`` of a node process, which starts without ``site`` (``python -S``):
+    the launcher's own ``sys.path`` in its order (the user's ``PYTHONPATH``, the standard
+    library, then the site-packages and what their ``.pth`` files added), and the folder that
+    holds the project's packages if it is not on it (an editable install finds them by a hook
+    that ``site`` installs).  ``site`` is 38 ms of a restarted controller's imports under
+    ``python -X importtime`` here (setuptools' editable-install hook 17 ms, a ``.pth`` file's
+    certifi 13 ms), which a node needs neither of; measured whole, idle, the start to the
+    step objects ready took 0.204 against 0.219 s (docs/results.md, "Tenth pass")."""
+    root = str(pathlib.Path(__file__).resolve().parents[2])  # above smdob/, beside controller/ and the rest
+    path = [p for p in sys.path if p]
+    return os.pathsep.join([*path, root] if root not in path else path)
+
+
+def _die_with_parent() -> None:  # Linux: SIGTERM when the process that started this one dies
+    import ctypes  # (numpy imports it anyway)
+
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):  # not Linux: the launcher's own stop still reaches it
+        pass
+
+
+def _renice(by: int) -> None:
+    try:
+        os.nice(by)
+    except OSError:  # a host that refuses it: the process runs at the launcher's priority
+        pass
+
+
+def adopt_launcher() -> None:
+    """A node's first act, when the launcher started it (:data:`PARENT_ENV` set): the
+    niceness it was given, and SIGTERM when the launcher dies.  A launcher that died before
+    that (the process is no longer its child) is answered at once: SIGTERM, as it would
+    have come."""
+    parent, nice = os.environ.pop(PARENT_ENV, None), os.environ.pop(NICE_ENV, None)
+    if nice:
+        _renice(int(nice))
+    if parent:
+        _die_with_parent()
+        if os.getppid() != int(parent):
+            os.kill(os.getpid(), signal.SIGTERM)
+
+
+def spawn_logged(argv: list[str], log_path, env: dict | None = None, nice: int = 0, stdin=None):
+    """A fresh interpreter (never a fork: zenoh sessions are not fork-safe) writing to
+    ``log_path``, unbuffered and without colour codes, with one BLAS thread
+    (:data:`NODE_ENV`), that gets SIGTERM if we die (``env``: more environment variables;
+    ``nice``: added to its niceness; ``stdin``: ``subprocess.PIPE`` for a standby's order,
+    else nothing).  A Python ``argv`` (``sys.executable ...``) runs without ``site``, on
+    :func:`node_path`; ``SMDOB_NODE_SITE=1`` runs it with ``site``, for what only that sets up
+    (code in ``.pth`` files, ``sitecustomize``: coverage of subprocesses, a debugger's or a
+    tracer's hooks).  A node's command line (:data:`NODE_COMMAND`) adopts the death signal
+    and the niceness itself (:func:`adopt_launcher`); any other gets them before its exec."""
+    import subprocess
+
+    python = bool(argv) and argv[0] == sys.executable
+    node = python and argv[1:3] == NODE_COMMAND
+    extra = dict(env or {})
+    if python and os.environ.get("SMDOB_NODE_SITE") != "1":
+        argv, extra = [argv[0], "-S", *argv[1:]], {"PYTHONPATH": node_path(), **extra}
+    if node:
+        extra.update({PARENT_ENV: str(os.getpid()), NICE_ENV: str(nice)})
+    env = {**NODE_ENV, **os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1", **extra}
+
+    def prepare():
+        _die_with_parent()
+        if nice:
+            _renice(nice)
+
+    with open(log_path, "w") as log:
+        return subprocess.Popen(
+            argv,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL if stdin is None else stdin,
+            preexec_fn=None if node else prepare,
+            env=env,
+        )
