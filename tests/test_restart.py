@@ -22,7 +22,7 @@ from smdob.nodes.snapshots import (
     scenario_digest,
 )
 from smdob.scenario import load
-from smdob.sim.restart import recovery, simulate_restart
+from smdob.sim.restart import recovery, recovery_of, simulate_restart
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
@@ -164,6 +164,33 @@ def test_a_caught_up_restart_recovers_as_a_controller_that_never_stopped():
     assert abs(caught["back_in_band_s"] - aim["back_in_band_s"]) <= 0.2, (caught, aim)
     assert abs(caught["peak"] - aim["peak"]) <= 0.02 * aim["peak"], (caught, aim)
     assert anchored["back_in_band_s"] > aim["back_in_band_s"] + 0.5, (anchored, aim)
+
+
+def _error(t, *pieces):
+    """A follower's error: 0.1 before the kill at 3 s, then ``pieces`` of ``(from, to, value)``
+    over 0.05 elsewhere."""
+    e = np.where(t < 3.0, 0.1, 0.05)
+    for lo, hi, value in pieces:
+        e[(t >= lo) & (t < hi)] = value
+    return e
+
+
+def test_recovery_tells_the_restarts_bump_from_a_later_excursion():
+    """Killed at 3 s, restarted at 3.1 s, the band is the largest error of the second before
+    the kill (0.1).  Back from its bump at 3.5 s and out again at 7-7.1 s: back in the band
+    4.0 s after the restart (not within 3 s), first back after 0.4 s.  A bump that never
+    comes back has neither; one within the band, a first return of 0."""
+    t = np.round(np.arange(0, 10, 0.01), 2)
+    turn = recovery_of(t, _error(t, (3.0, 3.5, 0.3), (7.0, 7.1, 0.2)), 3.0, 3.1)
+    assert (turn["band"], turn["peak"]) == (0.1, 0.3)
+    assert turn["back_in_band_s"] == pytest.approx(4.0) and not turn["recovered"]
+    assert turn["first_back_s"] == pytest.approx(0.4)
+    slow = recovery_of(t, _error(t, (3.0, 6.5, 0.3)), 3.0, 3.1)
+    assert slow["first_back_s"] == pytest.approx(3.4) == slow["back_in_band_s"]
+    stuck = recovery_of(t, _error(t, (3.0, 10.0, 0.3)), 3.0, 3.1)
+    assert stuck["first_back_s"] is None and stuck["back_in_band_s"] is None
+    calm = recovery_of(t, _error(t, (7.0, 7.1, 0.2)), 3.0, 3.1)
+    assert calm["first_back_s"] == 0.0 and calm["back_in_band_s"] == pytest.approx(4.0)
 
 
 def _pack(sc, run="r-1", agents=(1,)):

@@ -172,6 +172,9 @@ def _real_line(r: int, row: dict) -> str:
     started = "" if row["with"] == "none" else f", start to first command {started}"
     if row.get("late_s", 0.0) > 0.05:  # the launcher saw the plant's start, or got to the fault, late
         started += f", faults injected up to {row['late_s']:.2f} s late"
+    first = row.get("first_back_s")
+    if first is not None and first != back:  # back from its bump, out again later
+        started = f" (first back after {first:.2f} s){started}"
     return (
         f"  run {r + 1:2d}, {row['with']:7s}: fallback {row['fallback']:5d} ticks, peak {row['peak']:.3f} = "
         f"{row['peak'] / row['pre_max']:.2f}x pre-fault max {row['pre_max']:.3f}, back in band "
@@ -219,6 +222,15 @@ def _summary(mode: str, rows: list[dict], rate: float) -> None:
     what = "no fault (the control)" if mode == "none" else f"restarted with {mode}"
     print(f"  {what}: targets met (fallback <= {TARGET_FALLBACK * rate / 1000:g}, peak <= "
           f"{TARGET_PEAK}x, back within {TARGET_BACK_S:g} s): {ok} of {len(rows)} (target: 9 of 10)")  # fmt: skip
+    late = [
+        r
+        for r in rows
+        if not r["recovered"] and r.get("first_back_s") is not None and r["first_back_s"] <= TARGET_BACK_S
+    ]
+    if late:  # the misses back from the restart's bump in time, out of the band again later
+        times = ", ".join(f"{r['first_back_s']:.2f}" for r in late)
+        print(f"    of the runs not back within {TARGET_BACK_S:g} s, {len(late)} came back from the restart's bump "
+              f"within it (after {times} s) and left the band again later")  # fmt: skip
     if starts:
         print(f"    {origin} to first command: median {statistics.median(starts):.2f} s of {len(starts)} "
               f"(min {min(starts):.2f}, max {max(starts):.2f}; target 0.5 s)")  # fmt: skip
