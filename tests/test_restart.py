@@ -191,6 +191,23 @@ def test_recovery_tells_the_restarts_bump_from_a_later_excursion():
     assert stuck["first_back_s"] is None and stuck["back_in_band_s"] is None
     calm = recovery_of(t, _error(t, (7.0, 7.1, 0.2)), 3.0, 3.1)
     assert calm["first_back_s"] == 0.0 and calm["back_in_band_s"] == pytest.approx(4.0)
+    later = recovery_of(t, _error(t, (3.0, 3.5, 0.2), (7.0, 7.1, 0.5)), 3.0, 3.1)  # larger, past the 3 s
+    assert later["first_back_s"] == pytest.approx(0.4) and later["peak"] == 0.5
+    before = recovery_of(t, _error(t, (3.0, 3.05, 0.3)), 3.0, 3.1)  # back before the restart
+    assert before["first_back_s"] == before["back_in_band_s"] == 0.0
+
+
+def test_recovery_counts_an_unrecorded_error_as_within_the_band_and_never_raises():
+    """NaN rows (nobody recorded them): within the band for both figures, so the first
+    return is never after the lasting one; a window with no finite error has none."""
+    t = np.round(np.arange(0, 10, 0.01), 2)
+    e = _error(t, (3.0, 3.5, 0.3))
+    e[(t >= 3.3) & (t < 3.4)] = np.nan
+    gap = recovery_of(t, e, 3.0, 3.1)
+    assert gap["first_back_s"] == pytest.approx(0.2) == gap["back_in_band_s"] - 0.2
+    e[t >= 3.1] = np.nan
+    blank = recovery_of(t, e, 3.0, 3.1)
+    assert blank["first_back_s"] is None and blank["back_in_band_s"] == 0.0
 
 
 def _pack(sc, run="r-1", agents=(1,)):

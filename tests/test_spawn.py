@@ -107,15 +107,21 @@ def test_the_node_path_keeps_the_launchers_order_and_has_the_project(monkeypatch
 
 ADOPTS = (
     "import ctypes, os, sys\n"
-    "from smdob.nodes.spawn import adopt_launcher, NICE_ENV, PARENT_ENV\n"
-    "before = os.nice(0)\n"
-    "adopt_launcher()\n"
+    "from smdob.nodes.spawn import adopt_death_signal, adopt_niceness, NICE_ENV, PARENT_ENV\n"
+    "adopt_niceness()\n"
+    "adopt_death_signal()\n"
     "sig = ctypes.c_int()\n"
-    "ctypes.CDLL('libc.so.6').prctl(2, ctypes.byref(sig))  # PR_GET_PDEATHSIG\n"
-    "print(sig.value, os.nice(0) - before, PARENT_ENV in os.environ or NICE_ENV in os.environ)\n"
+    "ctypes.CDLL(None).prctl(2, ctypes.byref(sig))  # PR_GET_PDEATHSIG\n"
+    "print(sig.value, os.nice(0), PARENT_ENV in os.environ or NICE_ENV in os.environ)\n"
     "sys.stdout.flush()\n"
     "if len(sys.argv) > 1: import time; time.sleep(float(sys.argv[1]))\n"
 )
+TERM = str(int(signal.SIGTERM))
+
+
+def _niceness(added: int) -> str:
+    """This process's niceness plus ``added``, as the kernel caps it (pytest may run nice)."""
+    return str(min(19, os.nice(0) + added))
 
 
 def _as_node(monkeypatch):
@@ -128,29 +134,40 @@ def _as_node(monkeypatch):
 def test_a_node_adopts_the_launchers_niceness_and_death_signal_itself(tmp_path, monkeypatch):
     """The launcher spawns a node without a ``preexec_fn`` (so ``vfork``, not a fork of the
     whole launcher) and the node sets what that set: SIGTERM when the launcher dies, and
-    the niceness asked; the two variables are gone from its environment after."""
+    the niceness asked; the two variables are gone from its environment after.  Any other
+    command, a standby's among them, still gets both before its exec."""
     _as_node(monkeypatch)
     forks, popen = [], subprocess.Popen
     monkeypatch.setattr(subprocess, "Popen", lambda *a, **k: forks.append(k["preexec_fn"]) or popen(*a, **k))
     log = tmp_path / "node.log"
     proc = spawn_logged([sys.executable, "-c", ADOPTS], log, nice=3)
     assert proc.wait(timeout=60) == 0, log.read_text()
-    assert log.read_text().split() == [str(int(signal.SIGTERM)), "3", "False"]
+    assert log.read_text().split() == [TERM, _niceness(3), "False"]
     assert forks == [None]
-    monkeypatch.setattr(spawn, "NODE_COMMAND", ["-m", "smdob.cli"])  # any other command: set before exec
+    monkeypatch.setattr(spawn, "NODE_COMMAND", ["-m", "smdob.cli"])  # ADOPTS is not a node now
     proc = spawn_logged([sys.executable, "-c", ADOPTS], tmp_path / "other.log", nice=2)
     assert proc.wait(timeout=60) == 0
-    assert (tmp_path / "other.log").read_text().split() == [str(int(signal.SIGTERM)), "0", "False"]
-    assert forks[1] is not None
+    assert (tmp_path / "other.log").read_text().split() == [TERM, _niceness(2), "False"]
+    standby = spawn_logged([sys.executable, "-m", "smdob.cli.standby"], tmp_path / "standby.log")
+    assert standby.wait(timeout=60) == 0  # its stdin closed: no order
+    assert forks[1] is not None and forks[2] is not None
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
-def test_a_node_whose_launcher_died_before_it_adopted_it_stops(tmp_path):
-    """A launcher gone between the spawn and the node's first act: the node is no longer its
-    child, and stops with the SIGTERM it would have got."""
-    env = {**os.environ, spawn.PARENT_ENV: "1" if os.getpid() != 1 else "2", spawn.NICE_ENV: "0"}
-    r = subprocess.run([sys.executable, "-c", ADOPTS, "30"], env=env, capture_output=True, timeout=60)
+def test_a_node_whose_launcher_is_gone_before_it_adopted_it_stops(tmp_path):
+    """``python -m smdob.cli`` adopts (its ``__main__``): told of a launcher that is not its
+    parent (gone between the spawn and the node's first act), it says so in one line and
+    stops with the SIGTERM it would have got, before it does anything else.  A niceness that
+    is not a number is one line, and ignored."""
+    gone = "1" if os.getppid() != 1 else "2"
+    env = {**os.environ, spawn.PARENT_ENV: gone, spawn.NICE_ENV: "lots"}
+    r = subprocess.run([sys.executable, "-m", "smdob.cli", "sim", "no-such.toml"], env=env, capture_output=True,
+                       text=True, timeout=60)  # fmt: skip
     assert r.returncode == -signal.SIGTERM, r.stderr
+    assert r.stderr.splitlines() == [
+        "smdob: SMDOB_NICE='lots' is not an integer: ignored",
+        f"smdob: the launcher (pid {gone}) is gone: stopping",
+    ]
 
 
 LAUNCHER = (
@@ -171,16 +188,25 @@ def test_a_node_dies_with_a_launcher_killed_outright(tmp_path):
     launcher = subprocess.Popen(
         [sys.executable, "-c", LAUNCHER, ADOPTS, str(log)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
     )
-    pid = int(launcher.stdout.readline())
-    deadline = time.monotonic() + 30
-    while not log.read_text().strip() and time.monotonic() < deadline:  # it has adopted
-        time.sleep(0.01)
-    assert log.read_text().split()[:1] == [str(int(signal.SIGTERM))]
-    launcher.kill()
-    launcher.wait(timeout=10)
-    while _alive(pid) and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert not _alive(pid)
+    pid = None
+    try:
+        pid = int(launcher.stdout.readline())
+        deadline = time.monotonic() + 30
+        while not log.read_text().strip() and time.monotonic() < deadline:  # it has adopted
+            time.sleep(0.01)
+        assert log.read_text().split()[:1] == [TERM]
+        launcher.kill()
+        launcher.wait(timeout=10)
+        while _alive(pid) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not _alive(pid)
+    finally:
+        launcher.kill()
+        launcher.wait(timeout=10)
+        launcher.stdin.close()
+        launcher.stdout.close()
+        if pid is not None and _alive(pid):
+            os.kill(pid, signal.SIGKILL)
 
 
 def _alive(pid: int) -> bool:

@@ -173,7 +173,7 @@ def _real_line(r: int, row: dict) -> str:
     if row.get("late_s", 0.0) > 0.05:  # the launcher saw the plant's start, or got to the fault, late
         started += f", faults injected up to {row['late_s']:.2f} s late"
     first = row.get("first_back_s")
-    if first is not None and first != back:  # back from its bump, out again later
+    if row["with"] != "none" and first is not None and first != back:  # back from its bump, out again later
         started = f" (first back after {first:.2f} s){started}"
     return (
         f"  run {r + 1:2d}, {row['with']:7s}: fallback {row['fallback']:5d} ticks, peak {row['peak']:.3f} = "
@@ -225,7 +225,10 @@ def _summary(mode: str, rows: list[dict], rate: float) -> None:
     late = [
         r
         for r in rows
-        if not r["recovered"] and r.get("first_back_s") is not None and r["first_back_s"] <= TARGET_BACK_S
+        if mode != "none"
+        and not r["recovered"]
+        and r.get("first_back_s") is not None
+        and r["first_back_s"] <= TARGET_BACK_S
     ]
     if late:  # the misses back from the restart's bump in time, out of the band again later
         times = ", ".join(f"{r['first_back_s']:.2f}" for r in late)

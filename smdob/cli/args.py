@@ -20,8 +20,8 @@ class _NodeHelp(argparse.HelpFormatter):
     for the terminal's width, and its import (with bz2, lzma and zlib) was 2-3 ms of a
     restarted controller's start.  Each ``add_argument`` builds one, to check the option."""
 
-    def __init__(self, prog):
-        super().__init__(prog, width=100)
+    def __init__(self, prog, **kwargs):
+        super().__init__(prog, **{**kwargs, "width": 100})
 
 
 def parser(processes_only: bool = False) -> argparse.ArgumentParser:

@@ -22,6 +22,17 @@ import threading
 import msgpack
 import numpy as np
 
+# The interpreter's own sha256, as random takes its sha512: hashlib loads OpenSSL on import,
+# 2.5 ms of a restarted controller's start (python -X importtime).  Python 3.12 names the
+# module _sha2; any other build has hashlib's.
+try:
+    from _sha256 import sha256
+except ImportError:  # pragma: no cover
+    try:
+        from _sha2 import sha256
+    except ImportError:
+        from hashlib import sha256
+
 FORMAT = "smdob-controller-snapshot"
 VERSION = 1
 
@@ -80,15 +91,6 @@ class SnapshotWriter:
             self._closed = True
             self._cond.notify()
         self._thread.join()
-
-
-try:  # the interpreter's own sha256, as random takes its sha512: hashlib loads OpenSSL on import,
-    from _sha256 import sha256  # 2.5 ms of a restarted controller's start (python -X importtime)
-except ImportError:  # pragma: no cover - Python 3.12 names it _sha2; any other build: hashlib's
-    try:
-        from _sha2 import sha256
-    except ImportError:
-        from hashlib import sha256
 
 
 def scenario_digest(raw: dict) -> str:

@@ -6,13 +6,13 @@ both between ``fork`` and ``exec`` (a ``preexec_fn``) makes ``subprocess`` fork 
 launcher, 100 MB resident during a run, instead of ``vfork``: 2.3 against 0.2 ms a spawn
 here, which a restarted controller's follower waits through on its safe command.  So a node
 started as ``python -m smdob.cli ...`` (the launcher's command line for every process of the
-run) is told both in its environment, and sets them itself before anything else
-(:func:`adopt_launcher`, the first thing ``smdob.cli``'s ``__main__`` does, before its zenoh
-session's threads start, so that they inherit the niceness).  Any other command keeps the
-``preexec_fn``.
+run) is told both in its environment and sets them itself: the niceness first thing, before its
+zenoh session's threads start, so that they inherit it (:func:`adopt_niceness`), the death
+signal right after (:func:`adopt_death_signal`; ``smdob.cli``'s ``__main__`` calls both).
+Any other command keeps the ``preexec_fn``.
 
-This module imports nothing heavy at its top: a node imports it for :func:`adopt_launcher`
-before it imports numpy.
+This module imports nothing heavy at its top: a node imports it for those two before it
+imports numpy.
 """
 
 from __future__ import annotations
@@ -21,6 +21,10 @@ import os
 import pathlib
 import signal
 import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from subprocess import Popen
 
 # numpy's OpenBLAS starts a pool of threads at import, one per core, that a node process
 # never uses (no BLAS call on any node's path): with one thread, a controller's imports took
@@ -29,7 +33,7 @@ import sys
 # moves by less than this host's noise (0.355 against 0.360 s, medians of 6).  A value in the
 # environment wins.
 NODE_ENV = {"OPENBLAS_NUM_THREADS": "1"}
-PARENT_ENV, NICE_ENV = "SMDOB_LAUNCHER_PID", "SMDOB_NICE"  # what a node adopts (adopt_launcher)
+PARENT_ENV, NICE_ENV = "SMDOB_LAUNCHER_PID", "SMDOB_NICE"  # what a node adopts (adopt_niceness, ...)
 NODE_COMMAND = ["-m", "smdob.cli"]  # the launcher's command line of a node: it adopts them itself
 PR_SET_PDEATHSIG = 1
 
@@ -49,10 +53,10 @@ def node_path() -> str:
 
 
 def _die_with_parent() -> None:  # Linux: SIGTERM when the process that started this one dies
-    import ctypes  # (numpy imports it anyway)
+    import ctypes  # (numpy imports it anyway; the launcher imports it before it forks)
 
     try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)  # glibc or musl
     except (OSError, AttributeError):  # not Linux: the launcher's own stop still reaches it
         pass
 
@@ -64,21 +68,43 @@ def _renice(by: int) -> None:
         pass
 
 
-def adopt_launcher() -> None:
-    """A node's first act, when the launcher started it (:data:`PARENT_ENV` set): the
-    niceness it was given, and SIGTERM when the launcher dies.  A launcher that died before
-    that (the process is no longer its child) is answered at once: SIGTERM, as it would
-    have come."""
-    parent, nice = os.environ.pop(PARENT_ENV, None), os.environ.pop(NICE_ENV, None)
+def _number(name: str) -> int | None:
+    """The integer in environment variable ``name`` (removed from the environment, so that
+    nothing the node starts inherits it), or None; anything else is one line on stderr."""
+    value = os.environ.pop(name, None)
+    if value is None:
+        return None
+    try:
+        return int(value)
+    except ValueError:
+        print(f"smdob: {name}={value!r} is not an integer: ignored", file=sys.stderr)
+        return None
+
+
+def adopt_niceness() -> None:
+    """A node's first act, when the launcher started it: the niceness it was given
+    (:data:`NICE_ENV`), before its zenoh session's threads start, which inherit it.  Until
+    then (its exec and the interpreter's start, some 20 ms) it ran at the launcher's."""
+    nice = _number(NICE_ENV)
     if nice:
-        _renice(int(nice))
-    if parent:
-        _die_with_parent()
-        if os.getppid() != int(parent):
-            os.kill(os.getpid(), signal.SIGTERM)
+        _renice(nice)
 
 
-def spawn_logged(argv: list[str], log_path, env: dict | None = None, nice: int = 0, stdin=None):
+def adopt_death_signal() -> None:
+    """SIGTERM when the launcher (:data:`PARENT_ENV`) dies, as the launcher used to set
+    before the exec; a launcher gone before that (the node is no longer its child) is
+    answered at once, with one line on stderr and the SIGTERM it would have sent.  Called
+    right after the session has started opening (the ``ctypes`` import is 2 ms)."""
+    parent = _number(PARENT_ENV)
+    if parent is None:
+        return
+    _die_with_parent()
+    if os.getppid() != parent:
+        print(f"smdob: the launcher (pid {parent}) is gone: stopping", file=sys.stderr, flush=True)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+def spawn_logged(argv: list[str], log_path, env: dict | None = None, nice: int = 0, stdin=None) -> Popen:
     """A fresh interpreter (never a fork: zenoh sessions are not fork-safe) writing to
     ``log_path``, unbuffered and without colour codes, with one BLAS thread
     (:data:`NODE_ENV`), that gets SIGTERM if we die (``env``: more environment variables;
@@ -86,8 +112,9 @@ def spawn_logged(argv: list[str], log_path, env: dict | None = None, nice: int =
     else nothing).  A Python ``argv`` (``sys.executable ...``) runs without ``site``, on
     :func:`node_path`; ``SMDOB_NODE_SITE=1`` runs it with ``site``, for what only that sets up
     (code in ``.pth`` files, ``sitecustomize``: coverage of subprocesses, a debugger's or a
-    tracer's hooks).  A node's command line (:data:`NODE_COMMAND`) adopts the death signal
-    and the niceness itself (:func:`adopt_launcher`); any other gets them before its exec."""
+    tracer's hooks).  A node's command line (:data:`NODE_COMMAND`) adopts the niceness and
+    the death signal itself (:func:`adopt_niceness`, :func:`adopt_death_signal`); any other
+    (a standby's, ``-m smdob.cli.standby``, among them) gets them before its exec."""
     import subprocess
 
     python = bool(argv) and argv[0] == sys.executable
@@ -96,7 +123,9 @@ def spawn_logged(argv: list[str], log_path, env: dict | None = None, nice: int =
     if python and os.environ.get("SMDOB_NODE_SITE") != "1":
         argv, extra = [argv[0], "-S", *argv[1:]], {"PYTHONPATH": node_path(), **extra}
     if node:
-        extra.update({PARENT_ENV: str(os.getpid()), NICE_ENV: str(nice)})
+        extra.update({PARENT_ENV: str(os.getpid()), **({NICE_ENV: str(nice)} if nice else {})})
+    else:
+        import ctypes  # noqa: F401 - here, not in the forked child: an import there can deadlock
     env = {**NODE_ENV, **os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1", **extra}
 
     def prepare():

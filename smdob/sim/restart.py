@@ -199,11 +199,13 @@ def recovery_of(t, e, kill: float, back: float, band_window_s: float = 1.0, with
     largest in the ``band_window_s`` before it), ``peak`` (the largest after it),
     ``back_in_band_s`` (from the restart until the error stays within the band to the end;
     None if it does not), ``recovered`` (back within ``within_s``) and ``first_back_s``:
-    from the restart until the error is first within the band after the largest error up
-    to ``within_s`` after the restart (the restart's own bump; 0 if that stayed within the
-    band, None if it never comes back).  A run back from its bump that leaves the band
-    again later, in a saturated turn, has it shorter than ``back_in_band_s``.  The virtual
-    restart and the real processes' runs of ``smdob bench --restart`` are measured alike."""
+    from the restart until the error is first within the band after its largest value in
+    the ``within_s`` from the restart (the restart's own bump; 0 if that stayed within the
+    band, None if it never comes back or the window has no finite error).  A run back from
+    its bump that leaves the band again later, in a saturated turn, has it shorter than
+    ``back_in_band_s``; it is never longer.  A NaN error (a row nobody recorded) counts as
+    within the band for both.  The virtual restart and the real processes' runs of
+    ``smdob bench --restart`` are measured alike."""
     band = float(np.nanmax(e[(t >= kill - band_window_s) & (t < kill)]))
     peak = float(np.nanmax(e[t >= kill]))
     outside = np.flatnonzero((e > band) & (t >= back))
@@ -213,9 +215,11 @@ def recovery_of(t, e, kill: float, back: float, band_window_s: float = 1.0, with
         back_in = None
     else:
         back_in = float(t[outside[-1] + 1] - back)
-    bump = np.flatnonzero((t >= kill) & (t <= back + within_s))
-    k = int(bump[np.nanargmax(e[bump])])
-    inside = np.flatnonzero(e[k:] <= band)
-    first = 0.0 if e[k] <= band else float(t[k + inside[0]] - back) if inside.size else None
+    bump = np.flatnonzero((t >= back) & (t <= back + within_s) & np.isfinite(e))
+    first = None
+    if bump.size:
+        k = int(bump[np.argmax(e[bump])])
+        inside = np.flatnonzero(~(e[k:] > band))  # NaN inside, as for back_in_band_s
+        first = 0.0 if not e[k] > band else float(t[k + inside[0]] - back) if inside.size else None
     return {"pre_max": float(np.nanmax(e[t < kill])), "band": band, "peak": peak, "back_in_band_s": back_in,
             "recovered": back_in is not None and back_in <= within_s, "first_back_s": first}  # fmt: skip
