@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import argparse
 import base64
-import ctypes
+import ctypes  # noqa: F401 - die_with_parent's, imported before the fork, not in the child
 import json
 import os
 import pathlib
@@ -47,6 +47,7 @@ from transport import keys
 from transport.loop import FixedRateLoop
 from transport.session import free_port, open_session
 
+from ..nodes.spawn import die_with_parent  # stdlib only at its top: the children stay light
 from ..wiring import group_name
 
 RECORDER_HZ = 50.0  # the real recorder drains its FIFOs every 20 ms
@@ -267,14 +268,6 @@ def tick_loop(loop, ticks: int, subs, pubs, spec, every: int, role: str, stop) -
     return got, worked, worked * len(each_tick) + batches * len(each_batch)
 
 
-def _die_with_parent():  # Linux: a child gets SIGTERM when the parent dies (as smdob.nodes.spawn sets it;
-    # the floor's module imports nothing above transport, so that its children stay light)
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-
-
 def run_floor(sc, rate_hz: float, seconds: float, per_process: int = 1, *, access_control=False, out_dir=None) -> dict:
     """Start the floor's processes (a plant-like one, ceil(n/per_process) controller-like ones,
     a recorder-like one that only receives telemetry), run them `seconds` at `rate_hz`, and
@@ -312,7 +305,7 @@ def run_floor(sc, rate_hz: float, seconds: float, per_process: int = 1, *, acces
                     stdout=log,
                     stderr=subprocess.STDOUT,
                     stdin=subprocess.DEVNULL,
-                    preexec_fn=_die_with_parent,
+                    preexec_fn=die_with_parent,
                     env={**os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1"},
                 )
         deadline = time.monotonic() + (start_wall - time.time()) + READY_TIMEOUT_S + seconds + EXIT_GRACE_S

@@ -52,8 +52,11 @@ def node_path() -> str:
     return os.pathsep.join([*path, root] if root not in path else path)
 
 
-def _die_with_parent() -> None:  # Linux: SIGTERM when the process that started this one dies
-    import ctypes  # (numpy imports it anyway; the launcher imports it before it forks)
+def die_with_parent() -> None:
+    """Linux: SIGTERM when the process that started this one dies.  As a ``preexec_fn``,
+    import ``ctypes`` before the fork (an import in the forked child can deadlock), as
+    :func:`spawn_logged` and the zenoh floor's bench do; a node imports it here."""
+    import ctypes
 
     try:
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)  # glibc or musl
@@ -98,7 +101,7 @@ def adopt_death_signal() -> None:
     parent = _number(PARENT_ENV)
     if parent is None:
         return
-    _die_with_parent()
+    die_with_parent()
     if os.getppid() != parent:
         print(f"smdob: the launcher (pid {parent}) is gone: stopping", file=sys.stderr, flush=True)
         os.kill(os.getpid(), signal.SIGTERM)
@@ -129,7 +132,7 @@ def spawn_logged(argv: list[str], log_path, env: dict | None = None, nice: int =
     env = {**NODE_ENV, **os.environ, "PYTHONUNBUFFERED": "1", "NO_COLOR": "1", **extra}
 
     def prepare():
-        _die_with_parent()
+        die_with_parent()
         if nice:
             _renice(nice)
 
