@@ -220,6 +220,6 @@ def recovery_of(t, e, kill: float, back: float, band_window_s: float = 1.0, with
     if bump.size:
         k = int(bump[np.argmax(e[bump])])
         inside = np.flatnonzero(~(e[k:] > band))  # NaN inside, as for back_in_band_s
-        first = 0.0 if not e[k] > band else float(t[k + inside[0]] - back) if inside.size else None
+        first = 0.0 if e[k] <= band else float(t[k + inside[0]] - back) if inside.size else None
     return {"pre_max": float(np.nanmax(e[t < kill])), "band": band, "peak": peak, "back_in_band_s": back_in,
             "recovered": back_in is not None and back_in <= within_s, "first_back_s": first}  # fmt: skip
