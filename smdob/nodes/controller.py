@@ -28,6 +28,7 @@ from .blocktick import block_tick
 from .edges import EdgeTimes
 from .pack import Pack, in_process
 from .snapshots import SnapshotWriter, controller_snapshot, scenario_digest
+from .spawn import collect_again
 
 SHAPES = ("x", "v", "x0", "v0", "w")  # every array a controller receives has shape (m,)
 
@@ -293,9 +294,11 @@ def _real_time_loop(
         if starting and pack.tick >= 0:  # the first commands are out (a resumed batch has "stepped")
             clock.mark("first_command")
             clock.started()  # a restarted controller steps down to the run's priority
+            collect_again()
             starting = False
         elif starting and loop.ticks_run >= give_up:  # no command after 1 s of ticks: no head start
             clock.started()
+            collect_again()
         if writer is not None and k >= next_snapshot and pack.last_k == k:  # stepped this tick
             writer.put(controller_snapshot(node.run, agents, digest, pack.tick, pack.state()))
             next_snapshot = (k // every + 1) * every

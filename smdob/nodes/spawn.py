@@ -17,6 +17,7 @@ imports numpy.
 
 from __future__ import annotations
 
+import gc
 import os
 import pathlib
 import signal
@@ -105,6 +106,21 @@ def adopt_death_signal() -> None:
     if os.getppid() != parent:
         print(f"smdob: the launcher (pid {parent}) is gone: stopping", file=sys.stderr, flush=True)
         os.kill(os.getpid(), signal.SIGTERM)
+
+
+def collect_again() -> None:
+    """A node's start is over (a controller's first command; a plant or recorder before its
+    loop): the cyclic garbage collector, which ``python -m smdob.cli`` turned off for it,
+    on again, with every object the start made frozen (:func:`gc.freeze`), so that no
+    collection of the run scans them again.  Off, the start runs none of the 50-odd
+    collections its imports' allocations trigger, one of them of the whole heap; frozen, a
+    full collection of the run costs what its own objects cost, not the 6-10 ms (idle; 45-65
+    ms in a run's start on this host) of a node's heap.  The start's few cycles of garbage
+    are never freed.  Does nothing where the collector is on (a process started otherwise,
+    a standby among them)."""
+    if not gc.isenabled():
+        gc.freeze()
+        gc.enable()
 
 
 def spawn_logged(argv: list[str], log_path, env: dict | None = None, nice: int = 0, stdin=None) -> Popen:
