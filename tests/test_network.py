@@ -525,6 +525,8 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     assert fell_back[1] > held * RT_HZ and max(fell_back[i] for i in (0, 2, 3)) < 0.2 * RT_HZ
     again = json.loads((tmp_path / "reports" / "controller-2-restart1.json").read_text())
     assert again["started_from"] == ("taken over" if restart_with == "standby" else "exec")
+    # the collector on again after its start (off for an exec'd one), what the start made frozen
+    assert again["collector"]["on"] and again["collector"]["frozen"] > 10_000, again["collector"]
     resumed = again["resumed_from_tick"]
     assert resumed is not None and (2.0 - 0.25) * RT_HZ <= resumed <= 2.05 * RT_HZ, again
     d = np.load(tmp_path / "trajectories.npz")

@@ -216,3 +216,41 @@ def _alive(pid: int) -> bool:
             return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
     except FileNotFoundError:
         return False
+
+
+COLLECTOR_AT_MAIN = (
+    "import gc, sys\n"
+    "import smdob.cli.early as early, smdob.cli.entry as entry\n"
+    "early.start_session = lambda argv: None\n"
+    "entry.main = lambda: print(gc.isenabled(), gc.get_freeze_count()) or 0\n"
+    "sys.argv = ['smdob', *sys.argv[1:]]\n"
+    "import runpy\n"
+    "runpy.run_module('smdob.cli', run_name='__main__')\n"
+)
+
+
+@pytest.mark.parametrize("role, on", [("controller", "False"), ("plant", "False"), ("sim", "True"), (None, "True")])
+def test_a_node_starts_with_the_collector_off_and_any_other_command_with_it_on(role, on):
+    """``python -m smdob.cli``: off for a node's start (its imports' collections are ~27 ms
+    of a restarted controller's start here), as ever for anything else; nothing frozen yet."""
+    argv = [sys.executable, "-c", COLLECTOR_AT_MAIN, *([role] if role else [])]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == [on, "0"]
+
+
+def test_the_collector_comes_back_on_with_the_start_frozen_once():
+    import gc
+
+    was = gc.get_freeze_count()
+    gc.disable()
+    try:
+        spawn.collect_again()
+        assert gc.isenabled() and gc.get_freeze_count() > was
+        frozen = gc.get_freeze_count()
+        spawn.collect_again()  # on already: nothing more frozen
+        assert gc.isenabled() and gc.get_freeze_count() == frozen
+        assert spawn.collector() == {"on": True, "frozen": frozen}
+    finally:
+        gc.unfreeze()
+        gc.enable()

@@ -28,6 +28,7 @@ to its first command, most of it the interpreter and numpy (docs/results.md, "Re
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import signal
@@ -96,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     elif argv:
         print(f"smdob standby: expected no arguments or --warm SCENARIO, got {' '.join(argv)}", file=sys.stderr)
         return 2
+    gc.collect()  # what it imported and loaded, while the run has no need of the CPU, then frozen:
+    gc.freeze()  # no collection after the takeover scans it (smdob.nodes.spawn.collect_again)
     line = sys.stdin.readline() if sys.stdin is not None else ""
     if not line.strip():
         return 0  # not needed

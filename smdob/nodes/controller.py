@@ -28,7 +28,7 @@ from .blocktick import block_tick
 from .edges import EdgeTimes
 from .pack import Pack, in_process
 from .snapshots import SnapshotWriter, controller_snapshot, scenario_digest
-from .spawn import collect_again
+from .spawn import collect_again, collector
 
 SHAPES = ("x", "v", "x0", "v0", "w")  # every array a controller receives has shape (m,)
 
@@ -173,6 +173,7 @@ def run_controllers(
             "plant_outages": plant_outages,
             "start_s": clock.marks,  # seconds from exec (or a standby's order) to the end of each start-up phase
             "started_from": clock.origin,  # "exec", or "taken over" by a standby (smdob.cli.standby)
+            "collector": collector(),  # on again after the start, the start's objects frozen (spawn.collect_again)
             "niceness": clock.niceness(),  # a restarted controller's: the launcher's, then the run's
             "resumed_from_tick": None if resumed is None else resumed["tick"],
             "bridged": None if pack is None or pack.bridged is None else dict(zip(("how", "periods"), pack.bridged)),

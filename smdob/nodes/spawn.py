@@ -123,6 +123,11 @@ def collect_again() -> None:
         gc.enable()
 
 
+def collector() -> dict:
+    """The collector as a node's report gives it: on, and how many objects are frozen."""
+    return {"on": gc.isenabled(), "frozen": gc.get_freeze_count()}
+
+
 def spawn_logged(argv: list[str], log_path, env: dict | None = None, nice: int = 0, stdin=None) -> Popen:
     """A fresh interpreter (never a fork: zenoh sessions are not fork-safe) writing to
     ``log_path``, unbuffered and without colour codes, with one BLAS thread
