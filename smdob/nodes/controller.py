@@ -151,8 +151,7 @@ def run_controllers(
             if writer is not None:
                 writer.close()
     _last_telemetry(node, followers, pack)
-    timing["wall_s"] = time.perf_counter() - wall0
-    timing.update(usage.report())
+    timing.update(wall_s=time.perf_counter() - wall0, **usage.report())
     node.write_report(
         report_path,
         {
