@@ -12,13 +12,18 @@ to 1 kHz only just (on a slow host its work per tick was 564 against 300 us, and
 half the plant's periods); a process hosting k followers pays k times that
 (``--restart-kernels compiled`` for those).  A warm standby loads the compiled ones while it
 waits.
+With ``SMDOB_KERNELS=ahead-of-time`` numba is not imported either, and each step object
+calls the kernel the install step built for it ahead of time (:mod:`controller.aot`), at
+the compiled kernels' speed, where there is one.
 """
 
 from __future__ import annotations
 
 import os
 
-INTERPRETED = os.environ.get("SMDOB_KERNELS", "compiled") == "interpreted"
+KERNELS = os.environ.get("SMDOB_KERNELS", "compiled")
+AHEAD_OF_TIME = KERNELS == "ahead-of-time"  # interpreted, each bound to its built one if any (controller.aot)
+INTERPRETED = KERNELS == "interpreted" or AHEAD_OF_TIME
 
 if INTERPRETED:
 

@@ -19,9 +19,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import laws, schemes
+from . import aot, laws, schemes
 from .cache import drop_stale
-from .jit import njit, typeof
+from .jit import AHEAD_OF_TIME, njit, typeof
 from .laws import sgn
 from .schemes import (
     cao_ren_implicit,
@@ -144,8 +144,8 @@ def entry_point(kernel, *args):
     first call (:class:`Bound`), so the compiled code is the one the dispatcher itself
     would pick for those arguments, and the disk cache serves it.
     """
-    if not hasattr(kernel, "compile"):  # interpreted (controller.jit): the function itself
-        return kernel
+    if not hasattr(kernel, "compile"):  # interpreted (controller.jit): the function itself, or its
+        return aot.entry(kernel, args) if AHEAD_OF_TIME else kernel  # built ahead of time (controller.aot)
     return kernel.compile(tuple(typeof(a) for a in args))
 
 
