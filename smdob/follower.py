@@ -71,6 +71,11 @@ class Follower:
         self.stepped = 0  # periods the step objects advanced (real time)
         self.loop = None  # the real-time loop (its ``missed``), when a process runs one
 
+    def counts(self) -> dict:
+        """What its process's report says of its steps (the counters above)."""
+        return {"stepped": self.stepped, "stale_measurement": self.reused, "caught_up": self.caught_up,
+                "lost": self.lost, "idle": self.idle, "stale_inputs": self.stale_inputs}  # fmt: skip
+
     def state_keys(self) -> list[str]:
         return [self.own_key, *self.nbr_keys.values(), *([self.leader_key] if self.needs_leader else [])]
 

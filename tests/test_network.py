@@ -18,6 +18,7 @@ import time
 import numpy as np
 import pytest
 
+from controller import aot
 from smdob.nodes.launcher import RUN_NICE
 from smdob.nodes.pack import in_process
 from smdob.results.metrics import summarize
@@ -527,6 +528,13 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     assert again["started_from"] == ("taken over" if restart_with == "standby" else "exec")
     # the collector on again after its start (off for an exec'd one), what the start made frozen
     assert again["collector"]["on"] and again["collector"]["frozen"] > 10_000, again["collector"]
+    # exec'd: no numba, the kernels the install step built (interpreted where none are built)
+    kernels, built = again["kernels"], aot.why_not() is None
+    if restart_with == "standby":
+        assert kernels == {"mode": "compiled"}, kernels
+    else:
+        assert kernels["mode"] == ("ahead-of-time" if built else "interpreted"), kernels
+        assert not built or (kernels["ahead_of_time"] >= 3 and kernels["interpreted"] == 0), kernels
     resumed = again["resumed_from_tick"]
     assert resumed is not None and (2.0 - 0.25) * RT_HZ <= resumed <= 2.05 * RT_HZ, again
     d = np.load(tmp_path / "trajectories.npz")

@@ -296,31 +296,47 @@ def test_a_controller_given_a_foreign_snapshot_exits_2_with_one_line_before_join
     assert len(lines) == 1 and "refused" in lines[0] and "another-run" in lines[0], r.stderr
 
 
-def test_interpreted_kernels_compute_what_the_compiled_ones_do_without_importing_numba(tmp_path):
+def built_ahead_of_time() -> None:
+    """The kernels built ahead of time, as the install step builds them, unless they are."""
+    from controller import aot
+
+    if aot.why_not() is not None:
+        r = subprocess.run([sys.executable, "-m", "smdob.nodes.aot"], capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0 and aot.why_not() is None, r.stderr
+
+
+def test_interpreted_and_ahead_of_time_kernels_compute_what_the_compiled_ones_do_without_numba(tmp_path):
     """SMDOB_KERNELS=interpreted: the same kernels, run by the interpreter, 200 ticks of the
-    paper's Theorem 11 follower (both schemes) equal the compiled ones bit for bit."""
+    paper's Theorem 11 follower (both schemes) equal the compiled ones bit for bit; so do
+    the ones built ahead of time (``ahead-of-time``, :mod:`controller.aot`), which every
+    step object binds to.  Neither imports numba."""
+    built_ahead_of_time()
     code = (
         "import sys, numpy as np\n"
         "sys.path.insert(0, sys.argv[1])\n"
         "from tests.test_restart import _stepped_protocol\n"
         "from smdob.scenario import load\n"
+        "from controller import aot\n"
         "out = []\n"
         "for scheme in ('euler', 'implicit'):\n"
         "    sc = load(sys.argv[2], [f'controller.scheme={scheme}'])\n"
         "    p, _, _ = _stepped_protocol(sc, 200, 7)\n"
         "    out += [p.command, p.dh_hat, p.observer_x.eso.s_hat, p.observer_alpha.smdob.integral]\n"
         "np.save(sys.argv[3], np.concatenate([np.ravel(a) for a in out]))\n"
-        "print('numba' in sys.modules)\n"
+        "print('numba' in sys.modules, aot.report())\n"
     )
     got = {}
-    for mode in ("interpreted", "compiled"):
+    for mode in ("interpreted", "compiled", "ahead-of-time"):
         env = {**os.environ, "SMDOB_KERNELS": mode}
         r = subprocess.run([sys.executable, "-c", code, str(ROOT), str(PAPER), str(tmp_path / mode)],
                            capture_output=True, text=True, timeout=120, env=env)  # fmt: skip
         assert r.returncode == 0, r.stderr
         got[mode] = (np.load(tmp_path / f"{mode}.npy"), r.stdout.strip())
-    assert got["interpreted"][1] == "False" and got["compiled"][1] == "True"
+    assert got["interpreted"][1] == "False None" and got["compiled"][1] == "True None"
+    # one protocol kernel bound per scheme, none left interpreted
+    assert got["ahead-of-time"][1] == "False {'ahead_of_time': 2, 'interpreted': 0, 'why_not': None}"
     np.testing.assert_array_equal(got["interpreted"][0], got["compiled"][0])
+    np.testing.assert_array_equal(got["ahead-of-time"][0], got["compiled"][0])
 
 
 def test_numbas_first_load_anywhere_leaves_scipy_linalg_unimported_and_importable():

@@ -154,11 +154,12 @@ def _add_run(sub) -> None:
     )
     run.add_argument(
         "--restart-kernels",
-        choices=("auto", "interpreted", "compiled"),
+        choices=("auto", "ahead-of-time", "interpreted", "compiled"),
         default="auto",
-        help="a restarted controller runs the kernels in the interpreter, without numba's 1 s start, or "
-        "compiled, as the others do; auto (default): interpreted when exec'd, compiled for a standby, "
-        "which loads them while it waits",
+        help="a restarted controller runs the kernels built ahead of time by the install step, or in the "
+        "interpreter (both without numba's 1 s start), or compiled, as the others do; auto (default): "
+        "ahead of time when exec'd (interpreted if they are not built), compiled for a standby, which "
+        "loads them while it waits",
     )
     run.add_argument(
         "--restart-with",

@@ -15,7 +15,7 @@ from __future__ import annotations
 import sys
 import time
 
-from controller import StateError
+from controller import StateError, aot, jit
 from transport.loop import FixedRateLoop, SampleLoop
 from transport.node import Node
 from transport.usage import ProcessUsage, StartClock
@@ -158,20 +158,11 @@ def run_controllers(
             "role": "controller",
             "agents": [i + 1 for i in agents],
             "timing": timing,
-            "steps": {
-                str(f.i + 1): {
-                    "stepped": f.stepped,
-                    "stale_measurement": f.reused,
-                    "caught_up": f.caught_up,
-                    "lost": f.lost,
-                    "idle": f.idle,
-                    "stale_inputs": f.stale_inputs,
-                }
-                for f in followers
-            },
+            "steps": {str(f.i + 1): f.counts() for f in followers},
             "plant_outages": plant_outages,
             "start_s": clock.marks,  # seconds from exec (or a standby's order) to the end of each start-up phase
             "started_from": clock.origin,  # "exec", or "taken over" by a standby (smdob.cli.standby)
+            "kernels": {"mode": jit.KERNELS, **(aot.report() or {})},  # an exec'd restart's: built ahead of time
             "collector": collector(),  # on again after the start, the start's objects frozen (spawn.collect_again)
             "niceness": clock.niceness(),  # a restarted controller's: the launcher's, then the run's
             "resumed_from_tick": None if resumed is None else resumed["tick"],
