@@ -1,14 +1,15 @@
 """Kernels compiled ahead of time: numba's machine code without numba at run time.
 
 A restarted controller cannot wait for numba (its import and first cache load are about
-1 s of CPU here), and interpreted, a step costs about seven times the compiled one's (98
-against 13 us for one follower's Theorem 11 step): at 1 kHz the restarted controller then
-answered about half the plant's periods, and its follower left its band in the paper
-scenario's saturated turn in most runs (docs/results.md, "Twelfth pass").  So the
-install step builds the kernels a controller calls into an extension module,
-``controller/_aot`` (``python -m smdob.nodes.aot``, with ``numba.pycc``), beside a manifest,
-``controller/_aot.json``: each exported kernel, the types of the arguments it was built
-for, and the size and time stamp of every source file it was compiled from.
+1 s of CPU here), and interpreted, a step costs about three times the compiled one's (a
+follower's whole step, 44 against 14 us idle; its Theorem 11 kernel alone, 98 against 13).
+At 1 kHz on a busy host that costs the follower: a standby restarted with interpreted
+kernels ran under half its ticks and met the restart's targets in 3 of 8 runs against 8 of 8
+compiled, its follower out of its band in the saturated turn (docs/results.md, "Twelfth
+pass").  So the install step builds the kernels a controller calls into an extension
+module, ``controller/_aot`` (``python -m smdob.nodes.aot``, with ``numba.pycc``), beside a
+manifest, ``controller/_aot.json``: each exported kernel, the types of the arguments it was
+built for, the size and CRC of every source file it was compiled from, and numpy's version.
 
 With ``SMDOB_KERNELS=ahead-of-time`` (an exec'd restart's, when the module is there:
 ``smdob run --restart-kernels auto``) the kernels are the interpreted ones
@@ -23,8 +24,10 @@ for bit, only slower; :func:`report` says which.
 from __future__ import annotations
 
 import json
-import os
 import pathlib
+import zlib
+
+import numpy as np
 
 HERE = pathlib.Path(__file__).resolve().parent
 ROOT = HERE.parent  # the folder of controller/, plant_sim/, ...: the manifest's paths are relative to it
@@ -35,10 +38,15 @@ _state: dict = {}  # "exports", "module", "why" once loaded; "bound", "interpret
 
 def describe(value):
     """What numba's ``typeof`` tells apart in a kernel's arguments, without numba: an array's
-    dimensions, dtype, layout and whether it is writeable; a record's class and fields."""
-    if hasattr(value, "dtype") and hasattr(value, "ndim"):
-        flags = value.flags
-        return f"a{value.ndim}{value.dtype.str}{'C' if flags.c_contiguous else 'A'}{'w' if flags.writeable else 'r'}"
+    dimensions, dtype, layout (C, else F, else any, as numba orders them), whether it is
+    aligned and writeable; a numpy scalar's dtype; a record's class and fields.  The build
+    checks that no two of the types it exports share a description."""
+    if isinstance(value, np.generic):
+        return "s" + value.dtype.str
+    if isinstance(value, np.ndarray):
+        f = value.flags
+        layout = "C" if f.c_contiguous else "F" if f.f_contiguous else "A"
+        return f"a{value.ndim}{value.dtype.str}{layout}{'a' if f.aligned else 'u'}{'w' if f.writeable else 'r'}"
     if isinstance(value, tuple) and hasattr(value, "_fields"):
         return [type(value).__module__ + "." + type(value).__qualname__, [describe(v) for v in value]]
     if isinstance(value, tuple):
@@ -47,11 +55,12 @@ def describe(value):
 
 
 def stamps(paths) -> dict:
-    """``{path: [size, mtime_ns]}`` of source files (relative to :data:`ROOT`)."""
+    """``{path: [size, crc32]}`` of source files (relative to :data:`ROOT`): a copy that
+    keeps time stamps is told apart all the same."""
     out = {}
     for p in paths:
-        st = os.stat(ROOT / p)
-        out[p] = [st.st_size, st.st_mtime_ns]
+        data = (ROOT / p).read_bytes()
+        out[p] = [len(data), zlib.crc32(data)]
     return out
 
 
@@ -64,13 +73,17 @@ def why_not() -> str | None:
     except (OSError, ValueError) as exc:
         return f"its manifest {MANIFEST.name} does not read: {exc}"
     try:
-        now = stamps(manifest["sources"])
-    except (OSError, KeyError, TypeError) as exc:
-        return f"its manifest names sources that are not there: {exc}"
-    if now != manifest["sources"]:
-        changed = sorted(p for p in now if now[p] != manifest["sources"][p])
+        built, exports = manifest["sources"], dict(manifest["exports"])
+        now = stamps(built)
+        numpy_then = manifest["numpy"]
+    except (OSError, KeyError, TypeError, ValueError, AttributeError) as exc:
+        return f"its manifest {MANIFEST.name} is not one this version writes, or names sources not there: {exc!r}"
+    if now != built:
+        changed = sorted(p for p in now if now[p] != built[p])
         return f"built before {', '.join(changed)} changed (python -m smdob.nodes.aot)"
-    _state["exports"] = manifest.get("exports", {})
+    if numpy_then != np.__version__:
+        return f"built against numpy {numpy_then}, this is {np.__version__} (python -m smdob.nodes.aot)"
+    _state["exports"] = exports
     return None
 
 
@@ -94,9 +107,10 @@ def entry(kernel, args):
     if module is not None:
         wanted = describe(args)
         for name, built in _state["exports"].get(f"{kernel.__module__}.{kernel.__qualname__}", {}).items():
-            if built == wanted:
+            found = getattr(module, name, None) if built == wanted else None  # (a manifest of another build)
+            if found is not None:
                 _state["bound"] += 1
-                return getattr(module, name)
+                return found
     _state["interpreted"] += 1
     return kernel
 

@@ -6,15 +6,16 @@ is most of a restarted controller's start.  With ``SMDOB_KERNELS=interpreted`` i
 environment, :func:`njit` returns each function as written and numba is never imported:
 the very same kernels run in the interpreter (about 4x slower per step: 88 against 23 us
 for one follower's Theorem 11 tick here), with the same arithmetic in the same order.
-An exec'd restarted controller process runs so (``smdob run --restart-kernels auto``):
-one follower's tick then costs about 65 us more, which a process of one follower affords up
-to 1 kHz only just (on a slow host its work per tick was 564 against 300 us, and it answered
-half the plant's periods); a process hosting k followers pays k times that
-(``--restart-kernels compiled`` for those).  A warm standby loads the compiled ones while it
-waits.
-With ``SMDOB_KERNELS=ahead-of-time`` numba is not imported either, and each step object
-calls the kernel the install step built for it ahead of time (:mod:`controller.aot`), at
-the compiled kernels' speed, where there is one.
+An exec'd restarted controller process runs so where the kernels are not built ahead of
+time (``smdob run --restart-kernels interpreted``): one follower's tick then costs about
+65 us more, which a process of one follower affords up to 1 kHz only just (on a slow host
+its work per tick was 564 against 300 us, and it answered half the plant's periods); a
+process hosting k followers pays k times that.  A warm standby loads the compiled ones
+while it waits.
+With ``SMDOB_KERNELS=ahead-of-time`` (an exec'd restart's, ``--restart-kernels auto``, where
+they are built) numba is not imported either, and each step object calls the kernel the
+install step built for it ahead of time (:mod:`controller.aot`), at the compiled kernels'
+speed, where there is one.
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ import pytest
 
 from controller import aot
 from smdob.nodes.launcher import restart_kernels
-from tests.test_restart import built_ahead_of_time
+from tests.built import built_ahead_of_time
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -34,30 +34,51 @@ def test_the_description_tells_apart_what_numba_types_tell_apart():
     ro = np.zeros((2, 3))
     ro.flags.writeable = False
     d = aot.describe
-    arrays = [c, ro, np.zeros((2, 3), dtype=np.float32), np.zeros(3), np.zeros((3, 2)).T, np.zeros((2, 3), dtype=int)]
+    unaligned = np.frombuffer(bytearray(8 * 7), dtype=np.float64, offset=1, count=6).reshape(2, 3)
+    strided = np.zeros((2, 6))[:, ::2]
+    arrays = [c, ro, np.zeros((2, 3), dtype=np.float32), np.zeros(3), np.zeros((3, 2)).T, strided, unaligned,
+              np.zeros((2, 3), dtype=int), np.zeros(()), np.float64(1.0)]  # fmt: skip
     distinct = [*arrays, Rec(1.0, 2), Other(1.0, 2), Rec(1, 2), 1.0, 1, True, (c, 1.0)]
     described = [json.dumps(d(v)) for v in distinct]
     assert len(set(described)) == len(distinct), described
     assert d(np.ones((5, 7))) == d(c)  # the shape is not a type
     assert d(Rec(0.5, 9)) == d(Rec(1.0, 2))
+    assert d(np.zeros(4)) == d(np.zeros((4, 1))[:, 0])  # both C contiguous: numba's C, not F
 
 
-def _manifest(tmp_path, monkeypatch, sources):
+def test_what_the_description_tells_apart_numba_types_apart():
+    """The description is finer than or as fine as numba's types, never coarser: values
+    described alike are typed alike (the build checks its own exports the same way)."""
+    numba = pytest.importorskip("numba")
+    values = [np.zeros((2, 3)), np.zeros((3, 2)).T, np.zeros((2, 6))[:, ::2], np.zeros(3), np.zeros((4, 1))[:, 0],
+              np.float64(1.0), 1.0, 1, True, Rec(1.0, 2), Rec(1, 2)]  # fmt: skip
+    by_description: dict = {}
+    for v in values:
+        by_description.setdefault(json.dumps(aot.describe(v)), set()).add(str(numba.typeof(v)))
+    assert all(len(types) == 1 for types in by_description.values()), by_description
+
+
+def _manifest(tmp_path, monkeypatch, sources=None, numpy=np.__version__, exports=None):
     monkeypatch.setattr(aot, "ROOT", tmp_path)
     monkeypatch.setattr(aot, "MANIFEST", tmp_path / "_aot.json")
     (tmp_path / "k.py").write_text("x = 1\n")
-    (tmp_path / "_aot.json").write_text(json.dumps({"exports": {}, "sources": sources or aot.stamps(["k.py"])}))
+    sources = sources or aot.stamps(["k.py"])
+    (tmp_path / "_aot.json").write_text(json.dumps({"exports": exports or {}, "sources": sources, "numpy": numpy}))
 
 
 def test_the_built_module_serves_only_what_it_was_built_from(tmp_path, monkeypatch):
     monkeypatch.setattr(aot, "MANIFEST", tmp_path / "_aot.json")
     assert aot.why_not().startswith("not built")
-    _manifest(tmp_path, monkeypatch, None)
+    _manifest(tmp_path, monkeypatch)
     assert aot.why_not() is None
-    (tmp_path / "k.py").write_text("x = 22\n")  # the kernel edited since
+    (tmp_path / "k.py").write_text("x = 2\n")  # the kernel edited since, its size kept
     assert aot.why_not() == "built before k.py changed (python -m smdob.nodes.aot)"
-    _manifest(tmp_path, monkeypatch, {"gone.py": [1, 2]})
+    _manifest(tmp_path, monkeypatch, numpy="1.0")
+    assert aot.why_not().startswith("built against numpy 1.0")
+    _manifest(tmp_path, monkeypatch, sources={"gone.py": [1, 2]})
     assert "not there" in aot.why_not()
+    _manifest(tmp_path, monkeypatch, exports=["a list"])
+    assert "not one this version writes" in aot.why_not()
     (tmp_path / "_aot.json").write_text("{not json")
     assert "does not read" in aot.why_not()
 

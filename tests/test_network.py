@@ -55,6 +55,19 @@ def _smdob(*args, timeout=180):
     )
 
 
+def _started_as_it_should(report: dict, restart_with: str) -> None:
+    """A restarted controller's report: the collector on again after its start (off for an
+    exec'd one), what the start made frozen; exec'd, no numba but the kernels the install
+    step built (interpreted where none are built); a standby's compiled."""
+    assert report["collector"]["on"] and report["collector"]["frozen"] > 10_000, report["collector"]
+    kernels, built = report["kernels"], aot.why_not() is None
+    if restart_with == "standby":
+        assert kernels == {"mode": "compiled"}, kernels
+    else:
+        assert kernels["mode"] == ("ahead-of-time" if built else "interpreted"), kernels
+        assert not built or (kernels["ahead_of_time"] >= 3 and kernels["interpreted"] == 0), kernels
+
+
 def _why(out) -> dict:
     """What a failed tracking check needs to be understood: each follower's tail RMS, what
     the plant held and missed, and each controller's steps, misses and start (from exec)."""
@@ -526,15 +539,7 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     assert fell_back[1] > held * RT_HZ and max(fell_back[i] for i in (0, 2, 3)) < 0.2 * RT_HZ
     again = json.loads((tmp_path / "reports" / "controller-2-restart1.json").read_text())
     assert again["started_from"] == ("taken over" if restart_with == "standby" else "exec")
-    # the collector on again after its start (off for an exec'd one), what the start made frozen
-    assert again["collector"]["on"] and again["collector"]["frozen"] > 10_000, again["collector"]
-    # exec'd: no numba, the kernels the install step built (interpreted where none are built)
-    kernels, built = again["kernels"], aot.why_not() is None
-    if restart_with == "standby":
-        assert kernels == {"mode": "compiled"}, kernels
-    else:
-        assert kernels["mode"] == ("ahead-of-time" if built else "interpreted"), kernels
-        assert not built or (kernels["ahead_of_time"] >= 3 and kernels["interpreted"] == 0), kernels
+    _started_as_it_should(again, restart_with)
     resumed = again["resumed_from_tick"]
     assert resumed is not None and (2.0 - 0.25) * RT_HZ <= resumed <= 2.05 * RT_HZ, again
     d = np.load(tmp_path / "trajectories.npz")

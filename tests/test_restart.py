@@ -23,6 +23,7 @@ from smdob.nodes.snapshots import (
 )
 from smdob.scenario import load
 from smdob.sim.restart import recovery, recovery_of, simulate_restart
+from tests.built import built_ahead_of_time
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
@@ -294,15 +295,6 @@ def test_a_controller_given_a_foreign_snapshot_exits_2_with_one_line_before_join
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "refused" in lines[0] and "another-run" in lines[0], r.stderr
-
-
-def built_ahead_of_time() -> None:
-    """The kernels built ahead of time, as the install step builds them, unless they are."""
-    from controller import aot
-
-    if aot.why_not() is not None:
-        r = subprocess.run([sys.executable, "-m", "smdob.nodes.aot"], capture_output=True, text=True, timeout=600)
-        assert r.returncode == 0 and aot.why_not() is None, r.stderr
 
 
 def test_interpreted_and_ahead_of_time_kernels_compute_what_the_compiled_ones_do_without_numba(tmp_path):

@@ -28,7 +28,7 @@ from .blocktick import block_tick
 from .edges import EdgeTimes
 from .pack import Pack, in_process
 from .snapshots import SnapshotWriter, controller_snapshot, scenario_digest
-from .spawn import collect_again, collector
+from .spawn import collect_again, collect_again_within, collector
 
 SHAPES = ("x", "v", "x0", "v0", "w")  # every array a controller receives has shape (m,)
 
@@ -254,6 +254,7 @@ def _real_time_loop(
         loop.start(_phase_locked_start(node, key, loop.period, ready_timeout))
         clock.mark("first_sample")
     starting, give_up = True, max(1, int(round(sc.rate_hz)))
+    collect_again_within(10.0)  # no command in 10 s (no sample came): the collector on all the same
     every = max(1, int(round(sc.rate_hz / 10)))  # snapshot ticks
     agents, digest, next_snapshot = [f.i + 1 for f in followers], scenario_digest(sc.raw), 0
     inbox, seen = node.inbox, None

@@ -303,8 +303,8 @@ def restart_kernels(info: dict, standby: bool) -> str:
     """``SMDOB_KERNELS`` of a restarted controller (``smdob run --restart-kernels``): ``auto``
     runs an exec'd one without numba's 1 s start, on the kernels the install step built
     ahead of time (:mod:`controller.aot`), or interpreted where they are not built (a step
-    then costs about three times the compiled one's, and the restarted controller answered
-    about half the plant's periods at 1 kHz), and a standby compiled, loaded while it waits."""
+    then costs about three times the compiled one's, and a restarted controller ran under
+    half its ticks at 1 kHz), and a standby compiled, loaded while it waits."""
     kernels = info.get("restart_kernels", "compiled")
     if kernels == "auto":
         return "compiled" if standby else "ahead-of-time" if aot.why_not() is None else "interpreted"

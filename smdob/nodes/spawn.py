@@ -109,18 +109,29 @@ def adopt_death_signal() -> None:
 
 
 def collect_again() -> None:
-    """A node's start is over (a controller's first command; a plant or recorder before its
-    loop): the cyclic garbage collector, which ``python -m smdob.cli`` turned off for it,
+    """A node's start is over (a controller's first command; a plant's or recorder's session
+    open): the cyclic garbage collector, which ``python -m smdob.cli`` turned off for it,
     on again, with every object the start made frozen (:func:`gc.freeze`), so that no
     collection of the run scans them again.  Off, the start runs none of the 50-odd
     collections its imports' allocations trigger, one of them of the whole heap; frozen, a
     full collection of the run costs what its own objects cost, not the 6-10 ms (idle; 45-65
     ms in a run's start on this host) of a node's heap.  The start's few cycles of garbage
     are never freed.  Does nothing where the collector is on (a process started otherwise,
-    a standby among them)."""
+    a standby among them).  A lockstep controller's start is over when its session is open
+    too (:func:`smdob.cli.commands.run_process`)."""
     if not gc.isenabled():
         gc.freeze()
         gc.enable()
+
+
+def collect_again_within(seconds: float) -> None:
+    """:func:`collect_again` after ``seconds`` at the latest, from a timer's thread: for a
+    start that never ends (a controller that gets no sample to command on)."""
+    import threading
+
+    timer = threading.Timer(seconds, collect_again)
+    timer.daemon = True
+    timer.start()
 
 
 def collector() -> dict:
