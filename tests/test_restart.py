@@ -510,3 +510,28 @@ def test_a_launcher_starts_a_standby_for_each_controller_restart_and_execs_when_
         for sb in waiting:
             if sb.poll() is None:
                 sb.kill()
+
+
+def test_a_run_that_did_not_start_is_a_counted_miss_and_the_bench_goes_on(monkeypatch, capsys):
+    """``smdob bench --restart``: a run whose plant never got going (its report has no
+    fallback count) is one FAILED line and a miss in its kind's count, not a traceback that
+    loses the runs measured so far."""
+    from smdob.bench import restart as bench
+
+    good = {"with": "none", "fallback": 5, "peak": 0.1, "pre_max": 0.5, "band": 0.2, "back_in_band_s": 0.0,
+            "recovered": True, "first_back_s": 0.0, "late_s": 0.0}  # fmt: skip
+
+    def run(scenario, rate, seconds, out, faults, mode):
+        if mode == "exec":
+            raise RuntimeError("the plant's start failed (handshake timed out; it saw nobody), status 1")
+        return dict(good)
+
+    monkeypatch.setattr(bench, "_run", run)
+    rows = bench.real_runs(PAPER, 1000.0, 2, 10.0, modes=("exec", "none"))
+    for mode in ("exec", "none"):
+        bench._summary(mode, [r for r in rows if r["with"] == mode], 1000.0)
+    out = capsys.readouterr().out
+    assert out.count("FAILED: the plant's start failed") == 2
+    assert "restarted with exec: targets met (fallback <= 600, peak <= 1.5x, back within 3 s): 0 of 2" in out
+    assert "2 of them did not run (counted as misses)" in out
+    assert "no fault (the control): targets met (fallback <= 600, peak <= 1.5x, back within 3 s): 2 of 2" in out

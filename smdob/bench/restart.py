@@ -130,6 +130,9 @@ def _run(scenario, rate: float, seconds: float, out: pathlib.Path, faults: list[
     t, x, x0 = npz["t"], npz["x"], npz["x0"]
     e = np.abs(x[:, AGENT - 1] - x0).max(axis=-1)
     plant = json.loads((out / "reports" / "plant.json").read_text())
+    if "fallback_ticks" not in plant:  # its start failed: the run never ran
+        seen = ", ".join(plant.get("seen", [])) or "nobody"
+        raise RuntimeError(f"the plant's start failed ({plant.get('error')}; it saw {seen}), status {r.returncode}")
     faults_run = json.loads((out / "run.json").read_text())["faults"]
     restarts = [f for f in faults_run if f["action"] == "restart"]
     # as it happened: a standby found dead is passed over, and the restart execs
@@ -155,7 +158,12 @@ def real_runs(scenario, rate: float, runs: int, seconds: float, modes=MODES) -> 
                 if mode == "none"
                 else [f"kill:controller-{AGENT}@{KILL_S:g}", f"restart:controller-{AGENT}@{BACK_S:g}"]
             )
-            row = _run(scenario, rate, seconds, pathlib.Path(tmp) / f"r{r}-{mode}", faults, mode)
+            try:
+                row = _run(scenario, rate, seconds, pathlib.Path(tmp) / f"r{r}-{mode}", faults, mode)
+            except RuntimeError as exc:  # counted as a miss, and the bench goes on
+                rows.append({"with": mode, "failed": str(exc), "ok": False})
+                print(f"  run {r + 1:2d}, {mode:7s}: FAILED: {exc}", flush=True)
+                continue
             row["ok"] = bool(
                 row["fallback"] <= TARGET_FALLBACK * rate / 1000.0
                 and row["peak"] <= TARGET_PEAK * row["pre_max"]
@@ -222,10 +230,14 @@ def _summary(mode: str, rows: list[dict], rate: float) -> None:
     what = "no fault (the control)" if mode == "none" else f"restarted with {mode}"
     print(f"  {what}: targets met (fallback <= {TARGET_FALLBACK * rate / 1000:g}, peak <= "
           f"{TARGET_PEAK}x, back within {TARGET_BACK_S:g} s): {ok} of {len(rows)} (target: 9 of 10)")  # fmt: skip
+    failed = [r for r in rows if "failed" in r]
+    if failed:
+        print(f"    {len(failed)} of them did not run (counted as misses): {failed[0]['failed']}")
     late = [
         r
         for r in rows
         if mode != "none"
+        and "failed" not in r
         and not r["recovered"]
         and r.get("first_back_s") is not None
         and r["first_back_s"] <= TARGET_BACK_S
