@@ -157,6 +157,8 @@ class Supervisor:
         self.lives: dict[str, int] = {}
         self.fault_log: list[dict] = []
         self.standbys = Standbys()  # --restart-with standby: started with the run, waiting for an order
+        # an exec'd controller restart's kernels, decided once here, not at the restart it would delay
+        self.restart_env = {"SMDOB_KERNELS": restart_kernels(info, standby=False)}
         info["faults"] = self.fault_log
         self.asked = False  # a SIGINT or SIGTERM came
 
@@ -238,7 +240,7 @@ class Supervisor:
             if name != "plant" and name != "recorder":  # a controller: bridged or from scratch,
                 if self.info.get("restart_from") == "snapshot":  # with its kernels compiled or not
                     argv += ["--resume", argv[argv.index("--snapshot") + 1]]
-                env = {"SMDOB_KERNELS": restart_kernels(self.info, standby=False)}
+                env = self.restart_env
                 argv += ["--nice-after-start", str(RUN_NICE)]  # ahead of the others until it commands
                 nice = 0
             log = self.out_dir / "logs" / f"{name}{suffix}.log"

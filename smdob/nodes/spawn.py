@@ -126,7 +126,10 @@ def collect_again() -> None:
 
 def collect_again_within(seconds: float) -> None:
     """:func:`collect_again` after ``seconds`` at the latest, from a timer's thread: for a
-    start that never ends (a controller that gets no sample to command on)."""
+    start that never ends (a controller that gets no sample to command on); no timer where
+    the collector is on already."""
+    if gc.isenabled():
+        return
     import threading
 
     timer = threading.Timer(seconds, collect_again)
