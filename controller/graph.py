@@ -14,7 +14,7 @@ from collections import deque
 
 import numpy as np
 
-from .kernels import Bound, disagreement_step, row_brackets
+from . import core64
 
 
 class GraphError(ValueError):
@@ -207,7 +207,7 @@ class Graph:
                 f"got shapes {z.shape} and {z0.shape}"
             )
         out = np.empty_like(z)
-        disagreement_step(z, z0, self.pinning, self.indptr, self.indices, self.weights, out)
+        core64.disagreement(z, z0, self.pinning, self.indptr, self.indices, self.weights, out)  # (7), (9)
         return out
 
     def row_disagreement(
@@ -239,7 +239,7 @@ class Graph:
         return acc  # the batch's padded slots and zero pins add exact zeros: same values
 
     def row_brackets(self, i: int, m: int) -> RowBrackets:
-        """Follower i's brackets as a compiled step with buffers of its own (see :class:`RowBrackets`)."""
+        """Follower i's brackets as one step of the core with buffers of its own (see :class:`RowBrackets`)."""
         return RowBrackets(self, i, m)
 
     def row_weights(
@@ -273,7 +273,7 @@ class Graph:
 class RowBrackets:
     """Follower i's brackets, computed alone from the samples it receives (a controller
     process's hot path): the values of :meth:`Graph.row_disagreement`, bit for bit, in one
-    compiled call instead of three numpy passes (measured here: 6 us instead of 52).
+    call of the C core instead of three numpy passes.
 
     The caller writes the samples into the buffers, row r for the r-th in-neighbour of
     ``nbrs``: ``nx``, ``nv``, ``nw`` (the neighbours' states and estimates), ``x0``, ``v0``
@@ -293,7 +293,6 @@ class RowBrackets:
         self.set_nominal()
         self.pinned = bool(graph.pinning[i] > 0)
         self.ex, self.evc, self.ew = np.zeros((1, m)), np.zeros((1, m)), np.zeros((1, m))
-        self._kernel = Bound(row_brackets)
 
     def set_nominal(self) -> None:
         """The nominal weights ``a_ij`` and ``b_i``, for the states and the estimate."""
@@ -312,7 +311,7 @@ class RowBrackets:
     def __call__(self, x: np.ndarray, v: np.ndarray, w: np.ndarray | None) -> None:
         """Brackets of ``x``, ``v`` and (unless ``w`` is None) the estimate ``w``, each ``(m,)``."""
         estimated = w is not None
-        self._kernel(
+        core64.row_brackets(
             x,
             v,
             w if estimated else self.x0,

@@ -1,18 +1,15 @@
-"""The paper's observer laws as small pure scalar functions, compiled with numba.
+"""The paper's observer laws as small pure scalar functions: the readable reference.
 
-One law, one function; the array loops in :mod:`controller.kernels` call them per
-element, so the same arithmetic serves one agent and a batch, bit for bit.  They are
-plain Python functions too (``law.py_func``), which the tests use against numpy.
-Notation of eq. (1) (docs/paper.md section 2): ``sig(e, p) = |e|**p * sign(e)``.
+The step objects run the C core (``controller/core/smdob.c``), which writes each law
+operation for operation as it is written here; the tests hold the two equal bit for bit
+(``tests/test_core.py``).  Notation of eq. (1) (docs/paper.md section 2):
+``sig(e, p) = |e|**p * sign(e)``.
 """
 from __future__ import annotations
 
 import math
 
-from .jit import njit
 
-
-@njit(cache=True, inline="always")
 def sgn(e: float) -> float:
     """``sign(e)`` with ``sgn(0) = 0``; NaN stays NaN (notation of eq. 1)."""
     if e > 0.0:
@@ -22,7 +19,6 @@ def sgn(e: float) -> float:
     return e                                   # 0.0 or NaN
 
 
-@njit(cache=True, inline="always")
 def sig(e: float, p: float) -> float:
     """``|e|**p * sign(e)``, with ``sig(0, p) = 0`` (notation of eq. 1); NaN propagates."""
     if e > 0.0:
@@ -32,7 +28,6 @@ def sig(e: float, p: float) -> float:
     return e
 
 
-@njit(cache=True, inline="always")
 def sig_half(e: float) -> float:
     """``sig(e, 1/2)`` with a correctly rounded square root."""
     if e > 0.0:
@@ -42,7 +37,6 @@ def sig_half(e: float) -> float:
     return e
 
 
-@njit(cache=True, inline="always")
 def eso_rates(xi, a_hat, rho, lam1, th1):
     """Right-hand side of the finite-time ESO, eq. (12)/(24): ``(s_hat', a_hat')``.
 
@@ -69,7 +63,6 @@ def eso_rates(xi, a_hat, rho, lam1, th1):
     return ds, da
 
 
-@njit(cache=True, inline="always")
 def smdob_output(sbar, a_hat, integral, c1, c2):
     """SMDOB output of eqs. (13), (26), (32): ``-a_hat - c1 sig(sbar, 1/2) - c2 integral(sign(sbar))``."""
     return -a_hat - c1 * sig_half(sbar) - c2 * integral

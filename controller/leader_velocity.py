@@ -25,7 +25,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from . import kernels
+from . import core64
 from .params import SCHEMES, LeaderVelocityParams, check_choice, check_number
 from .shapes import as_input, check_shape
 from .state import Stateful
@@ -49,18 +49,12 @@ class LeaderVelocityEstimator(Stateful):
             raise ValueError("scheme 'implicit': the estimator needs each row's degree sum_j a_ij + b_i")
         self.w = np.zeros(self.shape)
         self.started = False
-        self._kernel = kernels.Bound(kernels.cao_ren_step)
 
     def start(self, w0: np.ndarray) -> None:
         """Set the first estimate (the ``measured`` initialisation); idempotent after the first call."""
         if not self.started:
             self.w[...] = w0
             self.started = True
-
-    def kernel_args(self) -> tuple:
-        """``(w, h beta, degree, implicit)``: what the Cao-Ren kernel takes besides the
-        disagreement, for a compiled loop that steps ``w`` in place."""
-        return self.w, self.h * self._beta, self._degree, self._implicit
 
     @contextlib.contextmanager
     def stride(self, n: int) -> Iterator[None]:
@@ -75,5 +69,5 @@ class LeaderVelocityEstimator(Stateful):
         """Advance on ``sum_j a_ij (w_i - w_j) + b_i (w_i - v0)``; return the new ``w``."""
         self.started = True
         d = as_input("disagreement", disagreement, self.shape)
-        self._kernel(self.w, d, self.h * self._beta, self._degree, self._implicit)  # Cao-Ren
+        core64.cao_ren_rows(self.w, d, self.h * self._beta, self._degree, self._implicit)  # Cao-Ren
         return self.w

@@ -5,8 +5,9 @@ control rate, the paper's equations as written: every step uses the states held 
 the previous step, so there is no algebraic loop (docs/paper.md section 3);
 ``substeps``, ``n`` explicit Euler steps a period on the held sample; ``implicit``,
 backward Euler with the set-valued ``sign`` solved exactly (:mod:`controller.schemes`).
-The arithmetic is in :mod:`controller.kernels`; these classes hold the state and check
-shapes.  Their constructors default to ``euler``, the building blocks as the paper writes
+The arithmetic is the C core's (``controller/core/smdob.c``; :mod:`controller.schemes` is
+its readable reference); these classes hold the state and check shapes.  Their
+constructors default to ``euler``, the building blocks as the paper writes
 them; a scenario's protocols take ``controller.scheme``, whose default is ``implicit``.
 """
 
@@ -14,7 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import kernels
+from . import core64
+from .binding import SCHEME_CODES, ObserverParams
 from .params import ESO_SIGNS, SCHEMES, EsoParams, SmdobParams, check_choice, check_number
 from .shapes import as_input, check_shape
 from .state import Stateful
@@ -22,8 +24,8 @@ from .state import Stateful
 
 def observer_params(
     eso: EsoParams | None, smdob: SmdobParams | None, h: float, sign: str, scheme: str = "euler", substeps: int = 1
-) -> kernels.ObserverParams:
-    """The kernels' record ``ObserverParams(rho, lam1, th1, lam2, th2, c1, c2, h, flip, scheme, substeps)``."""
+) -> ObserverParams:
+    """The core's record ``ObserverParams(rho, lam1, th1, lam2, th2, c1, c2, h, flip, scheme, substeps)``."""
     check_choice("scheme", scheme, SCHEMES)
     if scheme == "implicit" and sign != "corrected":
         raise ValueError(
@@ -35,12 +37,12 @@ def observer_params(
     rho, exps = (eso.rho, eso.exponents) if eso is not None else (0.0, (0.0, 0.0, 0.0, 0.0))
     lam1, th1, lam2, th2 = exps
     if eso is not None and not (abs(lam2 - (2 * lam1 - 1)) <= 1e-12 and abs(th2 - (th1 + lam1 - 1)) <= 1e-12):
-        # the kernels take lam2 and th2 from lam1 and th1 through these relations (laws.eso_rates)
+        # the core takes lam2 and th2 from lam1 and th1 through these relations (laws.eso_rates)
         raise ValueError(f"ESO exponents {exps}: not Remark 5's (lam2 = 2 lam1 - 1, th2 = th1 + lam1 - 1)")
     c1, c2 = (smdob.c1, smdob.c2) if smdob is not None else (0.0, 0.0)
     flip = 1.0 if sign == "corrected" else -1.0
     floats = (float(x) for x in (rho, *exps, c1, c2, h, flip))
-    return kernels.ObserverParams(*floats, kernels.SCHEME_CODES[scheme], int(substeps))
+    return ObserverParams(*floats, SCHEME_CODES[scheme], int(substeps))
 
 
 class FiniteTimeESO(Stateful):
@@ -67,9 +69,8 @@ class FiniteTimeESO(Stateful):
         self.scheme = check_choice("scheme", scheme, SCHEMES)
         self.sign = check_choice("eso_sign", sign, ESO_SIGNS)
         self.shape = check_shape(shape)
-        self._p = observer_params(params, None, self.h, sign, scheme, substeps)
-        self._kernel = kernels.Bound(kernels.eso_step)
-        self.s_hat = np.zeros(self.shape)  # updated in place only (the kernels' records hold them)
+        self._p = observer_params(params, None, self.h, sign, scheme, substeps).packed()
+        self.s_hat = np.zeros(self.shape)  # updated in place only
         self.a_hat = np.zeros(self.shape)
 
     def step(self, y) -> tuple[np.ndarray, np.ndarray]:
@@ -77,7 +78,7 @@ class FiniteTimeESO(Stateful):
 
         The returned arrays are the observer's own state: copy them to keep them.
         """
-        self._kernel(as_input("y", y, self.shape), self.s_hat, self.a_hat, self._p)  # (12)
+        core64.eso_rows(self._p, as_input("y", y, self.shape), self.s_hat, self.a_hat)  # (12)
         return self.s_hat, self.a_hat
 
 
@@ -96,16 +97,14 @@ class SlidingModeDO(Stateful):
         self.h = 1.0 / check_number("rate_hz", rate_hz, positive=True)
         self.scheme = check_choice("scheme", scheme, SCHEMES)
         self.shape = check_shape(shape)
-        self._p = observer_params(None, params, self.h, "corrected", scheme, substeps)
-        self._kernel = kernels.Bound(kernels.smdob_step)
-        self.integral = np.zeros(self.shape)  # updated in place only (the kernels' records hold it)
+        self._p = observer_params(None, params, self.h, "corrected", scheme, substeps).packed()
+        self.integral = np.zeros(self.shape)  # updated in place only
 
     def step(self, y, a_hat=0.0) -> np.ndarray:
         """Return ``d_hat`` for this period and advance the integral of ``sign(sbar)``."""
         out = np.empty(self.shape)
-        self._kernel(
-            as_input("y", y, self.shape), as_input("a_hat", a_hat, self.shape), self.integral, self._p, out
-        )  # (13)/(26)/(32)
+        y, a_hat = as_input("y", y, self.shape), as_input("a_hat", a_hat, self.shape)
+        core64.smdob_rows(self._p, y, a_hat, self.integral, out)  # (13)/(26)/(32)
         return out
 
 
@@ -113,9 +112,8 @@ class Smeso(Stateful):
     """The ESO and the SMDOB together on one measured error ``y`` (eqs. 12-13, 24-26, 32).
 
     ``step(y)`` returns the disturbance estimate from the ESO state held from the
-    last period, then advances both.  ``kernel_params`` and ``kernel_state`` are the
-    records the kernels read: the pair's constants and, over the children's own arrays,
-    its state.
+    last period, then advances both.  ``params`` is the pair's record for the core and
+    ``states`` its state arrays (the children's own) in the core's field order.
     """
 
     _children = ("eso", "smdob")
@@ -133,11 +131,11 @@ class Smeso(Stateful):
         self.eso = FiniteTimeESO(eso, rate_hz, shape, scheme, eso_sign, substeps)
         self.smdob = SlidingModeDO(smdob, rate_hz, shape, scheme, substeps)
         self.shape = self.eso.shape
-        self.kernel_params = observer_params(eso, smdob, self.eso.h, eso_sign, scheme, substeps)
-        self.kernel_state = kernels.ObserverState(self.eso.s_hat, self.eso.a_hat, self.smdob.integral)
-        self._kernel = kernels.Bound(kernels.smeso_step)
+        self.params = observer_params(eso, smdob, self.eso.h, eso_sign, scheme, substeps)
+        self._p = self.params.packed()
+        self.states = (self.eso.s_hat, self.eso.a_hat, self.smdob.integral)  # smdob_observer_state
 
     def step(self, y) -> np.ndarray:
         out = np.empty(self.shape)
-        self._kernel(as_input("y", y, self.shape), self.kernel_state, self.kernel_params, out)  # (12), (13)
+        core64.smeso_rows(self._p, as_input("y", y, self.shape), *self.states, out)  # (12), (13)
         return out

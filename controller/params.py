@@ -13,6 +13,8 @@ import math
 import warnings
 from dataclasses import dataclass
 
+from .binding import PROTOCOLS as CORE_PROTOCOLS
+
 SCHEMES = ("euler", "substeps", "implicit")
 INIT_MODES = ("measured", "zeros")
 LEADER_VELOCITY_MODES = ("estimated", "broadcast")
@@ -181,4 +183,4 @@ class ProtocolParams:
         return 1.0 / self.rate_hz
 
 
-PROTOCOLS = ("theorem11", "theorem7", "none")
+PROTOCOLS = tuple(CORE_PROTOCOLS)  # a protocol is a row of the core's table (docs/extending.md)

@@ -9,7 +9,8 @@ nothing of the graph: the caller hands it, per agent, the consensus brackets
 and the leader-velocity feedforward ``v_ff`` (v0 itself, or the follower's own
 estimate of it), so the same object serves the in-process batch and a controller
 alone in its process.  ``model(x, v)`` is the known drift ``f_i`` of eq. (4).
-The per-element arithmetic, with its equation numbers, is in :mod:`controller.kernels`.
+The per-element arithmetic, with its equation numbers, is the C core's
+(``controller/core/smdob.c``).
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from . import kernels
+from . import core64
+from .binding import PROTOCOLS, ProtocolScalars, protocol_record
 from .observers import Smeso
 from .params import ProtocolParams
 from .shapes import as_input, check_shape
@@ -34,8 +36,14 @@ class Protocol(Stateful):
     After ``step`` the attributes ``command`` (vr or u), ``sliding`` (``ev + dh_hat``,
     eq. 30; ``ev`` where there is no unmatched estimate) and ``dh_hat`` (Theorem 11
     only, else ``None``) describe that step; each step writes new arrays.
+
+    A subclass names its step in the core (``name``, a row of ``smdob_protocols``), its
+    state arrays in the order of the core's state struct (``state_arrays()``) and its
+    observers (``observers``); the step itself is the core's.
     """
 
+    name = ""  # the core's protocol (controller/core/smdob.c, smdob_protocols)
+    unmatched = False  # whether the step writes an unmatched estimate dh_hat
     _scalars = ("_started",)
 
     def __init__(self, params: ProtocolParams, model: Model, shape):
@@ -45,25 +53,29 @@ class Protocol(Stateful):
         self.h = params.h
         self._eta = float(params.eta)
         self._k = float(params.k)
-        self._protocol_scalars = kernels.ProtocolScalars(self._eta, self._k, float(self.h))
-        self._params = None  # the step kernel's records, over the subclass's observers
+        self._protocol_scalars = ProtocolScalars(self._eta, self._k, float(self.h))
+        self._kind, n_state = PROTOCOLS[self.name]
         self._started = False
         self._anchor = False  # the next step re-anchors the auxiliary states (bridge)
         self.command = np.zeros(self.shape)
         self.sliding = np.zeros(self.shape)
-        self.dh_hat = None
+        self.dh_hat = np.zeros(self.shape) if self.unmatched else None
+        self.observers: tuple[Smeso, ...] = self._observers(params)
+        self._states = self.state_arrays()
+        if len(self._states) != n_state:
+            raise TypeError(f"{type(self).__name__}: {len(self._states)} state arrays, {self.name} has {n_state}")
+        self._record = self.record()
 
-    def _inputs(self, x, v, ex, evc, v_ff) -> kernels.Inputs:
-        shape = self.shape
-        x, v = as_input("x", x, shape), as_input("v", v, shape)
-        return kernels.Inputs(
-            x,
-            v,
-            as_input("ex", ex, shape),
-            as_input("evc", evc, shape),
-            as_input("v_ff", v_ff, shape),
-            as_input("model(x, v)", self.model(x, v), shape),
-        )
+    def _observers(self, params: ProtocolParams) -> tuple[Smeso, ...]:
+        return ()
+
+    def state_arrays(self) -> tuple[np.ndarray, ...]:
+        """The arrays the core's step updates, in its state struct's field order."""
+        return ()
+
+    def record(self, n: int = 1) -> bytes:
+        """The core's parameter record for a step of ``n`` periods."""
+        return protocol_record(self._protocol_scalars, tuple(o.params for o in self.observers), n)
 
     @property
     def started(self) -> bool:
@@ -86,15 +98,14 @@ class Protocol(Stateful):
 
     @contextlib.contextmanager
     def stride(self, n: int) -> Iterator[None]:
-        """Inside, each step is ``n`` periods long: the kernels' records with ``n h`` for
+        """Inside, each step is ``n`` periods long: the core's record with ``n h`` for
         ``h``, over the same state (a restarted controller crossing its gap in fewer steps,
         :func:`crossing`; not in the paper).  As before on leaving."""
-        params, scalars = self._params, self._protocol_scalars
-        self._params, self._protocol_scalars = _stretched(params, n), _stretched(scalars, n)
+        record, self._record = self._record, self.record(n)
         try:
             yield
         finally:
-            self._params, self._protocol_scalars = params, scalars
+            self._record = record
 
     def bridge(self, x_last, sliding_last) -> None:
         """Carry the state restored from a snapshot across a gap in the measurements (a
@@ -109,109 +120,97 @@ class Protocol(Stateful):
         ``zeta = alpha_hat - alpha``; ``sv``) instead of 0.  So the observers' inputs, and
         the disturbance estimates they give, carry across the gap unchanged.
         ``x_last`` and ``sliding_last`` are the snapshot's last measurement and sliding
-        variable.  The kernels' start adds the new measurement to what this leaves in
+        variable.  The core's start adds the new measurement to what this leaves in
         the auxiliary states (0 for a fresh object)."""
         self._anchor = True
 
-    def step(self, x, v, ex, evc, v_ff) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
+    def step(self, x, v, ex, evc, v_ff) -> np.ndarray:
+        """One period on the states and brackets of every agent; returns the command."""
+        start = self._start()
+        shape = self.shape
+        x, v = as_input("x", x, shape), as_input("v", v, shape)
+        fx = as_input("model(x, v)", self.model(x, v), shape)
+        ex, evc, v_ff = as_input("ex", ex, shape), as_input("evc", evc, shape), as_input("v_ff", v_ff, shape)
+        command, sliding = np.empty(shape), np.empty(shape)
+        dh_hat = np.empty(shape) if self.unmatched else None
+        core64.protocol_rows(
+            self._kind,
+            self._record,
+            self._states,
+            x,
+            v,
+            ex,
+            evc,
+            v_ff,
+            fx,
+            start,
+            command,
+            sliding,
+            dh_hat,
+            0,
+            shape[0],
+        )
+        self.command, self.sliding = command, sliding
+        if dh_hat is not None:
+            self.dh_hat = dh_hat
+        return command
 
-    def kernel_records(self) -> tuple:
-        """``(state, params)``: the records the step kernel updates and reads (a compiled
-        loop over ticks calls the kernel on them)."""
-        return self._state, self._params
+    def core_records(self) -> tuple:
+        """``(kind, record, states)``: what the core's step takes besides the inputs (a
+        tick over many objects calls it on them)."""
+        return self._kind, self._record, self._states
 
 
 class NoObserverProtocol(Protocol):
     """Consensus tracking with no observer: ``vr = -H - k ev`` (the baseline)."""
 
-    def __init__(self, params: ProtocolParams, model: Model, shape):
-        super().__init__(params, model, shape)
-        self._kernel = kernels.Bound(kernels.none_step)
-
-    def kernel_records(self) -> tuple:
-        """No state: ``(None, scalars)``."""
-        return None, self._protocol_scalars
-
-    def step(self, x, v, ex, evc, v_ff):
-        self._started = True
-        inp = self._inputs(x, v, ex, evc, v_ff)
-        out = kernels.Outputs(np.empty(self.shape), np.empty(self.shape))
-        self._kernel(inp, self._protocol_scalars, out)
-        self.command, self.sliding = out
-        return self.command
+    name = "none"
 
 
 class Theorem7Protocol(Protocol):
     """SMESO-based protocol for matched uncertainties, eqs. (7)-(16)."""
 
+    name = "theorem7"
     _arrays = ("zv",)
     _children = ("observer",)
 
-    def __init__(self, params: ProtocolParams, model: Model, shape):
-        super().__init__(params, model, shape)
-        p = params
+    def _observers(self, p: ProtocolParams) -> tuple[Smeso, ...]:
         self.observer = Smeso(p.eso_x, p.smdob_x, p.rate_hz, self.shape, p.scheme, p.eso_sign, p.observer_substeps)
-        self.zv = np.zeros(self.shape)  # updated in place only (the state record holds it)
-        o = self.observer
-        self._state = kernels.Theorem7State(self.zv, o.kernel_state)
-        self._params = kernels.Theorem7Params(self._protocol_scalars, o.kernel_params)
-        self._kernel = kernels.Bound(kernels.theorem7_step)
+        self.zv = np.zeros(self.shape)  # auxiliary state of eq. (10), updated in place only
+        return (self.observer,)
+
+    def state_arrays(self):
+        return (self.zv, *self.observer.states)  # smdob_theorem7_state
 
     def bridge(self, x_last, sliding_last) -> None:
         super().bridge(x_last, sliding_last)
         self.zv -= sliding_last  # sv = zv - ev, eq. (11): the start adds the new ev
 
-    def step(self, x, v, ex, evc, v_ff):
-        start = self._start()
-        inp = self._inputs(x, v, ex, evc, v_ff)
-        out = kernels.Outputs(np.empty(self.shape), np.empty(self.shape))
-        self._kernel(inp, self._state, self._params, start, out)
-        self.command, self.sliding = out
-        return self.command
-
 
 class Theorem11Protocol(Protocol):
     """SMDOB-based protocol for matched and unmatched uncertainties with saturation, eqs. (22)-(33)."""
 
+    name = "theorem11"
+    unmatched = True
     _arrays = ("zx", "alpha_hat")
     _children = ("observer_x", "observer_alpha")
 
-    def __init__(self, params: ProtocolParams, model: Model, shape):
-        super().__init__(params, model, shape)
-        p = params
-        self.observer_x = Smeso(p.eso_x, p.smdob_x, p.rate_hz, self.shape, p.scheme, p.eso_sign, p.observer_substeps)
-        self.observer_alpha = Smeso(
-            p.eso_alpha, p.smdob_alpha, p.rate_hz, self.shape, p.scheme, p.eso_sign, p.observer_substeps
-        )
-        self.zx = np.zeros(self.shape)  # zx, alpha_hat: updated in place only (the state
-        self.alpha_hat = np.zeros(self.shape)  # record holds them)
-        self.dh_hat = np.zeros(self.shape)
-        ox, oa = self.observer_x, self.observer_alpha
-        self._state = kernels.Theorem11State(self.zx, self.alpha_hat, ox.kernel_state, oa.kernel_state)
-        self._params = kernels.Theorem11Params(self._protocol_scalars, ox.kernel_params, oa.kernel_params)
-        self._kernel = kernels.Bound(kernels.theorem11_step)
+    def _observers(self, p: ProtocolParams) -> tuple[Smeso, ...]:
+        args = (p.rate_hz, self.shape, p.scheme, p.eso_sign, p.observer_substeps)
+        self.observer_x = Smeso(p.eso_x, p.smdob_x, *args)  # on sx, eqs. (24), (26)
+        self.observer_alpha = Smeso(p.eso_alpha, p.smdob_alpha, *args)  # on zeta, eq. (32)
+        self.zx = np.zeros(self.shape)  # auxiliary states of eqs. (22) and (32), updated in place only
+        self.alpha_hat = np.zeros(self.shape)
+        return (self.observer_x, self.observer_alpha)
+
+    def state_arrays(self):
+        # smdob_theorem11_state
+        return (self.zx, self.alpha_hat, *self.observer_x.states, *self.observer_alpha.states)
 
     def bridge(self, x_last, sliding_last) -> None:
         super().bridge(x_last, sliding_last)
         self.zx -= x_last  # sx = zx - x, eq. (23): the start adds the new x
         self.alpha_hat -= sliding_last  # zeta = alpha_hat - alpha, eq. (32): and the new alpha
-
-    def step(self, x, v, ex, evc, v_ff):
-        start = self._start()
-        inp = self._inputs(x, v, ex, evc, v_ff)
-        out = kernels.Theorem11Outputs(np.empty(self.shape), np.empty(self.shape), np.empty(self.shape))
-        self._kernel(inp, self._state, self._params, start, out)
-        self.command, self.sliding, self.dh_hat = out
-        return self.command
-
-
-def _stretched(record, n: int):
-    """A kernels' record (nested named tuples) with every field ``h`` times ``n`` (anything
-    else, ``None`` included, as it is)."""
-    if not hasattr(record, "_fields"):
-        return record
-    return type(record)(*(v * n if f == "h" else _stretched(v, n) for f, v in zip(record._fields, record)))
 
 
 def crossing(periods: int, most: int) -> tuple[tuple[int, int], ...]:
@@ -241,6 +240,16 @@ def crossed(periods: int, most: int, *objects) -> Iterator[int]:
                 yield j
 
 
+def protocol_classes() -> dict[str, type[Protocol]]:
+    """Every protocol class with a step in the core, by the core's name."""
+    found, todo = {}, [Protocol]
+    while todo:
+        for cls in todo.pop().__subclasses__():
+            todo.append(cls)
+            if cls.name in PROTOCOLS:
+                found[cls.name] = cls
+    return found
+
+
 def make_protocol(params: ProtocolParams, model: Model, shape) -> Protocol:
-    cls = {"theorem11": Theorem11Protocol, "theorem7": Theorem7Protocol, "none": NoObserverProtocol}
-    return cls[params.protocol](params, model, shape)
+    return protocol_classes()[params.protocol](params, model, shape)

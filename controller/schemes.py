@@ -23,13 +23,15 @@ step is within rounding of the iterate, when ``G`` is zero to the rounding of it
 a step is small enough that the next one would be (it is then taken, the terms at it from
 their first-order Taylor step), or after ``MAX_ITER`` evaluations: deterministic, and the
 same per element in a batch.
+
+This is the readable reference: the C core (``controller/core/smdob.c``) computes the same
+operations in the same order, held bit-equal to these functions by ``tests/test_core.py``.
 """
 
 from __future__ import annotations
 
 import math
 
-from .jit import njit
 from .laws import eso_rates, sgn, sig_half, smdob_output
 
 MAX_ITER = 64
@@ -38,7 +40,6 @@ TOLERANCE = 4.0 * EPS  # relative size of a Newton step that counts as converged
 ACCEPT = 2.0**-26  # a Newton step this small (relative, over the largest exponent) is taken unevaluated
 
 
-@njit(cache=True)
 def eso_terms(u, p):
     """``xi`` and the ESO rates' correction terms at ``u = sig(xi, lam2)``, eq. (12):
     ``(xi, f1, f2, dxi, df1, df2)`` with ``f1 = rho (sig(xi, lam1) + sig(xi, th1))`` and
@@ -69,7 +70,6 @@ def eso_terms(u, p):
     return xi, f1, f2, q * xi / u, df1, df2
 
 
-@njit(cache=True, inline="always")
 def sig_exp(e, q):
     """``sig(e, q)`` as ``sign(e) exp(q log|e|)``, for the solve's iterates: half the cost of
     ``pow`` here, within a few ulps of it (the root is found to rounding either way)."""
@@ -78,7 +78,6 @@ def sig_exp(e, q):
     return math.exp(q * math.log(e)) if e > 0.0 else -math.exp(q * math.log(-e))
 
 
-@njit(cache=True)
 def super_twisting(b, h, c1, c2):
     """The closed form of ``sigma + h c1 sig(sigma, 1/2) + h^2 c2 nu = b``, ``nu`` in
     ``Sign(sigma)``: returns ``(sigma, nu, dsigma/db)``.  Within ``|b| <= h^2 c2`` the step
@@ -94,7 +93,6 @@ def super_twisting(b, h, c1, c2):
     return nu * r * r, nu, 2.0 * r / (2.0 * r + h * c1)
 
 
-@njit(cache=True)
 def _residual(u, mode, k_b, k_s, p):
     """``(G, dG/du, xi, dxi/du, f1, f2, size, df1/du, df2/du)`` at ``u = sig(xi, lam2)``; ``G``
     is strictly increasing, and ``size`` is the sum of its terms' magnitudes (its rounding is
@@ -118,7 +116,6 @@ def _residual(u, mode, k_b, k_s, p):
     return g, dg, xi, dxi, f1, f2, size, df1, df2
 
 
-@njit(cache=True)
 def _newton(x, du, df, xi, dxi, p):
     """The Newton step from ``u = x``, given its step in ``u``, ``du = -G / G'``: in ``xi``
     where the linear ``xi`` term dominates the slope (far from 0, where ``xi ~ u**(1/lam2)``
@@ -129,7 +126,6 @@ def _newton(x, du, df, xi, dxi, p):
     return x + du
 
 
-@njit(cache=True)
 def _root(xi_start, mode, k_b, k_s, p, take=True):
     """The root in ``u`` of the residual ``mode``, which lies between ``xi = 0`` and
     ``xi_start`` (where the residual has the sign of ``xi_start``): Newton from the nearer
@@ -197,7 +193,6 @@ def _root(xi_start, mode, k_b, k_s, p, take=True):
     return x, MAX_ITER + 1 + extra, xi, f1, f2
 
 
-@njit(cache=True)
 def smeso_implicit(y, s, a, integral, p):
     """One period of ESO + SMDOB, backward Euler, on the sample ``y``; returns
     ``(d_hat, s_hat, a_hat, integral)`` at the new step (eqs. 12/24, 13/26/32)."""
@@ -214,7 +209,6 @@ def smeso_implicit(y, s, a, integral, p):
     return d_hat, s_new, a_new, i_new
 
 
-@njit(cache=True)
 def eso_implicit(y, s, a, p):
     """The ESO alone on a new sample ``y``, backward Euler: ``xi + h f1 + h^2 f2 = y - s - h a``
     (eq. 12); returns ``(s_hat, a_hat)`` at the new step."""
@@ -223,7 +217,6 @@ def eso_implicit(y, s, a, p):
     return y - xi, a + p.h * f2  # (12), backward Euler
 
 
-@njit(cache=True)
 def smdob_implicit(y, a_hat, integral, p):
     """The SMDOB alone, backward Euler, given ``a_hat``: with ``y+ = y + h d_hat+`` and
     ``sbar+ = y+ + a_hat``, ``sbar+ + h c1 sig(sbar+, 1/2) + h^2 c2 nu = b`` in closed
@@ -234,7 +227,6 @@ def smdob_implicit(y, a_hat, integral, p):
     return -a_hat - p.c1 * sig_half(sbar) - p.c2 * i_new, i_new  # (13)
 
 
-@njit(cache=True, inline="always")
 def eso_explicit(y, s, a, p, h):
     """One explicit Euler step of ``h`` of the ESO on ``y``: ``(s_hat, a_hat)`` next."""
     xi = p.flip * (y - s)  # (12); (24) as printed when flip = -1
@@ -242,7 +234,6 @@ def eso_explicit(y, s, a, p, h):
     return s + h * ds, a + h * da  # (12), explicit Euler
 
 
-@njit(cache=True, inline="always")
 def smdob_explicit(y, a, integral, p, h):
     """``d_hat`` from the held state, and the integral of ``sign(sbar)`` one explicit Euler
     step of ``h`` on: ``(d_hat, integral)``."""
@@ -250,7 +241,6 @@ def smdob_explicit(y, a, integral, p, h):
     return smdob_output(sbar, a, integral, p.c1, p.c2), integral + h * sgn(sbar)  # (13) / (26) / (32)
 
 
-@njit(cache=True, inline="always")
 def smeso_explicit(y, s, a, integral, p, h):
     """The pair, one explicit Euler step of ``h``: the paper's equations as written, every
     term from the state held; returns ``(d_hat, s_hat, a_hat, integral)`` next."""
@@ -259,7 +249,6 @@ def smeso_explicit(y, s, a, integral, p, h):
     return d_hat, s_new, a_new, i_new
 
 
-@njit(cache=True)
 def smeso_substeps(y, s, a, integral, p, n):
     """``n`` explicit Euler steps of ``h / n`` of the same within-period model (``y``
     moving by ``d_hat``); returns the mean ``d_hat`` and the state after the period."""
@@ -272,7 +261,6 @@ def smeso_substeps(y, s, a, integral, p, n):
     return acc / n, s, a, integral
 
 
-@njit(cache=True)
 def smdob_substeps(y, a, integral, p, n):
     """The SMDOB alone (``a_hat`` given), ``n`` explicit steps of ``h / n`` on the same
     model; returns the mean ``d_hat`` and the integral after the period."""
@@ -285,7 +273,6 @@ def smdob_substeps(y, a, integral, p, n):
     return acc / n, integral
 
 
-@njit(cache=True)
 def cao_ren_implicit(w, d, step, degree):
     """Cao-Ren's ``w+ = w - h beta sign(d+)`` with ``d+ = d - degree h beta sign`` (the
     neighbours held): on the surface when ``|d| <= degree h beta``, else explicit."""

@@ -22,9 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller.kernels import Bound
-
-from .integrator import van_der_pol_drift
+from controller import core64
 
 __all__ = [
     "VanDerPol",
@@ -116,19 +114,19 @@ def _listed(value: float | np.ndarray) -> float | list:
 
 
 class CompiledDrift:
-    """``VanDerPol.f`` for one array shape in one compiled call, into a buffer of its own
-    (overwritten by the next call): the same operations in the same order, so the same
-    values bit for bit, for 2 us instead of six numpy ufunc calls (10 us here)."""
+    """``VanDerPol.f`` for one array shape in one call of the controller's C core (the
+    drift it knows), into a buffer of its own (overwritten by the next call): the same
+    operations in the same order, so the same values bit for bit, without six numpy
+    ufunc calls."""
 
     def __init__(self, a: np.ndarray, b: np.ndarray, bc: np.ndarray):
         self.a, self.b, self.bc = a, b, bc
         self.out = np.empty(a.shape)
-        self._kernel = Bound(van_der_pol_drift)
 
     def __call__(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         if x.shape != self.out.shape or v.shape != self.out.shape:
             raise ValueError(f"drift: expected arrays of shape {self.out.shape}, got {x.shape} and {v.shape}")
-        self._kernel(x, v, self.a, self.b, self.bc, self.out)
+        core64.van_der_pol(x, v, self.a, self.b, self.bc, self.out)  # (38)
         return self.out
 
 

@@ -13,7 +13,7 @@ whole period's substeps in registers.
 
 from __future__ import annotations
 
-from controller.jit import njit
+from numba import njit
 
 
 @njit(cache=True, inline="always")
@@ -61,12 +61,3 @@ def rk4_rows(y, e, base, substeps, hs, u, a, b, bc, lo, hi):
                 v = v + sixth * (k1v + 2.0 * (k2v + k3v) + k4v)
             y[0, i, j] = x
             y[1, i, j] = v
-
-
-@njit(cache=True)
-def van_der_pol_drift(x, v, a, b, bc, out):
-    """``out = f(x, v)`` element by element (eq. 38), the operations of ``VanDerPol.f`` in order."""
-    n, m = x.shape
-    for i in range(n):
-        for j in range(m):
-            out[i, j] = van_der_pol(x[i, j], v[i, j], a[i, j], b[i, j], bc[i, j])

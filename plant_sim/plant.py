@@ -14,7 +14,6 @@ import numpy as np
 from controller.state import Stateful
 
 from .disturbance import SumOfSinusoids
-from .integrator import rk4_period
 from .saturation import NoSaturation, Saturation
 
 # The exogenous tables (both disturbances at every RK4 stage time of a chunk of ticks) hold
@@ -65,6 +64,9 @@ class Plant(Stateful):
         self.hs = self.h / substeps
         self.dynamics = dynamics
         self._coeffs = dynamics.coefficients(n, m)
+        from .integrator import rk4_period  # numba: only a process that integrates a plant loads it
+
+        self._rk4 = rk4_period
         self.unmatched = unmatched
         self.matched = matched
         self.saturation = saturation
@@ -167,5 +169,5 @@ class Plant(Stateful):
         u = np.ascontiguousarray(self.saturation.apply(vr))  # (20)
         self.u = u
         a, b, bc = self._coeffs
-        rk4_period(self.y, self._e, 2 * self.substeps * off, self.substeps, self.hs, u, a, b, bc)
+        self._rk4(self.y, self._e, 2 * self.substeps * off, self.substeps, self.hs, u, a, b, bc)
         self.tick += 1

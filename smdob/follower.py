@@ -259,15 +259,3 @@ class TelemetryRows:
 
     def clear(self) -> None:
         self.rows = 0
-
-
-def warm_up(sc: Scenario, i: int) -> None:
-    """Step a scratch copy of follower i's objects once, so that the compiled kernels are
-    loaded before the first real sample (loading them takes a few hundred ms)."""
-    scratch = Follower(sc, "warmup", i)
-    z = np.zeros((1, sc.m))
-    if scratch.estimated:
-        scratch.lve.start(z)
-        scratch.lve.step(z)
-    scratch.proto.step(z, z, z, z, z)
-    scratch.row(z[0], z[0], z[0] if scratch.estimated else None)

@@ -18,7 +18,6 @@ import time
 import numpy as np
 import pytest
 
-from controller import aot
 from smdob.nodes.launcher import RUN_NICE
 from smdob.nodes.pack import in_process
 from smdob.results.metrics import summarize
@@ -55,17 +54,11 @@ def _smdob(*args, timeout=180):
     )
 
 
-def _started_as_it_should(report: dict, restart_with: str) -> None:
+def _started_as_it_should(report: dict) -> None:
     """A restarted controller's report: the collector on again after its start (off for an
-    exec'd one), what the start made frozen; exec'd, no numba but the kernels the install
-    step built (interpreted where none are built); a standby's compiled."""
+    exec'd one), what the start made frozen, and the law in the C core with no numba loaded."""
     assert report["collector"]["on"] and report["collector"]["frozen"] > 10_000, report["collector"]
-    kernels, built = report["kernels"], aot.why_not() is None
-    if restart_with == "standby":
-        assert kernels == {"mode": "compiled"}, kernels
-    else:
-        assert kernels["mode"] == ("ahead-of-time" if built else "interpreted"), kernels
-        assert not built or (kernels["ahead_of_time"] >= 3 and kernels["interpreted"] == 0), kernels
+    assert report["numba_loaded"] is False, report["numba_loaded"]
 
 
 def _why(out) -> dict:
@@ -494,18 +487,15 @@ def _follower_error(out, i):
     return d["t"], np.abs(d["x"][:, i, 0] - d["x0"][:, 0])
 
 
-@pytest.mark.parametrize("restart_with", ["exec", "standby"])
-def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(tmp_path, restart_with):
+def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(tmp_path):
     """Issues 5 and 14: controller-2 gets SIGKILL 2 s into the run (saturation on) and is
     restarted 0.1 s later.  The plant holds follower 2 on the safe command until the new
     process's first command, counting it.  The new process resumes from its last snapshot
-    (at most 0.1 s of run old), with interpreted kernels (no numba), and steps the periods
+    (at most 0.1 s of run old), the law in the C core (no numba), and steps the periods
     from it to its first sample: its leader-velocity estimate goes on from where it was,
     and its unmatched estimate is not the zero of a fresh start.  How far the follower is
     knocked out depends on how long the new process takes to start: ``smdob bench
-    --restart`` measures it; here the run must stay stable.  ``--restart-with standby``: the
-    new controller is the process that was started with the run and waited, its imports
-    done."""
+    --restart`` measures it; here the run must stay stable."""
     r = _smdob(
         "run",
         str(PAPER),
@@ -516,8 +506,6 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
         "kill:controller-2@2",
         "--fault",
         "restart:controller-2@2.1",
-        "--restart-with",
-        restart_with,
         "--out",
         str(tmp_path),
         "--no-figures",
@@ -526,20 +514,18 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     assert r.returncode == 0, r.stdout + r.stderr
     info = json.loads((tmp_path / "run.json").read_text())
     assert [f["action"] for f in info["faults"]] == ["kill", "restart"]
-    assert info["restart_from"] == "snapshot" and info["restart_kernels"] == "auto"
-    assert info["faults"][1]["with"] == restart_with
+    assert info["restart_from"] == "snapshot"
     assert all(0.0 <= f["late_s"] < 60.0 for f in info["faults"]), info["faults"]  # after its time, said by how much
-    restarted = info["processes"]["controller-2"]["restarts"]
-    assert (restarted == info.get("standbys")) == (restart_with == "standby"), (restarted, info.get("standbys"))
+    assert len(info["processes"]["controller-2"]["restarts"]) == 1
     plant = json.loads((tmp_path / "reports" / "plant.json").read_text())
     # the watchdog falls back 0.05 s after the last command, the restart comes 0.1 s after the
-    # kill: at least 0.05 s on the safe command however fast the start, which a standby's is
-    held = 0.1 if restart_with == "exec" else 0.04
+    # kill: at least 0.05 s on the safe command however fast the start
+    held = 0.1
     fell_back = plant["fallback_ticks"]
     assert fell_back[1] > held * RT_HZ and max(fell_back[i] for i in (0, 2, 3)) < 0.2 * RT_HZ
     again = json.loads((tmp_path / "reports" / "controller-2-restart1.json").read_text())
-    assert again["started_from"] == ("taken over" if restart_with == "standby" else "exec")
-    _started_as_it_should(again, restart_with)
+    assert again["started_from"] == "exec"
+    _started_as_it_should(again)
     resumed = again["resumed_from_tick"]
     assert resumed is not None and (2.0 - 0.25) * RT_HZ <= resumed <= 2.05 * RT_HZ, again
     d = np.load(tmp_path / "trajectories.npz")

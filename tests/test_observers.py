@@ -25,7 +25,7 @@ finite = st.floats(min_value=-50, max_value=50, allow_nan=False, allow_infinity=
 @given(finite, st.floats(min_value=0.05, max_value=2.0))
 def test_sig_is_signed_power(e, p):
     expected = np.sign(e) * np.abs(e) ** p
-    assert laws.sig.py_func(e, p) == pytest.approx(expected, rel=1e-15, abs=0)
+    assert laws.sig(e, p) == pytest.approx(expected, rel=1e-15, abs=0)
     assert laws.sig(e, p) == pytest.approx(expected, rel=1e-15, abs=0)
 
 

@@ -11,10 +11,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from plant_sim.disturbance import ANCHOR, PAPER_MATCHED, PAPER_UNMATCHED, SumOfSinusoids, make_disturbance
+from plant_sim.disturbance import PAPER_MATCHED, PAPER_UNMATCHED, SumOfSinusoids, make_disturbance
 from plant_sim.dynamics import DoubleIntegrator, VanDerPol, make_dynamics
 from plant_sim.leader import ConstantLeader, SinusoidLeader, SmoothPiecewiseLeader, make_leader
 from plant_sim.saturation import NoSaturation, Saturation, make_saturation, saturate
+from plant_sim.tables import ANCHOR
 
 FAST = settings(max_examples=60, deadline=None)
 finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False)

@@ -4,7 +4,6 @@ refuses snapshots that are not its own, and can run its kernels without numba.""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -23,7 +22,6 @@ from smdob.nodes.snapshots import (
 )
 from smdob.scenario import load
 from smdob.sim.restart import recovery, recovery_of, simulate_restart
-from tests.built import built_ahead_of_time
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
@@ -121,7 +119,7 @@ def test_without_a_fault_the_restart_simulator_is_the_in_process_run():
 
     sc = load(PAPER, ["duration_s=2", "controller.rate_hz=200"])
     r = simulate_restart(sc, 2, 1.0, 1.0, "none")
-    tr = simulate(sc, engine="python")
+    tr = simulate(sc)
     want = np.abs(tr.x[:-1, 1] - tr.x0[:-1]).max(axis=-1)
     np.testing.assert_allclose(r["error"], want, rtol=0, atol=1e-9)
 
@@ -297,59 +295,6 @@ def test_a_controller_given_a_foreign_snapshot_exits_2_with_one_line_before_join
     assert len(lines) == 1 and "refused" in lines[0] and "another-run" in lines[0], r.stderr
 
 
-def test_interpreted_and_ahead_of_time_kernels_compute_what_the_compiled_ones_do_without_numba(tmp_path):
-    """SMDOB_KERNELS=interpreted: the same kernels, run by the interpreter, 200 ticks of the
-    paper's Theorem 11 follower (both schemes) equal the compiled ones bit for bit; so do
-    the ones built ahead of time (``ahead-of-time``, :mod:`controller.aot`), which every
-    step object binds to.  Neither imports numba."""
-    built_ahead_of_time()
-    code = (
-        "import sys, numpy as np\n"
-        "sys.path.insert(0, sys.argv[1])\n"
-        "from tests.test_restart import _stepped_protocol\n"
-        "from smdob.scenario import load\n"
-        "from controller import aot\n"
-        "out = []\n"
-        "for scheme in ('euler', 'implicit'):\n"
-        "    sc = load(sys.argv[2], [f'controller.scheme={scheme}'])\n"
-        "    p, _, _ = _stepped_protocol(sc, 200, 7)\n"
-        "    out += [p.command, p.dh_hat, p.observer_x.eso.s_hat, p.observer_alpha.smdob.integral]\n"
-        "np.save(sys.argv[3], np.concatenate([np.ravel(a) for a in out]))\n"
-        "print('numba' in sys.modules, aot.report())\n"
-    )
-    got = {}
-    for mode in ("interpreted", "compiled", "ahead-of-time"):
-        env = {**os.environ, "SMDOB_KERNELS": mode}
-        r = subprocess.run([sys.executable, "-c", code, str(ROOT), str(PAPER), str(tmp_path / mode)],
-                           capture_output=True, text=True, timeout=120, env=env)  # fmt: skip
-        assert r.returncode == 0, r.stderr
-        got[mode] = (np.load(tmp_path / f"{mode}.npy"), r.stdout.strip())
-    assert got["interpreted"][1] == "False None" and got["compiled"][1] == "True None"
-    # one protocol kernel bound per scheme, none left interpreted
-    assert got["ahead-of-time"][1] == "False {'ahead_of_time': 2, 'interpreted': 0, 'why_not': None}"
-    np.testing.assert_array_equal(got["interpreted"][0], got["compiled"][0])
-    np.testing.assert_array_equal(got["ahead-of-time"][0], got["compiled"][0])
-
-
-def test_numbas_first_load_anywhere_leaves_scipy_linalg_unimported_and_importable():
-    """The plant's kernels are called straight through numba's dispatchers, not through the
-    step objects' entry points: its first load too skips the BLAS probe's scipy import
-    (controller.jit), and scipy.linalg still imports and works afterwards."""
-    code = (
-        "import sys, numpy as np\n"
-        "from smdob.scenario import load, build_plant\n"
-        "sc = load(sys.argv[1], [])\n"
-        "build_plant(sc).step(np.zeros((sc.n, sc.m)))\n"
-        "print('scipy.linalg' in sys.modules, 'numba.np.arraymath' in sys.modules)\n"
-        "import scipy.linalg\n"
-        "print(scipy.linalg.solve([[2.0]], [1.0])[0])\n"
-    )
-    pytest.importorskip("scipy.linalg")
-    r = subprocess.run([sys.executable, "-c", code, str(PAPER)], capture_output=True, text=True, timeout=120, cwd=ROOT)
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.split() == ["False", "True", "0.5"], r.stdout
-
-
 def test_the_restart_bench_gives_each_start_phase_its_own_length():
     from smdob.bench.restart import phase_medians
 
@@ -398,75 +343,6 @@ def test_a_restarted_process_steps_down_every_thread_once():
     assert said == {"at_start": before[0], "now": after[0]}
 
 
-@pytest.mark.parametrize(
-    "line, says",
-    [
-        ("{not json", "not JSON"),
-        ("[1, 2]", "not an object"),
-        ('{"argv": [], "log": "x.log"}', "argv is not a non-empty list"),
-        ('{"argv": ["controller", 3], "log": "x.log"}', "argv is not a non-empty list"),
-        ('{"argv": ["controller"]}', "log is not a path"),
-        ('{"argv": ["controller"], "log": "x.log", "sent": "now"}', "sent is not a time"),
-    ],
-)
-def test_a_standbys_order_it_cannot_read_is_named(line, says):
-    from smdob.cli.standby import read_order
-
-    with pytest.raises(ValueError, match=says):
-        read_order(line)
-
-
-@pytest.mark.parametrize("order, status", [("", 0), ("{not json\n", 2)])
-def test_a_standby_ends_on_an_empty_order_and_refuses_a_bad_one_in_one_line(order, status):
-    """The launcher closes an unused standby's stdin: it ends, status 0; an order it cannot
-    read: one line on stderr, status 2, not a traceback."""
-    r = subprocess.run([sys.executable, "-m", "smdob.cli.standby"], input=order, capture_output=True, text=True,
-                       cwd=ROOT, timeout=60)  # fmt: skip
-    assert r.returncode == status, r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert lines == [] if status == 0 else (len(lines) == 1 and "not JSON" in lines[0]), r.stderr
-
-
-def test_a_standby_with_compiled_kernels_loads_the_runs_before_its_order():
-    """``--warm SCENARIO``: the kernels a controller of that run calls are loaded before the
-    standby waits (a fresh process has none); with interpreted kernels there is nothing to load."""
-    probe = (
-        "import sys; from smdob.cli.standby import warm; from controller import kernels; "
-        "warm(sys.argv[1]) if len(sys.argv) > 1 else None; print(len(kernels.pack_brackets.signatures))"
-    )
-    env = {**os.environ, "SMDOB_KERNELS": "compiled"}
-    counts = [subprocess.run([sys.executable, "-c", probe, *args], capture_output=True, text=True, cwd=ROOT,
-                             env=env, timeout=120).stdout.strip() for args in ([], [str(PAPER)])]  # fmt: skip
-    assert counts == ["0", "1"]
-
-
-@pytest.mark.parametrize("args, says", [(["--warm"], "expected no arguments or --warm SCENARIO"),
-                                        (["--warm", "/no/such.toml"], "--warm")])  # fmt: skip
-def test_a_standby_says_in_one_line_what_is_wrong_with_its_arguments(args, says):
-    r = subprocess.run([sys.executable, "-m", "smdob.cli.standby", *args], input="", capture_output=True, text=True,
-                       cwd=ROOT, timeout=60, env={**os.environ, "SMDOB_KERNELS": "compiled"})  # fmt: skip
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and says in lines[0], r.stderr
-    assert r.returncode == (2 if len(args) == 1 else 0)  # a scenario it cannot warm: it still waits, and ends
-
-
-def test_a_standby_runs_its_order_into_the_orders_log(tmp_path):
-    """A controller refused its snapshot there exits 2 and says so in the order's log, not
-    on the standby's own stderr."""
-    sc = load(PAPER, [])
-    snap = tmp_path / "snap.bin"
-    snap.write_bytes(controller_snapshot("another-run", [2], scenario_digest(sc.raw), 10, _pack(sc).state()))
-    log = tmp_path / "c2.log"
-    argv = ["controller", str(PAPER), "--agent", "2", "--run", "this-run", "--resume", str(snap),
-            "--expect", "plant", "--ready-timeout", "30"]  # fmt: skip
-    order = json.dumps({"argv": argv, "log": str(log)}) + "\n"
-    r = subprocess.run([sys.executable, "-m", "smdob.cli.standby"], input=order, capture_output=True, text=True,
-                       cwd=ROOT, timeout=60)  # fmt: skip
-    assert r.returncode == 2 and r.stderr == "", r.stderr
-    said = log.read_text().strip().splitlines()
-    assert len(said) == 1 and "refused" in said[0] and "another-run" in said[0], said
-
-
 def test_a_start_clock_counts_from_the_takeover_once_one_is_marked(monkeypatch):
     from transport import usage
 
@@ -477,39 +353,6 @@ def test_a_start_clock_counts_from_the_takeover_once_one_is_marked(monkeypatch):
     assert clock.origin == "taken over" and clock.exec_wall == usage._STARTED_WALL
     clock.mark("imports")
     assert 0.0 <= clock.marks["imports"] < 60.0  # from the takeover, not from this process's exec
-
-
-def test_a_launcher_starts_a_standby_for_each_controller_restart_and_execs_when_none_is_left(tmp_path):
-    """One standby per planned controller restart (none for the plant's); a standby that has
-    died is passed over, and with none left the restart execs (``take`` gives None); an
-    unused one, released at the run's end, ends on its closed stdin with status 0."""
-    from smdob.nodes.launcher import Supervisor
-
-    (tmp_path / "logs").mkdir()
-    faults = [(1.0, "restart", "controller-2"), (2.0, "restart", "plant")]
-    faults += [(t, "restart", "controller-3") for t in (3.0, 4.0)]
-    sup = Supervisor(tmp_path, {"processes": {}, "restart_with": "standby"}, {}, False, faults)
-    sup.start_standbys()
-    waiting = [sb for _, sb in sup.standbys.waiting]
-    try:
-        assert [n for n, _ in sup.standbys.waiting] == ["standby-1", "standby-2", "standby-3"]
-        assert sup.info["standbys"] == [sb.pid for sb in waiting]
-        waiting[0].kill()
-        waiting[0].wait()
-        argv = [sys.executable, "-m", "smdob.cli", "scenario", str(tmp_path / "missing.toml")]
-        taken = sup.standbys.take(argv, tmp_path / "logs" / "taken.log")
-        assert taken is waiting[1] and waiting[0].stdin.closed
-        assert taken.wait(60) == 2  # the order ran: smdob scenario refuses the missing file
-        assert "missing.toml" in (tmp_path / "logs" / "taken.log").read_text()
-        with pytest.raises(ValueError, match="smdob.cli command lines"):
-            sup.standbys.take(["python", "other.py"], tmp_path / "logs" / "no.log")
-        left = sup.standbys.release()
-        assert list(left) == ["standby-3"] and left["standby-3"].wait(60) == 0
-        assert sup.standbys.take(argv, tmp_path / "logs" / "again.log") is None
-    finally:
-        for sb in waiting:
-            if sb.poll() is None:
-                sb.kill()
 
 
 def test_a_run_that_did_not_start_is_a_counted_miss_and_the_bench_goes_on(monkeypatch, capsys):

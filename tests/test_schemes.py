@@ -26,7 +26,7 @@ from controller import (
     LeaderVelocityParams,
     SmdobParams,
     Smeso,
-    kernels,
+    binding,
     laws,
     schemes,
 )
@@ -102,7 +102,7 @@ def test_the_implicit_pair_solves_backward_euler_with_the_sign_set_valued(rho, l
     p = observer_params(eso, smdob, h, "corrected", "implicit")
     y, s, a, integral = state
     d_new, s_new, a_new, i_new = schemes.smeso_implicit(y, s, a, integral, p)
-    sig = laws.sig.py_func
+    sig = laws.sig
     y_new = y + h * d_new
     xi = y_new - s_new
     scale = 1.0 + max(abs(v) for v in (y, s, a, integral, d_new, s_new, a_new, i_new))
@@ -123,7 +123,7 @@ def test_the_implicit_pair_solves_backward_euler_with_the_sign_set_valued(rho, l
         assert nu == pytest.approx(math.copysign(1.0, sbar), abs=1e-9)
     # sig(sbar, 1/2) has an unbounded slope at 0: a rounding of sbar costs sqrt of it
     d_tol = tol + p.c1 * math.sqrt(8.0 * 2.0**-52 * scale)
-    assert abs(d_new - (-a_new - p.c1 * schemes.sig_half.py_func(sbar) - p.c2 * i_new)) <= d_tol  # (13)
+    assert abs(d_new - (-a_new - p.c1 * schemes.sig_half(sbar) - p.c2 * i_new)) <= d_tol  # (13)
 
 
 @settings(max_examples=300, deadline=None)
@@ -138,7 +138,7 @@ def test_eso_terms_keep_the_powers_value(rho, lam, log10_u, negative):
     assume(max(e1, e2, e3, q) * abs(log10_u) < 300.0)  # every power a normal double
     u = (-1.0 if negative else 1.0) * 10.0**log10_u
     xi, f1, f2, _, _, _ = schemes.eso_terms(u, p)
-    sig = laws.sig.py_func
+    sig = laws.sig
     want = (sig(u, q), p.rho * (sig(u, e1) + sig(u, e2)), p.rho**2 * (u + sig(u, e3)))  # (12) in u
     # exp(e lg) carries lg's rounding times e (the exponents in u reach ~1 / lam2 of 50)
     tol = (8.0 + 4.0 * q * abs(math.log(abs(u)))) * 2.0**-52
@@ -164,7 +164,7 @@ def test_the_implicit_eso_alone_solves_backward_euler_on_its_new_sample(rho, lam
     p = observer_params(EsoParams(rho, lam), None, h, "corrected", "implicit")
     y, s, a = state
     s_new, a_new = schemes.eso_implicit(y, s, a, p)
-    sig, xi = laws.sig.py_func, y - s_new
+    sig, xi = laws.sig, y - s_new
     tol = 1e-11 * (1.0 + max(abs(v) for v in (y, s, a, s_new, a_new))) / min(h, 1.0)
     xi2 = invert(lambda e: p.rho**2 * (sig(e, p.lam2) + sig(e, p.th2)), (a_new - a) / h)
     xi1 = invert(lambda e: p.rho * (sig(e, p.lam1) + sig(e, p.th1)), (s_new - s) / h - a_new)
@@ -272,8 +272,8 @@ def test_the_implicit_leader_velocity_step_lands_on_v0_and_stays(degree, beta, h
     assert abs(lve.step(degree * (lve.w - v0))[0, 0] - v0) <= 1e-12 * (1 + abs(gap))
 
 
-def test_the_schemes_are_one_kernel_each_and_named_by_their_codes():
-    assert kernels.SCHEME_CODES == {"euler": kernels.EULER, "substeps": kernels.SUBSTEPS, "implicit": kernels.IMPLICIT}
+def test_the_schemes_are_named_by_their_codes_in_the_core():
+    assert binding.SCHEME_CODES == {"euler": binding.EULER, "substeps": binding.SUBSTEPS, "implicit": binding.IMPLICIT}
     with pytest.raises(ValueError, match="eso_sign 'corrected'"):
         Smeso(EsoParams(2.0, 0.6), SmdobParams(5.0, 5.0), 100.0, (1, 1), "implicit", "paper")
     with pytest.raises(ValueError, match="observer_substeps"):
@@ -283,7 +283,7 @@ def test_the_schemes_are_one_kernel_each_and_named_by_their_codes():
 
 
 def test_observer_params_refuse_exponents_other_than_remark_5s():
-    """The kernels take ``lam2`` and ``th2`` from ``lam1`` and ``th1`` through Remark 5's
+    """The core takes ``lam2`` and ``th2`` from ``lam1`` and ``th1`` through Remark 5's
     relations, so a record whose exponents break them is refused where it is built."""
 
     class Bent:
@@ -316,7 +316,7 @@ def _terms_residual(xi, f1, f2, mode, k_b, k_s, p):
         g, size = xi + h * f1 + h * h * f2 + k_s, abs(xi) + h * abs(f1) + h * h * abs(f2) + abs(k_s)
         return abs(g) / size if size else 0.0
     b = (h - h * h) * f2 + k_b
-    sigma, _, slope = schemes.super_twisting.py_func(b, h, p.c1, p.c2)
+    sigma, _, slope = schemes.super_twisting(b, h, p.c1, p.c2)
     g = xi + h * f1 + (h + h * h) * f2 + k_s - sigma
     size = abs(xi) + h * abs(f1) + (h + h * h) * abs(f2) + abs(k_s) + abs(sigma) + slope * abs(b)
     return abs(g) / size if size else 0.0
@@ -347,7 +347,7 @@ def test_a_newton_step_taken_without_evaluating_after_it_solves_as_well(rho, lam
         assert _terms_residual(*taken, mode, kb, ks, p) <= bound
         # each term is the full solve's, moved by its slope over the two roots' distance, and
         # within the rounding of its powers (exp of a logarithm: about |log u| ulps)
-        r = schemes._residual.py_func(u_full, mode, kb, ks, p)
+        r = schemes._residual(u_full, mode, kb, ks, p)
         slopes = (r[3], r[7], r[8])  # dxi/du, df1/du, df2/du
         gap = abs(u_taken - u_full)
         for got, want, slope in zip(taken, full, slopes):

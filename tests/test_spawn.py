@@ -79,7 +79,7 @@ def test_a_controller_process_leaves_out_what_only_other_runs_need(tmp_path):
     root = pathlib.Path(__file__).resolve().parents[1] / "scenarios"
     code = LEAN.format(paper=str(root / "paper.toml"))
     log = tmp_path / "child.log"
-    proc = spawn_logged([sys.executable, "-c", code], log, {"SMDOB_KERNELS": "interpreted"})  # as exec'd
+    proc = spawn_logged([sys.executable, "-c", code], log)
     assert proc.wait(timeout=60) == 0, log.read_text()
     assert log.read_text().split("\n")[-3:-1] == ["[]", "True"]
 
@@ -135,7 +135,7 @@ def test_a_node_adopts_the_launchers_niceness_and_death_signal_itself(tmp_path, 
     """The launcher spawns a node without a ``preexec_fn`` (so ``vfork``, not a fork of the
     whole launcher) and the node sets what that set: SIGTERM when the launcher dies, and
     the niceness asked; the two variables are gone from its environment after.  Any other
-    command, a standby's among them, still gets both before its exec."""
+    command still gets both before its exec."""
     _as_node(monkeypatch)
     forks, popen = [], subprocess.Popen
     monkeypatch.setattr(subprocess, "Popen", lambda *a, **k: forks.append(k["preexec_fn"]) or popen(*a, **k))
@@ -148,9 +148,7 @@ def test_a_node_adopts_the_launchers_niceness_and_death_signal_itself(tmp_path, 
     proc = spawn_logged([sys.executable, "-c", ADOPTS], tmp_path / "other.log", nice=2)
     assert proc.wait(timeout=60) == 0
     assert (tmp_path / "other.log").read_text().split() == [TERM, _niceness(2), "False"]
-    standby = spawn_logged([sys.executable, "-m", "smdob.cli.standby"], tmp_path / "standby.log")
-    assert standby.wait(timeout=60) == 0  # its stdin closed: no order
-    assert forks[1] is not None and forks[2] is not None
+    assert forks[1] is not None
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")

@@ -27,7 +27,7 @@ from plant_sim.dynamics import VanDerPol
 
 from ..scenario import load
 from ..sim.baseline import run_baseline
-from ..sim.runner import loop_threads, simulate
+from ..sim.runner import simulate
 from ..sim.step_cost import recorded_inputs, scheme_step_time
 
 
@@ -70,20 +70,17 @@ def run_bench(paper_path, repeat: int = 5, quick: bool = False) -> int:
     first = time.perf_counter() - t0
     ours, _ = median_wall(lambda: simulate(sc), repeat)
     ours_b, _ = median_wall(lambda: simulate(sc_b), repeat)
-    py_b, _ = median_wall(lambda: simulate(sc_b, engine="python"), max(1, min(repeat, 3)))
     base_runs = max(1, min(repeat, 3))
     holder = {}
     base, _ = median_wall(lambda: holder.setdefault("x", run_baseline(sc_b)), base_runs)
     agree = float(np.abs(holder["x"]["x"] - simulate(sc_b).x).max())
     del tr_first
 
-    print("\n1. paper scenario wall time (the loop, compiled over ticks unless said)")
-    print(f"  smdob sim, estimated v0 (default)  {ours:8.3f} s   (first run, with kernel load: {first:.3f} s)")
+    print("\n1. paper scenario wall time (each tick steps the followers through the C core)")
+    print(f"  smdob sim, estimated v0 (default)  {ours:8.3f} s   (first run, with the plant's compile: {first:.3f} s)")
     print(f"  smdob sim, broadcast v0, euler     {ours_b:8.3f} s")
-    print(f"  the same, engine=python            {py_b:8.3f} s   (the step objects from Python, tick by tick)")
     print(f"  straightforward baseline           {base:8.3f} s   (broadcast v0, euler, median of {base_runs})")
-    print(f"  compiled / baseline                {ours_b / base:8.3f}     (target <= 0.05)")
-    print(f"  engine=python / baseline           {py_b / base:8.3f}")
+    print(f"  smdob sim / baseline               {ours_b / base:8.3f}")
     print(f"  largest |x| difference, smdob vs baseline: {agree:.2e}")
 
     print("\n2. Theorem 11 controller step, explicit Euler (random inputs; section 3 has every scheme)")
@@ -100,20 +97,17 @@ def run_bench(paper_path, repeat: int = 5, quick: bool = False) -> int:
 
 
 def loop_at_scale(ring_path, quick: bool, section: str = "4") -> dict[str, dict[str, float]]:
-    """4. The loop at scale: the 1000-follower ring, a few seconds, agent-steps per second, on
-    one thread, on every thread (the default from 256 followers), and from Python; printed,
-    and returned as ``{scheme: {run: agent-steps per second}}``."""
+    """4. The loop at scale: the 1000-follower ring, a few seconds, agent-steps per second;
+    printed, and returned as ``{scheme: {run: agent-steps per second}}``."""
     seconds = 1.0 if quick else 2.0
     print(f"\n{section}. {ring_path.name}: 1000 followers, {seconds:g} s at 1 kHz, recorded every 10th tick, loop only")
-    runs = {"1 thread": {"threads": 1}, f"{loop_threads(1000, None)} threads": {}, "python": {"engine": "python"}}
-    if loop_threads(1000, None) == 1:  # numba has one thread here: the two are the same run
-        del runs["1 threads"]
+    runs = {"loop": {}}
     rates: dict[str, dict[str, float]] = {}
     for scheme in ("euler", "implicit"):
         sc = load(ring_path, [f"duration_s={seconds}", f"controller.scheme={scheme}"])
         short = load(ring_path, ["duration_s=0.01", f"controller.scheme={scheme}"])
         for kw in runs.values():
-            simulate(short, 10, **kw)  # kernels loaded
+            simulate(short, 10, **kw)  # the plant's integrator compiled
         steps = sc.n * sc.ticks
         cells, rates[scheme] = [], {}
         for name, kw in runs.items():

@@ -76,14 +76,6 @@ def _add_sim(sub) -> None:
     sim.add_argument(
         "--mcap", action="store_true", help="also write recording.mcap, in virtual time (PlotJuggler, Foxglove)"
     )
-    sim.add_argument(
-        "--threads",
-        default="auto",
-        metavar="N|auto",
-        help="follower blocks of the compiled loop, shared by numba's threads (NUMBA_NUM_THREADS, the cores by "
-        "default); auto, the default: one a thread from 256 followers on, else 1. The run is the same, bit for "
-        "bit, for any number; a [network] run ignores it",
-    )
     mon = sub.add_parser("monitor", help="a live, read-only view of a running run (from its run.json)")
     mon.add_argument("run_json", type=pathlib.Path, help="the run's run.json, or its folder")
     mon.add_argument("--once", action="store_true", help="print one frame as plain text and exit")
@@ -151,22 +143,6 @@ def _add_run(sub) -> None:
         default="snapshot",
         help="a restarted controller resumes its step objects from its last snapshot and crosses the gap "
         "to the new measurement as controller.bridge says (default), or starts from scratch as at t = 0",
-    )
-    run.add_argument(
-        "--restart-kernels",
-        choices=("auto", "ahead-of-time", "interpreted", "compiled"),
-        default="auto",
-        help="a restarted controller runs the kernels built ahead of time by the install step, or in the "
-        "interpreter (both without numba's 1 s start), or compiled, as the others do; auto (default): "
-        "ahead of time when exec'd (interpreted if they are not built), compiled for a standby, which "
-        "loads them while it waits",
-    )
-    run.add_argument(
-        "--restart-with",
-        choices=("exec", "standby"),
-        default="exec",
-        help="a restarted controller is a process exec'd at the restart, as after a reboot (default), or a "
-        "standby started with the run that has done its imports and waits (a supervisor's warm spare)",
     )
     run.add_argument(
         "--tls",

@@ -13,7 +13,7 @@ from ..scenario import ScenarioError, load
 from .checks import block_wire, refuse_block_wire, watchdog_warning, wire_of
 
 
-def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=False, threads="auto") -> int:
+def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=False) -> int:
     from ..results.metrics import summarize
     from ..results.output import default_out_dir, table, write_run
     from ..results.trajectories import record_stride
@@ -29,13 +29,11 @@ def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=Fals
         stride = record_stride(sc, every)
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
-    if threads != "auto" and not (str(threads).isascii() and str(threads).isdigit() and int(threads) >= 1):
-        raise ScenarioError(f"--threads {threads}: expected a number of threads >= 1 or auto")
     if sc.network is not None and every not in ("auto", 1):
         raise ScenarioError(f"--record-every {every}: a [network] run records every tick (its record needs them)")
     out_dir = make_out(out or default_out_dir(sc))
     if sc.network is None:
-        tr = simulate(sc, stride, threads=None if threads == "auto" else int(threads))
+        tr = simulate(sc, stride)
         summary = summarize(sc, tr)
     else:  # [network]: the virtual network, impaired
         from ..sim.network import event_table, report, simulate_network
@@ -253,7 +251,7 @@ def _launch(args, sc, out_dir) -> dict:
             tls_dir=getattr(args, "tls", None),
             external=external,
             wire=wire_of(args),
-            **{k: getattr(args, k) for k in ("restart_from", "restart_kernels", "restart_with") if hasattr(args, k)},
+            **{k: getattr(args, k) for k in ("restart_from",) if hasattr(args, k)},
         )
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None

@@ -54,9 +54,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "sim":
             figures = not args.no_figures
             return run_sim(
-                args.scenario, args.overrides, args.out, figures=figures, every=args.record_every, mcap=args.mcap,
-                threads=args.threads,
-            )  # fmt: skip
+                args.scenario, args.overrides, args.out, figures=figures, every=args.record_every, mcap=args.mcap
+            )
         if args.command == "demo":
             if args.in_process:
                 return run_sim(PAPER, [], args.out)

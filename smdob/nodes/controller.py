@@ -15,12 +15,12 @@ from __future__ import annotations
 import sys
 import time
 
-from controller import StateError, aot, jit
+from controller import StateError
 from transport.loop import FixedRateLoop, SampleLoop
 from transport.node import Node
 from transport.usage import ProcessUsage, StartClock
 
-from ..follower import Follower, warm_up
+from ..follower import Follower
 from ..scenario import CATCH_UP_S, Scenario
 from ..wiring import group_name, links, make_channels, subscriptions, telemetry_batch
 from .blocks import PackWire
@@ -70,9 +70,6 @@ def _prepare(
 ) -> tuple[list[Follower], PackWire | None]:
     """The hosted followers, their delay lines (impaired real time), subscriptions and
     publishers; on the block wire (``blocks``), the process's side of it."""
-    if lockstep:  # real time steps the batch, whose own warm-up loads what it calls
-        for i in agents:
-            warm_up(sc, i)
     every = telemetry_batch(sc.rate_hz, len(agents))
     followers = [Follower(sc, node.run, i, every) for i in agents]
     if blocks is not None:
@@ -123,11 +120,8 @@ def run_controllers(
     clock = clock or StartClock()
     followers, wire = _prepare(sc, node, agents, lockstep, blocks)
     pack = None
-    if not lockstep:  # built and its kernels loaded (or compiled, on a cold cache) before the
-        # handshake: done after it, a cold cache's compile held every follower on the plant's
-        # safe command for 4 s of a fresh CI clone's first run
+    if not lockstep:
         pack = Pack(sc, followers, local=sc.network is None, wire=wire)  # impaired links stay on the network
-        pack.warm_up()
         if resumed is not None:
             try:
                 pack.resume(resumed["state"], sc.stale.bridge == "catch_up" and sc.stale.clock == "measurement")
@@ -160,9 +154,9 @@ def run_controllers(
             "timing": timing,
             "steps": {str(f.i + 1): f.counts() for f in followers},
             "plant_outages": plant_outages,
-            "start_s": clock.marks,  # seconds from exec (or a standby's order) to the end of each start-up phase
-            "started_from": clock.origin,  # "exec", or "taken over" by a standby (smdob.cli.standby)
-            "kernels": {"mode": jit.KERNELS, **(aot.report() or {})},  # an exec'd restart's: built ahead of time
+            "start_s": clock.marks,  # seconds from exec to the end of each start-up phase
+            "started_from": clock.origin,
+            "numba_loaded": "numba" in sys.modules,  # the law is the C core's: a controller never loads numba
             "collector": collector(),  # on again after the start, the start's objects frozen (spawn.collect_again)
             "niceness": clock.niceness(),  # a restarted controller's: the launcher's, then the run's
             "resumed_from_tick": None if resumed is None else resumed["tick"],

@@ -18,7 +18,6 @@ import signal
 import subprocess
 import time
 
-from controller import aot
 from transport.security import generate
 
 from ..scenario import Scenario
@@ -28,7 +27,6 @@ from .outside import join_info, monitor_view
 from .plan import command_line, plan
 from .progress import RunProgress
 from .spawn import spawn_logged
-from .standbys import Standbys
 
 STOP_GRACE_S = 1.5
 # The run's processes run this much nicer than the launcher; a restarted controller starts at
@@ -55,8 +53,6 @@ def launch(
     tls_dir=None,
     external: list[int] = (),
     restart_from: str = "snapshot",
-    restart_kernels: str = "auto",
-    restart_with: str = "exec",
     wire: str = "agents",
 ) -> dict:
     """Run the networked system; return what the post-processing needs.
@@ -78,9 +74,7 @@ def launch(
     if access_control is None:
         access_control = config_file is None
     info["access_control"] = bool(access_control)
-    info["restart_from"] = restart_from  # a restarted controller: its snapshot, or scratch,
-    info["restart_kernels"] = restart_kernels  # and its kernels interpreted (a fast start), compiled, or auto,
-    info["restart_with"] = restart_with  # in a process exec'd then, or in a standby started with the run
+    info["restart_from"] = restart_from  # a restarted controller: its snapshot, or scratch
     info["tls"] = tls_dir is not None
     configs = {}
     if access_control or tls_dir is not None:
@@ -156,9 +150,6 @@ class Supervisor:
         self.faulted: set[str] = set()  # processes a fault stopped: their exit is no failure
         self.lives: dict[str, int] = {}
         self.fault_log: list[dict] = []
-        self.standbys = Standbys()  # --restart-with standby: started with the run, waiting for an order
-        # an exec'd controller restart's kernels, decided once here, not at the restart it would delay
-        self.restart_env = {"SMDOB_KERNELS": restart_kernels(info, standby=False)}
         info["faults"] = self.fault_log
         self.asked = False  # a SIGINT or SIGTERM came
 
@@ -170,11 +161,8 @@ class Supervisor:
             for name, spec in self.info["processes"].items():
                 if spec.get("external"):
                     continue  # an outside process joins as it
-                # the recorder runs no control law: without numba its start costs 0.5 s less CPU
-                env = {"SMDOB_KERNELS": "interpreted"} if spec["role"] == "recorder" else None
-                self.spawn(name, self.argvs[name], env=env, nice=RUN_NICE)
+                self.spawn(name, self.argvs[name], nice=RUN_NICE)
                 spec["pid"] = self.procs[name].pid
-            self.start_standbys()
             write_json(self.out_dir / "run.json", self.info)
             failed = self.watch()
             if not self.asked and failed is None:
@@ -182,7 +170,7 @@ class Supervisor:
         finally:
             if self.progress is not None:
                 self.progress.stop()
-            stopped = stop_all({**self.procs, **self.standbys.release()})
+            stopped = stop_all(self.procs)
             for s, h in old.items():
                 signal.signal(s, h)
             if self.fault_log:
@@ -203,22 +191,6 @@ class Supervisor:
     def spawn(self, name: str, argv: list[str], suffix: str = "", env: dict | None = None, nice: int = 0) -> None:
         self.procs[name] = spawn_logged(argv, self.out_dir / "logs" / f"{name}{suffix}.log", env, nice)
 
-    def start_standbys(self) -> None:
-        """With ``restart_with == "standby"``: a waiting process for each controller restart
-        planned (:mod:`smdob.nodes.standbys`), at the launcher's priority, as a restarted
-        controller starts, with a restarted controller's kernels."""
-        if self.info.get("restart_with") != "standby":
-            return
-        planned = sum(a == "restart" and n.startswith("controller-") for _, a, n in self.pending)
-        env = {"SMDOB_KERNELS": restart_kernels(self.info, standby=True)}
-        logs, scenario = self.out_dir / "logs", str(self.out_dir / "scenario.json")
-
-        def spawn(argv, name):  # it loads the run's kernels while it waits, when they are compiled
-            return spawn_logged([*argv, "--warm", scenario], logs / f"{name}.log", env, 0, subprocess.PIPE)
-
-        self.standbys.start(planned, spawn)
-        self.info["standbys"] = self.standbys.pids
-
     def inject(self, action: str, name: str) -> None:
         p = self.procs[name]
         if action in ("kill", "term"):
@@ -236,24 +208,16 @@ class Supervisor:
             argv[at] = str(self.out_dir / "reports" / f"{name}{suffix}.json")
             if name == "plant":
                 argv += ["--resume", str(self.out_dir / "state" / "plant-snapshot.bin")]
-            env, nice = None, RUN_NICE
-            if name != "plant" and name != "recorder":  # a controller: bridged or from scratch,
-                if self.info.get("restart_from") == "snapshot":  # with its kernels compiled or not
+            nice = RUN_NICE
+            if name != "plant" and name != "recorder":  # a controller: bridged or from scratch
+                if self.info.get("restart_from") == "snapshot":
                     argv += ["--resume", argv[argv.index("--snapshot") + 1]]
-                env = self.restart_env
                 argv += ["--nice-after-start", str(RUN_NICE)]  # ahead of the others until it commands
                 nice = 0
-            log = self.out_dir / "logs" / f"{name}{suffix}.log"
-            taken = self.standbys.take(argv, log) if name.startswith("controller-") else None
-            if taken is not None:
-                self.procs[name] = taken
-            else:
-                self.spawn(name, argv, suffix, env, nice)
+            self.spawn(name, argv, suffix, nice=nice)
             self.faulted.discard(name)
             self.info["processes"][name].setdefault("restarts", []).append(self.procs[name].pid)
         entry = {"action": action, "process": name, "wall_time": time.time()}
-        if action == "restart":
-            entry["with"] = "exec" if taken is None else "standby"
         self.fault_log.append(entry)
 
     def watch(self) -> str | None:
@@ -299,18 +263,6 @@ class Supervisor:
     def _dead_early(self) -> str | None:
         dead = [n for n, p in self.procs.items() if n != "plant" and n not in self.faulted and p.poll() is not None]
         return f"{dead[0]} exited early with status {self.procs[dead[0]].returncode}" if dead else None
-
-
-def restart_kernels(info: dict, standby: bool) -> str:
-    """``SMDOB_KERNELS`` of a restarted controller (``smdob run --restart-kernels``): ``auto``
-    runs an exec'd one without numba's 1 s start, on the kernels the install step built
-    ahead of time (:mod:`controller.aot`), or interpreted where they are not built (a step
-    then costs about three times the compiled one's, and a restarted controller ran under
-    half its ticks at 1 kHz), and a standby compiled, loaded while it waits."""
-    kernels = info.get("restart_kernels", "compiled")
-    if kernels == "auto":
-        return "compiled" if standby else "ahead-of-time" if aot.why_not() is None else "interpreted"
-    return kernels
 
 
 def write_json(path: pathlib.Path, data: dict) -> None:

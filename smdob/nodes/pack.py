@@ -5,11 +5,11 @@ counters, keys and telemetry (:class:`smdob.follower.Follower`).  What the batch
 
 - each sample once: a key the process subscribes to is read, aged and noted once a tick
   however many hosted rows use it, and copied into a slot of the sample arrays;
-- one compiled call for every row's brackets (:func:`controller.kernels.pack_brackets`,
-  the operations of the one-row kernel in the same order);
+- one call of the C core for every row's brackets (``pack_brackets``, the operations of
+  the one-row brackets in the same order);
 - one protocol and one leader-velocity estimator on ``(followers, m)`` arrays.
 
-The kernels treat the rows independently, so a row of the batch computes exactly, bit for
+The core treats the rows independently, so a row of the batch computes exactly, bit for
 bit, what the follower's own ``(1, m)`` objects would (the lockstep loop still runs those;
 a test holds the two equal).
 
@@ -26,8 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller import StateError, crossed, make_protocol
-from controller.kernels import Bound, pack_brackets
+from controller import StateError, core64, crossed, make_protocol
 from transport import keys
 
 from ..follower import Follower, Publisher
@@ -116,7 +115,6 @@ class Pack:
         self.bridging = False  # resumed, the bridge not yet applied: step only with every row
         self._resuming: tuple | None = None  # resumed to catch up: the anchor's args and the tick
         self.bridged: tuple[str, int] | None = None  # how the resumed gap was crossed, its periods
-        self._kernel = Bound(pack_brackets)
         # the samples of the last step and the newest, for the periods in between (catch_up)
         self._slots = (self.xs, self.vs, self.ws, self.x0, self.v0)
         self._prev = tuple(a.copy() for a in self._slots)
@@ -182,17 +180,9 @@ class Pack:
         for f in self.followers:
             f.has_stepped = True
 
-    def warm_up(self) -> None:
-        """One step of a scratch batch of the same shape: the kernels bound before the first sample."""
-        scratch = Pack(self.sc, self.followers, self.local, self.wire)
-        scratch.brackets()
-        if scratch.estimated:
-            scratch.lve.step(scratch.ew)
-        scratch.proto.step(scratch.x, scratch.v, scratch.ex, scratch.evc, scratch.v_ff)
-
     def brackets(self) -> None:
         """Every row's own state and brackets from the samples in the slots (one call)."""
-        self._kernel(
+        core64.pack_brackets(
             self.xs, self.vs, self.ws, self.x0, self.v0, self.w, self.own, self.ptr, self.nbr, self.nbr_w,
             self.wx, self.ww, self.pin, self.pinned, self.estimated, self.x, self.v, self.ex, self.evc, self.ew,
         )  # fmt: skip

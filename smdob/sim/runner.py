@@ -18,47 +18,26 @@ from controller import make_protocol
 from ..results.running import RunningStats
 from ..results.trajectories import Trajectories, with_exogenous
 from ..scenario import Scenario, build_plant
-from .compiled import CompiledLoop
-
-ENGINES = ("compiled", "python")
-THREADS_FROM = 256  # followers from which the compiled loop splits each tick across threads
 
 
-def loop_threads(n: int, threads: int | None) -> int:
-    """The compiled loop's threads for ``n`` followers: ``threads``, or (None) every thread
-    numba has (``NUMBA_NUM_THREADS``, the cores by default) from :data:`THREADS_FROM`
-    followers on, where a tick's work outweighs the threads' hand-over, and 1 below."""
-    if threads is None:
-        import numba  # the compiled loop has loaded it already
-
-        return numba.get_num_threads() if n >= THREADS_FROM else 1
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ValueError(f"threads: expected an integer >= 1, got {threads!r}")
-    return threads
-
-
-def simulate(sc: Scenario, record_every: int = 1, engine: str = "compiled", threads: int | None = None) -> Trajectories:
+def simulate(sc: Scenario, record_every: int = 1) -> Trajectories:
     """Run the scenario's closed loop in virtual time and record it, every tick or (a
     divisor of the ticks) every ``record_every``-th: then the summary's figures come from
     full-rate running sums (:class:`smdob.results.running.RunningStats`), and memory is
     bounded by the recording, not by n x ticks.
 
-    ``engine``: ``compiled`` runs the ticks in one compiled loop a table chunk at a time
-    (:mod:`smdob.sim.compiled`); ``python`` steps the objects from Python, tick by tick
-    (the reference: the two agree bit for bit).  ``threads``: the compiled loop's, see
-    :func:`loop_threads` (the result is the same, bit for bit, for any number).
+    Each tick steps the followers' objects, whose arithmetic is the C core's, as every
+    other engine does.
 
     A run that leaves ``metrics.divergence_bound`` (or turns non-finite) stops within
     64 ticks; ``ticks_run`` says where.  numpy's overflow warnings on the way there
     are silenced: the divergence is reported, not warned about.
     """
-    if engine not in ENGINES:
-        raise ValueError(f"engine: expected one of {', '.join(ENGINES)}, got {engine!r}")
     with np.errstate(over="ignore", invalid="ignore"):
-        return _simulate(sc, record_every, engine, threads)
+        return _simulate(sc, record_every)
 
 
-def _simulate(sc: Scenario, every: int, engine: str, threads: int | None) -> Trajectories:
+def _simulate(sc: Scenario, every: int) -> Trajectories:
     wall0 = time.perf_counter()
     n, m, ticks = sc.n, sc.m, sc.ticks
     graph = sc.graph
@@ -86,11 +65,6 @@ def _simulate(sc: Scenario, every: int, engine: str, threads: int | None) -> Tra
     if estimated:
         lve.start(np.where(pinned, plant.leader_state()[1], sc.v0))  # own velocity, or v0 if pinned
     recs = (rec_x, rec_v, rec_vr, rec_u, rec_s, rec_dhh, rec_w, rec_dh)
-    if engine == "compiled":
-        start = sc.protocol.init == "measured" and not proto.started
-        loop = CompiledLoop(sc, plant, proto, lve, graph, recs, stats, every, start, loop_threads(n, threads))
-        k = loop.run(ticks, bound)
-        return _finish(sc, plant, recs, stats, k, rows, wall0, every)
     k = 0
     for k in range(ticks):
         x, v = plant.x, plant.v

@@ -71,7 +71,7 @@ def _case(path: str, overrides: list[str], scheme: str, rate: float, saturated: 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         sc = load(path, [*overrides, *extra])
-    tr = simulate(sc, threads=1)  # one of the pool's workers: the pool has the cores
+    tr = simulate(sc)
     s = summarize(sc, tr)
     return {
         "dh": s["unmatched_estimation_rms_tail"],

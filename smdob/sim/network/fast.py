@@ -18,7 +18,6 @@ from controller import make_protocol
 from ...results.trajectories import Trajectories, with_exogenous
 from ...scenario import Scenario, build_plant
 from .brackets import brackets
-from .compiled import SteadyTicks
 from .schedule import Schedule, make_schedule
 
 
@@ -126,7 +125,6 @@ class _Loop:
         self.last_start_step = int(s[s < T].max()) if (s < T).any() else T
         self.sc = sc
         self.row_stale = sched.weights.any_stale.any(axis=1)  # some row of tick k has a stale input
-        self.compiled = SteadyTicks(self)
 
     def _start_estimates(self, k: int) -> None:
         """The measured start of the estimate of every follower ready at tick k."""
@@ -150,42 +148,14 @@ class _Loop:
             self.rec_w[k] = np.where(act[:, None], v_ff, np.nan)
 
     def run(self) -> int:
-        """Run every tick (stopping early when the plant diverges); the ticks run.  Runs of
-        steady ticks (every follower active, none starting, nominal weights) within one
-        plant table chunk go to the compiled :func:`.compiled.steady_ticks`, the rest
-        tick by tick (:meth:`tick`)."""
-        T, plant = self.ticks, self.plant
-        steady = self.steady_mask()
+        """Run every tick (stopping early when the plant diverges); the ticks run."""
         k = 0
-        while k < T:
-            if steady[k]:
-                off, end, e, x0s, v0s, _ = plant.exogenous(k)
-                stop = min(end, T)
-                k1 = k + 1
-                while k1 < stop and steady[k1]:
-                    k1 += 1
-                got = self.compiled.run(k, k1, off, e, x0s, v0s)
-                if got < k1:
-                    return got
-                k = k1
-                continue
+        while k < self.ticks:
             if self.tick(k):
                 return k + 1
             k += 1
-        self.rec_x[k], self.rec_v[k] = plant.x, plant.v
+        self.rec_x[k], self.rec_v[k] = self.plant.x, self.plant.v
         return k
-
-    def steady_mask(self) -> np.ndarray:
-        """The ticks :func:`.compiled.steady_ticks` may run."""
-        sched, T = self.sched, self.ticks
-        k = np.arange(T)
-        return (
-            sched.active.all(axis=1)
-            & ~self.row_stale
-            & (k > self.last_start_step)
-            & (k > self.last_start)
-            & (k >= self.first_step)
-        )
 
     def tick(self, k: int) -> bool:
         """Tick k from Python; returns whether the divergence check stopped the run."""
