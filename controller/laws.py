@@ -10,6 +10,14 @@ from __future__ import annotations
 import math
 
 
+def exp(e: float) -> float:
+    """``math.exp``, with IEEE's overflow to ``inf`` (the C core's ``exp``) instead of an error."""
+    try:
+        return math.exp(e)
+    except OverflowError:
+        return math.inf
+
+
 def sgn(e: float) -> float:
     """``sign(e)`` with ``sgn(0) = 0``; NaN stays NaN (notation of eq. 1)."""
     if e > 0.0:
@@ -56,7 +64,7 @@ def eso_rates(xi, a_hat, rho, lam1, th1):
     if ax == math.inf:                                         # sig(+-inf, p) = +-inf (r would be NaN)
         return a_hat + rho * (xi + xi), rho * rho * (xi + xi)
     lg = math.log(ax)
-    g1, gt = sg * math.exp(lam1 * lg), sg * math.exp(th1 * lg)  # sig(xi, lam1), sig(xi, th1)
+    g1, gt = sg * exp(lam1 * lg), sg * exp(th1 * lg)  # sig(xi, lam1), sig(xi, th1)
     r = g1 / xi                                                # |xi|**(lam1 - 1), Remark 5
     ds = a_hat + rho * (g1 + gt)                               # (12), first line
     da = rho * rho * (g1 * r + gt * r)                         # (12), second line

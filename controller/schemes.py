@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 
-from .laws import eso_rates, sgn, sig_half, smdob_output
+from .laws import eso_rates, exp, sgn, sig_half, smdob_output
 
 MAX_ITER = 64
 EPS = 2.0**-52
@@ -57,12 +57,12 @@ def eso_terms(u, p):
     e1, e2, e3 = p.lam1 * q, p.th1 * q, p.th2 * q  # every exponent >= 1 in u
     lg = math.log(abs(u))
     sg = 1.0 if u > 0.0 else -1.0
-    g1, g2 = sg * math.exp(e1 * lg), sg * math.exp(e2 * lg)  # sig(u, e1), sig(u, e2)
+    g1, g2 = sg * exp(e1 * lg), sg * exp(e2 * lg)  # sig(u, e1), sig(u, e2)
     r = g1 / u  # |u|**(e1 - 1), Remark 5 (a division: 1 / u overflows for a subnormal u)
     if 1e-300 < r < 1e300:
         xi, g3 = g1 * r, g2 / r  # sig(u, 1 / lam2), sig(u, e3)
     else:  # r under- or overflows (lam1 near 1/2 puts e1 - 1 near 25): the powers themselves
-        xi, g3 = sg * math.exp(q * lg), sg * math.exp(e3 * lg)
+        xi, g3 = sg * exp(q * lg), sg * exp(e3 * lg)
     f1 = p.rho * (g1 + g2)  # (12), first line
     f2 = r2 * (u + g3)  # (12), second line
     df1 = p.rho * (e1 * g1 + e2 * g2) / u
@@ -75,7 +75,7 @@ def sig_exp(e, q):
     ``pow`` here, within a few ulps of it (the root is found to rounding either way)."""
     if e == 0.0:
         return e
-    return math.exp(q * math.log(e)) if e > 0.0 else -math.exp(q * math.log(-e))
+    return exp(q * math.log(e)) if e > 0.0 else -exp(q * math.log(-e))
 
 
 def super_twisting(b, h, c1, c2):
