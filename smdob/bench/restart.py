@@ -2,13 +2,12 @@
 
 1. **Real processes** (``--runs`` of each, default 10): ``smdob run`` of the paper scenario
    with saturation on, controller-2 killed at 3 s and restarted at 3.1 s, resumed from its
-   snapshot, in a process exec'd then (as after a reboot) and, alternating with it, in a
-   standby started with the run (``--restart-with standby``).  Per run: the plant's
+   snapshot, in a process exec'd then (as after a reboot).  Per run: the plant's
    fallback ticks for follower 2, its peak error after the kill against its pre-fault
    maximum (the run before the kill), the time from the restart until its error stays
    within its pre-fault band (the largest error in the second before the kill), and the
-   new process's start to first command (from its exec, or from the standby's order).
-   Alternating with both, the control: the same run without the fault, measured alike
+   new process's start to first command (from its exec).
+   Alternating with it, the control: the same run without the fault, measured alike
    (its "peak" is its largest error after 3 s).  Where the control itself leaves its band,
    the host's real time decides the recovery figure, not the restart.
 2. **Virtual time, against the gap** (:func:`smdob.sim.restart.simulate_restart`): the
@@ -114,13 +113,12 @@ def draw_basin(rows: list[dict], path) -> None:
     plt.close(fig)
 
 
-MODES = ("exec", "standby", "none")  # --restart-with, and the control without the fault
+MODES = ("exec", "none")  # restarted, and the control without the fault
 
 
 def _run(scenario, rate: float, seconds: float, out: pathlib.Path, faults: list[str], mode: str = "exec") -> dict:
     argv = [sys.executable, "-m", "smdob.cli", "run", str(scenario), "--duration", str(seconds),
-            "--set", f"controller.rate_hz={rate:g}", "--out", str(out), "--no-figures",
-            "--restart-with", "exec" if mode == "none" else mode]  # fmt: skip
+            "--set", f"controller.rate_hz={rate:g}", "--out", str(out), "--no-figures"]  # fmt: skip
     for f in faults:
         argv += ["--fault", f]
     r = subprocess.run(argv, capture_output=True, text=True, timeout=600)
@@ -135,8 +133,7 @@ def _run(scenario, rate: float, seconds: float, out: pathlib.Path, faults: list[
         raise RuntimeError(f"the plant's start failed ({plant.get('error')}; it saw {seen}), status {r.returncode}")
     faults_run = json.loads((out / "run.json").read_text())["faults"]
     restarts = [f for f in faults_run if f["action"] == "restart"]
-    # as it happened: a standby found dead is passed over, and the restart execs
-    row = {"with": restarts[-1]["with"] if restarts else "none", "fallback": plant["fallback_ticks"][AGENT - 1]}
+    row = {"with": "exec" if restarts else "none", "fallback": plant["fallback_ticks"][AGENT - 1]}
     row.update(recovery_of(t, e, KILL_S, BACK_S, within_s=TARGET_BACK_S))
     row["late_s"] = max((f.get("late_s", 0.0) for f in faults_run), default=0.0)  # the launcher's
     again = out / "reports" / f"controller-{AGENT}-restart1.json"
@@ -216,7 +213,7 @@ def run_restart_bench(scenario, rate: float = 1000.0, runs: int = 10, seconds: f
     if runs <= 0:
         return 0
     print(f"\nreal processes at {rate:g} Hz, restarted at {BACK_S:g} s from its snapshot, {runs} runs of each: "
-          "exec'd at the restart, a standby started with the run, and no fault (the control), alternating")  # fmt: skip
+          "exec'd at the restart, and no fault (the control), alternating")  # fmt: skip
     real = real_runs(scenario, rate, runs, seconds)
     for mode in MODES:
         _summary(mode, [r for r in real if r["with"] == mode], rate)
@@ -226,7 +223,7 @@ def run_restart_bench(scenario, rate: float = 1000.0, runs: int = 10, seconds: f
 def _summary(mode: str, rows: list[dict], rate: float) -> None:
     starts = [r["first_command_s"] for r in rows if r.get("first_command_s") is not None]
     ok = sum(r["ok"] for r in rows)
-    origin = "exec" if mode == "exec" else "the standby's order"
+    origin = "exec"
     what = "no fault (the control)" if mode == "none" else f"restarted with {mode}"
     print(f"  {what}: targets met (fallback <= {TARGET_FALLBACK * rate / 1000:g}, peak <= "
           f"{TARGET_PEAK}x, back within {TARGET_BACK_S:g} s): {ok} of {len(rows)} (target: 9 of 10)")  # fmt: skip

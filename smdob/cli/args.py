@@ -311,7 +311,7 @@ def _add_bench(sub) -> None:
     bench.add_argument(
         "--restart",
         action="store_true",
-        help="controller-2 killed at 3 s, restarted at 3.1 s: --runs real runs exec'd and as many from a standby, "
+        help="controller-2 killed at 3 s, restarted at 3.1 s: --runs real runs exec'd and as many without the fault, "
         "alternating; the gap and the basin in virtual time",
     )
     bench.add_argument("--runs", type=int, default=10, help="real runs of --restart, of each kind (0: none)")
