@@ -41,6 +41,7 @@ def test_a_protocol_added_as_the_document_says_runs_in_two_files(tmp_path):
         target = copy / path
         text = target.read_text()
         assert anchor in text, f"{path}: the document's anchor {anchor!r} is not in the file"
+        code += "\n\n" if path.endswith(".py") else ""  # a top-level class: two blank lines after it
         target.write_text(text.replace(anchor, code + anchor, 1))
     build = subprocess.run(
         [sys.executable, "setup.py", "-q", "build_ext", "--inplace"], cwd=copy, capture_output=True, text=True,

@@ -55,9 +55,7 @@ def _smdob(*args, timeout=180):
 
 
 def _started_as_it_should(report: dict) -> None:
-    """A restarted controller's report: the collector on again after its start (off for an
-    exec'd one), what the start made frozen, and the law in the C core with no numba loaded."""
-    assert report["collector"]["on"] and report["collector"]["frozen"] > 10_000, report["collector"]
+    """A restarted controller's report: the law in the C core, with no numba loaded."""
     assert report["numba_loaded"] is False, report["numba_loaded"]
 
 

@@ -6,9 +6,7 @@ for routers, TLS or other hosts; endpoints given on the command line are then ad
 
 from __future__ import annotations
 
-import atexit
 import json
-import threading
 
 import zenoh
 
@@ -92,64 +90,8 @@ def _endpoints(conf: zenoh.Config, key: str) -> list[str]:
     return [e for e in value if isinstance(e, str)] if isinstance(value, list) else []
 
 
-# A process may start opening its session before its imports (:func:`open_early`): zenoh
-# opens in its own threads, without the GIL, while the interpreter imports numpy and the
-# rest; the session the process then asks for is that one.  Measured with a restarted
-# controller's imports on an idle host: its session took 13 ms opened after them and
-# nothing opened beside them (the imports 0.12-0.19 s either way); in the restart bench the
-# session phase went from 22 to 5-6 ms (median).
-_pending: tuple | None = None  # (key, thread, box) of the session open_early started
-EXIT_WAIT_S = 1.0  # at exit, how long an open still under way is waited for (then left)
-
-
-def _key(listen, connect, config_file) -> tuple:
-    return tuple(map(str, listen)), tuple(map(str, connect)), str(config_file) if config_file else None
-
-
-def open_early(listen=(), connect=(), config_file=None) -> None:
-    """Start opening the session that :func:`open_session` with the same arguments returns
-    (any early one before it closed).  It opens in a thread; a failure is left for that
-    call to meet again (and report)."""
-    global _pending
-    _claim(None)
-    box: dict = {}
-
-    def opening():
-        try:
-            box["session"] = zenoh.open(make_config(listen, connect, config_file))
-        except Exception:  # open_session opens again, and raises it there
-            pass
-
-    thread = threading.Thread(target=opening, name="zenoh-open", daemon=True)
-    thread.start()
-    _pending = (_key(listen, connect, config_file), thread, box)
-
-
-def _claim(key, wait_s: float | None = None) -> zenoh.Session | None:
-    """The early session if it is the one for ``key``, once open; closed if it is not (it
-    may hold the endpoints the new one listens on).  ``wait_s``: at most this long for an
-    open under way (an open that outlasts it is left to its daemon thread)."""
-    global _pending
-    if _pending is None:
-        return None
-    (early, thread, box), _pending = _pending, None
-    thread.join(wait_s)
-    session = box.get("session")
-    if early == key:
-        return session
-    if session is not None:
-        session.close()
-    return None
-
-
-# a process that never asked for its early session (a bad scenario: status 2) closes it,
-# and does not hang on an open that a configuration lets block (a client with no router)
-atexit.register(_claim, None, EXIT_WAIT_S)
-
-
 def open_session(listen=(), connect=(), config_file=None) -> zenoh.Session:
-    early = _claim(_key(listen, connect, config_file))
-    return early if early is not None else zenoh.open(make_config(listen, connect, config_file))
+    return zenoh.open(make_config(listen, connect, config_file))
 
 
 def _has(conf: zenoh.Config, key: str) -> bool:

@@ -4,9 +4,8 @@ processes over zenoh (``plant``, ``controller`` and ``recorder`` are those proce
 
 A bad scenario or argument is one line on stderr and exit status 2, never a traceback.
 
-The package imports nothing until it is used, so that ``python -m smdob.cli`` (the
-launcher's processes) can start opening its zenoh session before numpy is imported
-(:mod:`.early`).
+The package imports nothing until it is used: a submodule asked for alone imports what
+it needs and no more.
 """
 
 from __future__ import annotations
@@ -14,8 +13,7 @@ from __future__ import annotations
 import importlib
 
 # what smdob.cli.entry lends this package on first use; anything else (a submodule asked for
-# by "from smdob.cli import early", a dunder a tool probes) is not looked for there, so that
-# it imports nothing heavy
+# alone, a dunder a tool probes) is not looked for there, so that it imports nothing heavy
 LENT = ("PAPER", "RING", "CPU_NEEDED", "USABLE_SHARE", "DEMO_RATES", "demo_rate")
 
 

@@ -133,8 +133,6 @@ def agents_per_process(value, n: int, cores: int) -> int:
 def run_process(args) -> int:
     from transport.usage import StartClock
 
-    from ..nodes.spawn import collect_again
-
     clock = StartClock(getattr(args, "nice_after_start", 0))  # its first mark: the interpreter and the imports so far
     clock.mark("imports")
     import zenoh
@@ -168,8 +166,6 @@ def run_process(args) -> int:
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
     clock.mark("session")
-    if args.command != "controller" or getattr(args, "lockstep", False):
-        collect_again()  # its start is over; a controller's in real time ends at its first command
     with node:
         node.install_signal_handlers()
         rc = run_role(args, sc, node, agents if args.command == "controller" else [], expect, clock, resumed, blocks)

@@ -28,7 +28,6 @@ from .blocktick import block_tick
 from .edges import EdgeTimes
 from .pack import Pack, in_process
 from .snapshots import SnapshotWriter, controller_snapshot, scenario_digest
-from .spawn import collect_again, collect_again_within, collector
 
 SHAPES = ("x", "v", "x0", "v0", "w")  # every array a controller receives has shape (m,)
 
@@ -157,7 +156,6 @@ def run_controllers(
             "start_s": clock.marks,  # seconds from exec to the end of each start-up phase
             "started_from": clock.origin,
             "numba_loaded": "numba" in sys.modules,  # the law is the C core's: a controller never loads numba
-            "collector": collector(),  # on again after the start, the start's objects frozen (spawn.collect_again)
             "niceness": clock.niceness(),  # a restarted controller's: the launcher's, then the run's
             "resumed_from_tick": None if resumed is None else resumed["tick"],
             "bridged": None if pack is None or pack.bridged is None else dict(zip(("how", "periods"), pack.bridged)),
@@ -248,7 +246,6 @@ def _real_time_loop(
         loop.start(_phase_locked_start(node, key, loop.period, ready_timeout))
         clock.mark("first_sample")
     starting, give_up = True, max(1, int(round(sc.rate_hz)))
-    collect_again_within(10.0)  # no command in 10 s (no sample came): the collector on all the same
     every = max(1, int(round(sc.rate_hz / 10)))  # snapshot ticks
     agents, digest, next_snapshot = [f.i + 1 for f in followers], scenario_digest(sc.raw), 0
     inbox, seen = node.inbox, None
@@ -280,11 +277,9 @@ def _real_time_loop(
         if starting and pack.tick >= 0:  # the first commands are out (a resumed batch has "stepped")
             clock.mark("first_command")
             clock.started()  # a restarted controller steps down to the run's priority
-            collect_again()
             starting = False
         elif starting and loop.ticks_run >= give_up:  # no command after 1 s of ticks: no head start
             clock.started()
-            collect_again()
         if writer is not None and k >= next_snapshot and pack.last_k == k:  # stepped this tick
             writer.put(controller_snapshot(node.run, agents, digest, pack.tick, pack.state()))
             next_snapshot = (k // every + 1) * every
