@@ -10,7 +10,12 @@ SOURCES = ["controller/core/smdob.c", "controller/core/module.c"]
 
 def core(name: str, macros: list) -> Extension:
     return Extension(
-        name, SOURCES, include_dirs=["controller/core"], define_macros=macros, extra_compile_args=FLAGS, libraries=["m"]
+        name,
+        SOURCES,
+        include_dirs=["controller/core"],
+        define_macros=macros,
+        extra_compile_args=FLAGS,
+        libraries=["m", "pthread"],
     )
 
 

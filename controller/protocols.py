@@ -44,6 +44,7 @@ class Protocol(Stateful):
 
     name = ""  # the core's protocol (controller/core/smdob.c, smdob_protocols)
     unmatched = False  # whether the step writes an unmatched estimate dh_hat
+    threads = 1  # how many threads share a step's rows (the values are the same for any number)
     _scalars = ("_started",)
 
     def __init__(self, params: ProtocolParams, model: Model, shape):
@@ -149,6 +150,7 @@ class Protocol(Stateful):
             dh_hat,
             0,
             shape[0],
+            self.threads,
         )
         self.command, self.sliding = command, sliding
         if dh_hat is not None:

@@ -125,7 +125,7 @@ def test_a_protocol_step_is_the_references_bit_for_bit(name, p1, p2, draws, star
     obs = {"none": (), "theorem7": (p1,), "theorem11": (p1, p2)}[name]
     record = protocol_record(ProtocolScalars(eta, k, p1.h), obs)
     args = (one(x), one(v), one(ex), one(evc), one(v_ff), one(fx))
-    core64.protocol_rows(kind, record, arrays, *args, int(start), out[0], out[1], out[2], 0, 1)
+    core64.protocol_rows(kind, record, arrays, *args, int(start), out[0], out[1], out[2], 0, 1, 1)
     if name == "none":
         want = reference.none_element(eta, k, x, v, ex, evc, v_ff, fx)
     elif name == "theorem7":

@@ -6,6 +6,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
+#include <pthread.h>
 #include <string.h>
 
 #include "smdob.h"
@@ -24,6 +25,7 @@
 
 #define MAX_BUFS 24
 #define MAX_STATE 16
+#define MAX_THREADS 16
 
 typedef struct {
     Py_buffer b[MAX_BUFS];
@@ -200,21 +202,87 @@ static int n_protocols(void)
     return n;
 }
 
-/* protocol_rows(kind, params, states, x, v, ex, evc, v_ff, fx, start, command, sliding, dh_hat | None, lo, hi):
- * rows lo .. hi - 1 of a batch, every array (agents, m); states the protocol's state
- * arrays in its struct's field order. */
+/* One protocol's step over rows lo .. hi - 1 of a batch: what a thread runs. */
+typedef struct {
+    const smdob_protocol_info *q;
+    const smdob_protocol_params *p;
+    int ns, m, start;
+    smdob_real *st[MAX_STATE], *in[6];
+    smdob_real *command, *sliding, *dh;
+    long lo, hi;
+} Rows;
+
+static void *step_rows(void *arg)
+{
+    const Rows *r = (const Rows *)arg;
+    smdob_real state[MAX_STATE];
+    long i, e;
+    int j, f;
+    for (i = r->lo; i < r->hi; i++) {
+        for (j = 0; j < r->m; j++) {
+            smdob_inputs inp;
+            smdob_outputs out;
+            e = i * r->m + j;
+            inp.x = r->in[0][e];
+            inp.v = r->in[1][e];
+            inp.ex = r->in[2][e];
+            inp.evc = r->in[3][e];
+            inp.v_ff = r->in[4][e];
+            inp.fx = r->in[5][e];
+            for (f = 0; f < r->ns; f++) state[f] = r->st[f][e];
+            r->q->step(r->p, state, &inp, r->start, &out);
+            for (f = 0; f < r->ns; f++) r->st[f][e] = state[f];
+            r->command[e] = out.command;
+            r->sliding[e] = out.sliding;
+            if (r->dh) r->dh[e] = out.dh_hat;
+        }
+    }
+    return NULL;
+}
+
+/* The rows of job in `threads` blocks, the first in this thread, without the GIL: the
+ * elements are independent, so the values are the same for any number of threads. */
+static void run_rows(const Rows *job, int threads)
+{
+    pthread_t tid[MAX_THREADS];
+    Rows part[MAX_THREADS];
+    long n = job->hi - job->lo;
+    int t, started = 0;
+    if (threads > MAX_THREADS) threads = MAX_THREADS;
+    if (threads < 1 || n < threads) threads = 1;
+    Py_BEGIN_ALLOW_THREADS
+    for (t = 0; t < threads; t++) {
+        part[t] = *job;
+        part[t].lo = job->lo + n * t / threads;
+        part[t].hi = job->lo + n * (t + 1) / threads;
+    }
+    for (t = 1; t < threads; t++) {
+        if (pthread_create(&tid[t], NULL, step_rows, &part[t]) != 0)
+            step_rows(&part[t]);                                     /* no thread: in this one */
+        else
+            started |= 1 << t;
+    }
+    step_rows(&part[0]);
+    for (t = 1; t < threads; t++)
+        if (started & (1 << t)) pthread_join(tid[t], NULL);
+    Py_END_ALLOW_THREADS
+}
+
+/* protocol_rows(kind, params, states, x, v, ex, evc, v_ff, fx, start, command, sliding, dh_hat | None, lo, hi,
+ *               threads): rows lo .. hi - 1 of a batch, every array (agents, m); states the protocol's
+ * state arrays in its struct's field order; threads: how many share the rows. */
 static PyObject *protocol_rows(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     static const char *names[] = {"x", "v", "ex", "evc", "v_ff", "model(x, v)"};
     Bufs B = {.n = 0};
     const smdob_protocol_params *p;
     const smdob_protocol_info *q;
-    smdob_real *st[MAX_STATE], *in[6], *command, *sliding, *dh = NULL, state[MAX_STATE];
-    long kind, start, lo, hi;
-    Py_ssize_t n, m, i, j, e;
+    smdob_real *st[MAX_STATE], *in[6], *command, *sliding, *dh = NULL;
+    long kind, start, lo, hi, threads;
+    Py_ssize_t n, m;
     int f, ns;
     (void)self;
-    if (nargs_is(nargs, 15, "protocol_rows") < 0) return NULL;
+    if (nargs_is(nargs, 16, "protocol_rows") < 0) return NULL;
     INT(0, "kind", kind);
     if (kind < 0 || kind >= n_protocols()) {
         PyErr_Format(PyExc_ValueError, "kind: no protocol %ld in the core", kind);
@@ -230,6 +298,7 @@ static PyObject *protocol_rows(PyObject *self, PyObject *const *args, Py_ssize_t
     INT(9, "start", start);
     INT(13, "lo", lo);
     INT(14, "hi", hi);
+    INT(15, "threads", threads);
     if (!(in[0] = array(&B, args[3], "x", 0, 'r', 2, -1, -1))) goto fail;
     n = dim(&B, 0);
     m = dim(&B, 1);
@@ -244,24 +313,11 @@ static PyObject *protocol_rows(PyObject *self, PyObject *const *args, Py_ssize_t
         PyErr_Format(PyExc_ValueError, "rows %ld .. %ld: outside the batch's %zd", lo, hi, n);
         goto fail;
     }
-    for (i = lo; i < hi; i++) {
-        for (j = 0; j < m; j++) {
-            smdob_inputs inp;
-            smdob_outputs out;
-            e = i * m + j;
-            inp.x = in[0][e];
-            inp.v = in[1][e];
-            inp.ex = in[2][e];
-            inp.evc = in[3][e];
-            inp.v_ff = in[4][e];
-            inp.fx = in[5][e];
-            for (f = 0; f < ns; f++) state[f] = st[f][e];
-            q->step(p, state, &inp, (int)start, &out);
-            for (f = 0; f < ns; f++) st[f][e] = state[f];
-            command[e] = out.command;
-            sliding[e] = out.sliding;
-            if (dh) dh[e] = out.dh_hat;
-        }
+    {
+        Rows job = {q, p, ns, (int)m, (int)start, {0}, {0}, command, sliding, dh, lo, hi};
+        memcpy(job.st, st, sizeof(smdob_real *) * (size_t)ns);
+        memcpy(job.in, in, sizeof in);
+        run_rows(&job, (int)threads);
     }
     release(&B);
     Py_RETURN_NONE;

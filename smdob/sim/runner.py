@@ -9,6 +9,7 @@ follower i uses its neighbours' estimates of the end of tick k - 1.
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -18,6 +19,14 @@ from controller import make_protocol
 from ..results.running import RunningStats
 from ..results.trajectories import Trajectories, with_exogenous
 from ..scenario import Scenario, build_plant
+
+THREADS_FROM = 256  # followers from which a batch's step is shared by every core's thread
+
+
+def batch_threads(n: int) -> int:
+    """Threads for a batch of ``n`` followers: one per core from :data:`THREADS_FROM` on (a
+    step's work then outweighs the threads' start), else 1; the values are the same."""
+    return len(os.sched_getaffinity(0)) if n >= THREADS_FROM else 1
 
 
 def simulate(sc: Scenario, record_every: int = 1) -> Trajectories:
@@ -42,7 +51,8 @@ def _simulate(sc: Scenario, every: int) -> Trajectories:
     n, m, ticks = sc.n, sc.m, sc.ticks
     graph = sc.graph
     plant = build_plant(sc)
-    proto = make_protocol(sc.protocol, plant.dynamics.f, (n, m))
+    proto = make_protocol(sc.protocol, plant.dynamics.drift((n, m)), (n, m))
+    proto.threads = batch_threads(n)
     estimated = sc.estimated
     lve = sc.leader_velocity_estimator()
     pinned = graph.pinning[:, None] > 0
