@@ -59,7 +59,6 @@ def run_pack_bench(ring, n: int = 100, hosted: int = 50, ticks: int = 300) -> No
     every = telemetry_batch(sc.rate_hz, hosted)
     singles = [Follower(sc, run, i, every) for i in range(hosted)]
     pack = Pack(sc, [Follower(sc, run, i, every) for i in range(hosted)], local=True)
-    pack.warm_up()
     edges = EdgeTimes(pack.keys)
     batch, alone = [], []
     for k in range(ticks):

@@ -22,7 +22,7 @@ import numpy as np
 
 from transport.messages import Message, decode, decode_full, encode
 
-from ..follower import Follower, warm_up
+from ..follower import Follower
 from ..nodes.plant import PlantProcess, snapshot_bytes
 from ..scenario import load
 from .pack import run_pack_bench
@@ -61,7 +61,6 @@ def _follower_inputs(sc, f: Follower):
 
 def run_tick_bench(paper, repeat: int = 7, number: int = 2000) -> int:
     sc = load(paper)
-    warm_up(sc, FOLLOWER)
     f, pub = Follower(sc, "bench", FOLLOWER), _Encoding()
     own, nbr, leader, est = _follower_inputs(sc, f)
     f.start_estimate(pub, own, leader)
