@@ -224,8 +224,10 @@ def test_numbers_a_model_does_not_use_are_skipped_without_changing_a_decision(mi
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.integers(0, 300), st.booleans(), st.floats(-1.0, 1.0))
 def test_the_compiled_arrivals_are_the_interpreted_ones(seed, n, reorder, last):
-    """The virtual network's arrivals compiled, as written (interpreted) and in array
-    operations (``SMDOB_KERNELS=interpreted``) agree bit for bit."""
+    """The virtual network's arrivals compiled (where numba is loaded), as written and in
+    array operations (a process without numba: a controller's) agree bit for bit."""
+    import numba  # noqa: F401 - loaded, as in a plant's or a simulator's process
+
     from transport.impairment import _arrivals_loop, _arrivals_numpy, _kernel
 
     rng = np.random.default_rng(seed)

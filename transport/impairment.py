@@ -21,7 +21,7 @@ decision is logged as an :class:`Event`, and one seed makes a channel repeatable
 from __future__ import annotations
 
 import math
-import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -156,10 +156,11 @@ _compiled: dict = {}
 
 
 def _kernel(loop, interpreted=None):
-    """``loop`` compiled at its first use: numba is imported only by a process that needs it
-    (a controller's start does without it).  With ``SMDOB_KERNELS=interpreted`` (as
-    controller.jit: no numba), ``interpreted`` if given (an array version), else ``loop``."""
-    mode = os.environ.get("SMDOB_KERNELS", "compiled")
+    """``loop`` compiled with numba where a process has loaded it already (the plant's, the
+    simulators'), at its first use; elsewhere (a controller's, which never loads numba, the
+    recorder's) ``interpreted`` if given (an array version), else ``loop`` as written: the
+    same decisions either way (tested)."""
+    mode = "compiled" if "numba" in sys.modules else "interpreted"
     fn = _compiled.get((loop, mode))
     if fn is None:
         if mode == "interpreted":
