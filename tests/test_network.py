@@ -522,7 +522,6 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     fell_back = plant["fallback_ticks"]
     assert fell_back[1] > held * RT_HZ and max(fell_back[i] for i in (0, 2, 3)) < 0.2 * RT_HZ
     again = json.loads((tmp_path / "reports" / "controller-2-restart1.json").read_text())
-    assert again["started_from"] == "exec"
     _started_as_it_should(again)
     resumed = again["resumed_from_tick"]
     assert resumed is not None and (2.0 - 0.25) * RT_HZ <= resumed <= 2.05 * RT_HZ, again

@@ -343,18 +343,6 @@ def test_a_restarted_process_steps_down_every_thread_once():
     assert said == {"at_start": before[0], "now": after[0]}
 
 
-def test_a_start_clock_counts_from_the_takeover_once_one_is_marked(monkeypatch):
-    from transport import usage
-
-    monkeypatch.setattr(usage, "_STARTED_WALL", None)
-    assert usage.StartClock().origin == "exec"
-    usage.start_here()
-    clock = usage.StartClock()
-    assert clock.origin == "taken over" and clock.exec_wall == usage._STARTED_WALL
-    clock.mark("imports")
-    assert 0.0 <= clock.marks["imports"] < 60.0  # from the takeover, not from this process's exec
-
-
 def test_a_run_that_did_not_start_is_a_counted_miss_and_the_bench_goes_on(monkeypatch, capsys):
     """``smdob bench --restart``: a run whose plant never got going (its report has no
     fallback count) is one FAILED line and a miss in its kind's count, not a traceback that

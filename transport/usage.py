@@ -57,30 +57,15 @@ def process_age_s() -> float | None:
     return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
 
 
-# Set by :func:`start_here`: a process that waited, its imports done, before it took its
-# role over counts its start from then, not from its exec.
-_STARTED_WALL: float | None = None
-
-
-def start_here(wall: float | None = None) -> None:
-    """From now on a :class:`StartClock` counts from this moment (or from ``wall``, a
-    ``time.time()`` when the process was told to take over) instead of the exec."""
-    global _STARTED_WALL
-    _STARTED_WALL = time.time() if wall is None else float(wall)
-
-
 class StartClock:
-    """When a process's start-up phases ended, in seconds since its exec (``marks``), or
-    since :func:`start_here` (``origin`` says which); ``mark`` costs a clock read, so the
+    """When a process's start-up phases ended, in seconds since its exec (``marks``);
+    ``mark`` costs a clock read, so the
     first command's mark can sit on the hot path.  ``step_down``: what :meth:`started` adds
     to the process's niceness."""
 
     def __init__(self, step_down: int = 0):
         age = process_age_s()
         self.exec_wall = time.time() - (age if age is not None else 0.0)
-        self.origin = "exec"
-        if _STARTED_WALL is not None:
-            self.exec_wall, self.origin = _STARTED_WALL, "taken over"
         self.marks: dict[str, float] = {}
         self.step_down = step_down
         self.nice_at_start = _niceness()

@@ -106,8 +106,8 @@ def run_scale_bench(paper_path, quick: bool = False, jobs: int | None = None) ->
     print("smdob bench --scale: issue 12's targets, each beside its baseline")
     print(f"\n0. the host: a bare Python loop of 10 M iterations takes {gauge:.2f} s (median of 3)")
 
-    simulate(load(ring, ["duration_s=0.01"]), 10)  # the loop's kernels compiled and cached: the commands load them
-    print("\nthe whole smdob sim command, in a process of its own (the kernels' cache filled first)")
+    simulate(load(ring, ["duration_s=0.01"]), 10)  # the plant's integrator compiled and cached: the commands load it
+    print("\nthe whole smdob sim command, in a process of its own (numba's cache of the plant filled first)")
     with tempfile.TemporaryDirectory() as tmp:
         ring_run = sim_command(ring, pathlib.Path(tmp) / "ring", short, figures=True)
         print(_command_line("1. 1000 followers, 1 kHz, figures drawn  ", ring_run))
@@ -119,14 +119,14 @@ def run_scale_bench(paper_path, quick: bool = False, jobs: int | None = None) ->
 
     extra = ["duration_s=3", "metrics.tail_s=1"] if quick else []
     sc_b = load(paper_path, extra + ["controller.leader_velocity=broadcast", "controller.scheme=euler"])
-    simulate(sc_b)  # kernels loaded
+    simulate(sc_b)  # the plant's integrator loaded
     ours, _ = median_wall(lambda: simulate(sc_b), 5)
     base, _ = median_wall(lambda: run_baseline(sc_b), 1 if quick else 3)
     print(f"\n4. the paper scenario's loop {ours:.3f} s, the numpy loop {base:.3f} s: {ours / base:.3f}x")
 
     jobs = jobs or os.cpu_count() or 1
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        # compiled (or loaded) and cached here first, so that no worker compiles the network's kernels
+        # compiled (or loaded) and cached here first, so that no worker compiles the network's loops
         simulate_network(load(paper_path, extra + IMPAIRED))
         grid = grid_wall(paper_path, jobs, extra)
     print(f"\n5. the 60-run grid on {jobs} processes: {grid:.1f} s, the workers' start included")

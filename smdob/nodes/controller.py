@@ -154,7 +154,6 @@ def run_controllers(
             "steps": {str(f.i + 1): f.counts() for f in followers},
             "plant_outages": plant_outages,
             "start_s": clock.marks,  # seconds from exec to the end of each start-up phase
-            "started_from": clock.origin,
             "numba_loaded": "numba" in sys.modules,  # the law is the C core's: a controller never loads numba
             "niceness": clock.niceness(),  # a restarted controller's: the launcher's, then the run's
             "resumed_from_tick": None if resumed is None else resumed["tick"],

@@ -75,7 +75,7 @@ def join_info(sc: Scenario, info: dict, agent: int, config_path, scenario_path) 
 
 def monitor_view(sc: Scenario) -> dict:
     """What ``smdob monitor`` needs of the scenario, so that it attaches without loading one
-    (the scenario pulls in the compiled kernels: 1.4 s of imports here)."""
+    (a scenario pulls in the control law and the plant models)."""
     lo, hi = sc.plant.saturation.bounds((sc.n, sc.m))
     bounded = bool(np.isfinite(lo).all() and np.isfinite(hi).all())
     return {
