@@ -1,7 +1,7 @@
 """``smdob bench``: the figures of issue 2, each beside a baseline measured in the same run.
 
 1. Wall time of the 30 s paper scenario (in-process, virtual time), median of
-   ``repeat`` runs after one warm-up run (which also loads the compiled kernels and
+   ``repeat`` runs after one warm-up run (which also compiles the plant's integrator and
    is reported apart), against the straightforward baseline of :mod:`smdob.sim.baseline`
    on the same scenario with the broadcast leader velocity and explicit Euler, the
    variant the baseline implements.
@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from controller import Theorem11Protocol
+from controller import ProtocolParams, Theorem11Protocol
 from controller.params import SCHEMES
 from plant_sim.dynamics import VanDerPol
 
@@ -54,6 +54,34 @@ def step_time(params, agents: int, m: int = 1, steps: int = 2000, blocks: int = 
             proto.step(*inputs[s & 15])
         per_step.append((time.perf_counter() - t0) / steps)
     return statistics.median(per_step)
+
+
+def call_overhead(number: int = 20_000, repeat: int = 7) -> tuple[float, float, float]:
+    """Seconds per call, medians: the core's ``protocol_rows`` for one element of the ``none``
+    protocol (a few flops: the binding's own cost, its arguments checked), a Python function
+    of the same 16 arguments that does nothing, and the whole ``NoObserverProtocol.step``."""
+    import timeit
+
+    from controller import binding, core64
+    from controller.protocols import NoObserverProtocol
+
+    one = [np.zeros((1, 1)) for _ in range(9)]
+    kind, _ = binding.PROTOCOLS["none"]
+    record = binding.protocol_record(binding.ProtocolScalars(1.0, 2.0, 1e-3), ())
+    args = (kind, record, (), *one[:6], 0, one[6], one[7], None, 0, 1, 1)
+
+    def nothing(*a):
+        return None
+
+    proto = NoObserverProtocol(ProtocolParams(protocol="none"), lambda x, v: x, (1, 1))
+
+    def per_call(fn):
+        return statistics.median(timeit.repeat(fn, number=number, repeat=repeat)) / number
+
+    core = per_call(lambda: core64.protocol_rows(*args))
+    python = per_call(lambda: nothing(*args))
+    step = per_call(lambda: proto.step(*one[:5]))
+    return core, python, step
 
 
 def run_bench(paper_path, repeat: int = 5, quick: bool = False) -> int:
@@ -91,6 +119,12 @@ def run_bench(paper_path, repeat: int = 5, quick: bool = False) -> int:
             f"{t / agents * 1e9:9.1f} ns per agent-step, {agents / t:14,.0f} agent-steps/s"
         )
     print("  target: >= 2,000,000 agent-steps/s for the 1000-agent batch")
+    core, python, step = call_overhead(5_000 if quick else 20_000)
+    print(
+        f"  the C core's per-call cost (controller/core/module.c, a CPython extension): {core * 1e6:.2f} us for one "
+        f"element of 'none' (a Python call of the same 16 arguments: {python * 1e6:.2f} us); the whole "
+        f"protocol step object around it {step * 1e6:.2f} us"
+    )
     _schemes(sc, quick)
     loop_at_scale(paper_path.parent / "ring1000.toml", quick)
     return 0
