@@ -44,6 +44,8 @@ class Plant(Stateful):
         rate_hz: float,
         substeps: int = 1,
         chunk_ticks: int | None = None,
+        sensors=None,
+        actuators=None,
     ):
         x0 = np.array(x0, dtype=float)
         v0 = np.array(v0, dtype=float)
@@ -81,6 +83,10 @@ class Plant(Stateful):
         self._e = None
         self._lead = None  # (start, x0, v0): the leader's tables, read ahead of the disturbances'
         self.table_blocks = None  # agent blocks for the tables' threads (None: one thread)
+        # the hardware model around eq. (19)-(20) (plant_sim.hardware, not the paper's):
+        # None reads the state exactly and applies sat(vr) at once
+        self.sensors = None if sensors is None else sensors.start(self.y, self._chunk)
+        self.actuators = None if actuators is None else actuators.start((n, m), self.rate_hz)
 
     @property
     def x(self) -> np.ndarray:
@@ -160,6 +166,24 @@ class Plant(Stateful):
         off = self._table(self.tick)  # first: it fills the tables this reads
         return self._dh_tick[off]
 
+    def measured(self) -> tuple[np.ndarray, np.ndarray]:
+        """What the followers' sensors read at the current tick, ``(x_m, v_m)`` each (n, m):
+        the state itself without a sensor model, else :meth:`plant_sim.hardware.Sensors.measure`."""
+        if self.sensors is None:
+            return self.x, self.v
+        ym = self.sensors.measure(self.tick, self.y)
+        return ym[0], ym[1]
+
+    def restart_sensors(self) -> None:
+        """The state was set from a snapshot: the sensors' delay line starts from it."""
+        if self.sensors is not None:
+            self.sensors.restart(self.tick, self.y)
+
+    def applied(self, vr: np.ndarray) -> np.ndarray:
+        """The input :meth:`step` would apply for ``vr`` now, the drive's state left as it is."""
+        u = self.saturation.apply(np.asarray(vr, dtype=np.float64))  # (20)
+        return u if self.actuators is None else self.actuators.apply(u, commit=False)
+
     def step(self, vr: np.ndarray) -> None:
         """Apply the command ``vr`` for one control period (zero-order hold) and advance."""
         off = self._table(self.tick)
@@ -167,6 +191,10 @@ class Plant(Stateful):
         if vr.shape != (self.n, self.m):
             raise ValueError(f"plant: command shape {vr.shape}, expected {(self.n, self.m)}")
         u = np.ascontiguousarray(self.saturation.apply(vr))  # (20)
+        if self.actuators is not None:  # the drive after eq. (20): not the paper's
+            u = np.ascontiguousarray(self.actuators.apply(u))
+        if self.sensors is not None:
+            self.sensors.remember(self.tick, self.y)  # a tick nobody read stays in the delay line
         self.u = u
         a, b, bc = self._coeffs
         self._rk4(self.y, self._e, 2 * self.substeps * off, self.substeps, self.hs, u, a, b, bc)

@@ -78,6 +78,7 @@ class PlantProcess:
             y, tick, self.held = load_snapshot(resume, self.plant.y.shape, self.held.shape)
             self.plant.y[...] = y
             self.plant.tick = tick
+            self.plant.restart_sensors()
             self.resumed_from = self.plant.tick
         self.cmd_keys = [keys.cmd(self.run, i + 1) for i in range(n)]
         self.fallback_ticks = np.zeros(n, dtype=int)
@@ -111,12 +112,13 @@ class PlantProcess:
         t = k / self.sc.rate_hz
         plant, node, run = self.plant, self.node, self.run
         x0, v0 = plant.leader_state()
+        x, v = plant.measured()  # the sensors' readings ([sensors]), the state itself without them
         if self.wire is not None:
-            self.wire.publish_state(node, k, t, plant.x, plant.v, x0, v0)
+            self.wire.publish_state(node, k, t, x, v, x0, v0)
             return
         node.publish(keys.leader(run), "leader", 0, k, t, {"x0": x0, "v0": v0})
         for i in range(self.sc.n):
-            node.publish(keys.state(run, i + 1), "state", i + 1, k, t, {"x": plant.x[i], "v": plant.v[i]})
+            node.publish(keys.state(run, i + 1), "state", i + 1, k, t, {"x": x[i], "v": v[i]})
 
     def take(self, i: int, item) -> tuple[np.ndarray, bool]:
         """The command of follower i to apply, or the safe one (counted) when it exceeds
@@ -134,10 +136,10 @@ class PlantProcess:
 
     def record(self, fallback: np.ndarray, u: np.ndarray | None = None) -> None:
         """Telemetry row of the current tick: the state at t_k and the input applied over
-        [t_k, t_k+1) (the saturated held commands unless ``u`` is given)."""
+        [t_k, t_k+1) (the held commands through eq. (20) and the drive unless ``u`` is given)."""
         plant = self.plant
         if u is None:
-            u = np.ascontiguousarray(plant.saturation.apply(self.held))
+            u = np.ascontiguousarray(plant.applied(self.held))
         x0, v0 = plant.leader_state()
         for name, value in (
             ("ticks", float(plant.tick)),

@@ -47,7 +47,20 @@ class LeaderVelocityWarning(UserWarning):
 
 # Allowed keys per table
 SCHEMA = {
-    "": {"name", "description", "duration_s", "seed", "graph", "plant", "leader", "controller", "metrics", "network"},
+    "": {
+        "name",
+        "description",
+        "duration_s",
+        "seed",
+        "graph",
+        "plant",
+        "leader",
+        "controller",
+        "metrics",
+        "network",
+        "sensors",
+        "actuators",
+    },
     "network": {"seed", "default", "sensor", "neighbour", "command", "leader", "edge"},
     "graph": {"adjacency", "edges", "generate", "agents", "pinning"},
     "plant": {
@@ -101,7 +114,7 @@ def build(raw: dict) -> Scenario:
     substeps = _substeps(p)
     guard = _guard(p)
     try:
-        plant = _plant(p, n, m, substeps)
+        plant = _plant(p, n, m, substeps, raw)
         leader = make_leader(table("leader", raw["leader"]), m)
     except ScenarioError:
         raise
@@ -174,11 +187,20 @@ def _substeps(p: dict) -> int:
     return substeps
 
 
-def _plant(p: dict, n: int, m: int, substeps: int) -> PlantPart:
+def _plant(p: dict, n: int, m: int, substeps: int, raw: dict) -> PlantPart:
     dyn = p.get("dynamics", {"kind": "van_der_pol"})
     if isinstance(dyn, str):
         dyn = {"kind": dyn}
+    hardware = {}
+    if "sensors" in raw or "actuators" in raw:  # the hardware model: absent, the plant is ideal
+        from .hardware import actuator_model, sensor_model
+
+        if "sensors" in raw:
+            hardware["sensors"] = sensor_model(raw["sensors"], n, m)
+        if "actuators" in raw:
+            hardware["actuators"] = actuator_model(raw["actuators"], n, m)
     return PlantPart(
+        **hardware,
         dynamics=make_dynamics(dyn, n, m),
         unmatched=make_disturbance(p.get("unmatched", False), n, m, "plant.unmatched"),
         matched=make_disturbance(p.get("matched", False), n, m, "plant.matched"),
@@ -275,7 +297,19 @@ def _smdob(c: dict, c1: str, c2: str, bound: str, bounds: dict) -> SmdobParams:
 def build_plant(sc: Scenario) -> Plant:
     """The scenario's plant at its initial state, stepping at the control rate."""
     p = sc.plant
-    return Plant(p.dynamics, p.unmatched, p.matched, p.saturation, sc.leader, sc.x0, sc.v0, sc.rate_hz, p.substeps)
+    return Plant(
+        p.dynamics,
+        p.unmatched,
+        p.matched,
+        p.saturation,
+        sc.leader,
+        sc.x0,
+        sc.v0,
+        sc.rate_hz,
+        p.substeps,
+        sensors=p.sensors,
+        actuators=p.actuators,
+    )
 
 
 def parse_value(text: str):

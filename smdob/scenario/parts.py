@@ -65,6 +65,9 @@ class PlantPart:
     matched: object  # df of eq. (19)
     saturation: object  # plant_sim.saturation: Saturation (eq. 20) or NoSaturation
     substeps: int = 1
+    # [sensors], [actuators]: plant_sim.hardware's models (not the paper's); None: ideal
+    sensors: object = None
+    actuators: object = None
 
 
 @dataclass(frozen=True)

@@ -72,8 +72,8 @@ def _simulate(sc: Scenario, every: int) -> Trajectories:
     stats = RunningStats(sc, n) if every > 1 else None
     bound = sc.divergence_bound
 
-    if estimated:
-        lve.start(np.where(pinned, plant.leader_state()[1], sc.v0))  # own velocity, or v0 if pinned
+    if estimated:  # its own velocity as its sensor reads it, or v0 if pinned
+        lve.start(np.where(pinned, plant.leader_state()[1], plant.measured()[1]))
     recs = (rec_x, rec_v, rec_vr, rec_u, rec_s, rec_dhh, rec_w, rec_dh)
     k = 0
     for k in range(ticks):
@@ -85,6 +85,7 @@ def _simulate(sc: Scenario, every: int) -> Trajectories:
             rec_x[r], rec_v[r], rec_dh[r] = x, v, plant.unmatched_now()
         if stats is not None:
             stats.state(k, x, v, x0, v0)
+        x, v = plant.measured()  # what the controllers read: the state itself without [sensors]
         if estimated:
             v_ff = lve.w.copy()
             if kept:

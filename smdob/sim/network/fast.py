@@ -110,6 +110,11 @@ class _Loop:
         self.theorem11 = sc.protocol.protocol == "theorem11"
         self.rec_x, self.rec_v = np.full((T + 1, n, m), np.nan), np.full((T + 1, n, m), np.nan)
         self.rec_x0, self.rec_v0 = np.full((T + 1, m), np.nan), np.full((T + 1, m), np.nan)
+        # the states as sent (the sensors' readings, [sensors]); the true ones without a sensor model
+        self.sensed = sc.plant.sensors is not None
+        self.rec_xm, self.rec_vm = self.rec_x, self.rec_v
+        if self.sensed:
+            self.rec_xm, self.rec_vm = np.full((T + 1, n, m), np.nan), np.full((T + 1, n, m), np.nan)
         self.estimate_by_seq = np.zeros((T + 2, n, m))  # estimates by sequence number
         self.rec_vr, self.rec_u, self.rec_sliding = (np.full((T, n, m), np.nan) for _ in range(3))
         self.rec_dh_hat = np.full((T, n, m), np.nan) if self.theorem11 else None
@@ -131,7 +136,7 @@ class _Loop:
         sched, lve = self.sched, self.lve
         r, s, so, sl = sched.ready_tick, sched.first_step, sched.own_sample, sched.leader_sample
         for i in np.flatnonzero((r == k) & ~self.started_lve):
-            lve.w[i] = self.rec_v0[sl[k, i]] if sched.pinned[i] else self.rec_v[so[k, i], i]
+            lve.w[i] = self.rec_v0[sl[k, i]] if sched.pinned[i] else self.rec_vm[so[k, i], i]
             self.estimate_by_seq[: s[i] - r[i] + 1, i] = lve.w[i]  # republished until the first step
             self.started_lve[i] = True
 
@@ -165,6 +170,8 @@ class _Loop:
         own_x, own_v, lead_v, ex, evc, ew = self.own_x, self.own_v, self.lead_v, self.ex, self.evc, self.ew
         estimate_by_seq, w_seq = self.estimate_by_seq, sched.estimate_seq
         rec_x[k], rec_v[k] = plant.x, plant.v
+        if self.sensed:
+            self.rec_xm[k], self.rec_vm[k] = plant.measured()
         rec_x0[k], rec_v0[k] = plant.leader_state()
         if estimated and k <= self.last_start:
             self._start_estimates(k)
@@ -173,7 +180,7 @@ class _Loop:
             full = bool(act.all())
             ws, ps, ww, pw = sched.weights.weights(k) if self.row_stale[k] else sched.weights.nominal
             # fmt: off
-            brackets(rec_x, rec_v, rec_x0, rec_v0, estimate_by_seq, lve.w if estimated else own_v,
+            brackets(self.rec_xm, self.rec_vm, rec_x0, rec_v0, estimate_by_seq, lve.w if estimated else own_v,
                      sched.own_sample[k], sched.leader_sample[k], sched.pinned, sched.neighbour_sample[k],
                      sched.neighbour_row, sched.neighbour_agent, ws, ps, sched.neighbour_estimate_sample[k], ww, pw,
                      estimated, own_x, own_v, lead_v, ex, evc, ew)

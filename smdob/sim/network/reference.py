@@ -63,8 +63,9 @@ def _reference(sc: Scenario) -> Trajectories:
         x0, v0 = plant.leader_state()
         rec["x"][k], rec["v"][k] = plant.x, plant.v
         vnet.publish(keys.leader(RUN), "leader", 0, k, vnet.t, {"x0": x0, "v0": v0})
+        xm, vm = plant.measured()  # the sensors' readings, sent as the plant process sends them
         for i in range(n):
-            vnet.publish(keys.state(RUN, i + 1), "state", i + 1, k, vnet.t, {"x": plant.x[i], "v": plant.v[i]})
+            vnet.publish(keys.state(RUN, i + 1), "state", i + 1, k, vnet.t, {"x": xm[i], "v": vm[i]})
         vnet.deliver(k)
         views = {}
         for f in followers:  # first every start, then every step:
