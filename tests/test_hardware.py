@@ -210,3 +210,26 @@ def test_the_fast_virtual_network_with_the_model_is_the_controllers_own_code():
         ],
     )
     _same(simulate_network(sc)[0], simulate_network_reference(sc))
+
+
+# ------------------------------------------------------------------ scenarios/hardware.toml
+def test_the_hardware_scenario_is_the_paper_on_hardware_and_its_explicit_form_reads_back():
+    from smdob.scenario import build
+    from smdob.scenario.explicit import explicit_form
+
+    sc = load(HARDWARE, ["duration_s=3"])
+    paper = load(PAPER, ["duration_s=3"])
+    assert sc.plant.sensors is not None and sc.plant.actuators is not None
+    assert np.all((sc.plant.actuators.lag_s >= 0.005) & (sc.plant.actuators.lag_s <= 0.02))
+    assert sc.protocol == paper.protocol and np.array_equal(sc.x0, paper.x0)
+    back = build(explicit_form(sc))
+    assert isinstance(back.raw["actuators"]["lag_s"], list)
+    _same(simulate(sc), simulate(back))
+    tr = simulate(sc)
+    assert tr.ticks_run == sc.ticks and np.isfinite(tr.x).all()
+
+
+def test_demo_takes_the_scenario(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert cli.main(["demo", "--in-process", "--scenario", str(HARDWARE), "--out", str(out)]) == 0
+    assert '"hardware"' in (out / "scenario.json").read_text()

@@ -90,6 +90,9 @@ def _add_sim(sub) -> None:
     demo = sub.add_parser("demo", help="run the paper's Section 4 scenario over zenoh and draw Figures 2-6")
     demo.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
     demo.add_argument(
+        "--scenario", type=pathlib.Path, help="a scenario of the paper's form (default: scenarios/paper.toml)"
+    )
+    demo.add_argument(
         "--rate", type=float, metavar="HZ", help="control rate over zenoh (default: the highest this host holds)"
     )
     demo.add_argument(

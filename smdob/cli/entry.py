@@ -57,12 +57,13 @@ def main(argv: list[str] | None = None) -> int:
                 args.scenario, args.overrides, args.out, figures=figures, every=args.record_every, mcap=args.mcap
             )
         if args.command == "demo":
+            scenario = args.scenario if args.scenario is not None else PAPER
             if args.in_process:
-                return run_sim(PAPER, [], args.out)
+                return run_sim(scenario, [], args.out)
             rate = args.rate if args.rate is not None else demo_rate(os.cpu_count() or 1)
             return run_networked(
                 argparse.Namespace(
-                    scenario=PAPER,
+                    scenario=scenario,
                     overrides=[f"controller.rate_hz={rate!r}"],
                     lockstep=False,
                     duration=None,

@@ -53,6 +53,21 @@ def _signals(key: str, spec, n: int, m: int, low: float | None, strict: bool = F
     return {s: _value(f"{key}.{s}", spec[s], n, m, low, strict) for s in sorted(spec)}
 
 
+def expand_hardware_draws(raw: dict, n: int) -> None:
+    """Replace every draw of ``raw``'s [sensors] and [actuators] by its values, in place."""
+    for section, keys in (("sensors", ("noise", "quantum", "bias")), ("actuators", None)):
+        spec = raw.get(section)
+        if not isinstance(spec, dict):
+            continue
+        if keys is None:
+            raw[section] = {k: draw(f"{section}.{k}", v, n) if is_draw(v) else v for k, v in spec.items()}
+            continue
+        for key in keys:
+            sub = spec.get(key)
+            if isinstance(sub, dict):
+                spec[key] = {s: draw(f"{section}.{key}.{s}", v, n) if is_draw(v) else v for s, v in sub.items()}
+
+
 def sensor_model(spec: dict, n: int, m: int) -> SensorModel:
     table("sensors", spec, SENSOR_KEYS)
     kind = choice("sensors.kind", spec.get("kind", "gaussian"), NOISE_KINDS)
