@@ -29,6 +29,7 @@ pytestmark = pytest.mark.realtime  # run alone (pyproject.toml markers)
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
+HARDWARE = ROOT / "scenarios" / "hardware.toml"
 # The real-process tests whose subject is not the rate run at RT_HZ.  On a 2-core host the
 # six processes (plant, four controllers, recorder) hold 200 Hz with margin (0.0-0.1 % of
 # deadlines missed, 1.45 cores), 250 Hz barely (0.5-1.3 %), 500 Hz and 1 kHz not (17-23 %
@@ -126,6 +127,21 @@ def test_lockstep_over_zenoh_reproduces_smdob_sim_exactly(lockstep_run):
     net = np.load(lockstep_run / "trajectories.npz")
     for name in ("x", "v", "x0", "v0", "vr", "u", "sliding", "dh_hat", "w"):
         assert np.array_equal(net[name], getattr(ours, name)), name
+
+
+def test_lockstep_over_zenoh_with_the_hardware_model_reproduces_smdob_sim_exactly(tmp_path):
+    """The plant process reads the sensors and drives the actuators as the in-process plant
+    does, with the same draws: noise, counts, a delayed reading, lagging drives."""
+    out = tmp_path / "hardware"
+    r = _smdob("run", str(HARDWARE), "--lockstep", "--duration", "1", "--out", str(out), "--no-figures")
+    assert r.returncode == 0, r.stdout + r.stderr
+    sc = load(out / "scenario.json")
+    assert sc.plant.sensors is not None and sc.plant.actuators is not None
+    ours, ideal = simulate(sc), simulate(load(PAPER, ["duration_s=1"]))
+    net = np.load(out / "trajectories.npz")
+    for name in ("x", "v", "x0", "v0", "vr", "u", "sliding", "dh_hat", "w"):
+        assert np.array_equal(net[name], getattr(ours, name)), name
+    assert not np.array_equal(net["vr"], ideal.vr)  # the model was on in the processes
 
 
 def test_a_run_writes_recording_mcap_with_every_key_and_the_recorded_counts(lockstep_run):
