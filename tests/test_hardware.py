@@ -233,3 +233,44 @@ def test_demo_takes_the_scenario(tmp_path, capsys):
     out = tmp_path / "demo"
     assert cli.main(["demo", "--in-process", "--scenario", str(HARDWARE), "--out", str(out)]) == 0
     assert '"hardware"' in (out / "scenario.json").read_text()
+
+
+# ------------------------------------------------------------------ smdob sweep --axis
+def test_a_sweep_over_the_sensor_noise_writes_its_rows_table_and_threshold(tmp_path, capsys):
+    out = tmp_path / "axes"
+    argv = ["sweep", str(PAPER), "--set", "duration_s=4", "--set", "metrics.tail_s=2", "--seeds", "2", "--jobs", "1"]
+    argv += ["--axis", "sensors.noise.x=0,1e-3,1e-2", "--axis", "controller.scheme=euler,implicit"]
+    assert cli.main([*argv, "--out", str(out)]) == 0
+    import json
+
+    result = json.loads((out / "axes.json").read_text())
+    grid = [r for r in result["rows"] if r["kind"] == "grid"]
+    assert len(grid) == 3 * 2 * 2 and {r["controller.scheme"] for r in grid} == {"euler", "implicit"}
+    # the seeds are the noise's draws: the noisy runs differ by seed, the noise-free ones do not
+    by = {(r["sensors.noise.x"], r["controller.scheme"], r["seed"]): r for r in grid}
+    assert by[(0, "implicit", 0)]["tracking_rms_tail"] == by[(0, "implicit", 1)]["tracking_rms_tail"]
+    assert by[(1e-2, "implicit", 0)]["tracking_rms_tail"] != by[(1e-2, "implicit", 1)]["tracking_rms_tail"]
+    dh = [by[(x, "implicit", 0)]["unmatched_estimation_rms_tail"] for x in (0, 1e-3, 1e-2)]
+    assert dh[0] < dh[1] < dh[2]  # the observer passes the noise of x on to its estimate of dh
+    lim = result["thresholds"]["theorem11:sensors.noise.x"]
+    assert lim["others_at"] == {"controller.scheme": "euler"} and lim["largest_good"] is not None
+    printed = capsys.readouterr().out
+    assert "sensors.noise.x" in printed and "largest tolerable value" in printed
+    assert (out / "axis_sensors_noise_x.png").exists() and (out / "heatmap_axes.png").exists()
+    assert (out / "axes.csv").read_text().splitlines()[0].startswith("sensors.noise.x,controller.scheme,protocol")
+
+
+@pytest.mark.parametrize(
+    "axis, needle",
+    [
+        ("sensors.noise.x=0,-1e-3", "--axis sensors.noise.x=-0.001: sensors.noise.x: must be >= 0"),
+        ("sensors.quantum.x=0", "sensors.quantum.x: must be > 0"),
+        ("sensors.noise.x", "--axis 'sensors.noise.x': expected KEY=V1,V2"),
+        ("plant.nonsense=1,2", "plant.nonsense: unknown key"),
+    ],
+)
+def test_a_bad_axis_is_one_line_and_status_2(axis, needle, tmp_path, capsys):
+    argv = ["sweep", str(PAPER), "--seeds", "1", "--jobs", "1", "--no-figures", "--out", str(tmp_path / "o")]
+    assert cli.main([*argv, "--axis", axis]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err

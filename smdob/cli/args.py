@@ -215,6 +215,14 @@ def _add_sweep(sub) -> None:
         "instead of the network grid",
     )
     sw.add_argument("--schemes", help="observer schemes for --rates: euler,substeps,implicit (default: the scenario's)")
+    sw.add_argument(
+        "--axis",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2,...",
+        help="sweep a dotted scenario key over these values (repeatable: the grid of their product), "
+        "instead of the network grid: e.g. --axis sensors.noise.x=0,1e-4,1e-3",
+    )
     sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     sw.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
     sw.add_argument("--no-figures", action="store_true")
@@ -344,6 +352,6 @@ def sweep_options(args):
 
     names = [f.name for f in dataclasses.fields(SweepOptions)]
     opts = {name: getattr(args, name) for name in names}
-    opts["scenario"], opts["overrides"] = str(args.scenario), tuple(args.overrides)
+    opts["scenario"], opts["overrides"], opts["axis"] = str(args.scenario), tuple(args.overrides), tuple(args.axis)
     opts["out"] = None if args.out is None else str(args.out)
     return SweepOptions(**opts)

@@ -38,6 +38,7 @@ class SweepOptions:
     schemes: str | None = None
     executor: str = "local"  # or dask: the points on a dask.distributed cluster (sweep/cluster.py)
     scheduler: str | None = None  # with dask: a running scheduler's address; none: a LocalCluster here
+    axis: tuple[str, ...] = ()  # KEY=V1,V2,...: the grid of any scenario keys instead (sweep/axes.py)
 
 
 @dataclass(frozen=True)

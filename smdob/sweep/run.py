@@ -42,6 +42,12 @@ from .zenoh import parse_points, run_zenoh_points
 def run_sweep(args: SweepOptions) -> int:
     if args.scheduler is not None and args.executor != "dask":
         raise ScenarioError("--scheduler: only with --executor dask")
+    if args.axis:
+        if args.rates or args.schemes or args.executor != "local" or args.transport != "virtual":
+            raise ScenarioError("--axis: on its own, not with --rates, --schemes, --executor dask or --transport zenoh")
+        from .axes import run_axes
+
+        return run_axes(args)
     if args.rates or args.schemes:
         if args.executor != "local":
             raise ScenarioError("--executor dask: the network grid only, not --rates")
