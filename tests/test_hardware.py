@@ -252,6 +252,8 @@ def test_a_sweep_over_the_sensor_noise_writes_its_rows_table_and_threshold(tmp_p
     assert by[(1e-2, "implicit", 0)]["tracking_rms_tail"] != by[(1e-2, "implicit", 1)]["tracking_rms_tail"]
     dh = [by[(x, "implicit", 0)]["unmatched_estimation_rms_tail"] for x in (0, 1e-3, 1e-2)]
     assert dh[0] < dh[1] < dh[2]  # the observer passes the noise of x on to its estimate of dh
+    knees = [e for e in result["knees"] if e["axis"] == "sensors.noise.x"]
+    assert len(knees) == 2 * 2 and {e["others"]["controller.scheme"] for e in knees} == {"euler", "implicit"}
     lim = result["thresholds"]["theorem11:sensors.noise.x"]
     assert lim["others_at"] == {"controller.scheme": "euler"} and lim["largest_good"] is not None
     printed = capsys.readouterr().out

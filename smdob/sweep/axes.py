@@ -15,6 +15,10 @@ axis like any other (``--axis network.default.delay_ms=0,10``).  The outputs:
 - ``axis_<key>.png``: median tail tracking and dh-estimation RMS against each numeric axis
   (log-log where the values allow), a line per value of the other axes; ``heatmap_axes.png``
   for two axes;
+- per numeric axis of three values or more, per combination of the others: the knee, the
+  smallest value whose median error is twice the one at the axis's smallest value (0, the
+  noise-free point, or a stand-in for it), and the exponent ``q`` of
+  ``error - error(smallest) ~ c value**q`` fitted from the knee on;
 - per protocol and numeric axis (the others at their first value), the threshold: the
   largest value whose median tail tracking RMS stays within ``--threshold`` (default
   ``--threshold-factor`` times the error at the axis's first value), bisected between the
@@ -247,6 +251,7 @@ def run_axes(args) -> int:
     finally:
         runner.close()
     all_rows = rows + log
+    knee = knees(rows, protocols, axes)
     _write_csv(all_rows, keys, out / "axes.csv")
     result = {
         "scenario": base.name,
@@ -258,6 +263,7 @@ def run_axes(args) -> int:
         "jobs": jobs,
         "grid_wall_s": grid_wall,
         "thresholds": limits,
+        "knees": knee,
         "rows": all_rows,
     }
     (out / "axes.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
@@ -265,11 +271,83 @@ def run_axes(args) -> int:
     if not args.no_figures:
         written += _figures(rows, protocols, axes, out)
     print(table(rows, protocols, axes, limits))
+    if knee:
+        print(f"knees (the error {KNEE_FACTOR:g} times its value at the smallest) and the fitted growth past them:")
+        print("\n".join(knee_lines(knee)))
     print(
         f"{len(points)} runs in {grid_wall:.1f} s on {jobs} processes" + (f", {len(log)} bisection runs" if log else "")
     )
     print(f"wrote {out}/: " + ", ".join(p.name for p in written))
     return 0
+
+
+KNEE_FACTOR = 2.0  # the knee: where the error first reaches this many times its value at the axis's first
+
+
+def knees(rows, protocols, axes) -> list[dict]:
+    """Per protocol, numeric axis of three values or more and combination of the other axes,
+    per metric (tail tracking, dh estimation): the error at the axis's smallest value (the
+    reference: 0, the noise-free point, or a value small enough to stand for it, as a
+    quantum must be > 0), the knee (the smallest value whose median error is KNEE_FACTOR
+    times the reference or more) and the exponent ``q`` of ``error - reference ~ c value**q``
+    fitted, least squares in log-log, over the values from the knee on (None with fewer
+    than two)."""
+    out = []
+    for proto in protocols:
+        for a, (key, values) in enumerate(axes):
+            xs = sorted(values)
+            if not _numeric(values) or len(xs) < 3:
+                continue
+            others = [v for b, (_, v) in enumerate(axes) if b != a]
+            for combo in itertools.product(*others):
+                at = {k: c for k, c in zip([k for b, (k, _) in enumerate(axes) if b != a], combo)}
+                for metric in ("tracking_rms_tail", "unmatched_estimation_rms_tail"):
+                    ys = []
+                    for x in xs:
+                        vals = list(combo)
+                        vals.insert(a, x)
+                        ys.append(median_of(_cell(rows, proto, vals), metric))
+                    entry = {
+                        "protocol": proto,
+                        "axis": key,
+                        "others": at,
+                        "metric": metric,
+                        "at_first": ys[0],
+                        "first": xs[0],
+                    }
+                    entry.update(_knee(xs, ys))
+                    out.append(entry)
+    return out
+
+
+def _knee(xs, ys) -> dict:
+    y0 = ys[0]
+    if not math.isfinite(y0) or y0 <= 0:
+        return {"knee": None, "exponent": None, "c": None}
+    knee = next((x for x, y in zip(xs[1:], ys[1:]) if not y < KNEE_FACTOR * y0), None)  # NaN (unstable) counts
+    if knee is None:
+        return {"knee": None, "exponent": None, "c": None}
+    pts = [(x, y - y0) for x, y in zip(xs, ys) if x >= knee and math.isfinite(y) and y > y0]
+    if len(pts) < 2:
+        return {"knee": knee, "exponent": None, "c": None}
+    q, logc = np.polyfit(np.log([p[0] for p in pts]), np.log([p[1] for p in pts]), 1)
+    return {"knee": knee, "exponent": float(q), "c": float(math.exp(logc))}
+
+
+def knee_lines(entries) -> list[str]:
+    lines = []
+    for e in entries:
+        others = ", ".join(f"{k} {_fmt(v)}" for k, v in e["others"].items())
+        name = "tracking" if e["metric"].startswith("tracking") else "dh estimation"
+        if e["knee"] is None:
+            what = "no knee on the grid"
+        elif e["exponent"] is None:
+            what = f"knee {_fmt(e['knee'])}"
+        else:
+            what = f"knee {_fmt(e['knee'])}, then + {e['c']:.3g} * value^{e['exponent']:.2f}"
+        at = f"{e['at_first']:.3g} at {_fmt(e['first'])}"
+        lines.append(f"  {e['protocol']} {name} over {e['axis']} ({others}): {at}, {what}")
+    return lines
 
 
 def _cell(rows, protocol, values):
