@@ -227,6 +227,11 @@ def test_the_hardware_scenario_is_the_paper_on_hardware_and_its_explicit_form_re
     _same(simulate(sc), simulate(back))
     tr = simulate(sc)
     assert tr.ticks_run == sc.ticks and np.isfinite(tr.x).all()
+    from smdob.results.metrics import summarize
+
+    s = summarize(sc, tr)
+    assert s["sensors"]["delay"] == 1 and len(s["actuators"]["lag_s"]) == 4 and s["stable"]
+    assert "sensors" not in summarize(paper, simulate(paper))
 
 
 def test_demo_takes_the_scenario(tmp_path, capsys):

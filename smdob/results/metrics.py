@@ -45,6 +45,11 @@ def summarize(sc: Scenario, tr: Trajectories) -> dict:
         "leader_velocity": sc.leader_velocity.mode,
         "init": sc.protocol.init,
         "saturation": sc.plant.saturation.describe(),
+        **{  # the hardware model (docs/paper.md section 8), when the run has one
+            name: getattr(sc.plant, name).describe()
+            for name in ("sensors", "actuators")
+            if getattr(sc.plant, name) is not None
+        },
         "stable": stable,
         "tracking_rms_tail": None,
         "tracking_max_tail": None,
