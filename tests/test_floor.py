@@ -1,8 +1,8 @@
 """The zenoh floor (smdob.bench.floor): the run's traffic alone, in the run's processes.
 
 The payloads are real messages of the keys they go on; a short floor at 100 Hz has every
-process report its figures.  What the loaded test machine decides (how many deadlines
-are missed) is not asserted beyond its range.
+process report its figures.  How many deadlines the loaded test machine misses is not
+asserted; that the figures account for every planned tick is.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import pathlib
 
 import pytest
 
-from smdob.bench.floor import payloads, plan, run_floor
+from smdob.bench.floor import RECORDER_HZ, payloads, plan, run_floor
 from smdob.scenario import load
 from smdob.wiring import subscriptions, telemetry_batch
 from transport import keys
@@ -57,8 +57,13 @@ def test_a_short_floor_reports_from_every_process():
     assert sorted(k for k in res if k != "cpu_total_per_s") == sorted(names)
     for name in names:
         r = res[name]
-        assert r["ticks"] > 0
-        assert 0.0 <= r["deadline_miss_fraction"] <= 1.0
+        rate = RECORDER_HZ if name == "recorder" else 100.0
+        planned = round(1.5 * rate)
+        assert r["rate_hz"] == rate and not r["stopped"]
+        # every planned tick ran or was skipped by a stall, and a skipped tick counts as missed
+        assert 0 < r["ticks"] <= planned <= r["ticks"] + r["missed"]
+        # the fraction is over the ticks due: the plan's, or past them by a stall skipped at the end
+        assert r["missed"] / (planned + r["missed"]) <= r["deadline_miss_fraction"] <= r["missed"] / planned
         assert r["cpu_per_s"] >= 0.0 and r["main_thread_cpu_per_s"] >= 0.0 and r["peak_rss_mib"] > 0.0
     assert math.isclose(res["cpu_total_per_s"], sum(res[n]["cpu_per_s"] for n in names))
     # every process was subscribed before any put: the traffic flowed
