@@ -33,8 +33,8 @@ def test_theorem11_tracks_the_paper_scenario(theorem11):
 
 
 def test_controller_scheme_euler_reproduces_the_explicit_1khz_row():
-    """The explicit-Euler figures as issue 11 printed them before the implicit scheme existed
-    (1 kHz, 30 s, estimated v0, tail 10 s): dh estimation 0.24, tracking 0.086 without
+    """The explicit-Euler figures of docs/results.md, section 1 (1 kHz, 30 s, estimated
+    v0, tail 10 s): dh estimation 0.24, tracking 0.086 without
     saturation and 0.43 with it, 20 % of the commands clipped."""
     sat = _summary("controller.scheme=euler")
     free = _summary("controller.scheme=euler", "plant.saturation=false")

@@ -296,8 +296,9 @@ def test_observer_params_refuse_exponents_other_than_remark_5s():
 
 def test_a_root_whose_terms_dwarf_xi_is_found_in_a_few_evaluations():
     """A solve recorded from the paper scenario (the unmatched pair's gains, 1 kHz) whose
-    constant terms are as large as its start: Newton's steps used to wander in the
-    residual's rounding for 52 evaluations.  It stops once ``G`` is zero to that rounding,
+    constant terms are as large as its start, where Newton's steps can wander in the
+    residual's rounding (52 evaluations with a stop on the step alone).  It stops once ``G``
+    is zero to that rounding,
     which, with ``G' >= 1`` in ``xi``, puts ``xi`` within that bound of the root."""
     p = observer_params(EsoParams(2.0, 0.8), SmdobParams(9.0, 10.0), 1e-3, "corrected", "implicit")
     xi_start, k_b, k_s = -0.00010273478625500918, 3.856525672884506e-06, 0.00010273478625500918

@@ -54,9 +54,8 @@ CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_f
 # after ``scouting/delay`` (500 ms by default).  A peer told of by gossip that is not
 # there (a killed process, a process not up yet) makes it wait the whole delay: 0.52 s of a
 # restarted controller's 0.8-1.4 s start in 2 of 3 runs, and most processes' first open.
-# The nodes wait for their peers themselves (the ready handshake), so open need not: at 50 ms
-# a restarted controller's session phase still took 64-72 ms (it waited the delay out), at
-# 10 ms 28 ms (median of 5, smdob bench --restart).
+# The nodes wait for their peers themselves (the ready handshake), so open need not wait
+# long: the delay is what a restarted controller's session phase costs when a peer is gone.
 OPEN_DELAY_MS = 10
 
 
@@ -94,10 +93,9 @@ def _endpoints(conf: zenoh.Config, key: str) -> list[str]:
 
 # A process may start opening its session before its imports (:func:`open_early`): zenoh
 # opens in its own threads, without the GIL, while the interpreter imports numpy and the
-# rest; the session the process then asks for is that one.  Measured with a restarted
-# controller's imports on an idle host: its session took 13 ms opened after them and
-# nothing opened beside them (the imports 0.12-0.19 s either way); in the restart bench the
-# session phase went from 22 to 5-6 ms (median).
+# rest; the session the process then asks for is that one, so that the open costs a restarted
+# controller almost nothing beyond its imports (``smdob bench --restart`` shows the session
+# phase).
 _pending: tuple | None = None  # (key, thread, box) of the session open_early started
 EXIT_WAIT_S = 1.0  # at exit, how long an open still under way is waited for (then left)
 

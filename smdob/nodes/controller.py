@@ -124,8 +124,8 @@ def run_controllers(
     followers, wire = _prepare(sc, node, agents, lockstep, blocks)
     pack = None
     if not lockstep:  # built and its kernels loaded (or compiled, on a cold cache) before the
-        # handshake: done after it, a cold cache's compile held every follower on the plant's
-        # safe command for 4 s of a fresh CI clone's first run
+        # handshake: the plant starts ticking once everyone is ready, and a compile after that
+        # would leave every follower of this process on the safe command until it ends
         pack = Pack(sc, followers, local=sc.network is None, wire=wire)  # impaired links stay on the network
         pack.warm_up()
         if resumed is not None:

@@ -34,9 +34,9 @@ STOP_GRACE_S = 1.5
 # The run's processes run this much nicer than the launcher; a restarted controller starts at
 # the launcher's priority and steps down to theirs at its first command (or after a second of
 # ticks without one).  On a host whose cores the running processes fill, the new process
-# otherwise starts on what they leave: at 1 kHz on 2 cores its imports took 1.1 s against
-# 0.4 s alone, 0.64 s at +5, 0.47 s at +10 and 0.25-0.30 s at +19, the lowest (against
-# 0.32-0.38 s at +10 in the same sittings; smdob bench --restart).  The price: a program
+# otherwise starts on what they leave (at 1 kHz on 2 cores its imports take about 3x as long
+# as alone), and the lowest niceness gives it the most room (smdob bench --restart measures
+# its start phase by phase).  The price: a program
 # started beside a run at the default priority goes ahead of the run's processes (none needs
 # privileges; a negative one would).
 RUN_NICE = 19
@@ -290,8 +290,8 @@ class Supervisor:
                 dead = [n for n, p in procs.items() if p.poll() is not None]
                 if dead:
                     return f"{dead[0]} exited early with status {procs[dead[0]].returncode}"
-            # to the next fault when it is due sooner: a fixed 50 ms look fired them up to 0.06 s
-            # late, which moved a restart 0.1 s after its kill anywhere in 0.05-0.15 s
+            # sleep to the next fault when it is due sooner than the next look: a fault's time
+            # is part of the experiment (a restart 0.1 s after its kill must not come at 0.15 s)
             due = self.pending[0][0] + t_start - time.time() if self.pending and t_start is not None else 0.05
             time.sleep(min(0.05, max(0.0, due)))
         return self._dead_early()

@@ -92,7 +92,7 @@ class StalePolicy:
     catch_up: str = "interpolate"
     # a controller resumed from its snapshot: the periods since the snapshot's stepped as a
     # stall's are (catch_up, up to the 1 s cap), or its auxiliary states re-anchored on the
-    # first new measurement and one period stepped (anchor, the bridge of earlier versions)
+    # first new measurement and one period stepped (anchor)
     bridge: str = "catch_up"
 
 
