@@ -886,6 +886,43 @@ def test_an_outside_agent_replaces_controller_2_and_the_run_stays_stable(tmp_pat
     assert "controller-2" not in summary["timing"]["processes"]  # nothing of ours ran as it
 
 
+def test_a_run_whose_outside_agent_never_joins_says_whom_it_waits_for_and_fails_in_one_line(tmp_path):
+    """``--external 2`` and nobody joins: the launcher names controller-2 on the terminal as
+    soon as it has started the others, and within 2 s of the handshake's deadline (the time
+    the first process gave up, from its report) ends with one line naming it, status 1, and no
+    summary of a run that never ran."""
+    ready = 4.0
+    run = subprocess.Popen(
+        [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--external", "2", "--ready-timeout", str(ready),
+         "--set", f"controller.rate_hz={RT_HZ}", "--duration", "3", "--out", str(tmp_path), "--no-figures"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        first = run.stderr.readline()  # blocks until the launcher says it
+        said_at = time.time()
+        out, rest = run.communicate(timeout=ready + 60)
+        ended_at = time.time()
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert first.startswith("smdob: waiting up to 4 s (--ready-timeout) for controller-2 to join"), first
+    info = json.loads((tmp_path / "run.json").read_text())
+    assert all("pid" in spec for name, spec in info["processes"].items() if name != "controller-2")
+    assert run.returncode == 1, out + rest
+    lines = rest.strip().splitlines()
+    assert lines == [
+        f"smdob: the start-up handshake timed out after 4 s: controller-2 (outside) never joined; see {tmp_path}/logs/"
+    ], rest
+    assert "tracking" not in out  # no summary table
+    gave_up = min(
+        report["gave_up_wall"]
+        for f in (tmp_path / "reports").glob("*.json")
+        if "gave_up_wall" in (report := json.loads(f.read_text()))
+    )
+    assert said_at < gave_up - ready / 2, (said_at, gave_up)  # at once, long before the deadline
+    assert ended_at - gave_up <= 2.0, (ended_at, gave_up)
+
+
 def test_the_monitor_shows_a_killed_controller_stale_within_a_second_and_may_put_nothing(tmp_path):
     """Issue 13: ``smdob monitor`` joins a running run read-only (its own credentials; its
     access-control table allows no put at all) and shows follower 2 as STALE within 1 s of

@@ -580,6 +580,14 @@ def test_every_command_refuses_every_class_of_bad_scenario_in_one_line(case, com
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf"])
+def test_run_refuses_a_ready_timeout_that_is_not_a_positive_number_in_one_line(value, tmp_path, capsys):
+    assert cli.main(["run", str(PAPER), "--ready-timeout", value, "--out", str(tmp_path / "out")]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("smdob: --ready-timeout: expected a positive number"), lines
+    assert not (tmp_path / "out").exists()
+
+
 def test_the_demo_picks_the_highest_rate_a_host_holds_and_says_why(capsys):
     """Issue 10: 200 Hz on 2 cores (where 500 Hz and 1 kHz miss 11-57 % of their deadlines),
     1 kHz from 5 cores; the message names the rate and the CPU it needs."""

@@ -188,7 +188,8 @@ class Node:
     def handshake_failed(self, report_path, extra: dict | None = None) -> int:
         """Report a start-up that timed out (or was stopped), with ``extra`` (e.g. how far
         the start got), and return the exit status 3."""
-        report = {"error": "handshake timed out", "seen": sorted(self.seen("alive")), **(extra or {})}
+        report = {"error": "handshake timed out", "seen": sorted(self.seen("alive")), "gave_up_wall": time.time()}
+        report.update(extra or {})
         self.write_report(report_path, report)
         return 3
 

@@ -131,6 +131,13 @@ def _add_run(sub) -> None:
     )
     run.add_argument("--zenoh-config", help="a zenoh json5 configuration for every process")
     run.add_argument(
+        "--ready-timeout",
+        type=float,
+        default=60.0,
+        metavar="SECONDS",
+        help="how long every process waits for the others to join before the run fails (default 60)",
+    )
+    run.add_argument(
         "--external",
         default="",
         metavar="I[,J...]",

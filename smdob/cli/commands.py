@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import pathlib
 import sys
@@ -253,6 +254,7 @@ def _launch(args, sc, out_dir) -> dict:
             tls_dir=getattr(args, "tls", None),
             external=external,
             wire=wire_of(args),
+            ready_timeout=getattr(args, "ready_timeout", 60.0),
             **{k: getattr(args, k) for k in ("restart_from", "restart_kernels", "restart_with") if hasattr(args, k)},
         )
     except ValueError as exc:
@@ -266,6 +268,9 @@ def run_networked(args) -> int:
     from ..results.replay import trajectories_from_recording
 
     sc = load_quiet(args.scenario, with_duration(args))
+    ready = getattr(args, "ready_timeout", 60.0)
+    if not (math.isfinite(ready) and ready > 0):
+        raise ScenarioError(f"--ready-timeout: expected a positive number of seconds, got {ready:g}")
     args.agents_per_process = agents_per_process(args.agents_per_process, sc.n, os.cpu_count() or 1)
     if sc.network is not None and args.lockstep:
         raise ScenarioError(
@@ -283,6 +288,9 @@ def run_networked(args) -> int:
     out_dir = make_out(args.out or default_out_dir(sc))
     result = _launch(args, sc, out_dir)
     recording = out_dir / "recording.msgpack"
+    if result["failed"] and not result["started"]:  # nothing ran: no summary to give
+        print(f"smdob: {result['failed']}; see {out_dir}/logs/", file=sys.stderr)
+        return 1
     if not recording.exists():
         print(
             f"smdob: no recording was made ({result['failed'] or 'interrupted'}); see {out_dir}/logs/", file=sys.stderr

@@ -16,6 +16,7 @@ import pathlib
 import secrets
 import signal
 import subprocess
+import sys
 import time
 
 from controller import aot
@@ -31,6 +32,7 @@ from .spawn import spawn_logged
 from .standbys import Standbys
 
 STOP_GRACE_S = 1.5
+HANDSHAKE_TIMED_OUT = 3  # a node's exit status when the others did not join in time (Node.handshake_failed)
 # The run's processes run this much nicer than the launcher; a restarted controller starts at
 # the launcher's priority and steps down to theirs at its first command (or after a second of
 # ticks without one).  On a host whose cores the running processes fill, the new process
@@ -116,7 +118,9 @@ def launch(
         if not spec.get("external")
     }
     bytecode.refresh()  # every process, and a restarted one, then reads the modules compiled
-    return Supervisor(out_dir, info, argvs, lockstep, faults, duration_s=sc.duration_s).run()
+    supervisor = Supervisor(out_dir, info, argvs, lockstep, faults, duration_s=sc.duration_s)
+    supervisor.ready_timeout = ready_timeout
+    return supervisor.run()
 
 
 def _mark_outside(sc, info, external, monitor, configs, config_file, out_dir) -> None:
@@ -161,6 +165,7 @@ class Supervisor:
         self.restart_env = {"SMDOB_KERNELS": restart_kernels(info, standby=False)}
         info["faults"] = self.fault_log
         self.asked = False  # a SIGINT or SIGTERM came
+        self.ready_timeout = 60.0  # the processes' handshake timeout (their --ready-timeout)
 
     def run(self) -> dict:
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -176,6 +181,7 @@ class Supervisor:
                 spec["pid"] = self.procs[name].pid
             self.start_standbys()
             write_json(self.out_dir / "run.json", self.info)
+            self.say_who_joins()
             failed = self.watch()
             if not self.asked and failed is None:
                 time.sleep(0.3)  # let the last telemetry reach the recorder
@@ -193,6 +199,7 @@ class Supervisor:
             "wall_s": time.perf_counter() - wall0,
             "interrupted": self.asked,
             "failed": failed,
+            "started": (self.out_dir / "state" / "plant-started.json").exists(),
             "exit_codes": {n: p.returncode for n, p in self.procs.items()},
             "stopped": stopped,
         }
@@ -279,6 +286,8 @@ class Supervisor:
                 at, action, name = self.pending.pop(0)
                 self.inject(action, name)
                 self.fault_log[-1]["late_s"] = round(self.fault_log[-1]["wall_time"] - (t_start + at), 4)
+            if t_start is None and not started_file.exists() and (why := self.start_failed()) is not None:
+                return why
             code = procs["plant"].poll()
             if code is not None and "plant" not in self.faulted:
                 return f"plant exited with status {code}" if code != 0 else self._dead_early()
@@ -296,9 +305,46 @@ class Supervisor:
             time.sleep(min(0.05, max(0.0, due)))
         return self._dead_early()
 
+    def say_who_joins(self) -> None:
+        """The processes the run waits for that the launcher did not start, named at once:
+        until they join, nothing ticks."""
+        outside = [n for n, spec in self.info["processes"].items() if spec.get("external")]
+        if outside:
+            print(
+                f"smdob: waiting up to {self.ready_timeout:g} s (--ready-timeout) for {', '.join(outside)} "
+                f"to join: an outside process runs {'them' if len(outside) > 1 else 'it'} (run.json, external)",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    def start_failed(self) -> str | None:
+        """Before the plant's first tick, why the start failed: a process whose handshake
+        timed out (status 3; its report names whom it saw), naming who never joined, or one
+        that exited otherwise, which the others would wait for in vain."""
+        for name, p in self.procs.items():
+            code = p.poll()
+            if code is None or name in self.faulted:
+                continue
+            if code != HANDSHAKE_TIMED_OUT:
+                return f"{name} exited with status {code} before the run started"
+            report = _read_json(self.out_dir / "reports" / f"{name}.json")
+            expect = self.info["processes"][name].get("expect", [])
+            missing = [n for n in expect if n not in report.get("seen", expect)]
+            outside = [n for n in missing if self.info["processes"].get(n, {}).get("external")]
+            who = ", ".join(f"{n} (outside)" if n in outside else n for n in missing) or "a process"
+            return f"the start-up handshake timed out after {self.ready_timeout:g} s: {who} never joined"
+        return None
+
     def _dead_early(self) -> str | None:
         dead = [n for n, p in self.procs.items() if n != "plant" and n not in self.faulted and p.poll() is not None]
         return f"{dead[0]} exited early with status {self.procs[dead[0]].returncode}" if dead else None
+
+
+def _read_json(path: pathlib.Path) -> dict:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
 
 
 def restart_kernels(info: dict, standby: bool) -> str:

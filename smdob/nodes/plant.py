@@ -214,7 +214,10 @@ def run_plant(
     agents' physical state is kept); ``started``: a file written at the first tick."""
     proc = PlantProcess(sc, node, resume, blocks)
     proc.prepare(lockstep)
-    if not node.handshake(expect, ready_timeout) or not node.wait_seen("ready", expect, ready_timeout):
+    deadline = time.monotonic() + ready_timeout  # one deadline for both phases, as the others have
+    if not node.handshake(expect, ready_timeout) or not node.wait_seen(
+        "ready", expect, max(0.0, deadline - time.monotonic())
+    ):
         return node.handshake_failed(report_path)
     usage = ProcessUsage()
     wall0 = time.perf_counter()
