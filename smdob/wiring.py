@@ -195,3 +195,15 @@ def block_layout(graph, estimated: bool, groups: list[list[int]]) -> dict[str, B
             {dst: tuple(sorted(h[me])) for dst, h in sorted(hears.items()) if me in h},
         )
     return out
+
+
+def connect_one_way(procs: dict) -> None:
+    """Each process connects to those before it in ``procs``' order, and the later ones to it:
+    one side of each pair.  When both connect, the two opens race for the one link zenoh keeps
+    per pair of peers; it refuses the loser (an ERROR, "close message (reason INVALID) in
+    response to an OpenSyn"), and the loser's connector retries that endpoint every
+    ``connect/retry`` period for the whole run.  A restarted process reconnects both ways: it
+    connects to those before it, and the connectors of those after it retry until it is back."""
+    names = list(procs)
+    for at, name in enumerate(names):
+        procs[name]["connect"] = [ep for other in names[:at] for ep in procs[other]["listen"]]

@@ -40,9 +40,9 @@ def test_the_plan_follows_the_graph():
     info = plan(sc, 1000.0, 1.0, per_process=3, run="t")
     procs = info["processes"]
     assert list(procs) == ["plant", "controller-1-2-3", "controller-4", "recorder"]
-    for name, spec in procs.items():
+    for at, (name, spec) in enumerate(procs.items()):
         assert spec["expect"] == [other for other in procs if other != name]
-        assert len(spec["connect"]) == len(procs) - 1
+        assert spec["connect"] == [procs[other]["listen"][0] for other in list(procs)[:at]]  # one side of each pair
     rows = [k for i in range(3) for k, _, _ in subscriptions(sc.graph, sc.estimated, "t", i)]
     assert procs["controller-1-2-3"]["subs"] == list(dict.fromkeys(rows))
     assert [k for k, _ in procs["controller-4"]["tick"]] == [keys.leader_estimate("t", 4), keys.cmd("t", 4)]

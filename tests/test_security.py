@@ -34,10 +34,12 @@ def test_generated_configurations_are_peers_without_multicast_scouting(tmp_path,
     for path in paths.values():
         cfg = json.loads(path.read_text())
         assert cfg["mode"] == "peer" and cfg["scouting"]["multicast"]["enabled"] is False
+        assert cfg["scouting"]["gossip"]["autoconnect"] == {"peer": ["router"]}  # the plan joins every pair
         if access_control:
             conf = make_config(["tcp/127.0.0.1:7447"], [], str(path))  # zenoh reads it back as written
             assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
             assert json.loads(conf.get_json("mode")) == "peer"
+            assert json.loads(conf.get_json("scouting/gossip/autoconnect"))["peer"] == ["router"]
 
 
 def test_open_waits_at_most_the_short_scouting_delay_unless_a_configuration_says(tmp_path):

@@ -180,8 +180,13 @@ def generate(
     paths = {}
     for name in procs:
         # the session defaults of transport.session (a configuration file replaces them):
-        # peers on the run's own endpoints, no multicast scouting of other runs on the host
-        config: dict = {"mode": "peer", "scouting": {"multicast": {"enabled": False}}, "transport": {}}
+        # peers on the run's own endpoints, no multicast scouting of other runs on the host.
+        # No autoconnect to the peers gossip tells of: the run's connect lists already join
+        # every pair, one side each, and a gossiped connect racing the planned one for the
+        # same pair is refused with an ERROR (a restarted peer is reconnected by the
+        # connectors that list its endpoint, which retry until it is back)
+        scouting = {"multicast": {"enabled": False}, "gossip": {"autoconnect": {"peer": ["router"]}}}
+        config: dict = {"mode": "peer", "scouting": scouting, "transport": {}}
         if access_control:
             procs[name]["zid"] = zids[name]
             config["id"] = zids[name]

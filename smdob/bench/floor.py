@@ -48,7 +48,7 @@ from transport.loop import FixedRateLoop
 from transport.session import free_port, open_session
 
 from ..nodes.spawn import die_with_parent  # stdlib only at its top: the children stay light
-from ..wiring import group_name
+from ..wiring import connect_one_way, group_name
 
 RECORDER_HZ = 50.0  # the real recorder drains its FIFOs every 20 ms
 RECORDER_FIFO = 1 << 17  # samples, as the real recorder's
@@ -120,8 +120,8 @@ def plan(sc, rate_hz: float, seconds: float, per_process: int = 1, run: str | No
     procs["recorder"] = {"role": "recorder", "tick": [], "batch": [], "subs": keys.all_telemetry(run)}
     for spec in procs.values():
         spec["listen"] = [f"tcp/127.0.0.1:{free_port()}"]
+    connect_one_way(procs)
     for name, spec in procs.items():
-        spec["connect"] = [ep for other, o in procs.items() if other != name for ep in o["listen"]]
         spec["expect"] = [other for other in procs if other != name]
     return {
         "run": run,

@@ -11,7 +11,7 @@ from transport import keys
 from transport.session import free_port
 
 from ..scenario import Scenario
-from ..wiring import group_name, subscriptions
+from ..wiring import connect_one_way, group_name, subscriptions
 
 FAULT_ACTIONS = ("kill", "term", "restart")
 
@@ -28,8 +28,7 @@ def plan(
     procs["recorder"] = {"role": "recorder"}
     for spec in procs.values():
         spec["listen"] = [f"tls/localhost:{free_port()}" if tls else f"tcp/127.0.0.1:{free_port()}"]
-    for name, spec in procs.items():
-        spec["connect"] = [ep for other, o in procs.items() if other != name for ep in o["listen"]]
+    connect_one_way(procs)
     controller_names = [f"controller-{i + 1}" for i in range(sc.n)]
     for name, spec in procs.items():
         if spec["role"] == "controller":
