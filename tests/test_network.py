@@ -196,6 +196,9 @@ def test_each_controller_subscribes_to_exactly_its_graph_row(lockstep_run):
 def test_real_time_run_tracks_within_twice_the_in_process_error(tmp_path):
     r = _smdob("run", str(PAPER), "--duration", "5", *RT, "--out", str(tmp_path), "--no-figures")
     assert r.returncode == 0, r.stdout + r.stderr
+    # a healthy run logs no ERROR: one side of each pair connects, so no open is refused
+    errors = [line for log in sorted((tmp_path / "logs").glob("*.log")) for line in log.open() if " ERROR " in line]
+    assert errors == [], errors[:3]
     summary = json.loads((tmp_path / "summary.json").read_text())
     sc = load(PAPER, ["duration_s=5", f"controller.rate_hz={RT_HZ}"])
     reference = summarize(sc, simulate(sc))
