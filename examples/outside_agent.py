@@ -177,6 +177,8 @@ def main(argv=None) -> int:
         put(f"{prefix}/agent/{i}/telemetry", "telemetry", tick, row)
         steps += 1
         last_tick = tick
+        if tick >= me["end_tick"]:
+            break  # the plant's final states: the run is over
     for t in tokens:
         t.undeclare()
     watch.undeclare()

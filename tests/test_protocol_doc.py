@@ -32,7 +32,9 @@ import transport.messages
 import transport.node
 from smdob.follower import Follower
 from smdob.nodes.blocks import PackWire, PlantWire
+from smdob.nodes.outside import join_info
 from smdob.nodes.pack import Pack
+from smdob.nodes.plan import plan
 from smdob.nodes.plant import TELEMETRY, PlantProcess
 from smdob.scenario import load
 from smdob.scenario.parts import CONTROLLER_DEFAULTS, CommandGuard, StalePolicy
@@ -460,6 +462,20 @@ def writer_problems(doc: str, sent: list[tuple[str, Message]], n: int, m: int) -
 # --- the tests --------------------------------------------------------------------------------
 
 
+def external_problems(doc: str) -> list[str]:
+    """The fields of ``run.json``'s ``external`` (and of its ``law``) against the document's
+    two tables, both ways: an outside agent reads no field the document does not list."""
+    text = section(doc, "Joining as an outside controller: `run.json` `external`")
+    fields, _, law = text.partition("**The plant and `law`.**")
+    sc = load(ROOT / "scenarios" / "paper.toml")
+    got = join_info(sc, plan(sc, RUN, groups_of(sc.n, 1), lockstep=False), 2, None, "scenario.json")
+    problems = []
+    for where, documented, written in (("external", table(fields), got), ("law", table(law), got["law"])):
+        problems += [f"{where}: {name} not in the document" for name in sorted(set(written) - set(documented))]
+        problems += [f"{where}: {name} not in run.json" for name in sorted(set(documented) - set(written))]
+    return problems
+
+
 def test_the_envelope_table_is_what_encode_writes():
     assert envelope_problems(DOC) == []
 
@@ -567,6 +583,10 @@ def test_the_parsers_map_and_array_limits_are_the_documents():
         decode(encode(base))
     assert exc.value.reason == "malformed"
     assert "any msgpack map of more than 64 entries" in flat(section(DOC, "Limits and validation"))
+
+
+def test_what_run_json_tells_an_outside_agent_is_in_the_document():
+    assert external_problems(DOC) == []
 
 
 def test_the_access_control_vocabulary_is_the_generated_tables():
@@ -704,6 +724,8 @@ def _without(doc: str, line_start: str) -> str:
         (lambda d: _without(d, "| `origin` |"), envelope_problems, "origin not in"),
         (lambda d: d.replace("| `MAX_ELEMENTS` | 65536 |", "| `MAX_ELEMENTS` | 65535 |"), limit_problems, "65535"),
         (lambda d: _without(d, "| `non_finite` |"), reason_problems, "non_finite"),
+        (lambda d: _without(d, "| `end_tick` |"), external_problems, "external: end_tick not in the document"),
+        (lambda d: _without(d, "| `beta` |"), external_problems, "law: beta not in the document"),
         (
             lambda d: d.replace("| `plant.command_timeout_s` | 0.05 |", "| `plant.command_timeout_s` | 0.5 |"),
             setting_problems,

@@ -6,7 +6,7 @@ process needs to join is written to ``run.json`` under ``external`` and printed:
 endpoints, the key prefix, its zenoh configuration (credentials and zenoh id), its
 liveliness names and the peers it must see, the keys it may subscribe to and publish, and
 the numbers of the ``none`` law with the leader-velocity estimator (its graph row, gains,
-drift coefficients), for an agent that knows nothing else of the project
+drift coefficients, saturation bounds) and when the run ends, for an agent that knows nothing else of the project
 (``examples/outside_agent.py``; the wire format is ``docs/protocol.md``).
 """
 
@@ -41,6 +41,8 @@ def join_info(sc: Scenario, info: dict, agent: int, config_path, scenario_path) 
     name, run, i = f"controller-{agent}", info["run"], agent - 1
     spec = info["processes"][name]
     a, b, bc = (c[i].tolist() for c in sc.plant.dynamics.coefficients(sc.n, sc.m))
+    lo, hi = (bound[i] for bound in sc.plant.saturation.bounds((sc.n, sc.m)))
+    bounded = bool(np.isfinite(lo).all() and np.isfinite(hi).all())
     row = {str(j + 1): sc.graph.weight(i, j) for j in sc.graph.in_neighbours(i)}
     p = sc.protocol
     return {
@@ -59,6 +61,8 @@ def join_info(sc: Scenario, info: dict, agent: int, config_path, scenario_path) 
                     *([keys.leader_estimate(run, agent)] if sc.estimated else [])],
         "scenario": str(scenario_path),
         "rate_hz": sc.rate_hz,
+        "duration_s": sc.duration_s,
+        "end_tick": sc.ticks,  # the plant's final states carry this tick: the run is over
         "m": sc.m,
         "command_timeout_s": sc.guard.command_timeout_s,
         "law": {
@@ -67,6 +71,7 @@ def join_info(sc: Scenario, info: dict, agent: int, config_path, scenario_path) 
             "eta": p.eta,
             "k": p.k,
             "drift": {"a": a, "b": b, "bc": bc},  # f(x, v) = (b - bc x^2) v - a x, per component
+            "saturation": [lo.tolist(), hi.tolist()] if bounded else None,  # u = clip(vr, lo, hi), eq. (20)
             "leader_velocity": sc.leader_velocity.mode,
             "beta": sc.leader_velocity.beta,
         },
