@@ -283,7 +283,8 @@ def _real_time_ticks(proc: PlantProcess, loop: FixedRateLoop, ticks: int, writer
     while plant.tick < ticks and not node.stop.is_set():
         k = min(loop.wait() + k0, ticks)
         proc.missed = loop.missed
-        while plant.tick < k:  # a stall: the hardware kept moving
+        while plant.tick < k:  # a stall: the hardware kept moving, on the commands held
+            proc.fallback_ticks += held_fb  # a period on the safe command, as its telemetry row says
             proc.record(held_fb)
             plant.step(proc.held)
         if k >= ticks:
