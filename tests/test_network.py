@@ -835,14 +835,16 @@ def test_twelve_followers_packed_one_process_per_core_track_as_in_process(wire, 
     _tracks(summary, 1.5 * ref["tracking_rms_tail"], tmp_path)
 
 
-def test_an_outside_agent_replaces_controller_2_and_the_run_stays_stable(tmp_path):
+@pytest.mark.parametrize("example", ["outside_agent.py", "outside_agent_polling.py"])
+def test_an_outside_agent_replaces_controller_2_and_the_run_stays_stable(tmp_path, example):
     """Issue 13: ``--external 2`` starts everything but follower 2's controller and says in
-    run.json how to join; examples/outside_agent.py (plain zenoh, msgpack and numpy, nothing of
-    the project) joins with the generated credentials, runs the none law, and the run stays
-    stable with follower 2 commanded on (almost) every tick."""
+    run.json how to join; each example (plain zenoh, msgpack and numpy, nothing of the
+    project: one on callbacks, one polling channels) joins with the generated credentials,
+    runs the none law, and the run stays stable with follower 2 commanded on (almost) every
+    tick."""
     import ast
 
-    agent = ROOT / "examples" / "outside_agent.py"
+    agent = ROOT / "examples" / example
     imported = {
         (n.module if isinstance(n, ast.ImportFrom) else a.name).split(".")[0]
         for n in ast.walk(ast.parse(agent.read_text()))
