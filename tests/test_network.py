@@ -912,6 +912,24 @@ def test_a_run_whose_outside_agent_never_joins_says_whom_it_waits_for_and_fails_
     assert ended_at - gave_up <= 2.0, (ended_at, gave_up)
 
 
+def test_a_process_that_cannot_start_fails_the_run_at_once_naming_it(tmp_path):
+    """TLS files that are no keys: every process fails to open its session.  The run does not
+    wait out the others' handshake: it ends at once with one line naming the first process
+    that exited, whose log says why in one line."""
+    tls = tmp_path / "tls"
+    tls.mkdir()
+    for name in ("ca.pem", "node.key", "node.pem"):
+        (tls / name).write_text("not a key\n")
+    t0 = time.monotonic()
+    r = _smdob("run", str(PAPER), "--tls", str(tls), "--duration", "2", "--out", str(tmp_path / "run"), "--no-figures")
+    assert r.returncode == 1 and time.monotonic() - t0 < 20, r.stdout + r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    name = line.removeprefix("smdob: ").split(" exited with status 1 before the run started")[0]
+    assert name in ("plant", "controller-1", "controller-2", "controller-3", "controller-4", "recorder"), line
+    said = (tmp_path / "run" / "logs" / f"{name}.log").read_text()
+    assert f"smdob {name.split('-')[0]}: its zenoh session did not open: " in said and "Traceback" not in said, said
+
+
 def test_the_monitor_shows_a_killed_controller_stale_within_a_second_and_may_put_nothing(tmp_path):
     """Issue 13: ``smdob monitor`` joins a running run read-only (its own credentials; its
     access-control table allows no put at all) and shows follower 2 as STALE within 1 s of

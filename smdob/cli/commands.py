@@ -166,6 +166,9 @@ def run_process(args) -> int:
         node = Node(names, args.run, args.listen, args.connect, args.zenoh_config, mode=mode)
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
+    except zenoh.ZError as exc:  # an endpoint taken, TLS files that are not keys: one line, not a traceback
+        print(f"smdob {args.command}: its zenoh session did not open: {str(exc).split(' at /')[0]}", file=sys.stderr)
+        return 1
     clock.mark("session")
     with node:
         node.install_signal_handlers()
