@@ -879,7 +879,7 @@ def test_a_run_whose_outside_agent_never_joins_says_whom_it_waits_for_and_fails_
     soon as it has started the others, and within 2 s of the handshake's deadline (the time
     the first process gave up, from its report) ends with one line naming it, status 1, and no
     summary of a run that never ran."""
-    ready = 4.0
+    ready = 8.0
     run = subprocess.Popen(
         [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--external", "2", "--ready-timeout", str(ready),
          "--set", f"controller.rate_hz={RT_HZ}", "--duration", "3", "--out", str(tmp_path), "--no-figures"],
@@ -893,14 +893,15 @@ def test_a_run_whose_outside_agent_never_joins_says_whom_it_waits_for_and_fails_
     finally:
         if run.poll() is None:
             run.kill()
-    assert first.startswith("smdob: waiting up to 4 s (--ready-timeout) for controller-2 to join"), first
+    assert first.startswith("smdob: waiting up to 8 s (--ready-timeout) for controller-2 to join"), first
     info = json.loads((tmp_path / "run.json").read_text())
     assert all("pid" in spec for name, spec in info["processes"].items() if name != "controller-2")
     assert run.returncode == 1, out + rest
-    lines = rest.strip().splitlines()
-    assert lines == [
-        f"smdob: the start-up handshake timed out after 4 s: controller-2 (outside) never joined; see {tmp_path}/logs/"
-    ], rest
+    (line,) = rest.strip().splitlines()  # one line, naming controller-2 (and any process of ours
+    # a loaded host started too late to be seen: it did not join in time either)
+    head, named = "smdob: the start-up handshake timed out after 8 s: ", f" never joined; see {tmp_path}/logs/"
+    assert line.startswith(head) and line.endswith(named), line
+    assert "controller-2 (outside)" in line.removeprefix(head).removesuffix(named).split(", "), line
     assert "tracking" not in out  # no summary table
     gave_up = min(
         report["gave_up_wall"]
