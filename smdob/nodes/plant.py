@@ -216,7 +216,10 @@ def run_plant(
     agents' physical state is kept); ``started``: a file written at the first tick."""
     proc = PlantProcess(sc, node, resume, blocks)
     proc.prepare(lockstep)
-    if not node.handshake(expect, ready_timeout) or not node.wait_seen("ready", expect, ready_timeout):
+    deadline = time.monotonic() + ready_timeout  # one deadline for both phases, as the others have
+    if not node.handshake(expect, ready_timeout) or not node.wait_seen(
+        "ready", expect, max(0.0, deadline - time.monotonic())
+    ):
         return node.handshake_failed(report_path)
     usage = ProcessUsage()
     wall0 = time.perf_counter()
@@ -282,7 +285,8 @@ def _real_time_ticks(proc: PlantProcess, loop: FixedRateLoop, ticks: int, writer
     while plant.tick < ticks and not node.stop.is_set():
         k = min(loop.wait() + k0, ticks)
         proc.missed = loop.missed
-        while plant.tick < k:  # a stall: the hardware kept moving
+        while plant.tick < k:  # a stall: the hardware kept moving, on the commands held
+            proc.fallback_ticks += held_fb  # a period on the safe command, as its telemetry row says
             proc.record(held_fb)
             plant.step(proc.held)
         if k >= ticks:
