@@ -130,11 +130,8 @@ def command_line(
             argv += ["--snapshot", str(out_dir / "state" / f"{name}-snapshot.bin")]
     if spec["role"] == "recorder":
         argv += ["--output", str(out_dir / "recording.msgpack")]
-    if spec["role"] == "plant" and not lockstep:
-        argv += [
-            "--snapshot",
-            str(out_dir / "state" / "plant-snapshot.bin"),
-            "--started",
-            str(out_dir / "state" / "plant-started.json"),
-        ]
+    if spec["role"] == "plant":  # its first tick marked: the launcher's end of the start
+        argv += ["--started", str(out_dir / "state" / "plant-started.json")]
+        if not lockstep:
+            argv += ["--snapshot", str(out_dir / "state" / "plant-snapshot.bin")]
     return argv
