@@ -13,6 +13,7 @@ def core(name: str, macros: list) -> Extension:
         name,
         SOURCES,
         include_dirs=["controller/core"],
+        depends=["controller/core/smdob.h"],
         define_macros=macros,
         extra_compile_args=FLAGS,
         libraries=["m", "pthread"],
