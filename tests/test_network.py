@@ -128,11 +128,16 @@ def test_lockstep_over_zenoh_reproduces_smdob_sim_exactly(lockstep_run):
         assert np.array_equal(net[name], getattr(ours, name)), name
 
 
-def test_lockstep_over_zenoh_with_the_hardware_model_reproduces_smdob_sim_exactly(tmp_path):
+@pytest.mark.parametrize("per_process", ["1", "2"])
+def test_lockstep_over_zenoh_with_the_hardware_model_reproduces_smdob_sim_exactly(per_process, tmp_path):
     """The plant process reads the sensors and drives the actuators as the in-process plant
-    does, with the same draws: noise, counts, a delayed reading, lagging drives."""
+    does, with the same draws: noise, counts, a delayed reading, lagging drives; on a key
+    per follower and on the block wire of two followers a process."""
     out = tmp_path / "hardware"
-    r = _smdob("run", str(HARDWARE), "--lockstep", "--duration", "1", "--out", str(out), "--no-figures")
+    r = _smdob(
+        "run", str(HARDWARE), "--lockstep", "--duration", "1", "--agents-per-process", per_process,
+        "--out", str(out), "--no-figures",
+    )  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
     sc = load(out / "scenario.json")
     assert sc.plant.sensors is not None and sc.plant.actuators is not None
