@@ -131,8 +131,8 @@ def test_lockstep_over_zenoh_reproduces_smdob_sim_exactly(lockstep_run):
 @pytest.mark.parametrize("per_process", ["1", "2"])
 def test_lockstep_over_zenoh_with_the_hardware_model_reproduces_smdob_sim_exactly(per_process, tmp_path):
     """The plant process reads the sensors and drives the actuators as the in-process plant
-    does, with the same draws: noise, counts, a delayed reading, lagging drives; on a key
-    per follower and on the block wire of two followers a process."""
+    does, with the same draws: noise, counts, a delayed reading, lagging drives; with one
+    follower a controller process and with two."""
     out = tmp_path / "hardware"
     r = _smdob(
         "run", str(HARDWARE), "--lockstep", "--duration", "1", "--agents-per-process", per_process,
