@@ -138,6 +138,19 @@ def test_a_reading_is_the_delayed_state_biased_and_rounded():
     assert np.allclose(np.round(xm / 0.01), xm / 0.01, atol=1e-9)
 
 
+def test_the_readings_error_is_the_noise_asked_for_and_at_most_half_a_count():
+    sc = load(PAPER, ["sensors.noise.x=[1e-3, 2e-3, 3e-3, 4e-3]", "sensors.quantum.v=0.01", "sensors.seed=9"])
+    plant, ex, ev = build_plant(sc), [], []
+    for _ in range(3000):
+        xm, vm = plant.measured()
+        ex.append(xm - plant.x)
+        ev.append(vm - plant.v)
+        plant.step(np.zeros((4, 1)))
+    ex, ev = np.array(ex)[:, :, 0], np.array(ev)[:, :, 0]
+    assert np.allclose(ex.std(axis=0), [1e-3, 2e-3, 3e-3, 4e-3], rtol=0.05) and np.abs(ex.mean(axis=0)).max() < 2e-4
+    assert np.abs(ev).max() <= 0.005 + 1e-12 and np.abs(ev).max() > 0.004
+
+
 def test_ticks_no_one_read_stay_in_the_delay_line():
     """The plant process integrates the periods of a stall without reading them."""
     sc = load(PAPER, ["sensors.delay=2"])
