@@ -88,7 +88,7 @@ def thresholds(
         }
     # delay, at the first drop rate: the last good grid delay and the first bad one bracket it
     scores = [(d, score(cell(d, drops[0]))) for d in delays]
-    out["max_delay_ms"] = _boundary(
+    out["max_delay_ms"] = boundary(
         runner,
         scores,
         threshold,
@@ -100,7 +100,7 @@ def thresholds(
         [max(delays[-1], 1.0) * 2**i for i in range(1, 6)],
     )
     scores = [(p, score(cell(delays[0], p))) for p in drops]
-    out["critical_drop"] = _boundary(
+    out["critical_drop"] = boundary(
         runner,
         scores,
         threshold,
@@ -116,7 +116,7 @@ def thresholds(
     return out
 
 
-def _boundary(runner, scores, threshold, steps, tol, seeds, log, make_point, beyond):
+def boundary(runner, scores, threshold, steps, tol, seeds, log, make_point, beyond):
     """The last good value: the grid brackets it, or, when the whole grid is good, the
     values of ``beyond`` (tried in turn) do; ``None`` when the smallest grid value fails."""
     if scores[0][1] > threshold:
