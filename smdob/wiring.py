@@ -120,8 +120,8 @@ def flows(
             for key, kind, agent in subscriptions(graph, estimated, run, i):
                 send(host[agent - 1] if kind == "leader_estimate" else "plant", ctrl, key)
             send(ctrl, "plant", keys.cmd(run, i + 1))
-    # the telemetry, on either wire, to the recorder and to a monitor (read-only: nothing out)
-    for reader in ("recorder", "monitor") if "monitor" in procs else ("recorder",):
+    # the telemetry, on either wire, to the recorder, a monitor and a ROS 2 bridge (read-only: nothing out)
+    for reader in [r for r in ("recorder", "monitor", "bridge") if r in procs]:
         send("plant", reader, keys.plant_telemetry(run))
         for i in range(graph.n):
             send(host[i], reader, keys.telemetry(run, i + 1))

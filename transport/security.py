@@ -19,7 +19,7 @@ For a local ``smdob run`` every process gets, in ``DIR/security/<name>.json5`` (
                             controllers whose row names i, its telemetry to the recorder /
                             the states (and estimates) of its graph row, from the plant (and
                             those neighbours) only
-  recorder                  nothing / telemetry only
+  recorder, ROS 2 bridge    nothing / telemetry only
   ========================  =================================================================
 
   Subscriptions are allowed the same way (a process may declare a subscriber only on the
@@ -51,7 +51,7 @@ LOG_FILTER = (
 )
 
 
-WILDCARD = ("recorder", "monitor")  # they subscribe to every follower's telemetry with one wildcard
+WILDCARD = ("recorder", "monitor", "bridge")  # they subscribe to every follower's telemetry with one wildcard
 
 
 def acl(run: str, name: str, peers: dict[str, dict[str, set]], zids: dict[str, str]) -> dict:

@@ -15,7 +15,16 @@ import sys
 
 from ..scenario import ScenarioError
 from .args import PROCESS_ROLES, parse, sweep_options
-from .commands import expand_scenario, run_monitor_command, run_networked, run_process, run_replay, run_sim
+from .commands import (
+    expand_scenario,
+    run_bridge_command,
+    run_export,
+    run_monitor_command,
+    run_networked,
+    run_process,
+    run_replay,
+    run_sim,
+)
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent.parent / "scenarios" / "paper.toml"
 RING = PAPER.parent / "ring1000.toml"
@@ -82,6 +91,10 @@ def main(argv: list[str] | None = None) -> int:
             return run_replay(args)
         if args.command == "monitor":
             return run_monitor_command(args)
+        if args.command == "export":
+            return run_export(args)
+        if args.command == "bridge":
+            return run_bridge_command(args)
         if args.command == "scenario":
             return expand_scenario(args)
         if args.command == "sweep":

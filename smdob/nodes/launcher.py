@@ -25,7 +25,7 @@ from ..scenario import Scenario
 from ..wiring import block_layout, flows, groups_of
 from . import bytecode
 from .outside import join_info, monitor_view
-from .plan import command_line, plan
+from .plan import bridge_command_line, command_line, plan
 from .progress import RunProgress
 from .spawn import spawn_logged
 from .standbys import Standbys
@@ -58,19 +58,24 @@ def launch(
     restart_kernels: str = "auto",
     restart_with: str = "exec",
     wire: str = "agents",
+    ros2: dict | None = None,
 ) -> dict:
     """Run the networked system; return what the post-processing needs.
 
     ``access_control`` (default: on unless a ``config_file`` is given) generates each
     process's credentials and access-control table from the graph
-    (:mod:`transport.security`, with the flows of :func:`smdob.wiring.flows`)."""
+    (:mod:`transport.security`, with the flows of :func:`smdob.wiring.flows`).  ``ros2``
+    (the ROS 2 side's ``domain``, ``listen``, ``connect``) starts the ROS 2 bridge too, and
+    relays each ``external`` follower's command from ROS 2 (:mod:`smdob.nodes.ros2_bridge`)."""
     # ASCII only: keys.check_run refuses other letters ("cafe" yes, the accented one not)
     run = f"{''.join(c if c.isascii() and c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(3)}"
     groups = groups_of(sc.n, per_process)
     if wire == "blocks" and (lockstep or external):
         raise ValueError("--wire blocks: needs real time and no --external (an outside agent speaks per follower)")
     blocks = block_layout(sc.graph, sc.estimated, groups) if wire == "blocks" else None
-    info = plan(sc, run, groups, lockstep, config_file, tls=tls_dir is not None, blocks=blocks)
+    info = plan(sc, run, groups, lockstep, config_file, tls=tls_dir is not None, blocks=blocks, ros2=ros2)
+    if ros2 is not None:
+        info["processes"]["bridge"]["ros2_commands"] = list(external)  # published by ROS 2 nodes, not the bridge
     # the monitor's place (smdob monitor): credentials and read-only rights, connecting to
     # every process; not one of the run's processes (nobody starts it, expects it or waits)
     everyone = [ep for p in info["processes"].values() for ep in p["listen"]]
@@ -100,6 +105,11 @@ def launch(
         old.unlink()
     (out_dir / "scenario.json").write_text(json.dumps(sc.raw, indent=2) + "\n", encoding="utf-8")
     _mark_outside(sc, info, external, monitor, configs, config_file, out_dir)
+    if ros2 is not None:
+        bridge_config = configs.get("bridge", config_file)
+        info["processes"]["bridge"]["zenoh_config"] = str(bridge_config) if bridge_config else None
+        for a in external:  # started, as the relay of follower a's commands from ROS 2
+            info["processes"][f"controller-{a}"]["ros2_relay"] = True
     write_json(out_dir / "run.json", info)
     argvs = {
         name: command_line(
@@ -115,6 +125,9 @@ def launch(
         for name, spec in info["processes"].items()
         if not spec.get("external")
     }
+    for name, spec in info["processes"].items():
+        if spec.get("ros2_relay"):
+            argvs[name] = bridge_command_line(name, out_dir, ready_timeout, agent=spec["agents"][0])
     bytecode.refresh()  # every process, and a restarted one, then reads the modules compiled
     return Supervisor(out_dir, info, argvs, lockstep, faults, duration_s=sc.duration_s).run()
 
@@ -168,10 +181,11 @@ class Supervisor:
         failed = None
         try:
             for name, spec in self.info["processes"].items():
-                if spec.get("external"):
+                if spec.get("external") and not spec.get("ros2_relay"):
                     continue  # an outside process joins as it
-                # the recorder runs no control law: without numba its start costs 0.5 s less CPU
-                env = {"SMDOB_KERNELS": "interpreted"} if spec["role"] == "recorder" else None
+                # the recorder and the bridges run no control law: without numba their start costs 0.5 s less CPU
+                quiet = spec["role"] in ("recorder", "bridge") or spec.get("ros2_relay")
+                env = {"SMDOB_KERNELS": "interpreted"} if quiet else None
                 self.spawn(name, self.argvs[name], env=env, nice=RUN_NICE)
                 spec["pid"] = self.procs[name].pid
             self.start_standbys()

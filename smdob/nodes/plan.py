@@ -17,15 +17,26 @@ FAULT_ACTIONS = ("kill", "term", "restart")
 
 
 def plan(
-    sc: Scenario, run: str, groups: list[list[int]], lockstep: bool, config_file=None, tls: bool = False, blocks=None
+    sc: Scenario,
+    run: str,
+    groups: list[list[int]],
+    lockstep: bool,
+    config_file=None,
+    tls: bool = False,
+    blocks=None,
+    ros2: dict | None = None,
 ) -> dict:
     """Who runs, where it listens, what it connects to and subscribes to: the content of run.json.
     ``tls``: TLS endpoints (``tls/localhost:PORT``, the name the certificates carry);
-    ``blocks``: the block wire (:func:`smdob.wiring.block_layout`), None for a key per follower."""
+    ``blocks``: the block wire (:func:`smdob.wiring.block_layout`), None for a key per follower;
+    ``ros2``: a ROS 2 bridge too (``smdob bridge ros2``), with these ROS 2 side options."""
     procs = {"plant": {"role": "plant"}}
     for g in groups:
         procs[group_name([i + 1 for i in g])] = {"role": "controller", "agents": [i + 1 for i in g]}
     procs["recorder"] = {"role": "recorder"}
+    if ros2 is not None:
+        view = {"n": sc.n, "m": sc.m, "rate_hz": sc.rate_hz, "estimated": bool(sc.estimated)}
+        procs["bridge"] = {"role": "bridge", "expect": ["plant"], "view": view, "ros2": dict(ros2)}
     for spec in procs.values():
         spec["listen"] = [f"tls/localhost:{free_port()}" if tls else f"tcp/127.0.0.1:{free_port()}"]
     for name, spec in procs.items():
@@ -40,11 +51,12 @@ def plan(
             }
             if blocks is not None:  # what comes in the blocks the process subscribes to
                 spec["blocks"] = block_plan(run, blocks[name])
-        else:
+        elif spec["role"] != "bridge":
             spec["expect"] = [
                 *(["plant"] if name != "plant" else []),
                 *controller_names,
                 *(["recorder"] if name == "plant" else []),
+                *(["bridge"] if name == "plant" and "bridge" in procs else []),
             ]
     return {
         "run": run,
@@ -100,6 +112,8 @@ def command_line(
     blocks: int | None = None,
 ) -> list[str]:
     """The command line of one process of the run."""
+    if spec["role"] == "bridge":  # its endpoints and configuration from run.json
+        return bridge_command_line(name, out_dir, ready_timeout)
     argv = [
         sys.executable,
         "-m",
@@ -139,3 +153,12 @@ def command_line(
             str(out_dir / "state" / "plant-started.json"),
         ]
     return argv
+
+
+def bridge_command_line(name: str, out_dir: pathlib.Path, ready_timeout: float, agent: int | None = None) -> list[str]:
+    """``smdob bridge ros2 DIR/run.json`` (``name`` is ``bridge``), or with ``agent`` the relay
+    of follower ``agent``'s commands from ROS 2, which runs as ``name``."""
+    argv = [sys.executable, "-m", "smdob.cli", "bridge", "ros2" if agent is None else "ros2-command"]
+    argv += [str(out_dir / "run.json"), "--report", str(out_dir / "reports" / f"{name}.json")]
+    argv += ["--ready-timeout", str(ready_timeout)]
+    return argv + ([] if agent is None else ["--agent", str(agent)])

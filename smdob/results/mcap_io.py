@@ -194,10 +194,11 @@ def mcap_from_messages(sc, frames, path, run: str) -> dict[str, int]:
     return out.counts
 
 
-def read_mcap(path):
+def read_mcap(path, log_time: bool = False):
     """Yield ``(topic, kind, agent, fields)`` of every message of an MCAP file of a run (the
     ``kind``/``agent`` of :func:`transport.keys.parse`; a topic that is not a run's key, or a
-    message that is not JSON, is skipped)."""
+    message that is not JSON, is skipped), in log-time order; with ``log_time``, each
+    followed by the message's log time (ns)."""
     with open(path, "rb") as fh:
         for _schema_rec, channel, message in make_reader(fh).iter_messages():
             try:
@@ -205,4 +206,7 @@ def read_mcap(path):
                 fields = json.loads(message.data)
             except (ValueError, UnicodeDecodeError):
                 continue
-            yield channel.topic, kind, agent, fields
+            if log_time:
+                yield channel.topic, kind, agent, fields, message.log_time
+            else:
+                yield channel.topic, kind, agent, fields

@@ -1,0 +1,394 @@
+"""``smdob bridge ros2 RUN_JSON``: the run as ROS 2 topics, in ``rmw_zenoh``'s wire format.
+
+A process of the run (``smdob run --ros2`` starts it as ``bridge``) with two zenoh sessions:
+
+- inside the run, as ``bridge``: the generated credentials and an access-control table that
+  lets it receive the telemetry of the plant and of every controller, as the recorder does,
+  and put nothing.  The telemetry carries every tick's states, leader, inputs, commands,
+  estimates and observer values, so the real-time processes gain no subscriber for it;
+- toward ROS 2: a plain peer session (no credentials: what a ROS 2 machine's ``rmw_zenoh``
+  opens), by default connecting to the zenoh router at ``tcp/localhost:7447`` as
+  ``rmw_zenoh``'s sessions do.  It is connected to none of the run's processes, so nothing a
+  ROS 2 node publishes reaches the run through it.
+
+Every telemetry message becomes one ``std_msgs/msg/Float64MultiArray`` a tick on each of its
+topics (:mod:`transport.ros2`), stamped (the attachment's source timestamp) with the wall
+clock at which the sender had that tick's data, as ``recording.mcap``'s log time.  The node
+``/smdob/<run>/smdob_bridge`` and its publishers declare their liveliness tokens, so the
+topics appear in ``ros2 node list`` and ``ros2 topic list``.  A malformed telemetry message
+is counted (per reason, in the report) and dropped.  Puts toward ROS 2 use congestion control
+DROP, as ``rmw_zenoh`` does for a keep-last publisher: a slow ROS 2 subscriber never holds the
+bridge back.
+
+``smdob bridge ros2-command RUN_JSON --agent I`` (``smdob run --external I --ros2`` starts it)
+joins the run as follower I's controller, with that controller's identity and rights, and
+forwards to the plant each command a ROS 2 node publishes on ``/smdob/<run>/agent_I/cmd``
+(``vr``, m values; an optional ``sliding`` block of m more goes into the telemetry), and, with
+the estimated leader velocity, each estimate on ``agent_I/leader_estimate`` (``w``, m values).
+A command is stamped with the newest measurement of follower I the relay has heard, as a
+controller stamps the state it computed on.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+
+import numpy as np
+import zenoh
+
+from transport import keys, ros2
+from transport.messages import DecodeError, decode
+from transport.node import Node
+from transport.security import LOG_FILTER
+from transport.usage import ProcessUsage
+
+FIFO = 1 << 17  # telemetry samples; the recorder's size
+POLL_S = 0.01  # the bridge drains its subscriptions this often (a telemetry batch is 10 ms at most)
+ROUTER = "tcp/localhost:7447"  # where rmw_zenoh's sessions look for the router
+
+
+class BridgeError(ValueError):
+    """A run.json or an option the bridge cannot work with (one line for the command line)."""
+
+
+def domain_id(given) -> int:
+    """The ROS domain id: ``given``, else ``ROS_DOMAIN_ID``, else 0; BridgeError unless 0-232."""
+    raw = given if given is not None else os.environ.get("ROS_DOMAIN_ID", "0") or "0"
+    try:
+        d = int(raw)
+    except (TypeError, ValueError):
+        d = -1
+    if not 0 <= d <= 232:
+        raise BridgeError(f"ROS domain id {raw!r}: expected a number from 0 to 232")
+    return d
+
+
+def ros_session(ros: dict) -> zenoh.Session:
+    """The session toward ROS 2: rmw_zenoh's defaults (peer, multicast scouting off, the
+    router at tcp/localhost:7447) unless endpoints or a configuration file are given."""
+    if ros.get("config"):
+        try:
+            conf = zenoh.Config.from_file(str(ros["config"]))
+        except Exception as exc:
+            raise BridgeError(f"--ros-zenoh-config {ros['config']}: {exc}") from None
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    listen, connect = list(ros.get("listen") or []), list(ros.get("connect") or [])
+    if not ros.get("config") and not listen and not connect:
+        connect = [ROUTER]
+    try:
+        if listen:
+            conf.insert_json5("listen/endpoints", json.dumps(listen))
+        if connect:
+            conf.insert_json5("connect/endpoints", json.dumps(connect))
+        return zenoh.open(conf)
+    except zenoh.ZError as exc:
+        raise BridgeError(f"ROS 2 side: {exc}") from None
+
+
+def load_place(run_json, name: str) -> tuple[dict, dict]:
+    info = json.loads(open(run_json, encoding="utf-8").read())
+    spec = info.get("processes", {}).get(name)
+    if spec is None:
+        hint = "smdob run --ros2" if name == "bridge" else f"smdob run --external {name.split('-')[-1]} --ros2"
+        raise BridgeError(f"{run_json}: the run has no place for {name} (start it with {hint})")
+    return info, spec
+
+
+class RosNode:
+    """The bridge's ROS 2 node on the ROS 2 session: its liveliness token, its publishers
+    (each a zenoh publisher on its data key, its token, gid and sequence number)."""
+
+    def __init__(self, session: zenoh.Session, domain: int, ns: str):
+        self.session, self.domain, self.ns = session, domain, ns
+        self.zid = str(session.info.zid())
+        self.tokens = [session.liveliness().declare_token(ros2.node_token(domain, self.zid, ns))]
+        self.pubs: dict[str, list] = {}  # topic -> [publisher, gid, next sequence number]
+        self.entities = 0
+
+    def publisher(self, topic: str) -> None:
+        self.entities += 1
+        key = ros2.data_key(self.domain, topic)
+        token = ros2.entity_token("MP", self.domain, self.zid, self.ns, self.entities, topic)
+        pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
+        self.pubs[topic] = [pub, ros2.gid(token), 1]
+        self.tokens.append(self.session.liveliness().declare_token(token))
+
+    def subscription(self, topic: str, handler):
+        self.entities += 1
+        token = ros2.entity_token("MS", self.domain, self.zid, self.ns, self.entities, topic)
+        sub = self.session.declare_subscriber(ros2.data_key(self.domain, topic), handler)
+        self.tokens.append(self.session.liveliness().declare_token(token))
+        return sub
+
+    def put(self, topic: str, payload: bytes, stamp_ns: int) -> None:
+        entry = self.pubs[topic]
+        entry[0].put(payload, attachment=ros2.attachment(entry[2], stamp_ns, entry[1]))
+        entry[2] += 1
+
+    def close(self) -> None:
+        for tok in self.tokens:
+            tok.undeclare()
+        for entry in self.pubs.values():
+            entry[0].undeclare()
+
+
+class Republisher:
+    """Telemetry messages of the run to ROS 2 messages, one a tick on each topic."""
+
+    def __init__(self, rnode: RosNode, run: str, n: int, rate_hz: float, estimated: bool, skip_cmd=()):
+        self.rnode, self.run, self.n = rnode, run, n
+        self.period_ns = int(round(1e9 / rate_hz))
+        self.enc = ros2.Encoder()
+        self.topics = {}
+        for name, kind, agent in ros2.topics(run, n, estimated):
+            if kind == "cmd" and agent in skip_cmd:
+                continue  # a ROS 2 node publishes it (--external I --ros2)
+            rnode.publisher(name)
+            self.topics[(kind, agent)] = name
+        self.published = 0
+        self.rejected: dict[str, int] = {}
+        self.layouts: dict[tuple, tuple] = {}
+
+    def reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    def _send(self, kind: str, agent: int, fields: dict, stamp: int) -> None:
+        name = self.topics.get((kind, agent))
+        if name is None:
+            return
+        lay_key = (kind, agent, tuple(fields))
+        layout = self.layouts.get(lay_key)
+        if layout is None:
+            layout = self.layouts[lay_key] = ros2.layout_of(kind, fields)
+        self.rnode.put(name, self.enc.encode(layout, ros2.values_of(kind, fields)), stamp)
+        self.published += 1
+
+    def handle(self, key: str, payload: bytes) -> None:
+        try:
+            kind, agent = keys.parse(key)
+            msg = decode(payload, kind=kind, agent=agent)
+            if kind == "plant" and (msg.arrays["x"].ndim != 3 or msg.arrays["x"].shape[1] != self.n):
+                raise DecodeError("shape", f"plant telemetry of {msg.arrays['x'].shape[1:]} states")
+            if kind == "telemetry" and not 1 <= agent <= self.n:
+                raise DecodeError("agent", f"follower {agent} of {self.n}")
+        except DecodeError as exc:
+            self.reject(exc.reason)
+            return
+        except ValueError:
+            self.reject("key")
+            return
+        a = msg.arrays
+        ticks = a["ticks"].astype(int).tolist()
+        last = ticks[-1] if ticks else 0
+        for row, tk in enumerate(ticks):
+            stamp = msg.stamp_ns - (last - tk) * self.period_ns  # the sender had tick tk's data then
+            if kind == "plant":
+                self._send("leader", 0, {"x0": a["x0"][row], "v0": a["v0"][row]}, stamp)
+                xs, vs = a["x"][row], a["v"][row]
+                for i in range(self.n):
+                    self._send("state", i + 1, {"x": xs[i], "v": vs[i]}, stamp)
+                self._send("plant", 0, {"u": a["u"][row], "fallback": a["fallback"][row] > 0}, stamp)
+                continue
+            self._send("cmd", agent, {"vr": a["vr"][row]}, stamp)
+            tel = {"sliding": a["sliding"][row]}
+            for name in ("dh_hat", "age_max", "stale"):
+                if name in a:
+                    tel[name] = a[name][row]
+            self._send("telemetry", agent, tel, stamp)
+            if "w" in a:
+                self._send("leader_estimate", agent, {"w": a["w"][row]}, stamp)
+
+
+def run_bridge(run_json, *, domain=None, ros: dict, report_path=None, ready_timeout: float = 60.0) -> int:
+    info, spec = load_place(run_json, "bridge")
+    bridge = spec.get("ros2", {})
+    d = domain_id(domain if domain is not None else bridge.get("domain"))
+    ros = {k: ros.get(k) or bridge.get(k) for k in ("listen", "connect", "config")}
+    zenoh.init_log_from_env_or(LOG_FILTER)
+    run, view = info["run"], spec["view"]
+    rsession = ros_session(ros)
+    usage = ProcessUsage()
+    with Node(["bridge"], run, spec["listen"], spec["connect"], spec.get("zenoh_config")) as node:
+        node.install_signal_handlers()
+        subs = [node.session.declare_subscriber(k, zenoh.handlers.FifoChannel(FIFO)) for k in keys.all_telemetry(run)]
+        rnode = RosNode(rsession, d, ros2.namespace(run))
+        rep = Republisher(
+            rnode,
+            run,
+            int(view["n"]),
+            float(view["rate_hz"]),
+            bool(view["estimated"]),
+            set(spec.get("ros2_commands", [])),
+        )
+        print(
+            f"smdob bridge ros2: run {run} as {ros2.namespace(run)} on ROS domain {d}, zenoh id {rnode.zid}, "
+            f"{len(rep.topics)} topics of {ros2.TYPE}",
+            flush=True,
+        )
+        ok = node.handshake(spec["expect"], ready_timeout)
+
+        def drain():
+            for sub in subs:
+                while (sample := sub.try_recv()) is not None:
+                    rep.handle(str(sample.key_expr), sample.payload.to_bytes())
+
+        while ok and not node.stop.wait(POLL_S):
+            drain()
+        drain()
+        for sub in subs:
+            sub.undeclare()
+        rnode.close()
+        report = {
+            "role": "bridge",
+            "ros2": {
+                "domain": d,
+                "zid": rnode.zid,
+                "namespace": ros2.namespace(run),
+                "topics": sorted(rep.topics.values()),
+            },
+            "published": rep.published,
+            "rejected_telemetry": rep.rejected,
+            "timing": usage.report(),
+        }
+        if not ok:
+            rc = node.handshake_failed(report_path, report)
+        else:
+            node.write_report(report_path, report)
+            rc = 0
+    rsession.close()
+    return rc
+
+
+class CommandRelay:
+    """What the ROS 2 node publishes for follower ``agent``, checked, toward the run."""
+
+    def __init__(self, node: Node, run: str, agent: int, m: int, rate_hz: float, estimated: bool):
+        self.node, self.run, self.agent, self.m, self.h = node, run, agent, m, 1.0 / rate_hz
+        self.enc = ros2.Encoder()
+        self.lock = threading.Lock()
+        self.state = None  # (tick, stamp_ns) of the newest own measurement
+        self.forwarded = {"cmd": 0, "leader_estimate": 0}
+        self.rejected: dict[str, int] = {}
+        self.cmd_key, self.tel_key = keys.cmd(run, agent), keys.telemetry(run, agent)
+        self.est_key = keys.leader_estimate(run, agent) if estimated else None
+        for key in (self.cmd_key, self.tel_key, *([self.est_key] if estimated else [])):
+            node.publisher(key)
+
+    def reject(self, reason: str) -> None:
+        with self.lock:
+            self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    def on_state(self, sample) -> None:
+        try:
+            msg = decode(sample.payload.to_bytes(), kind="state", agent=self.agent)
+        except DecodeError as exc:
+            self.reject(f"state-{exc.reason}")
+            return
+        with self.lock:
+            if self.state is None or msg.tick >= self.state[0]:
+                self.state = (msg.tick, msg.stamp_ns)
+
+    def _fields(self, sample, want: tuple[str, ...]) -> dict | None:
+        """The named blocks of a ROS 2 message's layout, each of m finite values; None (counted) otherwise."""
+        try:
+            layout, data = self.enc.decode(sample.payload.to_bytes())
+        except Exception:
+            self.reject("cdr")
+            return None
+        if not layout:  # a bare array: the first field alone
+            layout = ((want[0], int(data.size)),)
+        out, at = {}, 0
+        for label, size in layout:
+            if label in want and size == self.m and at + size <= data.size:
+                out[label] = data[at : at + size]
+            at += size
+        if want[0] not in out or at != data.size or not all(np.isfinite(v).all() for v in out.values()):
+            self.reject("layout")
+            return None
+        return out
+
+    def on_cmd(self, sample) -> None:
+        fields = self._fields(sample, ("vr", "sliding"))
+        with self.lock:
+            state = self.state
+        if fields is None:
+            return
+        if state is None:
+            self.reject("before-state")
+            return
+        tick, stamp = state
+        vr = fields["vr"].copy()
+        self.node.publish(
+            self.cmd_key,
+            "cmd",
+            self.agent,
+            tick,
+            tick * self.h,
+            {"vr": vr},
+            {"state_tick": tick, "state_stamp_ns": stamp},
+        )
+        sliding = fields.get("sliding", np.zeros(self.m))
+        row = {"ticks": np.array([float(tick)]), "vr": vr[None], "sliding": np.asarray(sliding, dtype=float)[None]}
+        self.node.publish(self.tel_key, "telemetry", self.agent, tick, tick * self.h, row)
+        with self.lock:
+            self.forwarded["cmd"] += 1
+
+    def on_estimate(self, sample) -> None:
+        fields = self._fields(sample, ("w",))
+        with self.lock:
+            state = self.state
+        if fields is None or self.est_key is None:
+            return
+        tick = state[0] + 1 if state is not None else 0
+        self.node.publish(self.est_key, "leader_estimate", self.agent, tick, tick * self.h, {"w": fields["w"].copy()})
+        with self.lock:
+            self.forwarded["leader_estimate"] += 1
+
+
+def run_command_relay(run_json, agent: int, *, domain=None, ros: dict, report_path=None, ready_timeout=60.0) -> int:
+    name = f"controller-{agent}"
+    info, spec = load_place(run_json, name)
+    joining = info.get("external", {}).get(name)
+    if joining is None:
+        raise BridgeError(f"{run_json}: {name} is not left to an outside process (smdob run --external {agent} --ros2)")
+    bridge = info["processes"].get("bridge", {}).get("ros2", {})
+    d = domain_id(domain if domain is not None else bridge.get("domain"))
+    ros = {k: ros.get(k) or bridge.get(k) for k in ("listen", "connect", "config")}
+    zenoh.init_log_from_env_or(LOG_FILTER)
+    run = info["run"]
+    rsession = ros_session(ros)
+    usage = ProcessUsage()
+    # the plant's wait for this controller ends on its ready token: declared once the relay is
+    # subscribed on both sides
+    with Node([name], run, joining["listen"], joining["connect"], joining.get("zenoh_config")) as node:
+        node.install_signal_handlers()
+        estimated = joining["law"]["leader_velocity"] == "estimated"
+        relay = CommandRelay(node, run, agent, int(joining["m"]), float(joining["rate_hz"]), estimated)
+        state_sub = node.session.declare_subscriber(keys.state(run, agent), relay.on_state)
+        rnode = RosNode(rsession, d, ros2.namespace(run))
+        subs = [rnode.subscription(ros2.topic(run, "cmd", agent), relay.on_cmd)]
+        if relay.est_key is not None:
+            subs.append(rnode.subscription(ros2.topic(run, "leader_estimate", agent), relay.on_estimate))
+        ok = node.handshake(spec["expect"], ready_timeout)
+        print(f"smdob bridge ros2-command: {name} from {ros2.topic(run, 'cmd', agent)}, ROS domain {d}", flush=True)
+        while ok and not node.stop.wait(0.05):
+            if node.seen("alive") and not node.peer_alive("plant") and relay.forwarded["cmd"] > 0:
+                break  # the plant is gone: the run is over
+        for sub in (*subs, state_sub):
+            sub.undeclare()
+        rnode.close()
+        with relay.lock:
+            report = {"role": "ros2-command", "agent": agent, "forwarded": dict(relay.forwarded),
+                      "rejected_ros2": dict(relay.rejected), "timing": usage.report()}  # fmt: skip
+        if not ok:
+            rc = node.handshake_failed(report_path, report)
+        else:
+            node.write_report(report_path, report)
+            rc = 0
+    rsession.close()
+    return rc
