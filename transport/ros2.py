@@ -179,7 +179,7 @@ def _typestore():
 class Encoder:
     """CDR payloads of ``Float64MultiArray``.  The bytes before ``data``'s values depend on the
     layout alone: rosbags serialises a message of each layout once, and a message is then that
-    prefix and its values (2 us instead of rosbags' 30-60 us a message, measured here;
+    prefix and its values (0.5 us instead of rosbags' 8 us for a state, measured here;
     ``tests/test_ros2.py`` holds every payload equal to rosbags' own)."""
 
     def __init__(self, store=None):
@@ -196,13 +196,17 @@ class Encoder:
         """rosbags' own serialisation (the reference)."""
         return bytes(self.store.serialize_cdr(self.message(layout, data), TYPE))
 
-    def encode(self, layout: tuple[tuple[str, int], ...], data: np.ndarray) -> bytes:
-        prefix = self._prefix.get(layout)
-        if prefix is None:
+    def prefix(self, layout: tuple[tuple[str, int], ...]) -> bytes:
+        """The bytes of a payload of ``layout`` before its values."""
+        pre = self._prefix.get(layout)
+        if pre is None:
             total = sum(s for _, s in layout)
             ref = self.serialize(layout, np.zeros(total))
-            prefix = self._prefix[layout] = ref[: len(ref) - 8 * total]
-        return prefix + np.ascontiguousarray(data, dtype="<f8").tobytes()
+            pre = self._prefix[layout] = ref[: len(ref) - 8 * total]
+        return pre
+
+    def encode(self, layout: tuple[tuple[str, int], ...], data: np.ndarray) -> bytes:
+        return self.prefix(layout) + np.ascontiguousarray(data, dtype="<f8").tobytes()
 
     def decode(self, payload: bytes):
         """``(layout, data)`` of a payload, with rosbags (raises on a malformed one)."""

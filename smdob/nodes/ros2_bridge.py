@@ -138,7 +138,12 @@ class RosNode:
 
 
 class Republisher:
-    """Telemetry messages of the run to ROS 2 messages, one a tick on each topic."""
+    """Telemetry messages of the run to ROS 2 messages, one a tick on each topic.
+
+    A message's fields are joined once for all its rows (one array per topic kind, a row per
+    tick), and each ROS 2 payload is then the layout's CDR prefix and a row's bytes
+    (``tests/test_ros2.py`` holds every payload equal to rosbags' serialisation; the bridge's
+    CPU in a run is its line of ``summary.json``, README)."""
 
     def __init__(self, rnode: RosNode, run: str, n: int, rate_hz: float, estimated: bool, skip_cmd=()):
         self.rnode, self.run, self.n = rnode, run, n
@@ -152,21 +157,31 @@ class Republisher:
             self.topics[(kind, agent)] = name
         self.published = 0
         self.rejected: dict[str, int] = {}
-        self.layouts: dict[tuple, tuple] = {}
+        self._prefixes: dict[tuple, bytes] = {}
 
     def reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
-    def _send(self, kind: str, agent: int, fields: dict, stamp: int) -> None:
+    def prefix(self, kind: str, fields: dict) -> bytes:
+        """The CDR bytes before the values, for ``kind`` with the fields (name: one row's values)."""
+        key = (kind, *((name, int(np.size(v))) for name, v in fields.items()))
+        pre = self._prefixes.get(key)
+        if pre is None:
+            pre = self._prefixes[key] = self.enc.prefix(ros2.layout_of(kind, fields))
+        return pre
+
+    def _rows(self, kind: str, agent: int, rows: dict, stamps: list[int]) -> None:
+        """Publish on ``kind``'s topic of ``agent`` one message per tick: ``rows`` the fields,
+        each an array with a row per tick, in the order of :data:`transport.ros2.FIELDS`."""
         name = self.topics.get((kind, agent))
         if name is None:
             return
-        lay_key = (kind, agent, tuple(fields))
-        layout = self.layouts.get(lay_key)
-        if layout is None:
-            layout = self.layouts[lay_key] = ros2.layout_of(kind, fields)
-        self.rnode.put(name, self.enc.encode(layout, ros2.values_of(kind, fields)), stamp)
-        self.published += 1
+        pre = self.prefix(kind, {k: v[0] for k, v in rows.items()})
+        joined = np.concatenate([v.reshape(len(stamps), -1) for v in rows.values()], axis=1).astype("<f8", copy=False)
+        put = self.rnode.put
+        for r, stamp in enumerate(stamps):
+            put(name, pre + joined[r].tobytes(), stamp)
+        self.published += len(stamps)
 
     def handle(self, key: str, payload: bytes) -> None:
         try:
@@ -184,24 +199,22 @@ class Republisher:
             return
         a = msg.arrays
         ticks = a["ticks"].astype(int).tolist()
-        last = ticks[-1] if ticks else 0
-        for row, tk in enumerate(ticks):
-            stamp = msg.stamp_ns - (last - tk) * self.period_ns  # the sender had tick tk's data then
-            if kind == "plant":
-                self._send("leader", 0, {"x0": a["x0"][row], "v0": a["v0"][row]}, stamp)
-                xs, vs = a["x"][row], a["v"][row]
-                for i in range(self.n):
-                    self._send("state", i + 1, {"x": xs[i], "v": vs[i]}, stamp)
-                self._send("plant", 0, {"u": a["u"][row], "fallback": a["fallback"][row] > 0}, stamp)
-                continue
-            self._send("cmd", agent, {"vr": a["vr"][row]}, stamp)
-            tel = {"sliding": a["sliding"][row]}
-            for name in ("dh_hat", "age_max", "stale"):
-                if name in a:
-                    tel[name] = a[name][row]
-            self._send("telemetry", agent, tel, stamp)
-            if "w" in a:
-                self._send("leader_estimate", agent, {"w": a["w"][row]}, stamp)
+        if not ticks:
+            return
+        last = ticks[-1]
+        stamps = [msg.stamp_ns - (last - tk) * self.period_ns for tk in ticks]  # the sender had tick tk's data then
+        if kind == "plant":
+            self._rows("leader", 0, {"x0": a["x0"], "v0": a["v0"]}, stamps)
+            xv = np.concatenate((a["x"], a["v"]), axis=2)  # (ticks, n, 2m): x then v of each follower
+            m = a["x"].shape[2]
+            for i in range(self.n):
+                self._rows("state", i + 1, {"x": xv[:, i, :m], "v": xv[:, i, m:]}, stamps)
+            self._rows("plant", 0, {"u": a["u"], "fallback": (a["fallback"] > 0).astype(float)}, stamps)
+            return
+        self._rows("cmd", agent, {"vr": a["vr"]}, stamps)
+        self._rows("telemetry", agent, {k: a[k] for k in ros2.FIELDS["telemetry"] if k in a}, stamps)
+        if "w" in a:
+            self._rows("leader_estimate", agent, {"w": a["w"]}, stamps)
 
 
 def run_bridge(run_json, *, domain=None, ros: dict, report_path=None, ready_timeout: float = 60.0) -> int:
