@@ -119,9 +119,13 @@ def assert_bag_equals_recording(run_dir, bag):
     from smdob.results.ros2_bag import read_bag
 
     want: dict[str, list] = {}
-    for key, kind, agent, fields, log_ns in read_mcap(pathlib.Path(run_dir) / "recording.mcap", log_time=True):
+    offset = None
+    for key, kind, agent, fields, log_ns, pub_ns in read_mcap(pathlib.Path(run_dir) / "recording.mcap", times=True):
+        offset = log_ns - pub_ns if offset is None else offset  # the bag's clock: the run's start
         name = ros2.topic(key.split("/")[1], kind, agent)
-        want.setdefault(name, []).append((log_ns, ros2.layout_of(kind, fields), ros2.values_of(kind, fields)))
+        want.setdefault(name, []).append((pub_ns + offset, ros2.layout_of(kind, fields), ros2.values_of(kind, fields)))
+    for rows in want.values():  # in tick order (the recording's log times may swap two ticks)
+        rows.sort(key=lambda r: r[0])
     got: dict[str, list] = {}
     for name, stamp, layout, data in read_bag(bag):
         got.setdefault(name, []).append((stamp, layout, data))

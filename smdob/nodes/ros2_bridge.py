@@ -245,9 +245,13 @@ def run_bridge(run_json, *, domain=None, ros: dict, report_path=None, ready_time
         )
         ok = node.handshake(spec["expect"], ready_timeout)
 
+        active = []  # the process's CPU from its first telemetry on (the run's ticks, not its start)
+
         def drain():
             for sub in subs:
                 while (sample := sub.try_recv()) is not None:
+                    if not active:
+                        active.append(ProcessUsage())
                     rep.handle(str(sample.key_expr), sample.payload.to_bytes())
 
         while ok and not node.stop.wait(POLL_S):
@@ -267,6 +271,7 @@ def run_bridge(run_json, *, domain=None, ros: dict, report_path=None, ready_time
             "published": rep.published,
             "rejected_telemetry": rep.rejected,
             "timing": usage.report(),
+            "republishing": active[0].report() if active else None,
         }
         if not ok:
             rc = node.handshake_failed(report_path, report)

@@ -194,11 +194,11 @@ def mcap_from_messages(sc, frames, path, run: str) -> dict[str, int]:
     return out.counts
 
 
-def read_mcap(path, log_time: bool = False):
+def read_mcap(path, times: bool = False):
     """Yield ``(topic, kind, agent, fields)`` of every message of an MCAP file of a run (the
     ``kind``/``agent`` of :func:`transport.keys.parse`; a topic that is not a run's key, or a
-    message that is not JSON, is skipped), in log-time order; with ``log_time``, each
-    followed by the message's log time (ns)."""
+    message that is not JSON, is skipped), in log-time order; with ``times``, each followed
+    by the message's log time and publish time (ns)."""
     with open(path, "rb") as fh:
         for _schema_rec, channel, message in make_reader(fh).iter_messages():
             try:
@@ -206,7 +206,7 @@ def read_mcap(path, log_time: bool = False):
                 fields = json.loads(message.data)
             except (ValueError, UnicodeDecodeError):
                 continue
-            if log_time:
-                yield channel.topic, kind, agent, fields, message.log_time
+            if times:
+                yield channel.topic, kind, agent, fields, message.log_time, message.publish_time
             else:
                 yield channel.topic, kind, agent, fields

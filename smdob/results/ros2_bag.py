@@ -2,9 +2,12 @@
 
 The bag (MCAP storage, CDR serialisation, ``metadata.yaml``) is written by rosbags, with the
 topics and types of the live bridge (:mod:`transport.ros2`): every message of the recording
-becomes one ``std_msgs/msg/Float64MultiArray`` on its ROS 2 topic, stamped with the
-recording's log time (the sender's wall clock for ``smdob run``, the virtual time for
-``smdob sim --mcap``), so ``ros2 bag play`` replays the run at its own pace.
+becomes one ``std_msgs/msg/Float64MultiArray`` on its ROS 2 topic, stamped with its tick's
+time on the wall clock of the run's start: the recording's publish time (the tick's time)
+plus the log time less the publish time of its first message (the sender's wall clock at
+the start for ``smdob run``; zero for ``smdob sim --mcap``, in virtual time).  So ``ros2 bag
+play`` replays the run at its rate and in tick order (the log times of two batches of
+telemetry can interleave a tick or two), and ``ros2 bag info`` shows the run's date.
 ``recording.mcap`` itself keeps its JSON channels.
 """
 
@@ -42,16 +45,19 @@ def export_bag(run_dir, out) -> dict[str, int]:
     writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
     writer.open()
     try:
-        for key, kind, agent, fields, log_ns in read_mcap(src, log_time=True):
+        offset = None
+        for key, kind, agent, fields, log_ns, publish_ns in read_mcap(src, times=True):
             if kind not in ros2.FIELDS:
                 continue
+            if offset is None:
+                offset = log_ns - publish_ns
             name = ros2.topic(run_of(key), kind, agent)
             conn = conns.get(name)
             if conn is None:
                 conn = conns[name] = writer.add_connection(name, ros2.TYPE, typestore=enc.store)
                 counts[name] = 0
             payload = enc.serialize(ros2.layout_of(kind, fields), ros2.values_of(kind, fields))
-            writer.write(conn, int(log_ns), payload)
+            writer.write(conn, int(publish_ns + offset), payload)
             counts[name] += 1
     finally:
         writer.close()
