@@ -114,3 +114,42 @@ def test_an_independent_ros2_subscriber_gets_agent_1_s_state_at_the_run_s_rate_a
     counts = assert_bag_equals_recording(out, out / "bag")
     assert counts[topic] == len(recorded)
     assert np.isfinite(np.array(recorded)).all()
+
+
+def test_a_ros2_node_is_follower_2_s_controller_through_the_command_relay(tmp_path):
+    """``--external 2 --ros2``: a zenoh-ros2-sdk node (tests/ros2_controller.py) hears follower 2's
+    state and the leader's from the bridge and commands follower 2 on ``agent_2/cmd``; the relay,
+    as controller-2, hands each command to the plant."""
+    out, port = tmp_path / "run", free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    run_cmd = [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--out", str(out), "--no-figures", "--duration",
+               "5", "--set", f"controller.rate_hz={RATE}", "--external", "2", "--ros2",
+               "--ros2-listen", endpoint]  # fmt: skip
+    proc = subprocess.Popen(run_cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    info = _wait_file(out / "run.json", proc)
+    node_out = tmp_path / "node.json"
+    node = subprocess.Popen(
+        [sys.executable, str(ROOT / "tests" / "ros2_controller.py"), endpoint, ros2.namespace(info["run"]), "2", "60",
+         str(node_out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    stdout, stderr = proc.communicate(timeout=120)
+    n_out, n_err = node.communicate(timeout=60)
+    assert proc.returncode == 0, stderr
+    assert node.returncode == 0 and node_out.exists(), n_err
+    sent = json.loads(node_out.read_text())["sent"]
+    relay = json.loads((out / "reports" / "controller-2.json").read_text())
+    bridge = json.loads((out / "reports" / "bridge.json").read_text())
+    ticks = 5 * RATE
+    assert relay["rejected_ros2"].get("layout", 0) == 0 and relay["rejected_ros2"].get("cdr", 0) == 0
+    assert relay["forwarded"]["cmd"] >= 0.8 * ticks and len(sent) >= relay["forwarded"]["cmd"]
+    assert ros2.topic(info["run"], "cmd", 2) not in bridge["ros2"]["topics"]  # the ROS 2 node publishes it
+    # the commands the plant applied for follower 2 are the node's, value for value
+    recorded = [f["vr"] for key, kind, a, f in read_mcap(out / "recording.mcap") if kind == "cmd" and a == 2]
+    assert len(recorded) >= 0.8 * ticks
+    sent_set = {tuple(v) for v in sent}
+    assert all(tuple(v) in sent_set for v in recorded)
+    summary = json.loads((out / "summary.json").read_text())
+    fallback = summary["timing"]["fallback_ticks"][1]
+    assert fallback < 0.2 * ticks, fallback
+    assert summary["stable"], summary
