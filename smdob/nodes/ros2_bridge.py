@@ -67,7 +67,11 @@ def domain_id(given) -> int:
 
 def ros_session(ros: dict) -> zenoh.Session:
     """The session toward ROS 2: rmw_zenoh's defaults (peer, multicast scouting off, the
-    router at tcp/localhost:7447) unless endpoints or a configuration file are given."""
+    router at tcp/localhost:7447) unless endpoints or a configuration file are given.  With
+    ``listen`` endpoints (and no file) it is a router there, as ``rmw_zenohd`` would be: zenoh
+    peers do not forward for each other, and a ROS 2 node and the command relay, each
+    connected to the bridge, must hear each other through it."""
+    listen, connect = list(ros.get("listen") or []), list(ros.get("connect") or [])
     if ros.get("config"):
         try:
             conf = zenoh.Config.from_file(str(ros["config"]))
@@ -75,9 +79,8 @@ def ros_session(ros: dict) -> zenoh.Session:
             raise BridgeError(f"--ros-zenoh-config {ros['config']}: {exc}") from None
     else:
         conf = zenoh.Config()
-        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("mode", '"router"' if listen else '"peer"')
         conf.insert_json5("scouting/multicast/enabled", "false")
-    listen, connect = list(ros.get("listen") or []), list(ros.get("connect") or [])
     if not ros.get("config") and not listen and not connect:
         connect = [ROUTER]
     try:
@@ -376,7 +379,10 @@ def run_command_relay(run_json, agent: int, *, domain=None, ros: dict, report_pa
         raise BridgeError(f"{run_json}: {name} is not left to an outside process (smdob run --external {agent} --ros2)")
     bridge = info["processes"].get("bridge", {}).get("ros2", {})
     d = domain_id(domain if domain is not None else bridge.get("domain"))
-    ros = {k: ros.get(k) or bridge.get(k) for k in ("listen", "connect", "config")}
+    if not any(ros.get(k) for k in ("listen", "connect", "config")):
+        # where the bridge's ROS 2 session is: its router, or the bridge itself where it listens
+        # (two sessions cannot listen on one endpoint)
+        ros = {"connect": list(bridge.get("connect") or []) + list(bridge.get("listen") or [])}
     zenoh.init_log_from_env_or(LOG_FILTER)
     run = info["run"]
     rsession = ros_session(ros)
