@@ -201,13 +201,22 @@ def test_the_bridge_is_granted_the_telemetry_and_nothing_else():
 
 
 class FakeRos:
-    """The ROS 2 side of a bridge, in process: what it was asked to publish."""
+    """The ROS 2 side of a bridge, in process: what it was asked to publish; ``deaf`` topics
+    have no subscriber."""
 
-    def __init__(self):
+    def __init__(self, deaf=()):
         self.sent: list[tuple[str, bytes, int]] = []
+        self.deaf = set(deaf)
+        self.topics = []
 
     def publisher(self, topic):
-        pass
+        self.topics.append(topic)
+
+    def heard(self, topic):
+        return topic not in self.deaf
+
+    def any_heard(self):
+        return bool(set(self.topics) - self.deaf)
 
     def put(self, topic, payload, stamp):
         self.sent.append((topic, payload, stamp))
@@ -244,3 +253,21 @@ def test_the_republisher_maps_a_telemetry_message_row_by_row_and_drops_malformed
     for _topic, payload, _ in fake.sent:  # each payload is rosbags' serialisation of what it decodes to
         lay, data = enc.decode(payload)
         assert enc.serialize(lay, data) == payload
+
+
+def test_a_topic_nobody_hears_costs_no_put_and_no_subscriber_at_all_no_decode():
+    from smdob.nodes.ros2_bridge import Republisher
+
+    run, n = "r1", 2
+    names = [t for t, _, _ in ros2.topics(run, n, estimated=False)]
+    arrays = {"ticks": np.array([3.0]), "x": np.ones((1, n, 1)), "v": np.ones((1, n, 1)), "x0": np.ones((1, 1)),
+              "v0": np.ones((1, 1)), "u": np.ones((1, n, 1)), "fallback": np.zeros((1, n))}  # fmt: skip
+    payload = encode(Message("plant", 0, 0, 3, 0.015, 10**12, arrays, {}, 1))
+    fake = FakeRos(deaf=[t for t in names if t != ros2.topic(run, "state", 2)])
+    rep = Republisher(fake, run, n, 200.0, estimated=False)
+    rep.handle(keys.plant_telemetry(run), payload)
+    assert [t for t, _, _ in fake.sent] == [ros2.topic(run, "state", 2)] and rep.unheard == n + 1
+    deaf = FakeRos(deaf=names)
+    rep = Republisher(deaf, run, n, 200.0, estimated=False)
+    rep.handle(keys.plant_telemetry(run), b"not even msgpack")
+    assert rep.idle == 1 and not rep.rejected and not deaf.sent

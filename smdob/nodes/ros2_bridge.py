@@ -13,7 +13,9 @@ A process of the run (``smdob run --ros2`` starts it as ``bridge``) with two zen
 
 Every telemetry message becomes one ``std_msgs/msg/Float64MultiArray`` a tick on each of its
 topics (:mod:`transport.ros2`), stamped (the attachment's source timestamp) with the wall
-clock at which the sender had that tick's data, as ``recording.mcap``'s log time.  The node
+clock at which the sender had that tick's data, as ``recording.mcap``'s log time.  A topic
+that no subscriber matches (zenoh's matching status) costs no put, and while none matches,
+the telemetry is not even decoded: the topics stay in the ROS 2 graph either way.  The node
 ``/smdob/<run>/smdob_bridge`` and its publishers declare their liveliness tokens, so the
 topics appear in ``ros2 node list`` and ``ros2 topic list``.  A malformed telemetry message
 is counted (per reason, in the report) and dropped.  Puts toward ROS 2 use congestion control
@@ -110,16 +112,32 @@ class RosNode:
         self.session, self.domain, self.ns = session, domain, ns
         self.zid = str(session.info.zid())
         self.tokens = [session.liveliness().declare_token(ros2.node_token(domain, self.zid, ns))]
-        self.pubs: dict[str, list] = {}  # topic -> [publisher, gid, next sequence number]
+        self.pubs: dict[str, list] = {}  # topic -> [publisher, gid, next sequence number, heard]
+        self.listeners = []
         self.entities = 0
 
     def publisher(self, topic: str) -> None:
+        """A publisher on ``topic``, its token, and whether a subscriber matches it now
+        (zenoh's matching status, kept by a listener that runs only when it changes)."""
         self.entities += 1
         key = ros2.data_key(self.domain, topic)
         token = ros2.entity_token("MP", self.domain, self.zid, self.ns, self.entities, topic)
         pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
-        self.pubs[topic] = [pub, ros2.gid(token), 1]
+        entry = self.pubs[topic] = [pub, ros2.gid(token), 1, False]
+
+        def on_matching(status, entry=entry):
+            entry[3] = bool(status.matching)
+
+        self.listeners.append(pub.declare_matching_listener(on_matching))
+        entry[3] = entry[3] or bool(pub.matching_status.matching)
         self.tokens.append(self.session.liveliness().declare_token(token))
+
+    def heard(self, topic: str) -> bool:
+        """Whether a subscriber (a ROS 2 node's, a router's on its behalf) matches ``topic``."""
+        return self.pubs[topic][3]
+
+    def any_heard(self) -> bool:
+        return any(entry[3] for entry in self.pubs.values())
 
     def subscription(self, topic: str, handler):
         self.entities += 1
@@ -134,6 +152,8 @@ class RosNode:
         entry[2] += 1
 
     def close(self) -> None:
+        for listener in self.listeners:
+            listener.undeclare()
         for tok in self.tokens:
             tok.undeclare()
         for entry in self.pubs.values():
@@ -159,6 +179,8 @@ class Republisher:
             rnode.publisher(name)
             self.topics[(kind, agent)] = name
         self.published = 0
+        self.unheard = 0  # ROS 2 messages not sent: no subscriber matched their topic
+        self.idle = 0  # telemetry messages not even decoded: no subscriber matched any topic
         self.rejected: dict[str, int] = {}
         self._prefixes: dict[tuple, bytes] = {}
 
@@ -179,6 +201,9 @@ class Republisher:
         name = self.topics.get((kind, agent))
         if name is None:
             return
+        if not self.rnode.heard(name):  # nobody subscribes: nothing to send (the topic stays in the graph)
+            self.unheard += len(stamps)
+            return
         pre = self.prefix(kind, {k: v[0] for k, v in rows.items()})
         joined = np.concatenate([v.reshape(len(stamps), -1) for v in rows.values()], axis=1).astype("<f8", copy=False)
         put = self.rnode.put
@@ -187,6 +212,9 @@ class Republisher:
         self.published += len(stamps)
 
     def handle(self, key: str, payload: bytes) -> None:
+        if not self.rnode.any_heard():
+            self.idle += 1
+            return
         try:
             kind, agent = keys.parse(key)
             msg = decode(payload, kind=kind, agent=agent)
@@ -272,6 +300,8 @@ def run_bridge(run_json, *, domain=None, ros: dict, report_path=None, ready_time
                 "topics": sorted(rep.topics.values()),
             },
             "published": rep.published,
+            "unheard": rep.unheard,
+            "idle_telemetry": rep.idle,
             "rejected_telemetry": rep.rejected,
             "timing": usage.report(),
             "republishing": active[0].report() if active else None,
