@@ -287,6 +287,7 @@ def run_networked(args) -> int:
     from ..results.replay import trajectories_from_recording
 
     sc = load_quiet(args.scenario, with_duration(args))
+    ros2_options(args)  # a bad ROS 2 option: one line, before anything is written
     args.agents_per_process = agents_per_process(args.agents_per_process, sc.n, os.cpu_count() or 1)
     if sc.network is not None and args.lockstep:
         raise ScenarioError(
