@@ -267,6 +267,8 @@ def test_a_topic_nobody_hears_costs_no_put_and_no_subscriber_at_all_no_decode():
     rep = Republisher(fake, run, n, 200.0, estimated=False)
     rep.handle(keys.plant_telemetry(run), payload)
     assert [t for t, _, _ in fake.sent] == [ros2.topic(run, "state", 2)] and rep.unheard == n + 1
+    rep.handle(keys.telemetry(run, 1), b"not decoded: none of agent 1's topics is heard")
+    assert rep.idle == 1 and not rep.rejected
     deaf = FakeRos(deaf=names)
     rep = Republisher(deaf, run, n, 200.0, estimated=False)
     rep.handle(keys.plant_telemetry(run), b"not even msgpack")

@@ -47,7 +47,7 @@ from transport.security import LOG_FILTER
 from transport.usage import ProcessUsage
 
 FIFO = 1 << 17  # telemetry samples; the recorder's size
-POLL_S = 0.01  # the bridge drains its subscriptions this often (a telemetry batch is 10 ms at most)
+POLL_S = 0.02  # the bridge drains its subscriptions this often, as the recorder does
 ROUTER = "tcp/localhost:7447"  # where rmw_zenoh's sessions look for the router
 
 
@@ -180,7 +180,7 @@ class Republisher:
             self.topics[(kind, agent)] = name
         self.published = 0
         self.unheard = 0  # ROS 2 messages not sent: no subscriber matched their topic
-        self.idle = 0  # telemetry messages not even decoded: no subscriber matched any topic
+        self.idle = 0  # telemetry messages not even decoded: no subscriber matched any of their topics
         self.rejected: dict[str, int] = {}
         self._prefixes: dict[tuple, bytes] = {}
 
@@ -211,22 +211,36 @@ class Republisher:
             put(name, pre + joined[r].tobytes(), stamp)
         self.published += len(stamps)
 
+    def wanted(self, kind: str, agent: int) -> bool:
+        """Whether a telemetry message of ``kind`` from ``agent`` feeds a topic that is heard."""
+        if kind == "plant":
+            names = [self.topics.get(("leader", 0)), self.topics.get(("plant", 0))]
+            names += [self.topics.get(("state", i + 1)) for i in range(self.n)]
+        else:
+            names = [self.topics.get((k, agent)) for k in ("cmd", "telemetry", "leader_estimate")]
+        return any(name is not None and self.rnode.heard(name) for name in names)
+
     def handle(self, key: str, payload: bytes) -> None:
         if not self.rnode.any_heard():
             self.idle += 1
             return
         try:
             kind, agent = keys.parse(key)
+        except ValueError:
+            self.reject("key")
+            return
+        if kind not in ("plant", "telemetry") or (kind == "telemetry" and not 1 <= agent <= self.n):
+            self.reject("agent" if kind == "telemetry" else "kind")
+            return
+        if not self.wanted(kind, agent):  # none of its topics is heard: not worth its decode
+            self.idle += 1
+            return
+        try:
             msg = decode(payload, kind=kind, agent=agent)
             if kind == "plant" and (msg.arrays["x"].ndim != 3 or msg.arrays["x"].shape[1] != self.n):
                 raise DecodeError("shape", f"plant telemetry of {msg.arrays['x'].shape[1:]} states")
-            if kind == "telemetry" and not 1 <= agent <= self.n:
-                raise DecodeError("agent", f"follower {agent} of {self.n}")
         except DecodeError as exc:
             self.reject(exc.reason)
-            return
-        except ValueError:
-            self.reject("key")
             return
         a = msg.arrays
         ticks = a["ticks"].astype(int).tolist()
