@@ -42,7 +42,9 @@ def parser(processes_only: bool = False) -> argparse.ArgumentParser:
         _add_scenario(sub)
     _add_processes(sub, help_class)
     if not processes_only:
-        _add_bridge(sub, help_class)
+        from .ros2 import add_bridge
+
+        add_bridge(sub, help_class)
         _add_bench(sub)
     return p
 
@@ -96,11 +98,9 @@ def _add_sim(sub) -> None:
     replay.add_argument("--scenario", type=pathlib.Path, help="default: scenario.json beside the recording")
     replay.add_argument("--out", type=pathlib.Path, help="output folder (default: replay/ beside the recording)")
     replay.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    export = sub.add_parser("export", help="a recorded run in another format: a ROS 2 bag")
-    export.add_argument("run_dir", type=pathlib.Path, help="the run's folder (its recording.mcap), or the file")
-    export.add_argument(
-        "--ros2-bag", type=pathlib.Path, required=True, metavar="OUT", help="write a rosbag2 directory (MCAP, CDR) here"
-    )
+    from .ros2 import add_export  # not imported by a node process's parser
+
+    add_export(sub)
     demo = sub.add_parser("demo", help="run the paper's Section 4 scenario over zenoh and draw Figures 2-6")
     demo.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
     demo.add_argument(
@@ -185,23 +185,9 @@ def _add_run(sub) -> None:
         choices=("on", "off"),
         help="generated credentials and access control from the graph (default: on, unless --zenoh-config is given)",
     )
-    run.add_argument(
-        "--ros2",
-        action="store_true",
-        help="also start the ROS 2 bridge (smdob bridge ros2: the run as rmw_zenoh topics); with --external I, "
-        "follower I's command comes from the ROS 2 topic agent_I/cmd",
-    )
-    run.add_argument(
-        "--ros2-domain", type=int, default=None, metavar="ID", help="ROS domain id (default: ROS_DOMAIN_ID or 0)"
-    )
-    run.add_argument(
-        "--ros2-listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint the ROS 2 side listens on (default: connect to a zenoh router at tcp/localhost:7447)",
-    )
-    run.add_argument("--ros2-connect", action="append", default=[], metavar="ENDPOINT", help="ROS 2 side: connect here")
+    from .ros2 import add_run_options
+
+    add_run_options(run)
     run.add_argument("--no-figures", action="store_true")
 
 
@@ -273,36 +259,6 @@ def _add_scenario(sub) -> None:
     ex.add_argument("scenario")
     ex.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ex.add_argument("--out", type=pathlib.Path, help="output file (default: stdout)")
-
-
-def _add_bridge(sub, help_class) -> None:
-    br = sub.add_parser("bridge", help="a run's processes toward other middleware", formatter_class=help_class)
-    what = br.add_subparsers(dest="bridge_command", required=True)
-    for name, text in (
-        ("ros2", "republish a run's states, leader, commands, estimates and telemetry as ROS 2 topics (rmw_zenoh)"),
-        (
-            "ros2-command",
-            "follower --agent's command from its ROS 2 topic, as its controller (smdob run --external I --ros2)",
-        ),
-    ):
-        q = what.add_parser(name, help=text, formatter_class=help_class)
-        q.add_argument("run_json", type=pathlib.Path, help="the run's run.json, or its folder")
-        q.add_argument(
-            "--domain", type=int, default=None, metavar="ID", help="ROS domain id (default: ROS_DOMAIN_ID or 0)"
-        )
-        q.add_argument("--ros-listen", action="append", default=[], metavar="ENDPOINT", help="ROS 2 side: listen here")
-        q.add_argument(
-            "--ros-connect",
-            action="append",
-            default=[],
-            metavar="ENDPOINT",
-            help="ROS 2 side: connect here (default, without --ros-listen: a zenoh router at tcp/localhost:7447)",
-        )
-        q.add_argument("--ros-zenoh-config", help="ROS 2 side: a zenoh json5 configuration instead")
-        q.add_argument("--report", help="write this process's report (JSON) here at exit")
-        q.add_argument("--ready-timeout", type=float, default=60.0)
-        if name == "ros2-command":
-            q.add_argument("--agent", type=int, required=True, help="the follower (from 1)")
 
 
 def _add_processes(sub, help_class) -> None:

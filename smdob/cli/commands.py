@@ -11,6 +11,7 @@ import numpy as np
 
 from ..scenario import ScenarioError, load
 from .checks import block_wire, refuse_block_wire, watchdog_warning, wire_of
+from .ros2 import ros2_options
 
 
 def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=False, threads="auto") -> int:
@@ -260,26 +261,6 @@ def _launch(args, sc, out_dir) -> dict:
         raise ScenarioError(str(exc)) from None
 
 
-def ros2_options(args) -> dict | None:
-    """``smdob run --ros2``'s ROS 2 side: ``domain``, ``listen``, ``connect`` (None without --ros2)."""
-    if not getattr(args, "ros2", False):
-        if (
-            getattr(args, "ros2_domain", None) is not None
-            or getattr(args, "ros2_listen", None)
-            or getattr(args, "ros2_connect", None)
-        ):
-            raise ScenarioError("--ros2-domain, --ros2-listen and --ros2-connect need --ros2")
-        return None
-    domain = args.ros2_domain if args.ros2_domain is not None else os.environ.get("ROS_DOMAIN_ID") or 0
-    try:
-        domain = int(domain)
-    except ValueError:
-        domain = -1
-    if not 0 <= domain <= 232:
-        raise ScenarioError(f"ROS domain id {domain}: expected a number from 0 to 232 (--ros2-domain, ROS_DOMAIN_ID)")
-    return {"domain": domain, "listen": list(args.ros2_listen), "connect": list(args.ros2_connect)}
-
-
 def run_networked(args) -> int:
     from ..nodes.reports import REAL_TIME_MISS_LIMIT, timing_summary
     from ..results.metrics import summarize
@@ -395,40 +376,3 @@ def run_monitor_command(args) -> int:
     if not path.is_file():
         raise ScenarioError(f"{args.run_json}: no run.json (give the run's folder or its run.json)")
     return run_monitor(path, once=args.once, plain_every=args.every if args.plain else None, timeout=args.timeout)
-
-
-def run_export(args) -> int:
-    """``smdob export RUN_DIR --ros2-bag OUT``: see :mod:`smdob.results.ros2_bag`."""
-    try:
-        from ..results.ros2_bag import ExportError, export_bag
-    except ImportError as exc:  # rosbags: the ros2 extra
-        raise ScenarioError(f"export --ros2-bag needs rosbags (pip install 'smdob-mas[ros2]'): {exc}") from None
-    try:
-        counts = export_bag(args.run_dir, args.ros2_bag)
-    except ExportError as exc:
-        raise ScenarioError(str(exc)) from None
-    print(f"wrote {args.ros2_bag}/: {sum(counts.values())} messages on {len(counts)} topics (rosbag2, MCAP, CDR)")
-    return 0
-
-
-def run_bridge_command(args) -> int:
-    """``smdob bridge ros2 RUN_JSON`` and ``smdob bridge ros2-command RUN_JSON --agent I``:
-    see :mod:`smdob.nodes.ros2_bridge`."""
-    path = args.run_json / "run.json" if args.run_json.is_dir() else args.run_json
-    if not path.is_file():
-        raise ScenarioError(f"{args.run_json}: no run.json (give the run's folder or its run.json)")
-    try:
-        from ..nodes.ros2_bridge import BridgeError, run_bridge, run_command_relay
-    except ImportError as exc:
-        raise ScenarioError(f"bridge ros2 needs rosbags (pip install 'smdob-mas[ros2]'): {exc}") from None
-    ros = {"listen": args.ros_listen, "connect": args.ros_connect, "config": args.ros_zenoh_config}
-    try:
-        if args.bridge_command == "ros2":
-            return run_bridge(
-                path, domain=args.domain, ros=ros, report_path=args.report, ready_timeout=args.ready_timeout
-            )
-        return run_command_relay(
-            path, args.agent, domain=args.domain, ros=ros, report_path=args.report, ready_timeout=args.ready_timeout
-        )
-    except BridgeError as exc:
-        raise ScenarioError(str(exc)) from None

@@ -17,14 +17,13 @@ from ..scenario import ScenarioError
 from .args import PROCESS_ROLES, parse, sweep_options
 from .commands import (
     expand_scenario,
-    run_bridge_command,
-    run_export,
     run_monitor_command,
     run_networked,
     run_process,
     run_replay,
     run_sim,
 )
+from .ros2 import run_bridge_command, run_export
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent.parent / "scenarios" / "paper.toml"
 RING = PAPER.parent / "ring1000.toml"

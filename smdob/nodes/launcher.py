@@ -64,9 +64,8 @@ def launch(
 
     ``access_control`` (default: on unless a ``config_file`` is given) generates each
     process's credentials and access-control table from the graph
-    (:mod:`transport.security`, with the flows of :func:`smdob.wiring.flows`).  ``ros2``
-    (the ROS 2 side's ``domain``, ``listen``, ``connect``) starts the ROS 2 bridge too, and
-    relays each ``external`` follower's command from ROS 2 (:mod:`smdob.nodes.ros2_bridge`)."""
+    (:mod:`transport.security`, with the flows of :func:`smdob.wiring.flows`).  ``ros2``: the
+    ROS 2 side's options, for the bridge and the command relays (:func:`_mark_ros2`)."""
     # ASCII only: keys.check_run refuses other letters ("cafe" yes, the accented one not)
     run = f"{''.join(c if c.isascii() and c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(3)}"
     groups = groups_of(sc.n, per_process)
@@ -74,8 +73,6 @@ def launch(
         raise ValueError("--wire blocks: needs real time and no --external (an outside agent speaks per follower)")
     blocks = block_layout(sc.graph, sc.estimated, groups) if wire == "blocks" else None
     info = plan(sc, run, groups, lockstep, config_file, tls=tls_dir is not None, blocks=blocks, ros2=ros2)
-    if ros2 is not None:
-        info["processes"]["bridge"]["ros2_commands"] = list(external)  # published by ROS 2 nodes, not the bridge
     # the monitor's place (smdob monitor): credentials and read-only rights, connecting to
     # every process; not one of the run's processes (nobody starts it, expects it or waits)
     everyone = [ep for p in info["processes"].values() for ep in p["listen"]]
@@ -105,11 +102,7 @@ def launch(
         old.unlink()
     (out_dir / "scenario.json").write_text(json.dumps(sc.raw, indent=2) + "\n", encoding="utf-8")
     _mark_outside(sc, info, external, monitor, configs, config_file, out_dir)
-    if ros2 is not None:
-        bridge_config = configs.get("bridge", config_file)
-        info["processes"]["bridge"]["zenoh_config"] = str(bridge_config) if bridge_config else None
-        for a in external:  # started, as the relay of follower a's commands from ROS 2
-            info["processes"][f"controller-{a}"]["ros2_relay"] = True
+    _mark_ros2(info, external, configs, config_file)
     write_json(out_dir / "run.json", info)
     argvs = {
         name: command_line(
@@ -125,11 +118,31 @@ def launch(
         for name, spec in info["processes"].items()
         if not spec.get("external")
     }
-    for name, spec in info["processes"].items():
-        if spec.get("ros2_relay"):
-            argvs[name] = bridge_command_line(name, out_dir, ready_timeout, agent=spec["agents"][0])
+    argvs.update(_relays(info, out_dir, ready_timeout))
     bytecode.refresh()  # every process, and a restarted one, then reads the modules compiled
     return Supervisor(out_dir, info, argvs, lockstep, faults, duration_s=sc.duration_s).run()
+
+
+def _mark_ros2(info, external, configs, config_file) -> None:
+    """With a bridge (``smdob run --ros2``, :mod:`smdob.nodes.ros2_bridge`): its configuration in
+    run.json, and the external followers whose commands come from ROS 2, whose relays
+    (:mod:`smdob.nodes.ros2_command`) are started as them; the bridge does not publish those."""
+    bridge = info["processes"].get("bridge")
+    if bridge is None:
+        return
+    config = configs.get("bridge", config_file)
+    bridge["zenoh_config"] = str(config) if config else None
+    bridge["ros2_commands"] = list(external)  # published by ROS 2 nodes
+    for a in external:
+        info["processes"][f"controller-{a}"]["ros2_relay"] = True
+
+
+def _relays(info, out_dir, ready_timeout) -> dict[str, list[str]]:
+    """The command lines of the ROS 2 command relays, as the controllers they stand for."""
+    procs = info["processes"].items()
+    return {
+        n: bridge_command_line(n, out_dir, ready_timeout, agent=s["agents"][0]) for n, s in procs if s.get("ros2_relay")
+    }
 
 
 def _mark_outside(sc, info, external, monitor, configs, config_file, out_dir) -> None:
