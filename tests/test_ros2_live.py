@@ -101,6 +101,8 @@ def test_an_independent_ros2_subscriber_gets_agent_1_s_state_at_the_run_s_rate_a
     # the bridge took every telemetry message, and kept its place: no malformed one
     report = json.loads((out / "reports" / "bridge.json").read_text())
     assert report["rejected_telemetry"] == {} and report["published"] > 0
+    # only the heard topic was put (the others stay in the graph), and every put arrived
+    assert report["published"] == len(msgs) == len(att)
     assert report["ros2"]["topics"] == sorted(want)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["timing"]["processes"]["bridge"]["cpu_per_s"] is not None

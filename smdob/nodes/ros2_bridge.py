@@ -14,8 +14,9 @@ A process of the run (``smdob run --ros2`` starts it as ``bridge``) with two zen
 Every telemetry message becomes one ``std_msgs/msg/Float64MultiArray`` a tick on each of its
 topics (:mod:`transport.ros2`), stamped (the attachment's source timestamp) with the wall
 clock at which the sender had that tick's data, as ``recording.mcap``'s log time.  A topic
-that no subscriber matches (zenoh's matching status) costs no put, and while none matches,
-the telemetry is not even decoded: the topics stay in the ROS 2 graph either way.  The node
+that no subscriber matches (zenoh's matching status) costs no put, and the bridge subscribes
+inside the run only to the telemetry whose topics are heard: an idle bridge receives nothing.
+The topics stay in the ROS 2 graph either way.  The node
 ``/smdob/<run>/smdob_bridge`` and its publishers declare their liveliness tokens, so the
 topics appear in ``ros2 node list`` and ``ros2 topic list``.  A malformed telemetry message
 is counted (per reason, in the report) and dropped.  Puts toward ROS 2 use congestion control
@@ -108,6 +109,7 @@ class RosNode:
         self.pubs: dict[str, list] = {}  # topic -> [publisher, gid, next sequence number, heard]
         self.listeners = []
         self.entities = 0
+        self.changes = 0  # matching changes so far
 
     def publisher(self, topic: str) -> None:
         """A publisher on ``topic``, its token, and whether a subscriber matches it now
@@ -120,6 +122,7 @@ class RosNode:
 
         def on_matching(status, entry=entry):
             entry[3] = bool(status.matching)
+            self.changes += 1  # read by the main thread: an int's increment needs no lock there
 
         self.listeners.append(pub.declare_matching_listener(on_matching))
         entry[3] = entry[3] or bool(pub.matching_status.matching)
@@ -255,6 +258,46 @@ class Republisher:
             self._rows("leader_estimate", agent, {"w": a["w"]}, stamps)
 
 
+class Telemetry:
+    """The bridge's subscriptions inside the run: the telemetry of the followers (and the plant)
+    whose topics a ROS 2 subscriber hears, and no other, declared and undeclared as matching
+    changes (in the main thread, never in zenoh's): an idle bridge receives nothing."""
+
+    def __init__(self, session: zenoh.Session, run: str, rep: Republisher):
+        self.session, self.rep, self.seen = session, rep, -1
+        self.keys = {keys.plant_telemetry(run): ("plant", 0)}
+        self.keys.update({keys.telemetry(run, i): ("telemetry", i) for i in range(1, rep.n + 1)})
+        self.subs: dict[str, zenoh.Subscriber] = {}
+
+    def update(self) -> None:
+        if self.rep.rnode.changes == self.seen:
+            return
+        self.seen = self.rep.rnode.changes
+        for key, (kind, agent) in self.keys.items():
+            wanted, sub = self.rep.wanted(kind, agent), self.subs.get(key)
+            if wanted and sub is None:
+                self.subs[key] = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(FIFO))
+            elif sub is not None and not wanted:
+                self.drain_one(key, sub)
+                sub.undeclare()
+                del self.subs[key]
+
+    def drain_one(self, key: str, sub) -> int:
+        n = 0
+        while (sample := sub.try_recv()) is not None:
+            self.rep.handle(key, sample.payload.to_bytes())
+            n += 1
+        return n
+
+    def drain(self) -> int:
+        return sum(self.drain_one(key, sub) for key, sub in self.subs.items())
+
+    def close(self) -> None:
+        for sub in self.subs.values():
+            sub.undeclare()
+        self.subs.clear()
+
+
 def run_bridge(run_json, *, domain=None, ros: dict, report_path=None, ready_timeout: float = 60.0) -> int:
     info, spec = load_place(run_json, "bridge")
     bridge = spec.get("ros2", {})
@@ -266,7 +309,6 @@ def run_bridge(run_json, *, domain=None, ros: dict, report_path=None, ready_time
     usage = ProcessUsage()
     with Node(["bridge"], run, spec["listen"], spec["connect"], spec.get("zenoh_config")) as node:
         node.install_signal_handlers()
-        subs = [node.session.declare_subscriber(k, zenoh.handlers.FifoChannel(FIFO)) for k in keys.all_telemetry(run)]
         rnode = RosNode(rsession, d, ros2.namespace(run))
         rep = Republisher(
             rnode,
@@ -281,22 +323,17 @@ def run_bridge(run_json, *, domain=None, ros: dict, report_path=None, ready_time
             f"{len(rep.topics)} topics of {ros2.TYPE}",
             flush=True,
         )
+        telemetry = Telemetry(node.session, run, rep)
+        telemetry.update()
         ok = node.handshake(spec["expect"], ready_timeout)
-
-        active = []  # the process's CPU from its first telemetry on (the run's ticks, not its start)
-
-        def drain():
-            for sub in subs:
-                while (sample := sub.try_recv()) is not None:
-                    if not active:
-                        active.append(ProcessUsage())
-                    rep.handle(str(sample.key_expr), sample.payload.to_bytes())
-
+        active = []  # the process's CPU from the plant's first tick on (the run's ticks, not its start)
         while ok and not node.stop.wait(POLL_S):
-            drain()
-        drain()
-        for sub in subs:
-            sub.undeclare()
+            telemetry.update()
+            telemetry.drain()
+            if not active and node.seen("ready") >= {"plant"}:
+                active.append(ProcessUsage())
+        telemetry.drain()
+        telemetry.close()
         rnode.close()
         report = {
             "role": "bridge",
