@@ -11,6 +11,7 @@ import json
 import pathlib
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -105,6 +106,9 @@ def test_payloads_equal_rosbags_serialisation_and_decode_back():
         assert raw[:4] == ros2.CDR_HEADER
         back_layout, back = enc.decode(raw)
         assert back_layout == layout and np.array_equal(back, data)
+    for size in (0, 1, 5):  # a bare array, no layout: as a ROS 2 node may publish one
+        data = rng.normal(size=size)
+        assert enc.encode((), data) == enc.serialize((), data)
 
 
 def _sim_run(tmp_path):
@@ -273,3 +277,50 @@ def test_a_topic_nobody_hears_costs_no_put_and_no_subscriber_at_all_no_decode():
     rep = Republisher(deaf, run, n, 200.0, estimated=False)
     rep.handle(keys.plant_telemetry(run), b"not even msgpack")
     assert rep.idle == 1 and not rep.rejected and not deaf.sent
+
+
+class FakeNode:
+    """A run-side node, in process: what the relay publishes."""
+
+    def __init__(self):
+        self.out: list[tuple] = []
+
+    def publisher(self, key):
+        pass
+
+    def publish(self, key, kind, agent, tick, t, arrays, scalars=None):
+        self.out.append((key, kind, agent, tick, arrays, scalars))
+
+
+class Sample:
+    def __init__(self, payload: bytes):
+        self.payload = SimpleNamespace(to_bytes=lambda: payload)
+
+
+def test_the_command_relay_forwards_a_ros2_command_and_counts_what_it_drops():
+    from smdob.nodes.ros2_command import CommandRelay
+
+    node, run, m = FakeNode(), "r1", 2
+    relay = CommandRelay(node, run, 2, m, 200.0, estimated=True)
+    enc = ros2.Encoder()
+    good = enc.encode((("vr", m),), np.array([0.5, -1.0]))
+    relay.on_cmd(Sample(good))  # before any state of follower 2: nothing to stamp it with
+    state = encode(Message("state", 2, 0, 40, 0.2, 123456789, {"x": np.zeros(m), "v": np.zeros(m)}, {}, 5))
+    relay.on_state(Sample(state))
+    relay.on_state(Sample(b"junk"))
+    for bad in (b"", b"\x00\x01\x00\x00junk", enc.encode((("vr", m + 1),), np.zeros(m + 1)),
+                enc.encode((("vr", m),), np.array([np.nan, 0.0])), enc.encode((("u", m),), np.zeros(m))):  # fmt: skip
+        relay.on_cmd(Sample(bad))
+    relay.on_cmd(Sample(good))
+    relay.on_cmd(Sample(enc.encode((), np.array([2.0, 3.0]))))  # a bare array of m values is vr
+    relay.on_estimate(Sample(enc.encode((("w", m),), np.array([1.0, 1.0]))))
+    assert relay.rejected == {"before-state": 1, "state-malformed": 1, "cdr": 2, "layout": 3}
+    assert relay.forwarded == {"cmd": 2, "leader_estimate": 1}
+    cmds = [o for o in node.out if o[1] == "cmd"]
+    assert [c[4]["vr"].tolist() for c in cmds] == [[0.5, -1.0], [2.0, 3.0]]
+    assert all(c[0] == keys.cmd(run, 2) and c[3] == 40 and c[5] == {"state_tick": 40, "state_stamp_ns": 123456789}
+               for c in cmds)  # fmt: skip
+    tel = [o for o in node.out if o[1] == "telemetry"]
+    assert len(tel) == 2 and tel[0][4]["vr"].shape == (1, m) and tel[0][4]["ticks"].tolist() == [40.0]
+    est = [o for o in node.out if o[1] == "leader_estimate"]
+    assert est[0][0] == keys.leader_estimate(run, 2) and est[0][3] == 41

@@ -196,17 +196,19 @@ class Encoder:
         """rosbags' own serialisation (the reference)."""
         return bytes(self.store.serialize_cdr(self.message(layout, data), TYPE))
 
-    def prefix(self, layout: tuple[tuple[str, int], ...]) -> bytes:
-        """The bytes of a payload of ``layout`` before its values."""
-        pre = self._prefix.get(layout)
+    def prefix(self, layout: tuple[tuple[str, int], ...], count: int | None = None) -> bytes:
+        """The bytes of a payload of ``layout`` before its ``count`` values (by default the
+        layout's sizes summed)."""
+        total = sum(s for _, s in layout) if count is None else int(count)
+        pre = self._prefix.get((layout, total))
         if pre is None:
-            total = sum(s for _, s in layout)
             ref = self.serialize(layout, np.zeros(total))
-            pre = self._prefix[layout] = ref[: len(ref) - 8 * total]
+            pre = self._prefix[(layout, total)] = ref[: len(ref) - 8 * total]
         return pre
 
     def encode(self, layout: tuple[tuple[str, int], ...], data: np.ndarray) -> bytes:
-        return self.prefix(layout) + np.ascontiguousarray(data, dtype="<f8").tobytes()
+        values = np.ascontiguousarray(data, dtype="<f8").ravel()
+        return self.prefix(layout, values.size) + values.tobytes()
 
     def decode(self, payload: bytes):
         """``(layout, data)`` of a payload, with rosbags (raises on a malformed one)."""
