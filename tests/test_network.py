@@ -18,7 +18,6 @@ import time
 import numpy as np
 import pytest
 
-from controller import aot
 from smdob.nodes.launcher import RUN_NICE
 from smdob.nodes.pack import in_process
 from smdob.results.metrics import summarize
@@ -30,16 +29,16 @@ pytestmark = pytest.mark.realtime  # run alone (pyproject.toml markers)
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
+HARDWARE = ROOT / "scenarios" / "hardware.toml"
 # The real-process tests whose subject is not the rate run at RT_HZ.  On a 2-core host the
 # six processes (plant, four controllers, recorder) hold 200 Hz with margin (0.0-0.1 % of
 # deadlines missed, 1.45 cores), 250 Hz barely (0.5-1.3 %), 500 Hz and 1 kHz not (17-23 %
 # and 60-66 %, CPU saturated; the zenoh traffic alone takes 1.8 cores at 1 kHz): measured
 # with ``smdob run --set controller.rate_hz=R`` and ``smdob bench --network``.  At 1 kHz
-# their tracking depended on the machine's load, and each of them failed in some runs.  On
-# 2026-12-16/17 this host had hours when even 200 Hz missed 5-40 % (the tracking checks then
-# skip, naming the misses).  100 Hz needs 0.85 cores, but in a rehearsal there the run under
-# malformed messages (a refused 1e9 command holds the safe command for a whole period) left
-# the saturated basin with real time held: the tests stay at 200 Hz.
+# their tracking would depend on the machine's load; a shared host can be slow enough for
+# even 200 Hz to miss, and the tracking checks then skip, naming the misses.  Not 100 Hz
+# either: there a refused 1e9 command holds the safe command for a whole 10 ms period, long
+# enough for the run under malformed messages to leave the saturated basin with real time held.
 RT_HZ = 200
 RT = ["--set", f"controller.rate_hz={RT_HZ}"]
 
@@ -55,17 +54,9 @@ def _smdob(*args, timeout=180):
     )
 
 
-def _started_as_it_should(report: dict, restart_with: str) -> None:
-    """A restarted controller's report: the collector on again after its start (off for an
-    exec'd one), what the start made frozen; exec'd, no numba but the kernels the install
-    step built (interpreted where none are built); a standby's compiled."""
-    assert report["collector"]["on"] and report["collector"]["frozen"] > 10_000, report["collector"]
-    kernels, built = report["kernels"], aot.why_not() is None
-    if restart_with == "standby":
-        assert kernels == {"mode": "compiled"}, kernels
-    else:
-        assert kernels["mode"] == ("ahead-of-time" if built else "interpreted"), kernels
-        assert not built or (kernels["ahead_of_time"] >= 3 and kernels["interpreted"] == 0), kernels
+def _started_as_it_should(report: dict) -> None:
+    """A restarted controller's report: the law in the C core, with no numba loaded."""
+    assert report["numba_loaded"] is False, report["numba_loaded"]
 
 
 def _why(out) -> dict:
@@ -89,8 +80,8 @@ def _tracks(summary: dict, bound: float, out) -> None:
     """The run stayed stable and, where real time held, tracked within ``bound`` (tail RMS).
     Where it did not hold (a process over 5 % misses), the comparison says nothing about
     the code: under saturation a follower starved of its commands for a second can leave
-    Theorem 11's basin (docs/results.md, restarts), as two CI-like runs did here on a slow
-    hour; the test is skipped then, naming the misses."""
+    Theorem 11's basin (docs/results.md, section 5); the test is skipped then, naming the
+    misses."""
     assert summary["stable"], _why(out)
     if summary.get("real_time_ok") is False:
         misses = {k: v.get("deadline_miss_fraction") for k, v in summary["timing"]["processes"].items()}
@@ -135,6 +126,26 @@ def test_lockstep_over_zenoh_reproduces_smdob_sim_exactly(lockstep_run):
     net = np.load(lockstep_run / "trajectories.npz")
     for name in ("x", "v", "x0", "v0", "vr", "u", "sliding", "dh_hat", "w"):
         assert np.array_equal(net[name], getattr(ours, name)), name
+
+
+@pytest.mark.parametrize("per_process", ["1", "2"])
+def test_lockstep_over_zenoh_with_the_hardware_model_reproduces_smdob_sim_exactly(per_process, tmp_path):
+    """The plant process reads the sensors and drives the actuators as the in-process plant
+    does, with the same draws: noise, counts, a delayed reading, lagging drives; with one
+    follower a controller process and with two."""
+    out = tmp_path / "hardware"
+    r = _smdob(
+        "run", str(HARDWARE), "--lockstep", "--duration", "1", "--agents-per-process", per_process,
+        "--out", str(out), "--no-figures",
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    sc = load(out / "scenario.json")
+    assert sc.plant.sensors is not None and sc.plant.actuators is not None
+    ours, ideal = simulate(sc), simulate(load(PAPER, ["duration_s=1"]))
+    net = np.load(out / "trajectories.npz")
+    for name in ("x", "v", "x0", "v0", "vr", "u", "sliding", "dh_hat", "w"):
+        assert np.array_equal(net[name], getattr(ours, name)), name
+    assert not np.array_equal(net["vr"], ideal.vr)  # the model was on in the processes
 
 
 def test_a_run_writes_recording_mcap_with_every_key_and_the_recorded_counts(lockstep_run):
@@ -197,6 +208,9 @@ def test_each_controller_subscribes_to_exactly_its_graph_row(lockstep_run):
 def test_real_time_run_tracks_within_twice_the_in_process_error(tmp_path):
     r = _smdob("run", str(PAPER), "--duration", "5", *RT, "--out", str(tmp_path), "--no-figures")
     assert r.returncode == 0, r.stdout + r.stderr
+    # a healthy run logs no ERROR: one side of each pair connects, so no open is refused
+    errors = [line for log in sorted((tmp_path / "logs").glob("*.log")) for line in log.open() if " ERROR " in line]
+    assert errors == [], errors[:3]
     summary = json.loads((tmp_path / "summary.json").read_text())
     sc = load(PAPER, ["duration_s=5", f"controller.rate_hz={RT_HZ}"])
     reference = summarize(sc, simulate(sc))
@@ -204,10 +218,9 @@ def test_real_time_run_tracks_within_twice_the_in_process_error(tmp_path):
     misses = {k: v["deadline_miss_fraction"] for k, v in timing["processes"].items()}
     assert summary["stable"], misses
     if not summary["real_time_ok"]:
-        # This 2-core VM's speed varies: on 2026-12-16 the same compiled batch step took 1.4-1.7x
-        # longer one hour than the hour before, and in that spell six processes missed 30-50 % of
-        # their 200 Hz deadlines (0.0-0.1 % before). Nothing below is about the code then; the
-        # run must say that real time did not hold, naming the worst process.
+        # A shared host's speed moves by up to 2x within an hour, enough for six processes to
+        # miss their 200 Hz deadlines.  Nothing below is about the code then; the run must say
+        # that real time did not hold, naming the worst process.
         assert "real time did not hold" in r.stderr and timing["worst_process"], r.stderr
         pytest.skip(f"real time did not hold at {RT_HZ} Hz on this host this time: {misses}")
     assert summary["tracking_rms_tail"] <= 2 * reference["tracking_rms_tail"], (
@@ -418,10 +431,9 @@ def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
     for 3 s: random bytes, truncated, NaN, wrong agent, wrong kind, and commands of 1e9.
     Nothing crashes, every process counts what it refused by reason, the plant holds the
     safe command for each oversized one, and the run still tracks within 2x the in-process
-    error.  At RT_HZ: at 1 kHz this 2-core machine already misses 20-60 % of the deadlines,
-    and this test once failed there (tail RMS 3.19, once in its first 3 runs; the cause was
-    not found, a machine stall pushing a follower out of Theorem 11's basin under saturation
-    being the likely one), which says nothing about the decoders."""
+    error.  At RT_HZ: at 1 kHz a 2-core machine misses 20-60 % of the deadlines, and a stall
+    can push a follower out of Theorem 11's basin under saturation, which would say nothing
+    about the decoders."""
     (attack,) = _run_under_attack(
         tmp_path,
         [
@@ -494,18 +506,15 @@ def _follower_error(out, i):
     return d["t"], np.abs(d["x"][:, i, 0] - d["x0"][:, 0])
 
 
-@pytest.mark.parametrize("restart_with", ["exec", "standby"])
-def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(tmp_path, restart_with):
+def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(tmp_path):
     """Issues 5 and 14: controller-2 gets SIGKILL 2 s into the run (saturation on) and is
     restarted 0.1 s later.  The plant holds follower 2 on the safe command until the new
     process's first command, counting it.  The new process resumes from its last snapshot
-    (at most 0.1 s of run old), with interpreted kernels (no numba), and steps the periods
+    (at most 0.1 s of run old), the law in the C core (no numba), and steps the periods
     from it to its first sample: its leader-velocity estimate goes on from where it was,
     and its unmatched estimate is not the zero of a fresh start.  How far the follower is
     knocked out depends on how long the new process takes to start: ``smdob bench
-    --restart`` measures it; here the run must stay stable.  ``--restart-with standby``: the
-    new controller is the process that was started with the run and waited, its imports
-    done."""
+    --restart`` measures it; here the run must stay stable."""
     r = _smdob(
         "run",
         str(PAPER),
@@ -516,8 +525,6 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
         "kill:controller-2@2",
         "--fault",
         "restart:controller-2@2.1",
-        "--restart-with",
-        restart_with,
         "--out",
         str(tmp_path),
         "--no-figures",
@@ -526,20 +533,17 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     assert r.returncode == 0, r.stdout + r.stderr
     info = json.loads((tmp_path / "run.json").read_text())
     assert [f["action"] for f in info["faults"]] == ["kill", "restart"]
-    assert info["restart_from"] == "snapshot" and info["restart_kernels"] == "auto"
-    assert info["faults"][1]["with"] == restart_with
+    assert info["restart_from"] == "snapshot"
     assert all(0.0 <= f["late_s"] < 60.0 for f in info["faults"]), info["faults"]  # after its time, said by how much
-    restarted = info["processes"]["controller-2"]["restarts"]
-    assert (restarted == info.get("standbys")) == (restart_with == "standby"), (restarted, info.get("standbys"))
+    assert len(info["processes"]["controller-2"]["restarts"]) == 1
     plant = json.loads((tmp_path / "reports" / "plant.json").read_text())
     # the watchdog falls back 0.05 s after the last command, the restart comes 0.1 s after the
-    # kill: at least 0.05 s on the safe command however fast the start, which a standby's is
-    held = 0.1 if restart_with == "exec" else 0.04
+    # kill: at least 0.05 s on the safe command however fast the start
+    held = 0.1
     fell_back = plant["fallback_ticks"]
     assert fell_back[1] > held * RT_HZ and max(fell_back[i] for i in (0, 2, 3)) < 0.2 * RT_HZ
     again = json.loads((tmp_path / "reports" / "controller-2-restart1.json").read_text())
-    assert again["started_from"] == ("taken over" if restart_with == "standby" else "exec")
-    _started_as_it_should(again, restart_with)
+    _started_as_it_should(again)
     resumed = again["resumed_from_tick"]
     assert resumed is not None and (2.0 - 0.25) * RT_HZ <= resumed <= 2.05 * RT_HZ, again
     d = np.load(tmp_path / "trajectories.npz")
@@ -835,14 +839,16 @@ def test_twelve_followers_packed_one_process_per_core_track_as_in_process(wire, 
     _tracks(summary, 1.5 * ref["tracking_rms_tail"], tmp_path)
 
 
-def test_an_outside_agent_replaces_controller_2_and_the_run_stays_stable(tmp_path):
+@pytest.mark.parametrize("example", ["outside_agent.py", "outside_agent_polling.py"])
+def test_an_outside_agent_replaces_controller_2_and_the_run_stays_stable(tmp_path, example):
     """Issue 13: ``--external 2`` starts everything but follower 2's controller and says in
-    run.json how to join; examples/outside_agent.py (plain zenoh, msgpack and numpy, nothing of
-    the project) joins with the generated credentials, runs the none law, and the run stays
-    stable with follower 2 commanded on (almost) every tick."""
+    run.json how to join; each example (plain zenoh, msgpack and numpy, nothing of the
+    project: one on callbacks, one polling channels) joins with the generated credentials,
+    runs the none law, and the run stays stable with follower 2 commanded on (almost) every
+    tick."""
     import ast
 
-    agent = ROOT / "examples" / "outside_agent.py"
+    agent = ROOT / "examples" / example
     imported = {
         (n.module if isinstance(n, ast.ImportFrom) else a.name).split(".")[0]
         for n in ast.walk(ast.parse(agent.read_text()))
@@ -889,6 +895,62 @@ def test_an_outside_agent_replaces_controller_2_and_the_run_stays_stable(tmp_pat
     assert "controller-2" not in summary["timing"]["processes"]  # nothing of ours ran as it
 
 
+def test_a_run_whose_outside_agent_never_joins_says_whom_it_waits_for_and_fails_in_one_line(tmp_path):
+    """``--external 2`` and nobody joins: the launcher names controller-2 on the terminal as
+    soon as it has started the others, and within 2 s of the handshake's deadline (the time
+    the first process gave up, from its report) ends with one line naming it, status 1, and no
+    summary of a run that never ran."""
+    ready = 8.0
+    run = subprocess.Popen(
+        [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--external", "2", "--ready-timeout", str(ready),
+         "--set", f"controller.rate_hz={RT_HZ}", "--duration", "3", "--out", str(tmp_path), "--no-figures"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        first = run.stderr.readline()  # blocks until the launcher says it
+        said_at = time.time()
+        out, rest = run.communicate(timeout=ready + 60)
+        ended_at = time.time()
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert first.startswith("smdob: waiting up to 8 s (--ready-timeout) for controller-2 to join"), first
+    info = json.loads((tmp_path / "run.json").read_text())
+    assert all("pid" in spec for name, spec in info["processes"].items() if name != "controller-2")
+    assert run.returncode == 1, out + rest
+    (line,) = rest.strip().splitlines()  # one line, naming controller-2 (and any process of ours
+    # a loaded host started too late to be seen: it did not join in time either)
+    head, named = "smdob: the start-up handshake timed out after 8 s: ", f" never joined; see {tmp_path}/logs/"
+    assert line.startswith(head) and line.endswith(named), line
+    assert "controller-2 (outside)" in line.removeprefix(head).removesuffix(named).split(", "), line
+    assert "tracking" not in out  # no summary table
+    gave_up = min(
+        report["gave_up_wall"]
+        for f in (tmp_path / "reports").glob("*.json")
+        if "gave_up_wall" in (report := json.loads(f.read_text()))
+    )
+    assert said_at < gave_up - ready / 2, (said_at, gave_up)  # at once, long before the deadline
+    assert ended_at - gave_up <= 2.0, (ended_at, gave_up)
+
+
+def test_a_process_that_cannot_start_fails_the_run_at_once_naming_it(tmp_path):
+    """TLS files that are no keys: every process fails to open its session.  The run does not
+    wait out the others' handshake: it ends at once with one line naming the first process
+    that exited, whose log says why in one line."""
+    tls = tmp_path / "tls"
+    tls.mkdir()
+    for name in ("ca.pem", "node.key", "node.pem"):
+        (tls / name).write_text("not a key\n")
+    t0 = time.monotonic()
+    r = _smdob("run", str(PAPER), "--tls", str(tls), "--duration", "2", "--out", str(tmp_path / "run"), "--no-figures")
+    assert r.returncode == 1 and time.monotonic() - t0 < 20, r.stdout + r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    name = line.removeprefix("smdob: ").split(" exited with status 1 before the run started")[0]
+    assert name in ("plant", "controller-1", "controller-2", "controller-3", "controller-4", "recorder"), line
+    said = (tmp_path / "run" / "logs" / f"{name}.log").read_text()
+    assert f"smdob {name.split('-')[0]}: its zenoh session did not open: " in said and "Traceback" not in said, said
+
+
 def test_the_monitor_shows_a_killed_controller_stale_within_a_second_and_may_put_nothing(tmp_path):
     """Issue 13: ``smdob monitor`` joins a running run read-only (its own credentials; its
     access-control table allows no put at all) and shows follower 2 as STALE within 1 s of
@@ -905,8 +967,8 @@ def test_the_monitor_shows_a_killed_controller_stale_within_a_second_and_may_put
             assert time.monotonic() < deadline and run.poll() is None, run.communicate()
             time.sleep(0.05)
         # one monitor at a time (the run's monitor identity is one zenoh id): first one frame,
-        # then frames until the plant is gone; the kill comes 7 s into the run, after both start
-        # (on a slow hour the two monitors took more than 5 s to start, one after the other)
+        # then frames until the plant is gone; the kill comes 7 s into the run, after both have
+        # started (two monitors one after the other can take more than 5 s on a loaded host)
         once = _smdob("monitor", str(tmp_path), "--once", "--timeout", "30", timeout=60)
         plain = subprocess.Popen(
             [sys.executable, "-m", "smdob.cli", "monitor", str(tmp_path), "--plain", "--every", "0.1"],

@@ -177,6 +177,8 @@ def test_bag_export_holds_every_recorded_message_count_for_count_and_value_for_v
         (["bridge", "ros2", "{tmp}/r/run.json", "--domain", "x"], "invalid int"),
         (["bridge", "ros2", "{tmp}/r/run.json", "--domain", "500"], "no place for bridge"),
         (["run", str(PAPER), "--ros2-domain", "3"], "need --ros2"),
+        (["run", str(PAPER), "--ros2-wait", "3"], "need --ros2"),
+        (["run", str(PAPER), "--ros2", "--ros2-wait", "-1"], "0 to 3600"),
         (["run", str(PAPER), "--ros2", "--ros2-domain", "300"], "0 to 232"),
     ],
 )

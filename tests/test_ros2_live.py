@@ -57,7 +57,8 @@ def test_an_independent_ros2_subscriber_gets_agent_1_s_state_at_the_run_s_rate_a
     out, port = tmp_path / "run", free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     run_cmd = [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--out", str(out), "--no-figures", "--duration",
-               "5", "--set", f"controller.rate_hz={RATE}", "--ros2", "--ros2-listen", endpoint]  # fmt: skip
+               "5", "--set", f"controller.rate_hz={RATE}", "--ros2", "--ros2-listen", endpoint,
+               "--ros2-wait", "30"]  # fmt: skip
     proc = subprocess.Popen(run_cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     info = _wait_file(out / "run.json", proc)
     run = info["run"]
@@ -83,11 +84,9 @@ def test_an_independent_ros2_subscriber_gets_agent_1_s_state_at_the_run_s_rate_a
     # decoded to the recording's values: a run of consecutive ticks, none missing, none changed
     recorded = _recorded_state(out, run, 1)
     msgs = got["messages"]
-    assert len(msgs) >= 0.8 * len(recorded), (len(msgs), len(recorded))
+    # (--ros2-wait: the run started once the subscriber was there, so it heard every tick)
     assert all(m["layout"] == [["x", 1], ["v", 1]] for m in msgs)
-    data = [m["data"] for m in msgs]
-    start = recorded.index(data[0])
-    assert recorded[start : start + len(data)] == data
+    assert [m["data"] for m in msgs] == recorded
 
     # the attachment, strictly: 33 bytes, sequence numbers one by one, one gid, stamps at the rate
     att = [bytes.fromhex(a) for a in got["attachments"]]
@@ -126,7 +125,7 @@ def test_a_ros2_node_is_follower_2_s_controller_through_the_command_relay(tmp_pa
     endpoint = f"tcp/127.0.0.1:{port}"
     run_cmd = [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--out", str(out), "--no-figures", "--duration",
                "5", "--set", f"controller.rate_hz={RATE}", "--external", "2", "--ros2",
-               "--ros2-listen", endpoint]  # fmt: skip
+               "--ros2-listen", endpoint, "--ros2-wait", "30"]  # fmt: skip
     proc = subprocess.Popen(run_cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     info = _wait_file(out / "run.json", proc)
     node_out = tmp_path / "node.json"

@@ -79,14 +79,6 @@ def _add_sim(sub) -> None:
     sim.add_argument(
         "--mcap", action="store_true", help="also write recording.mcap, in virtual time (PlotJuggler, Foxglove)"
     )
-    sim.add_argument(
-        "--threads",
-        default="auto",
-        metavar="N|auto",
-        help="follower blocks of the compiled loop, shared by numba's threads (NUMBA_NUM_THREADS, the cores by "
-        "default); auto, the default: one a thread from 256 followers on, else 1. The run is the same, bit for "
-        "bit, for any number; a [network] run ignores it",
-    )
     mon = sub.add_parser("monitor", help="a live, read-only view of a running run (from its run.json)")
     mon.add_argument("run_json", type=pathlib.Path, help="the run's run.json, or its folder")
     mon.add_argument("--once", action="store_true", help="print one frame as plain text and exit")
@@ -103,6 +95,9 @@ def _add_sim(sub) -> None:
     add_export(sub)
     demo = sub.add_parser("demo", help="run the paper's Section 4 scenario over zenoh and draw Figures 2-6")
     demo.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
+    demo.add_argument(
+        "--scenario", type=pathlib.Path, help="a scenario of the paper's form (default: scenarios/paper.toml)"
+    )
     demo.add_argument(
         "--rate", type=float, metavar="HZ", help="control rate over zenoh (default: the highest this host holds)"
     )
@@ -137,6 +132,13 @@ def _add_run(sub) -> None:
     )
     run.add_argument("--zenoh-config", help="a zenoh json5 configuration for every process")
     run.add_argument(
+        "--ready-timeout",
+        type=float,
+        default=60.0,
+        metavar="SECONDS",
+        help="how long every process waits for the others to join before the run fails (default 60)",
+    )
+    run.add_argument(
         "--external",
         default="",
         metavar="I[,J...]",
@@ -157,22 +159,6 @@ def _add_run(sub) -> None:
         default="snapshot",
         help="a restarted controller resumes its step objects from its last snapshot and crosses the gap "
         "to the new measurement as controller.bridge says (default), or starts from scratch as at t = 0",
-    )
-    run.add_argument(
-        "--restart-kernels",
-        choices=("auto", "ahead-of-time", "interpreted", "compiled"),
-        default="auto",
-        help="a restarted controller runs the kernels built ahead of time by the install step, or in the "
-        "interpreter (both without numba's 1 s start), or compiled, as the others do; auto (default): "
-        "ahead of time when exec'd (interpreted if they are not built), compiled for a standby, which "
-        "loads them while it waits",
-    )
-    run.add_argument(
-        "--restart-with",
-        choices=("exec", "standby"),
-        default="exec",
-        help="a restarted controller is a process exec'd at the restart, as after a reboot (default), or a "
-        "standby started with the run that has done its imports and waits (a supervisor's warm spare)",
     )
     run.add_argument(
         "--tls",
@@ -245,6 +231,14 @@ def _add_sweep(sub) -> None:
         "instead of the network grid",
     )
     sw.add_argument("--schemes", help="observer schemes for --rates: euler,substeps,implicit (default: the scenario's)")
+    sw.add_argument(
+        "--axis",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2,...",
+        help="sweep a dotted scenario key over these values (repeatable: the grid of their product), "
+        "instead of the network grid: e.g. --axis sensors.noise.x=0,1e-4,1e-3",
+    )
     sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     sw.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
     sw.add_argument("--no-figures", action="store_true")
@@ -344,7 +338,7 @@ def _add_bench(sub) -> None:
     bench.add_argument(
         "--restart",
         action="store_true",
-        help="controller-2 killed at 3 s, restarted at 3.1 s: --runs real runs exec'd and as many from a standby, "
+        help="controller-2 killed at 3 s, restarted at 3.1 s: --runs real runs exec'd and as many without the fault, "
         "alternating; the gap and the basin in virtual time",
     )
     bench.add_argument("--runs", type=int, default=10, help="real runs of --restart, of each kind (0: none)")
@@ -374,6 +368,6 @@ def sweep_options(args):
 
     names = [f.name for f in dataclasses.fields(SweepOptions)]
     opts = {name: getattr(args, name) for name in names}
-    opts["scenario"], opts["overrides"] = str(args.scenario), tuple(args.overrides)
+    opts["scenario"], opts["overrides"], opts["axis"] = str(args.scenario), tuple(args.overrides), tuple(args.axis)
     opts["out"] = None if args.out is None else str(args.out)
     return SweepOptions(**opts)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import pathlib
 import sys
@@ -14,7 +15,7 @@ from .checks import block_wire, refuse_block_wire, watchdog_warning, wire_of
 from .ros2 import ros2_options
 
 
-def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=False, threads="auto") -> int:
+def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=False) -> int:
     from ..results.metrics import summarize
     from ..results.output import default_out_dir, table, write_run
     from ..results.trajectories import record_stride
@@ -30,13 +31,11 @@ def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=Fals
         stride = record_stride(sc, every)
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
-    if threads != "auto" and not (str(threads).isascii() and str(threads).isdigit() and int(threads) >= 1):
-        raise ScenarioError(f"--threads {threads}: expected a number of threads >= 1 or auto")
     if sc.network is not None and every not in ("auto", 1):
         raise ScenarioError(f"--record-every {every}: a [network] run records every tick (its record needs them)")
     out_dir = make_out(out or default_out_dir(sc))
     if sc.network is None:
-        tr = simulate(sc, stride, threads=None if threads == "auto" else int(threads))
+        tr = simulate(sc, stride)
         summary = summarize(sc, tr)
     else:  # [network]: the virtual network, impaired
         from ..sim.network import event_table, report, simulate_network
@@ -136,8 +135,6 @@ def agents_per_process(value, n: int, cores: int) -> int:
 def run_process(args) -> int:
     from transport.usage import StartClock
 
-    from ..nodes.spawn import collect_again
-
     clock = StartClock(getattr(args, "nice_after_start", 0))  # its first mark: the interpreter and the imports so far
     clock.mark("imports")
     import zenoh
@@ -170,9 +167,10 @@ def run_process(args) -> int:
         node = Node(names, args.run, args.listen, args.connect, args.zenoh_config, mode=mode)
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
+    except zenoh.ZError as exc:  # an endpoint taken, TLS files that are not keys: one line, not a traceback
+        print(f"smdob {args.command}: its zenoh session did not open: {str(exc).split(' at /')[0]}", file=sys.stderr)
+        return 1
     clock.mark("session")
-    if args.command != "controller" or getattr(args, "lockstep", False):
-        collect_again()  # its start is over; a controller's in real time ends at its first command
     with node:
         node.install_signal_handlers()
         rc = run_role(args, sc, node, agents if args.command == "controller" else [], expect, clock, resumed, blocks)
@@ -254,8 +252,9 @@ def _launch(args, sc, out_dir) -> dict:
             tls_dir=getattr(args, "tls", None),
             external=external,
             wire=wire_of(args),
+            ready_timeout=getattr(args, "ready_timeout", 60.0),
             ros2=ros2_options(args),
-            **{k: getattr(args, k) for k in ("restart_from", "restart_kernels", "restart_with") if hasattr(args, k)},
+            **{k: getattr(args, k) for k in ("restart_from",) if hasattr(args, k)},
         )
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
@@ -268,6 +267,9 @@ def run_networked(args) -> int:
     from ..results.replay import trajectories_from_recording
 
     sc = load_quiet(args.scenario, with_duration(args))
+    ready = getattr(args, "ready_timeout", 60.0)
+    if not (math.isfinite(ready) and ready > 0):
+        raise ScenarioError(f"--ready-timeout: expected a positive number of seconds, got {ready:g}")
     ros2_options(args)  # a bad ROS 2 option: one line, before anything is written
     args.agents_per_process = agents_per_process(args.agents_per_process, sc.n, os.cpu_count() or 1)
     if sc.network is not None and args.lockstep:
@@ -286,6 +288,9 @@ def run_networked(args) -> int:
     out_dir = make_out(args.out or default_out_dir(sc))
     result = _launch(args, sc, out_dir)
     recording = out_dir / "recording.msgpack"
+    if result["failed"] and not result["started"]:  # nothing ran: no summary to give
+        print(f"smdob: {result['failed']}; see {out_dir}/logs/", file=sys.stderr)
+        return 1
     if not recording.exists():
         print(
             f"smdob: no recording was made ({result['failed'] or 'interrupted'}); see {out_dir}/logs/", file=sys.stderr

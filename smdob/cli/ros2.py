@@ -27,6 +27,13 @@ def add_run_options(run) -> None:
         help="endpoint the ROS 2 side listens on (default: connect to a zenoh router at tcp/localhost:7447)",
     )
     run.add_argument("--ros2-connect", action="append", default=[], metavar="ENDPOINT", help="ROS 2 side: connect here")
+    run.add_argument(
+        "--ros2-wait",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="start the run once a ROS 2 subscriber hears one of the bridge's topics, or after SECONDS (default 0)",
+    )
 
 
 def add_export(sub) -> None:
@@ -68,17 +75,18 @@ def add_bridge(sub, help_class) -> None:
 
 
 def ros2_options(args) -> dict | None:
-    """``smdob run --ros2``'s ROS 2 side: ``domain``, ``listen``, ``connect`` (None without --ros2)."""
+    """``smdob run --ros2``'s ROS 2 side: ``domain``, ``listen``, ``connect``, ``wait_s`` (None without --ros2)."""
     from ..scenario import ScenarioError  # the command line's one-line error (its import is heavy)
 
     if not getattr(args, "ros2", False):
-        if (
-            getattr(args, "ros2_domain", None) is not None
-            or getattr(args, "ros2_listen", None)
-            or getattr(args, "ros2_connect", None)
+        if getattr(args, "ros2_domain", None) is not None or any(
+            getattr(args, k, None) for k in ("ros2_listen", "ros2_connect", "ros2_wait")
         ):
-            raise ScenarioError("--ros2-domain, --ros2-listen and --ros2-connect need --ros2")
+            raise ScenarioError("--ros2-domain, --ros2-listen, --ros2-connect and --ros2-wait need --ros2")
         return None
+    wait = float(args.ros2_wait)
+    if not 0 <= wait <= 3600:
+        raise ScenarioError(f"--ros2-wait {wait:g}: expected seconds from 0 to 3600")
     domain = args.ros2_domain if args.ros2_domain is not None else os.environ.get("ROS_DOMAIN_ID") or 0
     try:
         domain = int(domain)
@@ -86,7 +94,7 @@ def ros2_options(args) -> dict | None:
         domain = -1
     if not 0 <= domain <= 232:
         raise ScenarioError(f"ROS domain id {domain}: expected a number from 0 to 232 (--ros2-domain, ROS_DOMAIN_ID)")
-    return {"domain": domain, "listen": list(args.ros2_listen), "connect": list(args.ros2_connect)}
+    return {"domain": domain, "listen": list(args.ros2_listen), "connect": list(args.ros2_connect), "wait_s": wait}
 
 
 def run_export(args) -> int:

@@ -16,9 +16,9 @@ import pathlib
 import secrets
 import signal
 import subprocess
+import sys
 import time
 
-from controller import aot
 from transport.security import generate
 
 from ..scenario import Scenario
@@ -28,15 +28,15 @@ from .outside import join_info, monitor_view
 from .plan import bridge_command_line, command_line, plan
 from .progress import RunProgress
 from .spawn import spawn_logged
-from .standbys import Standbys
 
 STOP_GRACE_S = 1.5
+HANDSHAKE_TIMED_OUT = 3  # a node's exit status when the others did not join in time (Node.handshake_failed)
 # The run's processes run this much nicer than the launcher; a restarted controller starts at
 # the launcher's priority and steps down to theirs at its first command (or after a second of
 # ticks without one).  On a host whose cores the running processes fill, the new process
-# otherwise starts on what they leave: at 1 kHz on 2 cores its imports took 1.1 s against
-# 0.4 s alone, 0.64 s at +5, 0.47 s at +10 and 0.25-0.30 s at +19, the lowest (against
-# 0.32-0.38 s at +10 in the same sittings; smdob bench --restart).  The price: a program
+# otherwise starts on what they leave (at 1 kHz on 2 cores its imports take about 3x as long
+# as alone), and the lowest niceness gives it the most room (smdob bench --restart measures
+# its start phase by phase).  The price: a program
 # started beside a run at the default priority goes ahead of the run's processes (none needs
 # privileges; a negative one would).
 RUN_NICE = 19
@@ -55,8 +55,6 @@ def launch(
     tls_dir=None,
     external: list[int] = (),
     restart_from: str = "snapshot",
-    restart_kernels: str = "auto",
-    restart_with: str = "exec",
     wire: str = "agents",
     ros2: dict | None = None,
 ) -> dict:
@@ -80,9 +78,7 @@ def launch(
     if access_control is None:
         access_control = config_file is None
     info["access_control"] = bool(access_control)
-    info["restart_from"] = restart_from  # a restarted controller: its snapshot, or scratch,
-    info["restart_kernels"] = restart_kernels  # and its kernels interpreted (a fast start), compiled, or auto,
-    info["restart_with"] = restart_with  # in a process exec'd then, or in a standby started with the run
+    info["restart_from"] = restart_from  # a restarted controller: its snapshot, or scratch
     info["tls"] = tls_dir is not None
     configs = {}
     if access_control or tls_dir is not None:
@@ -120,7 +116,9 @@ def launch(
     }
     argvs.update(_relays(info, out_dir, ready_timeout))
     bytecode.refresh()  # every process, and a restarted one, then reads the modules compiled
-    return Supervisor(out_dir, info, argvs, lockstep, faults, duration_s=sc.duration_s).run()
+    supervisor = Supervisor(out_dir, info, argvs, lockstep, faults, duration_s=sc.duration_s)
+    supervisor.ready_timeout = ready_timeout
+    return supervisor.run()
 
 
 def _mark_ros2(info, external, configs, config_file) -> None:
@@ -182,11 +180,9 @@ class Supervisor:
         self.faulted: set[str] = set()  # processes a fault stopped: their exit is no failure
         self.lives: dict[str, int] = {}
         self.fault_log: list[dict] = []
-        self.standbys = Standbys()  # --restart-with standby: started with the run, waiting for an order
-        # an exec'd controller restart's kernels, decided once here, not at the restart it would delay
-        self.restart_env = {"SMDOB_KERNELS": restart_kernels(info, standby=False)}
         info["faults"] = self.fault_log
         self.asked = False  # a SIGINT or SIGTERM came
+        self.ready_timeout = 60.0  # the processes' handshake timeout (their --ready-timeout)
 
     def run(self) -> dict:
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -196,20 +192,17 @@ class Supervisor:
             for name, spec in self.info["processes"].items():
                 if spec.get("external") and not spec.get("ros2_relay"):
                     continue  # an outside process joins as it
-                # the recorder and the bridges run no control law: without numba their start costs 0.5 s less CPU
-                quiet = spec["role"] in ("recorder", "bridge") or spec.get("ros2_relay")
-                env = {"SMDOB_KERNELS": "interpreted"} if quiet else None
-                self.spawn(name, self.argvs[name], env=env, nice=RUN_NICE)
+                self.spawn(name, self.argvs[name], nice=RUN_NICE)
                 spec["pid"] = self.procs[name].pid
-            self.start_standbys()
             write_json(self.out_dir / "run.json", self.info)
+            self.say_who_joins()
             failed = self.watch()
             if not self.asked and failed is None:
                 time.sleep(0.3)  # let the last telemetry reach the recorder
         finally:
             if self.progress is not None:
                 self.progress.stop()
-            stopped = stop_all({**self.procs, **self.standbys.release()})
+            stopped = stop_all(self.procs)
             for s, h in old.items():
                 signal.signal(s, h)
             if self.fault_log:
@@ -220,6 +213,7 @@ class Supervisor:
             "wall_s": time.perf_counter() - wall0,
             "interrupted": self.asked,
             "failed": failed,
+            "started": (self.out_dir / "state" / "plant-started.json").exists(),
             "exit_codes": {n: p.returncode for n, p in self.procs.items()},
             "stopped": stopped,
         }
@@ -229,22 +223,6 @@ class Supervisor:
 
     def spawn(self, name: str, argv: list[str], suffix: str = "", env: dict | None = None, nice: int = 0) -> None:
         self.procs[name] = spawn_logged(argv, self.out_dir / "logs" / f"{name}{suffix}.log", env, nice)
-
-    def start_standbys(self) -> None:
-        """With ``restart_with == "standby"``: a waiting process for each controller restart
-        planned (:mod:`smdob.nodes.standbys`), at the launcher's priority, as a restarted
-        controller starts, with a restarted controller's kernels."""
-        if self.info.get("restart_with") != "standby":
-            return
-        planned = sum(a == "restart" and n.startswith("controller-") for _, a, n in self.pending)
-        env = {"SMDOB_KERNELS": restart_kernels(self.info, standby=True)}
-        logs, scenario = self.out_dir / "logs", str(self.out_dir / "scenario.json")
-
-        def spawn(argv, name):  # it loads the run's kernels while it waits, when they are compiled
-            return spawn_logged([*argv, "--warm", scenario], logs / f"{name}.log", env, 0, subprocess.PIPE)
-
-        self.standbys.start(planned, spawn)
-        self.info["standbys"] = self.standbys.pids
 
     def inject(self, action: str, name: str) -> None:
         p = self.procs[name]
@@ -263,24 +241,16 @@ class Supervisor:
             argv[at] = str(self.out_dir / "reports" / f"{name}{suffix}.json")
             if name == "plant":
                 argv += ["--resume", str(self.out_dir / "state" / "plant-snapshot.bin")]
-            env, nice = None, RUN_NICE
-            if name != "plant" and name != "recorder":  # a controller: bridged or from scratch,
-                if self.info.get("restart_from") == "snapshot":  # with its kernels compiled or not
+            nice = RUN_NICE
+            if name != "plant" and name != "recorder":  # a controller: bridged or from scratch
+                if self.info.get("restart_from") == "snapshot":
                     argv += ["--resume", argv[argv.index("--snapshot") + 1]]
-                env = self.restart_env
                 argv += ["--nice-after-start", str(RUN_NICE)]  # ahead of the others until it commands
                 nice = 0
-            log = self.out_dir / "logs" / f"{name}{suffix}.log"
-            taken = self.standbys.take(argv, log) if name.startswith("controller-") else None
-            if taken is not None:
-                self.procs[name] = taken
-            else:
-                self.spawn(name, argv, suffix, env, nice)
+            self.spawn(name, argv, suffix, nice=nice)
             self.faulted.discard(name)
             self.info["processes"][name].setdefault("restarts", []).append(self.procs[name].pid)
         entry = {"action": action, "process": name, "wall_time": time.time()}
-        if action == "restart":
-            entry["with"] = "exec" if taken is None else "standby"
         self.fault_log.append(entry)
 
     def watch(self) -> str | None:
@@ -306,6 +276,8 @@ class Supervisor:
                 at, action, name = self.pending.pop(0)
                 self.inject(action, name)
                 self.fault_log[-1]["late_s"] = round(self.fault_log[-1]["wall_time"] - (t_start + at), 4)
+            if t_start is None and not started_file.exists() and (why := self.start_failed()) is not None:
+                return why
             code = procs["plant"].poll()
             if code is not None and "plant" not in self.faulted:
                 return f"plant exited with status {code}" if code != 0 else self._dead_early()
@@ -317,27 +289,52 @@ class Supervisor:
                 dead = [n for n, p in procs.items() if p.poll() is not None]
                 if dead:
                     return f"{dead[0]} exited early with status {procs[dead[0]].returncode}"
-            # to the next fault when it is due sooner: a fixed 50 ms look fired them up to 0.06 s
-            # late, which moved a restart 0.1 s after its kill anywhere in 0.05-0.15 s
+            # sleep to the next fault when it is due sooner than the next look: a fault's time
+            # is part of the experiment (a restart 0.1 s after its kill must not come at 0.15 s)
             due = self.pending[0][0] + t_start - time.time() if self.pending and t_start is not None else 0.05
             time.sleep(min(0.05, max(0.0, due)))
         return self._dead_early()
+
+    def say_who_joins(self) -> None:
+        """The processes the run waits for that the launcher did not start, named at once:
+        until they join, nothing ticks."""
+        outside = [n for n, spec in self.info["processes"].items() if spec.get("external")]
+        if outside:
+            print(
+                f"smdob: waiting up to {self.ready_timeout:g} s (--ready-timeout) for {', '.join(outside)} "
+                f"to join: an outside process runs {'them' if len(outside) > 1 else 'it'} (run.json, external)",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    def start_failed(self) -> str | None:
+        """Before the plant's first tick, why the start failed: a process whose handshake
+        timed out (status 3; its report names whom it saw), naming who never joined, or one
+        that exited otherwise, which the others would wait for in vain."""
+        for name, p in self.procs.items():
+            code = p.poll()
+            if code is None or name in self.faulted:
+                continue
+            if code != HANDSHAKE_TIMED_OUT:
+                return f"{name} exited with status {code} before the run started"
+            report = _read_json(self.out_dir / "reports" / f"{name}.json")
+            expect = self.info["processes"][name].get("expect", [])
+            missing = [n for n in expect if n not in report.get("seen", expect)]
+            outside = [n for n in missing if self.info["processes"].get(n, {}).get("external")]
+            who = ", ".join(f"{n} (outside)" if n in outside else n for n in missing) or "a process"
+            return f"the start-up handshake timed out after {self.ready_timeout:g} s: {who} never joined"
+        return None
 
     def _dead_early(self) -> str | None:
         dead = [n for n, p in self.procs.items() if n != "plant" and n not in self.faulted and p.poll() is not None]
         return f"{dead[0]} exited early with status {self.procs[dead[0]].returncode}" if dead else None
 
 
-def restart_kernels(info: dict, standby: bool) -> str:
-    """``SMDOB_KERNELS`` of a restarted controller (``smdob run --restart-kernels``): ``auto``
-    runs an exec'd one without numba's 1 s start, on the kernels the install step built
-    ahead of time (:mod:`controller.aot`), or interpreted where they are not built (a step
-    then costs about three times the compiled one's, and a restarted controller ran under
-    half its ticks at 1 kHz), and a standby compiled, loaded while it waits."""
-    kernels = info.get("restart_kernels", "compiled")
-    if kernels == "auto":
-        return "compiled" if standby else "ahead-of-time" if aot.why_not() is None else "interpreted"
-    return kernels
+def _read_json(path: pathlib.Path) -> dict:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
 
 
 def write_json(path: pathlib.Path, data: dict) -> None:

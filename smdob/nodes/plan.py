@@ -11,7 +11,7 @@ from transport import keys
 from transport.session import free_port
 
 from ..scenario import Scenario
-from ..wiring import group_name, subscriptions
+from ..wiring import connect_one_way, group_name, subscriptions
 
 FAULT_ACTIONS = ("kill", "term", "restart")
 
@@ -39,8 +39,7 @@ def plan(
         procs["bridge"] = {"role": "bridge", "expect": ["plant"], "view": view, "ros2": dict(ros2)}
     for spec in procs.values():
         spec["listen"] = [f"tls/localhost:{free_port()}" if tls else f"tcp/127.0.0.1:{free_port()}"]
-    for name, spec in procs.items():
-        spec["connect"] = [ep for other, o in procs.items() if other != name for ep in o["listen"]]
+    connect_one_way(procs)
     controller_names = [f"controller-{i + 1}" for i in range(sc.n)]
     for name, spec in procs.items():
         if spec["role"] == "controller":
@@ -145,13 +144,10 @@ def command_line(
             argv += ["--snapshot", str(out_dir / "state" / f"{name}-snapshot.bin")]
     if spec["role"] == "recorder":
         argv += ["--output", str(out_dir / "recording.msgpack")]
-    if spec["role"] == "plant" and not lockstep:
-        argv += [
-            "--snapshot",
-            str(out_dir / "state" / "plant-snapshot.bin"),
-            "--started",
-            str(out_dir / "state" / "plant-started.json"),
-        ]
+    if spec["role"] == "plant":  # its first tick marked: the launcher's end of the start
+        argv += ["--started", str(out_dir / "state" / "plant-started.json")]
+        if not lockstep:
+            argv += ["--snapshot", str(out_dir / "state" / "plant-snapshot.bin")]
     return argv
 
 

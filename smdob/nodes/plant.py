@@ -78,6 +78,7 @@ class PlantProcess:
             y, tick, self.held = load_snapshot(resume, self.plant.y.shape, self.held.shape)
             self.plant.y[...] = y
             self.plant.tick = tick
+            self.plant.restart_sensors()
             self.resumed_from = self.plant.tick
         self.cmd_keys = [keys.cmd(self.run, i + 1) for i in range(n)]
         self.fallback_ticks = np.zeros(n, dtype=int)
@@ -111,12 +112,13 @@ class PlantProcess:
         t = k / self.sc.rate_hz
         plant, node, run = self.plant, self.node, self.run
         x0, v0 = plant.leader_state()
+        x, v = plant.measured()  # the sensors' readings ([sensors]), the state itself without them
         if self.wire is not None:
-            self.wire.publish_state(node, k, t, plant.x, plant.v, x0, v0)
+            self.wire.publish_state(node, k, t, x, v, x0, v0)
             return
         node.publish(keys.leader(run), "leader", 0, k, t, {"x0": x0, "v0": v0})
         for i in range(self.sc.n):
-            node.publish(keys.state(run, i + 1), "state", i + 1, k, t, {"x": plant.x[i], "v": plant.v[i]})
+            node.publish(keys.state(run, i + 1), "state", i + 1, k, t, {"x": x[i], "v": v[i]})
 
     def take(self, i: int, item) -> tuple[np.ndarray, bool]:
         """The command of follower i to apply, or the safe one (counted) when it exceeds
@@ -134,10 +136,10 @@ class PlantProcess:
 
     def record(self, fallback: np.ndarray, u: np.ndarray | None = None) -> None:
         """Telemetry row of the current tick: the state at t_k and the input applied over
-        [t_k, t_k+1) (the saturated held commands unless ``u`` is given)."""
+        [t_k, t_k+1) (the held commands through eq. (20) and the drive unless ``u`` is given)."""
         plant = self.plant
         if u is None:
-            u = np.ascontiguousarray(plant.saturation.apply(self.held))
+            u = np.ascontiguousarray(plant.applied(self.held))
         x0, v0 = plant.leader_state()
         for name, value in (
             ("ticks", float(plant.tick)),
@@ -214,7 +216,10 @@ def run_plant(
     agents' physical state is kept); ``started``: a file written at the first tick."""
     proc = PlantProcess(sc, node, resume, blocks)
     proc.prepare(lockstep)
-    if not node.handshake(expect, ready_timeout) or not node.wait_seen("ready", expect, ready_timeout):
+    deadline = time.monotonic() + ready_timeout  # one deadline for both phases, as the others have
+    if not node.handshake(expect, ready_timeout) or not node.wait_seen(
+        "ready", expect, max(0.0, deadline - time.monotonic())
+    ):
         return node.handshake_failed(report_path)
     usage = ProcessUsage()
     wall0 = time.perf_counter()
@@ -280,7 +285,8 @@ def _real_time_ticks(proc: PlantProcess, loop: FixedRateLoop, ticks: int, writer
     while plant.tick < ticks and not node.stop.is_set():
         k = min(loop.wait() + k0, ticks)
         proc.missed = loop.missed
-        while plant.tick < k:  # a stall: the hardware kept moving
+        while plant.tick < k:  # a stall: the hardware kept moving, on the commands held
+            proc.fallback_ticks += held_fb  # a period on the safe command, as its telemetry row says
             proc.record(held_fb)
             plant.step(proc.held)
         if k >= ticks:

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 
 import numpy as np
 import zenoh
@@ -323,6 +324,10 @@ def run_bridge(run_json, *, domain=None, ros: dict, report_path=None, ready_time
             f"{len(rep.topics)} topics of {ros2.TYPE}",
             flush=True,
         )
+        wait_s = float(bridge.get("wait_s") or 0.0)
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline and not rnode.any_heard() and not node.stop.is_set():
+            node.stop.wait(0.02)  # --ros2-wait: the run starts once a ROS 2 subscriber is there
         telemetry = Telemetry(node.session, run, rep)
         telemetry.update()
         ok = node.handshake(spec["expect"], ready_timeout)

@@ -65,6 +65,9 @@ class PlantPart:
     matched: object  # df of eq. (19)
     saturation: object  # plant_sim.saturation: Saturation (eq. 20) or NoSaturation
     substeps: int = 1
+    # [sensors], [actuators]: plant_sim.hardware's models (not the paper's); None: ideal
+    sensors: object = None
+    actuators: object = None
 
 
 @dataclass(frozen=True)
@@ -92,7 +95,7 @@ class StalePolicy:
     catch_up: str = "interpolate"
     # a controller resumed from its snapshot: the periods since the snapshot's stepped as a
     # stall's are (catch_up, up to the 1 s cap), or its auxiliary states re-anchored on the
-    # first new measurement and one period stepped (anchor, the bridge of earlier versions)
+    # first new measurement and one period stepped (anchor)
     bridge: str = "catch_up"
 
 

@@ -18,7 +18,6 @@ from controller import make_protocol
 from ...results.trajectories import Trajectories, with_exogenous
 from ...scenario import Scenario, build_plant
 from .brackets import brackets
-from .compiled import SteadyTicks
 from .schedule import Schedule, make_schedule
 
 
@@ -111,6 +110,11 @@ class _Loop:
         self.theorem11 = sc.protocol.protocol == "theorem11"
         self.rec_x, self.rec_v = np.full((T + 1, n, m), np.nan), np.full((T + 1, n, m), np.nan)
         self.rec_x0, self.rec_v0 = np.full((T + 1, m), np.nan), np.full((T + 1, m), np.nan)
+        # the states as sent (the sensors' readings, [sensors]); the true ones without a sensor model
+        self.sensed = sc.plant.sensors is not None
+        self.rec_xm, self.rec_vm = self.rec_x, self.rec_v
+        if self.sensed:
+            self.rec_xm, self.rec_vm = np.full((T + 1, n, m), np.nan), np.full((T + 1, n, m), np.nan)
         self.estimate_by_seq = np.zeros((T + 2, n, m))  # estimates by sequence number
         self.rec_vr, self.rec_u, self.rec_sliding = (np.full((T, n, m), np.nan) for _ in range(3))
         self.rec_dh_hat = np.full((T, n, m), np.nan) if self.theorem11 else None
@@ -126,14 +130,13 @@ class _Loop:
         self.last_start_step = int(s[s < T].max()) if (s < T).any() else T
         self.sc = sc
         self.row_stale = sched.weights.any_stale.any(axis=1)  # some row of tick k has a stale input
-        self.compiled = SteadyTicks(self)
 
     def _start_estimates(self, k: int) -> None:
         """The measured start of the estimate of every follower ready at tick k."""
         sched, lve = self.sched, self.lve
         r, s, so, sl = sched.ready_tick, sched.first_step, sched.own_sample, sched.leader_sample
         for i in np.flatnonzero((r == k) & ~self.started_lve):
-            lve.w[i] = self.rec_v0[sl[k, i]] if sched.pinned[i] else self.rec_v[so[k, i], i]
+            lve.w[i] = self.rec_v0[sl[k, i]] if sched.pinned[i] else self.rec_vm[so[k, i], i]
             self.estimate_by_seq[: s[i] - r[i] + 1, i] = lve.w[i]  # republished until the first step
             self.started_lve[i] = True
 
@@ -150,42 +153,14 @@ class _Loop:
             self.rec_w[k] = np.where(act[:, None], v_ff, np.nan)
 
     def run(self) -> int:
-        """Run every tick (stopping early when the plant diverges); the ticks run.  Runs of
-        steady ticks (every follower active, none starting, nominal weights) within one
-        plant table chunk go to the compiled :func:`.compiled.steady_ticks`, the rest
-        tick by tick (:meth:`tick`)."""
-        T, plant = self.ticks, self.plant
-        steady = self.steady_mask()
+        """Run every tick (stopping early when the plant diverges); the ticks run."""
         k = 0
-        while k < T:
-            if steady[k]:
-                off, end, e, x0s, v0s, _ = plant.exogenous(k)
-                stop = min(end, T)
-                k1 = k + 1
-                while k1 < stop and steady[k1]:
-                    k1 += 1
-                got = self.compiled.run(k, k1, off, e, x0s, v0s)
-                if got < k1:
-                    return got
-                k = k1
-                continue
+        while k < self.ticks:
             if self.tick(k):
                 return k + 1
             k += 1
-        self.rec_x[k], self.rec_v[k] = plant.x, plant.v
+        self.rec_x[k], self.rec_v[k] = self.plant.x, self.plant.v
         return k
-
-    def steady_mask(self) -> np.ndarray:
-        """The ticks :func:`.compiled.steady_ticks` may run."""
-        sched, T = self.sched, self.ticks
-        k = np.arange(T)
-        return (
-            sched.active.all(axis=1)
-            & ~self.row_stale
-            & (k > self.last_start_step)
-            & (k > self.last_start)
-            & (k >= self.first_step)
-        )
 
     def tick(self, k: int) -> bool:
         """Tick k from Python; returns whether the divergence check stopped the run."""
@@ -195,6 +170,8 @@ class _Loop:
         own_x, own_v, lead_v, ex, evc, ew = self.own_x, self.own_v, self.lead_v, self.ex, self.evc, self.ew
         estimate_by_seq, w_seq = self.estimate_by_seq, sched.estimate_seq
         rec_x[k], rec_v[k] = plant.x, plant.v
+        if self.sensed:
+            self.rec_xm[k], self.rec_vm[k] = plant.measured()
         rec_x0[k], rec_v0[k] = plant.leader_state()
         if estimated and k <= self.last_start:
             self._start_estimates(k)
@@ -203,7 +180,7 @@ class _Loop:
             full = bool(act.all())
             ws, ps, ww, pw = sched.weights.weights(k) if self.row_stale[k] else sched.weights.nominal
             # fmt: off
-            brackets(rec_x, rec_v, rec_x0, rec_v0, estimate_by_seq, lve.w if estimated else own_v,
+            brackets(self.rec_xm, self.rec_vm, rec_x0, rec_v0, estimate_by_seq, lve.w if estimated else own_v,
                      sched.own_sample[k], sched.leader_sample[k], sched.pinned, sched.neighbour_sample[k],
                      sched.neighbour_row, sched.neighbour_agent, ws, ps, sched.neighbour_estimate_sample[k], ww, pw,
                      estimated, own_x, own_v, lead_v, ex, evc, ew)
