@@ -162,6 +162,21 @@ def test_bag_export_holds_every_recorded_message_count_for_count_and_value_for_v
     assert meta["storage_identifier"] == "mcap" and meta["message_count"] == sum(counts.values())
     assert {t["topic_metadata"]["type_description_hash"] for t in meta["topics_with_message_count"]} == {ros2.TYPE_HASH}
     assert all(f["path"].endswith(".mcap") for f in meta["files"])
+    # a second reader: the mcap package with mcap-ros2-support decodes the bag's file from the
+    # ros2msg schema stored in it (what rosbag2's MCAP storage plays back), to the same messages
+    mcap_ros2 = pytest.importorskip("mcap_ros2.decoder")
+    from mcap.reader import make_reader
+
+    (file,) = out.glob("*.mcap")
+    with open(file, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[mcap_ros2.DecoderFactory()])
+        schemas = {(sc.name, sc.encoding) for sc in reader.get_summary().schemas.values()}
+        decoded = [(ch.topic, [(d.label, d.size) for d in m.layout.dim], list(m.data))
+                   for _, ch, _, m in reader.iter_decoded_messages()]  # fmt: skip
+    assert schemas == {(ros2.TYPE, "ros2msg")}
+    from smdob.results.ros2_bag import read_bag
+
+    assert decoded == [(t, [tuple(x) for x in lay], list(data)) for t, _, lay, data in read_bag(out)]
     # the recording keeps its JSON channels
     assert all(isinstance(f, dict) for *_, f in read_mcap(tmp_path / "recording.mcap"))
 
