@@ -7,8 +7,8 @@ It connects to ENDPOINT (where a router would be: the bridge's --ros2-listen her
 message definitions from a local directory (the SDK otherwise clones message repositories at
 run time; a clone here fails the run), computes the type hash itself, subscribes to TOPIC as
 ``std_msgs/msg/Float64MultiArray`` and writes to OUT.json what it decoded (each message's
-layout and data), the graph its discovery saw (topics and types), and, from a plain zenoh
-subscriber on the same key beside it, each sample's attachment (hex) for strict checks.
+layout and data), the graph its discovery saw (topics and types), and, from plain zenoh beside
+it, each sample's attachment (hex) and the domain's liveliness tokens, for strict checks.
 It stops after SECONDS, or 1.5 s after messages stop coming.
 """
 
@@ -71,7 +71,7 @@ def main() -> int:
             attachments.append(raw.hex())
 
     plain = session.declare_subscriber(ros2.data_key(args.domain, args.topic), on_sample)
-    t0, graph = time.monotonic(), None
+    t0, graph, tokens = time.monotonic(), None, []
     while time.monotonic() - t0 < args.seconds:
         time.sleep(0.1)
         with lock:
@@ -82,13 +82,15 @@ def main() -> int:
                 graph = [list(t) for t in found]
             except Exception as exc:  # the SDK's discovery: reported, not fatal
                 graph = [["error", repr(exc)]]
+            # and every liveliness token of the domain, as plain zenoh sees them
+            tokens = [str(r.ok.key_expr) for r in session.liveliness().get(f"@ros2_lv/{args.domain}/**") if r.ok]
         if quiet:
             break
     plain.undeclare()
     sub.close()
     with lock:
         out = {"type_hash": sub.type_hash, "key": sub.keyexpr, "messages": got, "attachments": attachments}
-    out["graph"] = graph
+    out["graph"], out["tokens"] = graph, tokens
     pathlib.Path(args.out).write_text(json.dumps(out))
     sys.stdout.flush()
     os._exit(0)  # zenoh's teardown at exit can hang with callback subscribers (shared/ZENOH.md)

@@ -81,6 +81,14 @@ def test_an_independent_ros2_subscriber_gets_agent_1_s_state_at_the_run_s_rate_a
     assert want <= set(graph), got["graph"]
     assert all(graph[name] == [ros2.TYPE] for name in want)
 
+    # the bridge's tokens, exactly as the rules build them from its zenoh id: a node, a publisher a topic
+    zid, ns = json.loads((out / "reports" / "bridge.json").read_text())["ros2"]["zid"], ros2.namespace(run)
+    expected = {ros2.node_token(0, zid, ns)}
+    expected |= {
+        ros2.entity_token("MP", 0, zid, ns, k, name) for k, (name, _, _) in enumerate(ros2.topics(run, 4, True), 1)
+    }
+    assert {t for t in got["tokens"] if f"/{zid}/" in t} == expected
+
     # decoded to the recording's values: a run of consecutive ticks, none missing, none changed
     recorded = _recorded_state(out, run, 1)
     msgs = got["messages"]
