@@ -6,10 +6,10 @@ A process of the run (``smdob run --ros2`` starts it as ``bridge``) with two zen
   lets it receive the telemetry of the plant and of every controller, as the recorder does,
   and put nothing.  The telemetry carries every tick's states, leader, inputs, commands,
   estimates and observer values, so the real-time processes gain no subscriber for it;
-- toward ROS 2: a plain peer session (no credentials: what a ROS 2 machine's ``rmw_zenoh``
-  opens), by default connecting to the zenoh router at ``tcp/localhost:7447`` as
-  ``rmw_zenoh``'s sessions do.  It is connected to none of the run's processes, so nothing a
-  ROS 2 node publishes reaches the run through it.
+- toward ROS 2: a plain session (no credentials: what a ROS 2 machine's ``rmw_zenoh``
+  opens), by default a peer connecting to the zenoh router at ``tcp/localhost:7447`` as
+  ``rmw_zenoh``'s sessions do, or a router on ``--ros2-listen`` endpoints.  It is connected to
+  none of the run's processes, so nothing a ROS 2 node publishes reaches the run through it.
 
 Every telemetry message becomes one ``std_msgs/msg/Float64MultiArray`` a tick on each of its
 topics (:mod:`transport.ros2`), stamped (the attachment's source timestamp) with the wall
@@ -20,8 +20,7 @@ The topics stay in the ROS 2 graph either way.  The node
 ``/smdob/<run>/smdob_bridge`` and its publishers declare their liveliness tokens, so the
 topics appear in ``ros2 node list`` and ``ros2 topic list``.  A malformed telemetry message
 is counted (per reason, in the report) and dropped.  Puts toward ROS 2 use congestion control
-DROP, as ``rmw_zenoh`` does for a keep-last publisher: a slow ROS 2 subscriber never holds the
-bridge back.
+DROP: a slow ROS 2 subscriber never holds the bridge back.
 
 The command relay of ``--external I --ros2`` is :mod:`smdob.nodes.ros2_command`.
 """
