@@ -58,6 +58,7 @@ def test_keys_and_tokens_are_the_design_document_s_built_by_hand():
     <namespace>/<node>[/<topic>/<type>/<hash>/<qos>]``, every ``/`` of a name written ``%``."""
     run, zid, h = "paper-3f2a1c", "1f2e3d4c5b6a79881f2e3d4c5b6a7988", ros2.TYPE_HASH
     assert ros2.namespace(run) == "/smdob/paper_3f2a1c" and ros2.ros_name("7x-y") == "r7x_y"
+    assert ros2.ros_name("a--b") == "a_b" and ros2.ros_name("a__b") == "a_b"  # ROS names have no "__"
     t = ros2.topic(run, "state", 1)
     assert t == "/smdob/paper_3f2a1c/agent_1/state"
     assert ros2.data_key(7, t) == f"7/smdob/paper_3f2a1c/agent_1/state/{F64}/{h}"
@@ -341,3 +342,19 @@ def test_the_command_relay_forwards_a_ros2_command_and_counts_what_it_drops():
     assert len(tel) == 2 and tel[0][4]["vr"].shape == (1, m) and tel[0][4]["ticks"].tolist() == [40.0]
     est = [o for o in node.out if o[1] == "leader_estimate"]
     assert est[0][0] == keys.leader_estimate(run, 2) and est[0][3] == 41
+
+
+def test_names_keys_and_hash_agree_with_pamoja_ros2():
+    """pamoja-ros2, another implementation of ROS 2's names and rmw_zenoh's keys (it cannot
+    subscribe, so it checks the rules only): every topic name valid, the data keys, the DDS type
+    name, the mangling and the hash's digest the same."""
+    p = pytest.importorskip("pamoja.ros2")
+    rng = np.random.default_rng(5)
+    runs = ["paper-3f2a1c", "7x-y", "a--b", "x.y", "_x_", "".join(rng.choice(list("ab-_9"), size=12))]
+    for run in runs:
+        for name, _, _ in ros2.topics(run, 3, estimated=True):
+            assert p.is_valid_name(name), (run, name)
+            assert p.entity_key(4, name, ros2.TYPE, ros2.TYPE_HASH) == ros2.data_key(4, name)
+            assert p.percent_mangle(name) == ros2.mangle(name)
+    assert p.dds_type_name(ros2.TYPE) == ros2.DDS_TYPE
+    assert p.type_hash_digest(ros2.TYPE_HASH).hex() == ros2.TYPE_HASH.removeprefix("RIHS01_")

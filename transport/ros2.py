@@ -72,12 +72,14 @@ FIELDS = {
 }
 KINDS = tuple(FIELDS)
 
-_BAD = re.compile(r"[^A-Za-z0-9_]")
+_BAD = re.compile(r"[^A-Za-z0-9_]+")
 
 
 def ros_name(run: str) -> str:
-    """A run id as one token of a ROS name: letters, digits and ``_``, not starting with a digit."""
+    """A run id as one token of a ROS name: letters, digits and single ``_`` (a ROS name has no
+    ``__``), not starting with a digit."""
     name = _BAD.sub("_", run) or "run"
+    name = re.sub("__+", "_", name)
     return f"r{name}" if name[0].isdigit() else name
 
 
