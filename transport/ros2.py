@@ -180,9 +180,11 @@ def _typestore():
 
 class Encoder:
     """CDR payloads of ``Float64MultiArray``.  The bytes before ``data``'s values depend on the
-    layout alone: rosbags serialises a message of each layout once, and a message is then that
-    prefix and its values (0.5 us instead of rosbags' 8 us for a state, measured here;
-    ``tests/test_ros2.py`` holds every payload equal to rosbags' own)."""
+    layout and their number alone: rosbags serialises one message of each once, and a message is that
+    prefix and its values: 0.6 us a state against rosbags' 5.3 us here, with
+    ``python -m timeit -s "import numpy as np; from transport import ros2; e = ros2.Encoder();
+    l = (('x', 1), ('v', 1)); d = np.array([0.1, 0.2])" "e.encode(l, d)"`` (and
+    ``"e.serialize(l, d)"``); ``tests/test_ros2.py`` holds every payload equal to rosbags' own."""
 
     def __init__(self, store=None):
         self.store = store if store is not None else _typestore()
