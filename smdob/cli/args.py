@@ -42,6 +42,9 @@ def parser(processes_only: bool = False) -> argparse.ArgumentParser:
         _add_scenario(sub)
     _add_processes(sub, help_class)
     if not processes_only:
+        from .ros2 import add_bridge
+
+        add_bridge(sub, help_class)
         _add_bench(sub)
     return p
 
@@ -87,6 +90,9 @@ def _add_sim(sub) -> None:
     replay.add_argument("--scenario", type=pathlib.Path, help="default: scenario.json beside the recording")
     replay.add_argument("--out", type=pathlib.Path, help="output folder (default: replay/ beside the recording)")
     replay.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    from .ros2 import add_export  # not imported by a node process's parser
+
+    add_export(sub)
     demo = sub.add_parser("demo", help="run the paper's Section 4 scenario over zenoh and draw Figures 2-6")
     demo.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
     demo.add_argument(
@@ -165,6 +171,9 @@ def _add_run(sub) -> None:
         choices=("on", "off"),
         help="generated credentials and access control from the graph (default: on, unless --zenoh-config is given)",
     )
+    from .ros2 import add_run_options
+
+    add_run_options(run)
     run.add_argument("--no-figures", action="store_true")
 
 

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..scenario import ScenarioError, load
 from .checks import block_wire, refuse_block_wire, watchdog_warning, wire_of
+from .ros2 import ros2_options
 
 
 def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=False) -> int:
@@ -252,6 +253,7 @@ def _launch(args, sc, out_dir) -> dict:
             external=external,
             wire=wire_of(args),
             ready_timeout=getattr(args, "ready_timeout", 60.0),
+            ros2=ros2_options(args),
             **{k: getattr(args, k) for k in ("restart_from",) if hasattr(args, k)},
         )
     except ValueError as exc:
@@ -268,6 +270,7 @@ def run_networked(args) -> int:
     ready = getattr(args, "ready_timeout", 60.0)
     if not (math.isfinite(ready) and ready > 0):
         raise ScenarioError(f"--ready-timeout: expected a positive number of seconds, got {ready:g}")
+    ros2_options(args)  # a bad ROS 2 option: one line, before anything is written
     args.agents_per_process = agents_per_process(args.agents_per_process, sc.n, os.cpu_count() or 1)
     if sc.network is not None and args.lockstep:
         raise ScenarioError(
