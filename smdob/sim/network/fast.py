@@ -105,7 +105,7 @@ class _Loop:
         n, m, T = sc.n, sc.m, sc.ticks
         self.sched, self.ticks, self.estimated = sched, T, sc.estimated
         self.plant = build_plant(sc)
-        self.proto = make_protocol(sc.protocol, sc.plant.dynamics.f, (n, m))
+        self.proto = make_protocol(sc.protocol, sc.plant.dynamics.drift((n, m)), (n, m))
         self.lve = sc.leader_velocity_estimator()
         self.theorem11 = sc.protocol.protocol == "theorem11"
         self.rec_x, self.rec_v = np.full((T + 1, n, m), np.nan), np.full((T + 1, n, m), np.nan)
