@@ -139,9 +139,11 @@ def run_command_relay(run_json, agent: int, *, domain=None, ros: dict, report_pa
             subs.append(rnode.subscription(ros2.topic(run, "leader_estimate", agent), relay.on_estimate))
         ok = node.handshake(spec["expect"], ready_timeout)
         print(f"smdob bridge ros2-command: {name} from {ros2.topic(run, 'cmd', agent)}, ROS domain {d}", flush=True)
-        while ok and not node.stop.wait(0.05):
-            if node.seen("alive") and not node.peer_alive("plant") and relay.forwarded["cmd"] > 0:
-                break  # the plant is gone: the run is over
+        # until the launcher stops it, as every controller of the run: a relay that ended with the
+        # plant's token could exit before the launcher saw the plant's own exit, which it takes
+        # for a controller dead early
+        if ok:
+            node.stop.wait()
         for sub in (*subs, state_sub):
             sub.undeclare()
         rnode.close()
