@@ -157,11 +157,6 @@ class Protocol(Stateful):
             self.dh_hat = dh_hat
         return command
 
-    def core_records(self) -> tuple:
-        """``(kind, record, states)``: what the core's step takes besides the inputs (a
-        tick over many objects calls it on them)."""
-        return self._kind, self._record, self._states
-
 
 class NoObserverProtocol(Protocol):
     """Consensus tracking with no observer: ``vr = -H - k ev`` (the baseline)."""

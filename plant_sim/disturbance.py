@@ -107,20 +107,16 @@ class SumOfSinusoids:
 
         sinusoid_table(ts, self.amp, self.omega, self.phase, out)
 
-    def grid_into(self, q0: int, scale: float, out: np.ndarray, blocks: np.ndarray | None = None) -> None:
+    def grid_into(self, q0: int, scale: float, out: np.ndarray) -> None:
         """d(t) at ``t = (q0 + r) / scale`` for every row r of ``out`` (``(T, n, m)``), by
         :func:`sinusoid_grid`'s rotation: the plant's tables, where one ``sin`` per value cost
-        more than the rest of a 1000-follower tick's loop.  ``blocks`` (agent block bounds,
-        int64) splits the agents across threads, :func:`sinusoid_grid_threads`."""
+        more than the rest of a 1000-follower tick's loop."""
         if out.shape[1:] != (self.n, self.m):
             raise ValueError(f"grid_into: out has shape {out.shape}, expected (T, {self.n}, {self.m})")
-        from .tables import sinusoid_grid, sinusoid_grid_threads  # numba, where a plant is integrated
+        from .tables import sinusoid_grid  # numba, where a plant is integrated
 
         rot = np.empty((4, *self.amp.shape))
-        if blocks is None or blocks.size <= 2:
-            sinusoid_grid(int(q0), 1, float(scale), self.amp, self.omega, self.phase, rot, out)
-        else:
-            sinusoid_grid_threads(int(q0), 1, float(scale), self.amp, self.omega, self.phase, rot, out, blocks)
+        sinusoid_grid(int(q0), 1, float(scale), self.amp, self.omega, self.phase, rot, out)
 
     def at_ticks(self, count: int, every: int, rate_hz: float, substeps: int = 1, first: int = 0) -> np.ndarray:
         """d at the ticks ``0, every, 2 every, ...`` (``count`` of them; from the ``first``-th

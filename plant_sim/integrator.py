@@ -29,16 +29,10 @@ def rk4_period(y, e, base, substeps, hs, u, a, b, bc):
     ``e[base + 2 s + r]`` holds ``(dh, dd)`` at the start (r = 0), middle (1) and end
     (2) of substep ``s``.
     """
-    rk4_rows(y, e, base, substeps, hs, u, a, b, bc, 0, u.shape[0])
-
-
-@njit(cache=True, inline="always")
-def rk4_rows(y, e, base, substeps, hs, u, a, b, bc, lo, hi):
-    """:func:`rk4_period` on followers ``lo .. hi - 1`` (the others untouched)."""
     half = 0.5 * hs
     sixth = hs / 6.0
-    m = u.shape[1]
-    for i in range(lo, hi):
+    n, m = u.shape
+    for i in range(n):
         for j in range(m):
             x, v, uu = y[0, i, j], y[1, i, j], u[i, j]
             ai, bi, bci = a[i, j], b[i, j], bc[i, j]

@@ -82,7 +82,6 @@ class Plant(Stateful):
         self._table_tick = None
         self._e = None
         self._lead = None  # (start, x0, v0): the leader's tables, read ahead of the disturbances'
-        self.table_blocks = None  # agent blocks for the tables' threads (None: one thread)
         # the hardware model around eq. (19)-(20) (plant_sim.hardware, not the paper's):
         # None reads the state exactly and applies sat(vr) at once
         self.sensors = None if sensors is None else sensors.start(self.y, self._chunk)
@@ -109,8 +108,8 @@ class Plant(Stateful):
             if self._e is None or self._e.shape[0] != size:
                 self._e = np.empty((size, 2, self.n, self.m))  # (dh, dd) of eq. (19), reused
             scale = two_s * self.rate_hz  # t = q / scale, the grid the rotation steps along
-            self.unmatched.grid_into(tick * two_s, scale, self._e[:, 0], self.table_blocks)
-            self.matched.grid_into(tick * two_s, scale, self._e[:, 1], self.table_blocks)
+            self.unmatched.grid_into(tick * two_s, scale, self._e[:, 0])
+            self.matched.grid_into(tick * two_s, scale, self._e[:, 1])
             _, self._x0, self._v0 = self._leader_tables(tick)
             self._lead = None
             self._dh_tick = self._e[::two_s, 0]

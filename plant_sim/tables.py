@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit, prange
+from numba import njit
 
 ANCHOR = 1024  # grid points between exact evaluations in sinusoid_grid
 
@@ -37,31 +37,17 @@ def sinusoid_grid(q0, stride, scale, amp, omega, phase, rot, out):
     points.  Between anchors the error grows by about an ulp a step: below 1e-12 of the
     amplitude.  The anchors are absolute grid points, so the values do not depend on where
     a table starts (a chunk starting between anchors rotates from the one before).
-    ``rot`` is scratch, ``(4, K, n, m)``: sin, cos, and the step's sin, cos."""
-    sinusoid_grid_rows(q0, stride, scale, amp, omega, phase, rot, out, 0, amp.shape[1])
-
-
-@njit(cache=True, parallel=True)
-def sinusoid_grid_threads(q0, stride, scale, amp, omega, phase, rot, out, bounds):
-    """:func:`sinusoid_grid` with agent block ``bounds[c] .. bounds[c + 1] - 1`` on thread
-    ``c``: each agent's phasors are its own, so the values are the same, bit for bit."""
-    for c in prange(bounds.size - 1):
-        sinusoid_grid_rows(q0, stride, scale, amp, omega, phase, rot, out, bounds[c], bounds[c + 1])
-
-
-@njit(cache=True)
-def sinusoid_grid_rows(q0, stride, scale, amp, omega, phase, rot, out, i0, i1):
-    """:func:`sinusoid_grid` for agents ``i0 .. i1 - 1`` (grid point by grid point, each
-    point's agents together: ``out``'s rows are written in order, 2.5x faster here than
-    one agent's grid at a time)."""
-    terms, m = amp.shape[0], amp.shape[2]
+    ``rot`` is scratch, ``(4, K, n, m)``: sin, cos, and the step's sin, cos.  Grid point by
+    grid point, each point's agents together: ``out``'s rows are written in order, 2.5x
+    faster here than one agent's grid at a time."""
+    terms, n, m = amp.shape
     s, c, sd, cd = rot[0], rot[1], rot[2], rot[3]
     first = q0 - q0 % ANCHOR
     for q in range(first, q0 + stride * (out.shape[0] - 1) + 1):
         anchored = q % ANCHOR == 0
         t = q / scale
         r = (q - q0) // stride if q >= q0 and (q - q0) % stride == 0 else -1
-        for i in range(i0, i1):
+        for i in range(n):
             for j in range(m):
                 acc = 0.0
                 for k in range(terms):

@@ -29,11 +29,6 @@ class RunningStats:
         self._lo, self._hi = sc.plant.saturation.bounds(shape)  # u in [-u_min, u_max] (eq. 20)
         self._none = np.zeros(shape)
 
-    def kernel_args(self) -> tuple:
-        """The sums as :func:`state_sums` and :func:`tick_sums` take them, for a compiled loop."""
-        return (True, self.tail0, self.ex2, self.ex_n, self.ex_max, self.ev2, self.est2, self.est_n,
-                self.clip_tail, self.known_tail, self.totals, self._none)  # fmt: skip
-
     @property
     def peak(self) -> float:
         """The largest |x| or |v| at any tick (NaN once anything was not finite)."""

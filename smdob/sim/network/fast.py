@@ -128,7 +128,6 @@ class _Loop:
         self.first_step = int(s.min())
         self.last_start = int(r[r < T].max()) if (r < T).any() else -1
         self.last_start_step = int(s[s < T].max()) if (s < T).any() else T
-        self.sc = sc
         self.row_stale = sched.weights.any_stale.any(axis=1)  # some row of tick k has a stale input
 
     def _start_estimates(self, k: int) -> None:
