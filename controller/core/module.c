@@ -501,7 +501,7 @@ static PyObject *pack_brackets(PyObject *self, PyObject *const *args, Py_ssize_t
     smdob_real *xs, *vs, *ws, *x0, *v0, *w_own, *wx, *ww, *pin, *x, *v, *ex, *evc, *ew;
     long *own, *ptr, *nbr, *nbr_w, estimated;
     char *pinned;
-    Py_ssize_t k, m, slots, wslots, edges, r, j, e;
+    Py_ssize_t k, m, slots, wslots, edges, r, e;
     (void)self;
     if (nargs_is(nargs, 20, "pack_brackets") < 0) return NULL;
     INT(14, "estimated", estimated);
@@ -528,28 +528,8 @@ static PyObject *pack_brackets(PyObject *self, PyObject *const *args, Py_ssize_t
         for (e = ptr[r]; e < ptr[r + 1]; e++)
             if (nbr[e] < 0 || nbr[e] >= slots || nbr_w[e] >= wslots || -1 - nbr_w[e] >= k) goto bad;
     }
-    for (r = 0; r < k; r++) {
-        long o = own[r];
-        for (j = 0; j < m; j++) {
-            smdob_real xi = xs[o * m + j], vi = vs[o * m + j], wi = w_own[r * m + j], a = 0, b = 0, c = 0;
-            x[r * m + j] = xi;
-            v[r * m + j] = vi;
-            if (pinned[r]) {
-                a = pin[2 * r] * (xi - x0[j]);                       /* b_i (x_i - x0), (7), (29) */
-                b = pin[2 * r] * (vi - v0[j]);                       /* b_i (v_i - v0), (9), (31) */
-                c = estimated ? pin[2 * r + 1] * (wi - v0[j]) : 0;   /* b_i (w_i - v0), Cao-Ren */
-            }
-            for (e = ptr[r]; e < ptr[r + 1]; e++) {
-                long s = nbr[e], q = nbr_w[e];
-                a += wx[e] * (xi - xs[s * m + j]);                   /* sum_j a_ij (x_i - x_j) */
-                b += wx[e] * (vi - vs[s * m + j]);                   /* sum_j a_ij (v_i - v_j) */
-                if (estimated) c += ww[e] * (wi - (q >= 0 ? ws[q * m + j] : w_own[(-1 - q) * m + j]));
-            }
-            ex[r * m + j] = a;
-            evc[r * m + j] = b;
-            ew[r * m + j] = c;
-        }
-    }
+    smdob_pack_brackets(xs, vs, ws, x0, v0, w_own, own, ptr, nbr, nbr_w, wx, ww, pin, pinned, (int)estimated, (int)k,
+                        (int)m, x, v, ex, evc, ew);
     release(&B);
     Py_RETURN_NONE;
 bad:

@@ -475,6 +475,40 @@ void smdob_row_brackets(const smdob_real *x, const smdob_real *v, const smdob_re
     }
 }
 
+void smdob_pack_brackets(const smdob_real *xs, const smdob_real *vs, const smdob_real *ws, const smdob_real *x0,
+                         const smdob_real *v0, const smdob_real *w_own, const long *own, const long *ptr,
+                         const long *nbr, const long *nbr_w, const smdob_real *wx, const smdob_real *ww,
+                         const smdob_real *pin, const char *pinned, int estimated, int k, int m, smdob_real *x,
+                         smdob_real *v, smdob_real *ex, smdob_real *evc, smdob_real *ew)
+{
+    int r, j;
+    long e;
+    for (r = 0; r < k; r++) {
+        long o = own[r];
+        for (j = 0; j < m; j++) {
+            smdob_real xi = xs[o * m + j], vi = vs[o * m + j], wi = w_own[r * m + j];
+            smdob_real a = R(0.0), b = R(0.0), c = R(0.0);
+            x[r * m + j] = xi;
+            v[r * m + j] = vi;
+            if (pinned[r]) {
+                a = pin[2 * r] * (xi - x0[j]);                       /* b_i (x_i - x0), (7), (29) */
+                b = pin[2 * r] * (vi - v0[j]);                       /* b_i (v_i - v0), (9), (31) */
+                c = estimated ? pin[2 * r + 1] * (wi - v0[j]) : R(0.0); /* b_i (w_i - v0), Cao-Ren */
+            }
+            for (e = ptr[r]; e < ptr[r + 1]; e++) {
+                long s = nbr[e], q = nbr_w[e];
+                a += wx[e] * (xi - xs[s * m + j]);                   /* sum_j a_ij (x_i - x_j) */
+                b += wx[e] * (vi - vs[s * m + j]);                   /* sum_j a_ij (v_i - v_j) */
+                if (estimated)                                       /* sum_j a_ij (w_i - w_j) */
+                    c += ww[e] * (wi - (q >= 0 ? ws[q * m + j] : w_own[(-1 - q) * m + j]));
+            }
+            ex[r * m + j] = a;
+            evc[r * m + j] = b;
+            ew[r * m + j] = c;
+        }
+    }
+}
+
 smdob_real smdob_van_der_pol(smdob_real x, smdob_real v, smdob_real a, smdob_real b, smdob_real bc)
 {
     return (b - bc * x * x) * v - a * x;                             /* (38) */

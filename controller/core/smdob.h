@@ -117,6 +117,19 @@ void smdob_row_brackets(const smdob_real *x, const smdob_real *v, const smdob_re
                         const smdob_real *v0, const smdob_real *wx, const smdob_real *ww, const smdob_real *pin,
                         int pinned, int estimated, smdob_real *ex, smdob_real *evc, smdob_real *ew);
 
+/* The brackets of k followers hosted together, from one set of samples, each read once:
+ * row r's own state is slot own[r] of xs, vs (slots x m), its in-neighbours' the slots
+ * nbr[ptr[r] .. ptr[r + 1]) (ascending j) and their estimates the slots nbr_w[...] of ws,
+ * with weights wx, ww per edge and pin[2 r], pin[2 r + 1] = b_i for the states and the
+ * estimate; w_own[r] is row r's own estimate, and a neighbour hosted in the same batch has
+ * nbr_w = -1 - its row (its estimate read from w_own).  Writes x, v (the own states) and
+ * ex, evc, ew (k x m): per row, the operations of smdob_row_brackets in the same order. */
+void smdob_pack_brackets(const smdob_real *xs, const smdob_real *vs, const smdob_real *ws, const smdob_real *x0,
+                         const smdob_real *v0, const smdob_real *w_own, const long *own, const long *ptr,
+                         const long *nbr, const long *nbr_w, const smdob_real *wx, const smdob_real *ww,
+                         const smdob_real *pin, const char *pinned, int estimated, int k, int m, smdob_real *x,
+                         smdob_real *v, smdob_real *ex, smdob_real *evc, smdob_real *ew);
+
 /* The known drift of eq. (38), f = -a x + b (1 - c x^2) v, as (b - bc x x) v - a x. */
 smdob_real smdob_van_der_pol(smdob_real x, smdob_real v, smdob_real a, smdob_real b, smdob_real bc);
 
