@@ -178,10 +178,11 @@ class Plant(Stateful):
         if self.sensors is not None:
             self.sensors.restart(self.tick, self.y)
 
-    def applied(self, vr: np.ndarray) -> np.ndarray:
-        """The input :meth:`step` would apply for ``vr`` now, the drive's state left as it is."""
+    def applied(self, vr: np.ndarray, commit: bool = False) -> np.ndarray:
+        """The input :meth:`step` applies for ``vr`` now: eq. (20)'s saturation, then the
+        drive (not the paper's); ``commit=False`` leaves the drive's state as it is."""
         u = self.saturation.apply(np.asarray(vr, dtype=np.float64))  # (20)
-        return u if self.actuators is None else self.actuators.apply(u, commit=False)
+        return u if self.actuators is None else self.actuators.apply(u, commit=commit)
 
     def step(self, vr: np.ndarray) -> None:
         """Apply the command ``vr`` for one control period (zero-order hold) and advance."""
@@ -189,9 +190,7 @@ class Plant(Stateful):
         vr = np.asarray(vr, dtype=np.float64)
         if vr.shape != (self.n, self.m):
             raise ValueError(f"plant: command shape {vr.shape}, expected {(self.n, self.m)}")
-        u = np.ascontiguousarray(self.saturation.apply(vr))  # (20)
-        if self.actuators is not None:  # the drive after eq. (20): not the paper's
-            u = np.ascontiguousarray(self.actuators.apply(u))
+        u = np.ascontiguousarray(self.applied(vr, commit=True))  # (20), then the drive
         if self.sensors is not None:
             self.sensors.remember(self.tick, self.y)  # a tick nobody read stays in the delay line
         self.u = u
