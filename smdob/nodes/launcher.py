@@ -116,9 +116,7 @@ def launch(
     }
     argvs.update(_relays(info, out_dir, ready_timeout))
     bytecode.refresh()  # every process, and a restarted one, then reads the modules compiled
-    supervisor = Supervisor(out_dir, info, argvs, lockstep, faults, duration_s=sc.duration_s)
-    supervisor.ready_timeout = ready_timeout
-    return supervisor.run()
+    return Supervisor(out_dir, info, argvs, lockstep, faults, sc.duration_s, ready_timeout).run()
 
 
 def _mark_ros2(info, external, configs, config_file) -> None:
@@ -171,7 +169,14 @@ class Supervisor:
     """Starts the processes of a run, injects its faults, watches it end, and stops it."""
 
     def __init__(
-        self, out_dir: pathlib.Path, info: dict, argvs: dict[str, list[str]], lockstep: bool, faults, duration_s=None
+        self,
+        out_dir: pathlib.Path,
+        info: dict,
+        argvs: dict[str, list[str]],
+        lockstep: bool,
+        faults,
+        duration_s=None,
+        ready_timeout: float = 60.0,
     ):
         self.out_dir, self.info, self.argvs, self.lockstep = out_dir, info, argvs, lockstep
         self.progress = RunProgress.on_terminal(duration_s)
@@ -182,7 +187,7 @@ class Supervisor:
         self.fault_log: list[dict] = []
         info["faults"] = self.fault_log
         self.asked = False  # a SIGINT or SIGTERM came
-        self.ready_timeout = 60.0  # the processes' handshake timeout (their --ready-timeout)
+        self.ready_timeout = ready_timeout  # the processes' handshake timeout (their --ready-timeout)
 
     def run(self) -> dict:
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -271,16 +276,11 @@ class Supervisor:
         started_file = self.out_dir / "state" / "plant-started.json"
         procs, t_start = self.procs, None
         while not self.asked:
-            if self.pending and t_start is None and started_file.exists():
+            if t_start is None and started_file.exists():  # the plant's first tick: faults count from it
                 try:
                     t_start = json.loads(started_file.read_text())["wall_time"]
                 except (ValueError, KeyError):
                     pass  # being written
-            if t_start is None and self.progress is not None and started_file.exists():
-                try:
-                    t_start = json.loads(started_file.read_text())["wall_time"]
-                except (ValueError, KeyError):
-                    pass
             if self.progress is not None and t_start is not None:
                 self.progress.at(time.time() - t_start)
             while self.pending and t_start is not None and time.time() >= t_start + self.pending[0][0]:
