@@ -5,7 +5,7 @@ from setuptools import Extension, setup
 
 # IEEE arithmetic, operation for operation: no contraction into fused multiply-adds, no fast-math
 FLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra"]
-SOURCES = ["controller/core/smdob.c", "controller/core/module.c"]
+SOURCES = ["controller/core/smdob.c", "controller/core/smdob_mathf.c", "controller/core/module.c"]
 
 
 def core(name: str, macros: list) -> Extension:

@@ -193,3 +193,31 @@ def test_a_controller_process_imports_no_numba():
     )
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def float_ulps(got: np.ndarray, exact: np.ndarray) -> np.ndarray:
+    """|got - exact| in units of the float spacing at the exact value."""
+    spacing = np.spacing(np.abs(exact).astype(np.float32)).astype(np.float64)
+    return np.abs(got.astype(np.float64) - exact) / spacing
+
+
+@pytest.mark.parametrize("which, name", [(0, "exp"), (1, "log")])
+def test_the_float_builds_own_exp_and_log_are_within_one_ulp_over_a_sweep_of_every_float(which, name):
+    bits = np.arange(0, 2**32, 997, dtype=np.uint64).astype(np.uint32)  # every exponent, spread mantissas
+    x = bits.view(np.float32)
+    x = x[np.isfinite(x) & ((x > 0) if name == "log" else ((x > -87.0) & (x < 88.7)))]
+    out = np.empty_like(x)
+    core32.elementary(which, x, out)
+    exact = getattr(np, name)(x.astype(np.float64))
+    normal = np.abs(exact) >= np.finfo(np.float32).tiny  # a subnormal result has absolute spacing
+    assert float_ulps(out[normal], exact[normal]).max() < 1.0
+    assert np.abs(out[~normal].astype(np.float64) - exact[~normal]).max(initial=0.0) <= 2.0**-149
+
+
+def test_the_float_builds_own_exp_and_log_take_the_ieee_edge_cases_as_libm_does():
+    x = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, -1e30, 89.0, -104.0], dtype=np.float32)
+    with np.errstate(all="ignore"):
+        for which, name in ((0, "exp"), (1, "log")):
+            out = np.empty_like(x)
+            core32.elementary(which, x, out)
+            np.testing.assert_array_equal(out, getattr(np, name)(x))

@@ -6,6 +6,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
+#include <math.h>
 #include <pthread.h>
 #include <string.h>
 
@@ -562,6 +563,36 @@ fail:
     return NULL;
 }
 
+/* elementary(which, x, out): out = exp(x) (which 0) or log(x) (which 1), element by element,
+ * as the core computes them: the host's libm in double, smdob_mathf.c in float. */
+static PyObject *elementary(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Bufs B = {.n = 0};
+    smdob_real *x, *out;
+    Py_ssize_t n, e;
+    long which;
+    (void)self;
+    if (nargs_is(nargs, 3, "elementary") < 0) return NULL;
+    INT(0, "which", which);
+    if (which != 0 && which != 1) {
+        PyErr_SetString(PyExc_ValueError, "which: 0 (exp) or 1 (log)");
+        return NULL;
+    }
+    if (!(x = array(&B, args[1], "x", 0, 'r', 1, -1, -1))) goto fail;
+    n = dim(&B, 0);
+    if (!(out = array(&B, args[2], "out", 1, 'r', 1, n, -1))) goto fail;
+#ifdef SMDOB_FLOAT
+    for (e = 0; e < n; e++) out[e] = which ? smdob_logf(x[e]) : smdob_expf(x[e]);
+#else
+    for (e = 0; e < n; e++) out[e] = which ? log(x[e]) : exp(x[e]);
+#endif
+    release(&B);
+    Py_RETURN_NONE;
+fail:
+    release(&B);
+    return NULL;
+}
+
 /* Scalars, for the back-to-back tests against controller/laws.py and schemes.py. */
 
 static PyObject *smeso(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
@@ -631,7 +662,7 @@ static PyMethodDef methods[] = {
     FAST(observer_params), FAST(protocol_params), {"protocols", protocols, METH_NOARGS, NULL},
     FAST(protocol_rows), FAST(smeso_rows), FAST(eso_rows), FAST(smdob_rows), FAST(cao_ren_rows),
     FAST(disagreement), FAST(row_brackets), FAST(pack_brackets), FAST(van_der_pol), FAST(smeso), FAST(root),
-    FAST(super_twisting), FAST(eso_rates), {NULL, NULL, 0, NULL},
+    FAST(super_twisting), FAST(eso_rates), FAST(elementary), {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, MODNAME, "The C core of the control law.", -1, methods,

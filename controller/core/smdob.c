@@ -7,8 +7,8 @@
 
 #ifdef SMDOB_FLOAT
 #define R(c) c##f
-#define EXP expf
-#define LOG logf
+#define EXP smdob_expf                /* the core's own (smdob_mathf.c): the same bits on every target */
+#define LOG smdob_logf
 #define SQRT sqrtf
 #define FABS fabsf
 #define EPS R(1.1920928955078125e-07)    /* 2**-23 */

@@ -130,6 +130,13 @@ void smdob_pack_brackets(const smdob_real *xs, const smdob_real *vs, const smdob
                          const smdob_real *pin, const char *pinned, int estimated, int k, int m, smdob_real *x,
                          smdob_real *v, smdob_real *ex, smdob_real *evc, smdob_real *ew);
 
+#ifdef SMDOB_FLOAT
+/* The float build's exp and log (smdob_mathf.c): plain float arithmetic, within 1 ulp,
+ * the same bits on the host and on a microcontroller. */
+float smdob_expf(float x);
+float smdob_logf(float x);
+#endif
+
 /* The known drift of eq. (38), f = -a x + b (1 - c x^2) v, as (b - bc x x) v - a x. */
 smdob_real smdob_van_der_pol(smdob_real x, smdob_real v, smdob_real a, smdob_real b, smdob_real bc);
 
