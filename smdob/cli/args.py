@@ -46,6 +46,9 @@ def parser(processes_only: bool = False) -> argparse.ArgumentParser:
 
         add_bridge(sub, help_class)
         _add_bench(sub)
+        from .firmware import add_firmware
+
+        add_firmware(sub)
     return p
 
 

@@ -104,6 +104,10 @@ def main(argv: list[str] | None = None) -> int:
             return run_process(args)
         if args.command == "bench":
             return _bench(args)
+        if args.command == "firmware":
+            from .firmware import run_firmware
+
+            return run_firmware(args)
     except ScenarioError as exc:
         print(f"smdob: {exc}", file=sys.stderr)
         return 2

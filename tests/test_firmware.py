@@ -1,0 +1,130 @@
+"""The controller as Cortex-M4F firmware under QEMU (firmware/, smdob/firmware/): the
+same bits as the host's float build of the core, and bad frames counted and answered.
+
+Without the ARM toolchain and QEMU these tests skip, saying how to install them; with
+SMDOB_REQUIRE_HOST_TOOLS=1 (as CI sets it) they fail instead."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import struct
+
+import numpy as np
+import pytest
+
+from smdob.firmware import frames
+from smdob.firmware.build import INSTALL
+from smdob.firmware.law import HostLaw, record_steps
+from smdob.scenario import load
+from smdob.sim.runner import simulate
+
+TOOLS = ("arm-none-eabi-gcc", "arm-none-eabi-size", "qemu-system-arm")
+
+
+def require_tools() -> None:
+    missing = [t for t in TOOLS if shutil.which(t) is None]
+    if missing:
+        reason = f"{', '.join(missing)} not installed: {INSTALL}"
+        if os.environ.get("SMDOB_REQUIRE_HOST_TOOLS") == "1":
+            pytest.fail(reason)
+        pytest.skip(reason)
+
+
+@pytest.fixture(scope="module")
+def images(tmp_path_factory):
+    require_tools()
+    from smdob.firmware.build import build
+
+    out = tmp_path_factory.mktemp("firmware")
+    return {p: build(p, out) for p in ("float", "double")}
+
+
+def test_the_firmwares_composition_of_the_core_is_the_controllers_step_bit_for_bit():
+    # the double build of law_step's calls, on the inputs of a run, gives that run's commands
+    sc = load("scenarios/paper.toml", ["duration_s=1.0"])
+    tr = simulate(sc, 1)
+    for i in range(sc.n):
+        steps = record_steps(sc, tr, i, "double")
+        host = HostLaw(steps.config)
+        out = np.array([host.step(steps.payload(k)) for k in range(len(steps))])
+        np.testing.assert_array_equal(out[:, 0], tr.vr[:, i])
+        np.testing.assert_array_equal(out[:, 1], tr.sliding[:, i])
+        np.testing.assert_array_equal(out[:, 2], tr.dh_hat[:, i])
+
+
+def test_the_float_firmware_steps_bit_equal_to_the_hosts_float_build_for_every_protocol_and_scheme(images):
+    from smdob.bench.firmware import PROTOCOLS, SCHEMES, step_costs
+
+    costs = step_costs(images["float"], seconds=10.0)  # 10,000 steps each, at 1 kHz
+    assert [(c.protocol, c.scheme) for c in costs] == [(p, s) for p in PROTOCOLS for s in SCHEMES]
+    assert all(c.steps == 10_000 for c in costs)
+    assert [c for c in costs if not c.equal] == []
+
+
+def test_a_replay_that_differs_from_the_host_by_one_bit_is_caught(images):
+    from smdob.firmware.board import Board, fnv1a_blocks
+    from smdob.firmware.law import FirmwareLaw
+
+    sc = load("scenarios/paper.toml", ["duration_s=0.5"])
+    steps = record_steps(sc, simulate(sc, 1), 1, "float")
+    host = HostLaw(steps.config)
+    out = np.array([host.step(steps.payload(k)) for k in range(len(steps))])
+    out.view(np.uint32)[300, 0, 0] ^= 1  # one ulp of one command, in the fourth block
+    with Board(images["float"], count=False, records=steps.records.tobytes()) as board:
+        FirmwareLaw(board, steps.config)
+        got = board.replay(len(steps), steps.stride, 100)
+    mine = fnv1a_blocks(out, 100)
+    assert [k for k in range(len(mine)) if mine[k] != got.hashes[k]] == [3]
+
+
+def test_bad_frames_are_counted_and_answered_and_the_next_good_frame_is_served(images):
+    from smdob.firmware.board import Board
+
+    with Board(images["float"], count=False) as board:
+        good = frames.frame(frames.HELLO, b"")
+        bad_crc = bytearray(good)
+        bad_crc[-1] ^= 0xFF
+        cases = [
+            (bytes(bad_crc), 1),  # checksum
+            (frames.SYNC + b"S" + struct.pack("<H", 60000), 2),  # too long
+            (frames.frame(b"Z", b""), 3),  # unknown type
+            (frames.frame(frames.CALIBRATE, b"\x01"), 4),  # wrong length
+            (frames.frame(frames.STEP, bytes(8)), 5),  # a step before any configuration
+            (frames.frame(frames.CONFIG, bytes([9, 1, 0, 0]) + bytes(200)), 6),  # no protocol 9
+        ]
+        for n, (data, code) in enumerate(cases, start=1):
+            board.send(b"\x00\x13garbage" + data)  # bytes before a frame are skipped
+            kind, payload = board.reply()
+            assert kind == frames.ERROR and payload[0] == code, (code, kind, payload)
+            assert struct.unpack_from("<I", payload, 2)[0] == n  # counted
+            assert board.hello().bad == n  # and served the next frame
+        info = board.hello()
+        assert (info.real_size, info.bad) == (4, len(cases))
+
+
+def test_the_double_firmware_runs_the_law_and_says_its_size(images):
+    from smdob.firmware.board import Board
+    from smdob.firmware.law import FirmwareLaw
+
+    sc = load("scenarios/paper.toml", ["duration_s=0.05", "controller.protocol=none"])
+    steps = record_steps(sc, simulate(sc, 1), 0, "double")
+    host = HostLaw(steps.config)
+    with Board(images["double"], count=False) as board:
+        assert board.info.real_size == 8
+        law = FirmwareLaw(board, steps.config)
+        for k in range(len(steps)):  # no exp or log in this protocol: the same bits as the host's
+            np.testing.assert_array_equal(law.step(steps.payload(k)), host.step(steps.payload(k)))
+
+
+def test_firmware_build_and_report_from_the_command_line(images, tmp_path, capsys):
+    import json
+
+    from smdob.cli.entry import main
+
+    assert main(["firmware", "report", "--precision", "float", "--seconds", "0.2", "--json", "--out",
+                 str(tmp_path)]) == 0  # fmt: skip
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["precision"] == "float" and len(rep["steps"]) == 9
+    assert 0 < rep["flash_bytes"] <= 32 * 1024 and 0 < rep["ram_bytes"] <= 8 * 1024
+    assert all(s["equal"] and s["mean"] > 0 for s in rep["steps"])
