@@ -36,6 +36,7 @@ class StepCost:
     mean: float  # instructions a step
     max: float
     equal: bool  # the firmware's outputs hash as the host's build of the core
+    stack_used: int  # the deepest stack the board's painted stack shows after the steps
 
     def us(self, cpi: float, value: float | None = None) -> float:
         return (self.mean if value is None else value) * cpi / CLOCK_HZ * 1e6
@@ -93,17 +94,16 @@ def step_costs(image: Image, seconds: float = 10.0, block: int = 1000, follower:
                 per_tick = board.instructions_per_tick()
                 FirmwareLaw(board, steps.config)
                 got = board.replay(len(steps), steps.stride, block)
+                stack = board.hello().stack_used
             equal = got.hashes == fnv1a_blocks(outputs, block)
             costs.append(StepCost(protocol, scheme, got.count, got.ticks_total * per_tick / got.count,
-                                  got.ticks_max * per_tick, equal))  # fmt: skip
+                                  got.ticks_max * per_tick, equal, stack))  # fmt: skip
     return costs
 
 
 def report(image: Image, seconds: float = 10.0) -> dict:
     size = sizes(image)
     stack, unknown = static_stack(image)
-    with Board(image) as board:
-        measured = board.hello().stack_used
     costs = step_costs(image, seconds)
     return {
         "precision": image.precision,
@@ -112,7 +112,7 @@ def report(image: Image, seconds: float = 10.0) -> dict:
         "sizes": size,
         "stack_static_bytes": stack,
         "stack_static_unknown": unknown,
-        "stack_measured_at_start_bytes": measured,
+        "stack_measured_bytes": max(c.stack_used for c in costs),
         "clock_hz": CLOCK_HZ,
         "cpi": list(CPI),
         "steps": [
@@ -131,7 +131,7 @@ def table(rep: dict) -> str:
     lines = [
         f"firmware ({rep['precision']}): flash {rep['flash_bytes']} B (text {rep['sizes']['text']} + data "
         f"{rep['sizes']['data']}), RAM {rep['ram_bytes']} B (data + bss {rep['sizes']['data'] + rep['sizes']['bss']} "
-        f"+ deepest stack {rep['stack_static_bytes']}; library callees counted 0: "
+        f"+ deepest stack {rep['stack_static_bytes']}, {rep['stack_measured_bytes']} measured; library callees counted 0: "
         f"{', '.join(rep['stack_static_unknown']) or 'none'})",
         f"{'protocol':<10} {'scheme':<9} {'steps':>6} {'instr mean':>10} {'instr max':>9} "
         f"{'us @168MHz (CPI ' + str(lo) + '-' + str(hi) + ')':>26} {'1 kHz share':>12} {'bit-equal':>9}",
