@@ -131,7 +131,8 @@ def table(rep: dict) -> str:
     lines = [
         f"firmware ({rep['precision']}): flash {rep['flash_bytes']} B (text {rep['sizes']['text']} + data "
         f"{rep['sizes']['data']}), RAM {rep['ram_bytes']} B (data + bss {rep['sizes']['data'] + rep['sizes']['bss']} "
-        f"+ deepest stack {rep['stack_static_bytes']}, {rep['stack_measured_bytes']} measured; library callees counted 0: "
+        f"+ deepest stack {rep['stack_static_bytes']}, {rep['stack_measured_bytes']} measured; "
+        "library callees counted 0: "
         f"{', '.join(rep['stack_static_unknown']) or 'none'})",
         f"{'protocol':<10} {'scheme':<9} {'steps':>6} {'instr mean':>10} {'instr max':>9} "
         f"{'us @168MHz (CPI ' + str(lo) + '-' + str(hi) + ')':>26} {'1 kHz share':>12} {'bit-equal':>9}",

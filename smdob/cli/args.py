@@ -149,6 +149,14 @@ def _add_run(sub) -> None:
         "(external) and the output give (see examples/outside_agent.py, docs/protocol.md)",
     )
     run.add_argument(
+        "--pil",
+        type=int,
+        default=None,
+        metavar="I",
+        help="processor in the loop: follower I's controller is the float firmware on an emulated Cortex-M4F "
+        "(QEMU mps2-an386, smdob firmware), its process the bridge to it; lockstep",
+    )
+    run.add_argument(
         "--fault",
         action="append",
         default=[],
@@ -297,6 +305,7 @@ def _add_processes(sub, help_class) -> None:
             q.add_argument("--started", help="write this file at the first tick (wall time, tick)")
         if role == "controller":
             q.add_argument("--agent", required=True, help="follower number(s), from 1: 1 or 1,2")
+            q.add_argument("--pil", metavar="ELF", help="the follower's law is this firmware image, under QEMU")
             q.add_argument("--snapshot", help="save the step objects to this file every 0.1 s of run")
             q.add_argument(
                 "--resume", help="resume from this snapshot (if it exists): same run, followers and scenario only"

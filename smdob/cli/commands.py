@@ -225,6 +225,7 @@ def run_role(args, sc, node, agents: list[int], expect: list[str], clock=None, r
             snapshot=args.snapshot,
             resumed=resumed,
             blocks=blocks,
+            pil=getattr(args, "pil", None),
         )
     from ..nodes.recorder import run_recorder
 
@@ -254,6 +255,7 @@ def _launch(args, sc, out_dir) -> dict:
             wire=wire_of(args),
             ready_timeout=getattr(args, "ready_timeout", 60.0),
             ros2=ros2_options(args),
+            pil=getattr(args, "pil", None),
             **{k: getattr(args, k) for k in ("restart_from",) if hasattr(args, k)},
         )
     except ValueError as exc:

@@ -65,12 +65,20 @@ def _phase_locked_start(node: Node, own_key: str, period: float, timeout: float)
 
 
 def _prepare(
-    sc: Scenario, node: Node, agents: list[int], lockstep: bool, blocks: dict | None
+    sc: Scenario, node: Node, agents: list[int], lockstep: bool, blocks: dict | None, pil: str | None = None
 ) -> tuple[list[Follower], PackWire | None]:
     """The hosted followers, their delay lines (impaired real time), subscriptions and
-    publishers; on the block wire (``blocks``), the process's side of it."""
+    publishers; on the block wire (``blocks``), the process's side of it.  ``pil``: the
+    firmware image the (one) follower's law runs on, under QEMU."""
     every = telemetry_batch(sc.rate_hz, len(agents))
-    followers = [Follower(sc, node.run, i, every) for i in agents]
+    if pil is not None:
+        from ..firmware.pil import FirmwareFollower
+
+        if len(agents) != 1 or not lockstep or blocks is not None:
+            raise ValueError("--pil: one follower in the process, in lockstep")
+        followers = [FirmwareFollower(sc, node.run, agents[0], pil, every)]
+    else:
+        followers = [Follower(sc, node.run, i, every) for i in agents]
     if blocks is not None:
         wire = PackWire(node.run, blocks[group_name([i + 1 for i in agents])], blocks, sc.m)
         wire.subscribe(node.inbox)
@@ -110,6 +118,7 @@ def run_controllers(
     snapshot=None,
     resumed: dict | None = None,
     blocks: dict | None = None,
+    pil: str | None = None,
 ) -> int:
     """``snapshot``: a file to save the step objects to every 0.1 s of run (real time);
     ``resumed``: a checked snapshot (:func:`~smdob.nodes.snapshots.load_controller_snapshot`)
@@ -117,7 +126,16 @@ def run_controllers(
     says (:meth:`Pack.resume`); ``blocks``: the run's block wire
     (:func:`smdob.wiring.block_layout`; real time), None for a key per follower."""
     clock = clock or StartClock()
-    followers, wire = _prepare(sc, node, agents, lockstep, blocks)
+    followers, wire = _prepare(sc, node, agents, lockstep, blocks, pil)
+    try:
+        return _run(sc, node, agents, followers, wire, lockstep, expect, report_path, ready_timeout, clock,
+                    snapshot, resumed)  # fmt: skip
+    finally:
+        for f in followers:
+            getattr(f, "close", lambda: None)()
+
+
+def _run(sc, node, agents, followers, wire, lockstep, expect, report_path, ready_timeout, clock, snapshot, resumed):
     pack = None
     if not lockstep:
         pack = Pack(sc, followers, local=sc.network is None, wire=wire)  # impaired links stay on the network

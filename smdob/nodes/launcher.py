@@ -57,6 +57,7 @@ def launch(
     restart_from: str = "snapshot",
     wire: str = "agents",
     ros2: dict | None = None,
+    pil: int | None = None,
 ) -> dict:
     """Run the networked system; return what the post-processing needs.
 
@@ -114,6 +115,18 @@ def launch(
         for name, spec in info["processes"].items()
         if not spec.get("external")
     }
+    if pil is not None:  # the follower's controller process bridges to its firmware
+        if not 1 <= pil <= sc.n or per_process != 1 or not lockstep or pil in external:
+            raise ValueError(f"--pil {pil}: a follower from 1 to {sc.n}, with --lockstep, one follower a process, "
+                             "not --external")  # fmt: skip
+        from ..firmware.build import ToolMissing, build
+
+        try:
+            elf = build("float", out_dir / "firmware").elf
+        except ToolMissing as exc:
+            raise ValueError(f"--pil: {exc}") from None
+        argvs[f"controller-{pil}"] += ["--pil", str(elf)]
+        info["processes"][f"controller-{pil}"]["pil"] = "qemu mps2-an386 (Cortex-M4F), float firmware"
     argvs.update(_relays(info, out_dir, ready_timeout))
     bytecode.refresh()  # every process, and a restarted one, then reads the modules compiled
     return Supervisor(out_dir, info, argvs, lockstep, faults, sc.duration_s, ready_timeout).run()

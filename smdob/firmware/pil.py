@@ -1,0 +1,79 @@
+"""Processor in the loop: a follower whose law is the firmware on the emulated board.
+
+:class:`FirmwareFollower` is :class:`smdob.follower.Follower` with its step sent to the
+board: the controller process around it keeps everything ``docs/protocol.md`` asks of a
+controller (its graph row's subscriptions, the handshake, the estimate before the
+command, telemetry), and the board computes the step from the same samples, in float."""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+
+from ..follower import Follower, Publisher
+from ..scenario import Scenario
+from . import frames
+from .board import Board
+from .build import Image
+from .law import FirmwareLaw, encode_step, law_config
+
+
+class FirmwareFollower(Follower):
+    def __init__(self, sc: Scenario, run: str, i: int, elf: pathlib.Path, telemetry_every: int | None = None):
+        super().__init__(sc, run, i, telemetry_every)
+        self.cfg = law_config(sc, i, "float")
+        # uncounted: -icount halves the emulator's speed; smdob firmware report counts instead
+        self.board = Board(Image("float", pathlib.Path(elf), pathlib.Path(elf).parent), count=False)
+        self.law = FirmwareLaw(self.board, self.cfg)
+        self.first = True
+
+    def step(
+        self, node: Publisher, k: int, own, nbr, leader, est, publish: bool = True, ages: dict[str, float] | None = None
+    ) -> None:
+        """:meth:`Follower.step`, the law on the board."""
+        rb, cfg = self.row, self.cfg
+        stale = self.row_weights(ages)
+        x, v = own.arrays["x"], own.arrays["v"]
+        if leader is not None:
+            rb.x0[:], rb.v0[:] = leader.arrays["x0"], leader.arrays["v0"]
+        d = len(self.nbrs)
+        nx = np.array([nbr[j].arrays["x"] for j in self.nbrs]).reshape(d, self.m)
+        nv = np.array([nbr[j].arrays["v"] for j in self.nbrs]).reshape(d, self.m)
+        nw = np.array([est[j].arrays["w"] for j in self.nbrs]).reshape(d, self.m) if self.estimated else None
+        flags, w_start = 0, None
+        if self.first:  # the protocol's start (controller.init = measured) and the estimate's
+            flags = frames.STEP_START if self.sc.protocol.init == "measured" else 0
+            if self.estimated:
+                flags |= frames.STEP_SET_ESTIMATE
+                w_start = self.lve.w[0]
+            self.first = False
+        payload = encode_step(cfg, flags, x, v, rb.x0, rb.v0, rb.pin, rb.wx, rb.ww, nx, nv, nw, w_start)
+        out = self.law.step(payload).astype(np.float64)  # a float's exact double
+        self.stale_inputs += stale
+        self.has_stepped = True
+        if self.estimated:
+            v_ff = self.lve.w.copy()
+            self.lve.w[0] = out[3]
+            if publish:
+                self.publish_estimate(node, k, self.lve.w[0])
+        else:
+            v_ff = rb.v0[None]
+        if publish:
+            dh_hat = out[2] if self.proto.dh_hat is not None else None
+            self.publish_command(node, k, own, out[0], out[1], dh_hat, v_ff[0], ages, stale)
+
+    def counts(self) -> dict:
+        info = self.board.hello()
+        return super().counts() | {
+            "pil": {
+                "board": "qemu mps2-an386 (Cortex-M4F), float",
+                "frames": info.frames,
+                "frames_refused": info.bad,
+                "steps": info.steps,
+                "stack_used_bytes": info.stack_used,
+            }
+        }
+
+    def close(self) -> None:
+        self.board.close()
