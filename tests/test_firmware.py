@@ -7,6 +7,7 @@ SMDOB_REQUIRE_HOST_TOOLS=1 (as CI sets it) they fail instead."""
 from __future__ import annotations
 
 import os
+import pathlib
 import shutil
 import struct
 
@@ -128,3 +129,31 @@ def test_firmware_build_and_report_from_the_command_line(images, tmp_path, capsy
     assert rep["precision"] == "float" and len(rep["steps"]) == 9
     assert 0 < rep["flash_bytes"] <= 32 * 1024 and 0 < rep["ram_bytes"] <= 8 * 1024
     assert all(s["equal"] and s["mean"] > 0 for s in rep["steps"])
+
+
+def test_a_lockstep_run_with_follower_2_on_the_firmware_steps_it_as_the_hosts_float_build_would(images, tmp_path):
+    """The bridge hands the board the samples of each tick as a controller would use them:
+    follower 2's recorded commands are the host's float law on that run's own samples, and
+    every other follower's are the double law's; the board refused no frame."""
+    import json
+    import subprocess
+    import sys
+    import types
+
+    root = pathlib.Path(__file__).resolve().parent.parent
+    out = tmp_path / "pil"
+    argv = [sys.executable, "-m", "smdob.cli", "run", str(root / "scenarios" / "paper.toml"), "--lockstep",
+            "--pil", "2", "--duration", "0.3", "--no-figures", "--out", str(out)]  # fmt: skip
+    r = subprocess.run(argv, cwd=root, capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
+    assert r.returncode == 0, r.stdout + r.stderr
+    sc = load(out / "scenario.json")
+    net = np.load(out / "trajectories.npz")
+    tr = types.SimpleNamespace(**{k: net[k] for k in ("x", "v", "x0", "v0", "vr", "w")})
+    for i, precision in ((1, "float"), (0, "double"), (2, "double")):
+        steps = record_steps(sc, tr, i, precision)
+        host = HostLaw(steps.config)
+        mine = np.array([host.step(steps.payload(k)) for k in range(len(steps))])
+        np.testing.assert_array_equal(mine[:, 0].astype(np.float64), net["vr"][:, i], err_msg=f"follower {i + 1}")
+    pil = json.loads((out / "reports" / "controller-2.json").read_text())["steps"]["2"]["pil"]
+    # one step for each state the plant published, ticks 0 to 300 (the last command goes unused)
+    assert pil["frames_refused"] == 0 and pil["steps"] == net["x"].shape[0] == 301
