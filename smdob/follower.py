@@ -76,6 +76,16 @@ class Follower:
         return {"stepped": self.stepped, "stale_measurement": self.reused, "caught_up": self.caught_up,
                 "lost": self.lost, "idle": self.idle, "stale_inputs": self.stale_inputs}  # fmt: skip
 
+    def messages(self, item_of) -> tuple:
+        """``(own, neighbours, leader, estimates)``, messages, for :meth:`step`; ``item_of(key)``
+        gives a key's ``(message, arrival)``."""
+        return (
+            item_of(self.own_key)[0],
+            {j: item_of(key)[0] for j, key in self.nbr_keys.items()},
+            item_of(self.leader_key)[0] if self.needs_leader else None,
+            {j: item_of(key)[0] for j, key in self.est_keys.items()},
+        )
+
     def state_keys(self) -> list[str]:
         return [self.own_key, *self.nbr_keys.values(), *([self.leader_key] if self.needs_leader else [])]
 

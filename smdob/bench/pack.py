@@ -20,7 +20,7 @@ from transport import keys
 from transport.messages import Message, encode
 
 from ..follower import Follower
-from ..nodes.controller import messages, real_time_tick
+from ..nodes.controller import real_time_tick
 from ..nodes.edges import EdgeTimes
 from ..nodes.pack import Pack
 from ..scenario import load
@@ -69,7 +69,7 @@ def run_pack_bench(ring, n: int = 100, hosted: int = 50, ticks: int = 300) -> No
         for f in singles:
             if k == 0:
                 f.start_estimate(node, node.items[f.own_key][0], node.items[f.leader_key][0])
-            f.step(node, k, *messages(f, node.items.__getitem__), ages={})
+            f.step(node, k, *f.messages(node.items.__getitem__), ages={})
             f.flush(node)
         t2 = time.perf_counter()
         batch.append(t1 - t0)

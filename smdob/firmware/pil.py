@@ -18,6 +18,34 @@ from .board import Board
 from .build import Image
 from .law import FirmwareLaw, encode_step, law_config
 
+# the rates a real-time run with the board in the loop can take, highest first
+PIL_RATES = (1000.0, 500.0, 250.0, 200.0, 100.0, 50.0, 20.0, 10.0)
+
+
+def board_step_s(sc: Scenario, i: int, steps: int = 50) -> float:
+    """The median round trip of a step frame of follower ``i``'s law to the board (on zero
+    states: the link's time, which is most of it)."""
+    import statistics
+    import tempfile
+    import time
+
+    from .build import build
+
+    cfg = law_config(sc, i, "float")
+    with tempfile.TemporaryDirectory(prefix="smdob-pil-") as folder:
+        with Board(build("float", pathlib.Path(folder)), count=False) as board:
+            law = FirmwareLaw(board, cfg)
+            zeros = np.zeros(cfg.m)
+            d = cfg.d
+            payload = encode_step(cfg, 0, zeros, zeros, zeros, zeros, np.zeros(2), cfg.weights, cfg.weights,
+                                  np.zeros((d, cfg.m)), np.zeros((d, cfg.m)), np.zeros((d, cfg.m)))  # fmt: skip
+            times = []
+            for _ in range(steps):
+                t0 = time.perf_counter()
+                law.step(payload)
+                times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
 
 class FirmwareFollower(Follower):
     def __init__(self, sc: Scenario, run: str, i: int, elf: pathlib.Path, telemetry_every: int | None = None):

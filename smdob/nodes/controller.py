@@ -32,17 +32,6 @@ from .snapshots import SnapshotWriter, controller_snapshot, scenario_digest
 SHAPES = ("x", "v", "x0", "v0", "w")  # every array a controller receives has shape (m,)
 
 
-def messages(f: Follower, item_of) -> tuple:
-    """``(own, neighbours, leader, estimates)`` of follower f, messages; ``item_of(key)`` gives
-    a key's ``(message, arrival)``."""
-    return (
-        item_of(f.own_key)[0],
-        {j: item_of(key)[0] for j, key in f.nbr_keys.items()},
-        item_of(f.leader_key)[0] if f.needs_leader else None,
-        {j: item_of(key)[0] for j, key in f.est_keys.items()},
-    )
-
-
 def _phase_locked_start(node: Node, own_key: str, period: float, timeout: float) -> float | None:
     """The loop's first deadline: just after a measurement arrives, in ``time.perf_counter`` time.
 
@@ -74,8 +63,8 @@ def _prepare(
     if pil is not None:
         from ..firmware.pil import FirmwareFollower
 
-        if len(agents) != 1 or not lockstep or blocks is not None:
-            raise ValueError("--pil: one follower in the process, in lockstep")
+        if len(agents) != 1 or blocks is not None:
+            raise ValueError("--pil: one follower in the process, on the per-follower wire")
         followers = [FirmwareFollower(sc, node.run, agents[0], pil, every)]
     else:
         followers = [Follower(sc, node.run, i, every) for i in agents]
@@ -138,7 +127,10 @@ def run_controllers(
 def _run(sc, node, agents, followers, wire, lockstep, expect, report_path, ready_timeout, clock, snapshot, resumed):
     pack = None
     if not lockstep:
-        pack = Pack(sc, followers, local=sc.network is None, wire=wire)  # impaired links stay on the network
+        batch = Pack
+        if getattr(followers[0], "board", None) is not None:  # --pil
+            from .pil import FirmwarePack as batch
+        pack = batch(sc, followers, local=sc.network is None, wire=wire)  # impaired links stay on the network
         if resumed is not None:
             try:
                 pack.resume(resumed["state"], sc.stale.bridge == "catch_up" and sc.stale.clock == "measurement")
@@ -211,7 +203,7 @@ def _lockstep_loop(node: Node, followers: list[Follower], edges: EdgeTimes) -> i
             break
         edges.note([inbox.find(key, k) for key in edges.keys], time.time_ns())
         for f in followers:
-            f.step(node, k, *messages(f, lambda key, k=k: inbox.find(key, k)))
+            f.step(node, k, *f.messages(lambda key, k=k: inbox.find(key, k)))
             f.flush(node)
         k += 1
     return k

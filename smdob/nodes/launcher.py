@@ -116,9 +116,11 @@ def launch(
         if not spec.get("external")
     }
     if pil is not None:  # the follower's controller process bridges to its firmware
-        if not 1 <= pil <= sc.n or per_process != 1 or not lockstep or pil in external:
-            raise ValueError(f"--pil {pil}: a follower from 1 to {sc.n}, with --lockstep, one follower a process, "
-                             "not --external")  # fmt: skip
+        if not 1 <= pil <= sc.n or per_process != 1 or pil in external or blocks is not None:
+            raise ValueError(f"--pil {pil}: a follower from 1 to {sc.n}, one follower a process, not --external, "
+                             "not --wire blocks")  # fmt: skip
+        if any(target == f"controller-{pil}" for _, _, target in faults):
+            raise ValueError(f"--pil {pil}: its controller's state is on the board; a fault cannot restart it")
         from ..firmware.build import ToolMissing, build
 
         try:
