@@ -30,18 +30,102 @@
 
 /* Waits for a byte asleep (WFI, the UART's receive interrupt pending but masked): a
  * processor spinning on the UART's status would keep the emulator from feeding it. */
+/* The board's LAN9118 Ethernet controller: one frame a packet, each way (a link for a run
+ * that needs more than the UART's bytes a second, docs/firmware.md). */
+#define ETH(offset) (*(volatile uint32_t *)(0x40200000u + (offset)))
+#define ETH_RX_DATA ETH(0x00)
+#define ETH_TX_DATA ETH(0x20)
+#define ETH_RX_STATUS ETH(0x40)
+#define ETH_IRQ_CFG ETH(0x54)
+#define ETH_INT_STS ETH(0x58)
+#define ETH_INT_EN ETH(0x5C)
+#define ETH_TX_CFG ETH(0x70)
+#define ETH_RX_FIFO_INF ETH(0x7C)
+#define ETH_MAC_CSR_CMD ETH(0xA4)
+#define ETH_MAC_CSR_DATA ETH(0xA8)
+#define ETH_RX_STATUS_LEVEL 0x8u /* an RX status is waiting */
+#define ETH_IRQ (1u << 13)       /* IRQ 13 in the NVIC */
+#define ETHERTYPE 0x88B5u        /* IEEE 802 local experimental */
+#define ETH_HEADER 14
+#define ETH_MIN 60
+
+enum { LINK_UART, LINK_ETHERNET };
+static int link;                                  /* where the frame being read came from */
+static uint8_t eth_rx[ETH_HEADER + 8 + MAX_PAYLOAD + 8], eth_tx[ETH_HEADER + 8 + MAX_PAYLOAD + 8];
+static uint32_t eth_rx_at, eth_rx_end, eth_tx_len;
+
+static void eth_start(void)
+{
+    ETH_MAC_CSR_DATA = (1u << 18) | (1u << 3) | (1u << 2); /* MAC_CR: promiscuous, TX and RX on */
+    ETH_MAC_CSR_CMD = 0x80000000u | 1u;
+    ETH_TX_CFG = 2u;                             /* TX on */
+    ETH_IRQ_CFG = 0x111u;                        /* the line on, active high, push-pull */
+    ETH_INT_EN = ETH_RX_STATUS_LEVEL;
+    NVIC_ISER0 = ETH_IRQ;
+}
+
+/* One received packet's bytes into eth_rx (its payload from ETH_HEADER); false when none. */
+static int eth_receive(void)
+{
+    uint32_t status, n, words, i, w;
+    if (((ETH_RX_FIFO_INF >> 16) & 0xFFu) == 0) return 0;
+    status = ETH_RX_STATUS;
+    n = (status >> 16) & 0x3FFFu;                /* with its 4-byte CRC */
+    words = (n + 3) / 4;
+    for (i = 0; i < words; i++) {
+        w = ETH_RX_DATA;
+        if (4 * i + 3 < sizeof eth_rx) memcpy(eth_rx + 4 * i, &w, 4);
+    }
+    ETH_INT_STS = ETH_RX_STATUS_LEVEL;
+    NVIC_ICPR0 = ETH_IRQ;
+    if (n < ETH_HEADER + 4 || n > sizeof eth_rx || eth_rx[12] != (ETHERTYPE >> 8) || eth_rx[13] != (ETHERTYPE & 0xFFu))
+        return 0;                                /* not ours: dropped */
+    memcpy(eth_tx, eth_rx + 6, 6);               /* the reply goes to the sender */
+    eth_rx_at = ETH_HEADER;
+    eth_rx_end = n - 4;
+    return 1;
+}
+
+static void eth_transmit(void)
+{
+    uint32_t n = eth_tx_len < ETH_MIN ? ETH_MIN : eth_tx_len, i, w;
+    for (i = eth_tx_len; i < n; i++) eth_tx[i] = 0;
+    ETH_TX_DATA = 0x3000u | n;                   /* command A: first and last segment, n bytes */
+    ETH_TX_DATA = n;                             /* command B: the packet's length */
+    for (i = 0; i < n; i += 4) {
+        memcpy(&w, eth_tx + i, 4);
+        ETH_TX_DATA = w;
+    }
+}
+
+/* The next byte of the host's frames: the rest of an Ethernet packet, else whichever link
+ * has one, waiting asleep (WFI, the receive interrupts pending but masked): a processor
+ * spinning on a status register would keep the emulator from feeding it. */
 static uint8_t get_byte(void)
 {
     uint8_t b;
-    while (!(UART0_STATE & UART_RX_FULL)) __asm volatile("wfi");
+    for (;;) {
+        if (eth_rx_at < eth_rx_end) {
+            link = LINK_ETHERNET;
+            return eth_rx[eth_rx_at++];
+        }
+        if (UART0_STATE & UART_RX_FULL) break;
+        if (eth_receive()) continue;
+        __asm volatile("wfi");
+    }
     b = (uint8_t)UART0_DATA;
     UART0_INTCLEAR = UART_RX_FULL;
     NVIC_ICPR0 = UART0_RX_IRQ;
+    link = LINK_UART;
     return b;
 }
 
 static void put_byte(uint8_t b)
 {
+    if (link == LINK_ETHERNET) {
+        if (eth_tx_len < sizeof eth_tx) eth_tx[eth_tx_len++] = b;
+        return;
+    }
     while (UART0_STATE & UART_TX_FULL) {
     }
     UART0_DATA = b;
@@ -63,12 +147,19 @@ static void send(uint8_t type, const uint8_t *payload, uint16_t n)
     uint8_t head[3] = {type, (uint8_t)(n & 0xFFu), (uint8_t)(n >> 8)};
     uint16_t crc = crc16(crc16(0xFFFFu, head, 3), payload, n);
     uint32_t i;
+    if (link == LINK_ETHERNET) { /* a packet: addresses (the destination set on receipt), type, frame */
+        memcpy(eth_tx + 6, "\x02\x00\x00\x5a\x4d\x01", 6);
+        eth_tx[12] = (uint8_t)(ETHERTYPE >> 8);
+        eth_tx[13] = (uint8_t)(ETHERTYPE & 0xFFu);
+        eth_tx_len = ETH_HEADER;
+    }
     put_byte(SYNC0);
     put_byte(SYNC1);
     for (i = 0; i < 3; i++) put_byte(head[i]);
     for (i = 0; i < n; i++) put_byte(payload[i]);
     put_byte((uint8_t)(crc & 0xFFu));
     put_byte((uint8_t)(crc >> 8));
+    if (link == LINK_ETHERNET) eth_transmit();
 }
 
 /* ---- the follower's law ---------------------------------------------------------------- */
@@ -104,12 +195,14 @@ static void error(uint8_t code, uint8_t type)
     send(FRAME_ERROR, p, 6);
 }
 
+static uint32_t token; /* the last FRAME_HELLO's: a host matches its reply by it */
+
 /* FRAME_INFO: sizeof(smdob_real), sizeof(smdob_protocol_params), the counts, the stack used
- * so far and the SysTick count of a FRAME_CALIBRATE loop (0 otherwise). */
+ * so far, the SysTick count of a FRAME_CALIBRATE loop (0 otherwise) and the token. */
 static void info(uint32_t calibration)
 {
-    uint32_t v[7] = {(uint32_t)sizeof(smdob_real), (uint32_t)sizeof(smdob_protocol_params), counts.frames,
-                     counts.bad, counts.steps, firmware_stack_used(), calibration};
+    uint32_t v[8] = {(uint32_t)sizeof(smdob_real), (uint32_t)sizeof(smdob_protocol_params), counts.frames,
+                     counts.bad, counts.steps, firmware_stack_used(), calibration, token};
     memcpy(tx, v, sizeof v);
     send(FRAME_INFO, tx, sizeof v);
 }
@@ -317,6 +410,7 @@ int main(void)
     UART0_CTRL = 3 | UART_RX_INTERRUPT; /* TX and RX on, the receive interrupt to wake WFI */
     __asm volatile("cpsid i");          /* taken by no handler: it only wakes the processor */
     NVIC_ISER0 = UART0_RX_IRQ;
+    eth_start();
     SYST_RVR = SYST_MASK;
     SYST_CVR = 0;
     SYST_CSR = 5; /* on, the processor clock, no interrupt */
@@ -342,7 +436,10 @@ int main(void)
         }
         counts.frames++;
         switch (head[0]) {
-        case FRAME_HELLO: info(0); break;
+        case FRAME_HELLO:
+            if (n == 4) memcpy(&token, rx, 4);
+            info(0);
+            break;
         case FRAME_CONFIG: configure(rx, n); break;
         case FRAME_STEP: step(rx, n); break;
         case FRAME_CALIBRATE: calibrate(rx, n); break;

@@ -79,10 +79,11 @@ def test_a_replay_that_differs_from_the_host_by_one_bit_is_caught(images):
     assert [k for k in range(len(mine)) if mine[k] != got.hashes[k]] == [3]
 
 
-def test_bad_frames_are_counted_and_answered_and_the_next_good_frame_is_served(images):
+@pytest.mark.parametrize("link", ["uart", "ethernet"])
+def test_bad_frames_are_counted_and_answered_and_the_next_good_frame_is_served(images, link):
     from smdob.firmware.board import Board
 
-    with Board(images["float"], count=False) as board:
+    with Board(images["float"], count=False, link=link) as board:
         good = frames.frame(frames.HELLO, b"")
         bad_crc = bytearray(good)
         bad_crc[-1] ^= 0xFF

@@ -154,7 +154,14 @@ def _add_run(sub) -> None:
         default=None,
         metavar="I",
         help="processor in the loop: follower I's controller is the float firmware on an emulated Cortex-M4F "
-        "(QEMU mps2-an386, smdob firmware), its process the bridge to it; lockstep",
+        "(QEMU mps2-an386, smdob firmware), its process the bridge to it",
+    )
+    run.add_argument(
+        "--pil-link",
+        choices=("ethernet", "uart"),
+        default="ethernet",
+        help="the board's link for --pil: its Ethernet controller (a frame a packet, the default) or its UART "
+        "(a byte at a time: a step every few milliseconds)",
     )
     run.add_argument(
         "--fault",
@@ -306,6 +313,7 @@ def _add_processes(sub, help_class) -> None:
         if role == "controller":
             q.add_argument("--agent", required=True, help="follower number(s), from 1: 1 or 1,2")
             q.add_argument("--pil", metavar="ELF", help="the follower's law is this firmware image, under QEMU")
+            q.add_argument("--pil-link", choices=("ethernet", "uart"), default="ethernet", help="the board's link")
             q.add_argument("--snapshot", help="save the step objects to this file every 0.1 s of run")
             q.add_argument(
                 "--resume", help="resume from this snapshot (if it exists): same run, followers and scenario only"

@@ -226,6 +226,7 @@ def run_role(args, sc, node, agents: list[int], expect: list[str], clock=None, r
             resumed=resumed,
             blocks=blocks,
             pil=getattr(args, "pil", None),
+            pil_link=getattr(args, "pil_link", "ethernet"),
         )
     from ..nodes.recorder import run_recorder
 
@@ -256,6 +257,7 @@ def _launch(args, sc, out_dir) -> dict:
             ready_timeout=getattr(args, "ready_timeout", 60.0),
             ros2=ros2_options(args),
             pil=getattr(args, "pil", None),
+            pil_link=getattr(args, "pil_link", "ethernet"),
             **{k: getattr(args, k) for k in ("restart_from",) if hasattr(args, k)},
         )
     except ValueError as exc:
@@ -271,14 +273,15 @@ def pil_rate(args, sc):
     if not 1 <= args.pil <= sc.n:
         raise ScenarioError(f"--pil {args.pil}: followers are numbered 1 to {sc.n}")
     try:
-        step_s = board_step_s(sc, args.pil - 1)
+        step_s = board_step_s(sc, args.pil - 1, args.pil_link)
     except ToolMissing as exc:
         raise ScenarioError(f"--pil: {exc}") from None
     held = next((r for r in PIL_RATES if step_s <= 0.5 / r), None)
     if held is None:
         raise ScenarioError(f"--pil: the emulated board takes {step_s * 1e3:.1f} ms a step: too slow for any rate")
     rate = min(held, sc.rate_hz)
-    print(f"smdob run --pil {args.pil}: the emulated board takes {step_s * 1e3:.2f} ms a step (median of 50 "
+    print(f"smdob run --pil {args.pil}: the emulated board takes {step_s * 1e3:.2f} ms a step over its "
+          f"{args.pil_link} (median of 50 "
           f"round trips), so real time holds up to {held:g} Hz; this run: {rate:g} Hz", file=sys.stderr)  # fmt: skip
     if rate == sc.rate_hz:
         return sc

@@ -1,6 +1,7 @@
-"""The emulated board: QEMU's ``mps2-an386`` (a Cortex-M4F) running the firmware, its UART0
-on a TCP connection to this process, one frame in flight at a time (a window of one:
-writing ahead stalls the emulated UART)."""
+"""The emulated board: QEMU's ``mps2-an386`` (a Cortex-M4F) running the firmware, one frame
+in flight at a time, over one of its two links: UART0 on a TCP connection to this process
+(``uart``: the emulated UART takes a byte at a time), or its LAN9118 Ethernet controller,
+each packet a UDP datagram on loopback (``ethernet``: a frame a packet)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import socket
 import struct
 import subprocess
 import tempfile
+import time
 
 import numpy as np
 
@@ -20,6 +22,9 @@ from .build import Image, tool
 QEMU = ["-machine", "mps2-an386", "-nographic", "-monitor", "none"]
 ICOUNT = ["-icount", "shift=0"]
 RECORDS_AT = 0x21000000  # the board's PSRAM: step records the emulator's loader puts there
+LINKS = ("uart", "ethernet")
+BOARD_MAC, HOST_MAC = bytes.fromhex("02 00 00 5a 4d 01"), bytes.fromhex("02 00 00 5a 4d 02")
+ETHERTYPE = b"\x88\xb5"  # IEEE 802 local experimental
 
 
 @dataclasses.dataclass
@@ -31,6 +36,7 @@ class Info:
     steps: int
     stack_used: int
     calibration: int
+    token: int
 
 
 @dataclasses.dataclass
@@ -56,10 +62,15 @@ def fnv1a_blocks(outputs: np.ndarray, block: int) -> list[int]:
 class Board:
     """The firmware under QEMU: :meth:`request` sends one frame and returns the reply."""
 
-    def __init__(self, image: Image, timeout_s: float = 10.0, count: bool = True, records: bytes | None = None):
+    def __init__(
+        self, image: Image, timeout_s: float = 10.0, count: bool = True, records: bytes | None = None, link="uart"
+    ):
         """``count``: instructions counted (``-icount``, slower); ``records``: bytes put at
-        :data:`RECORDS_AT` before the firmware starts (for :meth:`replay`)."""
-        self.image = image
+        :data:`RECORDS_AT` before the firmware starts (for :meth:`replay`); ``link``: one
+        of :data:`LINKS`."""
+        if link not in LINKS:
+            raise ValueError(f"link {link!r}: expected one of {', '.join(LINKS)}")
+        self.image, self.link, self.sock = image, link, None
         extra = list(ICOUNT) if count else []
         self._records_file = None
         if records is not None:
@@ -67,34 +78,81 @@ class Board:
             self._records_file.write(records)
             self._records_file.flush()
             extra += ["-device", f"loader,file={self._records_file.name},addr={RECORDS_AT:#x},force-raw=on"]
+        if link == "uart":
+            self._open_uart(extra, timeout_s)
+        else:
+            self._open_ethernet(extra, timeout_s)
+        self.info = self.hello()
+        self.real = frames.real_dtype(self.info.real_size)
+
+    def _qemu(self, extra: list[str]) -> None:
+        self.proc = subprocess.Popen(
+            [tool("qemu-system-arm"), *QEMU, *extra, "-kernel", str(self.image.elf)],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
+
+    def _failed(self, what: str) -> RuntimeError:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        err = self.proc.stderr.read().decode(errors="replace").strip() if self.proc.stderr else ""
+        self.close()
+        return RuntimeError(f"QEMU did not open the firmware's {what}: {err or 'timed out'}")
+
+    def _open_uart(self, extra: list[str], timeout_s: float) -> None:
         listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         listener.bind(("127.0.0.1", 0))
         listener.listen(1)
         listener.settimeout(timeout_s)
         port = listener.getsockname()[1]
-        serial = f"tcp:127.0.0.1:{port},nodelay=on"
-        self.proc = subprocess.Popen(
-            [tool("qemu-system-arm"), *QEMU, *extra, "-serial", serial, "-kernel", str(image.elf)],
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-        )
+        self._qemu([*extra, "-serial", f"tcp:127.0.0.1:{port},nodelay=on"])
         try:
             self.sock, _ = listener.accept()
         except OSError:
-            self.close()
-            err = self.proc.stderr.read().decode(errors="replace").strip() if self.proc.stderr else ""
-            raise RuntimeError(f"QEMU did not open the firmware's serial line: {err or 'timed out'}") from None
+            raise self._failed("serial line") from None
         finally:
             listener.close()
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.sock.settimeout(timeout_s)
         self.reader = frames.Reader(self.sock.recv)
-        self.info = self.hello()
-        self.real = frames.real_dtype(self.info.real_size)
+
+    def _open_ethernet(self, extra: list[str], timeout_s: float) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a free port for QEMU's end
+        probe.bind(("127.0.0.1", 0))
+        self._board_addr = probe.getsockname()
+        probe.close()
+        host_port = self.sock.getsockname()[1]
+        nic = f"socket,model=lan9118,udp=127.0.0.1:{host_port},localaddr=127.0.0.1:{self._board_addr[1]}"
+        self._qemu([*extra, "-serial", "null", "-nic", nic])
+        self.reader = frames.Reader(self._packet)
+        self.sock.settimeout(0.05)  # the board's controller is on once its first reply comes
+        deadline, token = time.monotonic() + timeout_s, 0
+        while True:  # hellos until one is answered; the answers to earlier ones come before it
+            token += 1
+            self.send(frames.frame(frames.HELLO, struct.pack("<I", token)))
+            try:
+                while True:
+                    kind, payload = self.reply()
+                    if kind == frames.INFO and struct.unpack_from("<I", payload, 28)[0] == token:
+                        break
+                break
+            except TimeoutError:
+                if time.monotonic() > deadline or self.proc.poll() is not None:
+                    raise self._failed("Ethernet link") from None
+        self.sock.settimeout(timeout_s)
+
+    def _packet(self, n: int) -> bytes:
+        data = self.sock.recv(2048)
+        return data[14:] if data[12:14] == ETHERTYPE else b""
 
     def send(self, data: bytes) -> None:
-        self.sock.sendall(data)
+        if self.link == "uart":
+            self.sock.sendall(data)
+        else:  # one frame a packet
+            self.sock.sendto(BOARD_MAC + HOST_MAC + ETHERTYPE + data, self._board_addr)
 
     def reply(self) -> tuple[bytes, bytes]:
         return self.reader.next()
@@ -111,12 +169,12 @@ class Board:
         return reply
 
     def hello(self) -> Info:
-        return Info(*struct.unpack("<7I", self.request(frames.HELLO, b"", frames.INFO)))
+        return Info(*struct.unpack("<8I", self.request(frames.HELLO, b"", frames.INFO)))
 
     def instructions_per_tick(self, loops: int = 200_000) -> float:
         """Instructions a SysTick count, from a loop of 2 n + 2 instructions."""
         payload = self.request(frames.CALIBRATE, struct.pack("<I", loops), frames.INFO)
-        ticks = Info(*struct.unpack("<7I", payload)).calibration
+        ticks = Info(*struct.unpack("<8I", payload)).calibration
         return (2 * loops + 2) / ticks
 
     def replay(self, count: int, stride: int, block: int) -> Replayed:
@@ -127,9 +185,11 @@ class Board:
         return Replayed(n, lo, hi, total_lo | (total_hi << 32), hashes)
 
     def close(self) -> None:
-        sock = getattr(self, "sock", None)
-        if sock is not None:
-            sock.close()
+        if self.sock is not None:
+            self.sock.close()
+        proc = getattr(self, "proc", None)
+        if proc is None:
+            return
         if self.proc.poll() is None:
             self.proc.kill()
         self.proc.wait()

@@ -22,7 +22,7 @@ from .law import FirmwareLaw, encode_step, law_config
 PIL_RATES = (1000.0, 500.0, 250.0, 200.0, 100.0, 50.0, 20.0, 10.0)
 
 
-def board_step_s(sc: Scenario, i: int, steps: int = 50) -> float:
+def board_step_s(sc: Scenario, i: int, link: str = "ethernet", steps: int = 50) -> float:
     """The median round trip of a step frame of follower ``i``'s law to the board (on zero
     states: the link's time, which is most of it)."""
     import statistics
@@ -33,7 +33,7 @@ def board_step_s(sc: Scenario, i: int, steps: int = 50) -> float:
 
     cfg = law_config(sc, i, "float")
     with tempfile.TemporaryDirectory(prefix="smdob-pil-") as folder:
-        with Board(build("float", pathlib.Path(folder)), count=False) as board:
+        with Board(build("float", pathlib.Path(folder)), count=False, link=link) as board:
             law = FirmwareLaw(board, cfg)
             zeros = np.zeros(cfg.m)
             d = cfg.d
@@ -48,11 +48,11 @@ def board_step_s(sc: Scenario, i: int, steps: int = 50) -> float:
 
 
 class FirmwareFollower(Follower):
-    def __init__(self, sc: Scenario, run: str, i: int, elf: pathlib.Path, telemetry_every: int | None = None):
+    def __init__(self, sc: Scenario, run: str, i: int, elf: pathlib.Path, link: str = "ethernet", telemetry_every=None):
         super().__init__(sc, run, i, telemetry_every)
         self.cfg = law_config(sc, i, "float")
         # uncounted: -icount halves the emulator's speed; smdob firmware report counts instead
-        self.board = Board(Image("float", pathlib.Path(elf), pathlib.Path(elf).parent), count=False)
+        self.board = Board(Image("float", pathlib.Path(elf), pathlib.Path(elf).parent), count=False, link=link)
         self.law = FirmwareLaw(self.board, self.cfg)
         self.first = True
 
@@ -95,7 +95,7 @@ class FirmwareFollower(Follower):
         info = self.board.hello()
         return super().counts() | {
             "pil": {
-                "board": "qemu mps2-an386 (Cortex-M4F), float",
+                "board": f"qemu mps2-an386 (Cortex-M4F), float, {self.board.link}",
                 "frames": info.frames,
                 "frames_refused": info.bad,
                 "steps": info.steps,

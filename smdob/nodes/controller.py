@@ -54,7 +54,13 @@ def _phase_locked_start(node: Node, own_key: str, period: float, timeout: float)
 
 
 def _prepare(
-    sc: Scenario, node: Node, agents: list[int], lockstep: bool, blocks: dict | None, pil: str | None = None
+    sc: Scenario,
+    node: Node,
+    agents: list[int],
+    lockstep: bool,
+    blocks: dict | None,
+    pil: str | None = None,
+    pil_link: str = "ethernet",
 ) -> tuple[list[Follower], PackWire | None]:
     """The hosted followers, their delay lines (impaired real time), subscriptions and
     publishers; on the block wire (``blocks``), the process's side of it.  ``pil``: the
@@ -65,7 +71,7 @@ def _prepare(
 
         if len(agents) != 1 or blocks is not None:
             raise ValueError("--pil: one follower in the process, on the per-follower wire")
-        followers = [FirmwareFollower(sc, node.run, agents[0], pil, every)]
+        followers = [FirmwareFollower(sc, node.run, agents[0], pil, pil_link, every)]
     else:
         followers = [Follower(sc, node.run, i, every) for i in agents]
     if blocks is not None:
@@ -108,6 +114,7 @@ def run_controllers(
     resumed: dict | None = None,
     blocks: dict | None = None,
     pil: str | None = None,
+    pil_link: str = "ethernet",
 ) -> int:
     """``snapshot``: a file to save the step objects to every 0.1 s of run (real time);
     ``resumed``: a checked snapshot (:func:`~smdob.nodes.snapshots.load_controller_snapshot`)
@@ -115,7 +122,7 @@ def run_controllers(
     says (:meth:`Pack.resume`); ``blocks``: the run's block wire
     (:func:`smdob.wiring.block_layout`; real time), None for a key per follower."""
     clock = clock or StartClock()
-    followers, wire = _prepare(sc, node, agents, lockstep, blocks, pil)
+    followers, wire = _prepare(sc, node, agents, lockstep, blocks, pil, pil_link)
     try:
         return _run(sc, node, agents, followers, wire, lockstep, expect, report_path, ready_timeout, clock,
                     snapshot, resumed)  # fmt: skip

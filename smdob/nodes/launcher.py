@@ -58,6 +58,7 @@ def launch(
     wire: str = "agents",
     ros2: dict | None = None,
     pil: int | None = None,
+    pil_link: str = "ethernet",
 ) -> dict:
     """Run the networked system; return what the post-processing needs.
 
@@ -127,8 +128,8 @@ def launch(
             elf = build("float", out_dir / "firmware").elf
         except ToolMissing as exc:
             raise ValueError(f"--pil: {exc}") from None
-        argvs[f"controller-{pil}"] += ["--pil", str(elf)]
-        info["processes"][f"controller-{pil}"]["pil"] = "qemu mps2-an386 (Cortex-M4F), float firmware"
+        argvs[f"controller-{pil}"] += ["--pil", str(elf), "--pil-link", pil_link]
+        info["processes"][f"controller-{pil}"]["pil"] = f"qemu mps2-an386 (Cortex-M4F), float firmware, {pil_link}"
     argvs.update(_relays(info, out_dir, ready_timeout))
     bytecode.refresh()  # every process, and a restarted one, then reads the modules compiled
     return Supervisor(out_dir, info, argvs, lockstep, faults, sc.duration_s, ready_timeout).run()
