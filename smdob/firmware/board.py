@@ -6,6 +6,7 @@ each packet a UDP datagram on loopback (``ethernet``: a frame a packet)."""
 from __future__ import annotations
 
 import dataclasses
+import shutil
 import socket
 import struct
 import subprocess
@@ -78,16 +79,23 @@ class Board:
             self._records_file.write(records)
             self._records_file.flush()
             extra += ["-device", f"loader,file={self._records_file.name},addr={RECORDS_AT:#x},force-raw=on"]
-        if link == "uart":
-            self._open_uart(extra, timeout_s)
-        else:
-            self._open_ethernet(extra, timeout_s)
-        self.info = self.hello()
+        try:
+            if link == "uart":
+                self._open_uart(extra, timeout_s)
+            else:
+                self._open_ethernet(extra, timeout_s)
+            self.info = self.hello()
+        except BaseException:
+            self.close()
+            raise
         self.real = frames.real_dtype(self.info.real_size)
 
     def _qemu(self, extra: list[str]) -> None:
+        # the emulator dies with this process (setpriv, from util-linux, sets its parent-death
+        # signal): a controller process killed by its launcher leaves no board running
+        guard = ["setpriv", "--pdeathsig", "KILL"] if shutil.which("setpriv") else []
         self.proc = subprocess.Popen(
-            [tool("qemu-system-arm"), *QEMU, *extra, "-kernel", str(self.image.elf)],
+            [*guard, tool("qemu-system-arm"), *QEMU, *extra, "-kernel", str(self.image.elf)],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
