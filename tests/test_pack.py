@@ -12,7 +12,7 @@ import pytest
 
 from controller import StateError, crossing
 from smdob.follower import Follower
-from smdob.nodes.controller import clock_key, held_spell, measured_tick, messages, real_time_tick
+from smdob.nodes.controller import clock_key, held_spell, measured_tick, real_time_tick
 from smdob.nodes.edges import EdgeTimes
 from smdob.nodes.pack import Pack, in_process
 from smdob.nodes.snapshots import controller_snapshot, load_controller_snapshot
@@ -118,7 +118,7 @@ def test_the_batch_computes_what_each_follower_computes_bit_for_bit(extra, local
         ref_node.items.update((key, (msg, NOW)) for key, msg in sent_before.items())
         ref_node.sent.clear()
         for f in singles:
-            f.step(ref_node, k, *messages(f, ref_node.items.__getitem__), ages={})
+            f.step(ref_node, k, *f.messages(ref_node.items.__getitem__), ages={})
         want = commands(ref_node.sent)
         node.items = {key: item for key, item in ref_node.items.items() if key in pack.keys}
         node.sent.clear()
