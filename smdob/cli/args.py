@@ -112,6 +112,8 @@ def _add_sim(sub) -> None:
 
 
 def _add_run(sub) -> None:
+    from .firmware import add_pil
+
     run = sub.add_parser("run", help="run the plant, one controller process per follower and the recorder over zenoh")
     run.add_argument("scenario")
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
@@ -148,21 +150,7 @@ def _add_run(sub) -> None:
         help="start no controller for these followers: an outside process joins as them, with what run.json "
         "(external) and the output give (see examples/outside_agent.py, docs/protocol.md)",
     )
-    run.add_argument(
-        "--pil",
-        type=int,
-        default=None,
-        metavar="I",
-        help="processor in the loop: follower I's controller is the float firmware on an emulated Cortex-M4F "
-        "(QEMU mps2-an386, smdob firmware), its process the bridge to it",
-    )
-    run.add_argument(
-        "--pil-link",
-        choices=("ethernet", "uart"),
-        default="ethernet",
-        help="the board's link for --pil: its Ethernet controller (a frame a packet, the default) or its UART "
-        "(a byte at a time: a step every few milliseconds)",
-    )
+    add_pil(run)
     run.add_argument(
         "--fault",
         action="append",

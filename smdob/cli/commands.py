@@ -264,30 +264,6 @@ def _launch(args, sc, out_dir) -> dict:
         raise ScenarioError(str(exc)) from None
 
 
-def pil_rate(args, sc):
-    """Real time with ``--pil``: the scenario at the highest rate the emulated board holds (a
-    step's round trip within half a period), said on the terminal."""
-    from ..firmware.build import ToolMissing
-    from ..firmware.pil import PIL_RATES, board_step_s
-
-    if not 1 <= args.pil <= sc.n:
-        raise ScenarioError(f"--pil {args.pil}: followers are numbered 1 to {sc.n}")
-    try:
-        step_s = board_step_s(sc, args.pil - 1, args.pil_link)
-    except ToolMissing as exc:
-        raise ScenarioError(f"--pil: {exc}") from None
-    held = next((r for r in PIL_RATES if step_s <= 0.5 / r), None)
-    if held is None:
-        raise ScenarioError(f"--pil: the emulated board takes {step_s * 1e3:.1f} ms a step: too slow for any rate")
-    rate = min(held, sc.rate_hz)
-    print(f"smdob run --pil {args.pil}: the emulated board takes {step_s * 1e3:.2f} ms a step over its "
-          f"{args.pil_link} (median of 50 "
-          f"round trips), so real time holds up to {held:g} Hz; this run: {rate:g} Hz", file=sys.stderr)  # fmt: skip
-    if rate == sc.rate_hz:
-        return sc
-    return load_quiet(args.scenario, [*with_duration(args), f"controller.rate_hz={rate!r}"])
-
-
 def run_networked(args) -> int:
     from ..nodes.reports import REAL_TIME_MISS_LIMIT, timing_summary
     from ..results.metrics import summarize
@@ -312,7 +288,10 @@ def run_networked(args) -> int:
             "--agents-per-process: a [network] table needs one follower per process (each link has its own delay line)"
         )
     if getattr(args, "pil", None) is not None and not args.lockstep:
-        sc = pil_rate(args, sc)
+        from .firmware import pil_rate
+
+        if (rate := pil_rate(args, sc)) != sc.rate_hz:
+            sc = load_quiet(args.scenario, [*with_duration(args), f"controller.rate_hz={rate!r}"])
     if not args.lockstep and (warning := watchdog_warning(sc)) is not None:
         print(f"smdob: warning: {warning}", file=sys.stderr)
     out_dir = make_out(args.out or default_out_dir(sc))

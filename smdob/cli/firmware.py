@@ -6,6 +6,8 @@ import json
 import pathlib
 import sys
 
+from ..scenario import ScenarioError
+
 
 def add_firmware(sub) -> None:
     fw = sub.add_parser("firmware", help="build the controller as Cortex-M4F firmware and report what it costs")
@@ -18,6 +20,47 @@ def add_firmware(sub) -> None:
     report.add_argument("--json", action="store_true", help="print the report as JSON")
     report.add_argument("--seconds", type=float, default=10.0,
                         help="seconds of the paper scenario at 1 kHz replayed per protocol and scheme")  # fmt: skip
+
+
+def add_pil(run) -> None:
+    """``smdob run``'s processor-in-the-loop options."""
+    run.add_argument(
+        "--pil",
+        type=int,
+        default=None,
+        metavar="I",
+        help="processor in the loop: follower I's controller is the float firmware on an emulated Cortex-M4F "
+        "(QEMU mps2-an386, smdob firmware), its process the bridge to it",
+    )
+    run.add_argument(
+        "--pil-link",
+        choices=("ethernet", "uart"),
+        default="ethernet",
+        help="the board's link for --pil: its Ethernet controller (a frame a packet, the default) or its UART "
+        "(a byte at a time: a step every few milliseconds)",
+    )
+
+
+def pil_rate(args, sc) -> float:
+    """Real time with ``--pil``: the highest rate the emulated board holds (a step's round trip
+    within half a period), at most the scenario's; said on the terminal."""
+    from ..firmware.build import ToolMissing
+    from ..firmware.pil import PIL_RATES, board_step_s
+
+    if not 1 <= args.pil <= sc.n:
+        raise ScenarioError(f"--pil {args.pil}: followers are numbered 1 to {sc.n}")
+    try:
+        step_s = board_step_s(sc, args.pil - 1, args.pil_link)
+    except ToolMissing as exc:
+        raise ScenarioError(f"--pil: {exc}") from None
+    held = next((r for r in PIL_RATES if step_s <= 0.5 / r), None)
+    if held is None:
+        raise ScenarioError(f"--pil: the emulated board takes {step_s * 1e3:.1f} ms a step: too slow for any rate")
+    rate = min(held, sc.rate_hz)
+    print(f"smdob run --pil {args.pil}: the emulated board takes {step_s * 1e3:.2f} ms a step over its "
+          f"{args.pil_link} (median of 50 "
+          f"round trips), so real time holds up to {held:g} Hz; this run: {rate:g} Hz", file=sys.stderr)  # fmt: skip
+    return rate
 
 
 def run_firmware(args) -> int:

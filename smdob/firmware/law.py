@@ -79,16 +79,17 @@ def law_config(sc: Scenario, i: int, precision: str = "float") -> LawConfig:
     step = degree = 0.0
     if sc.estimated:
         lve = sc.leader_velocity_estimator([i])
-        flags |= frames.CFG_ESTIMATED | (frames.CFG_CAO_REN_IMPLICIT if lve._implicit else 0)
-        step, degree = lve.h * lve._beta, float(lve._degree[0])
+        flags |= frames.CFG_ESTIMATED | (frames.CFG_CAO_REN_IMPLICIT if lve.scheme == "implicit" else 0)
+        step, degree = lve.h * float(lve.params.beta), float(g.degree[i])  # as the estimator's step
     if not hasattr(dynamics, "a"):  # the double integrator: f = 0
         flags |= frames.CFG_ZERO_DRIFT
         drift = np.zeros((3, m))
     else:
         drift = np.stack([c[0] for c in dynamics.coefficients(1, m)])
     row = g.row_brackets(i, m)
+    scalars = (float(proto.params.eta), float(proto.params.k), float(proto.h))
     return LawConfig(precision, sc.protocol.protocol, m, d, flags, step, degree, drift,
-                     tuple(o.params for o in proto.observers), tuple(proto._protocol_scalars),
+                     tuple(o.params for o in proto.observers), scalars,
                      row.wx.copy(), float(row.pin[0]))  # fmt: skip
 
 

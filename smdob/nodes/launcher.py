@@ -117,22 +117,29 @@ def launch(
         if not spec.get("external")
     }
     if pil is not None:  # the follower's controller process bridges to its firmware
-        if not 1 <= pil <= sc.n or per_process != 1 or pil in external or blocks is not None:
-            raise ValueError(f"--pil {pil}: a follower from 1 to {sc.n}, one follower a process, not --external, "
-                             "not --wire blocks")  # fmt: skip
-        if any(target == f"controller-{pil}" for _, _, target in faults):
-            raise ValueError(f"--pil {pil}: its controller's state is on the board; a fault cannot restart it")
-        from ..firmware.build import ToolMissing, build
-
-        try:
-            elf = build("float", out_dir / "firmware").elf
-        except ToolMissing as exc:
-            raise ValueError(f"--pil: {exc}") from None
-        argvs[f"controller-{pil}"] += ["--pil", str(elf), "--pil-link", pil_link]
-        info["processes"][f"controller-{pil}"]["pil"] = f"qemu mps2-an386 (Cortex-M4F), float firmware, {pil_link}"
+        extra = _pil_argv(sc, info, pil, pil_link, per_process, external, blocks, faults, out_dir)
+        argvs[f"controller-{pil}"] += extra
     argvs.update(_relays(info, out_dir, ready_timeout))
     bytecode.refresh()  # every process, and a restarted one, then reads the modules compiled
     return Supervisor(out_dir, info, argvs, lockstep, faults, sc.duration_s, ready_timeout).run()
+
+
+def _pil_argv(sc, info, pil: int, pil_link: str, per_process: int, external, blocks, faults, out_dir) -> list[str]:
+    """What follower ``pil``'s controller process adds to its command line to bridge to the
+    firmware (built into the run's folder), after checking the run allows it."""
+    if not 1 <= pil <= sc.n or per_process != 1 or pil in external or blocks is not None:
+        raise ValueError(f"--pil {pil}: a follower from 1 to {sc.n}, one follower a process, not --external, "
+                         "not --wire blocks")  # fmt: skip
+    if any(target == f"controller-{pil}" for _, _, target in faults):
+        raise ValueError(f"--pil {pil}: its controller's state is on the board; a fault cannot restart it")
+    from ..firmware.build import ToolMissing, build
+
+    try:
+        elf = build("float", out_dir / "firmware").elf
+    except ToolMissing as exc:
+        raise ValueError(f"--pil: {exc}") from None
+    info["processes"][f"controller-{pil}"]["pil"] = f"qemu mps2-an386 (Cortex-M4F), float firmware, {pil_link}"
+    return ["--pil", str(elf), "--pil-link", pil_link]
 
 
 def _mark_ros2(info, external, configs, config_file) -> None:
