@@ -5,19 +5,49 @@ protocol's gains and period with its observers' (:class:`ProtocolScalars` and up
 observers), and, per element, the protocol's state fields.  The records are built here
 once, as Python named tuples (the reference code of :mod:`controller.schemes` reads the
 same fields) and packed by the core itself into the bytes its functions take.
+
+The core is built twice (``setup.py``): ``core64`` in double and ``core32`` in float.  A
+step object's :class:`Precision` (``controller.precision``) is the build it calls, the
+dtype of its arrays and the build whose packers lay out its records.
 """
 
 from __future__ import annotations
 
+from types import ModuleType
 from typing import NamedTuple
 
-from . import core64
+import numpy as np
+
+from . import core32, core64
 
 EULER, SUBSTEPS, IMPLICIT = 0, 1, 2
 SCHEME_CODES = {"euler": EULER, "substeps": SUBSTEPS, "implicit": IMPLICIT}
 
 #: The protocols the core knows, by name: ``(index, number of state fields)``.
 PROTOCOLS = {name: (index, n_state) for index, (name, n_state) in enumerate(core64.protocols())}
+
+
+class Precision(NamedTuple):
+    """One build of the core: its name (``controller.precision``), the module and the dtype
+    of every array its functions take."""
+
+    name: str
+    core: ModuleType
+    dtype: np.dtype
+
+
+PRECISIONS = {
+    "double": Precision("double", core64, np.dtype(np.float64)),
+    "float": Precision("float", core32, np.dtype(np.float32)),
+}
+
+
+def core_of(name: str) -> Precision:
+    """The build of ``controller.precision`` ``name`` (``double`` or ``float``)."""
+    try:
+        return PRECISIONS[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"controller.precision: expected 'double' or 'float', got {name!r}") from None
 
 
 class ObserverParams(NamedTuple):
@@ -40,9 +70,9 @@ class ObserverParams(NamedTuple):
     scheme: int = 0
     substeps: int = 1
 
-    def packed(self) -> bytes:
-        """The core's ``smdob_observer_params``."""
-        return core64.observer_params(*self)
+    def packed(self, core: ModuleType = core64) -> bytes:
+        """The core's ``smdob_observer_params``, laid out by the build ``core``."""
+        return core.observer_params(*self)
 
     def stretched(self, n: int) -> ObserverParams:
         """The same observer stepping ``n`` periods at once (``h`` times ``n``)."""
@@ -57,8 +87,10 @@ class ProtocolScalars(NamedTuple):
     h: float
 
 
-def protocol_record(scalars: ProtocolScalars, observers: tuple[ObserverParams, ...], n: int = 1) -> bytes:
+def protocol_record(
+    scalars: ProtocolScalars, observers: tuple[ObserverParams, ...], n: int = 1, core: ModuleType = core64
+) -> bytes:
     """The core's ``smdob_protocol_params``: gains, period and observers, every ``h``
-    times ``n`` (a step of ``n`` periods)."""
-    obs = [o.stretched(n).packed() for o in observers] + [None] * (2 - len(observers))
-    return core64.protocol_params(scalars.eta, scalars.k, scalars.h * n, obs[0], obs[1])
+    times ``n`` (a step of ``n`` periods), laid out by the build ``core``."""
+    obs = [o.stretched(n).packed(core) for o in observers] + [None] * (2 - len(observers))
+    return core.protocol_params(scalars.eta, scalars.k, scalars.h * n, obs[0], obs[1])

@@ -14,7 +14,7 @@ from collections import deque
 
 import numpy as np
 
-from . import core64
+from .binding import Precision, core_of
 
 
 class GraphError(ValueError):
@@ -103,6 +103,7 @@ class Graph:
         self._out = tuple(tuple(int(i) for i in rows[by_col[cptr[j] : cptr[j + 1]]]) for j in range(n))
         self._dense = None
         self._row_w: dict[int, dict[int, float]] = {}
+        self._rounded: dict[str, tuple[np.ndarray, np.ndarray]] = {"double": (self.pinning, self.weights)}
         unreachable = self.unreachable()
         if unreachable:
             names = ", ".join(str(i + 1) for i in unreachable)
@@ -190,24 +191,37 @@ class Graph:
                     queue.append(i)
         return [i for i in range(self.n) if not seen[i]]
 
-    def disagreement(self, z: np.ndarray, z0) -> np.ndarray:
+    def gains(self, build: Precision) -> tuple[np.ndarray, np.ndarray]:
+        """``(pinning, weights)`` rounded to the real of ``build`` (read-only, made once)."""
+        got = self._rounded.get(build.name)
+        if got is None:
+            got = self._rounded[build.name] = (self.pinning.astype(build.dtype), self.weights.astype(build.dtype))
+            for arr in got:
+                arr.setflags(write=False)
+        return got
+
+    def disagreement(self, z: np.ndarray, z0, precision: str = "double") -> np.ndarray:
         """``sum_j a_ij (z_i - z_j) + b_i (z_i - z0)`` for every follower at once.
 
         Equals ``sum_j l_ij z_j + b_i (z_i - z0)``, the bracket of eqs. (7), (9), (29)
         and (31).  ``z`` is (n, m), ``z0`` is (m,).  The sum runs over each
         row's in-neighbours in ascending order, the same floating-point operations as
-        :meth:`row_disagreement`, so a controller alone in its process computes
-        bit-for-bit what the batch computes (a matrix product would not).
+        :meth:`row_disagreement` and :class:`RowBrackets`, so a controller alone in its
+        process computes bit-for-bit what the batch computes (a matrix product would not).
+        ``precision`` is the build of the core it runs on (``controller.precision``): with
+        ``float`` the values and the gains are rounded to float32 and so is the result.
         """
-        z = np.ascontiguousarray(z, dtype=np.float64)
-        z0 = np.ascontiguousarray(z0, dtype=np.float64)
+        build = core_of(precision)
+        z = np.ascontiguousarray(z, dtype=build.dtype)
+        z0 = np.ascontiguousarray(z0, dtype=build.dtype)
         if z.ndim != 2 or z.shape[0] != self.n or z0.shape != z.shape[1:]:
             raise GraphError(
                 f"disagreement: expected ({self.n}, m) values and (m,) leader values, "
                 f"got shapes {z.shape} and {z0.shape}"
             )
         out = np.empty_like(z)
-        core64.disagreement(z, z0, self.pinning, self.indptr, self.indices, self.weights, out)  # (7), (9)
+        pinning, weights = self.gains(build)
+        build.core.disagreement(z, z0, pinning, self.indptr, self.indices, weights, out)  # (7), (9)
         return out
 
     def row_disagreement(
@@ -238,9 +252,9 @@ class Graph:
             acc += a * (z_i - neighbours[j])
         return acc  # the batch's padded slots and zero pins add exact zeros: same values
 
-    def row_brackets(self, i: int, m: int) -> RowBrackets:
+    def row_brackets(self, i: int, m: int, precision: str = "double") -> RowBrackets:
         """Follower i's brackets as one step of the core with buffers of its own (see :class:`RowBrackets`)."""
-        return RowBrackets(self, i, m)
+        return RowBrackets(self, i, m, precision)
 
     def row_weights(
         self, i: int, fresh: dict[int, bool], leader_fresh: bool, policy: str = "drop"
@@ -279,20 +293,26 @@ class RowBrackets:
     ``nbrs``: ``nx``, ``nv``, ``nw`` (the neighbours' states and estimates), ``x0``, ``v0``
     (the leader's, when pinned), and the weights into ``wx``, ``ww`` and ``pin`` (the
     nominal ones until :meth:`set_weights` says otherwise); then calls it.  The results
-    are ``ex``, ``evc`` and ``ew``, each ``(1, m)``, overwritten by every call.
+    are ``ex``, ``evc`` and ``ew``, each ``(1, m)``, overwritten by every call.  Every
+    buffer has the dtype of the build ``precision`` (``controller.precision``): a sample
+    written into it is rounded to float32 there with ``float``, as are the own state and
+    estimate the call is given.
     """
 
-    def __init__(self, graph: Graph, i: int, m: int):
+    def __init__(self, graph: Graph, i: int, m: int, precision: str = "double"):
+        build = core_of(precision)
+        self.core, dt = build.core, build.dtype
         self.nbrs = graph.in_neighbours(i)
         d = len(self.nbrs)
-        self.nx, self.nv, self.nw = np.zeros((d, m)), np.zeros((d, m)), np.zeros((d, m))
-        self.x0, self.v0 = np.zeros(m), np.zeros(m)
+        self.nx, self.nv, self.nw = np.zeros((d, m), dt), np.zeros((d, m), dt), np.zeros((d, m), dt)
+        self.x0, self.v0 = np.zeros(m, dt), np.zeros(m, dt)
+        self.x, self.v, self.w = np.zeros(m, dt), np.zeros(m, dt), np.zeros(m, dt)  # the own values, rounded
         self._nominal_w = np.array(graph.weights[graph.indptr[i] : graph.indptr[i + 1]], dtype=np.float64)
         self._nominal_pin = float(graph.pinning[i])
-        self.wx, self.ww, self.pin = np.empty(d), np.empty(d), np.empty(2)
+        self.wx, self.ww, self.pin = np.empty(d, dt), np.empty(d, dt), np.empty(2, dt)
         self.set_nominal()
         self.pinned = bool(graph.pinning[i] > 0)
-        self.ex, self.evc, self.ew = np.zeros((1, m)), np.zeros((1, m)), np.zeros((1, m))
+        self.ex, self.evc, self.ew = np.zeros((1, m), dt), np.zeros((1, m), dt), np.zeros((1, m), dt)
 
     def set_nominal(self) -> None:
         """The nominal weights ``a_ij`` and ``b_i``, for the states and the estimate."""
@@ -311,7 +331,13 @@ class RowBrackets:
     def __call__(self, x: np.ndarray, v: np.ndarray, w: np.ndarray | None) -> None:
         """Brackets of ``x``, ``v`` and (unless ``w`` is None) the estimate ``w``, each ``(m,)``."""
         estimated = w is not None
-        core64.row_brackets(
+        if x.dtype != self.x.dtype:  # the float build: the own values rounded, into buffers of their own
+            self.x[:], self.v[:] = x, v
+            x, v = self.x, self.v
+            if estimated:
+                self.w[:] = w
+                w = self.w
+        self.core.row_brackets(
             x,
             v,
             w if estimated else self.x0,

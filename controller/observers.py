@@ -9,14 +9,16 @@ The arithmetic is the C core's (``controller/core/smdob.c``; :mod:`controller.sc
 its readable reference); these classes hold the state and check shapes.  Their
 constructors default to ``euler``, the building blocks as the paper writes
 them; a scenario's protocols take ``controller.scheme``, whose default is ``implicit``.
+``precision`` (``controller.precision``) is the build of the core they step on
+(:class:`controller.binding.Precision`): with ``float`` the states are float32 and every
+input is rounded to float32 where it enters.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from . import core64
-from .binding import SCHEME_CODES, ObserverParams
+from .binding import SCHEME_CODES, ObserverParams, core_of
 from .params import ESO_SIGNS, SCHEMES, EsoParams, SmdobParams, check_choice, check_number
 from .shapes import as_input, check_shape
 from .state import Stateful
@@ -63,22 +65,24 @@ class FiniteTimeESO(Stateful):
         scheme: str = "euler",
         sign: str = "corrected",
         substeps: int = 1,
+        precision: str = "double",
     ):
         self.params = params
         self.h = 1.0 / check_number("rate_hz", rate_hz, positive=True)
         self.scheme = check_choice("scheme", scheme, SCHEMES)
         self.sign = check_choice("eso_sign", sign, ESO_SIGNS)
         self.shape = check_shape(shape)
-        self._p = observer_params(params, None, self.h, sign, scheme, substeps).packed()
-        self.s_hat = np.zeros(self.shape)  # updated in place only
-        self.a_hat = np.zeros(self.shape)
+        self.core, self.dtype = core_of(precision).core, core_of(precision).dtype
+        self._p = observer_params(params, None, self.h, sign, scheme, substeps).packed(self.core)
+        self.s_hat = np.zeros(self.shape, self.dtype)  # updated in place only
+        self.a_hat = np.zeros(self.shape, self.dtype)
 
     def step(self, y) -> tuple[np.ndarray, np.ndarray]:
         """Advance one period on the measurement ``y``; return the new ``(s_hat, a_hat)``.
 
         The returned arrays are the observer's own state: copy them to keep them.
         """
-        core64.eso_rows(self._p, as_input("y", y, self.shape), self.s_hat, self.a_hat)  # (12)
+        self.core.eso_rows(self._p, as_input("y", y, self.shape, self.dtype), self.s_hat, self.a_hat)  # (12)
         return self.s_hat, self.a_hat
 
 
@@ -92,19 +96,28 @@ class SlidingModeDO(Stateful):
 
     _arrays = ("integral",)
 
-    def __init__(self, params: SmdobParams, rate_hz: float, shape, scheme: str = "euler", substeps: int = 1):
+    def __init__(
+        self,
+        params: SmdobParams,
+        rate_hz: float,
+        shape,
+        scheme: str = "euler",
+        substeps: int = 1,
+        precision: str = "double",
+    ):
         self.params = params
         self.h = 1.0 / check_number("rate_hz", rate_hz, positive=True)
         self.scheme = check_choice("scheme", scheme, SCHEMES)
         self.shape = check_shape(shape)
-        self._p = observer_params(None, params, self.h, "corrected", scheme, substeps).packed()
-        self.integral = np.zeros(self.shape)  # updated in place only
+        self.core, self.dtype = core_of(precision).core, core_of(precision).dtype
+        self._p = observer_params(None, params, self.h, "corrected", scheme, substeps).packed(self.core)
+        self.integral = np.zeros(self.shape, self.dtype)  # updated in place only
 
     def step(self, y, a_hat=0.0) -> np.ndarray:
         """Return ``d_hat`` for this period and advance the integral of ``sign(sbar)``."""
-        out = np.empty(self.shape)
-        y, a_hat = as_input("y", y, self.shape), as_input("a_hat", a_hat, self.shape)
-        core64.smdob_rows(self._p, y, a_hat, self.integral, out)  # (13)/(26)/(32)
+        out = np.empty(self.shape, self.dtype)
+        y, a_hat = as_input("y", y, self.shape, self.dtype), as_input("a_hat", a_hat, self.shape, self.dtype)
+        self.core.smdob_rows(self._p, y, a_hat, self.integral, out)  # (13)/(26)/(32)
         return out
 
 
@@ -127,15 +140,17 @@ class Smeso(Stateful):
         scheme: str = "euler",
         eso_sign: str = "corrected",
         substeps: int = 1,
+        precision: str = "double",
     ):
-        self.eso = FiniteTimeESO(eso, rate_hz, shape, scheme, eso_sign, substeps)
-        self.smdob = SlidingModeDO(smdob, rate_hz, shape, scheme, substeps)
+        self.eso = FiniteTimeESO(eso, rate_hz, shape, scheme, eso_sign, substeps, precision)
+        self.smdob = SlidingModeDO(smdob, rate_hz, shape, scheme, substeps, precision)
         self.shape = self.eso.shape
+        self.core, self.dtype = self.eso.core, self.eso.dtype
         self.params = observer_params(eso, smdob, self.eso.h, eso_sign, scheme, substeps)
-        self._p = self.params.packed()
+        self._p = self.params.packed(self.core)
         self.states = (self.eso.s_hat, self.eso.a_hat, self.smdob.integral)  # smdob_observer_state
 
     def step(self, y) -> np.ndarray:
-        out = np.empty(self.shape)
-        core64.smeso_rows(self._p, as_input("y", y, self.shape), *self.states, out)  # (12), (13)
+        out = np.empty(self.shape, self.dtype)
+        self.core.smeso_rows(self._p, as_input("y", y, self.shape, self.dtype), *self.states, out)  # (12), (13)
         return out

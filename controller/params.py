@@ -13,6 +13,7 @@ import math
 import warnings
 from dataclasses import dataclass
 
+from .binding import PRECISIONS
 from .binding import PROTOCOLS as CORE_PROTOCOLS
 
 SCHEMES = ("euler", "substeps", "implicit")
@@ -145,6 +146,8 @@ class ProtocolParams:
     equations as written, explicit Euler).
     ``eso_sign = "paper"`` keeps eq. (24)'s literal ``xi = s_hat - sx``, which makes
     the ESO positive feedback; ``corrected`` (default) uses eq. (12)'s sign.
+    ``precision`` is the build of the core the step objects run (``double``, or ``float``
+    as a single-precision target computes; docs/paper.md section 7.3).
     """
 
     protocol: str = "theorem11"
@@ -159,6 +162,7 @@ class ProtocolParams:
     scheme: str = "implicit"
     eso_sign: str = "corrected"
     observer_substeps: int = 10
+    precision: str = "double"
 
     def __post_init__(self):
         check_choice("controller.protocol", self.protocol, PROTOCOLS)
@@ -168,6 +172,7 @@ class ProtocolParams:
         check_choice("controller.init", self.init, INIT_MODES)
         check_choice("controller.scheme", self.scheme, SCHEMES)
         check_choice("controller.eso_sign", self.eso_sign, ESO_SIGNS)
+        check_choice("controller.precision", self.precision, tuple(PRECISIONS))
         n = self.observer_substeps
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ValueError(f"controller.observer_substeps: expected an integer >= 1, got {n!r}")

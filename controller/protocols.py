@@ -10,7 +10,9 @@ and the leader-velocity feedforward ``v_ff`` (v0 itself, or the follower's own
 estimate of it), so the same object serves the in-process batch and a controller
 alone in its process.  ``model(x, v)`` is the known drift ``f_i`` of eq. (4).
 The per-element arithmetic, with its equation numbers, is the C core's
-(``controller/core/smdob.c``).
+(``controller/core/smdob.c``), in the build ``params.precision`` names: with ``float``
+the states, the inputs (rounded to float32 as they enter) and the outputs are float32; a
+float32 command is an exact double for the plant.
 """
 
 from __future__ import annotations
@@ -20,8 +22,7 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from . import core64
-from .binding import PROTOCOLS, ProtocolScalars, protocol_record
+from .binding import PROTOCOLS, ProtocolScalars, core_of, protocol_record
 from .observers import Smeso
 from .params import ProtocolParams
 from .shapes import as_input, check_shape
@@ -51,6 +52,7 @@ class Protocol(Stateful):
         self.params = params
         self.model = model
         self.shape = check_shape(shape)
+        self.core, self.dtype = core_of(params.precision).core, core_of(params.precision).dtype
         self.h = params.h
         self._eta = float(params.eta)
         self._k = float(params.k)
@@ -58,9 +60,9 @@ class Protocol(Stateful):
         self._kind, n_state = PROTOCOLS[self.name]
         self._started = False
         self._anchor = False  # the next step re-anchors the auxiliary states (bridge)
-        self.command = np.zeros(self.shape)
-        self.sliding = np.zeros(self.shape)
-        self.dh_hat = np.zeros(self.shape) if self.unmatched else None
+        self.command = np.zeros(self.shape, self.dtype)
+        self.sliding = np.zeros(self.shape, self.dtype)
+        self.dh_hat = np.zeros(self.shape, self.dtype) if self.unmatched else None
         self.observers: tuple[Smeso, ...] = self._observers(params)
         self._states = self.state_arrays()
         if len(self._states) != n_state:
@@ -76,7 +78,7 @@ class Protocol(Stateful):
 
     def record(self, n: int = 1) -> bytes:
         """The core's parameter record for a step of ``n`` periods."""
-        return protocol_record(self._protocol_scalars, tuple(o.params for o in self.observers), n)
+        return protocol_record(self._protocol_scalars, tuple(o.params for o in self.observers), n, self.core)
 
     @property
     def started(self) -> bool:
@@ -128,13 +130,14 @@ class Protocol(Stateful):
     def step(self, x, v, ex, evc, v_ff) -> np.ndarray:
         """One period on the states and brackets of every agent; returns the command."""
         start = self._start()
-        shape = self.shape
-        x, v = as_input("x", x, shape), as_input("v", v, shape)
-        fx = as_input("model(x, v)", self.model(x, v), shape)
-        ex, evc, v_ff = as_input("ex", ex, shape), as_input("evc", evc, shape), as_input("v_ff", v_ff, shape)
-        command, sliding = np.empty(shape), np.empty(shape)
-        dh_hat = np.empty(shape) if self.unmatched else None
-        core64.protocol_rows(
+        shape, dt = self.shape, self.dtype
+        x, v = as_input("x", x, shape, dt), as_input("v", v, shape, dt)
+        fx = as_input("model(x, v)", self.model(x, v), shape, dt)  # f_i of eq. (4) on the rounded x, v
+        ex, evc = as_input("ex", ex, shape, dt), as_input("evc", evc, shape, dt)
+        v_ff = as_input("v_ff", v_ff, shape, dt)
+        command, sliding = np.empty(shape, dt), np.empty(shape, dt)
+        dh_hat = np.empty(shape, dt) if self.unmatched else None
+        self.core.protocol_rows(
             self._kind,
             self._record,
             self._states,
@@ -172,8 +175,10 @@ class Theorem7Protocol(Protocol):
     _children = ("observer",)
 
     def _observers(self, p: ProtocolParams) -> tuple[Smeso, ...]:
-        self.observer = Smeso(p.eso_x, p.smdob_x, p.rate_hz, self.shape, p.scheme, p.eso_sign, p.observer_substeps)
-        self.zv = np.zeros(self.shape)  # auxiliary state of eq. (10), updated in place only
+        self.observer = Smeso(
+            p.eso_x, p.smdob_x, p.rate_hz, self.shape, p.scheme, p.eso_sign, p.observer_substeps, p.precision
+        )
+        self.zv = np.zeros(self.shape, self.dtype)  # auxiliary state of eq. (10), updated in place only
         return (self.observer,)
 
     def state_arrays(self):
@@ -193,11 +198,11 @@ class Theorem11Protocol(Protocol):
     _children = ("observer_x", "observer_alpha")
 
     def _observers(self, p: ProtocolParams) -> tuple[Smeso, ...]:
-        args = (p.rate_hz, self.shape, p.scheme, p.eso_sign, p.observer_substeps)
+        args = (p.rate_hz, self.shape, p.scheme, p.eso_sign, p.observer_substeps, p.precision)
         self.observer_x = Smeso(p.eso_x, p.smdob_x, *args)  # on sx, eqs. (24), (26)
         self.observer_alpha = Smeso(p.eso_alpha, p.smdob_alpha, *args)  # on zeta, eq. (32)
-        self.zx = np.zeros(self.shape)  # auxiliary states of eqs. (22) and (32), updated in place only
-        self.alpha_hat = np.zeros(self.shape)
+        self.zx = np.zeros(self.shape, self.dtype)  # auxiliary states of eqs. (22) and (32), updated in place only
+        self.alpha_hat = np.zeros(self.shape, self.dtype)
         return (self.observer_x, self.observer_alpha)
 
     def state_arrays(self):

@@ -16,14 +16,16 @@ def check_shape(shape) -> tuple[int, int]:
 _F8 = np.dtype(np.float64)
 
 
-def as_input(name: str, value, shape: tuple[int, int]) -> np.ndarray:
-    """``value`` as a C-contiguous float array of ``shape`` (the kernels index it blindly).
+def as_input(name: str, value, shape: tuple[int, int], dtype: np.dtype = _F8) -> np.ndarray:
+    """``value`` as a C-contiguous array of ``dtype`` (the core's real: float64, or float32
+    for the float build, each value rounded to it) and ``shape`` (the kernels index it
+    blindly).
 
     One that already is (a step object's usual input) is returned at once: the general
     path's ``asarray`` and ``ascontiguousarray`` cost 1.3 us an input here, seven a step."""
-    if value.__class__ is np.ndarray and value.shape == shape and value.dtype == _F8 and value.flags.c_contiguous:
+    if value.__class__ is np.ndarray and value.shape == shape and value.dtype == dtype and value.flags.c_contiguous:
         return value
-    arr = np.asarray(value, dtype=np.float64)
+    arr = np.asarray(value, dtype=dtype)
     if arr.shape != shape:
         try:
             arr = np.broadcast_to(arr, shape)

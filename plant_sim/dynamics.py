@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller import core64
+from controller.binding import core_of
 
 __all__ = [
     "VanDerPol",
@@ -117,16 +117,20 @@ class CompiledDrift:
     """``VanDerPol.f`` for one array shape in one call of the controller's C core (the
     drift it knows), into a buffer of its own (overwritten by the next call): the same
     operations in the same order, so the same values bit for bit, without six numpy
-    ufunc calls."""
+    ufunc calls.  ``precision`` is the core's build (``controller.precision``): with
+    ``float`` the coefficients are rounded to float32 once, and the drift is computed in
+    float on the float32 states the protocol steps on."""
 
-    def __init__(self, a: np.ndarray, b: np.ndarray, bc: np.ndarray):
-        self.a, self.b, self.bc = a, b, bc
-        self.out = np.empty(a.shape)
+    def __init__(self, a: np.ndarray, b: np.ndarray, bc: np.ndarray, precision: str = "double"):
+        build = core_of(precision)
+        self.core = build.core
+        self.a, self.b, self.bc = (np.ascontiguousarray(c, dtype=build.dtype) for c in (a, b, bc))
+        self.out = np.empty(a.shape, build.dtype)
 
     def __call__(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         if x.shape != self.out.shape or v.shape != self.out.shape:
             raise ValueError(f"drift: expected arrays of shape {self.out.shape}, got {x.shape} and {v.shape}")
-        core64.van_der_pol(x, v, self.a, self.b, self.bc, self.out)  # (38)
+        self.core.van_der_pol(x, v, self.a, self.b, self.bc, self.out)  # (38)
         return self.out
 
 
@@ -152,9 +156,10 @@ class VanDerPol:
         # eq. (38): -a x + b (1 - c x^2) v, rewritten as (b - b c x x) v - a x
         return (self.b - self._bc * x * x) * v - self.a * x
 
-    def drift(self, shape) -> CompiledDrift:
-        """:meth:`f` for arrays of ``shape`` only, compiled (a controller's hot path)."""
-        return CompiledDrift(*self.coefficients(*shape))
+    def drift(self, shape, precision: str = "double") -> CompiledDrift:
+        """:meth:`f` for arrays of ``shape`` only, compiled (a controller's hot path), in
+        the core's build ``precision``."""
+        return CompiledDrift(*self.coefficients(*shape), precision)
 
     def coefficients(self, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(a, b, b c)`` as full (n, m) arrays, for the plant's compiled RK4."""
@@ -179,8 +184,9 @@ class DoubleIntegrator:
     def f(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         return np.zeros_like(x)
 
-    def drift(self, shape):
-        """:meth:`f` (zeros, the sign of a zero kept: not the compiled Van der Pol with a = b = c = 0)."""
+    def drift(self, shape, precision: str = "double"):
+        """:meth:`f` (zeros, the sign of a zero kept: not the compiled Van der Pol with a = b = c = 0),
+        in the dtype of the states it is given, so any ``precision``."""
         return self.f
 
     def coefficients(self, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

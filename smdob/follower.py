@@ -37,7 +37,8 @@ class Follower:
         self.sc, self.i, self.m = sc, i, sc.m
         self.run = run
         shape = (1, sc.m)
-        self.proto = make_protocol(sc.protocol, sc.plant.dynamics.subset([i]).drift(shape), shape)
+        precision = sc.protocol.precision  # the core's build: every sample is rounded to it as it enters
+        self.proto = make_protocol(sc.protocol, sc.plant.dynamics.subset([i]).drift(shape, precision), shape)
         self.estimated = sc.estimated
         self.lve = sc.leader_velocity_estimator([i])
         self.pinned = sc.graph.pinned(i)
@@ -52,7 +53,7 @@ class Follower:
             keys.leader_estimate(run, i + 1),
             keys.telemetry(run, i + 1),
         )
-        self.row = sc.graph.row_brackets(i, sc.m)
+        self.row = sc.graph.row_brackets(i, sc.m, precision)
         self.row_is_nominal = True  # the row holds its nominal weights
         self.input_keys = (
             *self.nbr_keys.values(),

@@ -25,8 +25,9 @@ def _same(a, b):
             assert np.array_equal(x, y, equal_nan=True), name
 
 
-def test_an_ideal_virtual_network_computes_exactly_what_smdob_sim_computes():
-    sc = load(PAPER, ["duration_s=2", "network.seed=3"])
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_an_ideal_virtual_network_computes_exactly_what_smdob_sim_computes(precision):
+    sc = load(PAPER, ["duration_s=2", "network.seed=3", f"controller.precision={precision}"])
     ours, (net, _) = simulate(sc), simulate_network(sc)
     _same(ours, net)
 
@@ -65,6 +66,14 @@ def test_an_ideal_virtual_network_computes_exactly_what_smdob_sim_computes():
             'network.edge."neighbour:2->1".loss=0.9',
             'network.edge."command:3->plant".delay_ms=40',
             "controller.stale_timeout_s=0.01",
+        ],
+        # the float build of the core: the samples and the stale rows' gains rounded as they enter
+        [
+            "network.default.loss=0.5",
+            "network.default.delay_ms=30",
+            "network.default.jitter_ms=40",
+            "controller.stale_timeout_s=0.02",
+            "controller.precision=float",
         ],
     ],
 )

@@ -129,6 +129,27 @@ def test_lockstep_over_zenoh_reproduces_smdob_sim_exactly(lockstep_run):
 
 
 @pytest.mark.parametrize("per_process", ["1", "2"])
+def test_lockstep_over_zenoh_with_the_float_core_reproduces_smdob_sim_with_it_exactly(per_process, tmp_path):
+    """controller.precision = "float": every controller process steps the law on the float
+    build, the samples rounded to float32 as they enter (one follower a process, and two
+    packed), and computes what the in-process batch computes on it, bit for bit."""
+    out = tmp_path / "float"
+    r = _smdob(
+        "run", str(PAPER), "--lockstep", "--duration", "1", "--agents-per-process", per_process,
+        "--set", "controller.precision=float", "--out", str(out), "--no-figures",
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    sc = load(out / "scenario.json")
+    assert sc.protocol.precision == "float"
+    ours, double = simulate(sc), simulate(load(PAPER, ["duration_s=1"]))
+    net = np.load(out / "trajectories.npz")
+    for name in ("x", "v", "x0", "v0", "vr", "u", "sliding", "dh_hat", "w"):
+        assert np.array_equal(net[name], getattr(ours, name)), name
+    assert not np.array_equal(net["vr"], double.vr)  # the float build was on in the processes
+    assert np.all(net["vr"] == net["vr"].astype(np.float32))  # and its commands are float32 values
+
+
+@pytest.mark.parametrize("per_process", ["1", "2"])
 def test_lockstep_over_zenoh_with_the_hardware_model_reproduces_smdob_sim_exactly(per_process, tmp_path):
     """The plant process reads the sensors and drives the actuators as the in-process plant
     does, with the same draws: noise, counts, a delayed reading, lagging drives; with one

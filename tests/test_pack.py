@@ -90,7 +90,13 @@ def estimates(sent) -> dict[str, Message]:
 
 @pytest.mark.parametrize(
     "extra",
-    [(), ("controller.leader_velocity=broadcast",), ("controller.protocol=theorem7",), ("controller.scheme=euler",)],
+    [
+        (),
+        ("controller.leader_velocity=broadcast",),
+        ("controller.protocol=theorem7",),
+        ("controller.scheme=euler",),
+        ("controller.precision=float",),
+    ],
 )
 @pytest.mark.parametrize("local", [True, False])
 def test_the_batch_computes_what_each_follower_computes_bit_for_bit(extra, local):

@@ -11,7 +11,9 @@ counters, keys and telemetry (:class:`smdob.follower.Follower`).  What the batch
 
 The core treats the rows independently, so a row of the batch computes exactly, bit for
 bit, what the follower's own ``(1, m)`` objects would (the lockstep loop still runs those;
-a test holds the two equal).
+a test holds the two equal).  The sample slots, the gains and the brackets have the dtype of
+the core's build (``controller.precision``): with ``float`` a sample is rounded to float32 as
+it is copied into its slot, where it enters the law.
 
 The batch steps once a period, when every hosted row has heard its whole row (it holds
 until then, as a single follower does; a row whose states are in starts its estimate
@@ -26,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller import StateError, core64, crossed, make_protocol
+from controller import StateError, crossed, make_protocol
 from transport import keys
 
 from ..follower import Follower, Publisher
@@ -63,7 +65,9 @@ class Pack:
         row_of = {i: r for r, i in enumerate(agents)} if local else {}  # in-process neighbours
         k, m = len(agents), sc.m
         shape = (k, m)
-        self.proto = make_protocol(sc.protocol, sc.plant.dynamics.subset(agents).drift(shape), shape)
+        drift = sc.plant.dynamics.subset(agents).drift(shape, sc.protocol.precision)
+        self.proto = make_protocol(sc.protocol, drift, shape)
+        self.core, law = self.proto.core, self.proto.dtype
         self.lve = sc.leader_velocity_estimator(agents)
         self.estimated = est = sc.estimated
         self.timeout = sc.stale.timeout_s
@@ -76,9 +80,9 @@ class Pack:
             self.state_slot = _slots(key for f in followers for key in (f.own_key, *f.nbr_keys.values()))
             self.est_slot = _slots(f.est_keys[j] for f in followers for j in f.est_keys if j not in row_of)
             self.keys = [*self.state_slot, *self.est_slot, *([self.leader_key] if self.leader_key else [])]
-        self.xs, self.vs = np.zeros((len(self.state_slot), m)), np.zeros((len(self.state_slot), m))
-        self.ws = np.zeros((max(1, len(self.est_slot)), m))
-        self.x0, self.v0 = np.zeros(m), np.zeros(m)
+        self.xs, self.vs = np.zeros((len(self.state_slot), m), law), np.zeros((len(self.state_slot), m), law)
+        self.ws = np.zeros((max(1, len(self.est_slot)), m), law)
+        self.x0, self.v0 = np.zeros(m, law), np.zeros(m, law)
         self.own = np.array([self.state_slot[f.own_key] for f in followers], dtype=np.int64)
         self.ptr = np.cumsum([0, *(len(f.nbrs) for f in followers)]).astype(np.int64)
         self.nbr = np.array([self.state_slot[f.nbr_keys[j]] for f in followers for j in f.nbrs], dtype=np.int64)
@@ -98,13 +102,13 @@ class Pack:
             self.row_keys = [(*row, *dict.fromkeys(wire.via[key] for key in row)) for row in self.row_keys]
         outside = [any(j not in row_of for j in sc.graph.out_neighbours(i)) for i in agents]
         self.sends_estimate = [est and (not local or out) for out in outside]
-        self.wx = np.concatenate([f.row.wx for f in followers]) if len(self.nbr) else np.zeros(0)
+        self.wx = np.concatenate([f.row.wx for f in followers]) if len(self.nbr) else np.zeros(0, law)
         self.ww = self.wx.copy()
-        self.pin = np.array([f.row.pin for f in followers], dtype=np.float64).reshape(k, 2)
+        self.pin = np.array([f.row.pin for f in followers], dtype=law).reshape(k, 2)
         self.pinned = np.array([f.pinned for f in followers], dtype=np.bool_)
         self.nominal = [True] * k  # row r holds its nominal weights
-        self.x, self.v, self.ex, self.evc, self.ew, self.v_ff = (np.zeros(shape) for _ in range(6))
-        self.w = self.lve.w if est else np.zeros(shape)
+        self.x, self.v, self.ex, self.evc, self.ew, self.v_ff = (np.zeros(shape, law) for _ in range(6))
+        self.w = self.lve.w if est else np.zeros(shape, law)
         self.active = [True] * k  # rows stepping this tick (numpy's any/all cost 4 us a call here)
         self.everyone = True  # all(self.active)
         self.stale = [0] * k
@@ -182,7 +186,7 @@ class Pack:
 
     def brackets(self) -> None:
         """Every row's own state and brackets from the samples in the slots (one call)."""
-        core64.pack_brackets(
+        self.core.pack_brackets(
             self.xs, self.vs, self.ws, self.x0, self.v0, self.w, self.own, self.ptr, self.nbr, self.nbr_w,
             self.wx, self.ww, self.pin, self.pinned, self.estimated, self.x, self.v, self.ex, self.evc, self.ew,
         )  # fmt: skip

@@ -245,7 +245,7 @@ def _controller(c: dict) -> tuple[ProtocolParams, LeaderVelocityParams]:
 
 
 def _controller_params(c: dict) -> tuple[ProtocolParams, LeaderVelocityParams]:
-    for key in ("protocol", "init", "scheme", "eso_sign", "leader_velocity"):
+    for key in ("protocol", "init", "scheme", "eso_sign", "leader_velocity", "precision"):
         string(f"controller.{key}", c[key])
     for key in (
         "rate_hz",
@@ -279,6 +279,7 @@ def _controller_params(c: dict) -> tuple[ProtocolParams, LeaderVelocityParams]:
         scheme=c["scheme"],
         eso_sign=c["eso_sign"],
         observer_substeps=c["observer_substeps"],  # ProtocolParams checks it, naming the key
+        precision=c["precision"],
     )
     return protocol, LeaderVelocityParams(c["leader_velocity"], float(c["leader_velocity_gain"]))
 

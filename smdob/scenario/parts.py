@@ -48,6 +48,7 @@ def _controller_defaults() -> dict:
         "scheme": p.scheme,
         "observer_substeps": p.observer_substeps,
         "eso_sign": p.eso_sign,
+        "precision": p.precision,
         "leader_velocity": lv.mode,
         "leader_velocity_gain": lv.beta,
     }
@@ -169,4 +170,5 @@ class Scenario:
             return None
         degree = self.graph.degree if rows is None else self.graph.degree[list(rows)]
         shape = (degree.shape[0], self.m)
-        return LeaderVelocityEstimator(self.leader_velocity, self.rate_hz, shape, self.protocol.scheme, degree)
+        p = self.protocol
+        return LeaderVelocityEstimator(self.leader_velocity, self.rate_hz, shape, p.scheme, degree, p.precision)

@@ -52,7 +52,8 @@ class _Row:
     def __init__(self, sc: Scenario, rows: list[int], plant, pinned, v_own, leader_v):
         m = sc.m
         self.rows = rows
-        self.proto = make_protocol(sc.protocol, plant.dynamics.subset(rows).drift((len(rows), m)), (len(rows), m))
+        drift = plant.dynamics.subset(rows).drift((len(rows), m), sc.protocol.precision)
+        self.proto = make_protocol(sc.protocol, drift, (len(rows), m))
         self.lve = sc.leader_velocity_estimator(rows) if sc.estimated else None
         if self.lve is not None:  # the measured start: v0 when pinned, else the own velocity
             self.lve.start(np.where(pinned[rows, None], leader_v, v_own[rows]))
@@ -83,6 +84,7 @@ def simulate_restart(
     if not 0 <= i < n or not 0 <= kill_s <= back_s:
         raise ValueError(f"agent {agent}, kill {kill_s} s, back {back_s} s: no such restart")
     graph, plant = sc.graph, build_plant(sc)
+    prec = sc.protocol.precision
     pinned = graph.pinning > 0
     x0, v0 = plant.leader_state()
     others = [j for j in range(n) if j != i]
@@ -117,8 +119,8 @@ def simulate_restart(
             if own.lve is not None:
                 w[own.rows] = own.lve.w
         v_ff = w.copy() if sc.estimated else np.broadcast_to(v0, (n, sc.m))
-        ex, evc = graph.disagreement(x, x0), graph.disagreement(v, v0)  # brackets of (7)/(29), (9)/(31)
-        ew = graph.disagreement(v_ff, v0) if sc.estimated else None  # Cao-Ren's
+        ex, evc = graph.disagreement(x, x0, prec), graph.disagreement(v, v0, prec)  # brackets of (7)/(29), (9)/(31)
+        ew = graph.disagreement(v_ff, v0, prec) if sc.estimated else None  # Cao-Ren's
         for row in (own, rest) if not down or restart_from == "outage" else (rest,):
             r = row.rows
             if row.lve is not None:
@@ -174,16 +176,16 @@ def _catch_up(sc: Scenario, own: _Row, snap: _Snapshot, k: int, now) -> None:
     samples interpolated between the snapshot's and ``now`` (``x, v, x0, v0, w``), in
     the strides the controller process takes (``controller.bridge = "catch_up"``,
     ``Pack._resume``)."""
-    graph, r, steps = sc.graph, own.rows, k - snap.k
+    graph, r, steps, prec = sc.graph, own.rows, k - snap.k, sc.protocol.precision
     for j in crossed(steps - 1, BRIDGE_STEPS, own.proto, *([own.lve] if own.lve is not None else [])):
         f = j / steps
         x, v, x0, v0, w = (a + f * (b - a) for a, b in zip(snap.samples, now))
         if own.lve is not None:  # its own estimate is the one it steps, not interpolated
             w[r] = own.lve.w
-        ex, evc = graph.disagreement(x, x0), graph.disagreement(v, v0)
+        ex, evc = graph.disagreement(x, x0, prec), graph.disagreement(v, v0, prec)
         v_ff = w.copy() if sc.estimated else np.broadcast_to(v0, x.shape)
         if own.lve is not None:
-            own.lve.step(graph.disagreement(v_ff, v0)[r])
+            own.lve.step(graph.disagreement(v_ff, v0, prec)[r])
         own.proto.step(x[r], v[r], ex[r], evc[r], v_ff[r])
 
 

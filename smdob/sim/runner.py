@@ -51,7 +51,8 @@ def _simulate(sc: Scenario, every: int) -> Trajectories:
     n, m, ticks = sc.n, sc.m, sc.ticks
     graph = sc.graph
     plant = build_plant(sc)
-    proto = make_protocol(sc.protocol, plant.dynamics.drift((n, m)), (n, m))
+    precision = sc.protocol.precision  # the core's build the law steps on; the plant stays double
+    proto = make_protocol(sc.protocol, plant.dynamics.drift((n, m), precision), (n, m))
     proto.threads = batch_threads(n)
     estimated = sc.estimated
     lve = sc.leader_velocity_estimator()
@@ -90,11 +91,11 @@ def _simulate(sc: Scenario, every: int) -> Trajectories:
             v_ff = lve.w.copy()
             if kept:
                 rec_w[r] = v_ff
-            lve.step(graph.disagreement(v_ff, v0))
+            lve.step(graph.disagreement(v_ff, v0, precision))
         else:
             v_ff = v0
-        ex = graph.disagreement(x, x0)  # bracket of (7)/(29)
-        evc = graph.disagreement(v, v0)  # bracket of (9)/(31)
+        ex = graph.disagreement(x, x0, precision)  # bracket of (7)/(29)
+        evc = graph.disagreement(v, v0, precision)  # bracket of (9)/(31)
         vr = proto.step(x, v, ex, evc, v_ff)
         if stats is not None:
             stats.tick(k, vr, proto.dh_hat if theorem11 else None, plant.unmatched_now())

@@ -105,8 +105,9 @@ class _Loop:
         n, m, T = sc.n, sc.m, sc.ticks
         self.sched, self.ticks, self.estimated = sched, T, sc.estimated
         self.plant = build_plant(sc)
-        self.proto = make_protocol(sc.protocol, sc.plant.dynamics.drift((n, m)), (n, m))
+        self.proto = make_protocol(sc.protocol, sc.plant.dynamics.drift((n, m), sc.protocol.precision), (n, m))
         self.lve = sc.leader_velocity_estimator()
+        law = self.proto.dtype  # the core's real (controller.precision): what the brackets compute in
         self.theorem11 = sc.protocol.protocol == "theorem11"
         self.rec_x, self.rec_v = np.full((T + 1, n, m), np.nan), np.full((T + 1, n, m), np.nan)
         self.rec_x0, self.rec_v0 = np.full((T + 1, m), np.nan), np.full((T + 1, m), np.nan)
@@ -115,12 +116,21 @@ class _Loop:
         self.rec_xm, self.rec_vm = self.rec_x, self.rec_v
         if self.sensed:
             self.rec_xm, self.rec_vm = np.full((T + 1, n, m), np.nan), np.full((T + 1, n, m), np.nan)
-        self.estimate_by_seq = np.zeros((T + 2, n, m))  # estimates by sequence number
+        # the samples as the law reads them: the states rounded to its real once, as they are
+        # recorded (the same arrays in double)
+        self.law_xm, self.law_vm, self.law_x0, self.law_v0 = self.rec_xm, self.rec_vm, self.rec_x0, self.rec_v0
+        if law != self.rec_x.dtype:
+            self.law_xm, self.law_vm = np.zeros((T + 1, n, m), law), np.zeros((T + 1, n, m), law)
+            self.law_x0, self.law_v0 = np.zeros((T + 1, m), law), np.zeros((T + 1, m), law)
+        self.estimate_by_seq = np.zeros((T + 2, n, m), law)  # estimates by sequence number
         self.rec_vr, self.rec_u, self.rec_sliding = (np.full((T, n, m), np.nan) for _ in range(3))
         self.rec_dh_hat = np.full((T, n, m), np.nan) if self.theorem11 else None
         self.rec_w = np.full((T, n, m), np.nan) if sc.estimated else None  # the estimate each step used
         self.safe = np.full((n, m), sc.guard.safe_command)
-        self.own_x, self.own_v, self.lead_v, self.ex, self.evc, self.ew = (np.zeros((n, m)) for _ in range(6))
+        self.own_x, self.own_v, self.lead_v, self.ex, self.evc, self.ew = (np.zeros((n, m), law) for _ in range(6))
+        w = sched.weights  # the rows' gains rounded to the law's real, nominal once and stale per tick
+        self.nominal = tuple(np.ascontiguousarray(a, dtype=law) for a in w.nominal)
+        self.law = law
         self.cols = np.arange(n)
         self.bound = sc.divergence_bound
         self.started_lve = np.zeros(n, dtype=bool)
@@ -172,14 +182,24 @@ class _Loop:
         if self.sensed:
             self.rec_xm[k], self.rec_vm[k] = plant.measured()
         rec_x0[k], rec_v0[k] = plant.leader_state()
+        if self.law_xm is not self.rec_xm:
+            self.law_xm[k], self.law_vm[k], self.law_x0[k], self.law_v0[k] = (
+                self.rec_xm[k],
+                self.rec_vm[k],
+                rec_x0[k],
+                rec_v0[k],
+            )
         if estimated and k <= self.last_start:
             self._start_estimates(k)
         if k >= self.first_step:
             act = sched.active[k]
             full = bool(act.all())
-            ws, ps, ww, pw = sched.weights.weights(k) if self.row_stale[k] else sched.weights.nominal
+            if self.row_stale[k]:
+                ws, ps, ww, pw = (np.ascontiguousarray(a, dtype=self.law) for a in sched.weights.weights(k))
+            else:
+                ws, ps, ww, pw = self.nominal
             # fmt: off
-            brackets(self.rec_xm, self.rec_vm, rec_x0, rec_v0, estimate_by_seq, lve.w if estimated else own_v,
+            brackets(self.law_xm, self.law_vm, self.law_x0, self.law_v0, estimate_by_seq, lve.w if estimated else own_v,
                      sched.own_sample[k], sched.leader_sample[k], sched.pinned, sched.neighbour_sample[k],
                      sched.neighbour_row, sched.neighbour_agent, ws, ps, sched.neighbour_estimate_sample[k], ww, pw,
                      estimated, own_x, own_v, lead_v, ex, evc, ew)
