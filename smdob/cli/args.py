@@ -245,6 +245,12 @@ def _add_sweep(sub) -> None:
         help="sweep a dotted scenario key over these values (repeatable: the grid of their product), "
         "instead of the network grid: e.g. --axis sensors.noise.x=0,1e-4,1e-3",
     )
+    sw.add_argument(
+        "--against",
+        metavar="KEY=VALUE",
+        help="with --axis: each point's errors as ratios to the point with this axis at VALUE, the others equal "
+        "(e.g. --against controller.precision=double)",
+    )
     sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     sw.add_argument("--out", type=pathlib.Path, help="output folder (default: under runs/)")
     sw.add_argument("--no-figures", action="store_true")

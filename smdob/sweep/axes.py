@@ -19,6 +19,10 @@ axis like any other (``--axis network.default.delay_ms=0,10``).  The outputs:
   smallest value whose median error is twice the one at the axis's smallest value (0, the
   noise-free point, or a stand-in for it), and the exponent ``q`` of
   ``error - error(smallest) ~ c value**q`` fitted from the knee on;
+- with ``--against KEY=VALUE`` (``KEY`` one of the axes), each point's median errors over
+  those of the point with ``KEY`` at ``VALUE`` and the other axes equal, in the table and in
+  ``axes.json`` (``--axis controller.precision=double,float --against
+  controller.precision=double``: the float core against the double one);
 - per protocol and numeric axis (the others at their first value), the threshold: the
   largest value whose median tail tracking RMS stays within ``--threshold`` (default
   ``--threshold-factor`` times the error at the axis's first value), bisected between the
@@ -50,6 +54,7 @@ from .axes_report import (
     knees,
     median_of,
     numeric,
+    ratios,
     table,
     write_csv,
 )
@@ -80,6 +85,24 @@ def parse_axes(texts) -> list[tuple[str, list]]:
             raise ScenarioError(f"--axis {key}: a value is given twice")
         axes.append((key, values))
     return axes
+
+
+def parse_against(text: str | None, axes) -> tuple[int, object] | None:
+    """``--against KEY=VALUE``: the index of axis ``KEY`` and the value, one of its own; a
+    one-line error naming the option otherwise."""
+    if text is None:
+        return None
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    names = [k for k, _ in axes]
+    if not sep or key not in names:
+        raise ScenarioError(f"--against {text!r}: expected KEY=VALUE with KEY one of the axes ({', '.join(names)})")
+    a = names.index(key)
+    want = parse_value(value.strip())
+    found = [v for v in axes[a][1] if repr(v) == repr(want)]
+    if not found:
+        raise ScenarioError(f"--against {text!r}: {want!r} is not a value of --axis {key}")
+    return a, found[0]
 
 
 def _split(text: str) -> list[str]:
@@ -226,6 +249,7 @@ def run_axes(args) -> int:
     from .pool import Progress
 
     base, axes, protocols, seeds, sections = _checked(args)
+    against = parse_against(args.against, axes)
     keys = [k for k, _ in axes]
     points = [
         AxisPoint(proto, values, s)
@@ -255,17 +279,18 @@ def run_axes(args) -> int:
         runner.close()
     all_rows = rows + log
     knee = knees(rows, protocols, axes)
+    ratio = ratios(rows, protocols, axes, against)
     write_csv(all_rows, keys, out / "axes.csv")
     result = {
         "scenario": base.name, "duration_s": base.duration_s, "axes": {k: v for k, v in axes},
         "protocols": protocols, "seeds": seeds, "runs": len(points), "jobs": jobs, "grid_wall_s": grid_wall,
-        "thresholds": limits, "knees": knee, "rows": all_rows,
+        "thresholds": limits, "knees": knee, "against": args.against, "ratios": ratio, "rows": all_rows,
     }  # fmt: skip
     (out / "axes.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     written = [out / "axes.csv", out / "axes.json"]
     if not args.no_figures:
         written += figures(rows, protocols, axes, out)
-    print(table(rows, protocols, axes, limits))
+    print(table(rows, protocols, axes, limits, against))
     if knee:
         print(f"knees (the error {KNEE_FACTOR:g} times its value at the smallest) and the fitted growth past them:")
         print("\n".join(knee_lines(knee)))

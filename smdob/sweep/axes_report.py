@@ -105,24 +105,57 @@ def write_csv(rows, keys, path: pathlib.Path) -> None:
             w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in cols})
 
 
-def table(rows, protocols, axes, limits) -> str:
+METRICS = ("tracking_rms_tail", "unmatched_estimation_rms_tail")
+
+
+def ratios(rows, protocols, axes, against) -> list[dict]:
+    """With ``against = (axis index, value)``: per protocol and grid point, its median tail
+    tracking and dh-estimation RMS over those of the point with that axis at that value and
+    the others equal (NaN where either is unstable or has none); [] without."""
+    if against is None:
+        return []
+    a, ref = against
+    out = []
+    for proto in protocols:
+        for values in itertools.product(*(v for _, v in axes)):
+            base = list(values)
+            base[a] = ref
+            entry = {"protocol": proto, "values": list(values)}
+            for metric in METRICS:
+                num, den = median_of(cell(rows, proto, values), metric), median_of(cell(rows, proto, base), metric)
+                entry[metric] = num / den if den > 0 else math.nan
+            out.append(entry)
+    return out
+
+
+def table(rows, protocols, axes, limits, against=None) -> str:
     """Per protocol, a line per grid point: the axes' values, the medians over the seeds of
-    the tail tracking and dh-estimation RMS; then the thresholds."""
+    the tail tracking and dh-estimation RMS (and with ``against``, their :func:`ratios`);
+    then the thresholds."""
     keys = [k for k, _ in axes]
+    ratio = {(r["protocol"], repr(r["values"])): r for r in ratios(rows, protocols, axes, against)}
     lines = []
     for proto in protocols:
         lines.append(f"{proto}: median over seeds of the tail RMS")
-        lines.append("  " + "".join(f"{k:>24}" for k in keys) + f"{'tracking':>12}{'dh estim.':>12}")
+        head = "  " + "".join(f"{k:>24}" for k in keys) + f"{'tracking':>12}{'dh estim.':>12}"
+        if against is not None:
+            at = f"/ at {_fmt(against[1])}"
+            head += f"{'tracking ' + at:>22}{'dh estim. ' + at:>22}"
+        lines.append(head)
         for values in itertools.product(*(v for _, v in axes)):
             runs = cell(rows, proto, values)
             tr, dh = median_of(runs, "tracking_rms_tail"), median_of(runs, "unmatched_estimation_rms_tail")
             shown = "".join(f"{_fmt(v):>24}" for v in values)
-            lines.append(
+            line = (
                 "  "
                 + shown
                 + ("    unstable" if math.isnan(tr) else f"{tr:>12.4g}")
-                + ("" if math.isnan(dh) else f"{dh:>12.4g}")
+                + (f"{'':>12}" if math.isnan(dh) else f"{dh:>12.4g}")
             )
+            r = ratio.get((proto, repr(list(values))))
+            if r is not None:
+                line += "".join(f"{r[k]:>22.4f}" for k in METRICS)
+            lines.append(line.rstrip())
         for key, _ in axes:
             lim = limits.get(f"{proto}:{key}")
             if lim is None:

@@ -39,6 +39,7 @@ class SweepOptions:
     executor: str = "local"  # or dask: the points on a dask.distributed cluster (sweep/cluster.py)
     scheduler: str | None = None  # with dask: a running scheduler's address; none: a LocalCluster here
     axis: tuple[str, ...] = ()  # KEY=V1,V2,...: the grid of any scenario keys instead (sweep/axes.py)
+    against: str | None = None  # with axis, KEY=VALUE: each point's errors over those at VALUE of that axis
 
 
 @dataclass(frozen=True)

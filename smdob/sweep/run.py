@@ -48,6 +48,8 @@ def run_sweep(args: SweepOptions) -> int:
         from .axes import run_axes
 
         return run_axes(args)
+    if args.against is not None:
+        raise ScenarioError("--against: only with --axis")
     if args.rates or args.schemes:
         if args.executor != "local":
             raise ScenarioError("--executor dask: the network grid only, not --rates")
