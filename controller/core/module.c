@@ -626,7 +626,7 @@ static PyObject *root(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     REAL(4, "k_s", k_s);
     INT(5, "take", take);
     u = smdob_root(xi_start, (int)mode, k_b, k_s, p, (int)take, &evaluations, &xi, &f1, &f2);
-    return Py_BuildValue("(didddd)", (double)u, evaluations, (double)xi, (double)f1, (double)f2);
+    return Py_BuildValue("(diddd)", (double)u, evaluations, (double)xi, (double)f1, (double)f2);
 }
 
 static PyObject *super_twisting(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
