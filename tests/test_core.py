@@ -89,7 +89,8 @@ def test_the_implicit_solve_takes_the_references_iterations_to_the_same_root(p, 
     k_b = k_b if mode == 1 else 0.0
     want = schemes._root(xi_start, mode, k_b, k_s, p, take)
     got = core64.root(p.packed(), xi_start, mode, k_b, k_s, take)
-    assert len(got) == len(want) and got[1] == want[1] and all(same(g, w) for g, w in zip(got[:1] + got[2:], want[:1] + want[2:])), (got, want)
+    assert len(got) == len(want), got
+    assert got[1] == want[1] and all(same(g, w) for g, w in zip(got[:1] + got[2:], want[:1] + want[2:])), (got, want)
 
 
 @settings(max_examples=200, deadline=None)
