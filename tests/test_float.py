@@ -15,6 +15,7 @@ every operation rounds with a relative error of at most ``u`` (``2**-24`` in flo
 from __future__ import annotations
 
 import math
+import pathlib
 
 import numpy as np
 import pytest
@@ -25,6 +26,7 @@ from controller import Graph, core32, core64, laws, reference, schemes
 from controller.binding import PROTOCOLS, ProtocolScalars, core_of, protocol_record
 from smdob.scenario import ScenarioError, load
 
+PAPER = str(pathlib.Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml")
 F = np.float32
 U32, U64 = 2.0**-24, 2.0**-53  # unit roundoff of float and double
 # the assumption the bound rests on: the EXP and LOG of either build are within this many ulps
@@ -190,7 +192,45 @@ def test_the_bound_is_not_loose_by_orders_of_magnitude():
 
 
 def test_the_precision_key_is_checked_and_named():
-    assert load("scenarios/paper.toml").protocol.precision == "double"
-    assert load("scenarios/paper.toml", ["controller.precision=float"]).protocol.precision == "float"
+    assert load(PAPER).protocol.precision == "double"
+    assert load(PAPER, ["controller.precision=float"]).protocol.precision == "float"
     with pytest.raises(ScenarioError, match=r"^controller\.precision: expected one of 'double', 'float', got 'half'$"):
-        load("scenarios/paper.toml", ["controller.precision=half"])
+        load(PAPER, ["controller.precision=half"])
+
+
+def test_a_sweep_against_double_gives_each_points_errors_over_doubles(tmp_path, capsys):
+    import json
+
+    from smdob import cli
+
+    out = tmp_path / "axes"
+    argv = ["sweep", PAPER, "--set", "duration_s=2", "--set", "metrics.tail_s=1", "--seeds", "1"]
+    argv += ["--axis", "controller.scheme=euler,implicit", "--axis", "controller.precision=double,float"]
+    argv += ["--against", "controller.precision=double", "--jobs", "1", "--no-figures", "--no-thresholds"]
+    assert cli.main([*argv, "--out", str(out)]) == 0
+    result = json.loads((out / "axes.json").read_text())
+    by = {tuple(r["values"]): r for r in result["rows"]}
+    for r in result["ratios"]:
+        point, base = tuple(r["values"]), (r["values"][0], "double")
+        for metric in ("tracking_rms_tail", "unmatched_estimation_rms_tail"):
+            assert r[metric] == by[point][metric] / by[base][metric], (r, metric)
+        assert point[1] == "float" or r["tracking_rms_tail"] == 1.0
+    assert by[("implicit", "float")]["tracking_rms_tail"] != by[("implicit", "double")]["tracking_rms_tail"]
+    assert "tracking / at double" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "against, needle",
+    [
+        ("controller.scheme=euler", "--against 'controller.scheme=euler': expected KEY=VALUE with KEY one of the axes"),
+        ("controller.precision=half", "'half' is not a value of --axis controller.precision"),
+    ],
+)
+def test_a_bad_against_is_one_line_and_status_2(against, needle, tmp_path, capsys):
+    from smdob import cli
+
+    argv = ["sweep", PAPER, "--seeds", "1", "--jobs", "1", "--no-figures", "--out", str(tmp_path)]
+    argv += ["--axis", "controller.precision=double,float", "--against", against]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
