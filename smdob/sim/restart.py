@@ -83,8 +83,7 @@ def simulate_restart(
         raise ValueError("displace: a restart's, and an outage has none")
     if not 0 <= i < n or not 0 <= kill_s <= back_s:
         raise ValueError(f"agent {agent}, kill {kill_s} s, back {back_s} s: no such restart")
-    graph, plant = sc.graph, build_plant(sc)
-    prec = sc.protocol.precision
+    graph, plant, prec = sc.graph, build_plant(sc), sc.protocol.precision  # prec: the core's build
     pinned = graph.pinning > 0
     x0, v0 = plant.leader_state()
     others = [j for j in range(n) if j != i]

@@ -44,7 +44,7 @@ def scheme_step_time(sc: Scenario, params, inputs, agents: int, blocks: int = 5)
     reps = -(-agents // n)
     tiled = [tuple(np.ascontiguousarray(np.tile(a, (reps, 1))[:agents]) for a in step) for step in inputs]
     m = tiled[0][0].shape[1]
-    model = sc.plant.dynamics.subset(np.arange(agents) % n).drift((agents, m))
+    model = sc.plant.dynamics.subset(np.arange(agents) % n).drift((agents, m), params.precision)
     per_step = []
     for _ in range(blocks):
         proto = make_protocol(params, model, (agents, m))
