@@ -154,6 +154,8 @@ class Follower:
         else:
             stale = self.load_row(own, nbr, leader, est, None, ages)
             v_ff = rb.v0[None]
+        if rb.x.dtype != x.dtype:  # the float build: the own state as the brackets rounded it
+            x, v = rb.x, rb.v
         vr = self.proto.step(x[None], v[None], rb.ex, rb.evc, v_ff)
         self.stale_inputs += stale
         self.has_stepped = True
