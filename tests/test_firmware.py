@@ -158,3 +158,25 @@ def test_a_lockstep_run_with_follower_2_on_the_firmware_steps_it_as_the_hosts_fl
     pil = json.loads((out / "reports" / "controller-2.json").read_text())["steps"]["2"]["pil"]
     # one step for each state the plant published, ticks 0 to 300 (the last command goes unused)
     assert pil["frames_refused"] == 0 and pil["steps"] == net["x"].shape[0] == 301
+
+
+def test_a_lockstep_run_in_float_with_follower_2_on_the_firmware_is_smdob_sim_in_float_bit_for_bit(images, tmp_path):
+    """With controller.precision = "float" every follower steps the float law, follower 2 on
+    the board and the others on the host's float build: the run is the in-process float run,
+    every recorded array bit for bit (the issue asks 1e-6)."""
+    import subprocess
+    import sys
+
+    root = pathlib.Path(__file__).resolve().parent.parent
+    out = tmp_path / "pil-float"
+    argv = [sys.executable, "-m", "smdob.cli", "run", str(root / "scenarios" / "paper.toml"), "--lockstep",
+            "--pil", "2", "--duration", "0.3", "--set", "controller.precision=float", "--no-figures",
+            "--out", str(out)]  # fmt: skip
+    r = subprocess.run(argv, cwd=root, capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
+    assert r.returncode == 0, r.stdout + r.stderr
+    sc = load(out / "scenario.json")
+    assert sc.protocol.precision == "float"
+    ours, net = simulate(sc), np.load(out / "trajectories.npz")
+    for name in ("x", "v", "x0", "v0", "vr", "u", "sliding", "dh_hat", "w"):
+        assert np.array_equal(net[name], getattr(ours, name)), name
+    assert not np.array_equal(net["vr"], simulate(load(root / "scenarios" / "paper.toml", ["duration_s=0.3"])).vr)
