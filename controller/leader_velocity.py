@@ -47,7 +47,7 @@ class LeaderVelocityEstimator(Stateful):
         precision: str = "double",
     ):
         self.params = params
-        self.core, self.dtype = core_of(precision).core, core_of(precision).dtype
+        _, self.core, self.dtype = core_of(precision)
         self.h = 1.0 / check_number("rate_hz", rate_hz, positive=True)
         self.shape = check_shape(shape)
         self.scheme = check_choice("scheme", scheme, SCHEMES)

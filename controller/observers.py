@@ -72,7 +72,7 @@ class FiniteTimeESO(Stateful):
         self.scheme = check_choice("scheme", scheme, SCHEMES)
         self.sign = check_choice("eso_sign", sign, ESO_SIGNS)
         self.shape = check_shape(shape)
-        self.core, self.dtype = core_of(precision).core, core_of(precision).dtype
+        _, self.core, self.dtype = core_of(precision)
         self._p = observer_params(params, None, self.h, sign, scheme, substeps).packed(self.core)
         self.s_hat = np.zeros(self.shape, self.dtype)  # updated in place only
         self.a_hat = np.zeros(self.shape, self.dtype)
@@ -109,7 +109,7 @@ class SlidingModeDO(Stateful):
         self.h = 1.0 / check_number("rate_hz", rate_hz, positive=True)
         self.scheme = check_choice("scheme", scheme, SCHEMES)
         self.shape = check_shape(shape)
-        self.core, self.dtype = core_of(precision).core, core_of(precision).dtype
+        _, self.core, self.dtype = core_of(precision)
         self._p = observer_params(None, params, self.h, "corrected", scheme, substeps).packed(self.core)
         self.integral = np.zeros(self.shape, self.dtype)  # updated in place only
 

@@ -52,7 +52,7 @@ class Protocol(Stateful):
         self.params = params
         self.model = model
         self.shape = check_shape(shape)
-        self.core, self.dtype = core_of(params.precision).core, core_of(params.precision).dtype
+        _, self.core, self.dtype = core_of(params.precision)
         self.h = params.h
         self._eta = float(params.eta)
         self._k = float(params.k)
