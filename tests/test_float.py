@@ -234,3 +234,23 @@ def test_a_bad_against_is_one_line_and_status_2(against, needle, tmp_path, capsy
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0], err
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-50.0, 50.0), min_size=5, max_size=5), f32(0.1, 5.0), f32(0.1, 5.0))
+def test_the_baseline_step_object_in_float_rounds_its_double_inputs_and_is_the_reference_in_float(draws, eta, k):
+    """The step object as the engines use it: double inputs, each rounded to float32 where it
+    enters, the drift of eq. (38) in float on the rounded state, the step in float; the
+    command a float32 value."""
+    from controller import ProtocolParams, make_protocol
+    from plant_sim.dynamics import VanDerPol
+
+    x, v, ex, evc, v_ff = draws
+    params = ProtocolParams(protocol="none", eta=eta, k=k, precision="float")
+    proto = make_protocol(params, VanDerPol().drift((1, 1), "float"), (1, 1))
+    got = proto.step(*(np.full((1, 1), d) for d in draws))
+    assert got.dtype == np.float32 and proto.sliding.dtype == np.float32
+    xf, vf = F(x), F(v)
+    fx = (F(3.0) - F(3.0) * xf * xf) * vf - F(2.0) * xf  # (38), a = 2, b = 3, b c = 3
+    want = reference.none_element(F(eta), F(k), xf, vf, F(ex), F(evc), F(v_ff), fx)
+    assert same(got[0, 0], want[0]) and same(proto.sliding[0, 0], want[1]), (got, want)
