@@ -26,6 +26,19 @@ reference, then the lag of the motor's current loop:
 
 ``u_k`` is held over ``[t_k, t_k+1)`` (the lag's exact step response at the period's end,
 sampled at the control rate), starting from rest (``r = u = 0``).
+
+Clock of follower i's controller (its board's crystal), applied by the controller loops,
+not the plant: with ``d = ppm 1e-6``, offset ``o`` and jitter ``J`` (seconds), its sample
+instant j falls at plant time
+
+    t_j = o + j T (1 + d) + J u(i, j),   u(i, j) uniform on [0, 1)
+
+(``T`` the period; ``d > 0`` a slow clock, its period stretched), while its own clock reads
+``j T`` there: its offset against the plant's is ``t_j - j T``, growing by ``d T`` a period.
+``u`` is the same counter-based generator as the sensor noise (its own stream), so the real
+loop and the virtual engines draw the same lateness.  A controller at instant t_j uses the
+plant's newest sample, of tick ``floor(t_j / T)``, and the plant takes its command at its
+first tick at or after t_j.
 """
 
 from __future__ import annotations
@@ -35,7 +48,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["NOISE_KINDS", "SensorModel", "ActuatorModel", "Sensors", "Actuators", "unit_noise"]
+__all__ = ["NOISE_KINDS", "SensorModel", "ActuatorModel", "ClockModel", "ClockRecord", "Sensors", "Actuators",
+           "unit_noise"]  # fmt: skip
 
 NOISE_KINDS = ("gaussian", "uniform")
 
@@ -44,6 +58,7 @@ _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
 _S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
 _STREAMS = {"x": 1, "v": 2}  # the signals' streams; the second uniform of Box-Muller is stream + 8
+_CLOCK_STREAM = 3  # the clocks' lateness
 
 
 def _mix(z: np.ndarray) -> np.ndarray:
@@ -60,6 +75,15 @@ def _uniform01(seed: int, stream: int, ticks: np.ndarray, n: int, m: int) -> np.
         base = _mix(np.uint64(seed) * _GOLDEN + np.uint64(stream))
         elem = _mix(base ^ (np.arange(n * m, dtype=np.uint64).reshape(n, m) * _GOLDEN + _GOLDEN))
         z = _mix(elem[None] + ticks.astype(np.uint64)[:, None, None] * _GOLDEN)
+    return ((z >> _S11).astype(np.float64) + 0.5) * 2.0**-53
+
+
+def _uniform01_of(seed: int, stream: int, element: int, ticks: np.ndarray) -> np.ndarray:
+    """:func:`_uniform01` of one element alone, shape (len(ticks),)."""
+    with np.errstate(over="ignore"):
+        base = _mix(np.uint64(seed) * _GOLDEN + np.uint64(stream))
+        elem = _mix(base ^ (np.uint64(element) * _GOLDEN + _GOLDEN))
+        z = _mix(elem + ticks.astype(np.uint64) * _GOLDEN)
     return ((z >> _S11).astype(np.float64) + 0.5) * 2.0**-53
 
 
@@ -209,3 +233,90 @@ class Actuators:
         if commit:
             self.r, self.u = r, u
         return u
+
+
+@dataclass(frozen=True, eq=False)
+class ClockModel:
+    """``[clocks]``: per follower (n,) its controller clock's drift ``ppm`` (> -1e6), its
+    ``offset_s`` (>= 0) and its ``jitter_s`` (in [0, T)); the jitter's ``seed``."""
+
+    ppm: np.ndarray
+    offset_s: np.ndarray
+    jitter_s: np.ndarray
+    seed: int = 0
+
+    def stretch(self, i: int) -> float:
+        """Follower i's period over the plant's: ``1 + d``."""
+        return 1.0 + float(self.ppm[i]) * 1e-6
+
+    def lateness(self, i: int, count: int) -> np.ndarray:
+        """``J u(i, j)`` [s] for instants ``j = 0 .. count - 1``."""
+        if self.jitter_s[i] == 0:
+            return np.zeros(count)
+        return float(self.jitter_s[i]) * _uniform01_of(self.seed, _CLOCK_STREAM, i, np.arange(count, dtype=np.int64))
+
+    def instants(self, i: int, rate_hz: float, count: int) -> np.ndarray:
+        """``t_j / T`` for ``j = 0 .. count - 1``: follower i's sample instants in the plant's
+        periods (exactly ``j`` for an ideal clock)."""
+        j = np.arange(count, dtype=np.float64)
+        return float(self.offset_s[i]) * rate_hz + j * self.stretch(i) + self.lateness(i, count) * rate_hz
+
+    def shared(self, agents) -> bool:
+        """Whether the followers ``agents`` (0-based) have one clock (a process hosting them has one)."""
+        a = list(agents)
+        return all(bool(np.all(arr[a] == arr[a[0]])) for arr in (self.ppm, self.offset_s, self.jitter_s))
+
+    def describe(self, i: int | None = None) -> dict:
+        pick = (lambda a: a.tolist()) if i is None else (lambda a: float(a[i]))
+        return {"ppm": pick(self.ppm), "offset_s": pick(self.offset_s), "jitter_s": pick(self.jitter_s),
+                "seed": self.seed}  # fmt: skip
+
+
+class ClockRecord:
+    """What a controller's clock did to its sampling, noted instant by instant: the plant's
+    tick of the sample it used, and the plant's time there in periods (the sample's tick
+    plus its age), against its own clock's period ``j``.  Instants on a sample of the plant's
+    end tick or later (the run is over) are not noted.  Keeps no history: a few numbers."""
+
+    def __init__(self, model: ClockModel, i: int, rate_hz: float, end_tick: int):
+        self.model, self.i, self.period, self.end_tick = model, i, 1.0 / rate_hz, end_tick
+        self.first: tuple | None = None  # (j, sample tick, phase) of the first instant noted
+        self.last: tuple | None = None
+        self.instants = self.reused = self.skipped = 0
+
+    def note(self, j: int, sample_tick: int, plant_periods: float) -> None:
+        if sample_tick >= self.end_tick:
+            return
+        if self.last is not None:
+            gap = sample_tick - self.last[1]
+            self.reused += gap == 0
+            self.skipped += max(0, gap - 1)
+        self.last = (j, sample_tick, plant_periods - j)
+        if self.first is None:
+            self.first = self.last
+        self.instants += 1
+
+    def report(self) -> dict:
+        """``offset_*_s``: the plant's clock minus its own at its first and last instant;
+        ``drift_s`` their difference, ``model_drift_s`` the model's (``d T`` a period);
+        ``plant_ticks`` the plant's ticks from its first sample's to its last's, ``own_ticks``
+        its own periods over the same instants; ``missing_periods`` the difference (negative:
+        extra periods); samples the plant published that it never used, and instants on a
+        sample used already."""
+        out = {**self.model.describe(self.i), "instants": self.instants}
+        if self.first is None:
+            return out
+        (j0, k0, p0), (j1, k1, p1), h = self.first, self.last, self.period
+        plant, own = k1 - k0 + 1, j1 - j0 + 1
+        return {
+            **out,
+            "plant_ticks": plant,
+            "own_ticks": own,
+            "missing_periods": plant - own,
+            "samples_skipped": self.skipped,
+            "samples_reused": self.reused,
+            "offset_start_s": p0 * h,
+            "offset_end_s": p1 * h,
+            "drift_s": (p1 - p0) * h,
+            "model_drift_s": (j1 - j0) * h * float(self.model.ppm[self.i]) * 1e-6,
+        }

@@ -33,8 +33,12 @@ def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=Fals
         raise ScenarioError(str(exc)) from None
     if sc.network is not None and every not in ("auto", 1):
         raise ScenarioError(f"--record-every {every}: a [network] run records every tick (its record needs them)")
+    if sc.clocks is not None:  # message by message (smdob.sim.runner.simulate), every tick
+        if every not in ("auto", 1):
+            raise ScenarioError(f"--record-every {every}: a [clocks] run records every tick")
+        stride = 1
     out_dir = make_out(out or default_out_dir(sc))
-    if sc.network is None:
+    if sc.network is None or sc.clocks is not None:  # [clocks] with [network]: no network record
         tr = simulate(sc, stride)
         summary = summarize(sc, tr)
     else:  # [network]: the virtual network, impaired
@@ -49,7 +53,7 @@ def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=Fals
 
         mcap_from_trajectories(sc, tr, out_dir / "recording.mcap", sim_run_id(sc))
         written.append(out_dir / "recording.mcap")
-    if sc.network is not None:  # the channels' logs and the samples each receiver used
+    if sc.network is not None and sc.clocks is None:  # the channels' logs and the samples each receiver used
         np.savez_compressed(out_dir / "network.npz", **event_table(record))
         written.append(out_dir / "network.npz")
     print(table(summary))

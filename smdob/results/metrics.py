@@ -50,6 +50,7 @@ def summarize(sc: Scenario, tr: Trajectories) -> dict:
             for name in ("sensors", "actuators")
             if getattr(sc.plant, name) is not None
         },
+        **({"clocks": tr.clocks} if tr.clocks is not None else {}),
         "stable": stable,
         "tracking_rms_tail": None,
         "tracking_max_tail": None,

@@ -29,6 +29,7 @@ class Trajectories:
     wall_s: float
     record_every: int = 1  # rows are ticks 0, s, 2s, ...: states T/s + 1 rows, per-tick T/s
     stats: object | None = None  # RunningStats, full rate, when record_every > 1
+    clocks: dict | None = None  # [clocks]: per follower what its clock did (plant_sim.hardware.ClockRecord)
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: getattr(self, k) for k in ("t", "x", "v", "x0", "v0", "dh", "vr", "u", "clipped", "sliding")}

@@ -60,6 +60,7 @@ SCHEMA = {
         "network",
         "sensors",
         "actuators",
+        "clocks",
     },
     "network": {"seed", "default", "sensor", "neighbour", "command", "leader", "edge"},
     "graph": {"adjacency", "edges", "generate", "agents", "pinning"},
@@ -122,7 +123,7 @@ def build(raw: dict) -> Scenario:
         raise ScenarioError(str(exc)) from None
     c = dict(CONTROLLER_DEFAULTS)
     c.update(table("controller", raw.get("controller", {}), SCHEMA["controller"]))
-    stale = _stale(c)
+    stale = _stale(c, "clocks" in raw)
     protocol, leader_velocity = _controller(c)
     if leader_velocity.mode == "estimated" and not leader_velocity.beta > leader.accel_bound():
         warnings.warn(
@@ -156,6 +157,7 @@ def build(raw: dict) -> Scenario:
         metrics=metrics,
         network=network,
         stale=stale,
+        clocks=_clocks(raw, n, protocol.rate_hz),
     )
 
 
@@ -209,15 +211,30 @@ def _plant(p: dict, n: int, m: int, substeps: int, raw: dict) -> PlantPart:
     )
 
 
-def _stale(c: dict) -> StalePolicy:
-    """Takes the stale-data keys out of the controller table ``c``."""
+def _stale(c: dict, clocks: bool) -> StalePolicy:
+    """Takes the stale-data keys out of the controller table ``c``; with a ``[clocks]``
+    table (``clocks``) every controller keeps its own clock, its timer loop."""
     d = StalePolicy()
     timeout = float(number("controller.stale_timeout_s", c.pop("stale_timeout_s", d.timeout_s), positive=True))
     policy = choice("controller.stale_policy", c.pop("stale_policy", d.policy), STALE_POLICIES)
-    clock = choice("controller.clock", c.pop("clock", d.clock), CLOCKS)
+    clock = choice("controller.clock", c.pop("clock", "timer" if clocks else d.clock), CLOCKS)
+    if clocks and clock != "timer":
+        raise ScenarioError(
+            f"controller.clock: {clock!r} steps the plant's ticks, so a [clocks] table has no say; "
+            '[clocks] needs the controllers\' own loops, controller.clock = "timer" (its default there)'
+        )
     catch_up = choice("controller.catch_up", c.pop("catch_up", d.catch_up), CATCH_UPS)
     bridge = choice("controller.bridge", c.pop("bridge", d.bridge), BRIDGES)
     return StalePolicy(timeout, policy, clock, catch_up, bridge)
+
+
+def _clocks(raw: dict, n: int, rate_hz: float) -> object:
+    """``[clocks]``'s model (:class:`plant_sim.hardware.ClockModel`), None without the table."""
+    if "clocks" not in raw:
+        return None
+    from .hardware import clock_model
+
+    return clock_model(raw["clocks"], n, rate_hz)
 
 
 def _metrics(metrics: dict, duration: float) -> MetricsPart:

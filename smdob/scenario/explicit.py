@@ -23,7 +23,7 @@ def explicit_form(sc: Scenario) -> dict:
         "pinning": [float(b) for b in sc.graph.pinning],
     }
     raw["plant"] = expand_draws(raw["plant"], sc.n)
-    if "sensors" in raw or "actuators" in raw:
+    if "sensors" in raw or "actuators" in raw or "clocks" in raw:
         from .hardware import expand_hardware_draws
 
         expand_hardware_draws(raw, sc.n)

@@ -1,4 +1,4 @@
-"""``[sensors]`` and ``[actuators]``: the followers' hardware (:mod:`plant_sim.hardware`, the
+"""``[sensors]``, ``[actuators]`` and ``[clocks]``: the followers' hardware (:mod:`plant_sim.hardware`, the
 project's model, not the paper's).  Every value but ``delay``, ``seed`` and ``kind`` may be a
 number, a list of one per follower, an n x m list, or a seeded draw
 (``{ uniform = [a, b], seed = 1 }``, :mod:`.draws`).
@@ -15,6 +15,12 @@ number, a list of one per follower, an n x m list, or a seeded draw
     dead_band = 0.01                   # >= 0
     rate_limit = 2000.0                # units of u per second, > 0
     lag_s = 0.01                       # first-order lag's time constant, >= 0
+
+    [clocks]                           # each controller's own clock (controller.clock = "timer")
+    ppm = { uniform = [-50.0, 50.0], seed = 3 }   # drift, > -1e6 (> 0: slow, its period stretched)
+    offset_s = 0.0                     # its first instant after the plant's tick 0, >= 0
+    jitter_s = 1e-4                    # each instant late by up to this, in [0, the period)
+    seed = 5                           # of the jitter
 """
 
 from __future__ import annotations
@@ -22,13 +28,14 @@ from __future__ import annotations
 import numpy as np
 
 from plant_sim.dynamics import per_agent_array
-from plant_sim.hardware import NOISE_KINDS, ActuatorModel, SensorModel
+from plant_sim.hardware import NOISE_KINDS, ActuatorModel, ClockModel, SensorModel
 
 from .draws import draw, is_draw
 from .fields import ScenarioError, choice, count, table
 
 SENSOR_KEYS = {"kind", "noise", "quantum", "bias", "delay", "seed"}
 ACTUATOR_KEYS = {"lag_s", "rate_limit", "dead_band"}
+CLOCK_KEYS = {"ppm", "offset_s", "jitter_s", "seed"}
 SIGNALS = {"x", "v"}
 
 
@@ -54,8 +61,8 @@ def _signals(key: str, spec, n: int, m: int, low: float | None, strict: bool = F
 
 
 def expand_hardware_draws(raw: dict, n: int) -> None:
-    """Replace every draw of ``raw``'s [sensors] and [actuators] by its values, in place."""
-    for section, keys in (("sensors", ("noise", "quantum", "bias")), ("actuators", None)):
+    """Replace every draw of ``raw``'s [sensors], [actuators] and [clocks] by its values, in place."""
+    for section, keys in (("sensors", ("noise", "quantum", "bias")), ("actuators", None), ("clocks", None)):
         spec = raw.get(section)
         if not isinstance(spec, dict):
             continue
@@ -88,4 +95,27 @@ def actuator_model(spec: dict, n: int, m: int) -> ActuatorModel:
         lag_s=_value("actuators.lag_s", spec.get("lag_s", 0.0), n, m, 0.0),
         rate_limit=None if rate is None else _value("actuators.rate_limit", rate, n, m, 0.0, strict=True),
         dead_band=_value("actuators.dead_band", spec.get("dead_band", 0.0), n, m, 0.0),
+    )
+
+
+def _per_follower(key: str, value, n: int, low: float, strict: bool = False) -> np.ndarray:
+    """A value of one number per follower, as an (n,) array."""
+    v = _value(key, value, n, 1, low, strict)
+    return np.broadcast_to(np.asarray(v, dtype=float).reshape(-1), (n,)).copy()
+
+
+def clock_model(spec: dict, n: int, rate_hz: float) -> ClockModel:
+    table("clocks", spec, CLOCK_KEYS)
+    jitter = _per_follower("clocks.jitter_s", spec.get("jitter_s", 0.0), n, 0.0)
+    if np.any(jitter >= 1.0 / rate_hz):
+        worst = float(jitter[jitter >= 1.0 / rate_hz][0])
+        raise ScenarioError(
+            f"clocks.jitter_s: must be below the period {1.0 / rate_hz:g} s (controller.rate_hz = {rate_hz:g}), "
+            f"so that the instants keep their order; got {worst!r}"
+        )
+    return ClockModel(
+        ppm=_per_follower("clocks.ppm", spec.get("ppm", 0.0), n, -1e6, strict=True),
+        offset_s=_per_follower("clocks.offset_s", spec.get("offset_s", 0.0), n, 0.0),
+        jitter_s=jitter,
+        seed=count("clocks.seed", spec.get("seed", 0), 0),
     )

@@ -140,6 +140,8 @@ class Scenario:
     metrics: MetricsPart
     network: NetworkPart | None = None
     stale: StalePolicy = StalePolicy()
+    # [clocks]: plant_sim.hardware.ClockModel, each controller's own clock; None: the plant's
+    clocks: object = None
 
     @property
     def rate_hz(self) -> float:

@@ -41,7 +41,18 @@ def simulate(sc: Scenario, record_every: int = 1) -> Trajectories:
     A run that leaves ``metrics.divergence_bound`` (or turns non-finite) stops within
     64 ticks; ``ticks_run`` says where.  numpy's overflow warnings on the way there
     are silenced: the divergence is reported, not warned about.
+
+    With ``[clocks]`` each controller steps at its own clock's instants, which the batch
+    loop cannot do: the run goes message by message through the controllers' own code
+    (:func:`smdob.sim.network.simulate_network_reference`, ideal links), every tick
+    recorded.
     """
+    if sc.clocks is not None:
+        if record_every != 1:
+            raise ValueError(f"--record-every {record_every}: a [clocks] run records every tick")
+        from .network.reference import simulate_network_reference
+
+        return simulate_network_reference(sc)
     with np.errstate(over="ignore", invalid="ignore"):
         return _simulate(sc, record_every)
 

@@ -16,7 +16,7 @@ import numpy as np
 from controller import make_protocol
 
 from ...results.trajectories import Trajectories, with_exogenous
-from ...scenario import Scenario, build_plant
+from ...scenario import Scenario, ScenarioError, build_plant
 from .brackets import brackets
 from .schedule import Schedule, make_schedule
 
@@ -54,8 +54,14 @@ def simulate_network(sc: Scenario) -> tuple[Trajectories, dict]:
     delay next to the configured ones, the sample each receiver used at each tick
     (``used``: the sender's sequence number, which for states is the tick), its age and
     staleness, per follower its start tick, idle and watchdog ticks, and every
-    channel's event log.
+    channel's event log.  ``[clocks]`` is not modelled here (a tick is every controller's
+    period): a ScenarioError, naming the table.
     """
+    if sc.clocks is not None:
+        raise ScenarioError(
+            "clocks: the fast virtual network (smdob sweep's with [network]) steps every controller on the "
+            "plant's ticks; a [clocks] run goes message by message (smdob sim)"
+        )
     with np.errstate(over="ignore", invalid="ignore"):
         return _simulate_network(sc)
 
