@@ -261,6 +261,10 @@ class ClockModel:
         j = np.arange(count, dtype=np.float64)
         return float(self.offset_s[i]) * rate_hz + j * self.stretch(i) + self.lateness(i, count) * rate_hz
 
+    def record(self, i: int, rate_hz: float, end_tick: int) -> ClockRecord:
+        """What follower i's controller notes of its sampling (:class:`ClockRecord`)."""
+        return ClockRecord(self, i, rate_hz, end_tick)
+
     def shared(self, agents) -> bool:
         """Whether the followers ``agents`` (0-based) have one clock (a process hosting them has one)."""
         a = list(agents)

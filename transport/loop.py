@@ -7,6 +7,10 @@ goes on with the newest due tick and counts the ones skipped as missed, so nothi
 piles up after a stall.  A tick also counts as missed when it started after the next
 tick's deadline.  The clock and the sleep are parameters, so tests run on simulated
 time.
+
+A loop may keep a clock of its own that is not its host's (a controller's board, modelled):
+``stretch`` scales its period, and ``lateness`` (seconds, each in [0, period)) delays each
+tick's deadline, tick k by ``lateness[k % len(lateness)]``.
 """
 
 from __future__ import annotations
@@ -22,10 +26,19 @@ WINDOW_S = 10.0  # deadline misses are also counted per window of this many seco
 
 
 class FixedRateLoop:
-    def __init__(self, rate_hz: float, clock=time.perf_counter, sleep=time.sleep, max_ticks: int | None = None):
+    def __init__(
+        self,
+        rate_hz: float,
+        clock=time.perf_counter,
+        sleep=time.sleep,
+        max_ticks: int | None = None,
+        stretch: float = 1.0,
+        lateness: np.ndarray | None = None,
+    ):
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz: expected a positive number, got {rate_hz!r}")
-        self.period = 1.0 / float(rate_hz)
+        self.period = 1.0 / float(rate_hz) * stretch
+        self._lateness = None if lateness is None or not np.any(lateness) else np.asarray(lateness, dtype=float)
         self._clock, self._sleep = clock, sleep
         self.t0: float | None = None
         self.tick = -1
@@ -44,6 +57,8 @@ class FixedRateLoop:
         self.started_wall = time.time() - (self._clock() - self.t0)  # for lining up with other loops
 
     def due(self, k: int) -> float:
+        if self._lateness is not None:
+            return self.t0 + k * self.period + float(self._lateness[k % self._lateness.size])
         return self.t0 + k * self.period
 
     def wait(self) -> int:

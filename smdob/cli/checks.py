@@ -1,7 +1,10 @@
 """Checks of a networked run's options, made before any process or session starts: the
-block wire asked for (``smdob run --wire``, ``--blocks K``) and the plant's watchdog."""
+block wire asked for (``smdob run --wire``, ``--blocks K``), the plant's watchdog and the
+controllers' clocks."""
 
 from __future__ import annotations
+
+import sys
 
 from ..scenario import ScenarioError
 
@@ -58,3 +61,27 @@ def block_wire(args, sc, agents: list[int] | None) -> dict | None:
             f"(processes host {per} consecutive followers: 1-{min(per, sc.n)}, ...)"
         )
     return block_layout(sc.graph, sc.estimated, groups)
+
+
+def clocks_check(sc, per_process: int, lockstep: bool) -> None:
+    """``[clocks]`` in a run of processes: a process hosting several followers has one clock,
+    so theirs must be one (a ScenarioError otherwise); in lockstep the plant's ticks clock
+    every step, so the table does not apply, which a warning says."""
+    if sc.clocks is None:
+        return
+    if lockstep:
+        print(
+            "smdob: warning: clocks: not applied in lockstep (the plant's ticks clock every controller's step); "
+            'summary.json says "clocks": null',
+            file=sys.stderr,
+        )
+        return
+    from ..wiring import groups_of
+
+    for g in groups_of(sc.n, per_process):
+        if not sc.clocks.shared(g):
+            names = ", ".join(str(i + 1) for i in g)
+            raise ScenarioError(
+                f"clocks: followers {names} share a controller process (--agents-per-process {per_process}), "
+                "which has one clock, but their clocks differ"
+            )

@@ -11,7 +11,7 @@ import warnings
 import numpy as np
 
 from ..scenario import ScenarioError, load
-from .checks import block_wire, refuse_block_wire, watchdog_warning, wire_of
+from .checks import block_wire, clocks_check, refuse_block_wire, watchdog_warning, wire_of
 from .ros2 import ros2_options
 
 
@@ -269,7 +269,7 @@ def _launch(args, sc, out_dir) -> dict:
 
 
 def run_networked(args) -> int:
-    from ..nodes.reports import REAL_TIME_MISS_LIMIT, timing_summary
+    from ..nodes.reports import REAL_TIME_MISS_LIMIT, clocks_summary, timing_summary
     from ..results.metrics import summarize
     from ..results.output import default_out_dir, table, write_run
     from ..results.replay import trajectories_from_recording
@@ -296,6 +296,7 @@ def run_networked(args) -> int:
 
         if (rate := pil_rate(args, sc)) != sc.rate_hz:
             sc = load_quiet(args.scenario, [*with_duration(args), f"controller.rate_hz={rate!r}"])
+    clocks_check(sc, args.agents_per_process, args.lockstep)
     if not args.lockstep and (warning := watchdog_warning(sc)) is not None:
         print(f"smdob: warning: {warning}", file=sys.stderr)
     out_dir = make_out(args.out or default_out_dir(sc))
@@ -331,6 +332,8 @@ def run_networked(args) -> int:
     }
     summary["timing"] = timing_summary(out_dir, result["info"])
     summary["real_time_ok"] = summary["timing"]["real_time_ok"]
+    if sc.clocks is not None:  # per follower, its controller process's clock (none in lockstep)
+        summary["clocks"] = None if args.lockstep else clocks_summary(out_dir, result["info"])
     written = write_run(sc, tr, summary, out_dir, figures=not args.no_figures)
     print(table(summary))
     print(f"wrote {out_dir}/: run.json, recording.msgpack, recording.mcap, " + ", ".join(p.name for p in written))

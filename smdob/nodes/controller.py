@@ -7,7 +7,8 @@ telemetry.
 
 Real time: the plant's samples clock the loop (``controller.clock``, :func:`_real_time_loop`):
 it steps the plant's periods on the newest samples.  Lockstep: tick k waits for the samples
-of tick k, so the run reproduces ``smdob sim`` exactly.
+of tick k, so the run reproduces ``smdob sim`` exactly (a ``[clocks]`` table does not apply
+there: the plant's ticks clock every step).
 """
 
 from __future__ import annotations
@@ -177,6 +178,7 @@ def _run(sc, node, agents, followers, wire, lockstep, expect, report_path, ready
             "bridged": None if pack is None or pack.bridged is None else dict(zip(("how", "periods"), pack.bridged)),
             "subscribed": node.inbox.keys,
             "edges": edges.report(),
+            **({"clock": timing.pop("clock")} if "clock" in timing else {}),
         },
     )
     return 0
@@ -254,12 +256,15 @@ def _real_time_loop(
     measured = sc.stale.clock == "measurement"
     key = clock_key(pack)
     woken = measured and key not in node.inbox.impaired_keys
-    loop = SampleLoop(sc.rate_hz) if woken else FixedRateLoop(sc.rate_hz)
+    loop, own_clock = (SampleLoop(sc.rate_hz), None) if woken else _own_loop(sc, followers[0].i)
     for f in followers:
         f.loop = loop  # its misses go out with the telemetry
     node.defer_puts()  # the tick's estimates and commands go out together, after the last step
     if not woken:
-        loop.start(_phase_locked_start(node, key, loop.period, ready_timeout))
+        start = _phase_locked_start(node, key, loop.period, ready_timeout)
+        if own_clock is not None:
+            start = (time.perf_counter() if start is None else start) + float(sc.clocks.offset_s[followers[0].i])
+        loop.start(start)
         clock.mark("first_sample")
     starting, give_up = True, max(1, int(round(sc.rate_hz)))
     every = max(1, int(round(sc.rate_hz / 10)))  # snapshot ticks
@@ -277,6 +282,8 @@ def _real_time_loop(
             k = loop.wait()
         plant_present, plant_outages = _plant_check(node, plant_present, plant_outages)
         inbox.poll()
+        if own_clock is not None and (item := inbox.latest(key)) is not None:
+            note_instant(own_clock, loop, k, item[0], sc.rate_hz)
         if measured:
             item = inbox.latest(key)
             k = measured_tick(item, pack, seen)
@@ -299,7 +306,32 @@ def _real_time_loop(
         if writer is not None and k >= next_snapshot and pack.last_k == k:  # stepped this tick
             writer.put(controller_snapshot(node.run, agents, digest, pack.tick, pack.state()))
             next_snapshot = (k // every + 1) * every
-    return plant_outages, loop.report()
+    timing = loop.report()
+    if own_clock is not None:
+        timing["clock"] = own_clock.report()
+    return plant_outages, timing
+
+
+def note_instant(record, loop: FixedRateLoop, k: int, msg, rate_hz: float) -> None:
+    """Tick k of the loop's own clock on the sample ``msg`` (the newest): the plant's clock at
+    the tick's deadline, in periods, is the sample's tick plus the time from its stamp (the
+    plant's, on the same host) to the deadline; a late wake-up of this process is not the
+    clock's."""
+    deadline_ns = time.time_ns() - (time.perf_counter() - loop.due(k)) * 1e9
+    record.note(k, msg.tick, msg.tick + (deadline_ns - msg.stamp_ns) * 1e-9 * rate_hz)
+
+
+def _own_loop(sc: Scenario, i: int) -> tuple[FixedRateLoop, object]:
+    """The process's fixed-rate loop, on follower i's clock with ``[clocks]`` (its period
+    stretched, each deadline late by its jitter's draw: the run's ticks and 1 s more drawn
+    before the loop, then again from the first), and what to note its sampling in
+    (:class:`plant_sim.hardware.ClockRecord`; None without ``[clocks]``)."""
+    if sc.clocks is None:
+        return FixedRateLoop(sc.rate_hz), None
+    c = sc.clocks
+    lateness = c.lateness(i, sc.ticks + int(sc.rate_hz))
+    loop = FixedRateLoop(sc.rate_hz, stretch=c.stretch(i), lateness=lateness)
+    return loop, c.record(i, sc.rate_hz, sc.ticks)
 
 
 def _plant_check(node: Node, present: bool, outages: int) -> tuple[bool, int]:

@@ -57,3 +57,17 @@ def real_time_verdict(processes: dict) -> dict:
     worst = max(misses, key=misses.get)
     return {"real_time_ok": misses[worst] <= REAL_TIME_MISS_LIMIT, "worst_process": worst,
             "worst_miss_fraction": misses[worst]}  # fmt: skip
+
+
+def clocks_summary(out_dir: pathlib.Path, info: dict) -> dict:
+    """``[clocks]``: per follower, what its controller process's clock did (its report's
+    ``clock``, :class:`plant_sim.hardware.ClockRecord`); None for a process with no report."""
+    out = {}
+    for name, spec in info["processes"].items():
+        if spec.get("role") != "controller":
+            continue
+        path = out_dir / "reports" / f"{name}.json"
+        clock = json.loads(path.read_text(encoding="utf-8")).get("clock") if path.exists() else None
+        for a in spec["agents"]:
+            out[str(a)] = clock
+    return dict(sorted(out.items(), key=lambda kv: int(kv[0])))

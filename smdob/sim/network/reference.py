@@ -9,7 +9,6 @@ import time
 
 import numpy as np
 
-from plant_sim.hardware import ClockRecord
 from transport import keys
 from transport.virtual import VirtualNetwork
 
@@ -87,7 +86,7 @@ def _reference(sc: Scenario) -> Trajectories:
     }
     bound = sc.divergence_bound
     instants = [Instants(sc, i) for i in range(n)]
-    records = None if sc.clocks is None else [ClockRecord(sc.clocks, i, rate, ticks) for i in range(n)]
+    records = None if sc.clocks is None else [sc.clocks.record(i, rate, ticks) for i in range(n)]
     k = 0
     for k in range(ticks):
         vnet.t = k / rate
