@@ -63,12 +63,14 @@ def block_wire(args, sc, agents: list[int] | None) -> dict | None:
     return block_layout(sc.graph, sc.estimated, groups)
 
 
-def clocks_check(sc, per_process: int, lockstep: bool) -> None:
+def clocks_check(sc, per_process: int, lockstep: bool, auto: bool = False) -> int:
     """``[clocks]`` in a run of processes: a process hosting several followers has one clock,
-    so theirs must be one (a ScenarioError otherwise); in lockstep the plant's ticks clock
-    every step, so the table does not apply, which a warning says."""
+    so theirs must be one (a ScenarioError otherwise; ``auto``, the packing chosen for the
+    host, falls back to a process per follower instead); returns the followers a process.
+    In lockstep the plant's ticks clock every step, so the table does not apply, which a
+    warning says."""
     if sc.clocks is None:
-        return
+        return per_process
     if lockstep:
         print(
             "smdob: warning: clocks: not applied in lockstep (the plant's ticks clock every controller's step); "
@@ -85,3 +87,4 @@ def clocks_check(sc, per_process: int, lockstep: bool) -> None:
                 f"clocks: followers {names} share a controller process (--agents-per-process {per_process}), "
                 "which has one clock, but their clocks differ"
             )
+    return per_process

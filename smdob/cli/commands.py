@@ -279,7 +279,9 @@ def run_networked(args) -> int:
     if not (math.isfinite(ready) and ready > 0):
         raise ScenarioError(f"--ready-timeout: expected a positive number of seconds, got {ready:g}")
     ros2_options(args)  # a bad ROS 2 option: one line, before anything is written
+    auto = args.agents_per_process == "auto"
     args.agents_per_process = agents_per_process(args.agents_per_process, sc.n, os.cpu_count() or 1)
+    args.agents_per_process = clocks_check(sc, args.agents_per_process, args.lockstep, auto)
     if sc.network is not None and args.lockstep:
         raise ScenarioError(
             "--lockstep: a [network] table needs real time (lockstep waits for every message); "
@@ -296,7 +298,6 @@ def run_networked(args) -> int:
 
         if (rate := pil_rate(args, sc)) != sc.rate_hz:
             sc = load_quiet(args.scenario, [*with_duration(args), f"controller.rate_hz={rate!r}"])
-    clocks_check(sc, args.agents_per_process, args.lockstep)
     if not args.lockstep and (warning := watchdog_warning(sc)) is not None:
         print(f"smdob: warning: {warning}", file=sys.stderr)
     out_dir = make_out(args.out or default_out_dir(sc))

@@ -17,7 +17,7 @@ import sys
 import time
 
 from controller import StateError
-from transport.loop import FixedRateLoop, SampleLoop
+from transport.loop import SampleLoop
 from transport.node import Node
 from transport.usage import ProcessUsage, StartClock
 
@@ -29,29 +29,9 @@ from .blocktick import block_tick
 from .edges import EdgeTimes
 from .pack import Pack, in_process
 from .snapshots import SnapshotWriter, controller_snapshot, scenario_digest
+from .timer import note_instant, own_loop, phase_locked_start
 
 SHAPES = ("x", "v", "x0", "v0", "w")  # every array a controller receives has shape (m,)
-
-
-def _phase_locked_start(node: Node, own_key: str, period: float, timeout: float) -> float | None:
-    """The loop's first deadline: just after a measurement arrives, in ``time.perf_counter`` time.
-
-    The plant publishes at its own fixed rate on the same clock, so a controller whose
-    ticks fall ``margin`` after the plant's samples arrive uses each one fresh instead
-    of up to a period late (at 100 Hz that is 8 ms of waiting saved).  The plant starts
-    only when every process is ready, so the first sample may take a while; ``None``
-    (start now) when none comes within ``timeout``.
-    """
-    margin = min(0.5 * period, 0.002)
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and not node.stop.is_set():
-        node.inbox.poll()
-        item = node.inbox.latest(own_key)
-        if item is not None:
-            arrival_perf = time.perf_counter() - (time.time_ns() - item[1]) / 1e9
-            return arrival_perf + margin
-        time.sleep(min(period, 0.001))
-    return None
 
 
 def _prepare(
@@ -256,15 +236,13 @@ def _real_time_loop(
     measured = sc.stale.clock == "measurement"
     key = clock_key(pack)
     woken = measured and key not in node.inbox.impaired_keys
-    loop, own_clock = (SampleLoop(sc.rate_hz), None) if woken else _own_loop(sc, followers[0].i)
+    loop, own_clock = (SampleLoop(sc.rate_hz), None) if woken else own_loop(sc, followers[0].i)
     for f in followers:
         f.loop = loop  # its misses go out with the telemetry
     node.defer_puts()  # the tick's estimates and commands go out together, after the last step
     if not woken:
-        start = _phase_locked_start(node, key, loop.period, ready_timeout)
-        if own_clock is not None:
-            start = (time.perf_counter() if start is None else start) + float(sc.clocks.offset_s[followers[0].i])
-        loop.start(start)
+        offset = 0.0 if own_clock is None else float(sc.clocks.offset_s[followers[0].i])
+        loop.start(phase_locked_start(node, key, loop.period, ready_timeout, offset))
         clock.mark("first_sample")
     starting, give_up = True, max(1, int(round(sc.rate_hz)))
     every = max(1, int(round(sc.rate_hz / 10)))  # snapshot ticks
@@ -310,28 +288,6 @@ def _real_time_loop(
     if own_clock is not None:
         timing["clock"] = own_clock.report()
     return plant_outages, timing
-
-
-def note_instant(record, loop: FixedRateLoop, k: int, msg, rate_hz: float) -> None:
-    """Tick k of the loop's own clock on the sample ``msg`` (the newest): the plant's clock at
-    the tick's deadline, in periods, is the sample's tick plus the time from its stamp (the
-    plant's, on the same host) to the deadline; a late wake-up of this process is not the
-    clock's."""
-    deadline_ns = time.time_ns() - (time.perf_counter() - loop.due(k)) * 1e9
-    record.note(k, msg.tick, msg.tick + (deadline_ns - msg.stamp_ns) * 1e-9 * rate_hz)
-
-
-def _own_loop(sc: Scenario, i: int) -> tuple[FixedRateLoop, object]:
-    """The process's fixed-rate loop, on follower i's clock with ``[clocks]`` (its period
-    stretched, each deadline late by its jitter's draw: the run's ticks and 1 s more drawn
-    before the loop, then again from the first), and what to note its sampling in
-    (:class:`plant_sim.hardware.ClockRecord`; None without ``[clocks]``)."""
-    if sc.clocks is None:
-        return FixedRateLoop(sc.rate_hz), None
-    c = sc.clocks
-    lateness = c.lateness(i, sc.ticks + int(sc.rate_hz))
-    loop = FixedRateLoop(sc.rate_hz, stretch=c.stretch(i), lateness=lateness)
-    return loop, c.record(i, sc.rate_hz, sc.ticks)
 
 
 def _plant_check(node: Node, present: bool, outages: int) -> tuple[bool, int]:

@@ -1,0 +1,56 @@
+"""The fixed-rate loop of a controller on its own clock (``controller.clock = "timer"``):
+its start, phase-locked to the plant's samples, and with ``[clocks]`` the clock it keeps
+(:class:`plant_sim.hardware.ClockModel`) and what it notes of its sampling."""
+
+from __future__ import annotations
+
+import time
+
+from transport.loop import FixedRateLoop
+from transport.node import Node
+
+from ..scenario import Scenario
+
+
+def phase_locked_start(node: Node, own_key: str, period: float, timeout: float, offset: float = 0.0) -> float | None:
+    """The loop's first deadline: just after a measurement arrives (and ``offset`` later: a
+    ``[clocks]`` offset), in ``time.perf_counter`` time.
+
+    The plant publishes at its own fixed rate on the same clock, so a controller whose
+    ticks fall ``margin`` after the plant's samples arrive uses each one fresh instead
+    of up to a period late (at 100 Hz that is 8 ms of waiting saved).  The plant starts
+    only when every process is ready, so the first sample may take a while; ``None``
+    (start now) when none comes within ``timeout``.
+    """
+    margin = min(0.5 * period, 0.002)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not node.stop.is_set():
+        node.inbox.poll()
+        item = node.inbox.latest(own_key)
+        if item is not None:
+            arrival_perf = time.perf_counter() - (time.time_ns() - item[1]) / 1e9
+            return arrival_perf + margin + offset
+        time.sleep(min(period, 0.001))
+    return time.perf_counter() + offset if offset else None
+
+
+def note_instant(record, loop: FixedRateLoop, k: int, msg, rate_hz: float) -> None:
+    """Tick k of the loop's own clock on the sample ``msg`` (the newest): the plant's clock at
+    the tick's deadline, in periods, is the sample's tick plus the time from its stamp (the
+    plant's, on the same host) to the deadline; a late wake-up of this process is not the
+    clock's."""
+    deadline_ns = time.time_ns() - (time.perf_counter() - loop.due(k)) * 1e9
+    record.note(k, msg.tick, msg.tick + (deadline_ns - msg.stamp_ns) * 1e-9 * rate_hz)
+
+
+def own_loop(sc: Scenario, i: int) -> tuple[FixedRateLoop, object]:
+    """The process's fixed-rate loop, on follower i's clock with ``[clocks]`` (its period
+    stretched, each deadline late by its jitter's draw: the run's ticks and 1 s more drawn
+    before the loop, then again from the first), and what to note its sampling in
+    (:class:`plant_sim.hardware.ClockRecord`; None without ``[clocks]``)."""
+    if sc.clocks is None:
+        return FixedRateLoop(sc.rate_hz), None
+    c = sc.clocks
+    lateness = c.lateness(i, sc.ticks + int(sc.rate_hz))
+    loop = FixedRateLoop(sc.rate_hz, stretch=c.stretch(i), lateness=lateness)
+    return loop, c.record(i, sc.rate_hz, sc.ticks)
