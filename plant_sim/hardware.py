@@ -278,9 +278,10 @@ class ClockModel:
 
 class ClockRecord:
     """What a controller's clock did to its sampling, noted instant by instant: the plant's
-    tick of the sample it used, and the plant's time there in periods (the sample's tick
-    plus its age), against its own clock's period ``j``.  Instants on a sample of the plant's
-    end tick or later (the run is over) are not noted.  Keeps no history: a few numbers."""
+    tick of the sample it used, and the plant's clock there in periods (``t_j / T``, from an
+    origin :meth:`report` is told), against its own clock's period ``j``.  Instants on a
+    sample of the plant's end tick or later (the run is over) are not noted.  Keeps no
+    history: a few numbers."""
 
     def __init__(self, model: ClockModel, i: int, rate_hz: float, end_tick: int):
         self.model, self.i, self.period, self.end_tick = model, i, 1.0 / rate_hz, end_tick
@@ -300,8 +301,9 @@ class ClockRecord:
             self.first = self.last
         self.instants += 1
 
-    def report(self) -> dict:
-        """``offset_*_s``: the plant's clock minus its own at its first and last instant;
+    def report(self, origin: float = 0.0) -> dict:
+        """``offset_*_s``: the plant's clock minus its own at its first and last instant (the
+        plant's tick 0 at ``origin`` periods of the noted times);
         ``drift_s`` their difference, ``model_drift_s`` the model's (``d T`` a period);
         ``plant_ticks`` the plant's ticks from its first sample's to its last's, ``own_ticks``
         its own periods over the same instants; ``missing_periods`` the difference (negative:
@@ -319,8 +321,8 @@ class ClockRecord:
             "missing_periods": plant - own,
             "samples_skipped": self.skipped,
             "samples_reused": self.reused,
-            "offset_start_s": p0 * h,
-            "offset_end_s": p1 * h,
+            "offset_start_s": (p0 - origin) * h,
+            "offset_end_s": (p1 - origin) * h,
             "drift_s": (p1 - p0) * h,
             "model_drift_s": (j1 - j0) * h * float(self.model.ppm[self.i]) * 1e-6,
         }

@@ -21,7 +21,7 @@ import pytest
 from smdob.nodes.launcher import RUN_NICE
 from smdob.nodes.pack import in_process
 from smdob.results.metrics import summarize
-from smdob.scenario import CATCH_UP_S, load
+from smdob.scenario import CATCH_UP_S, build, load
 from smdob.sim.runner import simulate
 from transport.session import _ephemeral_low, free_port
 
@@ -141,11 +141,44 @@ def test_lockstep_over_zenoh_with_the_hardware_model_reproduces_smdob_sim_exactl
     assert r.returncode == 0, r.stdout + r.stderr
     sc = load(out / "scenario.json")
     assert sc.plant.sensors is not None and sc.plant.actuators is not None
-    ours, ideal = simulate(sc), simulate(load(PAPER, ["duration_s=1"]))
+    # lockstep steps on the plant's ticks: the scenario's [clocks] does not apply, and it says so
+    assert sc.clocks is not None and "clocks: not applied in lockstep" in r.stderr
+    assert json.loads((out / "summary.json").read_text())["clocks"] is None
+    ours = simulate(build({k: v for k, v in sc.raw.items() if k != "clocks"}))
+    ideal = simulate(load(PAPER, ["duration_s=1"]))
     net = np.load(out / "trajectories.npz")
     for name in ("x", "v", "x0", "v0", "vr", "u", "sliding", "dh_hat", "w"):
         assert np.array_equal(net[name], getattr(ours, name)), name
     assert not np.array_equal(net["vr"], ideal.vr)  # the model was on in the processes
+
+
+def test_each_controllers_clock_drifts_its_sampling_as_in_virtual_time(tmp_path):
+    """[clocks] in the processes: over 3 s at 200 Hz, clocks 10000 ppm slow and fast drift
+    their controllers' sampling by 6 periods against the plant's ticks, one 5000 ppm slow by
+    3, an ideal one not at all; each report says so, as the virtual run of the same scenario
+    does (docs/results.md has the 60 s, 50 ppm figure)."""
+    ppm = [10000.0, -10000.0, 0.0, 5000.0]
+    out = tmp_path / "clocks"
+    clocks = ["--set", f"clocks.ppm={ppm}", "--set", "clocks.jitter_s=2e-4", "--set", "clocks.seed=3"]
+    r = _smdob("run", str(PAPER), "--duration", "3", *RT, *clocks, "--out", str(out), "--no-figures")
+    assert r.returncode == 0, r.stdout + r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stable"], _why(out)
+    if summary["real_time_ok"] is False:
+        misses = {k: v.get("deadline_miss_fraction") for k, v in summary["timing"]["processes"].items()}
+        pytest.skip(f"real time did not hold on this host this time: {misses}")
+    virtual = simulate(load(out / "scenario.json")).clocks
+    period = 1 / RT_HZ
+    for i in range(1, 5):
+        real = summary["clocks"][str(i)]
+        report = json.loads((out / "reports" / f"controller-{i}.json").read_text())["clock"]
+        assert report == real and real["ppm"] == ppm[i - 1]
+        want = virtual[str(i)]
+        assert abs(want["drift_s"] - want["model_drift_s"]) < 0.1 * period  # the jitter's part
+        assert abs(real["drift_s"] - want["drift_s"]) < 0.5 * period, (i, real, want)
+        assert abs(real["missing_periods"] - want["missing_periods"]) <= 1, (i, real, want)
+        assert abs(real["instants"] - want["instants"]) <= 0.05 * want["instants"], (i, real, want)
+    assert virtual["1"]["missing_periods"] == 6 and virtual["2"]["missing_periods"] == -6
 
 
 def test_a_run_writes_recording_mcap_with_every_key_and_the_recorded_counts(lockstep_run):

@@ -77,11 +77,13 @@ def clocks_check(sc, per_process: int, lockstep: bool, auto: bool = False) -> in
             'summary.json says "clocks": null',
             file=sys.stderr,
         )
-        return
+        return per_process
     from ..wiring import groups_of
 
     for g in groups_of(sc.n, per_process):
         if not sc.clocks.shared(g):
+            if auto:
+                return 1
             names = ", ".join(str(i + 1) for i in g)
             raise ScenarioError(
                 f"clocks: followers {names} share a controller process (--agents-per-process {per_process}), "

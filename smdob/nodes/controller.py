@@ -29,7 +29,7 @@ from .blocktick import block_tick
 from .edges import EdgeTimes
 from .pack import Pack, in_process
 from .snapshots import SnapshotWriter, controller_snapshot, scenario_digest
-from .timer import note_instant, own_loop, phase_locked_start
+from .timer import own_loop, phase_locked_start
 
 SHAPES = ("x", "v", "x0", "v0", "w")  # every array a controller receives has shape (m,)
 
@@ -261,7 +261,7 @@ def _real_time_loop(
         plant_present, plant_outages = _plant_check(node, plant_present, plant_outages)
         inbox.poll()
         if own_clock is not None and (item := inbox.latest(key)) is not None:
-            note_instant(own_clock, loop, k, item[0], sc.rate_hz)
+            own_clock.note(loop, k, item[0])
         if measured:
             item = inbox.latest(key)
             k = measured_tick(item, pack, seen)
