@@ -286,7 +286,8 @@ class ClockRecord:
     def __init__(self, model: ClockModel, i: int, rate_hz: float, end_tick: int):
         self.model, self.i, self.period, self.end_tick = model, i, 1.0 / rate_hz, end_tick
         self.first: tuple | None = None  # (j, sample tick, phase) of the first instant noted
-        self.last: tuple | None = None
+        self.last: tuple | None = None  # and of the last
+        self.newest: tuple | None = None  # (j, sample tick) of the first instant on the newest sample
         self.instants = self.reused = self.skipped = 0
 
     def note(self, j: int, sample_tick: int, plant_periods: float) -> None:
@@ -296,6 +297,8 @@ class ClockRecord:
             gap = sample_tick - self.last[1]
             self.reused += gap == 0
             self.skipped += max(0, gap - 1)
+        if self.last is None or sample_tick != self.last[1]:
+            self.newest = (j, sample_tick)
         self.last = (j, sample_tick, plant_periods - j)
         if self.first is None:
             self.first = self.last
@@ -306,14 +309,16 @@ class ClockRecord:
         plant's tick 0 at ``origin`` periods of the noted times);
         ``drift_s`` their difference, ``model_drift_s`` the model's (``d T`` a period);
         ``plant_ticks`` the plant's ticks from its first sample's to its last's, ``own_ticks``
-        its own periods over the same instants; ``missing_periods`` the difference (negative:
-        extra periods); samples the plant published that it never used, and instants on a
-        sample used already."""
+        its own periods from its first instant to the first on that last sample (the instants
+        a stall of the plant's left on it do not count); ``missing_periods`` the difference
+        (negative: extra periods); samples the plant published that it never used, and
+        instants on a sample used already."""
         out = {**self.model.describe(self.i), "instants": self.instants}
         if self.first is None:
             return out
-        (j0, k0, p0), (j1, k1, p1), h = self.first, self.last, self.period
-        plant, own = k1 - k0 + 1, j1 - j0 + 1
+        (j0, k0, p0), (j1, _, p1), h = self.first, self.last, self.period
+        (jn, kn) = self.newest
+        plant, own = kn - k0 + 1, jn - j0 + 1
         return {
             **out,
             "plant_ticks": plant,

@@ -126,13 +126,15 @@ def test_the_fixed_rate_loop_keeps_deadlines_on_its_own_clock():
 def test_the_record_counts_what_a_clock_did_to_the_samples_it_used():
     c = load(PAPER, ["clocks.ppm=0.0"]).clocks
     r = c.record(0, 1000.0, end_tick=10)
-    # its periods 0..7 on the samples 0, 1, 1, 2, 4, 5, 6, 7 (one used twice, one never), then the end
-    for j, k in enumerate([0, 1, 1, 2, 4, 5, 6, 7, 10, 10]):
-        r.note(j, k, k + 0.5 + 0.01 * j)
+    # its periods 0..9 on the samples 0, 1, 1, 2, 4, 5, 6, 7 (one used twice, one never), then
+    # twice more on 7 (the plant stalled), then the run is over
+    for j, k in enumerate([0, 1, 1, 2, 4, 5, 6, 7, 7, 7, 10, 10]):
+        r.note(j, k, j + 0.5 + 0.01 * j)
     got = r.report()
-    assert got["instants"] == 8 and got["samples_reused"] == 1 and got["samples_skipped"] == 1
+    assert got["instants"] == 10 and got["samples_reused"] == 3 and got["samples_skipped"] == 1
     assert (got["plant_ticks"], got["own_ticks"], got["missing_periods"]) == (8, 8, 0)
-    assert got["offset_start_s"] == pytest.approx(0.5e-3) and got["drift_s"] == pytest.approx(0.07e-3)
+    assert got["offset_start_s"] == pytest.approx(0.5e-3) and got["drift_s"] == pytest.approx(0.09e-3)
+    assert r.report(origin=0.25)["offset_end_s"] == pytest.approx((0.59 - 0.25) * 1e-3)
 
 
 # ------------------------------------------------------------------ virtual time

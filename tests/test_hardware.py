@@ -236,7 +236,8 @@ def test_the_hardware_scenario_is_the_paper_on_hardware_and_its_explicit_form_re
     assert np.all((sc.plant.actuators.lag_s >= 0.005) & (sc.plant.actuators.lag_s <= 0.02))
     assert sc.protocol == paper.protocol and np.array_equal(sc.x0, paper.x0)
     back = build(explicit_form(sc))
-    assert isinstance(back.raw["actuators"]["lag_s"], list)
+    assert isinstance(back.raw["actuators"]["lag_s"], list) and isinstance(back.raw["clocks"]["ppm"], list)
+    assert np.array_equal(back.clocks.ppm, sc.clocks.ppm) and sc.stale.clock == back.stale.clock == "timer"
     _same(simulate(sc), simulate(back))
     tr = simulate(sc)
     assert tr.ticks_run == sc.ticks and np.isfinite(tr.x).all()

@@ -24,6 +24,7 @@ Two implementations of these semantics, held equal bit for bit by a test:
 - :func:`simulate_network_reference` (:mod:`.reference`) runs the networked controllers'
   own code (:class:`smdob.follower.Follower`) over a :class:`transport.virtual.VirtualNetwork`
   that stands in for zenoh, message by message: slow (about 5 s per 30 s run) and plain;
+  it is also what ``smdob sim`` runs for ``[clocks]``, each controller at its own instants;
 - :func:`simulate_network` (:mod:`.fast`) is what ``smdob sim`` and ``smdob sweep`` use:
   a scheduling stage (:mod:`.schedule`) and a loop stage.
 
