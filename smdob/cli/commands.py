@@ -33,10 +33,6 @@ def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=Fals
         raise ScenarioError(str(exc)) from None
     if sc.network is not None and every not in ("auto", 1):
         raise ScenarioError(f"--record-every {every}: a [network] run records every tick (its record needs them)")
-    if sc.clocks is not None:  # message by message (smdob.sim.runner.simulate), every tick
-        if every not in ("auto", 1):
-            raise ScenarioError(f"--record-every {every}: a [clocks] run records every tick")
-        stride = 1
     out_dir = make_out(out or default_out_dir(sc))
     if sc.network is None or sc.clocks is not None:  # [clocks] with [network]: no network record
         tr = simulate(sc, stride)
@@ -279,9 +275,8 @@ def run_networked(args) -> int:
     if not (math.isfinite(ready) and ready > 0):
         raise ScenarioError(f"--ready-timeout: expected a positive number of seconds, got {ready:g}")
     ros2_options(args)  # a bad ROS 2 option: one line, before anything is written
-    auto = args.agents_per_process == "auto"
-    args.agents_per_process = agents_per_process(args.agents_per_process, sc.n, os.cpu_count() or 1)
-    args.agents_per_process = clocks_check(sc, args.agents_per_process, args.lockstep, auto)
+    per_process = agents_per_process(args.agents_per_process, sc.n, os.cpu_count() or 1)
+    args.agents_per_process = clocks_check(sc, per_process, args.lockstep, args.agents_per_process == "auto")
     if sc.network is not None and args.lockstep:
         raise ScenarioError(
             "--lockstep: a [network] table needs real time (lockstep waits for every message); "
@@ -333,8 +328,7 @@ def run_networked(args) -> int:
     }
     summary["timing"] = timing_summary(out_dir, result["info"])
     summary["real_time_ok"] = summary["timing"]["real_time_ok"]
-    if sc.clocks is not None:  # per follower, its controller process's clock (none in lockstep)
-        summary["clocks"] = None if args.lockstep else clocks_summary(out_dir, result["info"])
+    summary.update(clocks_summary(sc, out_dir, result["info"], args.lockstep))
     written = write_run(sc, tr, summary, out_dir, figures=not args.no_figures)
     print(table(summary))
     print(f"wrote {out_dir}/: run.json, recording.msgpack, recording.mcap, " + ", ".join(p.name for p in written))

@@ -59,9 +59,15 @@ def real_time_verdict(processes: dict) -> dict:
             "worst_miss_fraction": misses[worst]}  # fmt: skip
 
 
-def clocks_summary(out_dir: pathlib.Path, info: dict) -> dict:
-    """``[clocks]``: per follower, what its controller process's clock did (its report's
-    ``clock``, :class:`plant_sim.hardware.ClockRecord`); None for a process with no report."""
+def clocks_summary(sc, out_dir: pathlib.Path, info: dict, lockstep: bool) -> dict:
+    """``summary.json``'s ``clocks`` with ``[clocks]`` (nothing without): per follower, what its
+    controller process's clock did (its report's ``clock``,
+    :class:`plant_sim.hardware.ClockRecord`; None for a process with no report), or None in
+    lockstep, where the plant's ticks clock every step."""
+    if sc.clocks is None:
+        return {}
+    if lockstep:
+        return {"clocks": None}
     out = {}
     for name, spec in info["processes"].items():
         if spec.get("role") != "controller":
@@ -70,4 +76,4 @@ def clocks_summary(out_dir: pathlib.Path, info: dict) -> dict:
         clock = json.loads(path.read_text(encoding="utf-8")).get("clock") if path.exists() else None
         for a in spec["agents"]:
             out[str(a)] = clock
-    return dict(sorted(out.items(), key=lambda kv: int(kv[0])))
+    return {"clocks": dict(sorted(out.items(), key=lambda kv: int(kv[0])))}

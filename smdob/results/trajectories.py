@@ -47,8 +47,13 @@ RECORD_BUDGET = 2_000_000
 def record_stride(sc, every: int | str = "auto") -> int:
     """The recording stride in ticks: ``every`` itself (it must divide the run's ticks),
     or for ``"auto"`` the smallest divisor of the ticks that keeps each state array within
-    :data:`RECORD_BUDGET` samples (1, full rate, for the paper's scenario)."""
+    :data:`RECORD_BUDGET` samples (1, full rate, for the paper's scenario); 1 for a
+    ``[clocks]`` run, which goes message by message."""
     ticks, per_row = sc.ticks, sc.n * sc.m
+    if sc.clocks is not None:  # message by message (smdob.sim.runner.simulate), every tick
+        if every not in ("auto", 1):
+            raise ValueError(f"--record-every {every}: a [clocks] run records every tick")
+        return 1
     if every == "auto":
         for s in range(1, ticks + 1):
             if ticks % s == 0 and per_row * (ticks // s + 1) <= RECORD_BUDGET:
