@@ -281,7 +281,15 @@ class ClockRecord:
     tick of the sample it used, and the plant's clock there in periods (``t_j / T``, from an
     origin :meth:`report` is told), against its own clock's period ``j``.  Instants on a
     sample of the plant's end tick or later (the run is over) are not noted.  Keeps no
-    history: a few numbers."""
+    history: a few numbers, and the last ``WINDOW`` leads.
+
+    A sample's lead is its tick minus ``j``: the plant's periods its clock is ahead.  A
+    sample that came late to an instant leads less, never more, so each end of the run is
+    read as the largest lead of ``WINDOW`` instants: the first ones, and those up to the
+    first on the plant's last sample (the instants a stall of the plant's left on it do not
+    count)."""
+
+    WINDOW = 8
 
     def __init__(self, model: ClockModel, i: int, rate_hz: float, end_tick: int):
         self.model, self.i, self.period, self.end_tick = model, i, 1.0 / rate_hz, end_tick
@@ -289,16 +297,24 @@ class ClockRecord:
         self.last: tuple | None = None  # and of the last
         self.newest: tuple | None = None  # (j, sample tick) of the first instant on the newest sample
         self.instants = self.reused = self.skipped = 0
+        self.leads = [0] * self.WINDOW  # the last WINDOW leads, by instant modulo WINDOW
+        self.lead_start = self.lead_end = 0
 
     def note(self, j: int, sample_tick: int, plant_periods: float) -> None:
         if sample_tick >= self.end_tick:
             return
+        n, lead = self.instants, sample_tick - j
         if self.last is not None:
             gap = sample_tick - self.last[1]
             self.reused += gap == 0
             self.skipped += max(0, gap - 1)
+        self.leads[n % self.WINDOW] = lead
+        recent = self.leads if n >= self.WINDOW else self.leads[: n + 1]
+        if n < self.WINDOW:
+            self.lead_start = max(recent)
         if self.last is None or sample_tick != self.last[1]:
             self.newest = (j, sample_tick)
+            self.lead_end = max(recent)
         self.last = (j, sample_tick, plant_periods - j)
         if self.first is None:
             self.first = self.last
@@ -309,21 +325,20 @@ class ClockRecord:
         plant's tick 0 at ``origin`` periods of the noted times);
         ``drift_s`` their difference, ``model_drift_s`` the model's (``d T`` a period);
         ``plant_ticks`` the plant's ticks from its first sample's to its last's, ``own_ticks``
-        its own periods from its first instant to the first on that last sample (the instants
-        a stall of the plant's left on it do not count); ``missing_periods`` the difference
-        (negative: extra periods); samples the plant published that it never used, and
-        instants on a sample used already."""
+        its own periods from its first instant to the first on that last sample;
+        ``missing_periods`` how much the samples' lead grew from the start to the end (see
+        the class; negative: extra periods); samples the plant published that it never used,
+        and instants on a sample used already."""
         out = {**self.model.describe(self.i), "instants": self.instants}
         if self.first is None:
             return out
         (j0, k0, p0), (j1, _, p1), h = self.first, self.last, self.period
         (jn, kn) = self.newest
-        plant, own = kn - k0 + 1, jn - j0 + 1
         return {
             **out,
-            "plant_ticks": plant,
-            "own_ticks": own,
-            "missing_periods": plant - own,
+            "plant_ticks": kn - k0 + 1,
+            "own_ticks": jn - j0 + 1,
+            "missing_periods": self.lead_end - self.lead_start,
             "samples_skipped": self.skipped,
             "samples_reused": self.reused,
             "offset_start_s": (p0 - origin) * h,

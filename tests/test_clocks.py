@@ -135,6 +135,14 @@ def test_the_record_counts_what_a_clock_did_to_the_samples_it_used():
     assert (got["plant_ticks"], got["own_ticks"], got["missing_periods"]) == (8, 8, 0)
     assert got["offset_start_s"] == pytest.approx(0.5e-3) and got["drift_s"] == pytest.approx(0.09e-3)
     assert r.report(origin=0.25)["offset_end_s"] == pytest.approx((0.59 - 0.25) * 1e-3)
+    # an ideal clock whose first instant got a sample a period late (the plant's start), and
+    # whose last new sample came late too: neither is a missing period
+    late = c.record(0, 1000.0, end_tick=100)
+    for j in range(99):
+        late.note(j, {0: 0, 97: 97}.get(j, j + 1), j + 1.5)
+    got = late.report()
+    assert (got["plant_ticks"], got["own_ticks"]) == (100, 99)  # the spans see a period more
+    assert got["missing_periods"] == 0 and got["samples_skipped"] == 2 and got["samples_reused"] == 1
 
 
 # ------------------------------------------------------------------ virtual time
