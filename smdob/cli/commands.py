@@ -11,7 +11,7 @@ import warnings
 import numpy as np
 
 from ..scenario import ScenarioError, load
-from .checks import block_wire, refuse_block_wire, watchdog_warning, wire_of
+from .checks import block_wire, clocks_check, refuse_block_wire, watchdog_warning, wire_of
 from .ros2 import ros2_options
 
 
@@ -34,7 +34,7 @@ def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=Fals
     if sc.network is not None and every not in ("auto", 1):
         raise ScenarioError(f"--record-every {every}: a [network] run records every tick (its record needs them)")
     out_dir = make_out(out or default_out_dir(sc))
-    if sc.network is None:
+    if sc.network is None or sc.clocks is not None:  # [clocks] with [network]: no network record
         tr = simulate(sc, stride)
         summary = summarize(sc, tr)
     else:  # [network]: the virtual network, impaired
@@ -49,7 +49,7 @@ def run_sim(scenario_path, overrides, out, figures=True, every="auto", mcap=Fals
 
         mcap_from_trajectories(sc, tr, out_dir / "recording.mcap", sim_run_id(sc))
         written.append(out_dir / "recording.mcap")
-    if sc.network is not None:  # the channels' logs and the samples each receiver used
+    if sc.network is not None and sc.clocks is None:  # the channels' logs and the samples each receiver used
         np.savez_compressed(out_dir / "network.npz", **event_table(record))
         written.append(out_dir / "network.npz")
     print(table(summary))
@@ -265,7 +265,7 @@ def _launch(args, sc, out_dir) -> dict:
 
 
 def run_networked(args) -> int:
-    from ..nodes.reports import REAL_TIME_MISS_LIMIT, timing_summary
+    from ..nodes.reports import REAL_TIME_MISS_LIMIT, clocks_summary, timing_summary
     from ..results.metrics import summarize
     from ..results.output import default_out_dir, table, write_run
     from ..results.replay import trajectories_from_recording
@@ -275,7 +275,8 @@ def run_networked(args) -> int:
     if not (math.isfinite(ready) and ready > 0):
         raise ScenarioError(f"--ready-timeout: expected a positive number of seconds, got {ready:g}")
     ros2_options(args)  # a bad ROS 2 option: one line, before anything is written
-    args.agents_per_process = agents_per_process(args.agents_per_process, sc.n, os.cpu_count() or 1)
+    per_process = agents_per_process(args.agents_per_process, sc.n, os.cpu_count() or 1)
+    args.agents_per_process = clocks_check(sc, per_process, args.lockstep, args.agents_per_process == "auto")
     if sc.network is not None and args.lockstep:
         raise ScenarioError(
             "--lockstep: a [network] table needs real time (lockstep waits for every message); "
@@ -327,6 +328,7 @@ def run_networked(args) -> int:
     }
     summary["timing"] = timing_summary(out_dir, result["info"])
     summary["real_time_ok"] = summary["timing"]["real_time_ok"]
+    summary.update(clocks_summary(sc, out_dir, result["info"], args.lockstep))
     written = write_run(sc, tr, summary, out_dir, figures=not args.no_figures)
     print(table(summary))
     print(f"wrote {out_dir}/: run.json, recording.msgpack, recording.mcap, " + ", ".join(p.name for p in written))

@@ -7,7 +7,8 @@ telemetry.
 
 Real time: the plant's samples clock the loop (``controller.clock``, :func:`_real_time_loop`):
 it steps the plant's periods on the newest samples.  Lockstep: tick k waits for the samples
-of tick k, so the run reproduces ``smdob sim`` exactly.
+of tick k, so the run reproduces ``smdob sim`` exactly (a ``[clocks]`` table does not apply
+there: the plant's ticks clock every step).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import sys
 import time
 
 from controller import StateError
-from transport.loop import FixedRateLoop, SampleLoop
+from transport.loop import SampleLoop
 from transport.node import Node
 from transport.usage import ProcessUsage, StartClock
 
@@ -28,29 +29,9 @@ from .blocktick import block_tick
 from .edges import EdgeTimes
 from .pack import Pack, in_process
 from .snapshots import SnapshotWriter, controller_snapshot, scenario_digest
+from .timer import own_loop, phase_locked_start
 
 SHAPES = ("x", "v", "x0", "v0", "w")  # every array a controller receives has shape (m,)
-
-
-def _phase_locked_start(node: Node, own_key: str, period: float, timeout: float) -> float | None:
-    """The loop's first deadline: just after a measurement arrives, in ``time.perf_counter`` time.
-
-    The plant publishes at its own fixed rate on the same clock, so a controller whose
-    ticks fall ``margin`` after the plant's samples arrive uses each one fresh instead
-    of up to a period late (at 100 Hz that is 8 ms of waiting saved).  The plant starts
-    only when every process is ready, so the first sample may take a while; ``None``
-    (start now) when none comes within ``timeout``.
-    """
-    margin = min(0.5 * period, 0.002)
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and not node.stop.is_set():
-        node.inbox.poll()
-        item = node.inbox.latest(own_key)
-        if item is not None:
-            arrival_perf = time.perf_counter() - (time.time_ns() - item[1]) / 1e9
-            return arrival_perf + margin
-        time.sleep(min(period, 0.001))
-    return None
 
 
 def _prepare(
@@ -177,6 +158,7 @@ def _run(sc, node, agents, followers, wire, lockstep, expect, report_path, ready
             "bridged": None if pack is None or pack.bridged is None else dict(zip(("how", "periods"), pack.bridged)),
             "subscribed": node.inbox.keys,
             "edges": edges.report(),
+            **({"clock": timing.pop("clock")} if "clock" in timing else {}),
         },
     )
     return 0
@@ -254,12 +236,13 @@ def _real_time_loop(
     measured = sc.stale.clock == "measurement"
     key = clock_key(pack)
     woken = measured and key not in node.inbox.impaired_keys
-    loop = SampleLoop(sc.rate_hz) if woken else FixedRateLoop(sc.rate_hz)
+    loop, own_clock = (SampleLoop(sc.rate_hz), None) if woken else own_loop(sc, followers[0].i)
     for f in followers:
         f.loop = loop  # its misses go out with the telemetry
     node.defer_puts()  # the tick's estimates and commands go out together, after the last step
     if not woken:
-        loop.start(_phase_locked_start(node, key, loop.period, ready_timeout))
+        offset = 0.0 if own_clock is None else float(sc.clocks.offset_s[followers[0].i])
+        loop.start(phase_locked_start(node, key, loop.period, ready_timeout, offset))
         clock.mark("first_sample")
     starting, give_up = True, max(1, int(round(sc.rate_hz)))
     every = max(1, int(round(sc.rate_hz / 10)))  # snapshot ticks
@@ -277,6 +260,8 @@ def _real_time_loop(
             k = loop.wait()
         plant_present, plant_outages = _plant_check(node, plant_present, plant_outages)
         inbox.poll()
+        if own_clock is not None and (item := inbox.latest(key)) is not None:
+            own_clock.note(loop, k, item[0])
         if measured:
             item = inbox.latest(key)
             k = measured_tick(item, pack, seen)
@@ -299,7 +284,10 @@ def _real_time_loop(
         if writer is not None and k >= next_snapshot and pack.last_k == k:  # stepped this tick
             writer.put(controller_snapshot(node.run, agents, digest, pack.tick, pack.state()))
             next_snapshot = (k // every + 1) * every
-    return plant_outages, loop.report()
+    timing = loop.report()
+    if own_clock is not None:
+        timing["clock"] = own_clock.report()
+    return plant_outages, timing
 
 
 def _plant_check(node: Node, present: bool, outages: int) -> tuple[bool, int]:

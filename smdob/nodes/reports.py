@@ -57,3 +57,23 @@ def real_time_verdict(processes: dict) -> dict:
     worst = max(misses, key=misses.get)
     return {"real_time_ok": misses[worst] <= REAL_TIME_MISS_LIMIT, "worst_process": worst,
             "worst_miss_fraction": misses[worst]}  # fmt: skip
+
+
+def clocks_summary(sc, out_dir: pathlib.Path, info: dict, lockstep: bool) -> dict:
+    """``summary.json``'s ``clocks`` with ``[clocks]`` (nothing without): per follower, what its
+    controller process's clock did (its report's ``clock``,
+    :class:`plant_sim.hardware.ClockRecord`; None for a process with no report), or None in
+    lockstep, where the plant's ticks clock every step."""
+    if sc.clocks is None:
+        return {}
+    if lockstep:
+        return {"clocks": None}
+    out = {}
+    for name, spec in info["processes"].items():
+        if spec.get("role") != "controller":
+            continue
+        path = out_dir / "reports" / f"{name}.json"
+        clock = json.loads(path.read_text(encoding="utf-8")).get("clock") if path.exists() else None
+        for a in spec["agents"]:
+            out[str(a)] = clock
+    return {"clocks": dict(sorted(out.items(), key=lambda kv: int(kv[0])))}
