@@ -55,3 +55,23 @@ def test_open_waits_at_most_the_short_scouting_delay_unless_a_configuration_says
     plain = tmp_path / "plain.json5"
     plain.write_text('{ mode: "peer" }')
     assert json.loads(make_config([], [], str(plain)).get_json("scouting/delay")) == OPEN_DELAY_MS
+
+
+def test_a_configuration_finds_its_files_beside_it_from_any_working_directory(tmp_path, monkeypatch):
+    """A host's folder (smdob plan) names its dictionary and certificates by bare names: they
+    are read from the configuration's own folder, whatever the working directory; absolute
+    names stay as written."""
+    host = tmp_path / "host"
+    host.mkdir()
+    (host / "zenoh.json5").write_text(json.dumps({
+        "mode": "peer",
+        "transport": {
+            "auth": {"usrpwd": {"user": "a", "password": "b", "dictionary_file": "credentials.txt"}},
+            "link": {"tls": {"root_ca_certificate": "/elsewhere/ca.pem", "listen_certificate": "certs/node.pem"}},
+        },
+    }))  # fmt: skip
+    monkeypatch.chdir(tmp_path)
+    conf = make_config([], [], "host/zenoh.json5")
+    assert json.loads(conf.get_json("transport/auth/usrpwd/dictionary_file")) == str(host / "credentials.txt")
+    assert json.loads(conf.get_json("transport/link/tls/listen_certificate")) == str(host / "certs" / "node.pem")
+    assert json.loads(conf.get_json("transport/link/tls/root_ca_certificate")) == "/elsewhere/ca.pem"

@@ -2,11 +2,15 @@
 
 ``--zenoh-config FILE`` (json5) replaces the defaults with a user's own configuration,
 for routers, TLS or other hosts; endpoints given on the command line are then added to it.
+The files it names (the user/password dictionary, TLS keys and certificates) are found
+relative to its own folder when not absolute, so a host's folder of files works from any
+working directory.
 """
 
 from __future__ import annotations
 
 import json
+import pathlib
 
 import zenoh
 
@@ -56,6 +60,21 @@ CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_f
 # long: the delay is what a restarted controller's session phase costs when a peer is gone.
 OPEN_DELAY_MS = 10
 
+# the configuration's keys that name files (zenoh opens them relative to its working directory)
+FILE_KEYS = (
+    "transport/auth/usrpwd/dictionary_file",
+    *(
+        f"transport/link/tls/{k}"
+        for k in (
+            "root_ca_certificate",
+            "listen_private_key",
+            "listen_certificate",
+            "connect_private_key",
+            "connect_certificate",
+        )
+    ),
+)
+
 
 def make_config(listen: list[str] = (), connect: list[str] = (), config_file: str | None = None) -> zenoh.Config:
     if config_file:
@@ -63,6 +82,7 @@ def make_config(listen: list[str] = (), connect: list[str] = (), config_file: st
             conf = zenoh.Config.from_file(str(config_file))
         except Exception as exc:  # zenoh reports a bad file as a generic error
             raise ValueError(f"--zenoh-config {config_file}: {exc}") from None
+        _files_beside(conf, pathlib.Path(config_file).resolve().parent)
     else:
         conf = zenoh.Config()
         conf.insert_json5("mode", '"peer"')
@@ -87,6 +107,16 @@ def _endpoints(conf: zenoh.Config, key: str) -> list[str]:
     if isinstance(value, dict):  # per-mode maps {peer: [...], ...}: the file's own mode
         value = value.get(json.loads(conf.get_json("mode")) if _has(conf, "mode") else "peer", [])
     return [e for e in value if isinstance(e, str)] if isinstance(value, list) else []
+
+
+def _files_beside(conf: zenoh.Config, folder: pathlib.Path) -> None:
+    """Every relative file name of :data:`FILE_KEYS` in ``conf`` made absolute from ``folder``."""
+    for key in FILE_KEYS:
+        if not _has(conf, key):
+            continue
+        name = json.loads(conf.get_json(key))
+        if isinstance(name, str) and name and not pathlib.Path(name).is_absolute():
+            conf.insert_json5(key, json.dumps(str(folder / name)))
 
 
 def open_session(listen=(), connect=(), config_file=None) -> zenoh.Session:
