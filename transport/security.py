@@ -131,53 +131,48 @@ def _zid() -> str:
     return f"{secrets.randbelow(15) + 1:x}" + secrets.token_hex(16)[1:]
 
 
-def _private(path: pathlib.Path, text: str) -> None:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-        fh.write(text)
-
-
 TLS_FILES = ("ca.pem", "node.key", "node.pem")
 
 
-def tls_block(tls_dir) -> dict:
-    """Mutual TLS from ``tls_dir``: the CA (``ca.pem``) and one key and certificate for
-    ``localhost`` (``node.key``, ``node.pem``) that every process presents and checks."""
-    d = pathlib.Path(tls_dir).resolve()
-    missing = [f for f in TLS_FILES if not (d / f).is_file()]
-    if missing:
-        raise ValueError(f"--tls {tls_dir}: missing {', '.join(missing)} (see README: TLS)")
+def tls_block(tls_dir=None) -> dict:
+    """Mutual TLS: the CA (``ca.pem``) and one key and certificate (``node.key``,
+    ``node.pem``) that the process presents and checks.  From ``tls_dir`` (absolute paths;
+    one certificate for ``localhost`` serves every process of a local run), or with no
+    ``tls_dir`` the bare names, found beside the configuration (:mod:`transport.session`)."""
+    if tls_dir is None:
+        d = None
+    else:
+        d = pathlib.Path(tls_dir).resolve()
+        missing = [f for f in TLS_FILES if not (d / f).is_file()]
+        if missing:
+            raise ValueError(f"--tls {tls_dir}: missing {', '.join(missing)} (see README: TLS)")
+    ca, key, cert = (f if d is None else str(d / f) for f in TLS_FILES)
     return {
-        "root_ca_certificate": str(d / "ca.pem"),
-        "listen_private_key": str(d / "node.key"),
-        "listen_certificate": str(d / "node.pem"),
+        "root_ca_certificate": ca,
+        "listen_private_key": key,
+        "listen_certificate": cert,
         "enable_mtls": True,
-        "connect_private_key": str(d / "node.key"),
-        "connect_certificate": str(d / "node.pem"),
+        "connect_private_key": key,
+        "connect_certificate": cert,
         "verify_name_on_connect": True,
     }
 
 
-def generate(
-    run: str, procs: dict, flows: dict, out_dir: pathlib.Path, *, access_control: bool = True, tls_dir=None
-) -> dict[str, pathlib.Path]:
-    """Write the credentials and one zenoh configuration per process; returns their paths.
+def configurations(
+    run: str, procs: dict, flows: dict, dictionary: str, *, access_control: bool = True, tls: dict | None = None
+) -> tuple[dict[str, dict], str]:
+    """One zenoh configuration per process of ``procs``, and the text of the credentials file
+    they check peers against, which ``dictionary`` names in each (``name:password`` lines).
 
     ``flows[process][peer]`` holds the keys ``process`` sends to (``"out"``) and receives
     from (``"in"``) ``peer``: what the run's graph needs, worked out by the caller.  Each
-    process's spec in ``procs`` gains its ``zid`` (recorded in run.json).  ``tls_dir``
-    adds mutual TLS; without ``access_control`` only that."""
-    tls = tls_block(tls_dir) if tls_dir is not None else None
-    sec = out_dir / "security"
-    sec.mkdir(parents=True, exist_ok=True)
-    os.chmod(sec, 0o700)
+    process's spec in ``procs`` gains its ``zid`` (recorded in run.json).  ``tls``
+    (:func:`tls_block`) adds mutual TLS; without ``access_control`` only that."""
     import secrets
 
     passwords = {name: secrets.token_hex(16) for name in procs}
     zids = {name: _zid() for name in procs}
-    credentials = sec / "credentials.txt"
-    _private(credentials, "".join(f"{name}:{pw}\n" for name, pw in passwords.items()))
-    paths = {}
+    configs = {}
     for name in procs:
         # the session defaults of transport.session (a configuration file replaces them):
         # peers on the run's own endpoints, no multicast scouting of other runs on the host.
@@ -191,11 +186,39 @@ def generate(
             procs[name]["zid"] = zids[name]
             config["id"] = zids[name]
             config["transport"]["auth"] = {
-                "usrpwd": {"user": name, "password": passwords[name], "dictionary_file": str(credentials.resolve())}
+                "usrpwd": {"user": name, "password": passwords[name], "dictionary_file": dictionary}
             }
             config["access_control"] = acl(run, name, flows[name], zids)
         if tls is not None:
             config["transport"]["link"] = {"tls": tls}
+        configs[name] = config
+    return configs, "".join(f"{name}:{pw}\n" for name, pw in passwords.items())
+
+
+def write_private(path: pathlib.Path, text: str) -> None:
+    """``path`` with ``text``, readable by its owner only (mode 0600)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        fh.write(text)
+
+
+def generate(
+    run: str, procs: dict, flows: dict, out_dir: pathlib.Path, *, access_control: bool = True, tls_dir=None
+) -> dict[str, pathlib.Path]:
+    """For a run on one host: the credentials and one zenoh configuration per process
+    (:func:`configurations`) in ``out_dir/security`` (mode 0700), every file they name by its
+    absolute path; returns the configurations' paths."""
+    tls = tls_block(tls_dir) if tls_dir is not None else None
+    sec = out_dir / "security"
+    sec.mkdir(parents=True, exist_ok=True)
+    os.chmod(sec, 0o700)
+    credentials = sec / "credentials.txt"
+    configs, text = configurations(
+        run, procs, flows, str(credentials.resolve()), access_control=access_control, tls=tls
+    )
+    write_private(credentials, text)
+    paths = {}
+    for name, config in configs.items():
         paths[name] = sec / f"{name}.json5"
-        _private(paths[name], json.dumps(config, indent=2) + "\n")
+        write_private(paths[name], json.dumps(config, indent=2) + "\n")
     return paths
