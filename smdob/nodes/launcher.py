@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import secrets
 import signal
 import subprocess
 import sys
@@ -25,7 +24,7 @@ from ..scenario import Scenario
 from ..wiring import block_layout, flows, groups_of
 from . import bytecode
 from .outside import join_info, monitor_view
-from .plan import bridge_command_line, command_line, plan
+from .plan import bridge_command_line, command_line, plan, run_id
 from .progress import RunProgress
 from .spawn import spawn_logged
 
@@ -66,8 +65,7 @@ def launch(
     process's credentials and access-control table from the graph
     (:mod:`transport.security`, with the flows of :func:`smdob.wiring.flows`).  ``ros2``: the
     ROS 2 side's options, for the bridge and the command relays (:func:`_mark_ros2`)."""
-    # ASCII only: keys.check_run refuses other letters ("cafe" yes, the accented one not)
-    run = f"{''.join(c if c.isascii() and c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(3)}"
+    run = run_id(sc)
     groups = groups_of(sc.n, per_process)
     if wire == "blocks" and (lockstep or external):
         raise ValueError("--wire blocks: needs real time and no --external (an outside agent speaks per follower)")

@@ -16,6 +16,15 @@ from ..wiring import connect_one_way, group_name, subscriptions
 FAULT_ACTIONS = ("kill", "term", "restart")
 
 
+def run_id(sc: Scenario) -> str:
+    """A fresh run id: the scenario's name in letters, digits and ``-`` (ASCII only:
+    keys.check_run refuses other letters), cut to 40 characters, then 6 hex digits."""
+    import secrets
+
+    name = "".join(c if c.isascii() and c.isalnum() else "-" for c in sc.name)[:40]
+    return f"{name}-{secrets.token_hex(3)}"
+
+
 def plan(
     sc: Scenario,
     run: str,
