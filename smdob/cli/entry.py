@@ -19,6 +19,7 @@ from .commands import (
     expand_scenario,
     run_monitor_command,
     run_networked,
+    run_plan,
     run_process,
     run_replay,
     run_sim,
@@ -86,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
             )
         if args.command == "run":
             return run_networked(args)
+        if args.command == "plan":
+            return run_plan(args)
         if args.command == "replay":
             return run_replay(args)
         if args.command == "monitor":
