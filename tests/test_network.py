@@ -17,6 +17,8 @@ import time
 
 import numpy as np
 import pytest
+from gauge import HostGauge
+from hosts import certificates
 
 from smdob.nodes.launcher import RUN_NICE
 from smdob.nodes.pack import in_process
@@ -76,17 +78,27 @@ def _why(out) -> dict:
     return why
 
 
-def _tracks(summary: dict, bound: float, out) -> None:
-    """The run stayed stable and, where real time held, tracked within ``bound`` (tail RMS).
-    Where it did not hold (a process over 5 % misses), the comparison says nothing about
-    the code: under saturation a follower starved of its commands for a second can leave
-    Theorem 11's basin (docs/results.md, section 5); the test is skipped then, naming the
-    misses."""
+def _tracks(summary: dict, bound: float, out, gauge: HostGauge) -> None:
+    """The run stayed stable, held real time and tracked within ``bound`` (tail RMS).
+    Where real time did not hold (a process over 5 % misses), the comparison says nothing
+    about the code: under saturation a follower starved of its commands for a second can
+    leave Theorem 11's basin (docs/results.md, section 5).  The test is skipped then if the
+    host's gauge, measured beside the run, says other work or a stall took the host, naming
+    both; on a free host a run that misses its deadlines is the project's failure."""
     assert summary["stable"], _why(out)
     if summary.get("real_time_ok") is False:
-        misses = {k: v.get("deadline_miss_fraction") for k, v in summary["timing"]["processes"].items()}
-        pytest.skip(f"real time did not hold on this host this time: {misses}")
+        _not_in_real_time(summary, gauge)
     assert summary["tracking_rms_tail"] <= bound, (summary["tracking_rms_tail"], bound, _why(out))
+
+
+def _not_in_real_time(summary: dict, gauge: HostGauge) -> None:
+    """A run whose processes missed their deadlines: skipped on a busy host, else failed."""
+    misses = {k: v.get("deadline_miss_fraction") for k, v in summary["timing"]["processes"].items()}
+    worst = f"{summary['timing']['worst_process']} missed {100 * summary['timing']['worst_miss_fraction']:.1f} %"
+    busy = gauge.busy()
+    if busy is not None:
+        pytest.skip(f"real time did not hold ({worst}): {busy}")
+    pytest.fail(f"real time did not hold ({worst}) on a free host: {gauge.figures()}; misses {misses}")
 
 
 def _alive(pid: int) -> bool:
@@ -206,7 +218,8 @@ def test_each_controller_subscribes_to_exactly_its_graph_row(lockstep_run):
 
 
 def test_real_time_run_tracks_within_twice_the_in_process_error(tmp_path):
-    r = _smdob("run", str(PAPER), "--duration", "5", *RT, "--out", str(tmp_path), "--no-figures")
+    with HostGauge(RT_HZ) as gauge:
+        r = _smdob("run", str(PAPER), "--duration", "5", *RT, "--out", str(tmp_path), "--no-figures")
     assert r.returncode == 0, r.stdout + r.stderr
     # a healthy run logs no ERROR: one side of each pair connects, so no open is refused
     errors = [line for log in sorted((tmp_path / "logs").glob("*.log")) for line in log.open() if " ERROR " in line]
@@ -218,11 +231,10 @@ def test_real_time_run_tracks_within_twice_the_in_process_error(tmp_path):
     misses = {k: v["deadline_miss_fraction"] for k, v in timing["processes"].items()}
     assert summary["stable"], misses
     if not summary["real_time_ok"]:
-        # A shared host's speed moves by up to 2x within an hour, enough for six processes to
-        # miss their 200 Hz deadlines.  Nothing below is about the code then; the run must say
-        # that real time did not hold, naming the worst process.
+        # the run says that real time did not hold, naming the worst process; whether that is
+        # the host's doing or the project's, the gauge measured beside the run tells
         assert "real time did not hold" in r.stderr and timing["worst_process"], r.stderr
-        pytest.skip(f"real time did not hold at {RT_HZ} Hz on this host this time: {misses}")
+        _not_in_real_time(summary, gauge)
     assert summary["tracking_rms_tail"] <= 2 * reference["tracking_rms_tail"], (
         summary["tracking_rms_tail"],
         reference["tracking_rms_tail"],
@@ -434,17 +446,18 @@ def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
     error.  At RT_HZ: at 1 kHz a 2-core machine misses 20-60 % of the deadlines, and a stall
     can push a follower out of Theorem 11's basin under saturation, which would say nothing
     about the decoders."""
-    (attack,) = _run_under_attack(
-        tmp_path,
-        [
-            "--access-control",
-            "off",  # so that the garbage gets in
-            "--set",
-            f"controller.rate_hz={RT_HZ}",
-        ],  # see the docstring
-        lambda out: [["--seconds", "3", "--rate", "100", "--after-ready"]],
-        seconds=6,
-    )
+    with HostGauge(RT_HZ) as gauge:
+        (attack,) = _run_under_attack(
+            tmp_path,
+            [
+                "--access-control",
+                "off",  # so that the garbage gets in
+                "--set",
+                f"controller.rate_hz={RT_HZ}",
+            ],  # see the docstring
+            lambda out: [["--seconds", "3", "--rate", "100", "--after-ready"]],
+            seconds=6,
+        )
     sent = attack["sent"]
     assert min(sent.values()) > 25, sent
     reports = {p.stem: json.loads(p.read_text()) for p in (tmp_path / "reports").glob("*.json")}
@@ -456,7 +469,7 @@ def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     sc = load(PAPER, ["duration_s=6", f"controller.rate_hz={RT_HZ}"])
     ref = summarize(sc, simulate(sc))
-    _tracks(summary, 2 * ref["tracking_rms_tail"], tmp_path)
+    _tracks(summary, 2 * ref["tracking_rms_tail"], tmp_path, gauge)
 
 
 def test_access_control_keeps_an_intruder_out(tmp_path):
@@ -476,12 +489,13 @@ def test_access_control_keeps_an_intruder_out(tmp_path):
             for extra in ([], ["--credentials", stolen])
         ]
 
-    results = _run_under_attack(
-        tmp_path,
-        RT,
-        attacks,
-        seconds=6,
-    )
+    with HostGauge(RT_HZ) as gauge:
+        results = _run_under_attack(
+            tmp_path,
+            RT,
+            attacks,
+            seconds=6,
+        )
     info = json.loads((tmp_path / "run.json").read_text())
     assert info["access_control"]
     for res in results:
@@ -498,7 +512,7 @@ def test_access_control_keeps_an_intruder_out(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     sc = load(PAPER, ["duration_s=6", f"controller.rate_hz={RT_HZ}"])
     ref = summarize(sc, simulate(sc))
-    _tracks(summary, 2 * ref["tracking_rms_tail"], tmp_path)
+    _tracks(summary, 2 * ref["tracking_rms_tail"], tmp_path, gauge)
 
 
 def _follower_error(out, i):
@@ -583,21 +597,22 @@ def test_a_restarted_plant_is_noticed_and_nothing_winds_up(tmp_path):
     (the agents' physical state is kept).  The controllers see its liveliness token go,
     hold while their measurements are stale (no step: their integrators do not move)
     and resume on the new plant's samples; the run tracks within 2x the in-process error."""
-    r = _smdob(
-        "run",
-        str(PAPER),
-        "--duration",
-        "8",
-        *RT,
-        "--fault",
-        "kill:plant@2",
-        "--fault",
-        "restart:plant@2.5",
-        "--out",
-        str(tmp_path),
-        "--no-figures",
-        timeout=240,
-    )
+    with HostGauge(RT_HZ) as gauge:
+        r = _smdob(
+            "run",
+            str(PAPER),
+            "--duration",
+            "8",
+            *RT,
+            "--fault",
+            "kill:plant@2",
+            "--fault",
+            "restart:plant@2.5",
+            "--out",
+            str(tmp_path),
+            "--no-figures",
+            timeout=240,
+        )
     assert r.returncode == 0, r.stdout + r.stderr
     plant = json.loads((tmp_path / "reports" / "plant-restart1.json").read_text())
     assert plant["resumed_from_tick"] >= 1.9 * RT_HZ and plant["ticks"] == 8 * RT_HZ
@@ -614,7 +629,7 @@ def test_a_restarted_plant_is_noticed_and_nothing_winds_up(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     sc = load(PAPER, ["duration_s=8", f"controller.rate_hz={RT_HZ}"])
     ref = summarize(sc, simulate(sc))
-    _tracks(summary, 2 * ref["tracking_rms_tail"], tmp_path)
+    _tracks(summary, 2 * ref["tracking_rms_tail"], tmp_path, gauge)
 
 
 def test_a_silent_neighbour_is_dropped_and_the_others_keep_tracking(tmp_path):
@@ -632,7 +647,8 @@ def test_a_silent_neighbour_is_dropped_and_the_others_keep_tracking(tmp_path):
         "--set",
         "network.seed=3",
     ]
-    r = _smdob("run", str(PAPER), "--duration", "6", *over, "--out", str(tmp_path), "--no-figures", timeout=240)
+    with HostGauge(RT_HZ) as gauge:
+        r = _smdob("run", str(PAPER), "--duration", "6", *over, "--out", str(tmp_path), "--no-figures", timeout=240)
     assert r.returncode == 0, r.stdout + r.stderr
     rp = json.loads((tmp_path / "reports" / "controller-1.json").read_text())
     assert rp["steps"]["1"]["stale_inputs"] > 2 * RT_HZ
@@ -642,7 +658,7 @@ def test_a_silent_neighbour_is_dropped_and_the_others_keep_tracking(tmp_path):
     sc = load(PAPER, ["duration_s=6", *[o for o in over if o != "--set"]])
     twin = summarize(sc, simulate_network(sc)[0])
     summary = json.loads((tmp_path / "summary.json").read_text())
-    _tracks(summary, 1.5 * twin["tracking_rms_tail"], tmp_path)
+    _tracks(summary, 1.5 * twin["tracking_rms_tail"], tmp_path, gauge)
 
 
 def test_a_recorder_stopped_with_sigterm_leaves_all_it_got_on_disk(tmp_path):
@@ -675,66 +691,9 @@ def test_a_recorder_stopped_with_sigterm_leaves_all_it_got_on_disk(tmp_path):
 
 
 def _certificates(d: pathlib.Path) -> pathlib.Path:
-    """A throwaway CA and a certificate for localhost (openssl, as README: TLS shows)."""
-    import shutil
-
-    if shutil.which("openssl") is None:
-        pytest.skip("openssl is not installed: cannot make test certificates")
-    d.mkdir()
-    ext = d / "ext.cnf"
-    ext.write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\nextendedKeyUsage=serverAuth,clientAuth\n")
-    for cmd in (
-        [
-            "req",
-            "-x509",
-            "-newkey",
-            "ec",
-            "-pkeyopt",
-            "ec_paramgen_curve:P-256",
-            "-nodes",
-            "-keyout",
-            "ca.key",
-            "-out",
-            "ca.pem",
-            "-days",
-            "2",
-            "-subj",
-            "/CN=smdob test CA",
-        ],
-        [
-            "req",
-            "-newkey",
-            "ec",
-            "-pkeyopt",
-            "ec_paramgen_curve:P-256",
-            "-nodes",
-            "-keyout",
-            "node.key",
-            "-out",
-            "node.csr",
-            "-subj",
-            "/CN=localhost",
-        ],
-        [
-            "x509",
-            "-req",
-            "-in",
-            "node.csr",
-            "-CA",
-            "ca.pem",
-            "-CAkey",
-            "ca.key",
-            "-CAcreateserial",
-            "-out",
-            "node.pem",
-            "-days",
-            "2",
-            "-extfile",
-            "ext.cnf",
-        ],
-    ):
-        subprocess.run(["openssl", *cmd], cwd=d, check=True, capture_output=True)
-    return d
+    """A throwaway CA and one certificate for localhost (``node.key``, ``node.pem``), as
+    ``smdob run --tls DIR`` takes them."""
+    return certificates(d, {"node": ["DNS:localhost", "IP:127.0.0.1"]})
 
 
 @pytest.mark.parametrize("how", ["tls", "usrpwd"])
@@ -759,9 +718,10 @@ def test_across_hosts_configurations_keep_an_outsider_out(how, tmp_path):
         (tmp_path / "usrpwd.json5").write_text(json.dumps(cfg))
         args = ["--zenoh-config", str(tmp_path / "usrpwd.json5"), "--access-control", "off", *RT]
     out = tmp_path / "run"
-    (res,) = _run_under_attack(
-        out, args, lambda _: [["--mode", "forge", "--seconds", "1.5", "--rate", "100"]], seconds=4
-    )
+    with HostGauge(RT_HZ) as gauge:
+        (res,) = _run_under_attack(
+            out, args, lambda _: [["--mode", "forge", "--seconds", "1.5", "--rate", "100"]], seconds=4
+        )
     assert res["sent"]["forged_command"] > 100 and res["received"] == 0, res
     info = json.loads((out / "run.json").read_text())
     assert all(
@@ -774,7 +734,7 @@ def test_across_hosts_configurations_keep_an_outsider_out(how, tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     sc = load(PAPER, ["duration_s=4", f"controller.rate_hz={RT_HZ}"])
     ref = summarize(sc, simulate(sc))
-    _tracks(summary, 2 * ref["tracking_rms_tail"], out)
+    _tracks(summary, 2 * ref["tracking_rms_tail"], out, gauge)
 
 
 def test_a_free_port_is_below_the_ephemeral_range_where_no_outgoing_connection_takes_it(tmp_path):
@@ -799,10 +759,11 @@ def test_twelve_followers_packed_one_process_per_core_track_as_in_process(wire, 
     within 1.5x of smdob sim."""
     ring = ROOT / "scenarios" / "ring1000.toml"
     setting = ["graph.generate.agents=12", "controller.rate_hz=50", "metrics.tail_s=3"]
-    r = _smdob(
-        "run", str(ring), *[a for s in setting for a in ("--set", s)], "--duration", "6",
-        "--agents-per-process", "auto", "--wire", wire, "--out", str(tmp_path), "--no-figures", timeout=240,
-    )  # fmt: skip
+    with HostGauge(50) as gauge:
+        r = _smdob(
+            "run", str(ring), *[a for s in setting for a in ("--set", s)], "--duration", "6",
+            "--agents-per-process", "auto", "--wire", wire, "--out", str(tmp_path), "--no-figures", timeout=240,
+        )  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
     info = json.loads((tmp_path / "run.json").read_text())
     assert info["wire"] == wire
@@ -836,7 +797,7 @@ def test_twelve_followers_packed_one_process_per_core_track_as_in_process(wire, 
         assert carried == rows - local, name
     summary = json.loads((tmp_path / "summary.json").read_text())
     ref = summarize(sc, simulate(sc))
-    _tracks(summary, 1.5 * ref["tracking_rms_tail"], tmp_path)
+    _tracks(summary, 1.5 * ref["tracking_rms_tail"], tmp_path, gauge)
 
 
 @pytest.mark.parametrize("example", ["outside_agent.py", "outside_agent_polling.py"])
