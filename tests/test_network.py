@@ -818,41 +818,46 @@ def test_an_outside_agent_replaces_controller_2_and_the_run_stays_stable(tmp_pat
     }
     assert not imported & {"smdob", "transport", "controller", "plant_sim"}, imported
     hz, seconds = 100, 4
-    run = subprocess.Popen(
-        [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--external", "2", "--set", f"controller.rate_hz={hz}",
-         "--duration", str(seconds), "--out", str(tmp_path), "--no-figures"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
-    )  # fmt: skip
-    try:
-        deadline = time.monotonic() + 60
-        info = None
-        while info is None or "external" not in info:  # run.json is written before any process starts
-            assert time.monotonic() < deadline and run.poll() is None, run.communicate()
-            try:
-                info = json.loads((tmp_path / "run.json").read_text())
-            except (FileNotFoundError, ValueError):
-                info = None
-            time.sleep(0.05)
-        joined = info["external"]["controller-2"]
-        planned = info["processes"]["controller-2"]
-        assert joined["zid"] == planned["zid"] and "pid" not in planned  # its identity, and not started
-        outside = subprocess.run(
-            [sys.executable, str(agent), str(tmp_path / "run.json"), "--agent", "2"],
-            cwd=tmp_path, capture_output=True, text=True, timeout=120,
+    with HostGauge(hz) as gauge:  # the agent is a Python loop with sleeps: the host's to hold
+        run = subprocess.Popen(
+            [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--external", "2",
+             "--set", f"controller.rate_hz={hz}", "--duration", str(seconds), "--out", str(tmp_path), "--no-figures"],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
         )  # fmt: skip
-        out, err = run.communicate(timeout=120)
-    finally:
-        if run.poll() is None:
-            run.kill()
+        try:
+            deadline = time.monotonic() + 60
+            info = None
+            while info is None or "external" not in info:  # run.json is written before any process starts
+                assert time.monotonic() < deadline and run.poll() is None, run.communicate()
+                try:
+                    info = json.loads((tmp_path / "run.json").read_text())
+                except (FileNotFoundError, ValueError):
+                    info = None
+                time.sleep(0.05)
+            joined = info["external"]["controller-2"]
+            planned = info["processes"]["controller-2"]
+            assert joined["zid"] == planned["zid"] and "pid" not in planned  # its identity, and not started
+            outside = subprocess.run(
+                [sys.executable, str(agent), str(tmp_path / "run.json"), "--agent", "2"],
+                cwd=tmp_path, capture_output=True, text=True, timeout=120,
+            )  # fmt: skip
+            out, err = run.communicate(timeout=120)
+        finally:
+            if run.poll() is None:
+                run.kill()
+                run.wait()
     assert outside.returncode == 0, outside.stdout + outside.stderr
     assert run.returncode == 0, out + err
     assert "controller-2 is left to an outside process" in out
     steps = int(outside.stdout.split(" steps")[0].rsplit(" ", 1)[1])
-    assert steps >= 0.9 * hz * seconds, outside.stdout
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["stable"], summary
     fallback = summary["timing"]["fallback_ticks"]
-    assert fallback[1] <= 0.05 * hz * seconds, fallback  # follower 2 was commanded
+    late = steps < 0.9 * hz * seconds or fallback[1] > 0.05 * hz * seconds
+    if late and (busy := gauge.busy()) is not None:
+        pytest.skip(f"the outside agent stepped {steps} of {hz * seconds} ticks, {fallback[1]} on the safe one: {busy}")
+    assert steps >= 0.9 * hz * seconds, (outside.stdout, gauge.figures())
+    assert fallback[1] <= 0.05 * hz * seconds, (fallback, gauge.figures())  # follower 2 was commanded
     assert "controller-2" not in summary["timing"]["processes"]  # nothing of ours ran as it
 
 
