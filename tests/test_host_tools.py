@@ -35,8 +35,9 @@ def test_the_namespaces_are_removed_when_the_test_fails_and_reach_only_one_anoth
 def test_a_dead_tests_namespaces_are_removed_by_the_next():
     dead = subprocess.Popen(["true"])
     dead.wait()
-    with Hosts(["a"]):
-        pass
-    orphan = f"{PREFIX}{dead.pid}-0000-a"
-    subprocess.run(["ip", "netns", "add", orphan], check=True)
-    assert orphan in remove_orphans() and orphan not in _namespaces()
+    with Hosts(["a"]) as hosts:  # root and ip, or the test skips (fails under CI)
+        mine = list(hosts.made)
+        orphan = f"{PREFIX}{dead.pid}-0000-a"
+        subprocess.run(["ip", "netns", "add", orphan], check=True)
+        remove_orphans()
+        assert orphan not in _namespaces() and set(mine) <= set(_namespaces())  # a live test's stay
