@@ -38,7 +38,9 @@ def parser(processes_only: bool = False) -> argparse.ArgumentParser:
     if not processes_only:
         _add_sim(sub)
         _add_run(sub)
-        _add_plan(sub)
+        from .spread import add_plan
+
+        add_plan(sub)
         _add_sweep(sub)
         _add_scenario(sub)
     _add_processes(sub, help_class)
@@ -194,53 +196,6 @@ def _add_run(sub) -> None:
 
     add_run_options(run)
     run.add_argument("--no-figures", action="store_true")
-
-
-def _add_plan(sub) -> None:
-    pl = sub.add_parser(
-        "plan",
-        help="plan a run spread over hosts: one folder of files per host, and the commands to start each process there",
-    )
-    pl.add_argument("scenario")
-    pl.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    pl.add_argument("--duration", type=float, help="seconds (default: the scenario's duration_s)")
-    pl.add_argument(
-        "--out", type=pathlib.Path, required=True, help="the folder to write run.json and the hosts' folders to"
-    )
-    pl.add_argument(
-        "--host",
-        action="append",
-        default=[],
-        metavar="PROCESS[,PROCESS...]=ADDRESS",
-        help="where processes run: plant, controller-1 ... controller-n, recorder, each on one host's "
-        "address (IP or DNS name; repeatable, every process once)",
-    )
-    pl.add_argument("--run", help="run id (default: drawn, as smdob run does)")
-    pl.add_argument(
-        "--port",
-        type=int,
-        default=7447,
-        help="the first port each host's processes listen on, then the next ones (default 7447)",
-    )
-    pl.add_argument(
-        "--tls",
-        metavar="CERTS",
-        help="mutual TLS: CERTS/ca.pem and, for each host, CERTS/ADDRESS.key and CERTS/ADDRESS.pem, a certificate "
-        "that names ADDRESS",
-    )
-    pl.add_argument(
-        "--access-control",
-        choices=("on", "off"),
-        default="on",
-        help="generated credentials and access control from the graph (default: on)",
-    )
-    pl.add_argument(
-        "--ready-timeout",
-        type=float,
-        default=60.0,
-        metavar="SECONDS",
-        help="how long each process waits for the others to join (default 60: they are started by hand)",
-    )
 
 
 def _add_sweep(sub) -> None:

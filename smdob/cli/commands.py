@@ -288,30 +288,6 @@ def pil_rate(args, sc):
     return load_quiet(args.scenario, [*with_duration(args), f"controller.rate_hz={rate!r}"])
 
 
-def run_plan(args) -> int:
-    """``smdob plan``: a run spread over hosts, written for starting by hand (smdob.nodes.spread)."""
-    from transport.keys import check_run
-
-    from ..nodes.plan import run_id
-    from ..nodes.spread import describe, spread
-
-    sc = load_quiet(args.scenario, with_duration(args))
-    run = args.run if args.run is not None else run_id(sc)
-    try:
-        check_run(run)
-    except ValueError as exc:
-        raise ScenarioError(f"--run: {exc}") from None
-    if not (math.isfinite(args.ready_timeout) and args.ready_timeout > 0):
-        raise ScenarioError(f"--ready-timeout: expected a positive number of seconds, got {args.ready_timeout:g}")
-    out_dir = make_out(args.out)
-    info = spread(
-        sc, run, args.host, out_dir, port=args.port, access_control=args.access_control == "on", certs=args.tls,
-        ready_timeout=args.ready_timeout,
-    )  # fmt: skip
-    print(describe(info, out_dir))
-    return 0
-
-
 def run_networked(args) -> int:
     from ..nodes.reports import REAL_TIME_MISS_LIMIT, timing_summary
     from ..results.metrics import summarize

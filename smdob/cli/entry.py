@@ -19,12 +19,12 @@ from .commands import (
     expand_scenario,
     run_monitor_command,
     run_networked,
-    run_plan,
     run_process,
     run_replay,
     run_sim,
 )
 from .ros2 import run_bridge_command, run_export
+from .spread import run_plan
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent.parent / "scenarios" / "paper.toml"
 RING = PAPER.parent / "ring1000.toml"
