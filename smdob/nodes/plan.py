@@ -34,11 +34,13 @@ def plan(
     tls: bool = False,
     blocks=None,
     ros2: dict | None = None,
+    listen: dict[str, str] | None = None,
 ) -> dict:
     """Who runs, where it listens, what it connects to and subscribes to: the content of run.json.
     ``tls``: TLS endpoints (``tls/localhost:PORT``, the name the certificates carry);
     ``blocks``: the block wire (:func:`smdob.wiring.block_layout`), None for a key per follower;
-    ``ros2``: a ROS 2 bridge too (``smdob bridge ros2``), with these ROS 2 side options."""
+    ``ros2``: a ROS 2 bridge too (``smdob bridge ros2``), with these ROS 2 side options;
+    ``listen``: each process's endpoint (a run spread over hosts), instead of a free loopback port."""
     procs = {"plant": {"role": "plant"}}
     for g in groups:
         procs[group_name([i + 1 for i in g])] = {"role": "controller", "agents": [i + 1 for i in g]}
@@ -46,8 +48,11 @@ def plan(
     if ros2 is not None:
         view = {"n": sc.n, "m": sc.m, "rate_hz": sc.rate_hz, "estimated": bool(sc.estimated)}
         procs["bridge"] = {"role": "bridge", "expect": ["plant"], "view": view, "ros2": dict(ros2)}
-    for spec in procs.values():
-        spec["listen"] = [f"tls/localhost:{free_port()}" if tls else f"tcp/127.0.0.1:{free_port()}"]
+    for name, spec in procs.items():
+        if listen is not None:
+            spec["listen"] = [listen[name]]
+        else:
+            spec["listen"] = [f"tls/localhost:{free_port()}" if tls else f"tcp/127.0.0.1:{free_port()}"]
     connect_one_way(procs)
     controller_names = [f"controller-{i + 1}" for i in range(sc.n)]
     for name, spec in procs.items():

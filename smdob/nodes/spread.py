@@ -30,7 +30,7 @@ import shutil
 from transport.security import configurations, tls_block, write_private
 
 from ..scenario import Scenario, ScenarioError
-from ..wiring import connect_one_way, flows, groups_of
+from ..wiring import flows, groups_of
 from .plan import plan
 
 ADDRESS = re.compile(r"^[A-Za-z0-9.:-]+$")  # an IPv4 or IPv6 address or a DNS name
@@ -118,25 +118,28 @@ def spread(
     if not 1 <= port <= 65535:
         raise ScenarioError(f"--port {port}: expected a TCP port, 1 to 65535")
     certs = None if certs is None else pathlib.Path(certs)
-    info = plan(sc, run, groups_of(sc.n, 1), False, tls=certs is not None)
-    procs = info["processes"]
-    hosts = parse_hosts(host_specs, list(procs))
+    names = ["plant", *(f"controller-{i + 1}" for i in range(sc.n)), "recorder"]  # plan()'s, in its order
+    hosts = parse_hosts(host_specs, names)
     scheme = "tls" if certs is not None else "tcp"
-    used: dict[str, int] = {}
-    for name, spec in procs.items():  # each host's processes on consecutive ports, in plan order
+    listen, used = {}, {}
+    for name in names:  # each host's processes on consecutive ports, in plan order
         at = used[hosts[name]] = used.get(hosts[name], port - 1) + 1
         if at > 65535:
             raise ScenarioError(f"--port {port}: {hosts[name]}'s processes run past port 65535")
+        listen[name] = endpoint(scheme, hosts[name], at)
+    info = plan(sc, run, groups_of(sc.n, 1), False, tls=certs is not None, listen=listen)
+    procs = info["processes"]
+    for name, spec in procs.items():
         spec["host"] = hosts[name]
-        spec["listen"] = [endpoint(scheme, hosts[name], at)]
-    connect_one_way(procs)
     tls = tls_block() if certs is not None else None
     configs, credentials = configurations(
         run, procs, flows(sc.graph, sc.estimated, run, procs), "credentials.txt", access_control=access_control, tls=tls
     )
     info.update(access_control=access_control, tls=certs is not None, zenoh_config=None)
+    addresses = list(dict.fromkeys(hosts.values()))
+    tls_files = {a: _host_certificate(certs, a) for a in addresses} if certs is not None else {}  # all, before writing
     info["hosts"] = {}
-    for address in dict.fromkeys(hosts.values()):
+    for address in addresses:
         folder = out_dir / address
         here = [n for n in procs if hosts[n] == address]
         info["hosts"][address] = {"folder": address, "processes": here}
@@ -146,7 +149,7 @@ def spread(
         if access_control:
             write_private(folder / "credentials.txt", credentials)
         if certs is not None:
-            key, cert = _host_certificate(certs, address)
+            key, cert = tls_files[address]
             shutil.copyfile(certs / "ca.pem", folder / "ca.pem")
             shutil.copyfile(cert, folder / "node.pem")
             write_private(folder / "node.key", key.read_text(encoding="utf-8"))
