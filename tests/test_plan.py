@@ -92,3 +92,19 @@ def test_tls_gives_each_host_its_own_certificate_and_refuses_one_that_names_anot
     (certs / f"{wrong}.key").unlink()
     r = _plan("--out", str(tmp_path / "bad"), *WHERE, "--tls", str(certs))
     assert r.returncode == 2 and f"missing {wrong}.key" in r.stderr, r.stderr
+
+
+def test_tls_alone_writes_no_credentials(tmp_path):
+    certs = certificates(tmp_path / "certs", {a: [f"IP:{a}"] for a in ADDRESS.values()})
+    r = _plan("--out", str(tmp_path / "p"), *WHERE, "--tls", str(certs), "--access-control", "off")
+    assert r.returncode == 0, r.stderr
+    for address in ADDRESS.values():
+        host = tmp_path / "p" / address
+        assert not (host / "credentials.txt").exists()
+        for config in host.glob("*.json5"):
+            cfg = json.loads(config.read_text())
+            assert "auth" not in cfg["transport"] and "access_control" not in cfg and "id" not in cfg
+            assert cfg["transport"]["link"]["tls"]["root_ca_certificate"] == "ca.pem"
+    # what to copy where and what to run there is printed
+    assert f"{tmp_path / 'p' / ADDRESS['ctl-b']}/" in r.stdout
+    assert "# controller-4, listens on tls/192.0.2.3:7448" in r.stdout
