@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 import pytest
+from gauge import HostGauge
 from test_ros2 import assert_bag_equals_recording  # tests/ is on pytest's path
 
 from smdob.results.mcap_io import read_mcap
@@ -134,16 +135,17 @@ def test_a_ros2_node_is_follower_2_s_controller_through_the_command_relay(tmp_pa
     run_cmd = [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--out", str(out), "--no-figures", "--duration",
                "5", "--set", f"controller.rate_hz={RATE}", "--external", "2", "--ros2",
                "--ros2-listen", endpoint, "--ros2-wait", "30"]  # fmt: skip
-    proc = subprocess.Popen(run_cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    info = _wait_file(out / "run.json", proc)
-    node_out = tmp_path / "node.json"
-    node = subprocess.Popen(
-        [sys.executable, str(ROOT / "tests" / "ros2_controller.py"), endpoint, ros2.namespace(info["run"]), "2", "60",
-         str(node_out)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    stdout, stderr = proc.communicate(timeout=120)
-    n_out, n_err = node.communicate(timeout=60)
+    with HostGauge(RATE) as gauge:  # the node is a Python loop in a seventh process: the host's to hold
+        proc = subprocess.Popen(run_cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        info = _wait_file(out / "run.json", proc)
+        node_out = tmp_path / "node.json"
+        node = subprocess.Popen(
+            [sys.executable, str(ROOT / "tests" / "ros2_controller.py"), endpoint, ros2.namespace(info["run"]), "2",
+             "60", str(node_out)],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        stdout, stderr = proc.communicate(timeout=120)
+        n_out, n_err = node.communicate(timeout=60)
     assert proc.returncode == 0, stderr
     assert node.returncode == 0 and node_out.exists(), n_err
     sent = json.loads(node_out.read_text())["sent"]
@@ -151,14 +153,18 @@ def test_a_ros2_node_is_follower_2_s_controller_through_the_command_relay(tmp_pa
     bridge = json.loads((out / "reports" / "bridge.json").read_text())
     ticks = 5 * RATE
     assert relay["rejected_ros2"].get("layout", 0) == 0 and relay["rejected_ros2"].get("cdr", 0) == 0
-    assert relay["forwarded"]["cmd"] >= 0.8 * ticks and len(sent) >= relay["forwarded"]["cmd"]
+    assert len(sent) >= relay["forwarded"]["cmd"]
     assert ros2.topic(info["run"], "cmd", 2) not in bridge["ros2"]["topics"]  # the ROS 2 node publishes it
     # the commands the plant applied for follower 2 are the node's, value for value
     recorded = [f["vr"] for key, kind, a, f in read_mcap(out / "recording.mcap") if kind == "cmd" and a == 2]
-    assert len(recorded) >= 0.8 * ticks
     sent_set = {tuple(v) for v in sent}
     assert all(tuple(v) in sent_set for v in recorded)
     summary = json.loads((out / "summary.json").read_text())
     fallback = summary["timing"]["fallback_ticks"][1]
-    assert fallback < 0.2 * ticks, fallback
+    forwarded = relay["forwarded"]["cmd"]
+    short = f"{forwarded} commands forwarded, {len(recorded)} recorded, {fallback} ticks on the safe command"
+    if min(forwarded, len(recorded)) < 0.8 * ticks or fallback >= 0.2 * ticks:
+        if (busy := gauge.busy()) is not None:
+            pytest.skip(f"{short} of {ticks} ticks: {busy}")
+        pytest.fail(f"{short} of {ticks} ticks on a free host: {gauge.figures()}")
     assert summary["stable"], summary
