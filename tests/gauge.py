@@ -25,10 +25,10 @@ import time
 
 from transport.loop import FixedRateLoop
 
-# Other work's CPU that leaves the run less than it needs: at 200 Hz the six processes take
-# 0.75-0.85 of a core's time on this 2-core host (summary.json, timing.cpu_total_per_s), and
-# their loops kept their deadlines up to about 75 % of the cores (smdob.cli.entry, USABLE_SHARE):
-# other work past the rest of that share is contention the run cannot absorb.
+# Other work's CPU that leaves the run less than it needs.  Nine 5 s runs of the paper scenario
+# at 200 Hz on this 2-core host, each inside this gauge: with other work at 0.00-0.36 cores the
+# worst process missed 0.1-1.4 % of its deadlines, at 0.64-1.37 cores 3.3-19.7 % (the run itself
+# took 0.6-0.9 of a core, summary.json's timing.cpu_total_per_s).
 OTHER_CORES_SHARE = 0.25  # of the host's cores
 # A bare loop misses next to nothing at 200 Hz on an idle host (0 of 1,000 in the issue's
 # measurement); 1 % of its ticks is a stall of the machine of at least that share of the run.
