@@ -85,9 +85,9 @@ def _tracks(summary: dict, bound: float, out, gauge: HostGauge) -> None:
     leave Theorem 11's basin (docs/results.md, section 5).  The test is skipped then if the
     host's gauge, measured beside the run, says other work or a stall took the host, naming
     both; on a free host a run that misses its deadlines is the project's failure."""
-    assert summary["stable"], _why(out)
     if summary.get("real_time_ok") is False:
         _not_in_real_time(summary, gauge)
+    assert summary["stable"], _why(out)
     assert summary["tracking_rms_tail"] <= bound, (summary["tracking_rms_tail"], bound, _why(out))
 
 
@@ -229,12 +229,12 @@ def test_real_time_run_tracks_within_twice_the_in_process_error(tmp_path):
     reference = summarize(sc, simulate(sc))
     timing = summary["timing"]
     misses = {k: v["deadline_miss_fraction"] for k, v in timing["processes"].items()}
-    assert summary["stable"], misses
     if not summary["real_time_ok"]:
         # the run says that real time did not hold, naming the worst process; whether that is
         # the host's doing or the project's, the gauge measured beside the run tells
         assert "real time did not hold" in r.stderr and timing["worst_process"], r.stderr
         _not_in_real_time(summary, gauge)
+    assert summary["stable"], misses
     assert summary["tracking_rms_tail"] <= 2 * reference["tracking_rms_tail"], (
         summary["tracking_rms_tail"],
         reference["tracking_rms_tail"],
@@ -529,27 +529,31 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     and its unmatched estimate is not the zero of a fresh start.  How far the follower is
     knocked out depends on how long the new process takes to start: ``smdob bench
     --restart`` measures it; here the run must stay stable."""
-    r = _smdob(
-        "run",
-        str(PAPER),
-        "--duration",
-        "8",
-        *RT,
-        "--fault",
-        "kill:controller-2@2",
-        "--fault",
-        "restart:controller-2@2.1",
-        "--out",
-        str(tmp_path),
-        "--no-figures",
-        timeout=240,
-    )
+    with HostGauge(RT_HZ) as gauge:
+        r = _smdob(
+            "run",
+            str(PAPER),
+            "--duration",
+            "8",
+            *RT,
+            "--fault",
+            "kill:controller-2@2",
+            "--fault",
+            "restart:controller-2@2.1",
+            "--out",
+            str(tmp_path),
+            "--no-figures",
+            timeout=240,
+        )
     assert r.returncode == 0, r.stdout + r.stderr
     info = json.loads((tmp_path / "run.json").read_text())
     assert [f["action"] for f in info["faults"]] == ["kill", "restart"]
     assert info["restart_from"] == "snapshot"
     assert all(0.0 <= f["late_s"] < 60.0 for f in info["faults"]), info["faults"]  # after its time, said by how much
     assert len(info["processes"]["controller-2"]["restarts"]) == 1
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    if summary["real_time_ok"] is False:  # the others' fallbacks and the crossing are then the host's
+        _not_in_real_time(summary, gauge)
     plant = json.loads((tmp_path / "reports" / "plant.json").read_text())
     # the watchdog falls back 0.05 s after the last command, the restart comes 0.1 s after the
     # kill: at least 0.05 s on the safe command however fast the start
