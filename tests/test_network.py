@@ -17,6 +17,8 @@ import time
 
 import numpy as np
 import pytest
+from gauge import HostGauge
+from hosts import certificates
 
 from smdob.nodes.launcher import RUN_NICE
 from smdob.nodes.pack import in_process
@@ -76,17 +78,27 @@ def _why(out) -> dict:
     return why
 
 
-def _tracks(summary: dict, bound: float, out) -> None:
-    """The run stayed stable and, where real time held, tracked within ``bound`` (tail RMS).
-    Where it did not hold (a process over 5 % misses), the comparison says nothing about
-    the code: under saturation a follower starved of its commands for a second can leave
-    Theorem 11's basin (docs/results.md, section 5); the test is skipped then, naming the
-    misses."""
-    assert summary["stable"], _why(out)
+def _tracks(summary: dict, bound: float, out, gauge: HostGauge) -> None:
+    """The run stayed stable, held real time and tracked within ``bound`` (tail RMS).
+    Where real time did not hold (a process over 5 % misses), the comparison says nothing
+    about the code: under saturation a follower starved of its commands for a second can
+    leave Theorem 11's basin (docs/results.md, section 5).  The test is skipped then if the
+    host's gauge, measured beside the run, says other work or a stall took the host, naming
+    both; on a free host a run that misses its deadlines is the project's failure."""
     if summary.get("real_time_ok") is False:
-        misses = {k: v.get("deadline_miss_fraction") for k, v in summary["timing"]["processes"].items()}
-        pytest.skip(f"real time did not hold on this host this time: {misses}")
+        _not_in_real_time(summary, gauge)
+    assert summary["stable"], _why(out)
     assert summary["tracking_rms_tail"] <= bound, (summary["tracking_rms_tail"], bound, _why(out))
+
+
+def _not_in_real_time(summary: dict, gauge: HostGauge) -> None:
+    """A run whose processes missed their deadlines: skipped on a busy host, else failed."""
+    misses = {k: v.get("deadline_miss_fraction") for k, v in summary["timing"]["processes"].items()}
+    worst = f"{summary['timing']['worst_process']} missed {100 * summary['timing']['worst_miss_fraction']:.1f} %"
+    busy = gauge.busy()
+    if busy is not None:
+        pytest.skip(f"real time did not hold ({worst}): {busy}")
+    pytest.fail(f"real time did not hold ({worst}) on a free host: {gauge.figures()}; misses {misses}")
 
 
 def _alive(pid: int) -> bool:
@@ -263,7 +275,8 @@ def test_each_controller_subscribes_to_exactly_its_graph_row(lockstep_run):
 
 
 def test_real_time_run_tracks_within_twice_the_in_process_error(tmp_path):
-    r = _smdob("run", str(PAPER), "--duration", "5", *RT, "--out", str(tmp_path), "--no-figures")
+    with HostGauge(RT_HZ) as gauge:
+        r = _smdob("run", str(PAPER), "--duration", "5", *RT, "--out", str(tmp_path), "--no-figures")
     assert r.returncode == 0, r.stdout + r.stderr
     # a healthy run logs no ERROR: one side of each pair connects, so no open is refused
     errors = [line for log in sorted((tmp_path / "logs").glob("*.log")) for line in log.open() if " ERROR " in line]
@@ -273,13 +286,12 @@ def test_real_time_run_tracks_within_twice_the_in_process_error(tmp_path):
     reference = summarize(sc, simulate(sc))
     timing = summary["timing"]
     misses = {k: v["deadline_miss_fraction"] for k, v in timing["processes"].items()}
-    assert summary["stable"], misses
     if not summary["real_time_ok"]:
-        # A shared host's speed moves by up to 2x within an hour, enough for six processes to
-        # miss their 200 Hz deadlines.  Nothing below is about the code then; the run must say
-        # that real time did not hold, naming the worst process.
+        # the run says that real time did not hold, naming the worst process; whether that is
+        # the host's doing or the project's, the gauge measured beside the run tells
         assert "real time did not hold" in r.stderr and timing["worst_process"], r.stderr
-        pytest.skip(f"real time did not hold at {RT_HZ} Hz on this host this time: {misses}")
+        _not_in_real_time(summary, gauge)
+    assert summary["stable"], misses
     assert summary["tracking_rms_tail"] <= 2 * reference["tracking_rms_tail"], (
         summary["tracking_rms_tail"],
         reference["tracking_rms_tail"],
@@ -491,17 +503,18 @@ def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
     error.  At RT_HZ: at 1 kHz a 2-core machine misses 20-60 % of the deadlines, and a stall
     can push a follower out of Theorem 11's basin under saturation, which would say nothing
     about the decoders."""
-    (attack,) = _run_under_attack(
-        tmp_path,
-        [
-            "--access-control",
-            "off",  # so that the garbage gets in
-            "--set",
-            f"controller.rate_hz={RT_HZ}",
-        ],  # see the docstring
-        lambda out: [["--seconds", "3", "--rate", "100", "--after-ready"]],
-        seconds=6,
-    )
+    with HostGauge(RT_HZ) as gauge:
+        (attack,) = _run_under_attack(
+            tmp_path,
+            [
+                "--access-control",
+                "off",  # so that the garbage gets in
+                "--set",
+                f"controller.rate_hz={RT_HZ}",
+            ],  # see the docstring
+            lambda out: [["--seconds", "3", "--rate", "100", "--after-ready"]],
+            seconds=6,
+        )
     sent = attack["sent"]
     assert min(sent.values()) > 25, sent
     reports = {p.stem: json.loads(p.read_text()) for p in (tmp_path / "reports").glob("*.json")}
@@ -513,7 +526,7 @@ def test_a_run_under_a_stream_of_malformed_messages_keeps_tracking(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     sc = load(PAPER, ["duration_s=6", f"controller.rate_hz={RT_HZ}"])
     ref = summarize(sc, simulate(sc))
-    _tracks(summary, 2 * ref["tracking_rms_tail"], tmp_path)
+    _tracks(summary, 2 * ref["tracking_rms_tail"], tmp_path, gauge)
 
 
 def test_access_control_keeps_an_intruder_out(tmp_path):
@@ -533,12 +546,13 @@ def test_access_control_keeps_an_intruder_out(tmp_path):
             for extra in ([], ["--credentials", stolen])
         ]
 
-    results = _run_under_attack(
-        tmp_path,
-        RT,
-        attacks,
-        seconds=6,
-    )
+    with HostGauge(RT_HZ) as gauge:
+        results = _run_under_attack(
+            tmp_path,
+            RT,
+            attacks,
+            seconds=6,
+        )
     info = json.loads((tmp_path / "run.json").read_text())
     assert info["access_control"]
     for res in results:
@@ -555,7 +569,7 @@ def test_access_control_keeps_an_intruder_out(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     sc = load(PAPER, ["duration_s=6", f"controller.rate_hz={RT_HZ}"])
     ref = summarize(sc, simulate(sc))
-    _tracks(summary, 2 * ref["tracking_rms_tail"], tmp_path)
+    _tracks(summary, 2 * ref["tracking_rms_tail"], tmp_path, gauge)
 
 
 def _follower_error(out, i):
@@ -572,27 +586,31 @@ def test_a_killed_controller_restarted_resumes_its_observers_with_saturation_on(
     and its unmatched estimate is not the zero of a fresh start.  How far the follower is
     knocked out depends on how long the new process takes to start: ``smdob bench
     --restart`` measures it; here the run must stay stable."""
-    r = _smdob(
-        "run",
-        str(PAPER),
-        "--duration",
-        "8",
-        *RT,
-        "--fault",
-        "kill:controller-2@2",
-        "--fault",
-        "restart:controller-2@2.1",
-        "--out",
-        str(tmp_path),
-        "--no-figures",
-        timeout=240,
-    )
+    with HostGauge(RT_HZ) as gauge:
+        r = _smdob(
+            "run",
+            str(PAPER),
+            "--duration",
+            "8",
+            *RT,
+            "--fault",
+            "kill:controller-2@2",
+            "--fault",
+            "restart:controller-2@2.1",
+            "--out",
+            str(tmp_path),
+            "--no-figures",
+            timeout=240,
+        )
     assert r.returncode == 0, r.stdout + r.stderr
     info = json.loads((tmp_path / "run.json").read_text())
     assert [f["action"] for f in info["faults"]] == ["kill", "restart"]
     assert info["restart_from"] == "snapshot"
     assert all(0.0 <= f["late_s"] < 60.0 for f in info["faults"]), info["faults"]  # after its time, said by how much
     assert len(info["processes"]["controller-2"]["restarts"]) == 1
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    if summary["real_time_ok"] is False:  # the others' fallbacks and the crossing are then the host's
+        _not_in_real_time(summary, gauge)
     plant = json.loads((tmp_path / "reports" / "plant.json").read_text())
     # the watchdog falls back 0.05 s after the last command, the restart comes 0.1 s after the
     # kill: at least 0.05 s on the safe command however fast the start
@@ -640,21 +658,22 @@ def test_a_restarted_plant_is_noticed_and_nothing_winds_up(tmp_path):
     (the agents' physical state is kept).  The controllers see its liveliness token go,
     hold while their measurements are stale (no step: their integrators do not move)
     and resume on the new plant's samples; the run tracks within 2x the in-process error."""
-    r = _smdob(
-        "run",
-        str(PAPER),
-        "--duration",
-        "8",
-        *RT,
-        "--fault",
-        "kill:plant@2",
-        "--fault",
-        "restart:plant@2.5",
-        "--out",
-        str(tmp_path),
-        "--no-figures",
-        timeout=240,
-    )
+    with HostGauge(RT_HZ) as gauge:
+        r = _smdob(
+            "run",
+            str(PAPER),
+            "--duration",
+            "8",
+            *RT,
+            "--fault",
+            "kill:plant@2",
+            "--fault",
+            "restart:plant@2.5",
+            "--out",
+            str(tmp_path),
+            "--no-figures",
+            timeout=240,
+        )
     assert r.returncode == 0, r.stdout + r.stderr
     plant = json.loads((tmp_path / "reports" / "plant-restart1.json").read_text())
     assert plant["resumed_from_tick"] >= 1.9 * RT_HZ and plant["ticks"] == 8 * RT_HZ
@@ -671,7 +690,7 @@ def test_a_restarted_plant_is_noticed_and_nothing_winds_up(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     sc = load(PAPER, ["duration_s=8", f"controller.rate_hz={RT_HZ}"])
     ref = summarize(sc, simulate(sc))
-    _tracks(summary, 2 * ref["tracking_rms_tail"], tmp_path)
+    _tracks(summary, 2 * ref["tracking_rms_tail"], tmp_path, gauge)
 
 
 def test_a_silent_neighbour_is_dropped_and_the_others_keep_tracking(tmp_path):
@@ -689,7 +708,8 @@ def test_a_silent_neighbour_is_dropped_and_the_others_keep_tracking(tmp_path):
         "--set",
         "network.seed=3",
     ]
-    r = _smdob("run", str(PAPER), "--duration", "6", *over, "--out", str(tmp_path), "--no-figures", timeout=240)
+    with HostGauge(RT_HZ) as gauge:
+        r = _smdob("run", str(PAPER), "--duration", "6", *over, "--out", str(tmp_path), "--no-figures", timeout=240)
     assert r.returncode == 0, r.stdout + r.stderr
     rp = json.loads((tmp_path / "reports" / "controller-1.json").read_text())
     assert rp["steps"]["1"]["stale_inputs"] > 2 * RT_HZ
@@ -699,7 +719,7 @@ def test_a_silent_neighbour_is_dropped_and_the_others_keep_tracking(tmp_path):
     sc = load(PAPER, ["duration_s=6", *[o for o in over if o != "--set"]])
     twin = summarize(sc, simulate_network(sc)[0])
     summary = json.loads((tmp_path / "summary.json").read_text())
-    _tracks(summary, 1.5 * twin["tracking_rms_tail"], tmp_path)
+    _tracks(summary, 1.5 * twin["tracking_rms_tail"], tmp_path, gauge)
 
 
 def test_a_recorder_stopped_with_sigterm_leaves_all_it_got_on_disk(tmp_path):
@@ -732,66 +752,9 @@ def test_a_recorder_stopped_with_sigterm_leaves_all_it_got_on_disk(tmp_path):
 
 
 def _certificates(d: pathlib.Path) -> pathlib.Path:
-    """A throwaway CA and a certificate for localhost (openssl, as README: TLS shows)."""
-    import shutil
-
-    if shutil.which("openssl") is None:
-        pytest.skip("openssl is not installed: cannot make test certificates")
-    d.mkdir()
-    ext = d / "ext.cnf"
-    ext.write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\nextendedKeyUsage=serverAuth,clientAuth\n")
-    for cmd in (
-        [
-            "req",
-            "-x509",
-            "-newkey",
-            "ec",
-            "-pkeyopt",
-            "ec_paramgen_curve:P-256",
-            "-nodes",
-            "-keyout",
-            "ca.key",
-            "-out",
-            "ca.pem",
-            "-days",
-            "2",
-            "-subj",
-            "/CN=smdob test CA",
-        ],
-        [
-            "req",
-            "-newkey",
-            "ec",
-            "-pkeyopt",
-            "ec_paramgen_curve:P-256",
-            "-nodes",
-            "-keyout",
-            "node.key",
-            "-out",
-            "node.csr",
-            "-subj",
-            "/CN=localhost",
-        ],
-        [
-            "x509",
-            "-req",
-            "-in",
-            "node.csr",
-            "-CA",
-            "ca.pem",
-            "-CAkey",
-            "ca.key",
-            "-CAcreateserial",
-            "-out",
-            "node.pem",
-            "-days",
-            "2",
-            "-extfile",
-            "ext.cnf",
-        ],
-    ):
-        subprocess.run(["openssl", *cmd], cwd=d, check=True, capture_output=True)
-    return d
+    """A throwaway CA and one certificate for localhost (``node.key``, ``node.pem``), as
+    ``smdob run --tls DIR`` takes them."""
+    return certificates(d, {"node": ["DNS:localhost", "IP:127.0.0.1"]})
 
 
 @pytest.mark.parametrize("how", ["tls", "usrpwd"])
@@ -816,9 +779,10 @@ def test_across_hosts_configurations_keep_an_outsider_out(how, tmp_path):
         (tmp_path / "usrpwd.json5").write_text(json.dumps(cfg))
         args = ["--zenoh-config", str(tmp_path / "usrpwd.json5"), "--access-control", "off", *RT]
     out = tmp_path / "run"
-    (res,) = _run_under_attack(
-        out, args, lambda _: [["--mode", "forge", "--seconds", "1.5", "--rate", "100"]], seconds=4
-    )
+    with HostGauge(RT_HZ) as gauge:
+        (res,) = _run_under_attack(
+            out, args, lambda _: [["--mode", "forge", "--seconds", "1.5", "--rate", "100"]], seconds=4
+        )
     assert res["sent"]["forged_command"] > 100 and res["received"] == 0, res
     info = json.loads((out / "run.json").read_text())
     assert all(
@@ -831,7 +795,7 @@ def test_across_hosts_configurations_keep_an_outsider_out(how, tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     sc = load(PAPER, ["duration_s=4", f"controller.rate_hz={RT_HZ}"])
     ref = summarize(sc, simulate(sc))
-    _tracks(summary, 2 * ref["tracking_rms_tail"], out)
+    _tracks(summary, 2 * ref["tracking_rms_tail"], out, gauge)
 
 
 def test_a_free_port_is_below_the_ephemeral_range_where_no_outgoing_connection_takes_it(tmp_path):
@@ -856,10 +820,11 @@ def test_twelve_followers_packed_one_process_per_core_track_as_in_process(wire, 
     within 1.5x of smdob sim."""
     ring = ROOT / "scenarios" / "ring1000.toml"
     setting = ["graph.generate.agents=12", "controller.rate_hz=50", "metrics.tail_s=3"]
-    r = _smdob(
-        "run", str(ring), *[a for s in setting for a in ("--set", s)], "--duration", "6",
-        "--agents-per-process", "auto", "--wire", wire, "--out", str(tmp_path), "--no-figures", timeout=240,
-    )  # fmt: skip
+    with HostGauge(50) as gauge:
+        r = _smdob(
+            "run", str(ring), *[a for s in setting for a in ("--set", s)], "--duration", "6",
+            "--agents-per-process", "auto", "--wire", wire, "--out", str(tmp_path), "--no-figures", timeout=240,
+        )  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
     info = json.loads((tmp_path / "run.json").read_text())
     assert info["wire"] == wire
@@ -893,7 +858,7 @@ def test_twelve_followers_packed_one_process_per_core_track_as_in_process(wire, 
         assert carried == rows - local, name
     summary = json.loads((tmp_path / "summary.json").read_text())
     ref = summarize(sc, simulate(sc))
-    _tracks(summary, 1.5 * ref["tracking_rms_tail"], tmp_path)
+    _tracks(summary, 1.5 * ref["tracking_rms_tail"], tmp_path, gauge)
 
 
 @pytest.mark.parametrize("example", ["outside_agent.py", "outside_agent_polling.py"])
@@ -914,41 +879,46 @@ def test_an_outside_agent_replaces_controller_2_and_the_run_stays_stable(tmp_pat
     }
     assert not imported & {"smdob", "transport", "controller", "plant_sim"}, imported
     hz, seconds = 100, 4
-    run = subprocess.Popen(
-        [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--external", "2", "--set", f"controller.rate_hz={hz}",
-         "--duration", str(seconds), "--out", str(tmp_path), "--no-figures"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
-    )  # fmt: skip
-    try:
-        deadline = time.monotonic() + 60
-        info = None
-        while info is None or "external" not in info:  # run.json is written before any process starts
-            assert time.monotonic() < deadline and run.poll() is None, run.communicate()
-            try:
-                info = json.loads((tmp_path / "run.json").read_text())
-            except (FileNotFoundError, ValueError):
-                info = None
-            time.sleep(0.05)
-        joined = info["external"]["controller-2"]
-        planned = info["processes"]["controller-2"]
-        assert joined["zid"] == planned["zid"] and "pid" not in planned  # its identity, and not started
-        outside = subprocess.run(
-            [sys.executable, str(agent), str(tmp_path / "run.json"), "--agent", "2"],
-            cwd=tmp_path, capture_output=True, text=True, timeout=120,
+    with HostGauge(hz) as gauge:  # the agent is a Python loop with sleeps: the host's to hold
+        run = subprocess.Popen(
+            [sys.executable, "-m", "smdob.cli", "run", str(PAPER), "--external", "2",
+             "--set", f"controller.rate_hz={hz}", "--duration", str(seconds), "--out", str(tmp_path), "--no-figures"],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
         )  # fmt: skip
-        out, err = run.communicate(timeout=120)
-    finally:
-        if run.poll() is None:
-            run.kill()
+        try:
+            deadline = time.monotonic() + 60
+            info = None
+            while info is None or "external" not in info:  # run.json is written before any process starts
+                assert time.monotonic() < deadline and run.poll() is None, run.communicate()
+                try:
+                    info = json.loads((tmp_path / "run.json").read_text())
+                except (FileNotFoundError, ValueError):
+                    info = None
+                time.sleep(0.05)
+            joined = info["external"]["controller-2"]
+            planned = info["processes"]["controller-2"]
+            assert joined["zid"] == planned["zid"] and "pid" not in planned  # its identity, and not started
+            outside = subprocess.run(
+                [sys.executable, str(agent), str(tmp_path / "run.json"), "--agent", "2"],
+                cwd=tmp_path, capture_output=True, text=True, timeout=120,
+            )  # fmt: skip
+            out, err = run.communicate(timeout=120)
+        finally:
+            if run.poll() is None:
+                run.kill()
+                run.wait()
     assert outside.returncode == 0, outside.stdout + outside.stderr
     assert run.returncode == 0, out + err
     assert "controller-2 is left to an outside process" in out
     steps = int(outside.stdout.split(" steps")[0].rsplit(" ", 1)[1])
-    assert steps >= 0.9 * hz * seconds, outside.stdout
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["stable"], summary
     fallback = summary["timing"]["fallback_ticks"]
-    assert fallback[1] <= 0.05 * hz * seconds, fallback  # follower 2 was commanded
+    late = steps < 0.9 * hz * seconds or fallback[1] > 0.05 * hz * seconds
+    if late and (busy := gauge.busy()) is not None:
+        pytest.skip(f"the outside agent stepped {steps} of {hz * seconds} ticks, {fallback[1]} on the safe one: {busy}")
+    assert steps >= 0.9 * hz * seconds, (outside.stdout, gauge.figures())
+    assert fallback[1] <= 0.05 * hz * seconds, (fallback, gauge.figures())  # follower 2 was commanded
     assert "controller-2" not in summary["timing"]["processes"]  # nothing of ours ran as it
 
 

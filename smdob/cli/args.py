@@ -38,6 +38,9 @@ def parser(processes_only: bool = False) -> argparse.ArgumentParser:
     if not processes_only:
         _add_sim(sub)
         _add_run(sub)
+        from .spread import add_plan
+
+        add_plan(sub)
         _add_sweep(sub)
         _add_scenario(sub)
     _add_processes(sub, help_class)

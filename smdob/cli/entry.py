@@ -24,6 +24,7 @@ from .commands import (
     run_sim,
 )
 from .ros2 import run_bridge_command, run_export
+from .spread import run_plan
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent.parent / "scenarios" / "paper.toml"
 RING = PAPER.parent / "ring1000.toml"
@@ -86,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
             )
         if args.command == "run":
             return run_networked(args)
+        if args.command == "plan":
+            return run_plan(args)
         if args.command == "replay":
             return run_replay(args)
         if args.command == "monitor":
