@@ -163,7 +163,9 @@ def test_a_lockstep_run_with_follower_2_on_the_firmware_steps_it_as_the_hosts_fl
 def test_a_lockstep_run_in_float_with_follower_2_on_the_firmware_is_smdob_sim_in_float_bit_for_bit(images, tmp_path):
     """With controller.precision = "float" every follower steps the float law, follower 2 on
     the board and the others on the host's float build: the run is the in-process float run,
-    every recorded array bit for bit (the issue asks 1e-6)."""
+    every recorded array bit for bit (the issue asks 1e-6). With four followers a process the
+    board's follower gets a process of its own, the others stay packed around it."""
+    import json
     import subprocess
     import sys
 
@@ -171,9 +173,13 @@ def test_a_lockstep_run_in_float_with_follower_2_on_the_firmware_is_smdob_sim_in
     out = tmp_path / "pil-float"
     argv = [sys.executable, "-m", "smdob.cli", "run", str(root / "scenarios" / "paper.toml"), "--lockstep",
             "--pil", "2", "--duration", "0.3", "--set", "controller.precision=float", "--no-figures",
-            "--out", str(out)]  # fmt: skip
+            "--agents-per-process", "4", "--out", str(out)]  # fmt: skip
     r = subprocess.run(argv, cwd=root, capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
     assert r.returncode == 0, r.stdout + r.stderr
+    procs = json.loads((out / "run.json").read_text())["processes"]
+    controllers = {name: p["agents"] for name, p in procs.items() if p["role"] == "controller"}
+    assert controllers == {"controller-1": [1], "controller-2": [2], "controller-3-4": [3, 4]}
+    assert "pil" in procs["controller-2"]
     sc = load(out / "scenario.json")
     assert sc.protocol.precision == "float"
     ours, net = simulate(sc), np.load(out / "trajectories.npz")

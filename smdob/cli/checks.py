@@ -34,10 +34,12 @@ def refuse_block_wire(option: str, lockstep: bool, network: bool) -> None:
 
 def wire_of(args) -> str:
     """``smdob run --wire``: auto is the block wire in real time when a process hosts several
-    followers (a key per follower costs each such process a message per neighbour a tick)."""
+    followers (a key per follower costs each such process a message per neighbour a tick), unless
+    a follower is on the board (``--pil``), whose bridge speaks per follower."""
     wire = getattr(args, "wire", "auto")
     if wire == "auto":
-        return "blocks" if not args.lockstep and args.agents_per_process > 1 else "agents"
+        packed = not args.lockstep and args.agents_per_process > 1
+        return "blocks" if packed and getattr(args, "pil", None) is None else "agents"
     if wire == "blocks":
         refuse_block_wire("--wire blocks", args.lockstep, False)  # [network]: run_networked, before this
     return wire

@@ -67,6 +67,8 @@ def launch(
     ROS 2 side's options, for the bridge and the command relays (:func:`_mark_ros2`)."""
     run = run_id(sc)
     groups = groups_of(sc.n, per_process)
+    if pil is not None:  # the board's follower in a process of its own: its bridge steps one follower
+        groups = [part for g in groups for part in _apart(g, pil - 1)]
     if wire == "blocks" and (lockstep or external):
         raise ValueError("--wire blocks: needs real time and no --external (an outside agent speaks per follower)")
     blocks = block_layout(sc.graph, sc.estimated, groups) if wire == "blocks" else None
@@ -115,19 +117,27 @@ def launch(
         if not spec.get("external")
     }
     if pil is not None:  # the follower's controller process bridges to its firmware
-        extra = _pil_argv(sc, info, pil, pil_link, per_process, external, blocks, faults, out_dir)
+        extra = _pil_argv(sc, info, pil, pil_link, external, blocks, faults, out_dir)
         argvs[f"controller-{pil}"] += extra
     argvs.update(_relays(info, out_dir, ready_timeout))
     bytecode.refresh()  # every process, and a restarted one, then reads the modules compiled
     return Supervisor(out_dir, info, argvs, lockstep, faults, sc.duration_s, ready_timeout).run()
 
 
-def _pil_argv(sc, info, pil: int, pil_link: str, per_process: int, external, blocks, faults, out_dir) -> list[str]:
+def _apart(group: list[int], i: int) -> list[list[int]]:
+    """A controller process's followers with follower ``i`` (0-based) taken out into a process
+    of its own: the group, or the runs before and after it and ``[i]``."""
+    if i not in group:
+        return [group]
+    at = group.index(i)
+    return [part for part in (group[:at], [i], group[at + 1 :]) if part]
+
+
+def _pil_argv(sc, info, pil: int, pil_link: str, external, blocks, faults, out_dir) -> list[str]:
     """What follower ``pil``'s controller process adds to its command line to bridge to the
     firmware (built into the run's folder), after checking the run allows it."""
-    if not 1 <= pil <= sc.n or per_process != 1 or pil in external or blocks is not None:
-        raise ValueError(f"--pil {pil}: a follower from 1 to {sc.n}, one follower a process, not --external, "
-                         "not --wire blocks")  # fmt: skip
+    if not 1 <= pil <= sc.n or pil in external or blocks is not None:
+        raise ValueError(f"--pil {pil}: a follower from 1 to {sc.n}, not --external, not --wire blocks")
     if any(target == f"controller-{pil}" for _, _, target in faults):
         raise ValueError(f"--pil {pil}: its controller's state is on the board; a fault cannot restart it")
     from ..firmware.build import ToolMissing, build
@@ -137,7 +147,9 @@ def _pil_argv(sc, info, pil: int, pil_link: str, per_process: int, external, blo
     except ToolMissing as exc:
         raise ValueError(f"--pil: {exc}") from None
     info["processes"][f"controller-{pil}"]["pil"] = f"qemu mps2-an386 (Cortex-M4F), float firmware, {pil_link}"
-    return ["--pil", str(elf), "--pil-link", pil_link]
+    # started at the launcher's priority: the emulator, standing for a processor of its own, keeps
+    # it, while the bridge steps down to the run's once the board runs
+    return ["--pil", str(elf), "--pil-link", pil_link, "--pil-nice", str(RUN_NICE)]
 
 
 def _mark_ros2(info, external, configs, config_file) -> None:
@@ -218,7 +230,7 @@ class Supervisor:
             for name, spec in self.info["processes"].items():
                 if spec.get("external") and not spec.get("ros2_relay"):
                     continue  # an outside process joins as it
-                self.spawn(name, self.argvs[name], nice=RUN_NICE)
+                self.spawn(name, self.argvs[name], nice=0 if spec.get("pil") else RUN_NICE)
                 spec["pid"] = self.procs[name].pid
             write_json(self.out_dir / "run.json", self.info)
             self.say_who_joins()
