@@ -311,6 +311,14 @@ def _add_processes(sub, help_class) -> None:
             q.add_argument("--agent", required=True, help="follower number(s), from 1: 1 or 1,2")
             q.add_argument("--pil", metavar="ELF", help="the follower's law is this firmware image, under QEMU")
             q.add_argument("--pil-link", choices=("ethernet", "uart"), default="ethernet", help="the board's link")
+            q.add_argument(
+                "--pil-nice",
+                type=int,
+                default=0,
+                metavar="N",
+                help="add N to this process's niceness once its board runs: the emulator, a processor of its "
+                "own, keeps the priority the process started with",
+            )
             q.add_argument("--snapshot", help="save the step objects to this file every 0.1 s of run")
             q.add_argument(
                 "--resume", help="resume from this snapshot (if it exists): same run, followers and scenario only"

@@ -227,6 +227,7 @@ def run_role(args, sc, node, agents: list[int], expect: list[str], clock=None, r
             blocks=blocks,
             pil=getattr(args, "pil", None),
             pil_link=getattr(args, "pil_link", "ethernet"),
+            pil_nice=getattr(args, "pil_nice", 0),
         )
     from ..nodes.recorder import run_recorder
 

@@ -43,23 +43,23 @@ def add_pil(run) -> None:
 
 def pil_rate(args, sc) -> float:
     """Real time with ``--pil``: the highest rate the emulated board holds (a step's round trip
-    within half a period), at most the scenario's; said on the terminal."""
+    within half a period, the steps a period apart), at most the scenario's; said on the
+    terminal."""
     from ..firmware.build import ToolMissing
-    from ..firmware.pil import PIL_RATES, board_step_s
+    from ..firmware.pil import board_rate
 
     if not 1 <= args.pil <= sc.n:
         raise ScenarioError(f"--pil {args.pil}: followers are numbered 1 to {sc.n}")
     try:
-        step_s = board_step_s(sc, args.pil - 1, args.pil_link)
+        held = board_rate(sc, args.pil - 1, args.pil_link)
     except ToolMissing as exc:
         raise ScenarioError(f"--pil: {exc}") from None
-    held = next((r for r in PIL_RATES if step_s <= 0.5 / r), None)
     if held is None:
-        raise ScenarioError(f"--pil: the emulated board takes {step_s * 1e3:.1f} ms a step: too slow for any rate")
-    rate = min(held, sc.rate_hz)
+        raise ScenarioError("--pil: the emulated board's step takes more than half a period at every rate")
+    rate, step_s = held
     print(f"smdob run --pil {args.pil}: the emulated board takes {step_s * 1e3:.2f} ms a step over its "
-          f"{args.pil_link} (median of 50 "
-          f"round trips), so real time holds up to {held:g} Hz; this run: {rate:g} Hz", file=sys.stderr)  # fmt: skip
+          f"{args.pil_link} at {rate:g} Hz (median of 50 round trips a period apart), within half a period: "
+          f"this run: {rate:g} Hz", file=sys.stderr)  # fmt: skip
     return rate
 
 

@@ -8,6 +8,7 @@ command, telemetry), and the board computes the step from the same samples, in f
 from __future__ import annotations
 
 import pathlib
+import time
 
 import numpy as np
 
@@ -18,20 +19,25 @@ from .board import Board
 from .build import Image
 from .law import FirmwareLaw, encode_step, law_config
 
+ROUND_TRIPS_KEPT = 4096
 # the rates a real-time run with the board in the loop can take, highest first
 PIL_RATES = (1000.0, 500.0, 250.0, 200.0, 100.0, 50.0, 20.0, 10.0)
 
 
-def board_step_s(sc: Scenario, i: int, link: str = "ethernet", steps: int = 50) -> float:
-    """The median round trip of a step frame of follower ``i``'s law to the board (on zero
-    states: the link's time, which is most of it)."""
+def board_rate(sc: Scenario, i: int, link: str = "ethernet", steps: int = 50) -> tuple[float, float] | None:
+    """The highest rate of :data:`PIL_RATES` (the scenario's own first), at most the scenario's,
+    whose step round trips to the board of follower ``i``'s law, a period apart as in a run,
+    take at most half a period (median of ``steps``): ``(rate, median seconds)``, or None.
+    The steps are on zero states: the link's time, which is most of it.  Spaced a period apart
+    the board and the host idle between steps, and waking them costs more than a step does
+    back to back."""
     import statistics
     import tempfile
-    import time
 
     from .build import build
 
     cfg = law_config(sc, i, "float")
+    rates = [sc.rate_hz, *(r for r in PIL_RATES if r < sc.rate_hz)]
     with tempfile.TemporaryDirectory(prefix="smdob-pil-") as folder:
         with Board(build("float", pathlib.Path(folder)), count=False, link=link) as board:
             law = FirmwareLaw(board, cfg)
@@ -39,12 +45,18 @@ def board_step_s(sc: Scenario, i: int, link: str = "ethernet", steps: int = 50) 
             d = cfg.d
             payload = encode_step(cfg, 0, zeros, zeros, zeros, zeros, np.zeros(2), cfg.weights, cfg.weights,
                                   np.zeros((d, cfg.m)), np.zeros((d, cfg.m)), np.zeros((d, cfg.m)))  # fmt: skip
-            times = []
-            for _ in range(steps):
-                t0 = time.perf_counter()
-                law.step(payload)
-                times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+            for rate in rates:
+                times, due = [], time.perf_counter()
+                for _ in range(steps):
+                    due += 1.0 / rate
+                    t0 = time.perf_counter()
+                    law.step(payload)
+                    times.append(time.perf_counter() - t0)
+                    time.sleep(max(0.0, due - time.perf_counter()))
+                median = statistics.median(times)
+                if median <= 0.5 / rate:
+                    return rate, median
+    return None
 
 
 class FirmwareFollower(Follower):
@@ -55,6 +67,8 @@ class FirmwareFollower(Follower):
         self.board = Board(Image("float", pathlib.Path(elf), pathlib.Path(elf).parent), count=False, link=link)
         self.law = FirmwareLaw(self.board, self.cfg)
         self.first = True
+        self.trips = np.zeros(ROUND_TRIPS_KEPT)  # the latest steps' round trips, for the report
+        self.trip_count = 0
 
     def step(
         self, node: Publisher, k: int, own, nbr, leader, est, publish: bool = True, ages: dict[str, float] | None = None
@@ -77,7 +91,10 @@ class FirmwareFollower(Follower):
                 w_start = self.lve.w[0]
             self.first = False
         payload = encode_step(cfg, flags, x, v, rb.x0, rb.v0, rb.pin, rb.wx, rb.ww, nx, nv, nw, w_start)
+        t0 = time.perf_counter()
         out = self.law.step(payload).astype(np.float64)  # a float's exact double
+        self.trips[self.trip_count % ROUND_TRIPS_KEPT] = time.perf_counter() - t0
+        self.trip_count += 1
         self.stale_inputs += stale
         self.has_stepped = True
         if self.estimated:
@@ -100,8 +117,17 @@ class FirmwareFollower(Follower):
                 "frames_refused": info.bad,
                 "steps": info.steps,
                 "stack_used_bytes": info.stack_used,
+                "round_trip_s": self.round_trips(),
             }
         }
+
+    def round_trips(self) -> dict:
+        """Median and 99th percentile of the latest steps' round trips to the board."""
+        kept = self.trips[: min(self.trip_count, ROUND_TRIPS_KEPT)]
+        if not kept.size:
+            return {"n": 0}
+        p50, p99 = np.percentile(kept, [50, 99])
+        return {"p50": float(p50), "p99": float(p99), "n": int(kept.size)}
 
     def close(self) -> None:
         self.board.close()

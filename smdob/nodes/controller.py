@@ -19,7 +19,7 @@ import time
 from controller import StateError
 from transport.loop import SampleLoop
 from transport.node import Node
-from transport.usage import ProcessUsage, StartClock
+from transport.usage import ProcessUsage, StartClock, lower_priority
 
 from ..follower import Follower
 from ..scenario import CATCH_UP_S, Scenario
@@ -42,10 +42,12 @@ def _prepare(
     blocks: dict | None,
     pil: str | None = None,
     pil_link: str = "ethernet",
+    pil_nice: int = 0,
 ) -> tuple[list[Follower], PackWire | None]:
     """The hosted followers, their delay lines (impaired real time), subscriptions and
     publishers; on the block wire (``blocks``), the process's side of it.  ``pil``: the
-    firmware image the (one) follower's law runs on, under QEMU."""
+    firmware image the (one) follower's law runs on, under QEMU, which keeps the process's
+    priority while the process adds ``pil_nice`` to its own niceness."""
     every = telemetry_batch(sc.rate_hz, len(agents))
     if pil is not None:
         from ..firmware.pil import FirmwareFollower
@@ -53,6 +55,8 @@ def _prepare(
         if len(agents) != 1 or blocks is not None:
             raise ValueError("--pil: one follower in the process, on the per-follower wire")
         followers = [FirmwareFollower(sc, node.run, agents[0], pil, pil_link, every)]
+        if pil_nice:
+            lower_priority(pil_nice)
     else:
         followers = [Follower(sc, node.run, i, every) for i in agents]
     if blocks is not None:
@@ -96,6 +100,7 @@ def run_controllers(
     blocks: dict | None = None,
     pil: str | None = None,
     pil_link: str = "ethernet",
+    pil_nice: int = 0,
 ) -> int:
     """``snapshot``: a file to save the step objects to every 0.1 s of run (real time);
     ``resumed``: a checked snapshot (:func:`~smdob.nodes.snapshots.load_controller_snapshot`)
@@ -103,7 +108,7 @@ def run_controllers(
     says (:meth:`Pack.resume`); ``blocks``: the run's block wire
     (:func:`smdob.wiring.block_layout`; real time), None for a key per follower."""
     clock = clock or StartClock()
-    followers, wire = _prepare(sc, node, agents, lockstep, blocks, pil, pil_link)
+    followers, wire = _prepare(sc, node, agents, lockstep, blocks, pil, pil_link, pil_nice)
     try:
         return _run(sc, node, agents, followers, wire, lockstep, expect, report_path, ready_timeout, clock,
                     snapshot, resumed)  # fmt: skip
