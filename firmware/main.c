@@ -1,5 +1,6 @@
-/* One follower's controller as firmware: reads framed records from UART0, runs the C core
- * of controller/core/ on them, writes framed records back (firmware.h, docs/firmware.md).
+/* One follower's controller as firmware: reads framed records from UART0 or the LAN9118
+ * Ethernet controller, runs the C core of controller/core/ on them, writes framed records
+ * back on the link each came in on (firmware.h, docs/firmware.md).
  *
  * One step is what a controller process computes in one period (smdob/follower.py): the
  * row's brackets of eqs. (7)/(29), (9)/(31) and the Cao-Ren estimator's, the estimator,
@@ -28,8 +29,6 @@
 #define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
 #define SYST_MASK 0x00FFFFFFu
 
-/* Waits for a byte asleep (WFI, the UART's receive interrupt pending but masked): a
- * processor spinning on the UART's status would keep the emulator from feeding it. */
 /* The board's LAN9118 Ethernet controller: one frame a packet, each way (a link for a run
  * that needs more than the UART's bytes a second, docs/firmware.md). */
 #define ETH(offset) (*(volatile uint32_t *)(0x40200000u + (offset)))
@@ -306,9 +305,12 @@ static uint32_t law_step(int flags, const smdob_real *x, smdob_real *out_)
     return (t0 - t1) & SYST_MASK;
 }
 
-/* FRAME_STEP: flags (u8, padded to the size of smdob_real), then law_step's inputs.  Replies
- * FRAME_OUTPUT: the step's SysTick count (u32, padded to the size of smdob_real), then
- * law_step's outputs. */
+/* FRAME_STEP: flags (u8), a pad byte, the host's sequence number (u16), padded to the size
+ * of smdob_real, then law_step's inputs.  Replies FRAME_OUTPUT: the step's SysTick count (u32)
+ * and the sequence number (u16, padded to 8 bytes: whole reals in float and in double), then
+ * law_step's outputs.  The number lets the host drop an answer that came after it gave up
+ * waiting for it. */
+#define OUTPUT_HEAD (8 / sizeof(smdob_real))
 static void step(const uint8_t *p, uint16_t n)
 {
     uint32_t ticks;
@@ -320,9 +322,11 @@ static void step(const uint8_t *p, uint16_t n)
         error(ERR_LENGTH, FRAME_STEP);
         return;
     }
-    ticks = law_step(p[0], rx_.reals + 1, tx_.reals + 1);
+    ticks = law_step(p[0], rx_.reals + 1, tx_.reals + OUTPUT_HEAD);
     memcpy(tx, &ticks, 4);
-    send(FRAME_OUTPUT, tx, (uint16_t)((1 + 4 * law.m) * sizeof(smdob_real)));
+    memcpy(tx + 4, p + 2, 2);
+    memset(tx + 6, 0, 2);
+    send(FRAME_OUTPUT, tx, (uint16_t)((OUTPUT_HEAD + 4 * law.m) * sizeof(smdob_real)));
 }
 
 /* FNV-1a over bytes */

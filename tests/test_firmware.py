@@ -76,6 +76,7 @@ def test_a_replay_that_differs_from_the_host_by_one_bit_is_caught(images):
         FirmwareLaw(board, steps.config)
         got = board.replay(len(steps), steps.stride, 100)
     mine = fnv1a_blocks(out, 100)
+    assert len(got.hashes) == len(mine) == 5
     assert [k for k in range(len(mine)) if mine[k] != got.hashes[k]] == [3]
 
 
@@ -105,6 +106,35 @@ def test_bad_frames_are_counted_and_answered_and_the_next_good_frame_is_served(i
         assert (info.real_size, info.bad) == (4, len(cases))
 
 
+def test_answers_the_host_stopped_waiting_for_are_dropped_and_a_foreign_packet_skipped(images):
+    """A step the board answers only after a long calibration loop sent before it outlasts the
+    host's timeout (a TimeoutError); the next step's answer, after the calibration's, the late
+    step's and a packet of another EtherType on the link, is that step's own (by the sequence
+    number it carries back), equal to the host's float law stepped twice."""
+    import socket
+
+    from smdob.firmware.board import Board
+    from smdob.firmware.law import FirmwareLaw
+
+    sc = load("scenarios/paper.toml", ["duration_s=0.05"])
+    steps = record_steps(sc, simulate(sc, 1), 1, "float")
+    host = HostLaw(steps.config)
+    with Board(images["float"], count=False, link="ethernet") as board:
+        law = FirmwareLaw(board, steps.config)
+        np.testing.assert_array_equal(law.step(steps.payload(0)), host.step(steps.payload(0)))
+        board.send(frames.frame(frames.CALIBRATE, struct.pack("<I", 20_000_000)))  # 40 M instructions first
+        board.sock.settimeout(0.002)
+        with pytest.raises(TimeoutError):
+            law.step(steps.payload(1))
+        host.step(steps.payload(1))  # the board steps it after the loop: its answer is on the way
+        board.sock.settimeout(10.0)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as other:
+            other.sendto(bytes(12) + b"\x08\x00" + bytes(46), board.sock.getsockname())  # an IPv4 frame
+        np.testing.assert_array_equal(law.step(steps.payload(2)), host.step(steps.payload(2)))
+        assert law.late == 2  # the calibration's answer and step 1's
+        assert board.hello().steps == 3
+
+
 def test_the_double_firmware_runs_the_law_and_says_its_size(images):
     from smdob.firmware.board import Board
     from smdob.firmware.law import FirmwareLaw
@@ -129,6 +159,9 @@ def test_firmware_build_and_report_from_the_command_line(images, tmp_path, capsy
     rep = json.loads(capsys.readouterr().out)
     assert rep["precision"] == "float" and len(rep["steps"]) == 9
     assert 0 < rep["flash_bytes"] <= 32 * 1024 and 0 < rep["ram_bytes"] <= 8 * 1024
+    assert main(["firmware", "report", "--precision", "float", "--seconds", "500", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--seconds 500" in err and "\n" not in err, err
     assert all(s["equal"] and s["mean"] > 0 for s in rep["steps"])
 
 
@@ -150,7 +183,7 @@ def test_a_lockstep_run_with_follower_2_on_the_firmware_steps_it_as_the_hosts_fl
     sc = load(out / "scenario.json")
     net = np.load(out / "trajectories.npz")
     tr = types.SimpleNamespace(**{k: net[k] for k in ("x", "v", "x0", "v0", "vr", "w")})
-    for i, precision in ((1, "float"), (0, "double"), (2, "double")):
+    for i, precision in ((0, "double"), (1, "float"), (2, "double"), (3, "double")):
         steps = record_steps(sc, tr, i, precision)
         host = HostLaw(steps.config)
         mine = np.array([host.step(steps.payload(k)) for k in range(len(steps))])
@@ -186,3 +219,26 @@ def test_a_lockstep_run_in_float_with_follower_2_on_the_firmware_is_smdob_sim_in
     for name in ("x", "v", "x0", "v0", "vr", "u", "sliding", "dh_hat", "w"):
         assert np.array_equal(net[name], getattr(ours, name)), name
     assert not np.array_equal(net["vr"], simulate(load(root / "scenarios" / "paper.toml", ["duration_s=0.3"])).vr)
+
+
+@pytest.mark.parametrize(
+    "extra, says",
+    [
+        (["--pil", "5"], "--pil 5: a follower from 1 to 4"),
+        (["--pil", "2", "--external", "2"], "not --external"),
+        (["--pil", "2", "--agents-per-process", "2", "--wire", "blocks"], "not --wire blocks"),
+        (["--pil", "2", "--fault", "kill:controller-2@1"], "a fault cannot restart it"),
+        (["--pil", "2", "--set", "graph.generate.agents=20", "--set", "graph.generate.neighbours=10"], "neighbours"),
+    ],
+)
+def test_a_run_the_board_cannot_join_is_one_line_and_status_2_before_anything_is_written(tmp_path, capsys, extra, says):
+    """No emulator is needed to refuse: the checks come before the board's probe and before the
+    run's folder exists."""
+    from smdob.cli.entry import main
+
+    scenario = "scenarios/ring1000.toml" if "graph.generate.agents=20" in extra else "scenarios/paper.toml"
+    out = tmp_path / "run"
+    assert main(["run", scenario, "--duration", "0.1", "--no-figures", "--out", str(out), *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert says in err and "\n" not in err and "Traceback" not in err, err
+    assert not out.exists()

@@ -7,7 +7,9 @@ SMDOB_REQUIRE_HOST_TOOLS=1 (as CI sets it) it fails instead."""
 from __future__ import annotations
 
 import json
+import os
 import pathlib
+import re
 import subprocess
 import sys
 
@@ -20,22 +22,27 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
 def test_a_real_time_run_with_follower_2_on_the_board_states_its_rate_and_steps_the_board(tmp_path):
-    """What holds whatever the host's load: the run names the rate it probed, the board
-    stepped about once a period with no frame refused, its round trips are reported, and the
-    bridge stepped down to the run's niceness once its board ran (the emulator keeps 0)."""
+    """What holds whatever the host's load: the run names the rate its probe found (at most the
+    scenario's 100 Hz), the board stepped about once a period at that rate with no frame
+    refused, the run's round trips are reported, and the bridge started at the launcher's
+    niceness (which the emulator it starts inherits) and stepped down to the run's."""
     require_tools()
     out = tmp_path / "pil"
     argv = [sys.executable, "-m", "smdob.cli", "run", str(ROOT / "scenarios" / "paper.toml"), "--pil", "2",
             "--duration", "2", "--set", "controller.rate_hz=100", "--no-figures", "--out", str(out)]  # fmt: skip
     r = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "a period apart), within half a period: this run: 100 Hz" in r.stderr, r.stderr
+    said = re.search(r"a period apart\), within half a period: this run: (\d+) Hz", r.stderr)
+    assert said is not None, r.stderr
+    rate = int(said.group(1))
+    assert rate <= 100
     report = json.loads((out / "reports" / "controller-2.json").read_text())
     pil = report["steps"]["2"]["pil"]
-    assert pil["frames_refused"] == 0
-    assert 100 <= pil["steps"] <= 201, pil  # 2 s at 100 Hz, catch-ups included
+    assert pil["frames_refused"] == 0 and sum(pil["steps_failed"].values()) <= pil["steps"] // 10, pil
+    assert rate <= pil["steps"] <= 2 * rate + 1, pil  # 2 s, catch-ups included
     trips = pil["round_trip_s"]
-    assert trips["n"] == pil["steps"] and 0 < trips["p50"] <= trips["p99"], trips
-    assert report["niceness"] == {"at_start": 0, "now": 19}
+    assert trips["n"] == pil["steps"] - sum(pil["steps_failed"].values()) and 0 < trips["p50"] <= trips["p99"]
+    ours = os.nice(0)
+    assert report["niceness"] == {"at_start": ours, "now": min(19, ours + 19)}
     others = json.loads((out / "reports" / "controller-1.json").read_text())["niceness"]
-    assert others["at_start"] == 19
+    assert others["at_start"] == min(19, ours + 19)

@@ -94,17 +94,21 @@ class Board:
         # the emulator dies with this process (setpriv, from util-linux, sets its parent-death
         # signal): a controller process killed by its launcher leaves no board running
         guard = ["setpriv", "--pdeathsig", "KILL"] if shutil.which("setpriv") else []
+        # its messages to a file, not a pipe nobody reads during a run, which would fill and stop it
+        self._stderr = tempfile.TemporaryFile(prefix="smdob-qemu-")
         self.proc = subprocess.Popen(
             [*guard, tool("qemu-system-arm"), *QEMU, *extra, "-kernel", str(self.image.elf)],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
+            stderr=self._stderr,
         )
 
     def _failed(self, what: str) -> RuntimeError:
         if self.proc.poll() is None:
             self.proc.kill()
-        err = self.proc.stderr.read().decode(errors="replace").strip() if self.proc.stderr else ""
+        self.proc.wait()
+        self._stderr.seek(0)
+        err = self._stderr.read().decode(errors="replace").strip()
         self.close()
         return RuntimeError(f"QEMU did not open the firmware's {what}: {err or 'timed out'}")
 
@@ -114,11 +118,12 @@ class Board:
         listener.listen(1)
         listener.settimeout(timeout_s)
         port = listener.getsockname()[1]
-        self._qemu([*extra, "-serial", f"tcp:127.0.0.1:{port},nodelay=on"])
         try:
-            self.sock, _ = listener.accept()
-        except OSError:
-            raise self._failed("serial line") from None
+            self._qemu([*extra, "-serial", f"tcp:127.0.0.1:{port},nodelay=on"])
+            try:
+                self.sock, _ = listener.accept()
+            except OSError:
+                raise self._failed("serial line") from None
         finally:
             listener.close()
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -153,8 +158,12 @@ class Board:
         self.sock.settimeout(timeout_s)
 
     def _packet(self, n: int) -> bytes:
-        data = self.sock.recv(2048)
-        return data[14:] if data[12:14] == ETHERTYPE else b""
+        """The next packet of the firmware's EtherType (others on the link are skipped: an empty
+        read would mean the link closed)."""
+        while True:
+            data = self.sock.recv(2048)
+            if data[12:14] == ETHERTYPE and len(data) > 14:
+                return data[14:]
 
     def send(self, data: bytes) -> None:
         if self.link == "uart":
@@ -195,16 +204,15 @@ class Board:
     def close(self) -> None:
         if self.sock is not None:
             self.sock.close()
-        proc = getattr(self, "proc", None)
-        if proc is None:
-            return
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait()
-        if self.proc.stderr:
-            self.proc.stderr.close()
         if self._records_file is not None:
             self._records_file.close()
+        proc = getattr(self, "proc", None)
+        if proc is not None:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait()
+        if getattr(self, "_stderr", None) is not None:
+            self._stderr.close()
 
     def __enter__(self) -> Board:
         return self

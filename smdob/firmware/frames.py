@@ -20,6 +20,7 @@ ERRORS = {1: "bad checksum", 2: "too long", 3: "unknown type", 4: "wrong length"
 MAX_M, MAX_D = 4, 8
 CFG_PINNED, CFG_ESTIMATED, CFG_CAO_REN_IMPLICIT, CFG_ZERO_DRIFT = 1, 2, 4, 8
 STEP_START, STEP_SET_ESTIMATE = 1, 2
+OUTPUT_HEAD = 8  # an output frame's SysTick count (u32) and sequence number (u16), padded
 
 
 class FrameError(Exception):

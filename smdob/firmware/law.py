@@ -211,9 +211,24 @@ class FirmwareLaw:
         self.board, self.cfg = board, cfg
         board.request(frames.CONFIG, cfg.payload(), frames.INFO)
         self.last_ticks = 0
+        self.seq = 0  # the last step's sequence number, which its answer carries back
+        self.late = 0  # answers to steps the host stopped waiting for, dropped
 
     def step(self, payload: bytes) -> np.ndarray:
-        reply = self.board.request(frames.STEP, payload, frames.OUTPUT)
-        (self.last_ticks,) = struct.unpack_from("<I", reply)
-        real = self.cfg.real
-        return np.frombuffer(reply, dtype=real, offset=real.itemsize).reshape(4, self.cfg.m)
+        """One step frame and its answer.  Answers to earlier requests (ones the host gave up
+        waiting for: the board's socket timeout) are dropped and counted in :attr:`late`."""
+        self.seq = (self.seq + 1) & 0xFFFF
+        numbered = bytearray(payload)
+        numbered[2:4] = struct.pack("<H", self.seq)
+        self.board.send(frames.frame(frames.STEP, bytes(numbered)))
+        while True:
+            got, reply = self.board.reply()
+            if got == frames.ERROR:
+                raise frames.FrameError(frames.error_text(reply))
+            if got == frames.OUTPUT:
+                ticks, seq = struct.unpack_from("<IH", reply)
+                if seq == self.seq:
+                    break
+            self.late += 1
+        self.last_ticks = ticks
+        return np.frombuffer(reply, dtype=self.cfg.real, offset=frames.OUTPUT_HEAD).reshape(4, self.cfg.m)

@@ -60,12 +60,25 @@ def board_rate(sc: Scenario, i: int, link: str = "ethernet", steps: int = 50) ->
 
 
 class FirmwareFollower(Follower):
-    def __init__(self, sc: Scenario, run: str, i: int, elf: pathlib.Path, link: str = "ethernet", telemetry_every=None):
+    """``reply_timeout_s``: how long a step waits for the board's answer (real time: a period;
+    None: the board's own 10 s, for lockstep, where every tick waits anyway).  In real time a
+    step the board does not answer in time, or answers with an error or a bad frame, is
+    counted by reason and publishes nothing, so the plant holds the last command (as for a
+    controller that misses its deadline); a late answer is dropped when it comes."""
+
+    def __init__(
+        self, sc: Scenario, run: str, i: int, elf: pathlib.Path, link: str = "ethernet", telemetry_every=None,
+        reply_timeout_s: float | None = None,
+    ):  # fmt: skip
         super().__init__(sc, run, i, telemetry_every)
         self.cfg = law_config(sc, i, "float")
         # uncounted: -icount halves the emulator's speed; smdob firmware report counts instead
         self.board = Board(Image("float", pathlib.Path(elf), pathlib.Path(elf).parent), count=False, link=link)
         self.law = FirmwareLaw(self.board, self.cfg)
+        if reply_timeout_s is not None:
+            self.board.sock.settimeout(reply_timeout_s)
+        self.lenient = reply_timeout_s is not None
+        self.failed = {"timeout": 0, "refused": 0, "bad_frame": 0}
         self.first = True
         self.trips = np.zeros(ROUND_TRIPS_KEPT)  # the latest steps' round trips, for the report
         self.trip_count = 0
@@ -92,7 +105,13 @@ class FirmwareFollower(Follower):
             self.first = False
         payload = encode_step(cfg, flags, x, v, rb.x0, rb.v0, rb.pin, rb.wx, rb.ww, nx, nv, nw, w_start)
         t0 = time.perf_counter()
-        out = self.law.step(payload).astype(np.float64)  # a float's exact double
+        try:
+            out = self.law.step(payload).astype(np.float64)  # a float's exact double
+        except (TimeoutError, frames.FrameError) as exc:
+            if not self.lenient:
+                raise
+            self.failed[_reason(exc)] += 1
+            return
         self.trips[self.trip_count % ROUND_TRIPS_KEPT] = time.perf_counter() - t0
         self.trip_count += 1
         self.stale_inputs += stale
@@ -118,6 +137,8 @@ class FirmwareFollower(Follower):
                 "steps": info.steps,
                 "stack_used_bytes": info.stack_used,
                 "round_trip_s": self.round_trips(),
+                "steps_failed": dict(self.failed),
+                "late_answers_dropped": self.law.late,
             }
         }
 
@@ -131,3 +152,9 @@ class FirmwareFollower(Follower):
 
     def close(self) -> None:
         self.board.close()
+
+
+def _reason(exc: Exception) -> str:
+    if isinstance(exc, TimeoutError):
+        return "timeout"
+    return "refused" if str(exc).startswith("the firmware refused") else "bad_frame"

@@ -54,7 +54,8 @@ def _prepare(
 
         if len(agents) != 1 or blocks is not None:
             raise ValueError("--pil: one follower in the process, on the per-follower wire")
-        followers = [FirmwareFollower(sc, node.run, agents[0], pil, pil_link, every)]
+        timeout = None if lockstep else 1.0 / sc.rate_hz  # real time: the answer within the period
+        followers = [FirmwareFollower(sc, node.run, agents[0], pil, pil_link, every, timeout)]
         if pil_nice:
             lower_priority(pil_nice)
     else:
