@@ -289,11 +289,10 @@ def run_networked(args) -> int:
         raise ScenarioError(
             "--agents-per-process: a [network] table needs one follower per process (each link has its own delay line)"
         )
-    if getattr(args, "pil", None) is not None and not args.lockstep:
-        from .firmware import pil_rate
+    if getattr(args, "pil", None) is not None:
+        from .firmware import pil_scenario
 
-        if (rate := pil_rate(args, sc)) != sc.rate_hz:
-            sc = load_quiet(args.scenario, [*with_duration(args), f"controller.rate_hz={rate!r}"])
+        sc = pil_scenario(args, sc, lambda rate: load_quiet(args.scenario, [*with_duration(args), rate]))
     if not args.lockstep and (warning := watchdog_warning(sc)) is not None:
         print(f"smdob: warning: {warning}", file=sys.stderr)
     out_dir = make_out(args.out or default_out_dir(sc))

@@ -8,6 +8,8 @@ import sys
 
 from ..scenario import ScenarioError
 
+MAX_REPORT_S = 100.0  # seconds at 1 kHz in blocks of 1000 steps: the float build's answer holds 130 hashes
+
 
 def add_firmware(sub) -> None:
     fw = sub.add_parser("firmware", help="build the controller as Cortex-M4F firmware and report what it costs")
@@ -41,18 +43,41 @@ def add_pil(run) -> None:
     )
 
 
+def check_pil_run(args, sc) -> None:
+    """``smdob run --pil I``: what the run refuses, in one line (status 2), before the board's
+    probe and before anything is written."""
+    from ..nodes.outside import parse_external
+    from ..nodes.pil import check_pil
+    from ..nodes.plan import parse_faults
+    from .checks import wire_of
+
+    try:
+        faults = parse_faults(getattr(args, "fault", []), sc, args.agents_per_process, args.lockstep)
+        external = parse_external(getattr(args, "external", ""), sc.n, args.agents_per_process, args.lockstep)
+        check_pil(sc, args.pil, external, wire_of(args) == "blocks", faults)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
+def pil_scenario(args, sc, at_rate):
+    """``smdob run --pil I``: the run's checks, then in real time the scenario at the rate the
+    board holds (``at_rate("controller.rate_hz=R")`` loads it)."""
+    check_pil_run(args, sc)
+    if args.lockstep or (rate := pil_rate(args, sc)) == sc.rate_hz:
+        return sc
+    return at_rate(f"controller.rate_hz={rate!r}")
+
+
 def pil_rate(args, sc) -> float:
     """Real time with ``--pil``: the highest rate the emulated board holds (a step's round trip
     within half a period, the steps a period apart), at most the scenario's; said on the
     terminal."""
-    from ..firmware.build import ToolMissing
+    from ..firmware.frames import FrameError
     from ..firmware.pil import board_rate
 
-    if not 1 <= args.pil <= sc.n:
-        raise ScenarioError(f"--pil {args.pil}: followers are numbered 1 to {sc.n}")
     try:
         held = board_rate(sc, args.pil - 1, args.pil_link)
-    except ToolMissing as exc:
+    except (RuntimeError, OSError, FrameError) as exc:  # a tool missing, a failed build, QEMU not starting
         raise ScenarioError(f"--pil: {exc}") from None
     if held is None:
         raise ScenarioError("--pil: the emulated board's step takes more than half a period at every rate")
@@ -65,8 +90,13 @@ def pil_rate(args, sc) -> float:
 
 def run_firmware(args) -> int:
     from ..firmware.build import ToolMissing, build
+    from ..firmware.frames import FrameError
 
     precisions = ("float", "double") if args.precision == "both" else (args.precision,)
+    if args.firmware == "report" and not 0 < args.seconds <= MAX_REPORT_S:
+        print(f"smdob firmware report: --seconds {args.seconds:g}: expected more than 0 and at most "
+              f"{MAX_REPORT_S:g} (the replay's hashes fill one frame)", file=sys.stderr)  # fmt: skip
+        return 2
     try:
         images = [build(p, args.out) for p in precisions]
         if args.firmware == "build":
@@ -79,6 +109,9 @@ def run_firmware(args) -> int:
     except ToolMissing as exc:
         print(f"smdob firmware: {exc}", file=sys.stderr)
         return 2
+    except (RuntimeError, OSError, FrameError) as exc:  # a failed build, QEMU not starting, a refused frame
+        print(f"smdob firmware: {exc}", file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps(reports if len(reports) > 1 else reports[0], indent=1))
     else:

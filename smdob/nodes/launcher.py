@@ -24,6 +24,7 @@ from ..scenario import Scenario
 from ..wiring import block_layout, flows, groups_of
 from . import bytecode
 from .outside import join_info, monitor_view
+from .pil import pil_argv, pil_groups
 from .plan import bridge_command_line, command_line, plan, run_id
 from .progress import RunProgress
 from .spawn import spawn_logged
@@ -66,9 +67,7 @@ def launch(
     (:mod:`transport.security`, with the flows of :func:`smdob.wiring.flows`).  ``ros2``: the
     ROS 2 side's options, for the bridge and the command relays (:func:`_mark_ros2`)."""
     run = run_id(sc)
-    groups = groups_of(sc.n, per_process)
-    if pil is not None:  # the board's follower in a process of its own: its bridge steps one follower
-        groups = [part for g in groups for part in _apart(g, pil - 1)]
+    groups = pil_groups(groups_of(sc.n, per_process), pil)
     if wire == "blocks" and (lockstep or external):
         raise ValueError("--wire blocks: needs real time and no --external (an outside agent speaks per follower)")
     blocks = block_layout(sc.graph, sc.estimated, groups) if wire == "blocks" else None
@@ -117,39 +116,11 @@ def launch(
         if not spec.get("external")
     }
     if pil is not None:  # the follower's controller process bridges to its firmware
-        extra = _pil_argv(sc, info, pil, pil_link, external, blocks, faults, out_dir)
+        extra = pil_argv(sc, info, pil, pil_link, external, blocks, faults, out_dir, RUN_NICE)
         argvs[f"controller-{pil}"] += extra
     argvs.update(_relays(info, out_dir, ready_timeout))
     bytecode.refresh()  # every process, and a restarted one, then reads the modules compiled
     return Supervisor(out_dir, info, argvs, lockstep, faults, sc.duration_s, ready_timeout).run()
-
-
-def _apart(group: list[int], i: int) -> list[list[int]]:
-    """A controller process's followers with follower ``i`` (0-based) taken out into a process
-    of its own: the group, or the runs before and after it and ``[i]``."""
-    if i not in group:
-        return [group]
-    at = group.index(i)
-    return [part for part in (group[:at], [i], group[at + 1 :]) if part]
-
-
-def _pil_argv(sc, info, pil: int, pil_link: str, external, blocks, faults, out_dir) -> list[str]:
-    """What follower ``pil``'s controller process adds to its command line to bridge to the
-    firmware (built into the run's folder), after checking the run allows it."""
-    if not 1 <= pil <= sc.n or pil in external or blocks is not None:
-        raise ValueError(f"--pil {pil}: a follower from 1 to {sc.n}, not --external, not --wire blocks")
-    if any(target == f"controller-{pil}" for _, _, target in faults):
-        raise ValueError(f"--pil {pil}: its controller's state is on the board; a fault cannot restart it")
-    from ..firmware.build import ToolMissing, build
-
-    try:
-        elf = build("float", out_dir / "firmware").elf
-    except ToolMissing as exc:
-        raise ValueError(f"--pil: {exc}") from None
-    info["processes"][f"controller-{pil}"]["pil"] = f"qemu mps2-an386 (Cortex-M4F), float firmware, {pil_link}"
-    # started at the launcher's priority: the emulator, standing for a processor of its own, keeps
-    # it, while the bridge steps down to the run's once the board runs
-    return ["--pil", str(elf), "--pil-link", pil_link, "--pil-nice", str(RUN_NICE)]
 
 
 def _mark_ros2(info, external, configs, config_file) -> None:
