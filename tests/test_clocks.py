@@ -156,7 +156,7 @@ def test_zero_clocks_compute_what_no_clocks_compute_bit_for_bit():
 @pytest.mark.parametrize("ppm", [5000.0, -5000.0])
 def test_a_drifting_clock_misses_or_adds_the_periods_its_drift_makes(ppm):
     """2 s at 1 kHz: a clock 5000 ppm slow runs 1991 periods of the plant's 2000 and uses
-    every sample but 9; one as fast runs 2010 and uses 10 twice.  Its offset against the
+    every sample but 9; one as fast runs 2011 and uses 11 twice.  Its offset against the
     plant's grows by d T a period: 10 ms over the run."""
     sc = load(PAPER, ["duration_s=2", f"clocks.ppm=[{ppm}, 0.0, 0.0, 0.0]"])
     tr = simulate(sc)

@@ -66,6 +66,7 @@ def test_a_bad_host_list_is_one_line(tmp_path):
         ([*WHERE, "--host", "monitor=192.0.2.9"], "'monitor' is not a process of this run"),
         ([*WHERE, "--host", "plant=192.0.2.9"], "plant already runs on 192.0.2.1"),
         (["--host", "plant"], "expected PROCESS[,PROCESS...]=ADDRESS"),
+        (["--host", "plant=.."], "expected PROCESS[,PROCESS...]=ADDRESS"),  # a host folder outside --out
         ([*WHERE, "--port", "70000"], "--port 70000"),
         ([*WHERE, "--run", "a b"], "--run: run id 'a b'"),
     ):
@@ -89,6 +90,7 @@ def test_tls_gives_each_host_its_own_certificate_and_refuses_one_that_names_anot
     r = _plan("--out", str(tmp_path / "bad"), *WHERE, "--tls", str(certs))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert f"{wrong}.pem does not name {wrong} (its subjectAltName: {ADDRESS['plant']})" in r.stderr
+    assert not (tmp_path / "bad").exists() or not any((tmp_path / "bad").iterdir())  # no half-written plan
     (certs / f"{wrong}.key").unlink()
     r = _plan("--out", str(tmp_path / "bad"), *WHERE, "--tls", str(certs))
     assert r.returncode == 2 and f"missing {wrong}.key" in r.stderr, r.stderr

@@ -43,7 +43,7 @@ def parse_hosts(specs: list[str], names: list[str]) -> dict[str, str]:
     hosts: dict[str, str] = {}
     for spec in specs:
         who, sep, address = spec.partition("=")
-        if not sep or not who or not ADDRESS.match(address):
+        if not sep or not who or not ADDRESS.match(address) or set(address) == {"."}:  # "..": a folder outside
             raise ScenarioError(f"--host {spec!r}: expected PROCESS[,PROCESS...]=ADDRESS, e.g. plant=192.0.2.1")
         for name in who.split(","):
             if name not in names:
