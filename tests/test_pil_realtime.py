@@ -38,7 +38,7 @@ def test_a_real_time_run_with_follower_2_on_the_board_states_its_rate_and_steps_
     assert rate <= 100
     report = json.loads((out / "reports" / "controller-2.json").read_text())
     pil = report["steps"]["2"]["pil"]
-    assert pil["frames_refused"] == 0 and sum(pil["steps_failed"].values()) <= pil["steps"] // 10, pil
+    assert pil["frames_refused"] == 0 and pil["steps_failed"]["refused"] == pil["steps_failed"]["bad_frame"] == 0, pil
     assert rate <= pil["steps"] <= 2 * rate + 1, pil  # 2 s, catch-ups included
     trips = pil["round_trip_s"]
     assert trips["n"] == pil["steps"] - sum(pil["steps_failed"].values()) and 0 < trips["p50"] <= trips["p99"]
