@@ -6,13 +6,13 @@ SMDOB_REQUIRE_HOST_TOOLS=1 (as CI sets it) they fail instead."""
 
 from __future__ import annotations
 
-import os
 import pathlib
 import shutil
 import struct
 
 import numpy as np
 import pytest
+from hosts import need
 
 from smdob.firmware import frames
 from smdob.firmware.build import INSTALL
@@ -26,10 +26,7 @@ TOOLS = ("arm-none-eabi-gcc", "arm-none-eabi-size", "qemu-system-arm")
 def require_tools() -> None:
     missing = [t for t in TOOLS if shutil.which(t) is None]
     if missing:
-        reason = f"{', '.join(missing)} not installed: {INSTALL}"
-        if os.environ.get("SMDOB_REQUIRE_HOST_TOOLS") == "1":
-            pytest.fail(reason)
-        pytest.skip(reason)
+        need(f"{', '.join(missing)} not installed: {INSTALL}")
 
 
 @pytest.fixture(scope="module")
