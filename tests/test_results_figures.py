@@ -1,0 +1,137 @@
+"""docs/results.md's section 1 against the code: its two tables of accuracy figures are
+re-run here (virtual time, seeded: the same digits on any host) and every digit they print
+is checked, so the page cannot drift from what the commands give.
+
+Each check returns its problems, so that :func:`test_a_wrong_digit_is_caught` can show a
+changed figure failing it.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import re
+
+import pytest
+
+from smdob.results.metrics import summarize
+from smdob.scenario import load
+from smdob.sim.runner import simulate
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+DOC = (ROOT / "docs" / "results.md").read_text(encoding="utf-8")
+PAPER = ROOT / "scenarios" / "paper.toml"
+SATURATION = {"[-5, 10]": "[5.0, 10.0]", "off": "false"}
+
+
+def table_after(doc: str, head: str) -> list[list[str]]:
+    """The cells of the rows of the table whose header line starts with ``head``."""
+    lines = doc.splitlines()
+    at = next(k for k, line in enumerate(lines) if line.startswith(head))
+    rows = []
+    for line in lines[at + 2 :]:
+        if not line.startswith("|"):
+            break
+        rows.append([cell.strip() for cell in line.strip("|").split("|")])
+    return rows
+
+
+def off_by(cell: str, value: float | None) -> str | None:
+    """None if ``cell`` is ``value`` to the digits it prints (half a unit of its last digit),
+    else what is wrong."""
+    if value is None:
+        return None if cell in ("", "-") else f"{cell!r}, the run gives none"
+    text = cell.rstrip(" %")
+    if not re.fullmatch(r"-?\d+(\.\d+)?", text):
+        return f"{cell!r} is not a number, the run gives {value:.6g}"
+    decimals = len(text.partition(".")[2])
+    return None if abs(float(text) - value) <= 0.5 * 10.0**-decimals + 1e-12 else f"{cell!r}, the run gives {value:.6g}"
+
+
+def protocol_rows() -> dict[tuple[str, str], dict]:
+    """The protocol table's runs: (protocol, saturation as the page writes it) -> summary."""
+    out = {}
+    for protocol in ("theorem11", "theorem7", "none"):
+        for shown, value in SATURATION.items():
+            overrides = ["controller.scheme=euler", f"controller.protocol={protocol}", f"plant.saturation={value}"]
+            sc = load(PAPER, overrides)
+            out[protocol, shown] = summarize(sc, simulate(sc))
+    return out
+
+
+def protocol_problems(doc: str, runs: dict) -> list[str]:
+    problems = []
+    for cells in table_after(doc, "| protocol | saturation | stable |"):
+        protocol, shown, stable, diverged, *figures, saturated = cells
+        s = runs[protocol, shown]
+        if stable != ("yes" if s["stable"] else "no"):
+            problems.append(f"{protocol}, {shown}: stable {stable!r}")
+        keys = ("tracking_rms_tail", "tracking_max_tail", "velocity_rms_tail", "unmatched_estimation_rms_tail")
+        wanted = [s["diverged_at_s"], *(s[k] if s["stable"] else None for k in keys), s["saturation_fraction"]]
+        if protocol != "theorem11":  # the page gives dh estimation for Theorem 11 only, which estimates it
+            wanted[4] = None
+        for cell, value in zip([diverged, *figures, saturated], wanted, strict=True):
+            if (wrong := off_by(cell, value)) is not None:
+                problems.append(f"{protocol}, {shown}: {wrong}")
+    return problems
+
+
+def rate_problems(doc: str, rows: list[dict]) -> list[str]:
+    """The rate table's accuracy columns (not its step timing) against the sweep's rows."""
+    by = {(r["scheme"], f"{r['rate_hz']:g} Hz"): r for r in rows}
+    problems = []
+    for cells in table_after(doc, "| scheme | rate | dh estimation RMS |"):
+        scheme, rate, dh, free, sat, clipped, _step = cells
+        r = by[scheme, rate]
+        wanted = (r["dh_estimation_rms"], r["tracking_rms_no_saturation"], r["tracking_rms_saturation"])
+        for cell, value in zip((dh, free, sat), wanted, strict=True):
+            if (wrong := off_by(cell, float(format(value, ".3g")))) is not None:  # the sweep prints 3 digits
+                problems.append(f"{scheme}, {rate}: {wrong}")
+        if (wrong := off_by(clipped, 100 * r["clipped"])) is not None:
+            problems.append(f"{scheme}, {rate}: clipped {wrong}")
+    return problems
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return protocol_rows()
+
+
+@pytest.fixture(scope="module")
+def rate_rows(tmp_path_factory):
+    import csv
+
+    from smdob.cli.entry import main
+
+    out = tmp_path_factory.mktemp("rates") / "sweep"
+    assert main(["sweep", str(PAPER), "--rates", "100,200,500,1000", "--schemes", "euler,substeps,implicit",
+                 "--no-figures", "--out", str(out)]) == 0  # fmt: skip
+    with open(out / "rates.csv", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        for k in ("rate_hz", "dh_estimation_rms", "tracking_rms_no_saturation", "tracking_rms_saturation", "clipped"):
+            r[k] = float(r[k])
+    return rows
+
+
+def test_the_protocol_table_is_what_the_runs_give(runs):
+    assert protocol_problems(DOC, runs) == []
+
+
+def test_the_rate_table_is_what_the_sweep_gives(rate_rows, capsys):
+    capsys.readouterr()
+    assert rate_problems(DOC, rate_rows) == []
+
+
+def test_a_wrong_digit_is_caught(runs, rate_rows):
+    changed = {
+        "| 0.4299 | 1.468 |": "| 0.4298 | 1.468 |",
+        "| theorem7 | [-5, 10] | no | 20.86 |": "| theorem7 | [-5, 10] | yes | |",
+    }
+    for old, new in changed.items():
+        assert old in DOC and protocol_problems(DOC.replace(old, new), runs), old
+    changed = {
+        "| implicit | 1000 Hz | 0.000933 |": "| implicit | 1000 Hz | 0.000934 |",
+        "| 0.425 | 55 % |": "| 0.425 | 56 % |",
+    }
+    for old, new in changed.items():
+        assert old in DOC and rate_problems(DOC.replace(old, new), rate_rows), old
