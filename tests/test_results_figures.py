@@ -41,10 +41,11 @@ def off_by(cell: str, value: float | None) -> str | None:
     if value is None:
         return None if cell in ("", "-") else f"{cell!r}, the run gives none"
     text = cell.rstrip(" %")
-    if not re.fullmatch(r"-?\d+(\.\d+)?", text):
+    number = re.fullmatch(r"-?\d+(?:\.(\d+))?(?:e([-+]?\d+))?", text)
+    if number is None:
         return f"{cell!r} is not a number, the run gives {value:.6g}"
-    decimals = len(text.partition(".")[2])
-    return None if abs(float(text) - value) <= 0.5 * 10.0**-decimals + 1e-12 else f"{cell!r}, the run gives {value:.6g}"
+    unit = 10.0 ** (int(number.group(2) or 0) - len(number.group(1) or ""))
+    return None if abs(float(text) - value) <= 0.5 * unit * (1 + 1e-9) else f"{cell!r}, the run gives {value:.6g}"
 
 
 def protocol_rows() -> dict[tuple[str, str], dict]:
@@ -91,6 +92,33 @@ def rate_problems(doc: str, rows: list[dict]) -> list[str]:
     return problems
 
 
+def noise_problems(doc: str, knees: list[dict]) -> list[str]:
+    """Section 6's table against the noise sweep's knees of the dh estimation error: the
+    noise-free value, the knee (or none on the grid) and the growth fitted past it."""
+    by = {}
+    for k in knees:
+        if k["metric"] == "unmatched_estimation_rms_tail":
+            o = k["others"]
+            by[f"{o['controller.scheme']}, {o['controller.rate_hz'] // 1000 or o['controller.rate_hz']}"] = k
+    problems = []
+    for cells in table_after(doc, "| scheme, rate | dh estimation, noise-free |"):
+        what, free, knee, past = cells
+        k = by[what.replace(" kHz", "").replace(" Hz", "")]
+        if (wrong := off_by(free, k["at_first"])) is not None:
+            problems.append(f"{what}: noise-free {wrong}")
+        shown = None if knee.startswith("none") else float(knee)
+        if shown != k["knee"]:
+            problems.append(f"{what}: knee {knee!r}, the sweep gives {k['knee']}")
+        fit = re.fullmatch(r"`\+ (\S+) eps\^(\S+)`", past)
+        if (fit is None) != (k["c"] is None):
+            problems.append(f"{what}: past the knee {past!r}, the sweep gives c {k['c']}, exponent {k['exponent']}")
+        elif fit is not None:
+            for cell, value in zip(fit.groups(), (k["c"], k["exponent"]), strict=True):
+                if (wrong := off_by(cell, value)) is not None:
+                    problems.append(f"{what}: past the knee {wrong}")
+    return problems
+
+
 @pytest.fixture(scope="module")
 def runs():
     return protocol_rows()
@@ -111,6 +139,24 @@ def rate_rows(tmp_path_factory):
         for k in ("rate_hz", "dh_estimation_rms", "tracking_rms_no_saturation", "tracking_rms_saturation", "clipped"):
             r[k] = float(r[k])
     return rows
+
+
+@pytest.fixture(scope="module")
+def knees(tmp_path_factory):
+    import json
+
+    from smdob.cli.entry import main
+
+    out = tmp_path_factory.mktemp("noise") / "sweep"
+    assert main(["sweep", str(PAPER), "--axis", "sensors.noise.x=0,1e-6,1e-5,1e-4,1e-3,3e-3,1e-2,3e-2",
+                 "--axis", "controller.scheme=euler,implicit", "--axis", "controller.rate_hz=100,1000",
+                 "--seeds", "1", "--no-thresholds", "--no-figures", "--out", str(out)]) == 0  # fmt: skip
+    return json.loads((out / "axes.json").read_text())["knees"]
+
+
+def test_the_noise_table_is_what_the_sweep_gives(knees, capsys):
+    capsys.readouterr()
+    assert noise_problems(DOC, knees) == []
 
 
 def test_the_protocol_table_is_what_the_runs_give(runs):
@@ -135,3 +181,10 @@ def test_a_wrong_digit_is_caught(runs, rate_rows):
     }
     for old, new in changed.items():
         assert old in DOC and rate_problems(DOC.replace(old, new), rate_rows), old
+
+
+def test_a_wrong_knee_or_fit_is_caught(knees):
+    for old, new in {"| 1e-5 | `+ 5.0 eps^0.49` |": "| 1e-4 | `+ 5.0 eps^0.49` |",
+                     "`+ 6.4 eps^0.54`": "`+ 6.4 eps^0.56`", "| 0.79 | none up to 3e-2 |": "| 0.79 | 3e-2 |",
+                     "| 9.5e-3 |": "| 9.7e-3 |"}.items():  # fmt: skip
+        assert old in DOC and noise_problems(DOC.replace(old, new), knees), old
