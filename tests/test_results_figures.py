@@ -119,6 +119,25 @@ def noise_problems(doc: str, knees: list[dict]) -> list[str]:
     return problems
 
 
+def float_problems(doc: str, paper: list[dict], ring: list[dict]) -> list[str]:
+    """Section 8's table, its 100 Hz, 200 Hz and 1 kHz columns (the paper's and the ring's
+    float / double ratios of tracking and dh estimation) against the two sweeps'."""
+
+    def ratio(rows, rate, scheme):
+        r = next(r for r in rows if r["values"] == [rate, scheme, "float"])
+        return r["tracking_rms_tail"], r["unmatched_estimation_rms_tail"]
+
+    problems = []
+    for cells in table_after(doc, "| float / double: tracking, dh; the ring's |"):
+        scheme = cells[0]
+        for rate, cell in zip((100, 200, 1000), cells[1:4], strict=True):
+            shown = re.split(r"[,;] ", cell)
+            for number, value in zip(shown, (*ratio(paper, rate, scheme), *ratio(ring, rate, scheme)), strict=True):
+                if (wrong := off_by(number, value)) is not None:
+                    problems.append(f"{scheme}, {rate} Hz: {wrong}")
+    return problems
+
+
 @pytest.fixture(scope="module")
 def runs():
     return protocol_rows()
@@ -152,6 +171,31 @@ def knees(tmp_path_factory):
                  "--axis", "controller.scheme=euler,implicit", "--axis", "controller.rate_hz=100,1000",
                  "--seeds", "1", "--no-thresholds", "--no-figures", "--out", str(out)]) == 0  # fmt: skip
     return json.loads((out / "axes.json").read_text())["knees"]
+
+
+@pytest.fixture(scope="module")
+def float_ratios(tmp_path_factory):
+    import json
+
+    from smdob.cli.entry import main
+
+    out = {}
+    ring = ["--set", "graph.generate.agents=100"]
+    grid = ["--axis", "controller.rate_hz=100,200,1000", "--axis", "controller.scheme=euler,substeps,implicit",
+            "--axis", "controller.precision=double,float", "--against", "controller.precision=double"]  # fmt: skip
+    for name, scenario, extra in (("paper", PAPER, []), ("ring", ROOT / "scenarios" / "ring1000.toml", ring)):
+        folder = tmp_path_factory.mktemp("float") / name
+        argv = ["sweep", str(scenario), *extra, *grid, "--seeds", "1", "--no-thresholds", "--no-figures"]
+        assert main([*argv, "--out", str(folder)]) == 0
+        out[name] = json.loads((folder / "axes.json").read_text())["ratios"]
+    return out
+
+
+def test_the_float_table_is_what_the_sweeps_give(float_ratios, capsys):
+    capsys.readouterr()
+    assert float_problems(DOC, float_ratios["paper"], float_ratios["ring"]) == []
+    changed = DOC.replace("| 0.999, 1.052; 1.001, 0.998 |", "| 0.999, 1.053; 1.001, 0.998 |")
+    assert changed != DOC and float_problems(changed, float_ratios["paper"], float_ratios["ring"])
 
 
 def test_the_noise_table_is_what_the_sweep_gives(knees, capsys):
