@@ -9,6 +9,7 @@ import pathlib
 
 import numpy as np
 import pytest
+from compare import assert_refused_in_one_line, assert_same_runs
 
 from smdob import cli
 from smdob.scenario import ScenarioError, build, load
@@ -19,15 +20,6 @@ from transport.loop import FixedRateLoop
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
 HARDWARE = ROOT / "scenarios" / "hardware.toml"
-SIGNALS = ("x", "v", "vr", "u", "sliding", "dh_hat", "w")
-
-
-def _same(a, b):
-    for name in SIGNALS:
-        x, y = getattr(a, name), getattr(b, name)
-        assert (x is None) == (y is None), name
-        if x is not None:
-            assert np.array_equal(x, y, equal_nan=True), name
 
 
 def _without_clocks(sc):
@@ -54,11 +46,7 @@ def _without_clocks(sc):
     ],
 )
 def test_a_bad_clock_value_is_one_line_naming_its_key_and_status_2(setting, key, capsys):
-    with pytest.raises(ScenarioError, match=f"^{key.replace('.', '[.]')}"):
-        load(PAPER, [setting])
-    assert cli.main(["sim", str(PAPER), "--no-figures", "--set", setting]) == 2
-    lines = capsys.readouterr().err.splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"smdob: {key}"), lines
+    assert_refused_in_one_line(PAPER, setting, key, capsys)
 
 
 def test_clocks_need_the_controllers_own_loops_and_default_to_them(capsys):
@@ -148,9 +136,9 @@ def test_the_record_counts_what_a_clock_did_to_the_samples_it_used():
 # ------------------------------------------------------------------ virtual time
 def test_zero_clocks_compute_what_no_clocks_compute_bit_for_bit():
     ideal = simulate(load(PAPER, ["duration_s=1"]))
-    _same(ideal, simulate(load(PAPER, ["duration_s=1", "clocks.ppm=0.0"])))
+    assert_same_runs(ideal, simulate(load(PAPER, ["duration_s=1", "clocks.ppm=0.0"])))
     hardware = simulate(load(HARDWARE, ["duration_s=1", "clocks.ppm=0.0", "clocks.jitter_s=0.0"]))
-    _same(simulate(_without_clocks(load(HARDWARE, ["duration_s=1"]))), hardware)
+    assert_same_runs(simulate(_without_clocks(load(HARDWARE, ["duration_s=1"]))), hardware)
 
 
 @pytest.mark.parametrize("ppm", [5000.0, -5000.0])
@@ -195,7 +183,7 @@ def test_the_fast_network_refuses_clocks_and_smdob_sim_runs_them_over_the_impair
     # its instants from the first it had heard its whole row (2 ms late) on, a period each
     assert 490 <= tr.clocks["1"]["instants"] < 500 and np.isfinite(tr.x).all()
     # without [clocks] the message-by-message path is the fast one's, bit for bit (tests/test_netsim.py)
-    _same(simulate_network_reference(_without_clocks(sc)), simulate_network(_without_clocks(sc))[0])
+    assert_same_runs(simulate_network_reference(_without_clocks(sc)), simulate_network(_without_clocks(sc))[0])
 
 
 def test_a_packed_process_has_one_clock(tmp_path, capsys):

@@ -6,17 +6,17 @@ import pathlib
 
 import numpy as np
 import pytest
+from compare import assert_refused_in_one_line, assert_same_runs
 
 from plant_sim.hardware import ActuatorModel, SensorModel, unit_noise
 from smdob import cli
-from smdob.scenario import ScenarioError, build_plant, load
+from smdob.scenario import build_plant, load
 from smdob.sim.network import simulate_network, simulate_network_reference
 from smdob.sim.runner import simulate
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper.toml"
 HARDWARE = ROOT / "scenarios" / "hardware.toml"
-SIGNALS = ("x", "v", "vr", "u", "sliding", "dh_hat", "w")
 MODEL = [
     "sensors.noise.x=1e-3",
     "sensors.noise.v=1e-2",
@@ -28,14 +28,6 @@ MODEL = [
     "actuators.rate_limit=500.0",
     "actuators.dead_band=0.01",
 ]
-
-
-def _same(a, b):
-    for name in SIGNALS:
-        x, y = getattr(a, name), getattr(b, name)
-        assert (x is None) == (y is None), name
-        if x is not None:
-            assert np.array_equal(x, y, equal_nan=True), name
 
 
 # ------------------------------------------------------------------ the scenario keys
@@ -62,11 +54,7 @@ def _same(a, b):
     ],
 )
 def test_a_bad_hardware_value_is_one_line_naming_its_key_and_status_2(setting, key, capsys):
-    with pytest.raises(ScenarioError, match=f"^{key.replace('.', '[.]')}"):
-        load(PAPER, [setting])
-    assert cli.main(["sim", str(PAPER), "--no-figures", "--set", setting]) == 2
-    lines = capsys.readouterr().err.splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"smdob: {key}"), lines
+    assert_refused_in_one_line(PAPER, setting, key, capsys)
 
 
 def test_per_agent_values_and_seeded_draws_are_read_as_the_plant_takes_them():
@@ -199,7 +187,7 @@ def test_the_plant_applies_the_drive_after_the_saturation_of_eq_20():
 # ------------------------------------------------------------------ every engine the same
 def test_the_model_changes_the_run_and_the_same_seed_repeats_it():
     a, b = simulate(load(PAPER, ["duration_s=1", *MODEL])), simulate(load(PAPER, ["duration_s=1", *MODEL]))
-    _same(a, b)
+    assert_same_runs(a, b)
     ideal = simulate(load(PAPER, ["duration_s=1"]))
     assert not np.array_equal(a.x, ideal.x) and np.abs(a.x - ideal.x).max() < 0.5
     other = simulate(load(PAPER, ["duration_s=1", *MODEL, "sensors.seed=5"]))
@@ -208,7 +196,7 @@ def test_the_model_changes_the_run_and_the_same_seed_repeats_it():
 
 def test_an_ideal_virtual_network_with_the_model_computes_what_smdob_sim_computes():
     sc = load(PAPER, ["duration_s=1.5", "network.seed=3", *MODEL])
-    _same(simulate(sc), simulate_network(sc)[0])
+    assert_same_runs(simulate(sc), simulate_network(sc)[0])
 
 
 def test_the_fast_virtual_network_with_the_model_is_the_controllers_own_code():
@@ -222,7 +210,7 @@ def test_the_fast_virtual_network_with_the_model_is_the_controllers_own_code():
             *MODEL,
         ],
     )
-    _same(simulate_network(sc)[0], simulate_network_reference(sc))
+    assert_same_runs(simulate_network(sc)[0], simulate_network_reference(sc))
 
 
 # ------------------------------------------------------------------ scenarios/hardware.toml
@@ -238,7 +226,7 @@ def test_the_hardware_scenario_is_the_paper_on_hardware_and_its_explicit_form_re
     back = build(explicit_form(sc))
     assert isinstance(back.raw["actuators"]["lag_s"], list) and isinstance(back.raw["clocks"]["ppm"], list)
     assert np.array_equal(back.clocks.ppm, sc.clocks.ppm) and sc.stale.clock == back.stale.clock == "timer"
-    _same(simulate(sc), simulate(back))
+    assert_same_runs(simulate(sc), simulate(back))
     tr = simulate(sc)
     assert tr.ticks_run == sc.ticks and np.isfinite(tr.x).all()
     from smdob.results.metrics import summarize

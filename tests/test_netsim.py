@@ -7,6 +7,7 @@ import pathlib
 
 import numpy as np
 import pytest
+from compare import assert_same_runs
 
 from controller import Graph
 from smdob.scenario import ScenarioError, load
@@ -14,22 +15,13 @@ from smdob.sim.network import event_table, report, simulate_network, simulate_ne
 from smdob.sim.runner import simulate
 
 PAPER = pathlib.Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
-SIGNALS = ("x", "v", "vr", "u", "sliding", "dh_hat", "w")
-
-
-def _same(a, b):
-    for name in SIGNALS:
-        x, y = getattr(a, name), getattr(b, name)
-        assert (x is None) == (y is None), name
-        if x is not None:
-            assert np.array_equal(x, y, equal_nan=True), name
 
 
 @pytest.mark.parametrize("precision", ["double", "float"])
 def test_an_ideal_virtual_network_computes_exactly_what_smdob_sim_computes(precision):
     sc = load(PAPER, ["duration_s=2", "network.seed=3", f"controller.precision={precision}"])
     ours, (net, _) = simulate(sc), simulate_network(sc)
-    _same(ours, net)
+    assert_same_runs(ours, net)
 
 
 @pytest.mark.parametrize(
@@ -83,7 +75,7 @@ def test_the_fast_virtual_network_computes_what_the_controllers_own_code_compute
     controllers run.  Bit for bit the same, impaired."""
     sc = load(PAPER, ["duration_s=1.5", *over])
     fast, record = simulate_network(sc)
-    _same(fast, simulate_network_reference(sc))
+    assert_same_runs(fast, simulate_network_reference(sc))
     assert fast.ticks_run == sc.ticks
 
 
