@@ -10,6 +10,7 @@ import pathlib
 import numpy as np
 import pytest
 from compare import assert_refused_in_one_line, assert_same_runs
+from simtime import SimClock
 
 from smdob import cli
 from smdob.scenario import ScenarioError, build, load
@@ -93,15 +94,14 @@ def test_the_instants_drift_by_ppm_and_are_late_by_the_seeded_jitter_alone():
 
 def test_the_fixed_rate_loop_keeps_deadlines_on_its_own_clock():
     """On simulated time: tick k is due at t0 + k T (1 + d) + its lateness, and it wakes then."""
-    now = [10.0]
+    clock = SimClock(10.0)
     late = np.array([0.0, 3e-4, 1e-4, 0.0, 5e-4])
-    loop = FixedRateLoop(1000.0, clock=lambda: now[0], sleep=lambda s: now.__setitem__(0, now[0] + s),
-                         stretch=1 + 5000e-6, lateness=late)  # fmt: skip
+    loop = FixedRateLoop(1000.0, clock=clock, sleep=clock.sleep, stretch=1 + 5000e-6, lateness=late)
     loop.start(10.0)
     woke = []
     for _ in range(12):
         k = loop.wait()
-        woke.append((k, now[0]))
+        woke.append((k, clock.now))
     expect = [10.0 + k * 1.005e-3 + late[k % 5] for k in range(12)]
     assert [k for k, _ in woke] == list(range(12))
     assert np.allclose([t for _, t in woke], expect, rtol=0, atol=1e-12)

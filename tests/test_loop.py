@@ -4,21 +4,11 @@ process-usage figures, and the real-time verdict of a run."""
 from __future__ import annotations
 
 import pytest
+from simtime import SimClock
 
 from smdob.nodes.reports import REAL_TIME_MISS_LIMIT, real_time_verdict
 from transport.loop import FixedRateLoop, SampleLoop
 from transport.usage import ProcessUsage
-
-
-class SimClock:
-    def __init__(self):
-        self.now = 0.0
-
-    def __call__(self) -> float:
-        return self.now
-
-    def sleep(self, seconds: float) -> None:
-        self.now += seconds
 
 
 def _run(work_s, ticks: int, rate_hz: float = 100.0) -> dict:

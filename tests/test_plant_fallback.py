@@ -9,6 +9,7 @@ from __future__ import annotations
 import pathlib
 
 import numpy as np
+from simtime import SimClock
 
 from smdob.nodes.plant import PlantProcess, _real_time_ticks
 from smdob.scenario import load
@@ -18,24 +19,9 @@ from transport.node import Node
 PAPER = pathlib.Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 
 
-class _Clock:
-    """Simulated time: a sleep moves it on; :meth:`stall` jumps it ahead."""
-
-    def __init__(self):
-        self.now = 0.0
-
-    def __call__(self) -> float:
-        return self.now
-
-    def sleep(self, seconds: float) -> None:
-        self.now += seconds
-
-    stall = sleep
-
-
 def test_the_periods_integrated_after_a_stall_are_counted_as_their_rows_say():
     sc = load(PAPER, ["controller.rate_hz=100", "duration_s=0.5"])
-    ticks, clock = sc.ticks, _Clock()
+    ticks, clock = sc.ticks, SimClock()
     node = Node("plant", "fallback-test")
     try:
         proc = PlantProcess(sc, node)
@@ -48,7 +34,7 @@ def test_the_periods_integrated_after_a_stall_are_counted_as_their_rows_say():
         def poll_then_stall():  # tick 20's poll is held up for 7 periods
             polls()
             if proc.plant.tick == 20:
-                clock.stall(7.5 / sc.rate_hz)
+                clock.sleep(7.5 / sc.rate_hz)
 
         node.inbox.poll = poll_then_stall
         loop = FixedRateLoop(sc.rate_hz, clock=clock, sleep=clock.sleep)
