@@ -120,17 +120,21 @@ class Follower:
         """The row's weights for the freshness of its inputs, the samples into its buffers
         and its brackets (``row.ex``, ``row.evc``, ``row.ew``) on the own state and the own
         estimate ``w`` (``None``: v0 is broadcast); returns how many inputs are stale."""
-        rb = self.row
         stale = self.row_weights(ages)
-        for r, j in enumerate(self.nbrs):  # the samples into the row's buffers
+        self.load_samples(nbr, leader, est)
+        self.row(own.arrays["x"], own.arrays["v"], w)  # brackets of (7)/(29), (9)/(31) and the estimator's
+        return stale
+
+    def load_samples(self, nbr, leader, est) -> None:
+        """The neighbours' states and estimates and the leader's state into the row's buffers."""
+        rb = self.row
+        for r, j in enumerate(self.nbrs):
             arrays = nbr[j].arrays
             rb.nx[r], rb.nv[r] = arrays["x"], arrays["v"]
             if self.estimated:
                 rb.nw[r] = est[j].arrays["w"]
         if leader is not None:
             rb.x0[:], rb.v0[:] = leader.arrays["x0"], leader.arrays["v0"]
-        rb(own.arrays["x"], own.arrays["v"], w)  # brackets of (7)/(29), (9)/(31) and the estimator's
-        return stale
 
     def step(
         self, node: Publisher, k: int, own, nbr, leader, est, publish: bool = True, ages: dict[str, float] | None = None

@@ -89,13 +89,8 @@ class FirmwareFollower(Follower):
         """:meth:`Follower.step`, the law on the board."""
         rb, cfg = self.row, self.cfg
         stale = self.row_weights(ages)
+        self.load_samples(nbr, leader, est)
         x, v = own.arrays["x"], own.arrays["v"]
-        if leader is not None:
-            rb.x0[:], rb.v0[:] = leader.arrays["x0"], leader.arrays["v0"]
-        d = len(self.nbrs)
-        nx = np.array([nbr[j].arrays["x"] for j in self.nbrs]).reshape(d, self.m)
-        nv = np.array([nbr[j].arrays["v"] for j in self.nbrs]).reshape(d, self.m)
-        nw = np.array([est[j].arrays["w"] for j in self.nbrs]).reshape(d, self.m) if self.estimated else None
         flags, w_start = 0, None
         if self.first:  # the protocol's start (controller.init = measured) and the estimate's
             flags = frames.STEP_START if self.sc.protocol.init == "measured" else 0
@@ -103,7 +98,7 @@ class FirmwareFollower(Follower):
                 flags |= frames.STEP_SET_ESTIMATE
                 w_start = self.lve.w[0]
             self.first = False
-        payload = encode_step(cfg, flags, x, v, rb.x0, rb.v0, rb.pin, rb.wx, rb.ww, nx, nv, nw, w_start)
+        payload = encode_step(cfg, flags, x, v, rb.x0, rb.v0, rb.pin, rb.wx, rb.ww, rb.nx, rb.nv, rb.nw, w_start)
         t0 = time.perf_counter()
         try:
             out = self.law.step(payload).astype(np.float64)  # a float's exact double
