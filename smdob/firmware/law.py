@@ -178,15 +178,12 @@ class HostLaw:
         if flags & frames.STEP_SET_ESTIMATE:
             self.w[0] = r[at : at + m]
         pinned = bool(cfg.flags & frames.CFG_PINNED)
+        # the estimate before this step feeds (7)/(29); broadcast, v0 does
+        v_ff = self.w.copy() if cfg.estimated else np.ascontiguousarray(v0[None])
+        core.row_brackets(x, v, self.w[0], nx, nv, nw, x0, v0, wx, ww, pin, pinned, cfg.estimated,
+                          self.ex, self.evc, self.ew)  # fmt: skip
         if cfg.estimated:
-            v_ff = self.w.copy()  # the estimate before this step feeds (7)/(29)
-            core.row_brackets(x, v, self.w[0], nx, nv, nw, x0, v0, wx, ww, pin, pinned, True,
-                              self.ex, self.evc, self.ew)  # fmt: skip
             core.cao_ren_rows(self.w, self.ew, cfg.cr_step, self.degree, bool(cfg.flags & frames.CFG_CAO_REN_IMPLICIT))
-        else:
-            core.row_brackets(x, v, self.w[0], nx, nv, nw, x0, v0, wx, ww, pin, pinned, False,
-                              self.ex, self.evc, self.ew)  # fmt: skip
-            v_ff = np.ascontiguousarray(v0[None])
         xs, vs = np.ascontiguousarray(x[None]), np.ascontiguousarray(v[None])
         if cfg.flags & frames.CFG_ZERO_DRIFT:
             self.fx[:] = 0
