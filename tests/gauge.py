@@ -23,6 +23,8 @@ import resource
 import threading
 import time
 
+import pytest
+
 from transport.loop import FixedRateLoop
 
 # Other work's CPU that leaves the run less than it needs.  Nine 5 s runs of the paper scenario
@@ -50,7 +52,8 @@ def _ours() -> float:
 
 
 class HostGauge:
-    """``with HostGauge(rate_hz) as gauge: <the run>``; then ``gauge.busy()``."""
+    """``with HostGauge(rate_hz) as gauge: <the run>``; then ``gauge.busy()``, or
+    ``gauge.did_not_hold(what)`` where the run fell short."""
 
     def __init__(self, rate_hz: float):
         self.rate_hz = rate_hz
@@ -92,3 +95,11 @@ class HostGauge:
         if self.bare_miss > BARE_MISS_LIMIT:
             over.append(f"the bare loop over {100 * BARE_MISS_LIMIT:g} %")
         return f"the host was busy ({', '.join(over)}): {self.figures()}" if over else None
+
+    def did_not_hold(self, what: str, detail: str = "") -> None:
+        """The run fell short (``what``): skip the test on a busy host, with the reason; fail it on
+        a free one, with the figures and ``detail``."""
+        busy = self.busy()
+        if busy is not None:
+            pytest.skip(f"{what}: {busy}")
+        pytest.fail(f"{what} on a free host: {self.figures()}{detail}")

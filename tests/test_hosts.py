@@ -126,10 +126,7 @@ def _real_time(timing: dict, gauge: HostGauge) -> None:
     verdict = real_time_verdict(timing)
     if verdict["real_time_ok"] is False:
         worst = f"{verdict['worst_process']} missed {100 * verdict['worst_miss_fraction']:.1f} %"
-        busy = gauge.busy()
-        if busy is not None:
-            pytest.skip(f"real time did not hold ({worst}): {busy}")
-        pytest.fail(f"real time did not hold ({worst}) on a free host: {gauge.figures()}")
+        gauge.did_not_hold(f"real time did not hold ({worst})")
 
 
 def test_a_run_spread_over_four_hosts_tracks_as_on_loopback_with_access_control(tmp_path, hosts):

@@ -95,10 +95,7 @@ def _not_in_real_time(summary: dict, gauge: HostGauge) -> None:
     """A run whose processes missed their deadlines: skipped on a busy host, else failed."""
     misses = {k: v.get("deadline_miss_fraction") for k, v in summary["timing"]["processes"].items()}
     worst = f"{summary['timing']['worst_process']} missed {100 * summary['timing']['worst_miss_fraction']:.1f} %"
-    busy = gauge.busy()
-    if busy is not None:
-        pytest.skip(f"real time did not hold ({worst}): {busy}")
-    pytest.fail(f"real time did not hold ({worst}) on a free host: {gauge.figures()}; misses {misses}")
+    gauge.did_not_hold(f"real time did not hold ({worst})", f"; misses {misses}")
 
 
 def _alive(pid: int) -> bool:

@@ -164,7 +164,5 @@ def test_a_ros2_node_is_follower_2_s_controller_through_the_command_relay(tmp_pa
     forwarded = relay["forwarded"]["cmd"]
     short = f"{forwarded} commands forwarded, {len(recorded)} recorded, {fallback} ticks on the safe command"
     if min(forwarded, len(recorded)) < 0.8 * ticks or fallback >= 0.2 * ticks:
-        if (busy := gauge.busy()) is not None:
-            pytest.skip(f"{short} of {ticks} ticks: {busy}")
-        pytest.fail(f"{short} of {ticks} ticks on a free host: {gauge.figures()}")
+        gauge.did_not_hold(f"{short} of {ticks} ticks")
     assert summary["stable"], summary
